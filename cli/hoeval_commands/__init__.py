@@ -1,0 +1,1 @@
+"""Subcommands of ``hoeval`` (one module each, discovered automatically)."""

@@ -1,0 +1,1 @@
+"""Subcommands of ``hoprep`` (one module each, discovered automatically)."""
