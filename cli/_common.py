@@ -26,6 +26,16 @@ def discover(package: ModuleType) -> list[ModuleType]:
     return sorted(mods, key=lambda m: m.NAME)
 
 
+class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Append "(default: X)" to option help, unless the help text already states its default."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text.lower():
+            return text
+        return super()._get_help_string(action)
+
+
 def build_parser(prog: str, description: str, package: ModuleType, version: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description=description)
     parser.add_argument("--version", action="version", version=f"%(prog)s {version}")
@@ -36,7 +46,7 @@ def build_parser(prog: str, description: str, package: ModuleType, version: str)
             mod.NAME,
             help=mod.HELP,
             description=getattr(mod, "DESCRIPTION", mod.HELP),
-            formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+            formatter_class=_DefaultsFormatter,
         )
         p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                        help="print full tracebacks on errors")
