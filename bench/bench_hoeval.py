@@ -1,0 +1,172 @@
+"""Benchmark of ``hoeval score``: per-sample time of all metrics, toolkit vs. baseline.
+
+Scenes: a MANO-topology hand (the stand-in MANO model, 778 vertices, 1,552 faces) holding a
+marching-cubes object of about 20k or 100k triangles (skimage.measure.marching_cubes of an
+analytic SDF: a rounded box united with a sphere). The prediction is the same kind of scene
+perturbed: other pose, a 5% scale and a shift for the hand, a changed SDF for the object.
+
+Side by side in one run, on the same in-memory meshes:
+
+- ``toolkit``: :func:`hoeval.score.score_sample` (every family, default conventions);
+- ``baseline``: bench/hoeval_baseline.py, the straightforward published procedure (trimesh
+  sampling, cKDTree workers=1, tree rebuilt per ICP iteration, igl.signed_distance on full
+  grids). Both draw their surface samples from the same seeded streams, so their numbers
+  agree to float rounding; the table prints the largest difference.
+
+Then a throughput run of ``hoeval.score.score`` (files on disk, 2 workers) gives the estimate
+for the 6,285 ObMan test samples.
+
+    python bench/bench_hoeval.py --samples 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from skimage.measure import marching_cubes
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from hoeval_baseline import baseline_sample  # noqa: E402
+
+from hoeval.io import Mesh, Sample  # noqa: E402
+from hoeval.metrics import Conventions, metric_specs  # noqa: E402
+from hoeval.score import score, score_sample  # noqa: E402
+from hoprep.datasets.files import write_obj  # noqa: E402
+from hoprep.io import write_json_atomic  # noqa: E402
+from hoprep.mano import ManoLayer, load_mano, resolve_mano_root  # noqa: E402
+from hoprep.seeding import rng_for  # noqa: E402
+
+GRID_FOR_TRIANGLES = {20_000: 70, 100_000: 155}   # marching-cubes grid size -> triangles
+
+
+def object_mesh(center, half, ball, n_grid) -> Mesh:
+    """Marching cubes of min(tilted rounded box, sphere): a closed mesh, metres."""
+    ax = np.linspace(-0.07, 0.07, n_grid)
+    x, y, z = np.meshgrid(ax, ax, ax, indexing="ij")
+    # The box is tilted so that no flat face lies on a bounding-box plane, where the
+    # intersection-volume grid would put points exactly on the surface (ambiguous inside).
+    c, s = np.cos(0.5), np.sin(0.5)
+    x, y = c * x - s * y, s * x + c * y
+    q = np.abs(np.stack([x, y, z])) - np.asarray(half)[:, None, None, None]
+    box = np.linalg.norm(np.maximum(q, 0), axis=0) + np.minimum(q.max(0), 0) - 0.008
+    sphere = np.sqrt((x - ball[0]) ** 2 + (y - ball[1]) ** 2 + (z - ball[2]) ** 2) - ball[3]
+    verts, faces, _, _ = marching_cubes(np.minimum(box, sphere), 0.0,
+                                        spacing=(ax[1] - ax[0],) * 3)
+    # marching_cubes orients faces towards increasing values (outwards here): keep as is.
+    return Mesh(verts - 0.07 + center, faces.astype(np.int64))
+
+
+def scene(layer, i: int, n_grid: int, seed: int) -> tuple[Sample, Sample]:
+    """A GT and a predicted hand-object sample (meshes, joints, object box)."""
+    rng = rng_for(seed, f"bench/hoeval/{i}")
+    pose = np.r_[rng.normal(0, 0.3, 3), rng.normal(0, 0.8, 45)]
+    trans = np.array([0.0, 0.0, 0.5])
+    gt_out = layer(pose[None], trans=trans[None])
+    pred_out = layer((pose + rng.normal(0, 0.08, 48))[None], trans=trans[None])
+    faces = layer.model.faces_closed
+    hand_gt = Mesh(gt_out.vertices[0], faces)
+    scale, shift = 1.05, rng.normal(0, 0.005, 3)
+    hand_pred = Mesh(pred_out.vertices[0] * scale + shift, faces)
+    center = hand_gt.vertices.mean(axis=0) + [0.0, 0.05, 0.0]
+    obj_gt = object_mesh(center, (0.03, 0.02, 0.04), (0.02, 0.0, 0.03, 0.025), n_grid)
+    obj_pred = object_mesh(center + rng.normal(0, 0.005, 3), (0.032, 0.018, 0.04),
+                           (0.015, 0.0, 0.03, 0.027), n_grid)
+    gt, pred = Sample(), Sample()
+    for side, hand, obj, joints in ((gt, hand_gt, obj_gt, gt_out.joints[0]),
+                                    (pred, hand_pred, obj_pred, pred_out.joints[0] * scale + shift)):
+        side.hand, side.obj, side.joints = hand, obj, joints
+        lo, hi = obj.vertices.min(axis=0), obj.vertices.max(axis=0)
+        side.center = 0.5 * (lo + hi)
+        side.corners = np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(3, -1).T
+    return gt, pred
+
+
+def timed(fn, *args):
+    t0 = time.perf_counter()
+    out = fn(*args)
+    return out, time.perf_counter() - t0
+
+
+def compare(case, scenes, conv) -> dict:
+    """Time both implementations on the same scenes; largest difference per metric."""
+    fast_t, base_t, worst, stages = [], [], {}, {}
+    for k, (gt, pred) in enumerate(scenes):
+        (fast, status), tf = timed(score_sample, f"{case}_{k}", gt, pred, conv, None, stages)
+        base, tb = timed(baseline_sample, f"{case}_{k}", gt, pred, conv)
+        fast_t.append(tf)
+        base_t.append(tb)
+        for name, value in base.items():
+            worst[name] = max(worst.get(name, 0.0), abs(fast[name] - value))
+    return {"fast": np.median(fast_t), "base": np.median(base_t), "worst": worst,
+            "status": status, "stages": {k: v / len(scenes) for k, v in stages.items()}}
+
+
+def write_layout(root: Path, scenes) -> tuple[Path, Path]:
+    """Write scenes as a GT export and a prediction directory (for the throughput run)."""
+    gt_dir, pred_dir = root / "gt", root / "pred"
+    anns, ids = [], []
+    for k, (gt, pred) in enumerate(scenes):
+        i = f"{k:08d}"
+        ids.append(i)
+        write_obj(gt_dir / "mesh_hand" / f"{i}.obj", gt.hand.vertices, gt.hand.faces)
+        write_obj(gt_dir / "mesh_obj" / f"{i}.obj", gt.obj.vertices, gt.obj.faces)
+        anns.append({"id": k, "file_name": i, "hand_joints_3d": gt.joints,
+                     "obj_center_3d": gt.center, "obj_corners_3d": gt.corners})
+        (pred_dir / "sdf_mesh").mkdir(parents=True, exist_ok=True)
+        for part in ("hand", "obj"):
+            mesh = getattr(pred, part)
+            trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).export(
+                pred_dir / "sdf_mesh" / f"{i}_{part}.ply")
+        write_json_atomic(pred_dir / "hand_pose" / f"{i}.json", {"joints": pred.joints})
+        write_json_atomic(pred_dir / "obj_pose" / f"{i}.json",
+                          {"center": pred.center, "corners": pred.corners})
+    write_json_atomic(gt_dir / "annotations.json", {"images": [], "annotations": anns})
+    write_json_atomic(gt_dir / "ids.json", ids)
+    write_json_atomic(gt_dir / "gt_info.json", {"dataset": "bench", "split": "test"})
+    return gt_dir, pred_dir
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=3, help="scenes per case (default 3)")
+    ap.add_argument("--points", type=int, default=30_000, help="surface samples (default 30000)")
+    ap.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    ap.add_argument("--workers", type=int, default=2, help="throughput-run processes (default 2)")
+    args = ap.parse_args(argv)
+    conv = Conventions(n_points=args.points, seed=args.seed)
+    layer = ManoLayer(load_mano(resolve_mano_root(None), side="right"), use_pca=True,
+                      ncomps=45, flat_hand_mean=True)
+    print(f"{'case':<16} {'obj tris':>8} {'toolkit ms':>10} {'baseline ms':>11} {'ratio':>6}"
+          f"  largest |toolkit - baseline|")
+    all_scenes = []
+    for target, n_grid in GRID_FOR_TRIANGLES.items():
+        scenes = [scene(layer, k, n_grid, args.seed) for k in range(args.samples)]
+        all_scenes += scenes
+        res = compare(f"mano+mc{target // 1000}k", scenes, conv)
+        worst = sorted(res["worst"].items(), key=lambda kv: -kv[1])[:3]
+        tris = int(np.mean([len(p.obj.faces) for _, p in scenes]))
+        print(f"{'mano+mc' + str(target // 1000) + 'k':<16} {tris:>8} {1e3 * res['fast']:>10.0f} "
+              f"{1e3 * res['base']:>11.0f} {res['base'] / res['fast']:>5.1f}x  "
+              + ", ".join(f"{n} {v:.2g}" for n, v in worst) + f"  [status {res['status']}]")
+        print(" " * 16 + " toolkit ms per family: " + ", ".join(
+            f"{k} {1e3 * v:.0f}" for k, v in res["stages"].items()))
+    with tempfile.TemporaryDirectory() as tmp:
+        gt_dir, pred_dir = write_layout(Path(tmp), all_scenes)
+        t0 = time.perf_counter()
+        score(pred_dir, gt_dir, Path(tmp) / "eval", conv, workers=args.workers, progress=False)
+        wall = time.perf_counter() - t0
+    per = wall / len(all_scenes)
+    print(f"throughput: {len(all_scenes)} samples (files on disk, {args.workers} workers) in "
+          f"{wall:.1f} s = {per:.2f} s/sample -> 6,285 samples ~ {6285 * per / 60:.1f} min "
+          f"(pool start-up included; metrics: {len(metric_specs())})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

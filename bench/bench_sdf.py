@@ -1,0 +1,181 @@
+"""Benchmark: the signed-distance stage against bare closest-point queries and libigl.
+
+For a MANO-topology hand (the license-free stand-in, 778 vertices, 1552 closed faces) and
+torus objects of 1k, 5k and 20k triangles, each placed against the hand, the pair is
+normalised and 40,000 points are drawn as in sdf_sampling.md section 2 (20,000 per mesh);
+every mesh is then queried with all 40,000 points, as the pipeline does (self and other).
+
+Columns (best of --repeat runs, interleaved, milliseconds):
+  floor      fastest bare *unsigned* closest-point query among the libraries, numpy out,
+             on the points in the order they are drawn (fcpw, igl, point-cloud-utils)
+  fcpw_z     fcpw's bare query on the same points pre-sorted in Morton order (sort not
+             timed): what our stage would cost with zero overhead of its own
+  ours       hoprep MeshDistance.signed_distance (auto sign; the meshes are closed)
+  ours_wn    the same with the winding-number sign (the path for non-watertight meshes)
+  igl_sd     igl.signed_distance, default sign type
+Checks: ours <= 1.3 x floor, igl_sd >= 4 x ours; agreement: max | |ours| - igl unsigned |
+and the number of sign flips against igl's exact winding number (|w| >= 0.5 inside).
+
+A second table times the double-sided-triangle test (sdf_sampling.md section 7, 100 views)
+at several resolutions, to choose its default.
+
+Run:  python bench/bench_sdf.py [--repeat 7]
+"""
+
+from __future__ import annotations
+
+import argparse
+import operator
+import time
+
+import fcpw
+import igl
+import numpy as np
+import trimesh
+
+from hoprep.geometry.checks import double_sided_test
+from hoprep.geometry.normalize import apply, normalization
+from hoprep.geometry.sampling import sdf_sample_points
+from hoprep.geometry.sdf import WINDING_NUMBER, MeshDistance, _morton_order
+from hoprep.mano import ManoLayer, load_mano, resolve_mano_root
+from hoprep.seeding import rng_for
+
+try:  # optional third library, measured when installed
+    import point_cloud_utils as pcu
+except ImportError:  # pragma: no cover - depends on the environment
+    pcu = None
+
+
+def hand_mesh() -> tuple[np.ndarray, np.ndarray]:
+    model = load_mano(resolve_mano_root(None), side="right")
+    layer = ManoLayer(model, use_pca=True, ncomps=45, flat_hand_mean=True)
+    pose = np.zeros((1, 48))
+    pose[0, 3:9] = rng_for(0, "bench/hand-pose").normal(0, 0.8, 6)  # a mild grasp
+    return layer(pose).vertices[0], np.asarray(model.faces_closed)
+
+
+def torus_object(n_faces: int, hand_vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A torus of about ``n_faces`` triangles, 8 cm across, touching the hand's palm side."""
+    sections = {1000: (25, 20), 5000: (50, 50), 20000: (100, 100)}[n_faces]
+    mesh = trimesh.creation.torus(0.03, 0.012, major_sections=sections[0],
+                                  minor_sections=sections[1])
+    center = hand_vertices.mean(axis=0) + np.array([0.0, -0.04, 0.0])
+    return mesh.vertices + center, mesh.faces
+
+
+class FcpwUnsigned:
+    """fcpw's bare closest-point query (float32), distances as numpy."""
+
+    def __init__(self, v, f):
+        self.scene = fcpw.scene_3D()
+        self.scene.set_object_count(1)
+        self.scene.set_object_vertices(np.asfortranarray(v, dtype=np.float32), 0)
+        self.scene.set_object_triangles(np.asfortranarray(f, dtype=np.int32), 0)
+        self.scene.build(fcpw.aggregate_type.bvh_surface_area, True)
+
+    def __call__(self, p):
+        hits = fcpw.interaction_3D_list()
+        q = np.asfortranarray(p, dtype=np.float32)
+        self.scene.find_closest_points(q, np.full(len(p), np.inf, np.float32), hits)
+        return np.fromiter(map(operator.attrgetter("d"), hits), np.float64, len(p))
+
+
+def best_of(fns: dict, repeat: int) -> dict:
+    best = {k: np.inf for k in fns}
+    for _ in range(repeat):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            best[name] = min(best[name], time.perf_counter() - t0)
+    return {k: 1e3 * v for k, v in best.items()}
+
+
+def bench_mesh(v, f, points, repeat):
+    t0 = time.perf_counter()
+    ours = MeshDistance(v, f)
+    ours.signed_distance(points[:10])  # pseudo-normals are built on the first signed query
+    build_ms = 1e3 * (time.perf_counter() - t0)
+    ours_wn = MeshDistance(v, f, sign_method=WINDING_NUMBER)
+    fc = FcpwUnsigned(v, f)
+    z_sorted = points[_morton_order(np.ascontiguousarray(points.T))]
+    unsigned = {"fcpw": lambda: fc(points),
+                "igl_pmsd": lambda: igl.point_mesh_squared_distance(points, v, f)}
+    if pcu is not None:
+        unsigned["pcu_cp"] = lambda: pcu.closest_points_on_mesh(points, v, f)
+    signed = {"fcpw_z": lambda: fc(z_sorted), "ours": lambda: ours.signed_distance(points),
+              "ours_wn": lambda: ours_wn.signed_distance(points)}
+    times = best_of({**unsigned, **signed}, repeat)
+    times.update(best_of({"igl_sd": lambda: igl.signed_distance(points, v, f)}, 2))
+    floor_name = min(unsigned, key=times.get)
+    res = ours.signed_distance(points)
+    # magnitude against igl's unsigned query; sign against its exact winding number (the
+    # sign of igl.signed_distance's default type)
+    unsigned_ref = np.sqrt(igl.point_mesh_squared_distance(points, v, f)[0])
+    inside_ref = np.abs(igl.winding_number(v, f, points)) >= 0.5
+    return dict(build_ms=build_ms, floor_name=floor_name, floor=times[floor_name],
+                method=res.method, max_diff=np.abs(np.abs(res.distance) - unsigned_ref).max(),
+                sign_flips=int(((res.distance < 0) != inside_ref).sum()), **times)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=7, help="timed runs per method, best "
+                        "kept (default 7)")
+    args = parser.parse_args()
+    hand_v, hand_f = hand_mesh()
+    rows = []
+    for n_obj in (1000, 5000, 20000):
+        obj_v, obj_f = torus_object(n_obj, hand_v)
+        offset, scale = normalization(hand_v, obj_v)
+        hv, ov = apply(hand_v, offset, scale), apply(obj_v, offset, scale)
+        rng = rng_for(0, f"bench/sdf/{n_obj}")
+        points = np.concatenate([sdf_sample_points(hv, hand_f, rng)[0],
+                                 sdf_sample_points(ov, obj_f, rng)[0]])
+        if n_obj == 1000:
+            rows.append(("hand", len(hand_f), bench_mesh(hv, hand_f, points, args.repeat)))
+        rows.append((f"torus{n_obj // 1000}k", len(obj_f),
+                     bench_mesh(ov, obj_f, points, args.repeat)))
+    print(f"40,000 points per query (normalised units), best of {args.repeat}, milliseconds")
+    cols = ["build", "fcpw", "igl_pmsd"] + (["pcu_cp"] if pcu else []) + \
+        ["floor", "fcpw_z", "ours", "ours/floor", "ours/fcpw_z", "ours_wn", "igl_sd",
+         "igl_sd/ours", "max|d-igl|", "flips_wn"]
+    print(f"{'mesh':<9}{'faces':>7}" + "".join(f"{c:>12}" for c in cols))
+    ok = True
+    for name, n_faces, r in rows:
+        ratio, speedup = r["ours"] / r["floor"], r["igl_sd"] / r["ours"]
+        ok &= ratio <= 1.3 and speedup >= 4
+        vals = [r["build_ms"], r["fcpw"], r["igl_pmsd"]] + ([r["pcu_cp"]] if pcu else []) + \
+            [r["floor"], r["fcpw_z"], r["ours"], ratio, r["ours"] / r["fcpw_z"], r["ours_wn"],
+             r["igl_sd"], speedup]
+        print(f"{name:<9}{n_faces:>7}" + "".join(f"{x:>12.2f}" for x in vals)
+              + f"{r['max_diff']:>12.1e}{r['sign_flips']:>12d}")
+    print(f"floor library per row: {', '.join(r['floor_name'] for _, _, r in rows)}; "
+          f"sign method: {rows[0][2]['method']}")
+    print("targets (ours <= 1.3 x floor, igl_sd >= 4 x ours):", "met" if ok else "NOT met")
+    bench_double_sided(hand_v, hand_f)
+    return 0
+
+
+def bench_double_sided(hand_v, hand_f) -> None:
+    """Cost and ratios of the double-sided test against the resolution (reference: 400)."""
+    sphere = trimesh.creation.icosphere(4)
+    flipped = sphere.faces.copy()
+    pick = rng_for(0, "bench/flip").random(len(flipped)) < 0.03
+    flipped[pick] = flipped[pick][:, ::-1]
+    cyl = trimesh.creation.cylinder(0.3, 1.5, sections=64)
+    meshes = {"hand": (hand_v, hand_f), "sphere_3%flip": (sphere.vertices, flipped),
+              "open_cyl": (cyl.vertices, cyl.faces[np.abs(cyl.triangles_center[:, 2]) < 0.7])}
+    print("\ndouble-sided test, 100 views: seconds | back-pixel ratio | back-face ratio")
+    print(f"{'mesh':<15}" + "".join(f"{'res ' + str(r):>26}" for r in (50, 100, 200, 400)))
+    for name, (v, f) in meshes.items():
+        cells = []
+        for res in (50, 100, 200, 400):
+            t0 = time.perf_counter()
+            rep = double_sided_test(v, f, resolution=res)
+            cells.append(f"{time.perf_counter() - t0:6.2f} {rep.back_pixel_ratio:8.4f} "
+                         f"{rep.back_face_ratio:8.4f}")
+        print(f"{name:<15}" + "".join(f"{c:>26}" for c in cells))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,80 @@
+"""``hoeval gsdf train|predict``: the bundled gSDF model (needs the optional extra ``[model]``)."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "gsdf"
+HELP = "train the bundled gSDF model or reconstruct meshes with it (needs torch: pip install .[model])"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="gsdf_command", metavar="ACTION", required=True)
+    # Plain formatter: every help text states its default itself.
+    fmt = argparse.HelpFormatter
+    t = sub.add_parser("train", help="train on a build-sdf-samples output", formatter_class=fmt)
+    t.add_argument("--data", required=True, help="build-sdf-samples output directory (HDF5 store, "
+                   "annotations json, images); no default")
+    t.add_argument("--config", default="tiny", choices=["tiny", "small", "paper"],
+                   help="model/training configuration (default: tiny)")
+    t.add_argument("--out", required=True, help="run directory for checkpoints and logs; no default")
+    t.add_argument("--epochs", type=int, default=None, help="number of epochs (default: the config's)")
+    t.add_argument("--batch-size", type=int, default=None, help="pairs per batch (default: the config's)")
+    t.add_argument("--recon-scale", type=float, default=None,
+                   help="network frame = (x - wrist) * recon_scale / 2, x in metres (default: the config's, 6.5)")
+    t.add_argument("--seed", type=int, default=None, help="run seed (default: the config's, 0)")
+    t.add_argument("--max-steps", type=int, default=None, help="stop after this many steps (default: none)")
+    t.add_argument("--workers", type=int, default=0, help="data loader processes (default: 0, in-process)")
+    _common_io(t, split="train")
+    t.add_argument("--store", default=None, help="HDF5 sample store (default: found under --data by split)")
+    t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/last.pt (default: off)")
+    t.add_argument("--cache-samples", action="store_true",
+                   help="keep each pair's samples in memory after the first epoch, ~0.8 MB per pair "
+                        "(default: off, read from the store every time)")
+    p = sub.add_parser("predict", help="reconstruct meshes and poses into a predictions directory",
+                       formatter_class=fmt)
+    p.add_argument("--weights", default="bundled", help="model.pt / last.pt path, or 'bundled' (default: bundled)")
+    p.add_argument("--data", required=True, help="directory with the split's annotations json and images; no default")
+    p.add_argument("--out", required=True, help="predictions directory (PRED_DIR); no default")
+    p.add_argument("--resolution", type=int, default=None,
+                   help="SDF grid points per axis over +-2/recon_scale m (default: the config's)")
+    p.add_argument("--limit", type=int, default=None, help="reconstruct only the first N ids (default: all)")
+    _common_io(p, split="test")
+
+
+def _common_io(p: argparse.ArgumentParser, split: str) -> None:
+    p.add_argument("--split", default=split, help=f"split name used to find the files (default: {split})")
+    p.add_argument("--annotations", default=None, help="annotations json (default: found under --data by split)")
+    p.add_argument("--images", default=None,
+                   help="directory holding the images when they are not under --data, e.g. the ObMan "
+                        "root (default: none, images under --data)")
+    p.add_argument("--device", default="cpu", choices=["cpu", "cuda"], help="torch device (default: cpu)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="CPU threads for torch (default: torch's choice; 1 is fastest on a busy machine)")
+    p.add_argument("--mano-root", default=None,
+                   help="directory with MANO_RIGHT.pkl (default: the license-free stand-in)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from hoeval.gsdf import setup_torch
+
+    setup_torch(args.device, args.threads)
+    if args.gsdf_command == "train":
+        from hoeval.gsdf.config import get_config
+        from hoeval.gsdf.train import train
+
+        cfg = get_config(args.config, epochs=args.epochs, batch_size=args.batch_size,
+                         recon_scale=args.recon_scale, seed=args.seed)
+        path = train(args.data, cfg, args.out, device=args.device, resume=args.resume,
+                     annotations=args.annotations, store_path=args.store, split=args.split,
+                     mano_root=args.mano_root, max_steps=args.max_steps, workers=args.workers,
+                     images=args.images, cache=args.cache_samples)
+        print(f"weights: {path}")
+        return 0
+    from hoeval.gsdf.reconstruct import predict
+
+    failures = predict(args.weights, args.data, args.out, split=args.split, device=args.device,
+                       annotations=args.annotations, resolution=args.resolution,
+                       mano_root=args.mano_root, limit=args.limit, images=args.images)
+    print(f"predictions: {args.out} ({len(failures)} failures, see failures.json)")
+    return 0

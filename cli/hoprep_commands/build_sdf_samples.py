@@ -1,0 +1,68 @@
+"""``hoprep build-sdf-samples``: SDF training samples of a dataset split (gSDF layout)."""
+
+from __future__ import annotations
+
+import argparse
+
+from hoprep.runner import parse_shard
+
+NAME = "build-sdf-samples"
+HELP = "sample points and exact signed distances for every hand-object pair of a split"
+DESCRIPTION = (
+    "Read every pair of DATASET at ROOT, check and normalise its meshes, sample points near "
+    "both surfaces and in the unit cube, compute exact signed distances (negative inside) and "
+    "hand-part labels, and write sdf_hand/, sdf_obj/, norm/ npz files, an HDF5 store, COCO-style "
+    "annotations, the id list and a run summary under OUT. Restarting with the same options "
+    "skips finished pairs. See docs/build-sdf-samples.md.")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dataset", metavar="DATASET", help="dataset name: obman or dexycb")
+    parser.add_argument("root", metavar="ROOT", help="dataset root directory")
+    parser.add_argument("--out", required=True, help="output directory (created if missing)")
+    parser.add_argument("--split", default="train", help="split to process (default: train)")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="worker processes; 1 runs in this process (default: 1)")
+    parser.add_argument("--shard", type=parse_shard, default=None, metavar="K/N",
+                        help="process only shard K of N (0 <= K < N) of the sorted ids "
+                             "(default: all ids)")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="Dask distributed scheduler address, e.g. tcp://host:8786 "
+                             "(default: none, local processes)")
+    parser.add_argument("--seed", type=int, default=0, help="sampling seed (default: 0)")
+    parser.add_argument("--strict", action="store_true",
+                        help="treat mesh warnings as failures (default: off)")
+    parser.add_argument("--num-samples", type=int, default=20000,
+                        help="points per mesh, hand and object each (default: 20000)")
+    parser.add_argument("--mano-root", default=None,
+                        help="directory with MANO_RIGHT.pkl / MANO_LEFT.pkl "
+                             "(default: the license-free stand-in)")
+    parser.add_argument("--no-images", action="store_true",
+                        help="do not write the 256x256 DexYCB crops rgb/ID.jpg (default: write them)")
+    parser.add_argument("--no-check", action="store_true",
+                        help="skip the double-sided-triangle test (default: run it)")
+    parser.add_argument("--check-views", type=int, default=100,
+                        help="views of the double-sided-triangle test (default: 100, the reference's)")
+    parser.add_argument("--check-resolution", type=int, default=100,
+                        help="rays per side of each view of that test (default: 100; the "
+                             "reference rendered 400)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar (default: shown)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from hoprep.pipeline import CheckOptions, build_sdf_samples
+
+    summary = build_sdf_samples(
+        args.dataset, args.root, args.split, args.out, workers=args.workers, shard=args.shard,
+        scheduler=args.scheduler, seed=args.seed, strict=args.strict,
+        num_samples=args.num_samples, mano_root=args.mano_root, images=not args.no_images,
+        checks=CheckOptions(run=not args.no_check, num_views=args.check_views,
+                            resolution=args.check_resolution), progress=not args.quiet)
+    c = summary["counts"]
+    print(f"{c['ok']} pairs written, {c['rejected']} rejected, {c['failed']} failed "
+          f"({c['skipped']} already done); summary: {summary['outputs']['summary']}")
+    for reason, n in summary["rejections"].items():
+        print(f"  rejected ({reason}): {n}")
+    for sid, err in list(summary["failures"].items())[:10]:
+        print(f"  failed {sid}: {err}")
+    return 0 if c["failed"] == 0 and not summary["listing_failures"] else 1

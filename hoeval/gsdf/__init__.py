@@ -1,0 +1,30 @@
+"""The bundled gSDF model (Chen et al., CVPR 2023) in PyTorch: the optional extra ``[model]``.
+
+Submodules (docs/gsdf.md): ``config`` (no torch), ``kinematics``, ``features``, ``networks``,
+``model``, ``losses``, ``samples`` (no torch), ``data``, ``train``, ``reconstruct``. This
+package file imports nothing, so that ``hoeval.gsdf.config`` works without torch; the
+others need it::
+
+    from hoeval.gsdf.config import get_config
+    from hoeval.gsdf.train import train
+    from hoeval.gsdf.reconstruct import predict
+"""
+
+__all__ = ["setup_torch", "config", "data", "features", "kinematics", "losses", "model", "networks", "reconstruct",
+           "samples", "train"]
+
+
+def setup_torch(device: str = "cpu", threads: int | None = None) -> None:
+    """Import torch (clear error when the extra is missing), check ``device``, set CPU threads."""
+    from hoprep.errors import HoprepError
+
+    try:
+        import torch
+    except ImportError as exc:
+        raise HoprepError("hoeval gsdf needs PyTorch: pip install 'hoprep[model]'") from exc
+    if device == "cuda" and not torch.cuda.is_available():
+        raise HoprepError("--device cuda given but torch sees no CUDA device")
+    if device not in ("cpu", "cuda"):
+        raise HoprepError(f"device must be 'cpu' or 'cuda', got {device!r}")
+    if threads:
+        torch.set_num_threads(int(threads))

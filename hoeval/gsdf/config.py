@@ -1,0 +1,159 @@
+"""Model and training configurations: ``tiny``, ``small`` and ``paper``.
+
+Plain dataclasses (no torch), so that the CLI can list and validate a configuration before
+torch is imported. ``paper`` follows the gSDF release (``playground/hsdf_osdf_2net_pa``):
+ResNet-18 pose and shape backbones, 256 x 256 crops, 64^3 joint heatmaps, SDF latent 256,
+5-layer 512-wide decoders with dropout 0.2, 2000 points per pair, ``clamp_dist`` 0.05,
+Adam lr 1e-4 halved at epochs 600 and 1200 of 1600, loss weights 0.5 / 0.5 / 0.05 / 0.5 / 0.5.
+``tiny`` keeps every stage but shrinks all sizes so that it trains on 2 CPU cores.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from hoprep.errors import HoprepError
+
+HAND_FEATURES = {"none": 3, "wrist": 6, "kine": 51}
+OBJ_FEATURES = {"none": 3, "center": 6, "center_joints": 69, "kine": 72}
+BACKBONES = ("tiny_cnn", "resnet18")
+SHARING = ("single", "symmetric", "asymmetric")
+
+
+@dataclass
+class GsdfConfig:
+    """Every size and hyper-parameter of one gSDF model and its training run.
+
+    Lengths are metres unless named otherwise; ``recon_scale`` maps metres to the network
+    frame (``(x - wrist) * recon_scale / 2``).
+    """
+
+    name: str = "tiny"
+    # --- model ---
+    backbone: str = "tiny_cnn"
+    backbone_width: int = 16            # channels of the first stage
+    sharing: str = "asymmetric"         # single | symmetric | asymmetric
+    image_size: int = 64                # square crop, pixels
+    heatmap_size: int = 16              # H = W = D of the volumetric joint heatmaps
+    depth_range_m: float = 0.28         # heatmap depth covers root depth +- this
+    sdf_latent: int = 64                # visual latent fed to the decoders
+    decoder_dims: list = field(default_factory=lambda: [128, 128, 128, 128])
+    decoder_dropout: float = 0.0
+    num_classes: int = 6                # hand parts (datasets.md 3.7 column 0)
+    hand_feature: str = "kine"          # none | wrist | kine
+    obj_feature: str = "kine"           # none | center | center_joints | kine
+    local_features: bool = True         # geometry-aligned (pixel-aligned) visual features
+    transformer_layers: int = 0         # 0: no feature refinement
+    transformer_heads: int = 4
+    num_frames: int = 1                 # 3 for the video variant (DexYCB layout)
+    # --- samples ---
+    num_points: int = 512               # per pair, half hand branch, half object branch
+    clamp_dist: float = 0.05            # SDF clamp (normalised units for labels, network units for the loss)
+    recon_scale: float = 6.5
+    # --- augmentation ---
+    rot_aug_deg: float = 0.0            # in-plane rotation range +- (degrees)
+    color_aug: float = 0.2              # per-channel factor in [1 - c, 1 + c]
+    # --- training ---
+    epochs: int = 40
+    batch_size: int = 8
+    lr: float = 3e-4
+    lr_decay_epochs: list = field(default_factory=lambda: [30])
+    lr_decay_factor: float = 0.5
+    w_hand_sdf: float = 0.5
+    w_obj_sdf: float = 0.5
+    w_cls: float = 0.05
+    w_joints: float = 0.5
+    w_center: float = 0.5
+    w_ordinal: float = 0.1
+    ordinal_views: int = 4
+    kine_source: str = "pred"           # pred | gt: which joints build the kinematic features in training
+    save_every: int = 1                 # epochs between checkpoints
+    seed: int = 0
+    # --- reconstruction ---
+    mesh_resolution: int = 64           # grid points per axis
+    point_chunk: int = 65536            # points per decoder call in reconstruction
+
+    def validate(self) -> "GsdfConfig":
+        """Raise ``HoprepError`` when a field is out of range; return ``self``."""
+        checks = [
+            (self.backbone in BACKBONES, f"backbone must be one of {BACKBONES}"),
+            (self.sharing in SHARING, f"sharing must be one of {SHARING}"),
+            (self.hand_feature in HAND_FEATURES, f"hand_feature must be one of {sorted(HAND_FEATURES)}"),
+            (self.obj_feature in OBJ_FEATURES, f"obj_feature must be one of {sorted(OBJ_FEATURES)}"),
+            (self.image_size % 32 == 0 and self.image_size >= 32, "image_size must be a multiple of 32"),
+            (self.heatmap_size * 4 == self.image_size, "heatmap_size must be image_size / 4 (stride-4 heatmaps)"),
+            (self.num_points >= 4 and self.num_points % 4 == 0, "num_points must be a multiple of 4"),
+            (self.num_frames in (1, 3), "num_frames must be 1 or 3"),
+            (self.kine_source in ("pred", "gt"), "kine_source must be 'pred' or 'gt'"),
+            (self.mesh_resolution >= 8, "mesh_resolution must be >= 8"),
+            (self.num_frames == 1 or self.transformer_layers > 0,
+             "the video variant (num_frames 3) needs transformer_layers > 0"),
+        ]
+        for ok, msg in checks:
+            if not ok:
+                raise HoprepError(f"gsdf config {self.name!r}: {msg}")
+        return self
+
+    @property
+    def hand_feature_dim(self) -> int:
+        return HAND_FEATURES[self.hand_feature]
+
+    @property
+    def obj_feature_dim(self) -> int:
+        return OBJ_FEATURES[self.obj_feature]
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "GsdfConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise HoprepError(f"gsdf config: unknown fields {unknown}")
+        return cls(**d).validate()
+
+
+def _tiny() -> GsdfConfig:
+    return GsdfConfig()
+
+
+def _small() -> GsdfConfig:
+    return GsdfConfig(
+        name="small", backbone="resnet18", backbone_width=32, image_size=128, heatmap_size=32,
+        sdf_latent=128, decoder_dims=[256] * 4, num_points=1000, transformer_layers=1,
+        epochs=100, batch_size=16, lr=2e-4, lr_decay_epochs=[60, 85], rot_aug_deg=0.0,
+        mesh_resolution=96,
+    )
+
+
+def _paper() -> GsdfConfig:
+    return GsdfConfig(
+        name="paper", backbone="resnet18", backbone_width=64, image_size=256, heatmap_size=64,
+        sdf_latent=256, decoder_dims=[512] * 4, decoder_dropout=0.2, num_points=2000,
+        recon_scale=6.5, epochs=1600, batch_size=64, lr=1e-4, lr_decay_epochs=[600, 1200],
+        lr_decay_factor=0.5, w_hand_sdf=0.5, w_obj_sdf=0.5, w_cls=0.05, w_joints=0.5,
+        w_center=0.5, mesh_resolution=128, transformer_layers=0,
+    )
+
+
+CONFIGS = {"tiny": _tiny, "small": _small, "paper": _paper}
+
+
+def get_config(name: str, **overrides) -> GsdfConfig:
+    """Return the named configuration with ``overrides`` applied and validated.
+
+    Parameters
+    ----------
+    name : str
+        ``tiny``, ``small`` or ``paper``.
+    **overrides
+        Field values replacing the defaults (e.g. ``epochs=2``, ``recon_scale=7.0``).
+    """
+    if name not in CONFIGS:
+        raise HoprepError(f"unknown gsdf config {name!r}; choose one of {sorted(CONFIGS)}")
+    cfg = CONFIGS[name]()
+    d = cfg.to_dict()
+    d.update({k: v for k, v in overrides.items() if v is not None})
+    return GsdfConfig.from_dict(d)

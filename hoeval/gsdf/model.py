@@ -1,0 +1,139 @@
+"""The gSDF network: pose stage, kinematic and visual point features, two SDF decoders.
+
+Backbone sharing (Sec. 3.5): ``single`` - one backbone feeds the pose heads and the SDF
+features (its stride-32 map); ``symmetric`` - a pose backbone and a shape backbone of the
+same kind, the SDF features from the shape backbone's stride-32 map; ``asymmetric`` - as
+symmetric, but the shape branch fuses its stride-8 and stride-32 maps (an upsampling neck),
+so that the geometry-aligned local features come from a finer map.
+
+The joint heatmaps give 2.5-D coordinates; depth is relative to the wrist's depth
+(``root_depth``), which the reference takes from the ground truth at test time too.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from hoeval.gsdf import features as feats
+from hoeval.gsdf.config import GsdfConfig
+from hoeval.gsdf.kinematics import TorchMano, inverse_kinematics
+from hoeval.gsdf.networks import (FeatureTransformer, SDFDecoder, UpNeck, VolumeHead,
+                                  _conv_bn, decode_volume, make_backbone)
+
+_MEAN = (0.485, 0.456, 0.406)
+_STD = (0.229, 0.224, 0.225)
+
+
+class GSDFNet(nn.Module):
+    """gSDF for one configuration; ``mano`` supplies the template for inverse kinematics."""
+
+    def __init__(self, cfg: GsdfConfig, mano: TorchMano):
+        super().__init__()
+        self.cfg = cfg.validate()
+        self.mano = mano
+        self.pose_backbone = make_backbone(cfg.backbone, cfg.backbone_width)
+        self.shape_backbone = (None if cfg.sharing == "single"
+                               else make_backbone(cfg.backbone, cfg.backbone_width))
+        ch = self.pose_backbone.channels
+        mid = max(32, ch["s32"] // 2)
+        self.hand_head = VolumeHead(ch["s32"], 21, cfg.heatmap_size, mid)
+        self.center_head = VolumeHead(ch["s32"], 1, cfg.heatmap_size, mid)
+        cmap = ch["s32"] // 2
+        if cfg.sharing == "asymmetric":
+            self.neck, self.map_stride = UpNeck(ch["s8"], ch["s32"], cmap), 8
+        else:
+            self.neck, self.map_stride = _conv_bn(ch["s32"], cmap, 1), 32
+        cells = (cfg.image_size // self.map_stride) ** 2
+        self.transformer = (FeatureTransformer(cmap, cells, cfg.num_frames, cfg.transformer_layers,
+                                               cfg.transformer_heads) if cfg.transformer_layers else None)
+        self.encoder = nn.Linear(cmap + (4 if cfg.local_features else 0), cfg.sdf_latent)
+        self.hand_decoder = SDFDecoder(cfg.sdf_latent + cfg.hand_feature_dim, cfg.decoder_dims,
+                                       cfg.decoder_dropout, cfg.num_classes)
+        self.obj_decoder = SDFDecoder(cfg.sdf_latent + cfg.obj_feature_dim, cfg.decoder_dims,
+                                      cfg.decoder_dropout, 0)
+        self.register_buffer("mean", torch.tensor(_MEAN).reshape(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(_STD).reshape(1, 3, 1, 1), persistent=False)
+
+    def encode(self, images: torch.Tensor, k: torch.Tensor, root_depth: torch.Tensor) -> dict:
+        """Run the backbones and the pose heads.
+
+        Parameters
+        ----------
+        images : (B, 3, S, S) or (B, T, 3, S, S) float in [0, 1] (T frames, middle = target).
+        k : (B, 3, 3) crop intrinsics, pixels.
+        root_depth : (B,) wrist depth, metres.
+
+        Returns
+        -------
+        dict: ``joints`` (B, 21, 3) and ``center`` (B, 3) camera frame metres, ``map``
+        (B, C, h, w) the SDF feature map.
+        """
+        if images.ndim == 4:
+            images = images[:, None]
+        b, t = images.shape[:2]
+        flat = (images.flatten(0, 1) - self.mean) / self.std
+        mid = flat.reshape(b, t, *flat.shape[1:])[:, t // 2]
+        pose_feats = self.pose_backbone(mid)
+        if self.shape_backbone is None:
+            shape_feats = pose_feats if t == 1 else self.pose_backbone(flat)
+        else:
+            shape_feats = self.shape_backbone(flat)
+        fmap = self.neck(shape_feats if self.cfg.sharing == "asymmetric" else shape_feats["s32"])
+        fmap = fmap.reshape(b, t, *fmap.shape[1:])
+        fmap = self.transformer(fmap) if self.transformer is not None else fmap[:, t // 2]
+        stride, d, rng = 4, self.cfg.heatmap_size, self.cfg.depth_range_m
+        joints = decode_volume(self.hand_head(pose_feats["s32"]), k, root_depth, stride, d, rng)
+        center_src = (shape_feats["s32"].reshape(b, t, *shape_feats["s32"].shape[1:])[:, t // 2])
+        center = decode_volume(self.center_head(center_src), k, root_depth, stride, d, rng)[:, 0]
+        return {"joints": joints, "center": center, "map": fmap, "k": k}
+
+    def hand_frames(self, joints_cam: torch.Tensor, origin: torch.Tensor) -> dict:
+        """Joint frames for the kinematic features, in the network frame around ``origin``.
+
+        Inverse kinematics (template limb lengths) from the detached joints; the frames'
+        positions are re-anchored at the given wrist.
+        """
+        s = self.cfg.recon_scale / 2
+        j = joints_cam.detach()
+        with torch.no_grad():
+            fk = self.mano(inverse_kinematics(self.mano, j.float()))
+        pos_cam = fk["positions"] - fk["positions"][:, :1] + j[:, :1]
+        return {"joints": (j - origin[:, None]) * s, "rots": fk["rotations"],
+                "pos": (pos_cam - origin[:, None]) * s}
+
+    def decode(self, state: dict, origin: torch.Tensor, points: torch.Tensor,
+               kine_joints: torch.Tensor | None = None) -> dict:
+        """Hand and object SDF values at the same network-frame points.
+
+        Parameters
+        ----------
+        state : the dict from :meth:`encode`.
+        origin : (B, 3) the wrist that defines the network frame, camera metres.
+        points : (B, N, 3) network-frame points.
+        kine_joints : (B, 21, 3) or None
+            Joints for the kinematic features (default: the predicted ones).
+
+        Returns
+        -------
+        dict: ``hand_sdf`` (B, N), ``hand_cls`` (B, N, classes), ``obj_sdf`` (B, N), in
+        network units (metres x recon_scale / 2), negative inside.
+        """
+        cfg = self.cfg
+        fr = self.hand_frames(state["joints"] if kine_joints is None else kine_joints, origin)
+        center = (state["center"].detach() - origin) * (cfg.recon_scale / 2)
+        vis = self.encoder(feats.visual_features(state["map"], points, origin, state["k"],
+                                                 cfg.recon_scale, cfg.image_size, cfg.local_features))
+        kin_h = feats.hand_features(points, fr["rots"], fr["pos"], cfg.hand_feature)
+        kin_o = feats.obj_features(points, center, fr["joints"], fr["rots"], fr["pos"], cfg.obj_feature)
+        raw = self.hand_decoder(torch.cat([vis, kin_h], -1))
+        return {"hand_sdf": raw[..., 0], "hand_cls": raw[..., 1:],
+                "obj_sdf": self.obj_decoder(torch.cat([vis, kin_o], -1))[..., 0]}
+
+    def forward(self, batch: dict) -> dict:
+        """Training pass: encode, then decode the batch's points around the true wrist."""
+        state = self.encode(batch["image"], batch["k"], batch["root_depth"])
+        kine = batch["joints"] if self.cfg.kine_source == "gt" else None
+        out = self.decode(state, batch["wrist"], batch["points"], kine)
+        out.update(joints=state["joints"], center=state["center"])
+        return out

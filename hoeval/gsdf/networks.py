@@ -1,0 +1,209 @@
+"""Network blocks: ResNet-18 and a tiny CNN backbone, the volumetric pose head with
+soft-argmax, the upsampling neck, the feature transformer and the SDF decoder.
+
+ResNet-18 is written out here (basic blocks [2, 2, 2, 2], widths w, 2w, 4w, 8w; w = 64 is
+the standard network) so that torchvision is not needed; weights start from scratch.
+Backbones return a dict of feature maps at strides 8 (``s8``) and 32 (``s32``).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+def _conv_bn(cin: int, cout: int, k: int = 3, stride: int = 1, relu: bool = True) -> nn.Sequential:
+    layers = [nn.Conv2d(cin, cout, k, stride, k // 2, bias=False), nn.BatchNorm2d(cout)]
+    if relu:
+        layers.append(nn.ReLU(inplace=True))
+    return nn.Sequential(*layers)
+
+
+class BasicBlock(nn.Module):
+    """Two 3x3 convolutions with an identity (or 1x1 projected) shortcut."""
+
+    def __init__(self, cin: int, cout: int, stride: int = 1):
+        super().__init__()
+        self.body = nn.Sequential(_conv_bn(cin, cout, 3, stride), _conv_bn(cout, cout, 3, 1, relu=False))
+        self.short = None if (stride == 1 and cin == cout) else _conv_bn(cin, cout, 1, stride, relu=False)
+        self.relu = nn.ReLU(inplace=True)
+
+    def forward(self, x):
+        s = x if self.short is None else self.short(x)
+        return self.relu(self.body(x) + s)
+
+
+class ResNet18(nn.Module):
+    """ResNet-18 trunk (no classifier): 7x7/2 stem, max-pool, 4 stages of 2 basic blocks."""
+
+    def __init__(self, width: int = 64):
+        super().__init__()
+        w = width
+        self.stem = nn.Sequential(nn.Conv2d(3, w, 7, 2, 3, bias=False), nn.BatchNorm2d(w),
+                                  nn.ReLU(inplace=True), nn.MaxPool2d(3, 2, 1))
+        chans = [w, w, 2 * w, 4 * w, 8 * w]
+        self.stages = nn.ModuleList(
+            nn.Sequential(BasicBlock(chans[i], chans[i + 1], 1 if i == 0 else 2),
+                          BasicBlock(chans[i + 1], chans[i + 1]))
+            for i in range(4))
+        self.channels = {"s8": 2 * w, "s32": 8 * w}
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+
+    def forward(self, x):
+        x = self.stem(x)
+        out = {}
+        for i, stage in enumerate(self.stages):
+            x = stage(x)
+            if i == 1:
+                out["s8"] = x
+        out["s32"] = x
+        return out
+
+
+class TinyCNN(nn.Module):
+    """Five stride-2 conv stages (w, 2w, 4w, 4w, 8w channels): a backbone for CPU training."""
+
+    def __init__(self, width: int = 16):
+        super().__init__()
+        w = width
+        chans = [3, w, 2 * w, 4 * w, 4 * w, 8 * w]
+        self.stages = nn.ModuleList(
+            nn.Sequential(_conv_bn(chans[i], chans[i + 1], 3, 2), _conv_bn(chans[i + 1], chans[i + 1]))
+            for i in range(5))
+        self.channels = {"s8": 4 * w, "s32": 8 * w}
+
+    def forward(self, x):
+        out = {}
+        for i, stage in enumerate(self.stages):
+            x = stage(x)
+            if i == 2:
+                out["s8"] = x
+        out["s32"] = x
+        return out
+
+
+def make_backbone(name: str, width: int) -> nn.Module:
+    return ResNet18(width) if name == "resnet18" else TinyCNN(width)
+
+
+class VolumeHead(nn.Module):
+    """Three x2 deconvolutions from stride 32 to stride 4, then ``J * D`` heatmap channels."""
+
+    def __init__(self, cin: int, num_joints: int, depth: int, mid: int):
+        super().__init__()
+        layers = []
+        for i in range(3):
+            layers += [nn.ConvTranspose2d(cin if i == 0 else mid, mid, 4, 2, 1, bias=False),
+                       nn.BatchNorm2d(mid), nn.ReLU(inplace=True)]
+        self.up = nn.Sequential(*layers)
+        self.out = nn.Conv2d(mid, num_joints * depth, 1)
+        self.num_joints, self.depth = num_joints, depth
+
+    def forward(self, feat):
+        """(B, C, h, w) -> soft-argmax coordinates (B, J, 3) in heatmap cells (x, y, depth)."""
+        return soft_argmax(self.out(self.up(feat)), self.num_joints)
+
+
+def soft_argmax(heatmaps: torch.Tensor, num_joints: int) -> torch.Tensor:
+    """Integral of a softmax-normalised volume: (B, J * D, H, W) -> (B, J, 3) in cells."""
+    b, _, h, w = heatmaps.shape
+    d = heatmaps.shape[1] // num_joints
+    prob = torch.softmax(heatmaps.reshape(b, num_joints, -1), -1).reshape(b, num_joints, d, h, w)
+    ar = lambda n: torch.arange(n, dtype=prob.dtype, device=prob.device)  # noqa: E731
+    x = (prob.sum((2, 3)) * ar(w)).sum(-1)
+    y = (prob.sum((2, 4)) * ar(h)).sum(-1)
+    z = (prob.sum((3, 4)) * ar(d)).sum(-1)
+    return torch.stack([x, y, z], -1)
+
+
+def decode_volume(cells: torch.Tensor, k: torch.Tensor, root_depth: torch.Tensor, stride: int,
+                  depth_cells: int, depth_range_m: float) -> torch.Tensor:
+    """Heatmap cells (B, J, 3) -> camera-frame points (B, J, 3) metres.
+
+    Pixel = (cell + 0.5) * stride - 0.5; depth = root depth + the cell's offset scaled to
+    ``+- depth_range_m``; back-projection with K (B, 3, 3).
+    """
+    uv = (cells[..., :2] + 0.5) * stride - 0.5
+    z = root_depth[:, None] + ((cells[..., 2] + 0.5) / depth_cells * 2 - 1) * depth_range_m
+    fx, fy, cx, cy = k[:, 0, 0, None], k[:, 1, 1, None], k[:, 0, 2, None], k[:, 1, 2, None]
+    return torch.stack([(uv[..., 0] - cx) / fx * z, (uv[..., 1] - cy) / fy * z, z], -1)
+
+
+def encode_volume(points: torch.Tensor, k: torch.Tensor, root_depth: torch.Tensor, stride: int,
+                  depth_cells: int, depth_range_m: float) -> torch.Tensor:
+    """Inverse of :func:`decode_volume`: camera points (B, J, 3) -> heatmap cells (B, J, 3)."""
+    uvw = torch.einsum("bij,bnj->bni", k, points)
+    uv = uvw[..., :2] / uvw[..., 2:]
+    dz = (points[..., 2] - root_depth[:, None]) / depth_range_m
+    return torch.cat([(uv + 0.5) / stride - 0.5, ((dz + 1) / 2 * depth_cells - 0.5)[..., None]], -1)
+
+
+class UpNeck(nn.Module):
+    """Upsample the stride-32 map to stride 8 and fuse it with the stride-8 map (U-Net step)."""
+
+    def __init__(self, c8: int, c32: int, cout: int):
+        super().__init__()
+        self.lat = _conv_bn(c8, cout, 1)
+        self.top = _conv_bn(c32, cout, 1)
+        self.fuse = _conv_bn(cout, cout, 3)
+
+    def forward(self, feats):
+        top = nn.functional.interpolate(self.top(feats["s32"]), size=feats["s8"].shape[-2:],
+                                        mode="bilinear", align_corners=False)
+        return self.fuse(top + self.lat(feats["s8"]))
+
+
+class FeatureTransformer(nn.Module):
+    """Self-attention over feature-map cells (and over frames for a clip); returns the
+    refined map of the middle frame.
+
+    Input (B, T, C, h, w); output (B, C, h, w). Learned embeddings of cell position and frame.
+    """
+
+    def __init__(self, channels: int, cells: int, frames: int, layers: int, heads: int):
+        super().__init__()
+        self.pos = nn.Parameter(torch.zeros(1, 1, cells, channels))
+        self.frame = nn.Parameter(torch.zeros(1, frames, 1, channels))
+        nn.init.normal_(self.pos, std=0.02)
+        nn.init.normal_(self.frame, std=0.02)
+        layer = nn.TransformerEncoderLayer(channels, heads, 2 * channels, dropout=0.0, batch_first=True)
+        self.encoder = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
+
+    def forward(self, maps):
+        b, t, c, h, w = maps.shape
+        tokens = maps.flatten(3).transpose(2, 3) + self.pos + self.frame[:, :t]
+        out = self.encoder(tokens.reshape(b, t * h * w, c)).reshape(b, t, h * w, c)
+        return out[:, t // 2].transpose(1, 2).reshape(b, c, h, w)
+
+
+class SDFDecoder(nn.Module):
+    """MLP from [visual latent, point feature] to an SDF value (and part logits).
+
+    DeepSDF-style: ReLU layers of ``dims``, the input concatenated again at the middle
+    layer, dropout after each hidden layer. Output (..., 1 + num_classes).
+    """
+
+    def __init__(self, cin: int, dims: list, dropout: float = 0.0, num_classes: int = 0):
+        super().__init__()
+        self.skip = len(dims) // 2
+        layers, prev = [], cin
+        for i, d in enumerate(dims):
+            layers.append(nn.Linear(prev + (cin if i == self.skip else 0), d))
+            prev = d
+        self.layers = nn.ModuleList(layers)
+        self.out = nn.Linear(prev, 1 + num_classes)
+        # Start near zero: the clamped L1 loss has no gradient where |prediction| > clamp,
+        # so a decoder that starts out there would never learn.
+        nn.init.normal_(self.out.weight, std=1e-3)
+        nn.init.zeros_(self.out.bias)
+        self.drop = nn.Dropout(dropout) if dropout > 0 else nn.Identity()
+
+    def forward(self, x):
+        h = x
+        for i, layer in enumerate(self.layers):
+            if i == self.skip:
+                h = torch.cat([h, x], -1)
+            h = self.drop(torch.relu(layer(h)))
+        return self.out(h)

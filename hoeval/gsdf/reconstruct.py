@@ -1,0 +1,147 @@
+"""Reconstruction: SDF on a grid around the predicted wrist, marching cubes, prediction files.
+
+Writes the layout ``hoeval score`` reads (docs/architecture.md), camera frame, metres::
+
+    PRED_DIR/sdf_mesh/ID_hand.ply, ID_obj.ply
+    PRED_DIR/hand_pose/ID.json   {"joints": 21 x 3}
+    PRED_DIR/obj_pose/ID.json    {"center": 3}
+    PRED_DIR/failures.json       {ID: reason} for samples that gave no surface or failed
+
+The grid spans the network-frame cube [-1, 1]^3 around the predicted wrist (the reference's
+DeepSDF-style grid), i.e. +- 2 / recon_scale metres. As in the reference, the wrist depth
+that anchors the 2.5-D joint heatmaps is the annotation's (ground truth) wrist depth.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+from skimage import measure
+from tqdm import tqdm
+
+from hoprep.errors import HoprepError, InputError
+from hoprep.io import write_bytes_atomic, write_json_atomic
+from hoeval.gsdf.config import GsdfConfig
+from hoeval.gsdf.data import GsdfDataset, find_file
+
+WEIGHTS_DIR = Path(__file__).parent / "weights"
+
+
+def resolve_weights(spec: str | Path) -> Path:
+    """``"bundled"`` -> the shipped tiny weights (checksum verified), else the given path."""
+    if str(spec) != "bundled":
+        p = Path(spec)
+        if not p.is_file():
+            raise InputError(p, "weights file not found")
+        return p
+    p = WEIGHTS_DIR / "tiny.pt"
+    sums = WEIGHTS_DIR / "SHA256SUMS"
+    if not p.is_file() or not sums.is_file():
+        raise HoprepError("no bundled gSDF weights in this installation; train them with "
+                          "`hoeval gsdf train --config tiny` and pass --weights RUN_DIR/model.pt")
+    want = dict(line.split()[::-1] for line in sums.read_text().splitlines() if line.strip())
+    got = hashlib.sha256(p.read_bytes()).hexdigest()
+    if want.get(p.name) != got:
+        raise InputError(p, f"checksum mismatch (expected {want.get(p.name)}, got {got})")
+    return p
+
+
+def load_model(weights: str | Path, device: str = "cpu", mano_root=None):
+    """Model in eval mode from a ``model.pt`` / ``last.pt`` file (or ``"bundled"``)."""
+    from hoeval.gsdf.train import build_model, mano_fingerprint
+
+    path = resolve_weights(weights)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+        cfg = GsdfConfig.from_dict(state["config"])
+    except (OSError, RuntimeError, KeyError, TypeError) as exc:
+        raise InputError(path, f"not a gSDF weights file ({exc})") from exc
+    model = build_model(cfg, mano_root)
+    if state.get("mano") != mano_fingerprint(model.mano):
+        raise HoprepError(f"{path}: weights were trained with another MANO model than the one loaded "
+                          "(pass the same --mano-root as in training)")
+    model.load_state_dict(state["model"])
+    return model.to(device).eval()
+
+
+def grid_points(resolution: int) -> np.ndarray:
+    """(R^3, 3) float32 network-frame grid over [-1, 1]^3, x slowest (C order)."""
+    ax = np.linspace(-1.0, 1.0, resolution, dtype=np.float32)
+    return np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3)
+
+
+def surface(volume: np.ndarray, origin_m: np.ndarray, recon_scale: float) -> trimesh.Trimesh | None:
+    """Zero level set of a network-frame SDF volume (R, R, R), negative inside -> camera mesh.
+
+    Faces are oriented with normals pointing outside (towards positive SDF). ``None`` when the
+    volume has no sign change.
+    """
+    if not (volume.min() < 0 < volume.max()):
+        return None
+    r = volume.shape[0]
+    step = 2.0 / (r - 1)
+    # scikit-image's default "descent" orients faces outwards for values that grow outwards
+    # (negative inside); checked by the tests with the signed volume of a sphere.
+    verts, faces, _, _ = measure.marching_cubes(volume, 0.0, spacing=(step,) * 3, gradient_direction="descent")
+    verts = (verts - 1.0) * (2.0 / recon_scale) + np.asarray(origin_m, np.float64)
+    return trimesh.Trimesh(verts, faces, process=False)
+
+
+@torch.no_grad()
+def reconstruct_one(model, item: dict, resolution: int, device: str = "cpu") -> dict:
+    """Predict joints, centre and both meshes for one dataset item (batch of one)."""
+    cfg = model.cfg
+    batch = {k: (v[None].to(device) if torch.is_tensor(v) else v) for k, v in item.items()}
+    state = model.encode(batch["image"], batch["k"], batch["root_depth"])
+    origin = state["joints"][:, 0]
+    pts = torch.from_numpy(grid_points(resolution)).to(device)
+    hand, obj = [], []
+    for chunk in torch.split(pts, cfg.point_chunk):
+        out = model.decode(state, origin, chunk[None])
+        hand.append(out["hand_sdf"][0].cpu())
+        obj.append(out["obj_sdf"][0].cpu())
+    shape = (resolution,) * 3
+    o = origin[0].cpu().numpy().astype(np.float64)
+    return {"joints": state["joints"][0].cpu().numpy().astype(np.float64),
+            "center": state["center"][0].cpu().numpy().astype(np.float64),
+            "hand_mesh": surface(torch.cat(hand).numpy().reshape(shape), o, cfg.recon_scale),
+            "obj_mesh": surface(torch.cat(obj).numpy().reshape(shape), o, cfg.recon_scale)}
+
+
+def write_prediction(out: Path, id: str, pred: dict) -> list[str]:
+    """Write one sample's files; return the problems (empty surfaces) found."""
+    problems = []
+    write_json_atomic(out / "hand_pose" / f"{id}.json", {"joints": pred["joints"].tolist()})
+    write_json_atomic(out / "obj_pose" / f"{id}.json", {"center": pred["center"].tolist()})
+    for part in ("hand", "obj"):
+        mesh = pred[f"{part}_mesh"]
+        if mesh is None:
+            problems.append(f"no {part} surface (the predicted SDF has no zero crossing)")
+            continue
+        write_bytes_atomic(out / "sdf_mesh" / f"{id}_{part}.ply", mesh.export(file_type="ply"))
+    return problems
+
+
+def predict(weights, data, out, split: str = "test", device: str = "cpu", annotations=None,
+            resolution: int | None = None, mano_root=None, limit: int | None = None, images=None) -> dict:
+    """Reconstruct every annotated sample of ``split`` into ``out``; return ``{id: failure}``."""
+    model = load_model(weights, device, mano_root)
+    res = resolution or model.cfg.mesh_resolution
+    ds = GsdfDataset(data, find_file(Path(data), split, "json", annotations), model.cfg, store=None,
+                     images=images, split=split)
+    out = Path(out)
+    failures = dict(ds.skipped)
+    ids = ds.ids[:limit] if limit else ds.ids
+    for i, id in enumerate(tqdm(ids, desc="gsdf predict")):
+        try:
+            problems = write_prediction(out, id, reconstruct_one(model, ds[i], res, device))
+        except (InputError, ValueError, OSError) as exc:
+            problems = [str(exc)]
+        if problems:
+            failures[id] = "; ".join(problems)
+    write_json_atomic(out / "failures.json", failures, indent=1)
+    return failures

@@ -1,0 +1,158 @@
+"""Contact and physical plausibility of a predicted hand-object pair (gSDF's eval_contact).
+
+- ``min_sd``: the minimum over the hand's vertices of their signed distance to the object
+  mesh (NEGATIVE INSIDE). Contact when ``min_sd <= 0``; penetration depth ``|min_sd|`` then,
+  else 0.
+- Intersection volume: a regular grid of spacing ``h`` over the intersection of the two
+  meshes' axis-aligned bounding boxes, padded by one voxel on each side; the grid points inside
+  both meshes times ``h^3``.
+
+Inside means a negative signed distance, its sign decided by the mesh's own method
+(:func:`inside_mesh`: pseudo-normal on closed meshes, generalised winding number on open or
+non-manifold ones, so non-watertight predictions are handled).
+
+Both are computed on the predicted meshes as predicted (no alignment: a scale would change the
+depth and the volume). Metres inside; cm, cm^3 and % at the reporting edge.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hoeval.metrics.registry import MetricSpec, register
+from hoprep.geometry.sdf import MeshDistance
+
+__all__ = ["inside_mesh", "min_signed_distance", "penetration_depth_m",
+           "aabb_intersection_grid", "intersection_volume_m3", "contact_measures",
+           "evaluate_contact"]
+
+# Above this many query points an inside test uses the winding number (see inside_mesh).
+WINDING_BATCH = 20_000
+
+
+def min_signed_distance(hand_vertices: np.ndarray, obj: MeshDistance) -> float:
+    """Minimum signed distance (metres, NEGATIVE INSIDE) of the hand vertices to the object.
+
+    Parameters
+    ----------
+    hand_vertices : (V, 3) float64
+        Predicted hand vertices, metres.
+    obj : MeshDistance
+        Distance queries on the predicted object mesh.
+    """
+    return float(np.min(obj.signed_distance(hand_vertices).distance))
+
+
+def penetration_depth_m(min_sd: float) -> float:
+    """``|min_sd|`` when the hand touches or enters the object (``min_sd <= 0``), else 0."""
+    return abs(min_sd) if min_sd <= 0 else 0.0
+
+
+def aabb_intersection_grid(verts_a: np.ndarray, verts_b: np.ndarray,
+                           voxel_size_m: float) -> np.ndarray:
+    """Grid points over the intersection of two bounding boxes, padded by one voxel.
+
+    Parameters
+    ----------
+    verts_a, verts_b : (Va, 3), (Vb, 3) float64
+        Vertices of the two meshes, metres.
+    voxel_size_m : float
+        Grid spacing ``h``, metres.
+
+    Returns
+    -------
+    (N, 3) float64
+        Points ``lo - h + k * h`` for ``k = 0 .. floor((hi - lo + 2h) / h)`` on each axis,
+        ``[lo, hi]`` the box intersection; (0, 3) when the boxes do not overlap.
+
+    Examples
+    --------
+    >>> a = np.array([[0.0, 0, 0], [1, 1, 1]]); b = a + 0.5
+    >>> aabb_intersection_grid(a, b, 0.5).shape    # [0.5, 1] padded to [0, 1.5]: 4 per axis
+    (64, 3)
+    """
+    if not voxel_size_m > 0:
+        raise ValueError(f"voxel size must be > 0 m, got {voxel_size_m}")
+    lo = np.maximum(verts_a.min(axis=0), verts_b.min(axis=0))
+    hi = np.minimum(verts_a.max(axis=0), verts_b.max(axis=0))
+    if np.any(lo > hi):
+        return np.zeros((0, 3))
+    h = voxel_size_m
+    # The small epsilon keeps a grid line that lands on the padded bound by float rounding.
+    counts = np.floor((hi - lo + 2 * h) / h + 1e-9).astype(int) + 1
+    if np.prod(counts.astype(np.float64)) > 5e7:
+        raise ValueError(f"intersection grid of {counts.tolist()} points at {h} m is too "
+                         "large; use a larger voxel size")
+    axes = [lo[k] - h + h * np.arange(counts[k]) for k in range(3)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+def inside_mesh(mesh: MeshDistance, points: np.ndarray) -> np.ndarray:
+    """(N,) bool: points strictly inside a mesh, by its signed distance's sign.
+
+    The sign is the mesh's own method (:class:`hoprep.geometry.sdf.MeshDistance`:
+    pseudo-normal, exact, on closed oriented meshes; generalised winding number on any other).
+    Batches over ``WINDING_BATCH`` points go to the winding number directly, which agrees with
+    the pseudo-normal on closed meshes and is cheaper per point there.
+    """
+    if len(points) == 0:
+        return np.zeros(0, dtype=bool)
+    if len(points) > WINDING_BATCH:
+        return mesh.contains(points)
+    return mesh.signed_distance(points).distance < 0
+
+
+def intersection_volume_m3(hand: MeshDistance, obj: MeshDistance, voxel_size_m: float) -> float:
+    """Volume inside both meshes on the padded bounding-box-intersection grid, m^3.
+
+    Only grid points inside the hand are tested against the object (the expensive test runs
+    on the few points that can count).
+
+    Parameters
+    ----------
+    hand, obj : MeshDistance
+        The two meshes (metres).
+    voxel_size_m : float
+        Grid spacing, metres (0.005 in the gSDF evaluation, 0.001 in HALO's).
+    """
+    grid = aabb_intersection_grid(hand.vertices, obj.vertices, voxel_size_m)
+    in_hand = grid[inside_mesh(hand, grid)]
+    return int(np.count_nonzero(inside_mesh(obj, in_hand))) * voxel_size_m ** 3
+
+
+def contact_measures(hand: MeshDistance, obj: MeshDistance,
+                     voxel_size_m: float) -> tuple[float, float]:
+    """``(min_sd_m, intersection_volume_m3)`` of a hand-object pair in one object query.
+
+    Equal to :func:`min_signed_distance` and :func:`intersection_volume_m3`, but the hand's
+    vertices and the grid points inside the hand go to the object in a single signed-distance
+    call, so an open object pays for its winding-number structure once.
+    """
+    grid = aabb_intersection_grid(hand.vertices, obj.vertices, voxel_size_m)
+    in_hand = grid[inside_mesh(hand, grid)]
+    if len(in_hand) > WINDING_BATCH:
+        return (min_signed_distance(hand.vertices, obj),
+                int(np.count_nonzero(inside_mesh(obj, in_hand))) * voxel_size_m ** 3)
+    n = len(hand.vertices)
+    sd = obj.signed_distance(np.concatenate([hand.vertices, in_hand])).distance
+    return float(sd[:n].min()), int(np.count_nonzero(sd[n:] < 0)) * voxel_size_m ** 3
+
+
+@register("contact",
+          [MetricSpec("contact_ratio_pct", "%", True,
+                      "hand touches or enters the object (100 or 0 per sample)"),
+           MetricSpec("pen_depth_cm", "cm", False, "penetration depth |min signed distance|"),
+           MetricSpec("intersect_vol_cm3", "cm^3", False, "hand-object intersection volume")],
+          ("voxel_size_m", "inside_test"))
+def evaluate_contact(sample) -> dict:
+    """Contact metrics of the predicted pair (sample: a SampleContext); %, cm, cm^3."""
+    names = ("contact_ratio_pct", "pen_depth_cm", "intersect_vol_cm3")
+
+    def compute():
+        min_sd, volume = contact_measures(sample.mesh_distance("pred", "hand"),
+                                          sample.mesh_distance("pred", "obj"),
+                                          sample.conv.voxel_size_m)
+        return {"contact_ratio_pct": 100.0 if min_sd <= 0 else 0.0,
+                "pen_depth_cm": 100.0 * penetration_depth_m(min_sd),
+                "intersect_vol_cm3": 1e6 * volume}
+    return sample.guard(names, compute)

@@ -1,0 +1,184 @@
+"""Per-sample context: the loaded arrays plus everything the families share, computed once.
+
+The metric families are pure functions over arrays; this context is the one place that turns a
+loaded GT / prediction pair into those arrays, lazily and cached, so that each surface is
+sampled once, each point set gets one k-d tree, the hand ICP runs once, and every family that
+needs them reuses them.
+
+A family that cannot compute a metric raises :class:`Unavailable`; :meth:`SampleContext.guard`
+turns that into NaN values and a status reason.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Iterable
+
+import numpy as np
+
+from hoeval.io import Mesh, Sample
+from hoeval.metrics.align import Similarity, scale_translation_icp
+from hoeval.metrics.conventions import Conventions
+from hoeval.metrics.nn import PointTree
+from hoeval.metrics.surface import NNDistances, nn_distances
+from hoprep.errors import HoprepError
+from hoprep.geometry._arrays import face_normals
+from hoprep.geometry.sampling import sample_surface
+from hoprep.geometry.sdf import MeshDistance
+from hoprep.seeding import rng_for
+
+__all__ = ["Unavailable", "Surface", "SampleContext", "sample_points"]
+
+PARTS = ("hand", "obj")
+WHO = ("gt", "pred")
+
+
+class Unavailable(Exception):
+    """A metric cannot be computed for this sample.
+
+    ``from_input`` is True when the cause is an unavailable input, whose problem the status
+    already names (so the reason is not repeated per metric); ``shared`` when the cause is a
+    shared step (the alignment) whose reason is stated once, not once per metric.
+    """
+
+    def __init__(self, reason: str, from_input: bool = False, shared: bool = False):
+        super().__init__(reason)
+        self.reason = reason
+        self.from_input = from_input
+        self.shared = shared
+
+
+@dataclass(frozen=True)
+class Surface:
+    """Area-uniform samples of a mesh: ``tree`` on the (N, 3) points, (N, 3) unit ``normals``."""
+
+    tree: PointTree
+    normals: np.ndarray
+
+    @property
+    def points(self) -> np.ndarray:
+        return self.tree.points
+
+
+def sample_points(mesh: Mesh, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` area-uniform surface points (N, 3) and the unit normals of their faces (N, 3)."""
+    points, face = sample_surface(mesh.vertices, mesh.faces, n, rng)
+    # Ordered by face: neighbouring faces are near each other in mesh order, so queries in
+    # this order hit the k-d tree's cache far better (about 1.3x faster nearest neighbours).
+    # Every metric is a mean over points: the order only moves the last bits of a sum.
+    order = np.argsort(face, kind="stable")
+    points, face = points[order], face[order]
+    # Zero-area faces are never sampled (inverse-CDF draw), so every normal here is unit.
+    return points, face_normals(mesh.vertices, mesh.faces[face])[0]
+
+
+class SampleContext:
+    """GT and prediction of one sample, with cached shared intermediate results.
+
+    Parameters
+    ----------
+    id : str
+    gt, pred : hoeval.io.Sample
+    conventions : Conventions
+    """
+
+    def __init__(self, id: str, gt: Sample, pred: Sample, conventions: Conventions):
+        self.id = id
+        self.gt = gt
+        self.pred = pred
+        self.conv = conventions
+        self.reasons: list[str] = []
+        self._cache: dict = {}
+
+    def _cached(self, key, make: Callable):
+        if key not in self._cache:
+            try:
+                self._cache[key] = make()
+            except Unavailable as exc:
+                self._cache[key] = exc
+        value = self._cache[key]
+        if isinstance(value, Unavailable):
+            raise value
+        return value
+
+    # -- inputs -------------------------------------------------------------------------
+    def item(self, who: str, name: str):
+        """An input array or mesh (``who`` in gt/pred, ``name`` a Sample field)."""
+        side = self.gt if who == "gt" else self.pred
+        value = getattr(side, name)
+        if value is None:
+            raise Unavailable(f"{who} {name}", from_input=True)
+        return value
+
+    def mesh(self, who: str, part: str) -> Mesh:
+        return self.item(who, part)
+
+    # -- shared intermediate results ----------------------------------------------------
+    def surface(self, who: str, part: str) -> Surface:
+        """Surface samples of a mesh, seeded by (seed, id, who, part): reproducible."""
+        def make():
+            mesh = self.mesh(who, part)
+            rng = rng_for(self.conv.seed, f"hoeval/surface/{self.id}/{who}_{part}")
+            points, normals = sample_points(mesh, self.conv.n_points, rng)
+            return Surface(PointTree(points), normals)
+        return self._cached(("surface", who, part), make)
+
+    def _align_source(self, part: str) -> str:
+        """Whose ICP transform ``part`` receives: the hand's under scale-translation."""
+        return "hand" if self.conv.align == "scale-translation" else part
+
+    def alignment(self, part: str) -> Similarity:
+        """The transform applied to the predicted ``part`` under the align convention."""
+        if self.conv.align == "none":
+            return Similarity.identity()
+        source = self._align_source(part)
+
+        def make():
+            try:
+                pred = self.surface("pred", source)
+                gt = self.surface("gt", source)
+            except Unavailable as exc:
+                why = f"{part} not scored: {self.conv.align} alignment needs the {exc.reason}"
+                raise Unavailable(why, from_input=source == part, shared=True) from exc
+            return scale_translation_icp(pred.tree, gt.tree, self.conv.icp_max_iter,
+                                         self.conv.icp_tol_m)
+        return self._cached(("alignment", source), make)
+
+    def distances(self, part: str) -> NNDistances:
+        """Both-way nearest neighbours between GT and aligned predicted surface of ``part``."""
+        def make():
+            gt, pred = self.surface("gt", part), self.surface("pred", part)
+            align = self.alignment(part)
+            if align.matches is not None and self._align_source(part) == part:
+                return align.matches  # the ICP's matching at its result is this computation
+            return nn_distances(gt.tree, pred.tree, align.scale, align.shift)
+        return self._cached(("distances", part), make)
+
+    def mesh_distance(self, who: str, part: str) -> MeshDistance:
+        """A reusable distance / inside-test structure on a mesh (NEGATIVE INSIDE)."""
+        def make():
+            mesh = self.mesh(who, part)
+            return MeshDistance(mesh.vertices, mesh.faces, sign_method=self.conv.inside_test)
+        return self._cached(("mesh_distance", who, part), make)
+
+    # -- failure handling ---------------------------------------------------------------
+    def guard(self, names: Iterable[str], compute: Callable[[], dict]) -> dict:
+        """Run ``compute() -> {name: value}``; on failure NaN for ``names`` and a reason.
+
+        ``Unavailable`` (an input is missing), ``ValueError`` and ``HoprepError``
+        (degenerate geometry) are per-sample conditions; anything else is a bug and
+        propagates (the runner then records the whole sample as failed).
+        """
+        names = tuple(names)
+        try:
+            values = compute()
+        except Unavailable as exc:
+            if exc.shared:
+                self.reasons.append(exc.reason)
+            elif not exc.from_input:
+                self.reasons.append(f"{'/'.join(names)}: {exc.reason}")
+            return {n: float("nan") for n in names}
+        except (ValueError, HoprepError) as exc:
+            self.reasons.append(f"{'/'.join(names)}: {exc}")
+            return {n: float("nan") for n in names}
+        return {n: float(values[n]) for n in names}

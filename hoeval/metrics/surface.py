@@ -1,0 +1,192 @@
+"""Surface metrics from nearest-neighbour distances: Chamfer, F-score, Chamfer-L1, normals.
+
+All functions take the two directional nearest-neighbour results between a ground-truth
+point set G and a predicted point set P (both sampled uniformly by area, metres):
+
+- ``sq_gp`` (NG,): squared distance of each GT point to its nearest predicted point, m^2;
+- ``sq_pg`` (NP,): the reverse.
+
+Conventions (docs/metrics.md): Chamfer is the SUM of the two directional means of SQUARED
+distances, in cm^2 (gSDF / AlignSDF / Grasping Field); the F-score uses a strict ``<``;
+Chamfer-L1 is the mean of the two directional means of unsquared distances, in mm (HALO /
+occupancy networks); normal consistency is the mean absolute cosine, both directions averaged.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hoeval.metrics.nn import PointTree
+from hoeval.metrics.registry import MetricSpec, register
+
+__all__ = ["NNDistances", "nn_distances", "chamfer_cm2", "fscore", "chamfer_l1_mm",
+           "normal_consistency", "evaluate_surface", "evaluate_surface_halo"]
+
+M2_TO_CM2 = 1.0e4
+M_TO_MM = 1.0e3
+
+
+@dataclass(frozen=True)
+class NNDistances:
+    """Both directions of nearest-neighbour matching between GT and prediction.
+
+    Attributes
+    ----------
+    sq_gp, idx_gp : (NG,) float64, (NG,) int64
+        Squared distance (m^2) from each GT point to the prediction, and the matched index.
+    sq_pg, idx_pg : (NP,) float64, (NP,) int64
+        The same from each predicted point to the GT.
+    """
+
+    sq_gp: np.ndarray
+    idx_gp: np.ndarray
+    sq_pg: np.ndarray
+    idx_pg: np.ndarray
+
+
+def nn_distances(gt_tree: PointTree, pred_tree: PointTree, scale: float = 1.0,
+                 shift: np.ndarray | None = None) -> NNDistances:
+    """Match GT and predicted points both ways, the prediction mapped by ``scale * p + shift``.
+
+    Parameters
+    ----------
+    gt_tree, pred_tree : PointTree
+        Trees on the GT and on the (untransformed) predicted points.
+    scale : float
+        Positive scale applied to the prediction (the alignment's).
+    shift : (3,) float64 or None
+        Translation applied to the prediction after scaling, metres.
+    """
+    sq_gp, idx_gp = pred_tree.query(gt_tree.points, scale, shift)
+    moved = pred_tree.points if shift is None and scale == 1.0 else (
+        pred_tree.points * scale + (0.0 if shift is None else shift))
+    sq_pg, idx_pg = gt_tree.query(moved)
+    return NNDistances(sq_gp, idx_gp, sq_pg, idx_pg)
+
+
+def chamfer_cm2(sq_gp: np.ndarray, sq_pg: np.ndarray) -> float:
+    """Chamfer distance ``mean(d_gp^2) + mean(d_pg^2)`` in cm^2.
+
+    Parameters
+    ----------
+    sq_gp, sq_pg : (NG,), (NP,) float64
+        Squared nearest-neighbour distances in m^2.
+
+    Examples
+    --------
+    >>> chamfer_cm2(np.array([1e-4]), np.array([4e-4]))   # 1 cm and 2 cm
+    5.0
+    """
+    return float((np.mean(sq_gp) + np.mean(sq_pg)) * M2_TO_CM2)
+
+
+def fscore(sq_gp: np.ndarray, sq_pg: np.ndarray, threshold_m: float) -> float:
+    """F-score at ``threshold_m``: harmonic mean of precision and recall (0 when both are 0).
+
+    Recall is the share of GT points closer than the threshold to the prediction, precision
+    the share of predicted points closer than it to the GT (strict ``<``).
+
+    Examples
+    --------
+    >>> fscore(np.array([0.0, 1.0]), np.array([0.0]), 0.5)   # recall 0.5, precision 1
+    0.6666666666666666
+    """
+    if not threshold_m > 0:
+        raise ValueError(f"threshold must be > 0 m, got {threshold_m}")
+    t2 = threshold_m * threshold_m
+    recall = float(np.mean(sq_gp < t2))
+    precision = float(np.mean(sq_pg < t2))
+    if precision + recall == 0.0:
+        return 0.0
+    return 2.0 * precision * recall / (precision + recall)
+
+
+def chamfer_l1_mm(sq_gp: np.ndarray, sq_pg: np.ndarray) -> float:
+    """Chamfer-L1 ``0.5 * (mean(d_gp) + mean(d_pg))`` with unsquared distances, in mm.
+
+    Examples
+    --------
+    >>> chamfer_l1_mm(np.array([1e-6]), np.array([9e-6]))   # 1 mm and 3 mm
+    2.0
+    """
+    return float(0.5 * (np.mean(np.sqrt(sq_gp)) + np.mean(np.sqrt(sq_pg))) * M_TO_MM)
+
+
+def normal_consistency(gt_normals: np.ndarray, pred_normals: np.ndarray,
+                       nn: NNDistances) -> float:
+    """Mean absolute cosine between matched normals, both directions averaged.
+
+    Parameters
+    ----------
+    gt_normals : (NG, 3) float64
+        Unit normal of the face each GT point was sampled on.
+    pred_normals : (NP, 3) float64
+        The same for the predicted points (an isotropic scale and a translation leave them
+        unchanged, so the alignment does not touch them).
+    nn : NNDistances
+        The matching.
+
+    Returns
+    -------
+    float
+        In [0, 1]; 1 for identical surfaces. The absolute value makes it blind to face
+        orientation, as in the occupancy-network definition.
+    """
+    cos_gp = np.abs(np.einsum("ij,ij->i", gt_normals, pred_normals[nn.idx_gp]))
+    cos_pg = np.abs(np.einsum("ij,ij->i", pred_normals, gt_normals[nn.idx_pg]))
+    return float(0.5 * (np.mean(cos_gp) + np.mean(cos_pg)))
+
+
+# -- registered families ------------------------------------------------------------------
+# F-score thresholds of the benchmark tables: hand 1 and 5 mm, object 5 and 10 mm.
+FSCORE_THRESHOLDS_MM = {"hand": (1, 5), "obj": (5, 10)}
+_SURFACE_CONVENTIONS = ("align", "n_points", "seed", "icp_max_iter", "icp_tol_m")
+
+
+def _surface_specs():
+    specs = []
+    for part, label in (("hand", "hand"), ("obj", "object")):
+        specs.append(MetricSpec(f"cd_{part}_cm2", "cm^2", False,
+                                f"{label} Chamfer distance (squared, summed both ways)"))
+    for part, label in (("hand", "hand"), ("obj", "object")):
+        for mm in FSCORE_THRESHOLDS_MM[part]:
+            specs.append(MetricSpec(f"fs_{part}_{mm}mm", "1", True, f"{label} F-score at {mm} mm"))
+    return specs
+
+
+@register("surface", _surface_specs(), _SURFACE_CONVENTIONS)
+def evaluate_surface(sample) -> dict:
+    """Chamfer distances and F-scores of hand and object (sample: a SampleContext)."""
+    out = {}
+    for part in ("hand", "obj"):
+        names = [f"cd_{part}_cm2"] + [f"fs_{part}_{mm}mm" for mm in FSCORE_THRESHOLDS_MM[part]]
+
+        def compute(part=part, names=names):
+            nn = sample.distances(part)
+            vals = {names[0]: chamfer_cm2(nn.sq_gp, nn.sq_pg)}
+            for name, mm in zip(names[1:], FSCORE_THRESHOLDS_MM[part]):
+                vals[name] = fscore(nn.sq_gp, nn.sq_pg, mm * 1e-3)
+            return vals
+        out.update(sample.guard(names, compute))
+    return out
+
+
+@register("surface_halo",
+          [MetricSpec("cdl1_hand_mm", "mm", False, "hand Chamfer-L1 (unsquared, halved)"),
+           MetricSpec("cdl1_obj_mm", "mm", False, "object Chamfer-L1 (unsquared, halved)"),
+           MetricSpec("nc_hand", "1", True, "hand normal consistency"),
+           MetricSpec("nc_obj", "1", True, "object normal consistency")],
+          _SURFACE_CONVENTIONS)
+def evaluate_surface_halo(sample) -> dict:
+    """Chamfer-L1 and normal consistency of hand and object (sample: a SampleContext)."""
+    out = {}
+    for part in ("hand", "obj"):
+        def compute(part=part):
+            nn = sample.distances(part)
+            gt, pred = sample.surface("gt", part), sample.surface("pred", part)
+            return {f"cdl1_{part}_mm": chamfer_l1_mm(nn.sq_gp, nn.sq_pg),
+                    f"nc_{part}": normal_consistency(gt.normals, pred.normals, nn)}
+        out.update(sample.guard([f"cdl1_{part}_mm", f"nc_{part}"], compute))
+    return out

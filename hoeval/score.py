@@ -1,0 +1,225 @@
+"""``hoeval score``: score a prediction directory against a ground-truth export.
+
+For every GT id: load both sides (:mod:`hoeval.io`), compute the selected metric families
+(:mod:`hoeval.metrics`) on a :class:`~hoeval.metrics.sample.SampleContext`, and record a
+status (``ok`` or the reasons a metric is NaN). Samples run through :func:`hoprep.runner.run_tasks`
+(process pool, progress bar); each sample's random streams derive from (seed, id), so the
+numbers do not depend on the number of workers.
+
+Outputs (written atomically): ``per_sample.csv`` (one row per GT id) and ``summary.json``
+(docs/architecture.md, extended with ``families``, ``status_counts``, ``unknown_ids`` and
+timings).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hoeval import __version__
+from hoeval.io import GtIndex, Sample, load_gt_sample, load_prediction, prediction_ids, read_gt_index
+from hoeval.metrics import Conventions, metric_specs, select
+from hoeval.metrics.aggregate import summarize
+from hoeval.metrics.sample import SampleContext
+from hoprep.io import write_json_atomic, write_text_atomic
+from hoprep.runner import Outcome, run_tasks, stage
+
+__all__ = ["score_sample", "ScoreTask", "ScoreResult", "score", "format_table"]
+
+# Metrics whose benchmark tables report the median (docs/metrics.md): they also get the
+# bootstrap interval of the median.
+MEDIAN_HEADLINE = ("cd_hand_cm2", "cd_obj_cm2")
+
+
+def _input_reasons(gt: Sample, pred: Sample) -> list[str]:
+    return ([f"gt {item}: {why}" for item, why in gt.problems.items()]
+            + [f"pred {item}: {why}" for item, why in pred.problems.items()])
+
+
+def score_sample(id: str, gt: Sample, pred: Sample, conventions: Conventions,
+                 families=None, timings: dict | None = None) -> tuple[dict[str, float], str]:
+    """Every selected metric of one sample, and its status.
+
+    Parameters
+    ----------
+    id : str
+    gt, pred : hoeval.io.Sample
+        The loaded ground truth and prediction (``None`` items and their problems allowed).
+    conventions : Conventions
+    families : list of Family or None
+        The families to compute (:func:`hoeval.metrics.select`); None: all.
+    timings : dict or None
+        When given, seconds per family are added to it (shared steps such as sampling and
+        the ICP count towards the first family that needs them, ``surface`` by default).
+
+    Returns
+    -------
+    values : dict of str to float
+        One value per metric of the selected families, NaN where not computable.
+    status : str
+        ``ok``, or the reasons (``;``-separated): unavailable inputs first, then metrics
+        that failed on available inputs.
+    """
+    ctx = SampleContext(id, gt, pred, conventions)
+    values: dict[str, float] = {}
+    for family in families if families is not None else select(None):
+        with stage(timings if timings is not None else {}, family.name):
+            values.update(family.evaluate(ctx))
+    reasons = list(dict.fromkeys(_input_reasons(gt, pred) + ctx.reasons))
+    return values, "ok" if not reasons else "; ".join(reasons)
+
+
+@dataclass
+class ScoreTask:
+    """One sample's scoring as a :mod:`hoprep.runner` task (picklable)."""
+
+    gt_index: GtIndex
+    pred_dir: Path
+    conventions: Conventions
+    family_names: tuple[str, ...]
+
+    def __call__(self, id: str) -> Outcome:
+        timings: dict[str, float] = {}
+        with stage(timings, "load"):
+            gt = load_gt_sample(self.gt_index, id)
+            pred = load_prediction(self.pred_dir, id)
+        values, status = score_sample(id, gt, pred, self.conventions, select(self.family_names),
+                                      timings)
+        return Outcome(id=id, info={"values": values, "status": status}, timings=timings)
+
+    def outputs(self, id: str) -> list[Path]:
+        return []  # nothing per sample: the rows are collected and written once
+
+
+@dataclass
+class ScoreResult:
+    """What a run produced: the rows (in GT id order), the summary dict, the output paths."""
+
+    rows: list[dict] = field(default_factory=list)
+    summary: dict = field(default_factory=dict)
+    csv_path: Path | None = None
+    summary_path: Path | None = None
+
+
+def _rows(outcomes, names: list[str]) -> list[dict]:
+    rows = []
+    for out in outcomes:
+        if out.status == "failed":  # a bug or an unexpected exception: record, go on
+            values, status = {}, f"error: {out.error}"
+        else:
+            values, status = out.info["values"], out.info["status"]
+        rows.append({"id": out.id, **{n: values.get(n, math.nan) for n in names},
+                     "status": status})
+    return rows
+
+
+def _csv_text(rows: list[dict], names: list[str]) -> str:
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(["id", *names, "status"])
+    for row in rows:
+        # repr() of a float round-trips exactly: the CSV holds the computed bits.
+        writer.writerow([row["id"], *(repr(float(row[n])) for n in names), row["status"]])
+    return buf.getvalue()
+
+
+def _summary(index: GtIndex, pred_dir: Path, rows: list[dict], families, conv: Conventions,
+             unknown: list[str], run) -> dict:
+    specs = metric_specs()
+    metrics = {}
+    for fam in families:
+        for spec in fam.metrics:
+            values = np.array([r[spec.name] for r in rows], dtype=np.float64)
+            rec = summarize(values, conv.seed, spec.name, median_ci=spec.name in MEDIAN_HEADLINE)
+            if spec.name == "contact_ratio_pct":
+                # docs/metrics.md: samples missing a mesh count as "no contact".
+                rec["mean_missing_as_no_contact"] = (
+                    float(np.nan_to_num(values, nan=0.0).mean()) if len(values) else None)
+            metrics[spec.name] = {**rec, "unit": specs[spec.name].unit,
+                                  "higher_is_better": spec.higher_is_better}
+    failures = {r["id"]: r["status"] for r in rows if r["status"] != "ok"}
+    n_not_ok = len(failures)
+    failures.update({i: "id not in the ground truth (prediction ignored)" for i in unknown})
+    n_error = sum(r["status"].startswith("error:") for r in rows)
+    return {
+        "tool": "hoeval", "version": __version__, "run_name": pred_dir.name,
+        "pred_dir": str(pred_dir), "gt_dir": str(index.root), "dataset": index.dataset,
+        "split": index.split, "n_gt": len(index.ids), "conventions": conv.as_dict(),
+        "families": [{"name": f.name, "metrics": list(f.metric_names),
+                      "conventions": {c: getattr(conv, c) for c in f.conventions}}
+                     for f in families],
+        "metrics": metrics,
+        "status_counts": {"ok": len(rows) - n_not_ok, "incomplete": n_not_ok - n_error,
+                          "error": n_error, "unknown_ids": len(unknown)},
+        "unknown_ids": unknown, "failures": failures,
+        "wall_s": run.wall_s, "workers": run.workers,
+        "stage_s": run.timings,
+    }
+
+
+def score(pred_dir: str | Path, gt_dir: str | Path, out_dir: str | Path | None = None,
+          conventions: Conventions | None = None, metrics=None, workers: int = 1,
+          progress: bool = True) -> ScoreResult:
+    """Score ``pred_dir`` against ``gt_dir``; write ``per_sample.csv`` and ``summary.json``.
+
+    Parameters
+    ----------
+    pred_dir, gt_dir : path
+        Prediction directory and ``hoprep export-gt`` directory (layouts in
+        docs/architecture.md).
+    out_dir : path or None
+        Output directory (default ``pred_dir/eval``).
+    conventions : Conventions or None
+        Defaults: scale-translation alignment, wrist-relative joints, camera-frame center,
+        0.5 cm voxels, 30,000 points, seed 0.
+    metrics : iterable of str or None
+        Metric or family names to compute (None: all).
+    workers : int
+        Processes; the numbers are identical for any value.
+    progress : bool
+        Show a tqdm bar.
+
+    Returns
+    -------
+    ScoreResult
+    """
+    conv = conventions or Conventions()
+    pred_dir, out = Path(pred_dir), Path(out_dir) if out_dir is not None else None
+    index = read_gt_index(gt_dir)
+    families = select(metrics)
+    unknown = sorted(prediction_ids(pred_dir) - set(index.ids))
+    task = ScoreTask(index, pred_dir, conv, tuple(f.name for f in families))
+    run = run_tasks(task, list(index.ids), workers=workers, progress=progress, desc="samples")
+    names = [m for f in families for m in f.metric_names]
+    rows = _rows(run.outcomes, names)
+    summary = _summary(index, pred_dir, rows, families, conv, unknown, run)
+    out = out if out is not None else pred_dir / "eval"
+    csv_path, summary_path = out / "per_sample.csv", out / "summary.json"
+    write_text_atomic(csv_path, _csv_text(rows, names))
+    write_json_atomic(summary_path, summary, indent=1)
+    return ScoreResult(rows, summary, csv_path, summary_path)
+
+
+def _fmt(value) -> str:
+    return "-" if value is None else f"{value:.4g}"
+
+
+def format_table(summary: dict) -> str:
+    """The summary as a fixed-width text table (one row per metric, unit in the name)."""
+    header = f"{'metric':<20} {'mean':>9} {'median':>9} {'ci95 (mean)':>21} {'count':>6} {'missing':>7}"
+    lines = [header, "-" * len(header)]
+    for name, rec in summary["metrics"].items():
+        ci = f"[{_fmt(rec['ci95'][0])}, {_fmt(rec['ci95'][1])}]"
+        lines.append(f"{name:<20} {_fmt(rec['mean']):>9} {_fmt(rec['median']):>9} {ci:>21} "
+                     f"{rec['count']:>6} {rec['missing']:>7}")
+    conv = summary["conventions"]
+    lines.append(f"align={conv['align']} joints={conv['joints']} center={conv['center']} "
+                 f"voxel={conv['voxel_size_m'] * 100:g} cm points={conv['n_points']} "
+                 f"seed={conv['seed']}; {summary['n_gt']} GT samples, "
+                 f"{len(summary['failures'])} with problems")
+    return "\n".join(lines)

@@ -1,0 +1,36 @@
+"""MANO models and layers for the adapters, loaded once per (root, side) and reused."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+
+@lru_cache(maxsize=8)
+def _model(root: str, side: str):
+    from hoprep.mano import load_mano
+
+    return load_mano(Path(root), side=side)
+
+
+def mano_model(mano_root: str | Path | None, side: str):
+    """The MANO model of ``side`` from ``mano_root`` (``None``: the license-free stand-in)."""
+    from hoprep.mano import resolve_mano_root
+
+    return _model(str(resolve_mano_root(mano_root)), side)
+
+
+@lru_cache(maxsize=32)
+def _layer(root: str, side: str, use_pca: bool, flat_hand_mean: bool, center_idx: int | None):
+    from hoprep.mano import ManoLayer
+
+    return ManoLayer(_model(root, side), use_pca=use_pca, ncomps=45,
+                     flat_hand_mean=flat_hand_mean, center_idx=center_idx)
+
+
+def mano_layer(mano_root: str | Path | None, side: str, *, use_pca: bool, flat_hand_mean: bool,
+               center_idx: int | None = None):
+    """A cached :class:`hoprep.mano.ManoLayer` (45 PCA components when ``use_pca``)."""
+    from hoprep.mano import resolve_mano_root
+
+    return _layer(str(resolve_mano_root(mano_root)), side, use_pca, flat_hand_mean, center_idx)

@@ -1,0 +1,113 @@
+"""Ground-truth export: records -> ``GT_DIR`` (docs/architecture.md, read by ``hoeval score``).
+
+``GT_DIR/mesh_hand/ID.obj``, ``mesh_obj/ID.obj`` (camera frame, metres), ``annotations.json``
+(COCO-style, sdf_sampling.md section 6), ``ids.json``, ``gt_info.json`` and ``failures.json``.
+:func:`build_annotation` is the one place that turns a record into an annotation dict; the
+SDF-sample pipeline reuses it and adds its own fields (``sdf_scale``, ``sdf_offset``, crop).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+import hoprep
+from hoprep import crop
+from hoprep.datasets.base import Dataset
+from hoprep.datasets.files import write_obj
+from hoprep.datasets.record import Record
+from hoprep.io import write_json_atomic
+
+#: gSDF's integer hand side (its ObMan loader sets ``hand_side = 1`` for the right hand).
+HAND_SIDE_CODE = {"right": 1, "left": 0}
+
+
+def record_bbox(record: Record) -> np.ndarray:
+    """The annotation box ``[x0, y0, w, h]`` in pixels, as gSDF computes it per dataset.
+
+    ObMan: the whole 256 x 256 image. DexYCB (and any dataset whose images are cropped around
+    the pair): the box around the 21 joints and the 8 projected object corners, 10 px margin,
+    then gSDF's ``process_bbox`` (square, x1.25), datasets.md 2.7.
+    """
+    if record.dataset == "obman":
+        height, width = record.image_size
+        return np.array([0.0, 0.0, float(width), float(height)])
+    corners_2d = crop.project(record.cam_K, record.obj_corners_3d)
+    return crop.process_bbox(crop.hand_object_bbox(record.joints_2d, corners_2d))
+
+
+def build_annotation(record: Record) -> dict[str, Any]:
+    """The COCO-style annotation dict of one record (JSON-ready: lists and numbers).
+
+    Keys: ``id``, ``image_id`` (the integer index), ``file_name`` (the id string), ``bbox``
+    [x0, y0, w, h] px, ``fx, fy, cx, cy`` px, ``hand_joints_3d`` (21x3 m), ``hand_joints_2d``
+    (21x2 px), ``hand_poses`` (48 axis-angle, camera-frame global rotation), ``hand_shapes``
+    (10), ``hand_trans`` (3 m, or null), ``hand_side`` (1 right, 0 left), ``obj_transform``
+    (4x4), ``obj_center_3d`` (3 m), ``obj_corners_3d`` (8x3 m), ``obj_rest_corners_3d`` (8x3 m),
+    ``image_size`` [h, w] px; DexYCB adds ``ycb_id``.
+    """
+    K = record.cam_K
+    ann: dict[str, Any] = {
+        "id": int(record.index), "image_id": int(record.index), "file_name": record.id,
+        "bbox": record_bbox(record).tolist(),
+        "fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2]),
+        "hand_joints_3d": record.joints_3d.tolist(), "hand_joints_2d": record.joints_2d.tolist(),
+        "hand_poses": record.hand_pose.tolist(), "hand_shapes": record.hand_shape.tolist(),
+        "hand_trans": None if record.hand_trans is None else record.hand_trans.tolist(),
+        "hand_side": HAND_SIDE_CODE[record.hand_side],
+        "obj_transform": record.obj_transform.tolist(),
+        "obj_center_3d": record.obj_center_3d.tolist(),
+        "obj_corners_3d": record.obj_corners_3d.tolist(),
+        "obj_rest_corners_3d": record.obj_rest_corners_3d.tolist(),
+        "image_size": [int(record.image_size[0]), int(record.image_size[1])],
+    }
+    if "ycb_id" in record.extra:
+        ann["ycb_id"] = int(record.extra["ycb_id"])
+    return ann
+
+
+def build_image(record: Record) -> dict[str, Any]:
+    """The COCO image entry: ``{id, file_name, height, width}``."""
+    return {"id": int(record.index), "file_name": record.id,
+            "height": int(record.image_size[0]), "width": int(record.image_size[1])}
+
+
+def export_ground_truth(dataset: Dataset, out_dir: str | Path, progress: bool = True) -> dict[str, Any]:
+    """Write the ground-truth layout of ``dataset`` (one split) under ``out_dir``.
+
+    Every file is written atomically; a sample that cannot be read is reported on stderr (one
+    line naming the file), left out, and listed in ``failures.json``.
+
+    Returns
+    -------
+    dict
+        The ``gt_info.json`` content (with ``n_samples``, ``n_failures``, ``skipped``).
+    """
+    out = Path(out_dir)
+    images, annotations, ids = [], [], []
+
+    def report(sid: str, message: str) -> None:
+        tqdm.write(f"hoprep export-gt: skipped {sid}: {message}", file=sys.stderr)
+
+    # The bar counts written samples out of the candidates (failures and skips never tick).
+    bar = tqdm(dataset.iter_records(on_error=report), total=dataset.num_candidates(),
+               desc=f"export {dataset.name} {dataset.split}", unit="sample", disable=not progress)
+    for record in bar:
+        write_obj(out / "mesh_hand" / f"{record.id}.obj", record.hand_verts, record.hand_faces)
+        write_obj(out / "mesh_obj" / f"{record.id}.obj", record.obj_verts, record.obj_faces)
+        images.append(build_image(record))
+        annotations.append(build_annotation(record))
+        ids.append(record.id)
+    write_json_atomic(out / "annotations.json", {"images": images, "annotations": annotations})
+    write_json_atomic(out / "ids.json", sorted(ids))
+    write_json_atomic(out / "failures.json", dict(sorted(dataset.failures.items())), indent=1)
+    info = {"dataset": dataset.name, "split": dataset.split, "annotations": "annotations.json",
+            "ids": "ids.json", "failures": "failures.json", "version": hoprep.__version__,
+            "n_samples": len(ids), "n_failures": len(dataset.failures),
+            "skipped": dict(sorted(dataset.skipped.items())), "options": dataset.options}
+    write_json_atomic(out / "gt_info.json", info, indent=1)
+    return info

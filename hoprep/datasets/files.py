@@ -1,0 +1,209 @@
+"""Reading the files of a dataset sample, each failure an :class:`InputError` naming the file.
+
+The adapters never open a file directly: they call these loaders, so that a missing file, a
+truncated pickle or npz, an unreadable image or a broken mesh always produces the same kind
+of one-line message (``<path>: <problem>``) and the batch can skip the sample.
+"""
+
+from __future__ import annotations
+
+import io
+import re
+import zipfile
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hoprep.errors import InputError
+from hoprep.geometry._arrays import as_mesh
+from hoprep.io import write_text_atomic
+from hoprep.safe_pickle import restricted_load
+
+
+def require_file(path: str | Path) -> Path:
+    """Return ``path`` as a Path, or raise ``InputError(path, "file not found")``."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "file not found")
+    return path
+
+
+def load_pickle_dict(path: str | Path) -> dict:
+    """Unpickle a data dict with :func:`hoprep.safe_pickle.restricted_load` (never runs code)."""
+    data = restricted_load(require_file(path))
+    if not isinstance(data, dict):
+        raise InputError(path, f"expected a pickled dict, got {type(data).__name__}")
+    return data
+
+
+def load_npz(path: str | Path, keys: Iterable[str]) -> dict[str, np.ndarray]:
+    """Read ``keys`` of an ``.npz`` file fully into memory (no pickled objects allowed).
+
+    Raises
+    ------
+    InputError
+        When the file is missing, truncated or corrupt, or lacks one of ``keys``.
+    """
+    path = require_file(path)
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            missing = [k for k in keys if k not in npz.files]
+            if missing:
+                raise InputError(path, f"missing array(s) {', '.join(missing)}")
+            return {k: np.array(npz[k]) for k in keys}
+    except InputError:
+        raise
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError, KeyError) as exc:
+        raise InputError(path, f"not a readable npz file ({type(exc).__name__}: {exc})") from exc
+
+
+def load_yaml(path: str | Path) -> dict:
+    """Read a YAML mapping with ``yaml.safe_load`` (plain data only)."""
+    import yaml
+
+    path = require_file(path)
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise InputError(path, f"not a readable YAML file ({type(exc).__name__})") from exc
+    if not isinstance(data, dict):
+        raise InputError(path, f"expected a YAML mapping, got {type(data).__name__}")
+    return data
+
+
+def get_array(data: dict, key: str, shape: tuple, path: str | Path, dtype=np.float64) -> np.ndarray:
+    """``data[key]`` as an array of ``shape`` (-1 = any length) with finite values."""
+    if key not in data:
+        raise InputError(path, f"missing key {key!r}")
+    try:
+        arr = np.asarray(data[key], dtype=dtype)
+    except (TypeError, ValueError) as exc:
+        raise InputError(path, f"{key!r} is not numeric ({exc})") from exc
+    if arr.ndim != len(shape) or any(s not in (-1, a) for s, a in zip(shape, arr.shape)):
+        want = "x".join("N" if s == -1 else str(s) for s in shape)
+        raise InputError(path, f"{key!r} has shape {arr.shape}, expected ({want})")
+    if not np.isfinite(arr).all():
+        raise InputError(path, f"{key!r} contains NaN or infinite values")
+    return arr
+
+
+def check_mesh(vertices, faces, path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices (V, 3) float64 and faces (F, 3) int64 after checking them; errors name ``path``."""
+    try:
+        return as_mesh(vertices, faces, name="mesh")
+    except InputError as exc:
+        raise InputError(path, exc.problem) from exc
+
+
+def read_obj(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Read the geometry of a Wavefront OBJ file, keeping the file's vertex order.
+
+    Only ``v`` and ``f`` records are used (texture coordinates, normals, groups and materials
+    are ignored); polygons are fan-triangulated and negative (relative) indices resolved.
+    A dedicated reader rather than ``trimesh.load`` because trimesh may split or reorder
+    vertices at texture seams, and the readers must return the file's vertices exactly.
+
+    Returns
+    -------
+    vertices : (V, 3) float64
+    faces : (F, 3) int64, 0-based
+
+    Raises
+    ------
+    InputError
+        Missing or unreadable file, malformed record, no faces, non-finite vertices, or
+        faces indexing missing vertices.
+    """
+    path = require_file(path)
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace")
+    except OSError as exc:
+        raise InputError(path, f"cannot read file ({exc})") from exc
+    lines = text.splitlines()
+    v_lines = [line[2:] for line in lines if line.startswith("v ")]
+    try:
+        v = np.array(" ".join(v_lines).split(), dtype=np.float64)
+        if v.size != 3 * len(v_lines):  # some records carry a w or colours: keep x y z
+            v = np.array([line.split()[:3] for line in v_lines], dtype=np.float64)
+        v = v.reshape(-1, 3)
+    except ValueError as exc:
+        raise InputError(path, "malformed vertex record (expected 3 coordinates)") from exc
+    faces = _triangles_fast(text, lines)
+    if faces is None:
+        faces = _faces_general(lines, path)
+    return check_mesh(v, faces, path)
+
+
+_TRIANGLE_RECORD = re.compile(r"^f +\S+ +\S+ +\S+ *$", re.MULTILINE)
+
+
+def _triangles_fast(text: str, lines: list[str]) -> np.ndarray | None:
+    """Faces of a file whose ``f`` records are all triangles with positive indices, parsed
+    with one regex and one conversion instead of a Python loop per line; None otherwise."""
+    f_lines = [line[2:] for line in lines if line.startswith("f ")]
+    if len(_TRIANGLE_RECORD.findall(text)) != len(f_lines):
+        return None
+    tokens = re.sub(r"/\S*", "", " ".join(f_lines)).split()
+    try:
+        idx = np.array(tokens, dtype=np.int64)
+    except ValueError:
+        return None
+    if idx.size != 3 * len(f_lines) or (idx.size and idx.min() < 1):
+        return None
+    return idx.reshape(-1, 3) - 1
+
+
+def _faces_general(lines: list[str], path: Path) -> np.ndarray:
+    """Faces of any OBJ: polygons fan-triangulated, negative indices resolved, line by line."""
+    faces: list[list[int]] = []
+    n_verts = 0
+    for lineno, line in enumerate(lines, start=1):
+        if line.startswith("v "):
+            n_verts += 1
+        elif line.startswith("f "):
+            try:
+                idx = [int(tok.split("/", 1)[0]) for tok in line.split()[1:]]
+            except ValueError as exc:
+                raise InputError(path, f"line {lineno}: malformed face record") from exc
+            # OBJ indices are 1-based; negative ones count back from the last vertex read.
+            idx = [i - 1 if i > 0 else n_verts + i for i in idx]
+            faces.extend([idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1))
+    return np.array(faces, dtype=np.int64).reshape(-1, 3)
+
+
+def write_obj(path: str | Path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    """Write a triangle mesh as OBJ atomically (``%.9g``: 1e-9 m resolution near 1 m)."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    buf = io.StringIO()
+    np.savetxt(buf, vertices, fmt="v %.9g %.9g %.9g")
+    np.savetxt(buf, faces + 1, fmt="f %d %d %d")
+    write_text_atomic(path, buf.getvalue())
+
+
+def check_image(path: str | Path) -> tuple[int, int]:
+    """Decode an image to check that it is readable; return its ``(height, width)`` in pixels.
+
+    Raises
+    ------
+    InputError
+        Missing file, undecodable data, or a JPEG without its end-of-image marker (cv2
+        decodes a truncated JPEG into a partly grey image with only a warning).
+    """
+    import cv2
+
+    path = require_file(path)
+    data = np.fromfile(path, dtype=np.uint8)
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if img is None:
+        raise InputError(path, "not a readable image")
+    if data[:2].tobytes() == b"\xff\xd8" and b"\xff\xd9" not in data[-64:].tobytes():
+        raise InputError(path, "truncated JPEG (no end-of-image marker)")
+    return int(img.shape[0]), int(img.shape[1])
+
+
+def as_str(value: Any) -> str:
+    """A pickled string field (``str`` or ``bytes`` from Python-2 pickles) as ``str``."""
+    return value.decode("latin1") if isinstance(value, bytes) else str(value)

@@ -1,0 +1,134 @@
+"""Mesh topology for the sign test: welding, closedness, angle-weighted pseudo-normals."""
+
+from __future__ import annotations
+
+import igl
+import numpy as np
+import pymeshlab
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from hoprep.geometry._arrays import face_normals
+
+
+def weld_by_position(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Merge vertices at exactly the same position: ``(unique vertices (U, 3), faces (F, 3))``.
+
+    Meshes read from OBJ/PLY often split vertices along UV or normal seams; for topology
+    (is the surface closed?) such copies are the same vertex. Face order is kept.
+    """
+    unique, inverse = np.unique(vertices, axis=0, return_inverse=True)
+    return unique, inverse.reshape(-1)[faces]
+
+
+def directed_edges(faces: np.ndarray) -> np.ndarray:
+    """(3F, 2) directed edges, row ``3 * f + k`` going from vertex k to vertex k + 1 of face f."""
+    return np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)
+
+
+def edge_twins(faces: np.ndarray) -> np.ndarray | None:
+    """Twin of each directed edge if the mesh is closed and consistently oriented, else None.
+
+    Closed and oriented: every edge has exactly two faces that traverse it in opposite
+    directions (``faces`` welded, no repeated index in a face). That is the condition under
+    which the angle-weighted pseudo-normal sign test is exact. The result maps row
+    ``3 f + k`` of :func:`directed_edges` to the row of the same edge in the other face.
+    """
+    if (faces[:, 0] == faces[:, 1]).any() or (faces[:, 1] == faces[:, 2]).any() \
+            or (faces[:, 2] == faces[:, 0]).any():
+        return None
+    edges = directed_edges(faces)
+    n_vert = int(faces.max()) + 1
+    key = edges[:, 0] * n_vert + edges[:, 1]
+    order = np.argsort(key)
+    key_sorted = key[order]
+    if (np.diff(key_sorted) == 0).any():
+        return None  # a directed edge used twice: non-manifold or inconsistent winding
+    reverse = edges[:, 1] * n_vert + edges[:, 0]
+    pos = np.minimum(np.searchsorted(key_sorted, reverse), len(key_sorted) - 1)
+    if not (key_sorted[pos] == reverse).all():
+        return None  # an edge without its reverse: a boundary (or a flipped neighbour)
+    return order[pos]
+
+
+def count_components(faces: np.ndarray, n_vert: int) -> int:
+    """Number of connected components of faces sharing vertices (unreferenced ones ignored)."""
+    rows = np.repeat(faces[:, 0], 2)
+    cols = faces[:, 1:].reshape(-1)
+    graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_vert, n_vert))
+    labels = connected_components(graph, directed=False)[1]
+    return int(len(np.unique(labels[faces.reshape(-1)])))
+
+
+def signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Volume enclosed by a closed surface; negative when its faces point inwards."""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
+def pseudo_normals(vertices: np.ndarray, faces: np.ndarray, twins: np.ndarray
+                   ) -> tuple[np.ndarray, ...]:
+    """Angle-weighted pseudo-normals of a closed, oriented mesh (welded ``faces``).
+
+    Parameters
+    ----------
+    vertices : (V, 3) float64
+    faces : (F, 3) int64
+        Welded faces.
+    twins : (3F,) int64
+        From :func:`edge_twins`.
+
+    Returns
+    -------
+    face_n : (F, 3) float64
+        Unit face normals.
+    edge_n : (F, 3, 3) float64
+        ``edge_n[f, k]``: sum of the normals of the two faces sharing edge k of face f.
+    vertex_n : (V, 3) float64
+        Sum over incident faces of the face normal weighted by the corner angle.
+    """
+    face_n, _ = face_normals(vertices, faces)
+    tri = vertices[faces]
+    vertex_n = np.zeros_like(vertices)
+    for k in range(3):
+        e1 = tri[:, (k + 1) % 3] - tri[:, k]
+        e2 = tri[:, (k + 2) % 3] - tri[:, k]
+        cos = np.einsum("ij,ij->i", e1, e2) / np.maximum(
+            np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1), 1e-300)
+        weighted = np.arccos(np.clip(cos, -1.0, 1.0))[:, None] * face_n
+        for axis in range(3):  # bincount is an order of magnitude faster than add.at
+            vertex_n[:, axis] += np.bincount(faces[:, k], weighted[:, axis], len(vertices))
+    face_of = np.repeat(np.arange(len(faces)), 3)
+    edge_n = (face_n[face_of] + face_n[face_of[twins]]).reshape(len(faces), 3, 3)
+    return face_n, edge_n, vertex_n
+
+
+def suspect_faces(vertices: np.ndarray, faces: np.ndarray, welded: np.ndarray,
+                  flip: float) -> np.ndarray:
+    """(F,) bool: faces near which the pseudo-normal sign of a closed mesh may be wrong.
+
+    The pseudo-normal tells on which side of the *closest sheet* a point lies. That is the
+    inside/outside answer only where the sheet is not itself inside another part of the mesh.
+    Self-intersecting meshes (posed MANO hands often are) and nested or overlapping shells
+    have such buried sheets. Flagged: faces that cross another face (pymeshlab), faces
+    buried whole (non-zero winding number just outside their centroid), and their one-ring.
+    """
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=vertices, face_matrix=faces))
+    ms.compute_selection_by_self_intersections_per_face()
+    suspect = ms.current_mesh().face_selection_array().astype(bool)
+    n_vert = int(welded.max()) + 1
+    if count_components(welded, n_vert) > 1 or suspect.any():
+        # Just outside an exposed face the winding number is 0; outside a face buried in k
+        # other parts it is k. (On the face itself it is ill-defined.) The step is tiny so
+        # that it does not cross another sheet; a sheet closer than that to another one can
+        # be missed, a limit stated in docs/geometry.md.
+        unit, _ = face_normals(vertices, faces)
+        step = 1e-6 * np.linalg.norm(vertices.max(axis=0) - vertices.min(axis=0))
+        probe = vertices[faces].mean(axis=1) + (flip * step) * unit
+        suspect |= np.abs(igl.fast_winding_number(vertices, faces, probe)) >= 0.5
+    if suspect.any():
+        near = np.zeros(n_vert, bool)
+        near[welded[suspect].reshape(-1)] = True
+        suspect |= near[welded].any(axis=1)
+    return suspect

@@ -1,0 +1,115 @@
+"""Random points on and around triangle meshes.
+
+:func:`sample_surface` draws points uniformly by area (hoeval uses it with 30,000 points per
+mesh); :func:`sdf_sample_points` draws the SDF training points of sdf_sampling.md section 2.
+Both take a ``numpy.random.Generator`` (see :func:`hoprep.seeding.rng_for`), so results are
+reproducible for a given seed and key.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hoprep.errors import InputError
+from hoprep.geometry._arrays import as_mesh, face_normals
+
+__all__ = ["sample_surface", "sdf_sample_points"]
+
+
+def sample_surface(vertices, faces, n: int, rng: np.random.Generator
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Draw ``n`` points uniformly by area on a triangle mesh.
+
+    A triangle is chosen with probability proportional to its area, then a point uniformly
+    inside it (two uniform numbers folded back into the triangle when their sum exceeds 1).
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+        Vertex positions (any unit; points come out in the same unit).
+    faces : (F, 3) int
+        Triangles.
+    n : int
+        Number of points (>= 0).
+    rng : numpy.random.Generator
+        Source of randomness.
+
+    Returns
+    -------
+    points : (n, 3) float64
+    face_index : (n,) int64
+        The triangle each point lies on.
+    """
+    verts, tris = as_mesh(vertices, faces)
+    if int(n) != n or n < 0:
+        raise InputError(None, f"n must be a non-negative integer, got {n!r}")
+    _, area = face_normals(verts, tris)
+    cumulative = np.cumsum(area)
+    total = cumulative[-1]
+    if not total > 0:
+        raise InputError(None, "cannot sample a mesh whose total area is zero")
+    # searchsorted on the running area is an exact inverse-CDF draw and never picks a
+    # zero-area face; the clip guards the u == total edge case of floating point.
+    face_index = np.searchsorted(cumulative, rng.random(int(n)) * total, side="right")
+    face_index = np.minimum(face_index, len(tris) - 1)
+    uv = rng.random((int(n), 2))
+    fold = uv.sum(axis=1) > 1.0
+    uv[fold] = 1.0 - uv[fold]
+    a, b, c = (verts[tris[face_index, k]] for k in range(3))
+    points = a + uv[:, :1] * (b - a) + uv[:, 1:] * (c - a)
+    return points, face_index.astype(np.int64)
+
+
+def sdf_sample_points(vertices, faces, rng: np.random.Generator, n_total: int = 20000,
+                      var1: float = 0.005, var2: float = 0.0005, n_uniform: int | None = None,
+                      bound: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """SDF training points for one mesh, in normalised units (sdf_sampling.md section 2).
+
+    ``(n_total - n_uniform) / 2`` points are drawn on the surface by area; each is perturbed
+    twice with isotropic Gaussian noise, once of variance ``var1`` and once of ``var2``
+    (variances, not standard deviations: 0.005 is a std of 0.0707). ``n_uniform`` more points
+    are uniform in the cube ``[-bound, bound]^3``. Defaults give 9,400 + 9,400 + 1,200.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+        The mesh, already normalised (:mod:`hoprep.geometry.normalize`).
+    faces : (F, 3) int
+    rng : numpy.random.Generator
+    n_total : int
+        Number of points in all (default 20,000).
+    var1, var2 : float
+        Noise variances of the two perturbed copies (defaults 0.005 and 0.0005, in squared
+        normalised units).
+    n_uniform : int or None
+        Number of uniform points; ``None`` (default) keeps 47/50 of ``n_total`` near the
+        surface (rounded down to an even count) and puts the rest in the cube.
+    bound : float
+        Half-size of the cube of uniform points (default 1.0, normalised units).
+
+    Returns
+    -------
+    points : (n_total, 3) float64
+        Rows ``[0, m)`` carry noise ``var1``, ``[m, 2m)`` noise ``var2`` (same surface points
+        in the same order), the last ``n_uniform`` rows are uniform.
+    source_face : (n_total,) int64
+        Triangle each near-surface point was drawn on; -1 for uniform points.
+    """
+    if int(n_total) != n_total or n_total < 0:
+        raise InputError(None, f"n_total must be a non-negative integer, got {n_total!r}")
+    if n_uniform is None:
+        n_uniform = n_total - 2 * ((n_total * 47 // 50) // 2)
+    if int(n_uniform) != n_uniform or not 0 <= n_uniform <= n_total \
+            or (n_total - n_uniform) % 2:
+        raise InputError(None, f"n_uniform must be in [0, n_total] with n_total - n_uniform "
+                         f"even, got n_uniform={n_uniform!r}, n_total={n_total!r}")
+    if var1 < 0 or var2 < 0 or not bound > 0:
+        raise InputError(None, "variances must be >= 0 and bound > 0")
+    m = (n_total - n_uniform) // 2
+    surface, face = sample_surface(vertices, faces, m, rng)
+    near1 = surface + rng.normal(0.0, np.sqrt(var1), surface.shape)
+    near2 = surface + rng.normal(0.0, np.sqrt(var2), surface.shape)
+    uniform = rng.uniform(-bound, bound, (int(n_uniform), 3))
+    points = np.concatenate([near1, near2, uniform])
+    source = np.concatenate([face, face, np.full(int(n_uniform), -1, np.int64)])
+    return points, source

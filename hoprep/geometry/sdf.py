@@ -1,0 +1,283 @@
+"""Exact signed distance from points to a triangle mesh (NEGATIVE INSIDE), and inside tests.
+
+Method (chosen by measurement, see docs/geometry.md):
+
+1. closest triangle: fcpw's vectorised BVH query (float32, on coordinates centred on the
+   mesh so that float32 spacing stays small);
+2. closest point and distance: recomputed exactly in float64 on that triangle;
+3. sign: for a closed, edge-manifold, consistently oriented mesh, the angle-weighted
+   pseudo-normal of the closest feature (face, edge or vertex; Baerentzen & Aanaes 2005),
+   which is exact for such meshes and nearly free ("pseudonormal"). If such a mesh
+   intersects itself or has nested/overlapping shells, points whose closest face is on or
+   next to a crossing or buried sheet take the winding-number sign instead
+   ("pseudonormal+winding-number"). For any other mesh (open, with holes, non-manifold,
+   double-sided faces), the generalised winding number (libigl's fast winding number;
+   inside where ``|w| >= 0.5``; "winding-number").
+
+The method actually used is reported in ``SignedDistance.method`` so that output metadata
+can state it. Note trimesh's ``signed_distance`` is positive inside; this module's is not.
+"""
+
+from __future__ import annotations
+
+import operator
+from dataclasses import dataclass
+
+import fcpw
+import igl
+import numpy as np
+
+from hoprep.errors import InputError
+from hoprep.geometry import _topology
+from hoprep.geometry._arrays import as_mesh, as_points
+from hoprep.geometry._triangle import EDGE, FACE, VERTEX, TriangleTable
+
+__all__ = ["HYBRID", "PSEUDONORMAL", "WINDING_NUMBER", "MeshDistance", "SignedDistance",
+           "contains", "signed_distance", "winding_number"]
+
+PSEUDONORMAL = "pseudonormal"
+WINDING_NUMBER = "winding-number"
+HYBRID = "pseudonormal+winding-number"
+_SIGN_METHODS = ("auto", PSEUDONORMAL, WINDING_NUMBER)
+_PRIMITIVE = operator.attrgetter("primitive_index")
+
+
+@dataclass(frozen=True)
+class SignedDistance:
+    """Signed distances of N points to a mesh.
+
+    Attributes
+    ----------
+    distance : (N,) float64
+        Signed distance, in the mesh's units; NEGATIVE INSIDE, positive outside, 0 on it.
+    closest_point : (N, 3) float64
+        The closest point on the surface.
+    face : (N,) int64
+        Index of the triangle holding the closest point.
+    method : str
+        How the sign was decided: ``"pseudonormal"``, ``"pseudonormal+winding-number"``
+        or ``"winding-number"`` (see the module docstring).
+    """
+
+    distance: np.ndarray
+    closest_point: np.ndarray
+    face: np.ndarray
+    method: str
+
+
+class MeshDistance:
+    """Distance queries against one triangle mesh, built once and queried many times.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+        Vertex positions (metres, or normalised units; results are in the same unit).
+    faces : (F, 3) int
+        Triangles, counter-clockwise seen from outside.
+    sign_method : {"auto", "pseudonormal", "winding-number"}
+        ``"auto"`` (default) uses the pseudo-normal when the mesh is closed and consistently
+        oriented (after welding vertices at equal positions), else the winding number;
+        ``"winding-number"`` forces the winding number. The method finally used (with the
+        self-intersection fallback) is in :attr:`sign_method` and in every result.
+
+    Examples
+    --------
+    >>> import trimesh
+    >>> box = trimesh.creation.box(extents=(2, 2, 2))
+    >>> md = MeshDistance(box.vertices, box.faces)
+    >>> res = md.signed_distance([[0, 0, 0.5], [0, 0, 3.0]])
+    >>> res.distance.round(6).tolist(), res.method
+    ([-0.5, 2.0], 'pseudonormal')
+    """
+
+    def __init__(self, vertices, faces, sign_method: str = "auto"):
+        if sign_method not in _SIGN_METHODS:
+            raise InputError(None, f"sign_method must be one of {_SIGN_METHODS}, got {sign_method!r}")
+        self.vertices, self.faces = as_mesh(vertices, faces)
+        welded_vertices, self._welded = _topology.weld_by_position(self.vertices, self.faces)
+        #: True when the welded mesh is closed, edge-manifold and consistently oriented.
+        twins = _topology.edge_twins(self._welded)
+        self.closed = twins is not None
+        if sign_method == PSEUDONORMAL and not self.closed:
+            raise InputError(None, "the pseudo-normal sign needs a closed, consistently "
+                             "oriented mesh; use sign_method='winding-number' or 'auto'")
+        self._suspect = None
+        if sign_method == WINDING_NUMBER or not self.closed:
+            self.sign_method = WINDING_NUMBER
+        else:
+            self._prepare_pseudonormals(welded_vertices, twins)
+        # fcpw works in float32: centre the coordinates so that their spacing stays small.
+        self._center = 0.5 * (self.vertices.min(axis=0) + self.vertices.max(axis=0))
+        self._scene = fcpw.scene_3D()
+        self._scene.set_object_count(1)
+        self._scene.set_object_vertices(
+            np.asfortranarray(self.vertices - self._center, dtype=np.float32), 0)
+        self._scene.set_object_triangles(np.asfortranarray(self.faces, dtype=np.int32), 0)
+        self._scene.build(fcpw.aggregate_type.bvh_surface_area, True)
+        self._triangles = TriangleTable(self.vertices, self.faces)
+
+    def _prepare_pseudonormals(self, welded_vertices: np.ndarray, twins: np.ndarray) -> None:
+        face_n, edge_n, vertex_n = _topology.pseudo_normals(welded_vertices, self._welded,
+                                                            twins)
+        self._normals = np.ascontiguousarray(face_n.T), edge_n, vertex_n
+        # A closed mesh whose faces all point inwards: the enclosed region is still inside.
+        self._flip = -1.0 if _topology.signed_volume(self.vertices, self.faces) < 0 else 1.0
+        suspect = _topology.suspect_faces(self.vertices, self.faces, self._welded, self._flip)
+        #: Faces (bool (F,)) near which the winding number decides the sign instead.
+        self._suspect = suspect if suspect.any() else None
+        self.sign_method = PSEUDONORMAL if self._suspect is None else HYBRID
+
+    def closest(self, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Unsigned closest-point query.
+
+        Parameters
+        ----------
+        points : (N, 3) float
+            Query points, in the mesh's units.
+
+        Returns
+        -------
+        distance : (N,) float64
+            Unsigned distance, exact in float64 on the triangle that fcpw found closest.
+        closest_point : (N, 3) float64
+        face : (N,) int64
+        """
+        distance, closest, face, _, _ = self._query(as_points(points))
+        return distance, closest, face
+
+    def signed_distance(self, points) -> SignedDistance:
+        """Signed distance of each point (NEGATIVE INSIDE), closest point and face.
+
+        Parameters
+        ----------
+        points : (N, 3) float
+            Query points, in the mesh's units.
+
+        Returns
+        -------
+        SignedDistance
+        """
+        pts = as_points(points)
+        distance, closest, face, region, offset = self._query(pts)
+        if self.sign_method == WINDING_NUMBER:
+            outside = ~self.contains(pts)
+        else:
+            outside = self._pseudonormal_outside(offset, face, region)
+            if self._suspect is not None:
+                check = np.flatnonzero(self._suspect[face])
+                outside[check] = ~self.contains(pts[check])
+        return SignedDistance(np.where(outside, distance, -distance), closest, face,
+                              self.sign_method)
+
+    def _query(self, pts: np.ndarray) -> tuple[np.ndarray, ...]:
+        """fcpw picks the closest triangle (float32); the rest is exact float64 on it."""
+        if len(pts) == 0:
+            return (np.zeros(0), np.zeros((0, 3)), np.zeros(0, np.int64),
+                    np.zeros(0, np.int8), np.zeros((3, 0)))
+        # Queries in Morton order walk the BVH coherently: 30-45% faster than random order.
+        pts_t = np.ascontiguousarray(pts.T)
+        order = _morton_order(pts_t)
+        query = np.empty((3, len(pts)), np.float32)
+        np.subtract(np.take(pts_t, order, axis=1), self._center[:, None], out=query,
+                    casting="same_kind")
+        hits = fcpw.interaction_3D_list()
+        # query.T is the (N, 3) Fortran-ordered float32 array fcpw expects, without a copy
+        self._scene.find_closest_points(query.T, np.full(len(pts), np.inf, np.float32), hits)
+        face = np.empty(len(pts), np.int64)
+        face[order] = np.fromiter(map(_PRIMITIVE, hits), np.int64, len(pts))
+        closest, region, offset = self._triangles.closest(pts_t, face)
+        distance = np.sqrt(offset[0] ** 2 + offset[1] ** 2 + offset[2] ** 2)
+        return distance, closest, face, region, offset
+
+    def winding_number(self, points) -> np.ndarray:
+        """Generalised winding number (N,) float64: ~1 inside, ~0 outside (fast, approximate)."""
+        pts = as_points(points)
+        if len(pts) == 0:
+            return np.zeros(0)
+        return igl.fast_winding_number(self.vertices, self.faces, pts)
+
+    def contains(self, points) -> np.ndarray:
+        """Inside test (N,) bool by the winding number, ``|w| >= 0.5``.
+
+        Robust for open and non-manifold meshes; ``|w|`` makes it independent of a global
+        orientation flip. Points on the surface may fall either way.
+        """
+        return np.abs(self.winding_number(points)) >= 0.5
+
+    def _pseudonormal_outside(self, offset, face, region) -> np.ndarray:
+        """True where ``offset`` (point minus closest point, (3, N)) leaves the surface."""
+        face_n, edge_n, vertex_n = self._normals
+        side = sum(offset[k] * np.take(face_n[k], face) for k in range(3))
+        # Closest points on an edge or a vertex use that feature's pseudo-normal instead.
+        rest = np.flatnonzero(region != FACE)
+        if len(rest):
+            where, on = region[rest], face[rest]
+            normal = np.empty((len(rest), 3))
+            for k in range(3):
+                at = where == EDGE[k]
+                normal[at] = edge_n[on[at], k]
+                at = where == VERTEX[k]
+                normal[at] = vertex_n[self._welded[on[at], k]]
+            side[rest] = np.einsum("ij,ji->i", normal, offset[:, rest])
+        return self._flip * side > 0
+
+
+def _spread_bits(bits: int) -> np.ndarray:
+    """Table of ``i`` with its bits spread three apart (bit b moved to bit 3 b)."""
+    i = np.arange(2 ** bits)
+    return sum(((i >> b) & 1) << (3 * b) for b in range(bits)).astype(np.uint16)
+
+
+# 5 bits per axis (32^3 cells, a 15-bit code): as coherent for the BVH as finer codes,
+# and a uint16 key sorts by radix sort.
+_MORTON_BITS = 5
+_SPREAD = _spread_bits(_MORTON_BITS)
+
+
+def _morton_order(points_t: np.ndarray) -> np.ndarray:
+    """Permutation (N,) sorting points, given as (3, N) rows, along a Z-order curve."""
+    # reductions along contiguous rows: several times faster than along axis 0 of (N, 3)
+    lo = points_t.min(axis=1)
+    span = max(float((points_t.max(axis=1) - lo).max()), 1e-300)
+    cells = ((points_t - lo[:, None]) * ((2 ** _MORTON_BITS - 1) / span)).astype(np.intp)
+    code = _SPREAD[cells[0]] | (_SPREAD[cells[1]] << 1) | (_SPREAD[cells[2]] << 2)
+    return np.argsort(code, kind="stable")
+
+
+def signed_distance(vertices, faces, points, sign_method: str = "auto") -> SignedDistance:
+    """Signed distance from points to a mesh, NEGATIVE INSIDE (one-shot :class:`MeshDistance`).
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+    faces : (F, 3) int
+    points : (N, 3) float
+    sign_method : {"auto", "pseudonormal", "winding-number"}
+
+    Returns
+    -------
+    SignedDistance
+        ``distance (N,)``, ``closest_point (N, 3)``, ``face (N,)``, ``method``.
+    """
+    return MeshDistance(vertices, faces, sign_method).signed_distance(points)
+
+
+def winding_number(vertices, faces, points, exact: bool = False) -> np.ndarray:
+    """Generalised winding number of each point w.r.t. a mesh, (N,) float64.
+
+    ``exact=True`` sums the solid angle of every triangle (libigl's ``winding_number``,
+    O(N F)); the default uses libigl's fast (hierarchical) winding number.
+    """
+    verts, tris = as_mesh(vertices, faces)
+    pts = as_points(points)
+    if len(pts) == 0:
+        return np.zeros(0)
+    if exact:
+        return igl.winding_number(verts, tris, pts)
+    return igl.fast_winding_number(verts, tris, pts)
+
+
+def contains(vertices, faces, points) -> np.ndarray:
+    """(N,) bool: True where a point is inside the mesh (``|winding number| >= 0.5``)."""
+    verts, tris = as_mesh(vertices, faces)
+    return np.abs(winding_number(verts, tris, points)) >= 0.5

@@ -1,0 +1,123 @@
+"""Mesh checks of one pair before sampling: failures, rejections with a reason, warnings.
+
+Wraps :mod:`hoprep.geometry.checks` with the pipeline's policy:
+
+* broken input (NaN, empty mesh, a mesh in millimetres instead of metres) raises
+  :class:`~hoprep.errors.InputError`: the pair fails and the error is recorded;
+* a pair that fails the double-sided-triangle test (sdf_sampling.md section 7) is *rejected*
+  (:class:`PairRejected`, with the two ratios), as the reference rejects it;
+* what cleaning had to repair is returned as warnings (``--strict`` turns them into failures).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hoprep.datasets.record import Record
+from hoprep.errors import HoprepError, InputError
+from hoprep.geometry import checks
+from hoprep.pipeline.config import CheckOptions
+
+
+class PairRejected(HoprepError):
+    """The pair is deliberately left out; ``reason`` is the key counted in the run summary."""
+
+    def __init__(self, reason: str, message: str, report: dict[str, Any] | None = None):
+        self.reason = reason
+        self.report = report or {}
+        super().__init__(message)
+
+
+@dataclass
+class CheckedPair:
+    """The pair's meshes after cleaning (camera frame, metres) and what the checks found."""
+
+    hand_verts: np.ndarray
+    hand_faces: np.ndarray
+    obj_verts: np.ndarray
+    obj_faces: np.ndarray
+    warnings: list[str] = field(default_factory=list)
+    report: dict[str, Any] = field(default_factory=dict)
+
+
+#: A mesh wider than this (metres) is taken to be in millimetres (a hand is ~0.2 m, the
+#: largest YCB / ShapeNet grasp objects well under 1 m).
+MAX_EXTENT_M = 3.0
+DOUBLE_SIDED = "double_sided_triangles"
+
+
+def check_pair(record: Record, opts: CheckOptions) -> CheckedPair:
+    """Check both meshes of ``record`` and clean the object; raise or reject as documented.
+
+    The hand keeps its MANO topology (778 vertices, 1552 faces: the part labels are per face),
+    so it is checked, not cleaned. The object is cleaned with
+    :func:`hoprep.geometry.checks.clean_mesh`; removed degenerate or duplicate faces and
+    flipped faces become warnings.
+
+    Raises
+    ------
+    InputError
+        NaN or infinite vertices, an empty mesh, a face index out of range, or a mesh whose
+        extent exceeds :data:`MAX_EXTENT_M` (wrong units).
+    """
+    hand_v, hand_f = _sane(record, "hand", record.hand_verts, record.hand_faces)
+    obj_v, obj_f = _sane(record, "obj", record.obj_verts, record.obj_faces)
+    warnings: list[str] = []
+    hand_report = checks.check_mesh(hand_v, hand_f)
+    if not hand_report.watertight:
+        warnings.append(f"hand mesh is not watertight ({hand_report.boundary_edges} boundary, "
+                        f"{hand_report.non_manifold_edges} non-manifold edges)")
+    try:
+        obj_v, obj_f, obj_report = checks.clean_mesh(obj_v, obj_f)
+    except InputError as exc:
+        raise InputError(None, f"{record.id}: object mesh: {exc.problem}") from None
+    for name in ("degenerate_faces", "duplicate_faces", "flipped_faces"):
+        if getattr(obj_report, name):
+            warnings.append(f"object mesh: cleaning changed {getattr(obj_report, name)} "
+                            f"{name.replace('_', ' ')}")
+    report = {"hand": dataclasses.asdict(hand_report), "obj": dataclasses.asdict(obj_report)}
+    return CheckedPair(hand_v, hand_f, obj_v, obj_f, warnings, report)
+
+
+def double_sided(hand_verts_n: np.ndarray, hand_faces: np.ndarray, obj_verts_n: np.ndarray,
+                 obj_faces: np.ndarray, opts: CheckOptions, report: dict[str, Any]) -> None:
+    """The double-sided-triangle test on both normalised meshes; raise :class:`PairRejected`.
+
+    Both meshes are tested in the pair's normalised frame, as the reference renders them.
+    The ratios of both go into ``report`` (and so into the run summary) either way.
+    """
+    if not opts.run:
+        return
+    for mesh, v, f in (("hand", hand_verts_n, hand_faces), ("obj", obj_verts_n, obj_faces)):
+        res = checks.double_sided_test(v, f, n_views=opts.num_views, resolution=opts.resolution,
+                                       max_back_pixel_ratio=opts.max_wrong_observation_ratio,
+                                       max_back_face_ratio=opts.max_bad_triangle_ratio,
+                                       normalize=False)
+        report[f"double_sided_{mesh}"] = dataclasses.asdict(res)
+        if not res.passed:
+            raise PairRejected(DOUBLE_SIDED, f"{mesh} mesh: {res.back_pixel_ratio:.3f} of the "
+                               f"observed pixels and {res.back_face_ratio:.3f} of the triangles "
+                               f"are seen from the back", report)
+
+
+def _sane(record: Record, mesh: str, verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Finite, non-empty, in range and in metres, or an :class:`InputError` saying which."""
+    verts, faces = np.asarray(verts, dtype=np.float64), np.asarray(faces)
+    where = f"{record.id}: {mesh} mesh"
+    if verts.ndim != 2 or verts.shape[1] != 3 or len(verts) == 0 or faces.ndim != 2 \
+            or faces.shape[1] != 3 or len(faces) == 0:
+        raise InputError(None, f"{where} is empty or malformed (vertices {verts.shape}, faces {faces.shape})")
+    if not np.isfinite(verts).all():
+        raise InputError(None, f"{where} has {int((~np.isfinite(verts)).any(axis=1).sum())} "
+                               "vertices with NaN or infinite coordinates")
+    if faces.min() < 0 or faces.max() >= len(verts):
+        raise InputError(None, f"{where} has face indices outside [0, {len(verts)})")
+    extent = float(np.ptp(verts, axis=0).max())
+    if extent > MAX_EXTENT_M:
+        raise InputError(None, f"{where} is {extent:.1f} m wide: wrong units? (millimetres "
+                               "instead of metres; meshes must be in metres)")
+    return verts, faces.astype(np.int64)

@@ -1,0 +1,118 @@
+"""Options of ``build-sdf-samples`` and where its outputs go.
+
+One frozen, picklable dataclass carries every option to the workers; its :meth:`fingerprint`
+ties resume markers to the options, so a restart with other options recomputes every pair.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import hoprep
+
+
+@dataclass(frozen=True)
+class SamplingOptions:
+    """The sampling recipe (sdf_sampling.md section 2); defaults are the reference's.
+
+    Attributes
+    ----------
+    num_samples : int
+        Points per mesh (hand and object each), 20,000 by default.
+    near_surface_ratio : float
+        Share of ``num_samples`` drawn near the surface (47/50); the rest is uniform in the cube.
+    variance_1, variance_2 : float
+        Variances of the two isotropic Gaussian perturbations (normalised units^2).
+    cube_half_size : float
+        Uniform points fill ``[-cube_half_size, cube_half_size]^3`` (1: the unit cube [-1, 1]^3).
+    radius_buffer : float
+        Normalisation radius factor (1.03).
+    """
+
+    num_samples: int = 20000
+    near_surface_ratio: float = 47 / 50
+    variance_1: float = 0.005
+    variance_2: float = 0.0005
+    cube_half_size: float = 1.0
+    radius_buffer: float = 1.03
+
+
+@dataclass(frozen=True)
+class CheckOptions:
+    """The double-sided-triangle test (sdf_sampling.md section 7); thresholds as the reference."""
+
+    run: bool = True
+    max_wrong_observation_ratio: float = 0.02
+    max_bad_triangle_ratio: float = 0.05
+    num_views: int = 100
+    resolution: int = 100
+
+
+@dataclass(frozen=True)
+class BuildOptions:
+    """Everything one ``build-sdf-samples`` run needs (the CLI fills it from its options).
+
+    Attributes
+    ----------
+    dataset, root, split : the dataset to read (``hoprep.datasets.open_dataset``).
+    out : output directory (layout: :func:`output_paths`).
+    seed : int, the run's seed (``hoprep.seeding.rng_for(seed, key)``).
+    strict : bool, turn mesh warnings into failures.
+    mano_root : MANO directory or None for the stand-in.
+    images : bool, write the 256x256 crops ``rgb/ID.jpg`` (DexYCB only).
+    jpeg_quality : int, quality of the crops.
+    dataset_options : extra keyword arguments for the dataset adapter.
+    """
+
+    dataset: str
+    root: str
+    split: str
+    out: str
+    seed: int = 0
+    strict: bool = False
+    mano_root: str | None = None
+    images: bool = True
+    jpeg_quality: int = 95
+    sampling: SamplingOptions = field(default_factory=SamplingOptions)
+    checks: CheckOptions = field(default_factory=CheckOptions)
+    dataset_options: tuple[tuple[str, Any], ...] = ()
+
+    def fingerprint(self) -> str:
+        """SHA-256 of the options that change the per-pair outputs (not ``out``)."""
+        d = dataclasses.asdict(self)
+        d.pop("out")
+        d["version"] = hoprep.__version__
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
+
+    def adapter_options(self) -> dict[str, Any]:
+        """Keyword arguments for ``open_dataset`` (the MANO root goes to the adapter too)."""
+        options = dict(self.dataset_options)
+        if self.mano_root is not None:
+            options.setdefault("mano_root", self.mano_root)
+        return options
+
+    def metadata(self) -> dict[str, Any]:
+        """Run metadata for the HDF5 store and the summary (JSON-able)."""
+        return {"toolkit": "hoprep", "toolkit_version": hoprep.__version__,
+                "dataset": self.dataset, "split": self.split, "seed": self.seed,
+                "sampling": dataclasses.asdict(self.sampling),
+                "checks": dataclasses.asdict(self.checks), "sign_convention": "negative inside",
+                "frame": "normalised: x_n = (x + offset) * scale"}
+
+
+def output_paths(out: str | Path, split: str, dataset: str) -> dict[str, Path]:
+    """Run-level output files under ``out`` (per-pair files: ``hoprep.store.pair_paths``)."""
+    out = Path(out)
+    return {
+        "store": out / f"sdf_{split}.h5",
+        "annotations": out / f"{dataset}_{split}.json",
+        "ids": out / "splits" / f"{split}.json",
+        "summary": out / f"run_summary_{split}.json",
+        "state": out / ".hoprep_state" / split,
+        "rgb": out / "rgb",
+    }

@@ -1,0 +1,118 @@
+"""The per-pair stages of ``build-sdf-samples``, each a function from plain data to plain data.
+
+normalise -> sample -> distances and labels -> (the task writes the files). Mesh checking
+lives in :mod:`hoprep.pipeline.checking`; orchestration in :mod:`hoprep.pipeline.task`.
+All sample arrays are in the pair's normalised frame; distances are NEGATIVE INSIDE.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from hoprep.errors import InputError
+from hoprep.geometry import normalize
+from hoprep.geometry.sampling import sdf_sample_points
+from hoprep.geometry.sdf import MeshDistance
+from hoprep.pipeline.config import SamplingOptions
+from hoprep.store import split_samples
+
+
+@dataclass
+class NormalisedPair:
+    """A hand-object pair mapped to the unit ball (``x_n = (x + offset) * scale``).
+
+    Attributes
+    ----------
+    hand_verts, obj_verts : (V, 3) float64, normalised units
+    hand_faces, obj_faces : (F, 3) int64
+    offset : (3,) float32, metres
+    scale : (1,) float32, 1/metres
+    """
+
+    hand_verts: np.ndarray
+    hand_faces: np.ndarray
+    obj_verts: np.ndarray
+    obj_faces: np.ndarray
+    offset: np.ndarray
+    scale: np.ndarray
+
+
+def normalise_pair(hand_verts: np.ndarray, hand_faces: np.ndarray, obj_verts: np.ndarray,
+                   obj_faces: np.ndarray, buffer: float = 1.03) -> NormalisedPair:
+    """Normalise both meshes with the pair's one transform (sdf_sampling.md section 1).
+
+    The saved float32 offset and scale are the ones applied, so loaders that invert with the
+    saved values recover the sampled points exactly.
+    """
+    offset, scale = normalize.normalization(hand_verts, obj_verts, buffer=buffer)
+    return NormalisedPair(normalize.apply(hand_verts, offset, scale), np.asarray(hand_faces),
+                          normalize.apply(obj_verts, offset, scale), np.asarray(obj_faces),
+                          offset, scale)
+
+
+def sample_points(verts: np.ndarray, faces: np.ndarray, rng: np.random.Generator,
+                  opts: SamplingOptions) -> tuple[np.ndarray, np.ndarray]:
+    """The SDF points of one normalised mesh: ``(points (n, 3), source_face (n,), -1 = uniform)``."""
+    near = 2 * ((int(round(opts.num_samples * opts.near_surface_ratio))) // 2)
+    return sdf_sample_points(verts, faces, rng, n_total=opts.num_samples, var1=opts.variance_1,
+                             var2=opts.variance_2, n_uniform=opts.num_samples - near,
+                             bound=opts.cube_half_size)
+
+
+@dataclass
+class PairSamples:
+    """The two per-mesh sample dicts (the npz contract) and the sign methods that made them."""
+
+    hand: dict[str, np.ndarray]
+    obj: dict[str, np.ndarray]
+    sign_methods: dict[str, str]
+
+
+def pair_samples(pair: NormalisedPair, hand_points: np.ndarray, hand_source: np.ndarray,
+                 obj_points: np.ndarray, hand_labels: np.ndarray) -> PairSamples:
+    """Exact signed distances of both point sets to both meshes, and the hand-part labels.
+
+    Parameters
+    ----------
+    pair : NormalisedPair
+    hand_points : (n, 3) float
+        Points sampled around the hand; ``hand_source`` (n,) int their source hand face, -1
+        for uniform points.
+    obj_points : (m, 3) float
+        Points sampled around the object.
+    hand_labels : (F_hand, 4) int
+        Part labels per hand face (``hoprep.mano.face_part_labels``).
+
+    Returns
+    -------
+    PairSamples
+        Hand points carry the labels of their source face (uniform points: of the nearest hand
+        face); object points carry the labels of their nearest hand face in ``_other``.
+    """
+    hand_labels = np.asarray(hand_labels)
+    if len(hand_labels) != len(pair.hand_faces):
+        raise InputError(None, f"{len(hand_labels)} hand-part label rows for "
+                               f"{len(pair.hand_faces)} hand faces")
+    hand_md = MeshDistance(pair.hand_verts, pair.hand_faces)
+    obj_md = MeshDistance(pair.obj_verts, pair.obj_faces)
+    h_self = hand_md.signed_distance(hand_points)
+    h_other = obj_md.signed_distance(hand_points)
+    o_self = obj_md.signed_distance(obj_points)
+    o_other = hand_md.signed_distance(obj_points)
+    hand_face = np.where(hand_source >= 0, hand_source, h_self.face)
+    zeros_h = np.zeros((len(hand_points), 4), np.int32)
+    zeros_o = np.zeros((len(obj_points), 4), np.int32)
+    hand = split_samples(hand_points, h_self.distance, h_other.distance, hand_labels[hand_face], zeros_h)
+    obj = split_samples(obj_points, o_self.distance, o_other.distance, zeros_o, hand_labels[o_other.face])
+    return PairSamples(hand, obj, {"hand": hand_md.sign_method, "obj": obj_md.sign_method})
+
+
+@lru_cache(maxsize=4)
+def hand_part_labels(mano_root: str | None, side: str) -> np.ndarray:
+    """``face_part_labels`` of the MANO model (cached per process): (1552, 4) int32."""
+    from hoprep.mano import face_part_labels, load_mano, resolve_mano_root
+
+    return face_part_labels(load_mano(resolve_mano_root(mano_root), side=side))

@@ -1,0 +1,131 @@
+"""One pair, start to end: the picklable task that :func:`hoprep.runner.run_tasks` runs.
+
+read the record -> check and clean the meshes -> normalise -> sample -> distances and labels
+-> write ``sdf_hand/ID.npz``, ``sdf_obj/ID.npz``, ``norm/ID.npz`` (and ``rgb/ID.jpg`` for
+DexYCB). Every file is written atomically; the runner writes the completion marker after.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from hoprep import crop
+from hoprep.datasets import SampleSkipped, open_dataset
+from hoprep.datasets.export import build_annotation, build_image
+from hoprep.datasets.record import Record
+from hoprep.errors import HoprepError, InputError
+from hoprep.io import write_bytes_atomic
+from hoprep.pipeline import checking, stages
+from hoprep.pipeline.config import BuildOptions, output_paths
+from hoprep.runner import Outcome, stage
+from hoprep.seeding import rng_for
+from hoprep.store import pair_paths, write_norm_file, write_sample_file
+
+# The dataset adapter of each worker process, opened on first use (adapters cache metas,
+# calibrations and object meshes, so one per process is both faster and bounded).
+_DATASETS: dict[tuple, Any] = {}
+
+
+class PairTask:
+    """Build the SDF samples of one pair; picklable (holds only the options)."""
+
+    def __init__(self, opts: BuildOptions):
+        self.opts = opts
+
+    def dataset(self):
+        o = self.opts
+        key = (o.dataset, o.root, o.split, o.mano_root, o.dataset_options)
+        if key not in _DATASETS:
+            _DATASETS.clear()
+            _DATASETS[key] = open_dataset(o.dataset, o.root, o.split, **o.adapter_options())
+        return _DATASETS[key]
+
+    def outputs(self, id: str) -> list[Path]:
+        paths = list(pair_paths(self.opts.out, id).values())
+        if self._writes_image():
+            paths.append(output_paths(self.opts.out, self.opts.split, self.opts.dataset)["rgb"] / f"{id}.jpg")
+        return paths
+
+    def _writes_image(self) -> bool:
+        return self.opts.images and self.opts.dataset == "dexycb"
+
+    def __call__(self, id: str) -> Outcome:
+        opts, timings = self.opts, {}
+        try:
+            record, checked, pair = self._prepare(id, timings)
+        except (SampleSkipped, checking.PairRejected) as exc:
+            report = getattr(exc, "report", {})
+            return Outcome(id, status="rejected", reason=exc.reason, timings=timings,
+                           info={"message": str(exc), "checks": report})
+        with stage(timings, "sample"):
+            hand_pts, hand_src = stages.sample_points(
+                pair.hand_verts, pair.hand_faces, rng_for(opts.seed, f"sdf/{opts.dataset}/{id}/hand"),
+                opts.sampling)
+            obj_pts, _ = stages.sample_points(
+                pair.obj_verts, pair.obj_faces, rng_for(opts.seed, f"sdf/{opts.dataset}/{id}/obj"),
+                opts.sampling)
+        with stage(timings, "distance"):
+            labels = stages.hand_part_labels(opts.mano_root, record.hand_side)
+            samples = stages.pair_samples(pair, hand_pts, hand_src, obj_pts, labels)
+        with stage(timings, "write"):
+            paths = pair_paths(opts.out, id)
+            write_sample_file(paths["hand"], samples.hand)
+            write_sample_file(paths["obj"], samples.obj)
+            write_norm_file(paths["norm"], pair.offset, pair.scale)
+            annotation = self._annotation(record, pair)
+            if self._writes_image():
+                self._write_crop(record, np.asarray(annotation["bbox"]))
+        info = {"annotation": annotation, "image": build_image(record),
+                "sign_methods": samples.sign_methods, "checks": checked.report,
+                "counts": {m: [len(s["pos"]), len(s["neg"])] for m, s in
+                           (("hand", samples.hand), ("obj", samples.obj))}}
+        return Outcome(id, warnings=checked.warnings, timings=timings, info=info)
+
+    def _prepare(self, id: str, timings: dict[str, float]):
+        """Read, check, normalise and run the double-sided test (which may reject the pair)."""
+        opts = self.opts
+        with stage(timings, "read"):
+            record = self.dataset().read(id)
+        with stage(timings, "check"):
+            checked = checking.check_pair(record, opts.checks)
+        if checked.warnings and opts.strict:
+            raise HoprepError(f"{id}: warnings are errors with --strict: {'; '.join(checked.warnings)}")
+        with stage(timings, "normalise"):
+            pair = stages.normalise_pair(checked.hand_verts, checked.hand_faces, checked.obj_verts,
+                                         checked.obj_faces, opts.sampling.radius_buffer)
+        with stage(timings, "double_sided"):
+            checking.double_sided(pair.hand_verts, pair.hand_faces, pair.obj_verts, pair.obj_faces,
+                                  opts.checks, checked.report)
+        return record, checked, pair
+
+    def _annotation(self, record: Record, pair: stages.NormalisedPair) -> dict[str, Any]:
+        """The readers' annotation plus the SDF normalisation and, for DexYCB, the crop cameras."""
+        ann = build_annotation(record)
+        ann["sdf_scale"] = float(pair.scale[0])
+        ann["sdf_offset"] = pair.offset.astype(float).tolist()
+        if record.dataset == "dexycb":
+            box = np.asarray(ann["bbox"])
+            k_virtual, rot = crop.virtual_camera(record.cam_K, box)
+            ann["crop_size"] = [crop.CROP_SIZE, crop.CROP_SIZE]
+            ann["crop_intrinsics"] = crop.crop_intrinsics(record.cam_K, box).tolist()
+            ann["virtual_intrinsics"] = k_virtual.tolist()
+            ann["virtual_rotation"] = rot.tolist()
+        return ann
+
+    def _write_crop(self, record: Record, box: np.ndarray) -> None:
+        if record.image_path is None:
+            raise InputError(None, f"{record.id}: the record has no image to crop")
+        image = cv2.imread(str(record.image_path), cv2.IMREAD_COLOR)
+        if image is None:
+            raise InputError(record.image_path, "cannot decode the image")
+        ok, buf = cv2.imencode(".jpg", crop.crop_image(image, box),
+                               [cv2.IMWRITE_JPEG_QUALITY, int(self.opts.jpeg_quality)])
+        if not ok:
+            raise HoprepError(f"{record.id}: JPEG encoding of the crop failed")
+        out = output_paths(self.opts.out, self.opts.split, self.opts.dataset)["rgb"]
+        write_bytes_atomic(out / f"{record.id}.jpg", buf.tobytes())
+

@@ -1,0 +1,354 @@
+"""Generic batch orchestration: run one task per id, in a process pool or on a Dask cluster.
+
+The runner knows nothing of geometry. A *task* is a picklable object with two methods:
+
+``task(id) -> Outcome``
+    does the work for one id and returns what happened (``ok`` or ``rejected``, with a reason,
+    warnings, per-stage timings and a small JSON-able ``info`` dict). Any exception it raises is
+    caught, recorded as a failure of that id, and the run goes on.
+``task.outputs(id) -> list[Path]``
+    the files the task writes for that id (empty for a rejected id is fine).
+
+Resume: after an id succeeds (or is rejected) the runner writes a completion marker
+``state_dir/ID.json`` LAST and atomically; it holds the outcome, the sizes of the declared
+outputs and a fingerprint of the run's arguments. A restarted run with the same fingerprint
+skips every id whose marker is present and whose outputs still have the recorded sizes, and
+reuses the recorded outcome, so a killed-and-restarted run ends with the same files and the
+same summary counts as an uninterrupted one. Failed ids get no marker and are retried.
+
+Results are collected by id and reported in sorted-id order, so they do not depend on the
+number of workers or on completion order.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import os
+import time
+import traceback
+from collections import Counter
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator, Protocol, Sequence
+
+from tqdm.auto import tqdm
+
+from hoprep.errors import HoprepError
+from hoprep.io import write_json_atomic
+
+STATUSES = ("ok", "rejected", "failed")
+
+
+@dataclasses.dataclass
+class Outcome:
+    """What happened to one id.
+
+    Attributes
+    ----------
+    id : str
+    status : str
+        ``"ok"``, ``"rejected"`` (a deliberate, reasoned refusal, e.g. a failed mesh check) or
+        ``"failed"`` (an exception; set by the runner).
+    reason : str or None
+        Short machine-readable reason of a rejection (counted in the summary).
+    error : str or None
+        ``"ExceptionType: message"`` of a failure.
+    warnings : list of str
+    timings : dict of str to float
+        Seconds spent per stage (see :func:`stage`).
+    info : dict
+        Small JSON-able data the caller collects after the run (e.g. annotation fields).
+    skipped : bool
+        True when the outcome was read back from a completion marker (resume).
+    """
+
+    id: str
+    status: str = "ok"
+    reason: str | None = None
+    error: str | None = None
+    warnings: list[str] = dataclasses.field(default_factory=list)
+    timings: dict[str, float] = dataclasses.field(default_factory=dict)
+    info: dict[str, Any] = dataclasses.field(default_factory=dict)
+    skipped: bool = False
+
+    def to_json(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d.pop("skipped")
+        return d
+
+
+class Task(Protocol):
+    def __call__(self, id: str) -> Outcome: ...
+
+    def outputs(self, id: str) -> list[Path]: ...
+
+
+@contextlib.contextmanager
+def stage(timings: dict[str, float], name: str) -> Iterator[None]:
+    """Add the wall time of the ``with`` body to ``timings[name]`` (seconds)."""
+    t0 = time.perf_counter()
+    try:
+        yield
+    finally:
+        timings[name] = timings.get(name, 0.0) + time.perf_counter() - t0
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """Parse ``"K/N"`` (0 <= K < N) into ``(K, N)``."""
+    try:
+        k, n = (int(p) for p in text.split("/"))
+    except ValueError:
+        raise HoprepError(f"--shard must look like K/N (e.g. 0/4), got {text!r}") from None
+    _check_shard((k, n))
+    return k, n
+
+
+def _check_shard(shard: tuple[int, int]) -> None:
+    k, n = shard
+    if n < 1 or not 0 <= k < n:
+        raise HoprepError(f"shard {k}/{n}: need N >= 1 and 0 <= K < N")
+
+
+def select_shard(ids: Iterable[str], shard: tuple[int, int] | None) -> list[str]:
+    """The ids of shard ``(k, n)``: every n-th id of the sorted list, starting at the k-th.
+
+    Round-robin over the sorted ids, so the shards are disjoint, cover all ids, differ in size
+    by at most one, and do not depend on the order the ids were given in.
+    """
+    ids = sorted(set(ids))
+    if shard is None:
+        return ids
+    _check_shard(shard)
+    k, n = shard
+    return ids[k::n]
+
+
+def _run_one(task: Task, id: str) -> Outcome:
+    """Run ``task(id)``; an exception becomes a ``failed`` outcome instead of ending the run."""
+    t0 = time.perf_counter()
+    try:
+        out = task(id)
+        if not isinstance(out, Outcome) or out.status not in ("ok", "rejected"):
+            raise TypeError(f"task returned {out!r}, expected an Outcome with status ok/rejected")
+    except Exception as exc:  # noqa: BLE001 - one bad id must not end a batch run
+        tb = traceback.format_exc(limit=-3)
+        out = Outcome(id=id, status="failed", error=f"{type(exc).__name__}: {exc}",
+                      info={"traceback": tb})
+    out.id = id
+    out.timings["total"] = time.perf_counter() - t0
+    return out
+
+
+class _Markers:
+    """Completion markers ``state_dir/ID.json``, tied to a fingerprint of the run arguments."""
+
+    def __init__(self, state_dir: Path, fingerprint: str):
+        self.dir = Path(state_dir)
+        self.fingerprint = fingerprint
+
+    def path(self, id: str) -> Path:
+        return self.dir / f"{id}.json"
+
+    def load(self, task: Task, id: str) -> Outcome | None:
+        """The recorded outcome of ``id`` when its marker and outputs are complete, else None."""
+        try:
+            rec = json.loads(self.path(id).read_text())
+        except (FileNotFoundError, json.JSONDecodeError):
+            return None
+        if rec.get("fingerprint") != self.fingerprint:
+            return None
+        sizes = rec.get("outputs", {})
+        expected = {str(p): _size(p) for p in task.outputs(id)} if rec["outcome"]["status"] == "ok" else {}
+        if sizes != expected or any(s is None for s in sizes.values()):
+            return None
+        return Outcome(**rec["outcome"], skipped=True)
+
+    def save(self, task: Task, out: Outcome) -> None:
+        outputs = {str(p): _size(p) for p in task.outputs(out.id)} if out.status == "ok" else {}
+        missing = [p for p, s in outputs.items() if s is None]
+        if missing:
+            raise HoprepError(f"task reported success for {out.id} but did not write {missing[0]}")
+        write_json_atomic(self.path(out.id), {"fingerprint": self.fingerprint,
+                                              "outcome": out.to_json(), "outputs": outputs})
+
+
+def read_marker(state_dir: str | Path, id: str) -> Outcome:
+    """The outcome recorded in the completion marker of ``id`` (``skipped`` set)."""
+    path = Path(state_dir) / f"{id}.json"
+    try:
+        rec = json.loads(path.read_text())
+    except (FileNotFoundError, json.JSONDecodeError) as exc:
+        raise HoprepError(f"{path}: no readable completion marker ({exc})") from None
+    return Outcome(**rec["outcome"], skipped=True)
+
+
+def _size(path: Path | str) -> int | None:
+    try:
+        return os.stat(path).st_size
+    except FileNotFoundError:
+        return None
+
+
+def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[int, int] | None = None,
+              scheduler: str | None = None, state_dir: str | Path | None = None,
+              fingerprint: str = "", progress: bool = True, desc: str = "pairs",
+              mp_context: str = "spawn", keep_info: bool = True) -> "RunSummary":
+    """Run ``task`` over ``ids`` and return the summary.
+
+    Parameters
+    ----------
+    task : Task
+        Picklable callable with an ``outputs(id)`` method (module docstring).
+    ids : sequence of str
+        All ids; duplicates are dropped and the list is sorted before sharding.
+    workers : int
+        Processes in the local pool; 1 runs in this process (no pickling, easiest to debug).
+    shard : (k, n) or None
+        Run only shard k of n (:func:`select_shard`).
+    scheduler : str or None
+        Address of a Dask distributed scheduler (``tcp://host:8786``); ``workers`` is then
+        ignored and the cluster's workers run the tasks.
+    state_dir : path or None
+        Where completion markers live; None disables resume.
+    fingerprint : str
+        Identifies the run's arguments; markers written under another fingerprint are ignored.
+    keep_info : bool
+        Keep each ``Outcome.info`` in the returned summary. With False (and a ``state_dir``)
+        the info of finished ids lives only in their markers (:func:`read_marker`), so the
+        memory of a run over 100k ids does not grow with what the tasks report.
+    """
+    if workers < 1:
+        raise HoprepError(f"workers must be >= 1, got {workers}")
+    todo_all = select_shard(ids, shard)
+    for i in todo_all:
+        if not i or "/" in i or "\\" in i or i.startswith("."):
+            raise HoprepError(f"id {i!r} cannot name a file (empty, a path separator or a leading dot)")
+    markers = _Markers(Path(state_dir), fingerprint) if state_dir is not None else None
+    t0 = time.perf_counter()
+    results: dict[str, Outcome] = {}
+    if markers is not None:
+        for i in todo_all:
+            done = markers.load(task, i)
+            if done is not None:
+                if not keep_info:
+                    done.info = {}
+                results[i] = done
+    todo = [i for i in todo_all if i not in results]
+    bar = tqdm(total=len(todo_all), initial=len(results), desc=desc, disable=not progress,
+               dynamic_ncols=True)
+
+    def collect(out: Outcome) -> None:
+        if markers is not None and out.status != "failed":
+            markers.save(task, out)
+            if not keep_info:
+                out.info = {}
+        results[out.id] = out
+        bar.update(1)
+
+    with bar:
+        if scheduler is not None:
+            _run_dask(task, todo, scheduler, collect)
+        elif workers == 1 or len(todo) <= 1:
+            for i in todo:
+                collect(_run_one(task, i))
+        else:
+            _run_pool(task, todo, workers, mp_context, collect)
+    ordered = [results[i] for i in todo_all]
+    return RunSummary.from_outcomes(ordered, wall_s=time.perf_counter() - t0, workers=workers,
+                                    shard=shard, scheduler=scheduler)
+
+
+def _run_pool(task: Task, ids: list[str], workers: int, mp_context: str,
+              collect: Callable[[Outcome], None]) -> None:
+    # A bounded window of pending futures keeps memory flat for runs over 100k ids.
+    window = 4 * workers
+    pending: set = set()
+    it = iter(ids)
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context(mp_context)) as pool:
+        while True:
+            while len(pending) < window:
+                nxt = next(it, None)
+                if nxt is None:
+                    break
+                pending.add(pool.submit(_run_one, task, nxt))
+            if not pending:
+                return
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                collect(fut.result())
+
+
+def _run_dask(task: Task, ids: list[str], scheduler: str, collect: Callable[[Outcome], None]) -> None:
+    try:
+        from dask.distributed import Client, as_completed
+    except ImportError as exc:  # pragma: no cover - dask is an optional extra
+        raise HoprepError("--scheduler needs dask[distributed] (pip install 'hoprep[distributed]')") from exc
+    with Client(scheduler) as client:
+        if not ids:
+            return
+        # Ship the task once to every worker instead of once per id.
+        task_f = client.scatter(task, broadcast=True, hash=False)
+        futures = client.map(_run_one, [task_f] * len(ids), ids, pure=False)
+        for fut in as_completed(futures):
+            collect(fut.result())
+            fut.release()
+
+
+@dataclasses.dataclass
+class RunSummary:
+    """Counts, rejections, failures and timings of one run (``to_json`` gives the summary file)."""
+
+    outcomes: list[Outcome]
+    counts: dict[str, int]
+    rejections: dict[str, int]
+    timings: dict[str, dict[str, float]]
+    wall_s: float
+    workers: int
+    shard: tuple[int, int] | None
+    scheduler: str | None
+
+    @classmethod
+    def from_outcomes(cls, outcomes: list[Outcome], **kw: Any) -> "RunSummary":
+        counts = {s: sum(o.status == s for o in outcomes) for s in STATUSES}
+        counts["total"] = len(outcomes)
+        counts["skipped"] = sum(o.skipped for o in outcomes)
+        counts["with_warnings"] = sum(bool(o.warnings) for o in outcomes)
+        rejections = dict(sorted(Counter(o.reason or "unspecified" for o in outcomes
+                                         if o.status == "rejected").items()))
+        return cls(outcomes=outcomes, counts=counts, rejections=rejections,
+                   timings=_timing_stats([o for o in outcomes if not o.skipped]), **kw)
+
+    def by_status(self, status: str) -> list[Outcome]:
+        return [o for o in self.outcomes if o.status == status]
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "counts": self.counts,
+            "rejections": self.rejections,
+            "rejected": {o.id: o.reason for o in self.by_status("rejected")},
+            "failures": {o.id: o.error for o in self.by_status("failed")},
+            "tracebacks": {o.id: o.info.get("traceback") for o in self.by_status("failed")},
+            "warnings": {o.id: o.warnings for o in self.outcomes if o.warnings},
+            "timings_s": self.timings,
+            "wall_s": self.wall_s,
+            "workers": self.workers,
+            "shard": None if self.shard is None else f"{self.shard[0]}/{self.shard[1]}",
+            "scheduler": self.scheduler,
+        }
+
+    def write(self, path: str | Path) -> None:
+        """Write :meth:`to_json` to ``path`` atomically."""
+        write_json_atomic(path, self.to_json(), indent=1)
+
+
+def _timing_stats(outcomes: list[Outcome]) -> dict[str, dict[str, float]]:
+    """Per stage: sum, mean and max seconds over the ids computed in this run."""
+    per: dict[str, list[float]] = {}
+    for o in outcomes:
+        for name, t in o.timings.items():
+            per.setdefault(name, []).append(t)
+    return {name: {"sum": sum(ts), "mean": sum(ts) / len(ts), "max": max(ts), "count": len(ts)}
+            for name, ts in per.items()}

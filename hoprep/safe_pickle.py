@@ -1,0 +1,165 @@
+"""A restricted unpickler for the data pickles the toolkit reads (MANO models, ObMan meta files).
+
+A pickle is a program: loading one with :func:`pickle.load` may call any importable function
+(``os.system`` included). :func:`restricted_load` resolves only an allow-list of globals, the ones
+that numpy arrays, numpy scalars, dtypes, scipy sparse matrices and plain containers need, plus
+inert stand-ins for chumpy classes (the official MANO pickles hold chumpy objects, and chumpy
+does not import on NumPy >= 1.24). Any other global raises :class:`UnsafePickleError` naming it.
+
+Python-2 pickles are read with ``encoding="latin1"``, which is how numpy's own byte buffers
+survive the str/bytes split.
+"""
+
+from __future__ import annotations
+
+import codecs
+import copyreg
+import io
+import os
+import pickle
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+import scipy.sparse
+
+from hoprep.errors import InputError, UnsafePickleError
+
+# Modules whose Python-2 names differ; pickle's fix_imports handles the builtins but not these.
+_MODULE_ALIASES = {"__builtin__": "builtins", "copy_reg": "copyreg"}
+
+_BUILTINS = {"set", "frozenset", "complex", "slice", "range", "bytearray", "object",
+             "list", "dict", "tuple", "int", "float", "bool", "str", "bytes"}
+
+# numpy moved numpy.core to numpy._core in 2.0; old pickles name the former, new ones the latter.
+_NUMPY_CORE_GLOBALS = {("multiarray", "_reconstruct"), ("multiarray", "scalar"),
+                       ("numeric", "_frombuffer")}
+
+_SPARSE_CLASSES = {"csc_matrix", "csr_matrix", "coo_matrix", "lil_matrix", "dok_matrix",
+                   "bsr_matrix", "dia_matrix", "csc_array", "csr_array", "coo_array"}
+
+
+class ChumpyStub:
+    """Inert stand-in for any chumpy class: it only keeps the pickled state.
+
+    ``chumpy_name`` is the ``module.Class`` the pickle asked for; ``state`` is the dict passed
+    to ``__setstate__`` (for ``reordering.Select``: ``a``, ``idxs``, ``preferred_shape``; for
+    ``ch.Ch``: ``x``).
+    """
+
+    chumpy_name = "chumpy.Ch"
+
+    def __init__(self, *args: Any, **kwargs: Any):
+        self.state: dict = {}
+        self.args = args
+
+    def __setstate__(self, state: Any) -> None:
+        self.state = state if isinstance(state, dict) else {"state": state}
+
+    def __repr__(self) -> str:
+        return f"<{self.chumpy_name} stub, keys={sorted(self.state)}>"
+
+
+_chumpy_stub_classes: dict[str, type] = {}
+
+
+def chumpy_stub_class(module: str, name: str) -> type:
+    """The (cached) :class:`ChumpyStub` subclass standing in for chumpy's ``module.name``."""
+    full = f"{module}.{name}"
+    if full not in _chumpy_stub_classes:
+        _chumpy_stub_classes[full] = type(name, (ChumpyStub,), {"chumpy_name": full})
+    return _chumpy_stub_classes[full]
+
+
+def _latin1_encode(text: str, encoding: str = "utf-8", errors: str = "strict") -> bytes:
+    """``_codecs.encode`` as Python 3 protocol-2 pickles use it for bytes; only text codecs."""
+    if encoding.lower().replace("-", "").replace("_", "") not in ("latin1", "iso88591", "utf8", "ascii"):
+        raise pickle.UnpicklingError(f"codec {encoding!r} is not allowed")
+    return codecs.encode(text, encoding, errors)
+
+
+def _numpy_global(module: str, name: str) -> Any:
+    for prefix in ("numpy.core.", "numpy._core."):
+        if module.startswith(prefix):
+            sub = module[len(prefix):]
+            if (sub, name) in _NUMPY_CORE_GLOBALS:
+                core = getattr(np, "_core", None) or np.core
+                return getattr(getattr(core, sub), name)
+    if module == "numpy" and name in ("ndarray", "dtype"):
+        return getattr(np, name)
+    return None
+
+
+class RestrictedUnpickler(pickle.Unpickler):
+    """An unpickler whose ``find_class`` only returns allow-listed globals."""
+
+    def __init__(self, file: BinaryIO, source: str | Path | None = None):
+        super().__init__(file, encoding="latin1")
+        self._source = source
+
+    def find_class(self, module: str, name: str) -> Any:
+        module = _MODULE_ALIASES.get(module, module)
+        if module == "builtins" and name in _BUILTINS:
+            return getattr(__import__("builtins"), name)
+        if module == "copyreg" and name in ("_reconstructor", "__newobj__"):
+            return getattr(copyreg, name)
+        if module == "_codecs" and name == "encode":
+            return _latin1_encode
+        if module == "collections" and name == "OrderedDict":
+            from collections import OrderedDict
+            return OrderedDict
+        found = _numpy_global(module, name)
+        if found is not None:
+            return found
+        # scipy.sparse.csc / scipy.sparse._csc / scipy.sparse: same classes, moved over versions.
+        if (module == "scipy.sparse" or module.startswith("scipy.sparse.")) and name in _SPARSE_CLASSES:
+            return getattr(scipy.sparse, name)
+        if module == "chumpy" or module.startswith("chumpy."):
+            return chumpy_stub_class(module, name)
+        raise UnsafePickleError(self._source, f"pickle refers to the global {module}.{name}, "
+                                              "which the restricted unpickler does not allow")
+
+
+def restricted_load(file_or_path: str | os.PathLike | BinaryIO) -> Any:
+    """Unpickle a data file, constructing only arrays, containers and chumpy stand-ins.
+
+    Parameters
+    ----------
+    file_or_path : str, path-like or binary file object
+        The pickle (Python 2 or 3, any protocol).
+
+    Returns
+    -------
+    object
+        The unpickled object (typically a dict of numpy arrays, scalars, strings, lists).
+
+    Raises
+    ------
+    InputError
+        The file is missing or is not a readable pickle (the message names the file).
+    UnsafePickleError
+        The pickle names a global outside the allow-list (the message names the global).
+    """
+    if isinstance(file_or_path, (str, os.PathLike)):
+        path = Path(file_or_path)
+        if not path.is_file():
+            raise InputError(path, "file not found")
+        with open(path, "rb") as f:
+            return _load(f, path)
+    source = getattr(file_or_path, "name", None)
+    return _load(file_or_path, source if isinstance(source, (str, Path)) else None)
+
+
+def _load(f: BinaryIO, source: str | Path | None) -> Any:
+    try:
+        return RestrictedUnpickler(f, source).load()
+    except UnsafePickleError:
+        raise
+    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError,
+            IndexError, KeyError, ImportError, UnicodeDecodeError, RecursionError) as exc:
+        raise InputError(source, f"not a readable pickle ({type(exc).__name__}: {exc})") from exc
+
+
+def restricted_loads(data: bytes) -> Any:
+    """:func:`restricted_load` for a pickle held in memory."""
+    return _load(io.BytesIO(data), None)

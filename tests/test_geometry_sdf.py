@@ -1,0 +1,275 @@
+"""Tests of hoprep.geometry.sdf: exact distances against brute force, signs against shapes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from hoprep.errors import InputError
+from hoprep.geometry._triangle import EDGE, FACE, VERTEX, closest_point_on_triangles
+from hoprep.geometry.sdf import (HYBRID, PSEUDONORMAL, WINDING_NUMBER, MeshDistance, contains,
+                                 signed_distance, winding_number)
+
+
+def _segment_dist2(p, s, e):
+    """(N, F) squared distance from points (N, 3) to segments s, e (F, 3)."""
+    se = e - s
+    t = np.einsum("nfk,fk->nf", p[:, None] - s[None], se) / np.maximum((se * se).sum(1), 1e-300)
+    q = s[None] + np.clip(t, 0, 1)[..., None] * se[None]
+    return ((p[:, None] - q) ** 2).sum(-1)
+
+
+def brute_force_distance(vertices, faces, points):
+    """Unsigned distance by a different method: plane projection if inside, else edges."""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    n = np.cross(b - a, c - a)
+    area2 = np.linalg.norm(n, axis=1)
+    unit = n / np.maximum(area2, 1e-300)[:, None]
+    h = np.einsum("nfk,fk->nf", points[:, None] - a[None], unit)
+    proj = points[:, None] - h[..., None] * unit[None]
+    # barycentric signs by sub-triangle orientation against the face normal
+    inside = np.ones(h.shape, bool)
+    for s, e in [(a, b), (b, c), (c, a)]:
+        side = np.einsum("nfk,fk->nf", np.cross(e - s, proj - s[None]), n)
+        inside &= side >= 0
+    inside &= area2 > 0
+    d2 = np.where(inside, h ** 2, np.inf)
+    for s, e in [(a, b), (b, c), (c, a)]:
+        d2 = np.minimum(d2, _segment_dist2(points, s, e))
+    return np.sqrt(d2.min(axis=1))
+
+
+def _points_around(vertices, n, rng, spread=0.5):
+    lo, hi = vertices.min(0), vertices.max(0)
+    pad = spread * (hi - lo)
+    return rng.uniform(lo - pad, hi + pad, (n, 3))
+
+
+def _near_surface(vertices, faces, n, rng, sigma):
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    pts, _ = trimesh.sample.sample_surface(mesh, n, seed=int(rng.integers(1 << 30)))
+    return pts + rng.normal(0, sigma, pts.shape)
+
+
+def _blob(subdiv=2, scale=0.05):
+    s = trimesh.creation.icosphere(subdiv)
+    d = s.vertices
+    r = 1 + 0.25 * np.sin(3 * d[:, 0]) * np.cos(2 * d[:, 1]) + 0.1 * np.sin(5 * d[:, 2])
+    return d * r[:, None] * scale + np.array([0.02, -0.1, 0.6]), s.faces
+
+
+MESHES = {
+    "blob_m": _blob(),
+    "box": (trimesh.creation.box(extents=(0.2, 0.1, 0.3)).vertices,
+            trimesh.creation.box(extents=(0.2, 0.1, 0.3)).faces),
+    "torus": (trimesh.creation.torus(0.1, 0.03, major_sections=24, minor_sections=12).vertices,
+              trimesh.creation.torus(0.1, 0.03, major_sections=24, minor_sections=12).faces),
+}
+
+
+@pytest.mark.parametrize("name", sorted(MESHES))
+def test_distance_matches_brute_force(name):
+    v, f = MESHES[name]
+    rng = np.random.default_rng(0)
+    pts = np.concatenate([_points_around(v, 150, rng),
+                          _near_surface(v, f, 150, rng, 0.002),
+                          v[rng.integers(len(v), size=10)]])  # exactly on vertices
+    res = signed_distance(v, f, pts)
+    ref = brute_force_distance(v, f, pts)
+    # the requirement is 1e-6 m; metre-scale meshes give ~1e-9 (float32 choice of triangle)
+    np.testing.assert_allclose(np.abs(res.distance), ref, rtol=0, atol=1e-8)
+    # the closest point is on the reported face and at the reported distance
+    np.testing.assert_allclose(np.linalg.norm(pts - res.closest_point, axis=1), ref, atol=1e-8)
+    on_face = np.abs(np.einsum("ij,ij->i", res.closest_point - v[f[res.face, 0]],
+                               np.cross(v[f[res.face, 1]] - v[f[res.face, 0]],
+                                        v[f[res.face, 2]] - v[f[res.face, 0]])))
+    assert on_face.max() < 1e-12
+    assert res.face.dtype == np.int64 and res.distance.dtype == np.float64
+
+
+def _convex_inside(vertices, faces, pts):
+    """Signed plane margin of a convex polyhedron: > 0 strictly inside."""
+    a = vertices[faces[:, 0]]
+    n = np.cross(vertices[faces[:, 1]] - a, vertices[faces[:, 2]] - a)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    return -np.einsum("nfk,fk->nf", pts[:, None] - a[None], n).max(axis=1)
+
+
+@pytest.mark.parametrize("shape", ["sphere", "box"])
+def test_sign_of_convex_shapes_is_exact(shape):
+    mesh = (trimesh.creation.icosphere(3, radius=0.08) if shape == "sphere"
+            else trimesh.creation.box(extents=(0.1, 0.2, 0.05)))
+    rng = np.random.default_rng(1)
+    pts = np.concatenate([_points_around(mesh.vertices, 2000, rng, 0.3),
+                          _near_surface(mesh.vertices, mesh.faces, 2000, rng, 1e-4)])
+    margin = _convex_inside(mesh.vertices, mesh.faces, pts)
+    res = signed_distance(mesh.vertices, mesh.faces, pts)
+    assert res.method == PSEUDONORMAL
+    clear = np.abs(margin) > 1e-9
+    np.testing.assert_array_equal(res.distance[clear] < 0, margin[clear] > 0)
+    # for a convex shape the inside distance is the plane margin itself
+    inside = margin > 0
+    np.testing.assert_allclose(-res.distance[inside], margin[inside], atol=1e-12)
+
+
+def test_sign_of_torus_matches_analytic_shape_away_from_surface():
+    big_r, small_r = 0.1, 0.03
+    torus = trimesh.creation.torus(big_r, small_r, major_sections=64, minor_sections=32)
+    rng = np.random.default_rng(2)
+    pts = rng.uniform(-0.15, 0.15, (5000, 3))
+    level = np.sqrt((np.hypot(pts[:, 0], pts[:, 1]) - big_r) ** 2 + pts[:, 2] ** 2) - small_r
+    res = signed_distance(torus.vertices, torus.faces, pts)
+    away = np.abs(level) > 1e-3  # polygon chord error is below 2e-4 m here
+    assert away.sum() > 4000
+    np.testing.assert_array_equal(res.distance[away] < 0, level[away] < 0)
+
+
+def _open_box():
+    box = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    top = box.triangles_center[:, 2] > 0.49
+    return box.vertices, box.faces[~top]
+
+
+def _sphere_with_hole():
+    s = trimesh.creation.icosphere(3, radius=1.0)
+    keep = s.triangles_center[:, 2] < 0.9  # a cap of half-angle ~25 degrees removed
+    return s.vertices, s.faces[keep]
+
+
+def _sphere_with_flipped_duplicates():
+    s = trimesh.creation.icosphere(3, radius=1.0)
+    dup = s.faces[::7][:, ::-1]  # every 7th face doubled with the opposite orientation
+    return s.vertices, np.concatenate([s.faces, dup])
+
+
+@pytest.mark.parametrize("make, inside_fn, outside_fn", [
+    (_open_box,
+     lambda p: (np.abs(p[:, :2]).max(1) < 0.4) & (p[:, 2] > -0.4) & (p[:, 2] < 0.2),
+     lambda p: np.abs(p).max(1) > 0.7),
+    (_sphere_with_hole,
+     lambda p: np.linalg.norm(p, axis=1) < 0.8,
+     lambda p: np.linalg.norm(p, axis=1) > 1.2),
+    (_sphere_with_flipped_duplicates,
+     lambda p: np.linalg.norm(p, axis=1) < 0.9,
+     lambda p: np.linalg.norm(p, axis=1) > 1.1),
+], ids=["open_box", "sphere_with_hole", "flipped_duplicates"])
+def test_sign_of_non_watertight_meshes_uses_winding_number(make, inside_fn, outside_fn):
+    v, f = make()
+    md = MeshDistance(v, f)
+    assert not md.closed and md.sign_method == WINDING_NUMBER
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-1.3, 1.3, (6000, 3))
+    res = md.signed_distance(pts)
+    assert res.method == WINDING_NUMBER
+    inside, outside = inside_fn(pts), outside_fn(pts)
+    assert inside.sum() > 100 and outside.sum() > 1000
+    assert (res.distance[inside] < 0).all()
+    assert (res.distance[outside] > 0).all()
+    # fcpw picks the triangle in float32: distances agree to float32 resolution of the scale
+    sub = slice(0, 300)
+    np.testing.assert_allclose(np.abs(res.distance[sub]), brute_force_distance(v, f, pts[sub]),
+                               atol=1e-6)
+
+
+def test_pseudonormal_and_winding_number_agree_on_closed_mesh():
+    v, f = _blob()
+    rng = np.random.default_rng(4)
+    pts = _near_surface(v, f, 3000, rng, 0.01)
+    pn = MeshDistance(v, f).signed_distance(pts)
+    wn = MeshDistance(v, f, sign_method=WINDING_NUMBER).signed_distance(pts)
+    away = np.abs(pn.distance) > 1e-4
+    np.testing.assert_array_equal(pn.distance[away] < 0, wn.distance[away] < 0)
+
+
+def test_self_intersecting_closed_mesh_is_signed_as_the_union():
+    a = trimesh.creation.icosphere(3, radius=1.0)
+    b = trimesh.creation.icosphere(3, radius=0.7)
+    centers = np.array([[0, 0, 0.0], [0.9, 0, 0]])
+    v = np.concatenate([a.vertices + centers[0], b.vertices + centers[1]])
+    f = np.concatenate([a.faces, b.faces + len(a.vertices)])
+    md = MeshDistance(v, f)
+    assert md.closed and md.sign_method == HYBRID
+    rng = np.random.default_rng(7)
+    pts = rng.uniform(-1.3, 1.8, (4000, 3))
+    level = np.minimum(np.linalg.norm(pts - centers[0], axis=1) - 1.0,
+                       np.linalg.norm(pts - centers[1], axis=1) - 0.7)
+    res = md.signed_distance(pts)
+    away = np.abs(level) > 0.02  # polygon chord error of icosphere(3) is below 0.005
+    np.testing.assert_array_equal(res.distance[away] < 0, level[away] < 0)
+    # the points inside one sphere nearest the other's buried sheet are the hard case
+    hard = away & (level < 0) & (np.linalg.norm(pts - centers[1], axis=1) > 0.7) \
+        & (np.abs(np.linalg.norm(pts - centers[1], axis=1) - 0.7) < -level)
+    assert hard.sum() > 20
+
+
+def test_inverted_and_split_vertex_closed_meshes_keep_inside_negative():
+    box = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
+    # one vertex copy per face corner, as in many OBJ files: welding restores closedness
+    split_v = box.vertices[box.faces.reshape(-1)]
+    split_f = np.arange(len(split_v)).reshape(-1, 3)
+    pts = np.array([[0, 0, 0.2], [0, 0, 0.9], [0.49, 0.49, 0.49], [0.6, 0.6, 0.6]])
+    expected = [-0.3, 0.4, -0.01, np.sqrt(3) * 0.1]
+    for v, f in [(split_v, split_f), (box.vertices, box.faces[:, ::-1])]:
+        md = MeshDistance(v, f)
+        assert md.closed and md.sign_method == PSEUDONORMAL
+        np.testing.assert_allclose(md.signed_distance(pts).distance, expected, atol=1e-12)
+
+
+def test_degenerate_triangles_are_handled():
+    v = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0.0]])
+    f = np.array([[0, 1, 2], [0, 1, 3]])  # the first face is a zero-area sliver
+    pts = np.array([[1.5, -0.5, 0.0], [0.2, 0.2, 0.3], [3.0, 0.0, 0.0]])
+    md = MeshDistance(v, f)
+    d, _, _ = md.closest(pts)
+    np.testing.assert_allclose(d, brute_force_distance(v, f, pts), atol=1e-12)
+    np.testing.assert_allclose(d, [0.5, 0.3, 1.0], atol=1e-12)
+
+
+def test_closest_point_regions():
+    a, b, c = np.array([0, 0, 0.0]), np.array([1, 0, 0.0]), np.array([0, 1, 0.0])
+    pts = np.array([[0.2, 0.2, 1.0], [-1, -1, 0.0], [2, -0.1, 0.0], [-0.1, 2, 0.0],
+                    [0.5, -1, 0.0], [1, 1, 0.0], [-1, 0.5, 0.0]])
+    tri = [np.tile(x, (len(pts), 1)) for x in (a, b, c)]
+    closest, region = closest_point_on_triangles(pts, *tri)
+    np.testing.assert_array_equal(region, [FACE, VERTEX[0], VERTEX[1], VERTEX[2],
+                                           EDGE[0], EDGE[1], EDGE[2]])
+    np.testing.assert_allclose(closest, [[0.2, 0.2, 0], [0, 0, 0], [1, 0, 0], [0, 1, 0],
+                                         [0.5, 0, 0], [0.5, 0.5, 0], [0, 0.5, 0]], atol=1e-15)
+
+
+def test_winding_number_and_contains():
+    s = trimesh.creation.icosphere(3, radius=1.0)
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(-1.5, 1.5, (500, 3))
+    r = np.linalg.norm(pts, axis=1)
+    away = np.abs(r - 1) > 0.02
+    fast = winding_number(s.vertices, s.faces, pts)
+    exact = winding_number(s.vertices, s.faces, pts, exact=True)
+    np.testing.assert_allclose(exact[away], (r[away] < 1).astype(float), atol=1e-6)
+    np.testing.assert_allclose(fast[away], exact[away], atol=1e-2)
+    np.testing.assert_array_equal(contains(s.vertices, s.faces, pts)[away], r[away] < 1)
+    md = MeshDistance(s.vertices, s.faces)
+    np.testing.assert_array_equal(md.contains(pts), contains(s.vertices, s.faces, pts))
+    # orientation flip does not change what is inside
+    np.testing.assert_array_equal(contains(s.vertices, s.faces[:, ::-1], pts)[away], r[away] < 1)
+
+
+def test_reuse_and_empty_queries():
+    v, f = _blob()
+    md = MeshDistance(v, f)
+    pts = _points_around(v, 50, np.random.default_rng(6))
+    np.testing.assert_array_equal(md.signed_distance(pts).distance,
+                                  md.signed_distance(pts).distance)
+    assert md.signed_distance(np.zeros((0, 3))).distance.shape == (0,)
+    assert md.contains(np.zeros((0, 3))).shape == (0,)
+
+
+def test_bad_input_is_rejected():
+    v, f = _open_box()
+    with pytest.raises(InputError, match="closed"):
+        MeshDistance(v, f, sign_method=PSEUDONORMAL)
+    with pytest.raises(InputError, match="sign_method"):
+        MeshDistance(v, f, sign_method="vote")
+    with pytest.raises(InputError, match="points"):
+        signed_distance(v, f, np.zeros((4, 2)))

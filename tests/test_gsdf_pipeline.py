@@ -1,0 +1,244 @@
+"""hoeval.gsdf end to end on a small data directory in the real formats.
+
+The directory is built here: an HDF5 sample store (hoprep.store) whose samples are analytic
+signed distances (hand = union of balls at the joints, object = a ball), COCO-style
+annotations and PNG crops with the wrist drawn as a red dot, so that every transform of the
+data module can be checked against closed forms.
+"""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+torch.set_num_threads(1)   # tiny tensors: threads only add contention on a shared machine
+
+from hoprep.errors import HoprepError, InputError  # noqa: E402
+from hoprep.store import SampleStoreWriter, split_samples  # noqa: E402
+from hoeval.gsdf import data as gdata  # noqa: E402
+from hoeval.gsdf.config import get_config  # noqa: E402
+from hoeval.gsdf.kinematics import TorchMano  # noqa: E402
+
+S, F_PX, BALL_M, OBJ_R_M = 64, 110.0, 0.012, 0.03
+IDS = ["00000001", "00000002", "00000003"]
+
+
+def hand_sdf_m(x, joints):
+    return np.linalg.norm(x[:, None] - joints[None], axis=-1).min(1) - BALL_M
+
+
+def obj_sdf_m(x, center):
+    return np.linalg.norm(x - center, axis=-1) - OBJ_R_M
+
+
+def _pair(rng, joints, center):
+    mid = (joints.mean(0) + center) / 2
+    radius = 0.16
+    offset, scale = -mid.astype(np.float32), np.array([1 / radius], np.float32)
+    meshes = {}
+    for name, anchor in (("hand", joints), ("obj", center[None])):
+        near = anchor[rng.integers(0, len(anchor), 300)] + rng.normal(0, 0.015, (300, 3))
+        x = np.vstack([near, mid + rng.uniform(-radius, radius, (100, 3))])
+        hs, os_ = hand_sdf_m(x, joints) * scale, obj_sdf_m(x, center) * scale
+        part = np.linalg.norm(x[:, None] - joints[None], axis=-1).argmin(1)
+        lab = np.zeros((len(x), 4), np.int32)
+        lab[:, 0] = np.where(part == 0, 0, (part - 1) // 4 + 1)
+        xn = (x + offset) * scale
+        self_, other = (hs, os_) if name == "hand" else (os_, hs)
+        labs = (lab, np.zeros_like(lab)) if name == "hand" else (np.zeros_like(lab), lab)
+        meshes[name] = split_samples(xn, self_, other, *labs)
+    return meshes, offset, scale
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory, mano_root):
+    from hoprep.mano import load_mano
+
+    root = tmp_path_factory.mktemp("gsdf_data")
+    mano = TorchMano(load_mano(mano_root)).double()
+    rng = np.random.default_rng(0)
+    pose = torch.from_numpy(rng.normal(0, 0.3, (len(IDS), 48)))
+    pose[:, :3] = torch.tensor([np.pi, 0.0, 0.0])          # palm towards the camera, fingers up
+    all_joints = mano(pose)["joints"].numpy()
+    anns, images = [], []
+    (root / "rgb").mkdir()
+    with SampleStoreWriter(root / "samples_train.h5") as w:
+        for n, id in enumerate(IDS):
+            joints = all_joints[n] - all_joints[n, 9] + np.array([0.0, 0.0, 0.5])
+            center = joints[9] + np.array([0.0, 0.0, 0.05])
+            meshes, offset, scale = _pair(rng, joints, center)
+            w.add(id, meshes["hand"], meshes["obj"], offset, scale)
+            img = np.full((S, S, 3), 90, np.uint8)
+            u, v = joints[0, :2] / joints[0, 2] * F_PX + S / 2
+            cv2.circle(img, (int(round(u)), int(round(v))), 2, (0, 0, 255), -1)
+            cv2.imwrite(str(root / "rgb" / f"{id}.png"), img)
+            images.append({"id": n, "file_name": id, "width": S, "height": S})
+            anns.append({"id": n, "image_id": n, "file_name": id, "bbox": [0, 0, S, S],
+                         "fx": F_PX, "fy": F_PX, "cx": S / 2, "cy": S / 2,
+                         "hand_joints_3d": joints.tolist(), "obj_center_3d": center.tolist(),
+                         "sdf_scale": float(scale[0]), "sdf_offset": offset.tolist()})
+    (root / "annotations.json").write_text(json.dumps({"images": images, "annotations": anns}))
+    return root
+
+
+def _cfg(**kw):
+    base = dict(epochs=2, batch_size=2, num_points=64, decoder_dims=[32, 32], sdf_latent=16,
+                backbone_width=8, mesh_resolution=12)
+    return get_config("tiny", **{**base, **kw})
+
+
+def _dataset(data_dir, cfg, augment):
+    from hoprep.store import SampleStore
+
+    store = SampleStore(data_dir / "samples_train.h5")
+    return gdata.GsdfDataset(data_dir, data_dir / "annotations.json", cfg, store, augment=augment, seed=3)
+
+
+@pytest.mark.parametrize("rot", [0.0, 40.0])
+def test_items_carry_exact_distances_in_the_network_frame(data_dir, rot):
+    cfg = _cfg(rot_aug_deg=rot, color_aug=0.0)
+    item = _dataset(data_dir, cfg, augment=True)[1]
+    s = cfg.recon_scale / 2
+    assert item["points"].shape == (64, 3) and item["image"].shape == (3, S, S)
+    x_cam = item["points"].double().numpy() / s + item["wrist"].double().numpy()
+    joints, center = item["joints"].double().numpy(), item["center"].double().numpy()
+    np.testing.assert_allclose(item["hand_sdf"].numpy(), hand_sdf_m(x_cam, joints) * s, atol=2e-5)
+    np.testing.assert_allclose(item["obj_sdf"].numpy(), obj_sdf_m(x_cam, center) * s, atol=2e-5)
+    # Half hand-branch, half object-branch; within each, half outside and half inside.
+    assert (item["hand_sdf"][:16] > 0).all() and (item["hand_sdf"][16:32] <= 0).all()
+    assert (item["obj_sdf"][32:48] > 0).all() and (item["obj_sdf"][48:] <= 0).all()
+    far = item["hand_sdf"].abs() / s * 0.16 ** -1 > cfg.clamp_dist     # normalised-unit cut-off
+    assert (item["labels"][far] == -1).all() and (item["labels"][~far] >= 0).all()
+    # The red wrist dot is where the (rotated) wrist projects with the crop intrinsics.
+    uv = item["k"].double().numpy() @ item["wrist"].double().numpy()
+    red = (item["image"][0] - item["image"][2]).clamp_min(0).numpy()
+    vy, vx = np.indices(red.shape)
+    centroid = np.array([(vx * red).sum(), (vy * red).sum()]) / red.sum()
+    np.testing.assert_allclose(centroid, uv[:2] / uv[2], atol=0.8)
+
+
+def test_rotation_about_principal_point_matches_3d_rotation():
+    k = np.array([[100.0, 0, 20], [0, 100.0, 30], [0, 0, 1]])
+    pts = np.array([[0.05, -0.02, 0.5], [-0.03, 0.04, 0.6]])
+    r = gdata.rot_z(25.0)
+    proj = lambda p: (p @ k.T)[:, :2] / (p @ k.T)[:, 2:]  # noqa: E731
+    a = gdata.rotate_about(k, 25.0)
+    np.testing.assert_allclose(proj(pts @ r.T), proj(pts) @ a[:, :2].T + a[:, 2], atol=1e-9)
+
+
+def test_clips_group_dexycb_videos():
+    ids = ["1_20200709_141841_932122060861_10", "1_20200709_141841_932122060861_0",
+           "1_20200709_141841_932122060861_5", "2_20200813_143449_836212060125_0"]
+    clips = gdata.neighbours(ids, 3)
+    assert clips[ids[2]] == [ids[1], ids[2], ids[0]]
+    assert clips[ids[1]] == [ids[1], ids[1], ids[2]]
+    assert clips[ids[3]] == [ids[3]] * 3
+
+
+def test_bad_annotation_file_names_the_file(tmp_path):
+    p = tmp_path / "annotations.json"
+    p.write_text(json.dumps({"annotations": [{"id": 0, "file_name": "a"}]}))
+    with pytest.raises(InputError, match="annotations.json"):
+        gdata.load_annotations(p)
+
+
+@pytest.mark.parametrize("sharing", ["single", "symmetric", "asymmetric"])
+def test_training_reduces_the_loss_on_a_fixed_batch(data_dir, mano_root, sharing):
+    from hoprep.mano import load_mano
+    from hoeval.gsdf.losses import gsdf_loss
+    from hoeval.gsdf.model import GSDFNet
+
+    torch.manual_seed(0)
+    # SDF terms only: the joint terms would dominate 20 steps.
+    cfg = _cfg(sharing=sharing, color_aug=0.0, w_ordinal=0.0, w_joints=0.0, w_center=0.0, w_cls=0.0)
+    ds = _dataset(data_dir, cfg, augment=False)
+    batch = torch.utils.data.default_collate([ds[0], ds[1]])
+    net = GSDFNet(cfg, TorchMano(load_mano(mano_root)))
+    opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+    first = None
+    for _ in range(20):
+        loss, terms = gsdf_loss(net(batch), batch, cfg)
+        first = first or terms
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert terms["hand_sdf"] + terms["obj_sdf"] < 0.7 * (first["hand_sdf"] + first["obj_sdf"])
+
+
+def test_surface_of_an_analytic_sphere():
+    from hoeval.gsdf.reconstruct import grid_points, surface
+
+    res, rs = 40, 6.5
+    g = grid_points(res)
+    vol = (np.linalg.norm(g, axis=1) - 0.5).reshape(res, res, res)        # network units
+    origin = np.array([0.1, -0.05, 0.5])
+    mesh = surface(vol, origin, rs)
+    r_m = np.linalg.norm(mesh.vertices - origin, axis=1)
+    np.testing.assert_allclose(r_m, 0.5 * 2 / rs, atol=2e-3)
+    assert mesh.volume > 0                                      # outward normals
+    assert surface(np.ones((8, 8, 8)), origin, rs) is None
+
+
+def test_train_resume_predict_through_the_cli(data_dir, mano_root, tmp_path):
+    from cli.hoeval_main import main
+
+    run = tmp_path / "run"
+    common = ["--data", str(data_dir), "--out", str(run), "--mano-root", str(mano_root)]
+    assert main(["gsdf", "train", *common, "--epochs", "2", "--batch-size", "2", "--max-steps", "2"]) == 0
+    steps = [json.loads(ln)["step"] for ln in (run / "log.jsonl").read_text().splitlines()]
+    assert steps == [1, 2] and (run / "checkpoints" / "last.pt").is_file()
+    assert main(["gsdf", "train", *common]) == 1                        # refuses to overwrite
+    assert main(["gsdf", "train", *common, "--resume"]) == 0            # epoch 2 of 2
+    lines = [json.loads(ln) for ln in (run / "log.jsonl").read_text().splitlines()]
+    assert [ln["step"] for ln in lines] == [1, 2, 3, 4] and lines[-1]["epoch"] == 1
+    assert {"hand_sdf", "obj_sdf", "cls", "joints", "center", "ordinal", "total"} <= set(lines[0])
+    pred = tmp_path / "pred"
+    assert main(["gsdf", "predict", "--weights", str(run / "model.pt"), "--data", str(data_dir),
+                 "--out", str(pred), "--resolution", "10", "--mano-root", str(mano_root)]) == 0
+    failures = json.loads((pred / "failures.json").read_text())
+    for id in IDS:
+        joints = np.array(json.loads((pred / "hand_pose" / f"{id}.json").read_text())["joints"])
+        assert joints.shape == (21, 3) and np.isfinite(joints).all()
+        assert len(json.loads((pred / "obj_pose" / f"{id}.json").read_text())["center"]) == 3
+        for part in ("hand", "obj"):
+            assert (pred / "sdf_mesh" / f"{id}_{part}.ply").is_file() or f"no {part} surface" in failures[id]
+
+
+def test_weights_resolution(tmp_path):
+    from hoeval.gsdf.reconstruct import resolve_weights
+
+    with pytest.raises(InputError, match="not found"):
+        resolve_weights(tmp_path / "missing.pt")
+    try:
+        p = resolve_weights("bundled")
+    except HoprepError as exc:
+        assert "bundled" in str(exc)
+    else:
+        assert p.stat().st_size < 20 * 2 ** 20
+
+
+def test_precropped_dexycb_image_uses_the_crop_camera(tmp_path):
+    from hoprep import crop
+
+    k_full = np.array([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]])
+    bbox = np.array([250.0, 150.0, 160.0, 160.0])
+    k_crop = crop.crop_intrinsics(k_full, bbox)                     # 256 x 256 crop camera
+    point = np.array([0.02, -0.01, 0.6])
+    uv = crop.project(k_crop, point[None])[0]
+    img = np.zeros((256, 256, 3), np.uint8)
+    cv2.circle(img, (int(round(uv[0])), int(round(uv[1]))), 4, (0, 0, 255), -1)
+    path = tmp_path / "x.jpg"
+    cv2.imwrite(str(path), img)
+    ann = {"fx": 600.0, "fy": 600.0, "cx": 320.0, "cy": 240.0, "bbox": bbox.tolist(), "image_size": [480, 640],
+           "crop_size": [256, 256], "crop_intrinsics": k_crop.tolist()}
+    image, k = gdata.load_crop(path, ann, 64)
+    np.testing.assert_allclose(k[:2], k_crop[:2] / 4, atol=1e-9)      # 256 -> 64 px
+    red = np.clip(image[0] - image[2], 0, None)
+    vy, vx = np.indices(red.shape)
+    centroid = np.array([(vx * red).sum(), (vy * red).sum()]) / red.sum()
+    np.testing.assert_allclose(centroid, crop.project(k, point[None])[0], atol=0.6)
+    ann["crop_size"], ann["image_size"] = [128, 128], [480, 640]
+    with pytest.raises(InputError, match="neither"):
+        gdata.load_crop(path, ann, 64)

@@ -1,0 +1,168 @@
+"""build-sdf-samples end to end on the synthetic benchmark: files, store, annotations, resume."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import igl
+from test_pipeline_gsdf_rules import load_norm_gsdf, to_camera, unpack_gsdf
+
+from cli.hoprep_main import main as hoprep_main
+from hoprep.datasets import open_dataset
+from hoprep.pipeline import CheckOptions, build_sdf_samples, output_paths
+from hoprep.store import SAMPLE_KEYS, SampleStore, pair_paths, read_sample_file
+
+N = 1000  # points per mesh: small keeps the suite fast, the recipe is the same
+# a coarse double-sided test (the default is 100 views of 100 x 100 rays)
+CHECKS = CheckOptions(num_views=8, resolution=24)
+CHECK_ARGS = ["--check-views", "8", "--check-resolution", "24"]
+
+
+@pytest.fixture(scope="module")
+def obman_run(synth_obman, mano_root, tmp_path_factory):
+    out = tmp_path_factory.mktemp("sdf_obman")
+    rc = hoprep_main(["build-sdf-samples", "obman", str(synth_obman), "--out", str(out),
+                      "--split", "train", "--num-samples", str(N), "--mano-root", str(mano_root),
+                      "--quiet", *CHECK_ARGS])
+    return out, rc
+
+
+def test_main_job_outputs_load_with_gsdf_rules(obman_run, synth_obman, mano_root):
+    out, rc = obman_run
+    paths = output_paths(out, "train", "obman")
+    summary = json.loads(paths["summary"].read_text())
+    ids = json.loads(paths["ids"].read_text())
+    assert rc == 0 and summary["counts"]["failed"] == 0
+    assert ids == sorted(ids) and len(ids) == summary["counts"]["ok"] >= 5
+    rng = np.random.default_rng(0)
+    for sid in ids:
+        p = pair_paths(out, sid)
+        for mesh in ("hand", "obj"):
+            arrays = read_sample_file(p[mesh])  # the exact contract: keys, dtypes, shapes
+            assert len(arrays["pos"]) + len(arrays["neg"]) == N
+            samples, labels = unpack_gsdf(p[mesh], mesh == "hand", 200, rng)
+            assert samples.shape == (200, 5) and np.isfinite(samples).all()
+            assert labels.min() >= -1 and labels.max() <= 5
+        offset, scale = load_norm_gsdf(p["norm"])
+        assert offset.dtype == np.float32 and scale.shape == (1,)
+    # labels: hand points near the surface carry finger labels, not only the palm
+    hand = read_sample_file(pair_paths(out, ids[0])["hand"])
+    assert len(np.unique(hand["lab_neg"][:, 0])) >= 4
+    assert not hand["lab_pos_other"].any()
+    assert not read_sample_file(pair_paths(out, ids[0])["obj"])["lab_pos"].any()
+
+
+def test_distances_are_exact_in_metres(obman_run, synth_obman, mano_root):
+    """Samples mapped back to the camera frame: |sdf| equals the distance to the record's mesh."""
+    out, _ = obman_run
+    sid = json.loads(output_paths(out, "train", "obman")["ids"].read_text())[0]
+    record = open_dataset("obman", synth_obman, "train", mano_root=str(mano_root)).read(sid)
+    offset, scale = load_norm_gsdf(pair_paths(out, sid)["norm"])
+    samples, _ = unpack_gsdf(pair_paths(out, sid)["hand"], True, 400, np.random.default_rng(1))
+    cam = to_camera(samples, offset, scale)
+    # libigl's exact point-mesh distance and exact winding number, in metres, as the reference
+    for col, verts, faces in ((3, record.hand_verts, record.hand_faces),
+                              (4, record.obj_verts, record.obj_faces)):
+        sq, _, _ = igl.point_mesh_squared_distance(cam[:, :3], verts, faces.astype(np.int64))
+        np.testing.assert_allclose(np.abs(cam[:, col]), np.sqrt(sq), atol=1e-7)
+        inside = np.abs(igl.winding_number(verts, faces.astype(np.int64), cam[:, :3])) >= 0.5
+        far = np.abs(cam[:, col]) > 1e-5
+        assert np.all((cam[far, col] < 0) == inside[far]), col  # negative inside
+
+
+def test_store_and_annotations_match_the_npz_files(obman_run):
+    out, _ = obman_run
+    paths = output_paths(out, "train", "obman")
+    ids = json.loads(paths["ids"].read_text())
+    with SampleStore(paths["store"]) as store:
+        assert store.ids == ids
+        assert store.metadata["sampling"]["num_samples"] == N
+        assert "winding" in store.metadata["distance_method"]
+        for sid in ids[:3]:
+            pair = store.read(sid)
+            for mesh in ("hand", "obj"):
+                arrays = read_sample_file(pair_paths(out, sid)[mesh])
+                for k in SAMPLE_KEYS:
+                    assert np.array_equal(pair[mesh][k], arrays[k])
+    coco = json.loads(paths["annotations"].read_text())
+    anns = {a["file_name"]: a for a in coco["annotations"]}
+    assert sorted(anns) == ids and len(coco["images"]) == len(ids)
+    offset, scale = load_norm_gsdf(pair_paths(out, ids[0])["norm"])
+    assert anns[ids[0]]["sdf_scale"] == float(scale[0])
+    assert anns[ids[0]]["sdf_offset"] == offset.astype(float).tolist()
+    assert anns[ids[0]]["bbox"] == [0.0, 0.0, 256.0, 256.0]
+
+
+def test_workers_and_resume_give_identical_files(synth_obman, mano_root, obman_run, tmp_path):
+    ref, _ = obman_run
+    kw = dict(num_samples=N, mano_root=mano_root, progress=False, checks=CHECKS)
+    s2 = build_sdf_samples("obman", synth_obman, "train", tmp_path, workers=2, **kw)
+    ids = json.loads(output_paths(ref, "train", "obman")["ids"].read_text())
+    for sid in ids:
+        for key, path in pair_paths(tmp_path, sid).items():
+            assert path.read_bytes() == pair_paths(ref, sid)[key].read_bytes(), (sid, key)
+    store = output_paths(tmp_path, "train", "obman")["store"]
+    assert store.read_bytes() == output_paths(ref, "train", "obman")["store"].read_bytes()
+    # a restart with the same options skips every pair and rebuilds identical run files
+    s3 = build_sdf_samples("obman", synth_obman, "train", tmp_path, workers=1, **kw)
+    assert s3["counts"]["skipped"] == s2["counts"]["total"] - s2["counts"]["failed"]
+    assert store.read_bytes() == output_paths(ref, "train", "obman")["store"].read_bytes()
+    # a shard writes its own run files; ids of the shards partition the split
+    s4 = build_sdf_samples("obman", synth_obman, "train", tmp_path, shard=(1, 2), **kw)
+    assert s4["counts"]["total"] == len(ids) // 2 and s4["shard"] == "1/2"
+    assert (tmp_path / "splits" / "train.shard1of2.json").is_file()
+
+
+def test_killed_run_resumes_to_identical_files(synth_obman, mano_root, obman_run, tmp_path):
+    """SIGKILL a CLI run after two pairs, restart it: finished pairs are skipped, bytes equal."""
+    ref, _ = obman_run
+    argv = [sys.executable, "-m", "cli.hoprep_main", "build-sdf-samples", "obman", str(synth_obman),
+            "--out", str(tmp_path), "--num-samples", str(N), "--mano-root", str(mano_root),
+            "--quiet", *CHECK_ARGS]
+    state = output_paths(tmp_path, "train", "obman")["state"]
+    proc = subprocess.Popen(argv, cwd=Path(__file__).parents[1], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while len(list(state.glob("*.json"))) < 2 and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    done = len(list(state.glob("*.json")))
+    ids = json.loads(output_paths(ref, "train", "obman")["ids"].read_text())
+    assert 2 <= done < len(ids), "the run must be killed part-way"
+    assert not output_paths(tmp_path, "train", "obman")["store"].exists()
+    summary = build_sdf_samples("obman", synth_obman, "train", tmp_path, num_samples=N,
+                                mano_root=mano_root, progress=False, checks=CHECKS)
+    assert summary["counts"]["skipped"] == done and summary["counts"]["ok"] == len(ids)
+    for sid in ids:
+        for key, path in pair_paths(tmp_path, sid).items():
+            assert path.read_bytes() == pair_paths(ref, sid)[key].read_bytes(), (sid, key)
+    assert output_paths(tmp_path, "train", "obman")["store"].read_bytes() == \
+        output_paths(ref, "train", "obman")["store"].read_bytes()
+
+
+def test_dexycb_crops_and_cameras(synth_dexycb, mano_root, tmp_path):
+    from hoprep import crop
+
+    summary = build_sdf_samples("dexycb", synth_dexycb, "train", tmp_path, num_samples=N,
+                                mano_root=mano_root, progress=False, checks=CHECKS)
+    ids = json.loads(output_paths(tmp_path, "train", "dexycb")["ids"].read_text())
+    assert ids and summary["counts"]["failed"] == 0
+    coco = json.loads(output_paths(tmp_path, "train", "dexycb")["annotations"].read_text())
+    ann = coco["annotations"][0]
+    import cv2
+    image = cv2.imread(str(tmp_path / "rgb" / f"{ann['file_name']}.jpg"))
+    assert image.shape == (256, 256, 3)
+    K_crop = np.array(ann["crop_intrinsics"])
+    uv = crop.project(K_crop, np.array(ann["hand_joints_3d"]))
+    assert np.all((uv > 0) & (uv < 256))  # the box holds the hand, 1.25 x margin
+    R = np.array(ann["virtual_rotation"])
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-9)
+    np.testing.assert_allclose(np.array(ann["virtual_intrinsics"])[:2, 2], [128, 128])

@@ -1,0 +1,106 @@
+"""A loader written to the gSDF training code's reading rules, used to check our outputs load.
+
+Rules (sdf_sampling.md section 5, datasets.md section 3.6): build 5 columns, always
+[x, y, z, hand_sdf, obj_sdf] (hand file: [pos | pos_other]; object file: [xyz, pos_other, sdf]);
+drop rows with NaN; keep rows with |col3| < 2 and |col4| < 2; draw half of the requested
+points from pos and half from neg, with replacement; the label is column 0 of ``lab_*`` (hand
+file) or ``lab_*_other`` (object file), and -1 where |col3| > clamp. Then normalised -> camera
+with ``xyz = xyz / scale - offset`` and ``sdf = sdf / scale``.
+
+This is test code: it reads the npz files independently of ``hoprep.store`` so that a bug in the
+writer is not mirrored by the reader.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+FILTER_DIST = 2.0
+
+
+def unpack_gsdf(path: str | Path, hand: bool, num_points: int, rng: np.random.Generator,
+                clamp: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``(samples (num_points, 5) float32, labels (num_points,) int)`` like gSDF does.
+
+    Raises ``ValueError`` when pos or neg is empty after filtering (gSDF would crash there).
+    """
+    with np.load(path, allow_pickle=False) as z:
+        data = {k: z[k] for k in z.files}
+    halves = []
+    for half in ("pos", "neg"):
+        xyz, self_sdf = data[half][:, :3], data[half][:, 3:4]
+        other = data[f"{half}_other"]
+        if hand:
+            table, lab = np.hstack([xyz, self_sdf, other]), data[f"lab_{half}"][:, 0].copy()
+        else:
+            table, lab = np.hstack([xyz, other, self_sdf]), data[f"lab_{half}_other"][:, 0].copy()
+        keep = ~np.isnan(table[:, 3])
+        table, lab = table[keep], lab[keep]
+        keep = (np.abs(table[:, 3]) < FILTER_DIST) & (np.abs(table[:, 4]) < FILTER_DIST)
+        table, lab = table[keep], lab[keep]
+        if len(table) == 0:
+            raise ValueError(f"{path}: no usable {half} rows")
+        pick = rng.integers(0, len(table), num_points // 2)
+        table, lab = table[pick], lab[pick]
+        lab[np.abs(table[:, 3]) > clamp] = -1
+        halves.append((table, lab))
+    return (np.vstack([h[0] for h in halves]).astype(np.float32),
+            np.concatenate([h[1] for h in halves]))
+
+
+def load_norm_gsdf(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    with np.load(path, allow_pickle=False) as z:
+        return z["offset"], z["scale"]
+
+
+def to_camera(samples: np.ndarray, offset: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """Normalised (n, 5) samples -> camera frame, metres (xyz and both distances)."""
+    out = samples.astype(np.float64).copy()
+    out[:, :3] = out[:, :3] / scale - offset
+    out[:, 3:5] = out[:, 3:5] / scale
+    return out
+
+
+def _write(path, pos, neg, pos_other, neg_other, lab_pos, lab_neg, zeros_other=True):
+    z4 = lambda a: np.zeros((len(a), 4), np.int32)  # noqa: E731
+    np.savez(path, pos=pos, neg=neg, pos_other=pos_other, neg_other=neg_other,
+             lab_pos=lab_pos, lab_neg=lab_neg,
+             lab_pos_other=z4(pos) if zeros_other else lab_pos,
+             lab_neg_other=z4(neg) if zeros_other else lab_neg)
+
+
+def test_rules_on_a_handmade_file(tmp_path):
+    f32 = lambda *a: np.array(a, np.float32)  # noqa: E731
+    pos = f32([0, 0, 0, 0.01], [1, 1, 1, 0.5], [2, 2, 2, np.nan], [3, 3, 3, 2.5])
+    pos_other = f32([0.3], [0.2], [0.1], [0.1])
+    neg = f32([4, 4, 4, -0.02])
+    neg_other = f32([-3.0])  # filtered: |obj_sdf| >= 2 in the hand file's column 4
+    lab = np.array([[1, 0, 0, 0], [2, 0, 0, 0], [3, 0, 0, 0], [4, 0, 0, 0]], np.int32)
+    _write(tmp_path / "h.npz", pos, neg, pos_other, neg_other, lab, lab[:1])
+    with pytest.raises(ValueError, match="neg"):
+        unpack_gsdf(tmp_path / "h.npz", True, 10, np.random.default_rng(0))
+    neg_other = f32([0.4])
+    _write(tmp_path / "h.npz", pos, neg, pos_other, neg_other, lab, lab[:1] * 5)
+    s, l = unpack_gsdf(tmp_path / "h.npz", True, 400, np.random.default_rng(0))
+    assert s.shape == (400, 5) and l.shape == (400,)
+    first = s[:200]
+    assert set(map(tuple, first[:, :3].tolist())) == {(0, 0, 0), (1, 1, 1)}  # NaN and 2.5 dropped
+    assert set(l[:200][first[:, 0] == 0]) == {1} and set(l[:200][first[:, 0] == 1]) == {-1}  # clamp
+    assert np.all(s[200:] == f32([4, 4, 4, -0.02, 0.4])) and set(l[200:]) == {5}
+    # object file: columns swap (col3 = distance to the hand) and labels come from _other
+    _write(tmp_path / "o.npz", pos, neg, pos_other, neg_other, np.zeros_like(lab), np.zeros((1, 4), np.int32))
+    s, l = unpack_gsdf(tmp_path / "o.npz", False, 4, np.random.default_rng(0))
+    assert np.all(s[2:] == f32([4, 4, 4, 0.4, -0.02]))
+    assert set(l) <= {0, -1}
+
+
+def test_to_camera_inverts_normalisation():
+    offset, scale = np.array([0.1, -0.2, 0.3], np.float32), np.array([4.0], np.float32)
+    x = np.array([[0.5, 0.0, -0.1, 0.02, -0.04]])
+    cam = x.copy()
+    cam[:, :3] = (x[:, :3] + offset) * scale
+    cam[:, 3:] *= scale
+    np.testing.assert_allclose(to_camera(cam, offset, scale), x, atol=1e-6)

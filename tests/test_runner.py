@@ -1,0 +1,152 @@
+"""hoprep.runner: pool/Dask orchestration, resume, shards, failures and the summary."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hoprep.errors import HoprepError
+from hoprep.io import write_npz_atomic
+from hoprep.runner import Outcome, parse_shard, run_tasks, select_shard, stage
+
+IDS = [f"{i:03d}" for i in range(12)]
+
+
+class FileTask:
+    """Writes two npz files per id (values seeded by the id); rejects ids ending in 3,
+    raises for ids ending in 7, and can simulate a kill (KeyboardInterrupt) at one id."""
+
+    def __init__(self, out: Path, kill_at: str | None = None):
+        self.out = Path(out)
+        self.kill_at = kill_at
+
+    def outputs(self, id):
+        return [self.out / "a" / f"{id}.npz", self.out / "b" / f"{id}.npz"]
+
+    def __call__(self, id):
+        timings = {}
+        if id.endswith("3"):
+            return Outcome(id, status="rejected", reason="too_odd", warnings=["w"])
+        if id.endswith("7"):
+            raise ValueError(f"bad id {id}")
+        a, b = self.outputs(id)
+        with stage(timings, "compute"):
+            x = np.random.default_rng(int(id)).normal(size=(50, 4)).astype(np.float32)
+        with stage(timings, "write"):
+            write_npz_atomic(a, x=x)
+            if id == self.kill_at:
+                raise KeyboardInterrupt  # killed after the first of two outputs
+            write_npz_atomic(b, y=x * 2)
+        return Outcome(id, timings=timings, info={"sum": float(x.sum())})
+
+
+def _tree_bytes(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*.npz"))}
+
+
+def test_statuses_summary_and_order(tmp_path):
+    summ = run_tasks(FileTask(tmp_path), IDS[::-1], workers=1, progress=False)
+    assert [o.id for o in summ.outcomes] == IDS  # sorted, regardless of input order
+    assert summ.counts == {"ok": 10, "rejected": 1, "failed": 1, "total": 12,
+                           "skipped": 0, "with_warnings": 1}
+    js = summ.to_json()
+    assert js["rejections"] == {"too_odd": 1}
+    assert js["rejected"] == {"003": "too_odd"}
+    assert set(js["failures"]) == {"007"} and js["failures"]["007"] == "ValueError: bad id 007"
+    assert "bad id" in js["tracebacks"]["007"]
+    assert js["timings_s"]["compute"]["count"] == 10
+    assert js["timings_s"]["total"]["count"] == 12
+    summ.write(tmp_path / "summary.json")
+    assert json.loads((tmp_path / "summary.json").read_text())["counts"]["ok"] == 10
+
+
+def test_pool_matches_in_process(tmp_path):
+    s1 = run_tasks(FileTask(tmp_path / "w1"), IDS, workers=1, progress=False)
+    s2 = run_tasks(FileTask(tmp_path / "w2"), IDS, workers=2, progress=False)
+    assert _tree_bytes(tmp_path / "w1") == _tree_bytes(tmp_path / "w2")
+    assert [(o.id, o.status, o.info.get("sum")) for o in s1.outcomes] == \
+           [(o.id, o.status, o.info.get("sum")) for o in s2.outcomes]
+
+
+def test_resume_after_kill_is_byte_identical(tmp_path):
+    ref = tmp_path / "ref"
+    run_tasks(FileTask(ref), IDS, progress=False, state_dir=ref / "state", fingerprint="f")
+    out = tmp_path / "out"
+    with pytest.raises(KeyboardInterrupt):
+        run_tasks(FileTask(out, kill_at="005"), IDS, progress=False, state_dir=out / "state",
+                  fingerprint="f")
+    assert (out / "a" / "005.npz").exists() and not (out / "b" / "005.npz").exists()
+    assert not (out / "state" / "005.json").exists()
+    calls = []
+
+    class Counting(FileTask):
+        def __call__(self, id):
+            calls.append(id)
+            return super().__call__(id)
+
+    summ = run_tasks(Counting(out), IDS, progress=False, state_dir=out / "state", fingerprint="f")
+    # finished ids (ok and rejected) before the kill are skipped; failures are retried
+    assert calls == ["005", "006", "007", "008", "009", "010", "011"]
+    assert summ.counts["skipped"] == 5 and summ.counts["ok"] == 10
+    assert _tree_bytes(out) == _tree_bytes(ref)
+    # a third run skips everything that succeeded or was rejected
+    calls.clear()
+    run_tasks(Counting(out), IDS, progress=False, state_dir=out / "state", fingerprint="f")
+    assert calls == ["007"]
+
+
+def test_resume_reruns_on_changed_output_or_fingerprint(tmp_path):
+    st = tmp_path / "state"
+    run_tasks(FileTask(tmp_path), IDS[:3], progress=False, state_dir=st, fingerprint="f")
+    (tmp_path / "b" / "001.npz").write_bytes(b"truncated")
+    s = run_tasks(FileTask(tmp_path), IDS[:3], progress=False, state_dir=st, fingerprint="f")
+    assert [o.skipped for o in s.outcomes] == [True, False, True]
+    s = run_tasks(FileTask(tmp_path), IDS[:3], progress=False, state_dir=st, fingerprint="g")
+    assert not any(o.skipped for o in s.outcomes)
+
+
+def test_shards_partition_sorted_ids():
+    ids = [f"x{i}" for i in range(10)][::-1]
+    parts = [select_shard(ids, (k, 3)) for k in range(3)]
+    assert sorted(sum(parts, [])) == sorted(ids)
+    assert [len(p) for p in parts] == [4, 3, 3]
+    assert parts[1] == ["x1", "x4", "x7"]
+    assert parse_shard("2/3") == (2, 3)
+    for bad in ("3/3", "1", "a/b", "0/0"):
+        with pytest.raises(HoprepError):
+            parse_shard(bad)
+
+
+def test_bad_ids_and_workers(tmp_path):
+    with pytest.raises(HoprepError, match="path separator"):
+        run_tasks(FileTask(tmp_path), ["a/b"], progress=False)
+    with pytest.raises(HoprepError, match="workers"):
+        run_tasks(FileTask(tmp_path), IDS, workers=0, progress=False)
+
+
+def test_dask_local_cluster(tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    ref = run_tasks(FileTask(tmp_path / "ref"), IDS, progress=False)
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
+                                  dashboard_address=None) as cluster:
+        summ = run_tasks(FileTask(tmp_path / "dask"), IDS, scheduler=cluster.scheduler_address,
+                         progress=False)
+    assert summ.counts == ref.counts
+    assert summ.scheduler.startswith("inproc://")
+    assert _tree_bytes(tmp_path / "dask") == _tree_bytes(tmp_path / "ref")
+
+
+def test_keep_info_false_leaves_info_in_markers(tmp_path):
+    from hoprep.runner import read_marker
+
+    st = tmp_path / "state"
+    summ = run_tasks(FileTask(tmp_path), IDS[:4], progress=False, state_dir=st, keep_info=False)
+    assert all(o.info == {} for o in summ.outcomes)
+    x = np.random.default_rng(2).normal(size=(50, 4)).astype(np.float32)
+    assert read_marker(st, "002").info == {"sum": float(x.sum())}
+    assert read_marker(st, "003").status == "rejected"
+    with pytest.raises(HoprepError, match="marker"):
+        read_marker(st, "zzz")

@@ -1,0 +1,204 @@
+"""``hoeval score`` end to end on predictions made by perturbing a ground truth.
+
+The GT directory is written here in the ``hoprep export-gt`` layout (docs/architecture.md)
+from analytic meshes: an ellipsoid "hand" and a sphere "object", so the expected values are
+known in closed form.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from hoeval.metrics import Conventions
+from hoeval.score import score
+from hoprep.datasets.files import write_obj
+from hoprep.io import write_json_atomic
+
+HAND_CENTER = np.array([0.0, 0.0, 0.5])
+OBJ_CENTER = np.array([0.0, 0.045, 0.5])
+OBJ_RADIUS = 0.03
+
+
+# -- helpers: the GT export layout and the prediction layout ---------------------------------
+def hand_mesh(subdivisions: int = 3):
+    """An ellipsoid of semi-axes 5 x 2 x 1.5 cm at HAND_CENTER (stand-in hand, metres)."""
+    ico = trimesh.creation.icosphere(subdivisions=subdivisions)
+    return np.asarray(ico.vertices) * [0.05, 0.02, 0.015] + HAND_CENTER, np.asarray(ico.faces)
+
+
+def obj_mesh(subdivisions: int = 3):
+    ico = trimesh.creation.icosphere(subdivisions=subdivisions, radius=OBJ_RADIUS)
+    return np.asarray(ico.vertices) + OBJ_CENTER, np.asarray(ico.faces)
+
+
+def gt_joints(seed: int) -> np.ndarray:
+    return HAND_CENTER + np.random.default_rng(seed).uniform(-0.04, 0.04, size=(21, 3))
+
+
+def box_corners(center, half) -> np.ndarray:
+    signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1], indexing="ij")).reshape(3, -1).T
+    return np.asarray(center) + signs * half
+
+
+def write_gt(root: Path, ids: list[str]) -> Path:
+    """A GT export of ``ids``, every sample the same analytic hand and object."""
+    annotations = []
+    for k, i in enumerate(ids):
+        write_obj(root / "mesh_hand" / f"{i}.obj", *hand_mesh())
+        write_obj(root / "mesh_obj" / f"{i}.obj", *obj_mesh())
+        annotations.append({"id": k, "image_id": k, "file_name": i,
+                            "hand_joints_3d": gt_joints(k).tolist(),
+                            "obj_center_3d": OBJ_CENTER.tolist(),
+                            "obj_corners_3d": box_corners(OBJ_CENTER, OBJ_RADIUS).tolist()})
+    write_json_atomic(root / "annotations.json", {"images": [], "annotations": annotations})
+    write_json_atomic(root / "ids.json", sorted(ids))
+    write_json_atomic(root / "gt_info.json", {"dataset": "obman", "split": "test",
+                                              "annotations": "annotations.json",
+                                              "ids": "ids.json", "version": "test"})
+    return root
+
+
+def write_pred(root: Path, id: str, hand=None, obj=None, joints=None, center=None,
+               corners=None, suffix: str = ".ply") -> None:
+    """Write whichever prediction items are given, in the gSDF layout."""
+    for part, mesh in (("hand", hand), ("obj", obj)):
+        if mesh is not None:
+            path = root / "sdf_mesh" / f"{id}_{part}{suffix}"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            trimesh.Trimesh(*mesh, process=False).export(path)
+    if joints is not None:
+        write_json_atomic(root / "hand_pose" / f"{id}.json", {"joints": np.asarray(joints)})
+    if center is not None:
+        pose = {"center": np.asarray(center)}
+        if corners is not None:
+            pose["corners"] = np.asarray(corners)
+        write_json_atomic(root / "obj_pose" / f"{id}.json", pose)
+
+
+def read_rows(path: Path) -> dict[str, dict]:
+    with open(path, newline="") as fh:
+        return {r["id"]: r for r in csv.DictReader(fh)}
+
+
+def sampling_floor_cm2(mesh, n: int) -> float:
+    """Chamfer between two independent n-point samplings of one surface of area A.
+
+    For uniform points of density n / A the squared distance to the nearest one has mean
+    A / (pi n) (2-D Poisson process); the Chamfer sums two directions.
+    """
+    area_cm2 = trimesh.Trimesh(*mesh, process=False).area * 1e4
+    return 2 * area_cm2 / (math.pi * n)
+
+
+def similarity(mesh, scale, shift):
+    return np.asarray(mesh[0]) * scale + shift, mesh[1]
+
+
+CONV = Conventions(n_points=4000, iou_points=4000, voxel_size_m=0.005)
+
+
+# -- the perturbation run ---------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def perturbed(tmp_path_factory):
+    """GT of 4 ids and predictions: exact, similarity-moved, partly deleted, and none."""
+    base = tmp_path_factory.mktemp("perturbed")
+    gt = write_gt(base / "gt", ["a_exact", "b_moved", "c_partial", "d_none"])
+    pred = base / "pred"
+    hand, obj = hand_mesh(), obj_mesh()
+    corners = box_corners(OBJ_CENTER, OBJ_RADIUS)
+    write_pred(pred, "a_exact", hand, obj, gt_joints(0), OBJ_CENTER, corners)
+    s, t = 1.1, np.array([0.005, 0.0, -0.01])
+    moved_joints = gt_joints(1) + [0.01, 0.0, 0.0]          # 1 cm everywhere: 0 wrist-relative
+    write_pred(pred, "b_moved", similarity(hand, s, t), similarity(obj, s, t), moved_joints,
+               OBJ_CENTER + [0.0, 0.02, 0.0], suffix=".obj")
+    one_off = gt_joints(2)
+    one_off[20] += [0.0, 0.021, 0.0]                         # 2.1 cm on one joint
+    write_pred(pred, "c_partial", hand=hand, joints=one_off)  # no object mesh, no object pose
+    return gt, pred
+
+
+@pytest.fixture(scope="module")
+def perturbed_result(perturbed):
+    gt, pred = perturbed
+    return score(pred, gt, None, CONV, workers=1, progress=False)
+
+
+def test_expected_values(perturbed_result):
+    rows = {r["id"]: r for r in perturbed_result.rows}
+    a, b, c, d = rows["a_exact"], rows["b_moved"], rows["c_partial"], rows["d_none"]
+    # Identical meshes, independent samples: CD at the sampling floor, F@5mm 1.
+    floor_hand = sampling_floor_cm2(hand_mesh(), CONV.n_points)
+    floor_obj = sampling_floor_cm2(obj_mesh(), CONV.n_points)
+    assert a["cd_hand_cm2"] == pytest.approx(floor_hand, rel=0.15)
+    assert a["cd_obj_cm2"] == pytest.approx(floor_obj, rel=0.15)
+    assert a["fs_hand_5mm"] == 1.0 and a["fs_obj_10mm"] == 1.0 and a["fs_obj_5mm"] == 1.0
+    assert a["e_hand_cm"] == 0.0 and a["e_obj_center_cm"] == 0.0 and a["e_obj_corners_cm"] == 0.0
+    assert a["auc_pck_0_5cm"] == 1.0 and a["iou_hand"] > 0.97 and a["nc_obj"] > 0.99
+    # Moved by a similarity: the hand's ICP transform undoes it for both parts.
+    assert b["cd_hand_cm2"] == pytest.approx(floor_hand, rel=0.15)
+    assert b["cd_obj_cm2"] == pytest.approx(floor_obj, rel=0.15) and b["fs_obj_5mm"] == 1.0
+    assert b["e_hand_cm"] == pytest.approx(0.0, abs=1e-9)
+    assert b["e_obj_center_cm"] == pytest.approx(2.0)
+    assert math.isnan(b["e_obj_corners_cm"]) and "pred corners: missing" in b["status"]
+    # One joint 2.1 cm off: mean over 21 joints 0.1 cm; object items missing, not dropped.
+    assert c["e_hand_cm"] == pytest.approx(0.1)
+    assert c["cd_hand_cm2"] == pytest.approx(floor_hand, rel=0.15)
+    for name in ("cd_obj_cm2", "fs_obj_5mm", "e_obj_center_cm", "contact_ratio_pct", "iou_obj"):
+        assert math.isnan(c[name])
+    assert "pred obj_mesh: missing" in c["status"] and "pred center: missing" in c["status"]
+    assert all(math.isnan(d[n]) for n in d if n not in ("id", "status"))
+    assert a["status"] == "ok"
+    # Contact: the sphere touches the ellipsoid's top (y = 2 cm vs 4.5 - 3 = 1.5 cm): inside.
+    assert a["contact_ratio_pct"] == 100.0 and a["pen_depth_cm"] == pytest.approx(0.5, rel=0.05)
+
+
+def test_summary_counts(perturbed_result):
+    summary = perturbed_result.summary
+    m = summary["metrics"]
+    assert summary["n_gt"] == 4
+    assert m["cd_hand_cm2"]["count"] == 3 and m["cd_hand_cm2"]["missing"] == 1
+    assert m["cd_obj_cm2"]["count"] == 2 and m["cd_obj_cm2"]["missing"] == 2
+    assert m["e_hand_cm"]["mean"] == pytest.approx(0.1 / 3)
+    assert m["contact_ratio_pct"]["mean_missing_as_no_contact"] == pytest.approx(
+        m["contact_ratio_pct"]["mean"] * m["contact_ratio_pct"]["count"] / 4)
+    assert set(summary["failures"]) == {"b_moved", "c_partial", "d_none"}
+    assert summary["conventions"]["align"] == "scale-translation"
+    assert summary["conventions"]["seed"] == 0 and summary["version"]
+    assert {f["name"] for f in summary["families"]} >= {"surface", "contact", "iou"}
+    on_disk = json.loads(perturbed_result.summary_path.read_text())
+    assert on_disk["metrics"]["e_hand_cm"]["count"] == 3
+    assert set(read_rows(perturbed_result.csv_path)) == {"a_exact", "b_moved", "c_partial",
+                                                         "d_none"}
+
+
+def test_align_none_on_a_shift(tmp_path):
+    """A 0.5 cm shift, no alignment: a sphere's CD is 2 |t|^2 / 3 (E[(t.n)^2] = |t|^2/3)."""
+    gt = write_gt(tmp_path / "gt", ["s"])
+    t = np.array([0.005, 0.0, 0.0])
+    write_pred(tmp_path / "pred", "s", similarity(hand_mesh(), 1.0, t),
+               similarity(obj_mesh(), 1.0, t))
+    conv = Conventions(align="none", n_points=20000)
+    res = score(tmp_path / "pred", gt, tmp_path / "out", conv, metrics=["surface"],
+                progress=False)
+    row = res.rows[0]
+    assert row["cd_obj_cm2"] == pytest.approx(2 * 0.5 ** 2 / 3, rel=0.1)
+    aligned = score(tmp_path / "pred", gt, tmp_path / "out2", Conventions(n_points=20000),
+                    metrics=["surface"], progress=False).rows[0]
+    assert aligned["cd_obj_cm2"] < 0.2 * row["cd_obj_cm2"]
+
+
+def test_reproducible_with_one_or_two_workers(perturbed, tmp_path):
+    gt, pred = perturbed
+    one = score(pred, gt, tmp_path / "w1", CONV, workers=1, progress=False)
+    two = score(pred, gt, tmp_path / "w2", CONV, workers=2, progress=False)
+    assert one.csv_path.read_bytes() == two.csv_path.read_bytes()
+    other_seed = Conventions(**{**CONV.as_dict(), "seed": 1})
+    three = score(pred, gt, tmp_path / "s1", other_seed, workers=1, progress=False)
+    assert three.csv_path.read_bytes() != one.csv_path.read_bytes()

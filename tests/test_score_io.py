@@ -1,0 +1,111 @@
+"""Bad input: every broken prediction gives a clear per-sample status, and the run goes on."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from cli.hoeval_main import main as hoeval_main
+from hoeval.io import load_mesh, load_prediction, read_gt_index
+from hoeval.metrics import Conventions
+from hoeval.score import score
+from hoprep.errors import InputError
+from test_score import (OBJ_CENTER, gt_joints, hand_mesh, obj_mesh, read_rows, write_gt,
+                        write_pred)
+
+IDS = ["ok", "nan_verts", "mm_units", "empty", "garbage", "bad_joints", "bad_center"]
+CONV = Conventions(n_points=2000, iou_points=2000)
+
+
+@pytest.fixture(scope="module")
+def broken(tmp_path_factory):
+    base = tmp_path_factory.mktemp("broken")
+    gt = write_gt(base / "gt", IDS)
+    pred = base / "pred"
+    hand, obj = hand_mesh(2), obj_mesh(2)
+    write_pred(pred, "ok", hand, obj, gt_joints(IDS.index("ok")), OBJ_CENTER)
+    nan_hand = (hand[0].copy(), hand[1])
+    nan_hand[0][5] = np.nan
+    (pred / "sdf_mesh").mkdir(parents=True, exist_ok=True)
+    lines = [f"v {x} {y} {z}" for x, y, z in nan_hand[0]]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in nan_hand[1]]
+    (pred / "sdf_mesh" / "nan_verts_hand.obj").write_text("\n".join(lines) + "\n")
+    write_pred(pred, "nan_verts", obj=obj)
+    write_pred(pred, "mm_units", hand=(hand[0] * 1000.0, hand[1]), obj=obj)
+    (pred / "sdf_mesh" / "empty_hand.ply").write_bytes(b"")
+    (pred / "sdf_mesh" / "garbage_hand.ply").write_bytes(b"ply\nthis is not a mesh\n\x00\x01")
+    (pred / "hand_pose").mkdir(exist_ok=True)
+    (pred / "hand_pose" / "bad_joints.json").write_text(json.dumps({"joints": [[0, 0, 0]] * 20}))
+    (pred / "obj_pose").mkdir(exist_ok=True)
+    (pred / "obj_pose" / "bad_center.json").write_text(json.dumps({"center": [0.1, 0.2]}))
+    write_pred(pred, "not_in_gt", hand, obj)
+    return gt, pred
+
+
+def test_bad_inputs_are_reported_per_sample(broken, tmp_path):
+    gt, pred = broken
+    res = score(pred, gt, tmp_path / "out", CONV, progress=False)
+    rows = read_rows(res.csv_path)
+    assert set(rows) == set(IDS)                       # one row per GT id, none dropped
+    assert rows["ok"]["status"] == "pred corners: missing"
+    assert float(rows["ok"]["cd_hand_cm2"]) < 0.05
+    status = {i: rows[i]["status"] for i in IDS}
+    assert "nan_verts_hand.obj" in status["nan_verts"] and "NaN" in status["nan_verts"]
+    assert "wrong units" in status["mm_units"] and "m across" in status["mm_units"]
+    assert "empty_hand.ply" in status["empty"]
+    assert "garbage_hand.ply" in status["garbage"]
+    assert "(21x3)" in status["bad_joints"] and "bad_joints.json" in status["bad_joints"]
+    assert "'center' has shape (2,)" in status["bad_center"]
+    for i in ("nan_verts", "mm_units", "empty", "garbage"):
+        assert math.isnan(float(rows[i]["cd_hand_cm2"]))
+    # Object metrics of a sample whose hand is broken: not aligned with a made-up transform.
+    assert math.isnan(float(rows["nan_verts"]["cd_obj_cm2"]))
+    assert status["nan_verts"].count("obj not scored: scale-translation alignment needs the "
+                                     "pred hand") == 1
+    summary = res.summary
+    assert summary["unknown_ids"] == ["not_in_gt"]
+    assert "not in the ground truth" in summary["failures"]["not_in_gt"]
+    assert summary["status_counts"]["unknown_ids"] == 1
+    assert summary["metrics"]["cd_hand_cm2"]["count"] == 1
+    assert summary["metrics"]["cd_hand_cm2"]["missing"] == len(IDS) - 1
+
+
+def test_mesh_loader_errors_name_the_file(tmp_path):
+    with pytest.raises(InputError, match="file not found"):
+        load_mesh(tmp_path / "nope.ply")
+    bad = tmp_path / "x.obj"
+    bad.write_text("v 0 0 0\nv 1 0 0\n")
+    with pytest.raises(InputError, match="x.obj: mesh is empty"):
+        load_mesh(bad)
+
+
+def test_prediction_with_nothing(tmp_path):
+    pred = load_prediction(tmp_path, "zzz")
+    assert pred.hand is None and pred.joints is None
+    assert pred.problems == {"hand_mesh": "missing", "obj_mesh": "missing", "joints": "missing",
+                             "center": "missing", "corners": "missing"}
+
+
+def test_gt_index_errors(tmp_path):
+    with pytest.raises(InputError, match="gt_info.json: file not found"):
+        read_gt_index(tmp_path)
+
+
+def test_cli(broken, tmp_path, capsys):
+    gt, pred = broken
+    out = tmp_path / "cli"
+    code = hoeval_main(["score", str(pred), "--gt", str(gt), "--out", str(out), "--points",
+                        "1500", "--iou-points", "1500", "--metrics", "surface,e_hand_cm",
+                        "--no-progress", "--voxel", "1.0"])
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "cd_hand_cm2" in text and "e_hand_cm" in text and "voxel=1 cm" in text
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary["metrics"]) == {"cd_hand_cm2", "cd_obj_cm2", "fs_hand_1mm", "fs_hand_5mm",
+                                       "fs_obj_5mm", "fs_obj_10mm", "e_hand_cm", "pa_mpjpe_cm",
+                                       "auc_pck_0_5cm"}
+    assert summary["conventions"]["voxel_size_m"] == pytest.approx(0.01)
+    assert hoeval_main(["score", str(pred), "--gt", str(tmp_path / "missing")]) == 1
