@@ -35,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from hoeval_baseline import baseline_sample  # noqa: E402
 
 from hoeval.io import Mesh, Sample  # noqa: E402
-from hoeval.metrics import Conventions, metric_specs  # noqa: E402
+from hoeval.metrics import Conventions  # noqa: E402
 from hoeval.score import score, score_sample  # noqa: E402
 from hoprep.datasets.files import write_obj  # noqa: E402
 from hoprep.io import write_json_atomic  # noqa: E402
@@ -78,8 +78,9 @@ def scene(layer, i: int, n_grid: int, seed: int) -> tuple[Sample, Sample]:
     obj_pred = object_mesh(center + rng.normal(0, 0.005, 3), (0.032, 0.018, 0.04),
                            (0.015, 0.0, 0.03, 0.027), n_grid)
     gt, pred = Sample(), Sample()
+    pred_joints = pred_out.joints[0] * scale + shift
     for side, hand, obj, joints in ((gt, hand_gt, obj_gt, gt_out.joints[0]),
-                                    (pred, hand_pred, obj_pred, pred_out.joints[0] * scale + shift)):
+                                    (pred, hand_pred, obj_pred, pred_joints)):
         side.hand, side.obj, side.joints = hand, obj, joints
         lo, hi = obj.vertices.min(axis=0), obj.vertices.max(axis=0)
         side.center = 0.5 * (lo + hi)
@@ -159,12 +160,15 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         gt_dir, pred_dir = write_layout(Path(tmp), all_scenes)
         t0 = time.perf_counter()
-        score(pred_dir, gt_dir, Path(tmp) / "eval", conv, workers=args.workers, progress=False)
+        res = score(pred_dir, gt_dir, Path(tmp) / "eval", conv, workers=args.workers,
+                    progress=False)
         wall = time.perf_counter() - t0
-    per = wall / len(all_scenes)
-    print(f"throughput: {len(all_scenes)} samples (files on disk, {args.workers} workers) in "
-          f"{wall:.1f} s = {per:.2f} s/sample -> 6,285 samples ~ {6285 * per / 60:.1f} min "
-          f"(pool start-up included; metrics: {len(metric_specs())})")
+    stages = res.summary["stage_s"]
+    per = stages["total"]["mean"]            # one sample, loading included, in a worker
+    print(f"throughput: {len(all_scenes)} samples from files, {args.workers} workers: wall "
+          f"{wall:.1f} s (pool start-up included); per sample {per:.2f} s (load "
+          f"{stages['load']['mean']:.2f} s) -> 6,285 samples on {args.workers} cores ~ "
+          f"{6285 * per / args.workers / 60:.0f} min")
     return 0
 
 

@@ -5,16 +5,22 @@ torus objects of 1k, 5k and 20k triangles, each placed against the hand, the pai
 normalised and 40,000 points are drawn as in sdf_sampling.md section 2 (20,000 per mesh);
 every mesh is then queried with all 40,000 points, as the pipeline does (self and other).
 
-Columns (best of --repeat runs, interleaved, milliseconds):
+Columns (best of --repeat rounds, milliseconds; each round runs every method once):
+  build      MeshDistance construction (fcpw BVH, topology, pseudo-normals, self-intersection
+             check), once per mesh
   floor      fastest bare *unsigned* closest-point query among the libraries, numpy out,
              on the points in the order they are drawn (fcpw, igl, point-cloud-utils)
   fcpw_z     fcpw's bare query on the same points pre-sorted in Morton order (sort not
              timed): what our stage would cost with zero overhead of its own
-  ours       hoprep MeshDistance.signed_distance (auto sign; the meshes are closed)
+  ours       hoprep MeshDistance.signed_distance (auto sign; the meshes are closed; the
+             hand intersects itself a little, so it takes the hybrid sign)
   ours_wn    the same with the winding-number sign (the path for non-watertight meshes)
   igl_sd     igl.signed_distance, default sign type
-Checks: ours <= 1.3 x floor, igl_sd >= 4 x ours; agreement: max | |ours| - igl unsigned |
-and the number of sign flips against igl's exact winding number (|w| >= 0.5 inside).
+Checks, on the median over rounds of the ratio within a round (robust to the load of a
+shared machine): ours <= 1.3 x floor, igl_sd >= 4 x ours. "cpu o/f" and "cpu i/o" are the
+same two ratios in CPU time of all threads (process time), for information. Agreement: max | |ours| - igl
+unsigned | and the number of sign flips against igl's exact winding number (inside where
+|w| >= 0.5).
 
 A second table times the double-sided-triangle test (sdf_sampling.md section 7, 100 views)
 at several resolutions, to choose its default.
@@ -80,47 +86,60 @@ class FcpwUnsigned:
         return np.fromiter(map(operator.attrgetter("d"), hits), np.float64, len(p))
 
 
-def best_of(fns: dict, repeat: int) -> dict:
-    best = {k: np.inf for k in fns}
-    for _ in range(repeat):
+def timings(fns: dict, repeat: int) -> tuple[dict, dict]:
+    """Wall and CPU (all threads) milliseconds of each function in each of ``repeat`` rounds.
+
+    Rounds run every function once, in the dict's order, so that functions next to each
+    other see nearly the same machine load: their per-round ratios are robust on a shared
+    machine even when the absolute times are not.
+    """
+    wall = {k: np.zeros(repeat) for k in fns}
+    cpu = {k: np.zeros(repeat) for k in fns}
+    for i in range(repeat):
         for name, fn in fns.items():
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             fn()
-            best[name] = min(best[name], time.perf_counter() - t0)
-    return {k: 1e3 * v for k, v in best.items()}
+            wall[name][i] = 1e3 * (time.perf_counter() - t0)
+            cpu[name][i] = 1e3 * (time.process_time() - c0)
+    return wall, cpu
 
 
 def bench_mesh(v, f, points, repeat):
     t0 = time.perf_counter()
     ours = MeshDistance(v, f)
-    ours.signed_distance(points[:10])  # pseudo-normals are built on the first signed query
     build_ms = 1e3 * (time.perf_counter() - t0)
     ours_wn = MeshDistance(v, f, sign_method=WINDING_NUMBER)
     fc = FcpwUnsigned(v, f)
     z_sorted = points[_morton_order(np.ascontiguousarray(points.T))]
-    unsigned = {"fcpw": lambda: fc(points),
-                "igl_pmsd": lambda: igl.point_mesh_squared_distance(points, v, f)}
+    unsigned = {"igl_pmsd": lambda: igl.point_mesh_squared_distance(points, v, f),
+                "fcpw": lambda: fc(points)}
     if pcu is not None:
-        unsigned["pcu_cp"] = lambda: pcu.closest_points_on_mesh(points, v, f)
-    signed = {"fcpw_z": lambda: fc(z_sorted), "ours": lambda: ours.signed_distance(points),
-              "ours_wn": lambda: ours_wn.signed_distance(points)}
-    times = best_of({**unsigned, **signed}, repeat)
-    times.update(best_of({"igl_sd": lambda: igl.signed_distance(points, v, f)}, 2))
+        unsigned = {"pcu_cp": lambda: pcu.closest_points_on_mesh(points, v, f), **unsigned}
+    # fcpw (the floor so far on every mesh), ours and igl_sd run next to each other
+    signed = {"ours": lambda: ours.signed_distance(points),
+              "igl_sd": lambda: igl.signed_distance(points, v, f),
+              "fcpw_z": lambda: fc(z_sorted), "ours_wn": lambda: ours_wn.signed_distance(points)}
+    runs, cpu = timings({**unsigned, **signed}, repeat)
+    times = {k: float(t.min()) for k, t in runs.items()}
     floor_name = min(unsigned, key=times.get)
+    paired = {"ours/floor": float(np.median(runs["ours"] / runs[floor_name])),
+              "igl_sd/ours": float(np.median(runs["igl_sd"] / runs["ours"])),
+              "cpu ours/floor": float(np.median(cpu["ours"] / cpu[floor_name])),
+              "cpu igl_sd/ours": float(np.median(cpu["igl_sd"] / cpu["ours"]))}
     res = ours.signed_distance(points)
     # magnitude against igl's unsigned query; sign against its exact winding number (the
     # sign of igl.signed_distance's default type)
     unsigned_ref = np.sqrt(igl.point_mesh_squared_distance(points, v, f)[0])
     inside_ref = np.abs(igl.winding_number(v, f, points)) >= 0.5
-    return dict(build_ms=build_ms, floor_name=floor_name, floor=times[floor_name],
+    return dict(build_ms=build_ms, floor_name=floor_name, floor=times[floor_name], **paired,
                 method=res.method, max_diff=np.abs(np.abs(res.distance) - unsigned_ref).max(),
                 sign_flips=int(((res.distance < 0) != inside_ref).sum()), **times)
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeat", type=int, default=7, help="timed runs per method, best "
-                        "kept (default 7)")
+    parser.add_argument("--repeat", type=int, default=7, help="timed runs per method, "
+                        "interleaved, best kept (default 7)")
     args = parser.parse_args()
     hand_v, hand_f = hand_mesh()
     rows = []
@@ -135,18 +154,19 @@ def main() -> int:
             rows.append(("hand", len(hand_f), bench_mesh(hv, hand_f, points, args.repeat)))
         rows.append((f"torus{n_obj // 1000}k", len(obj_f),
                      bench_mesh(ov, obj_f, points, args.repeat)))
-    print(f"40,000 points per query (normalised units), best of {args.repeat}, milliseconds")
+    print(f"40,000 points per query (normalised units), best of {args.repeat} rounds, "
+          "milliseconds; ours/floor and igl_sd/ours: median of the per-round ratios")
     cols = ["build", "fcpw", "igl_pmsd"] + (["pcu_cp"] if pcu else []) + \
         ["floor", "fcpw_z", "ours", "ours/floor", "ours/fcpw_z", "ours_wn", "igl_sd",
-         "igl_sd/ours", "max|d-igl|", "flips_wn"]
+         "igl_sd/ours", "cpu o/f", "cpu i/o", "max|d-igl|", "flips_wn"]
     print(f"{'mesh':<9}{'faces':>7}" + "".join(f"{c:>12}" for c in cols))
     ok = True
     for name, n_faces, r in rows:
-        ratio, speedup = r["ours"] / r["floor"], r["igl_sd"] / r["ours"]
+        ratio, speedup = r["ours/floor"], r["igl_sd/ours"]
         ok &= ratio <= 1.3 and speedup >= 4
         vals = [r["build_ms"], r["fcpw"], r["igl_pmsd"]] + ([r["pcu_cp"]] if pcu else []) + \
             [r["floor"], r["fcpw_z"], r["ours"], ratio, r["ours"] / r["fcpw_z"], r["ours_wn"],
-             r["igl_sd"], speedup]
+             r["igl_sd"], speedup, r["cpu ours/floor"], r["cpu igl_sd/ours"]]
         print(f"{name:<9}{n_faces:>7}" + "".join(f"{x:>12.2f}" for x in vals)
               + f"{r['max_diff']:>12.1e}{r['sign_flips']:>12d}")
     print(f"floor library per row: {', '.join(r['floor_name'] for _, _, r in rows)}; "

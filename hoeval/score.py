@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from hoeval import __version__
-from hoeval.io import GtIndex, Sample, load_gt_sample, load_prediction, prediction_ids, read_gt_index
+from hoeval.io import (GtIndex, Sample, load_gt_sample, load_prediction, prediction_ids,
+                       read_gt_index)
 from hoeval.metrics import Conventions, metric_specs, select
 from hoeval.metrics.aggregate import summarize
 from hoeval.metrics.sample import SampleContext
@@ -211,7 +212,8 @@ def _fmt(value) -> str:
 
 def format_table(summary: dict) -> str:
     """The summary as a fixed-width text table (one row per metric, unit in the name)."""
-    header = f"{'metric':<20} {'mean':>9} {'median':>9} {'ci95 (mean)':>21} {'count':>6} {'missing':>7}"
+    header = (f"{'metric':<20} {'mean':>9} {'median':>9} {'ci95 (mean)':>21} {'count':>6} "
+              f"{'missing':>7}")
     lines = [header, "-" * len(header)]
     for name, rec in summary["metrics"].items():
         ci = f"[{_fmt(rec['ci95'][0])}, {_fmt(rec['ci95'][1])}]"

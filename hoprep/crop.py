@@ -202,5 +202,7 @@ def project(K: np.ndarray, points: np.ndarray) -> np.ndarray:
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
         raise ValueError(f"points must be (n, 3), got {points.shape}")
+    if (points[:, 2] <= 0).any():
+        raise ValueError("cannot project points at or behind the camera (z <= 0)")
     uvw = points @ _as_intrinsics(K).T
     return uvw[:, :2] / uvw[:, 2:3]

@@ -30,6 +30,7 @@ import time
 import traceback
 from collections import Counter
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Protocol, Sequence
@@ -166,6 +167,17 @@ class _Markers:
             return None
         return Outcome(**rec["outcome"], skipped=True)
 
+    def load_all(self, task: Task, ids: list[str], keep_info: bool) -> dict[str, Outcome]:
+        """The outcomes of the ids already done, by id."""
+        done = {}
+        for i in ids:
+            out = self.load(task, i)
+            if out is not None:
+                if not keep_info:
+                    out.info = {}
+                done[i] = out
+        return done
+
     def save(self, task: Task, out: Outcome) -> None:
         outputs = {str(p): _size(p) for p in task.outputs(out.id)} if out.status == "ok" else {}
         missing = [p for p, s in outputs.items() if s is None]
@@ -223,19 +235,10 @@ def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[
     if workers < 1:
         raise HoprepError(f"workers must be >= 1, got {workers}")
     todo_all = select_shard(ids, shard)
-    for i in todo_all:
-        if not i or "/" in i or "\\" in i or i.startswith("."):
-            raise HoprepError(f"id {i!r} cannot name a file (empty, a path separator or a leading dot)")
+    _check_ids(todo_all)
     markers = _Markers(Path(state_dir), fingerprint) if state_dir is not None else None
     t0 = time.perf_counter()
-    results: dict[str, Outcome] = {}
-    if markers is not None:
-        for i in todo_all:
-            done = markers.load(task, i)
-            if done is not None:
-                if not keep_info:
-                    done.info = {}
-                results[i] = done
+    results = markers.load_all(task, todo_all, keep_info) if markers is not None else {}
     todo = [i for i in todo_all if i not in results]
     bar = tqdm(total=len(todo_all), initial=len(results), desc=desc, disable=not progress,
                dynamic_ncols=True)
@@ -261,24 +264,44 @@ def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[
                                     shard=shard, scheduler=scheduler)
 
 
+def _check_ids(ids: list[str]) -> None:
+    for i in ids:
+        if not i or "/" in i or "\\" in i or i.startswith("."):
+            raise HoprepError(f"id {i!r} cannot name a file (empty, a path separator or a leading dot)")
+
+
 def _run_pool(task: Task, ids: list[str], workers: int, mp_context: str,
               collect: Callable[[Outcome], None]) -> None:
-    # A bounded window of pending futures keeps memory flat for runs over 100k ids.
-    window = 4 * workers
-    pending: set = set()
+    """Run ``ids`` in a process pool; a dead worker fails its in-flight ids, then a new pool goes on."""
     it = iter(ids)
+    while _pool_pass(task, it, workers, mp_context, collect):
+        pass
+
+
+def _pool_pass(task: Task, it: Iterator[str], workers: int, mp_context: str,
+               collect: Callable[[Outcome], None]) -> bool:
+    """Drain ``it`` through one pool; True when the pool broke and ids may be left."""
+    # A bounded window of pending futures keeps memory flat for runs over 100k ids.
+    window, pending = 4 * workers, {}
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context(mp_context)) as pool:
         while True:
-            while len(pending) < window:
-                nxt = next(it, None)
-                if nxt is None:
-                    break
-                pending.add(pool.submit(_run_one, task, nxt))
+            while len(pending) < window and (nxt := next(it, None)) is not None:
+                pending[pool.submit(_run_one, task, nxt)] = nxt
             if not pending:
-                return
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                return False
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            broken = False
             for fut in done:
-                collect(fut.result())
+                id = pending.pop(fut)
+                try:
+                    collect(fut.result())
+                except BrokenProcessPool as exc:  # the worker died (killed, out of memory, crash)
+                    broken = True
+                    collect(Outcome(id, status="failed", error=f"worker process died: {exc}"))
+            if broken:
+                for fut, id in pending.items():
+                    collect(Outcome(id, status="failed", error="worker process died (pool broken)"))
+                return True
 
 
 def _run_dask(task: Task, ids: list[str], scheduler: str, collect: Callable[[Outcome], None]) -> None:

@@ -273,3 +273,33 @@ def test_bad_input_is_rejected():
         MeshDistance(v, f, sign_method="vote")
     with pytest.raises(InputError, match="points"):
         signed_distance(v, f, np.zeros((4, 2)))
+
+
+def test_result_does_not_depend_on_point_order_or_batching():
+    # queries are reordered along a Morton curve inside, and large batches are split over
+    # threads (10,000 points: threaded; 2,500: not); results must come back in place
+    v, f = _blob()
+    rng = np.random.default_rng(8)
+    pts = _near_surface(v, f, 10000, rng, 0.005)
+    perm = rng.permutation(len(pts))
+    md = MeshDistance(v, f)
+    a, b = md.signed_distance(pts), md.signed_distance(pts[perm])
+    np.testing.assert_array_equal(a.distance[perm], b.distance)
+    np.testing.assert_array_equal(a.face[perm], b.face)
+    np.testing.assert_array_equal(a.closest_point[perm], b.closest_point)
+    pieces = [md.signed_distance(part) for part in np.array_split(pts, 4)]
+    np.testing.assert_allclose(np.concatenate([p.distance for p in pieces]), a.distance,
+                               rtol=0, atol=1e-12)
+
+
+def test_mesh_far_from_origin_keeps_float64_accuracy():
+    # fcpw is float32; centring on the mesh keeps the choice of triangle accurate
+    v, f = _blob()
+    far = v + np.array([120.0, -80.0, 300.0])
+    rng = np.random.default_rng(9)
+    pts = _near_surface(far, f, 300, rng, 0.003)
+    res = signed_distance(far, f, pts)
+    np.testing.assert_allclose(np.abs(res.distance), brute_force_distance(far, f, pts),
+                               atol=1e-6)
+    near = signed_distance(v, f, pts - np.array([120.0, -80.0, 300.0]))
+    np.testing.assert_array_equal(res.distance < 0, near.distance < 0)

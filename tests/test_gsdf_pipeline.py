@@ -242,3 +242,17 @@ def test_precropped_dexycb_image_uses_the_crop_camera(tmp_path):
     ann["crop_size"], ann["image_size"] = [128, 128], [480, 640]
     with pytest.raises(InputError, match="neither"):
         gdata.load_crop(path, ann, 64)
+
+
+def test_sample_cache_gives_the_same_items(data_dir):
+    from hoprep.store import SampleStore
+
+    cfg = _cfg(color_aug=0.0)
+    store = SampleStore(data_dir / "samples_train.h5")
+    plain = gdata.GsdfDataset(data_dir, data_dir / "annotations.json", cfg, store, seed=3)
+    cached = gdata.GsdfDataset(data_dir, data_dir / "annotations.json", cfg, store, seed=3, cache=True)
+    plain.epoch = cached.epoch = 1
+    a, b, c = plain[2], cached[2], cached[2]    # the second cached read is served from memory
+    assert len(cached._cache) == 1
+    for key in ("points", "hand_sdf", "obj_sdf", "labels"):
+        assert torch.equal(a[key], b[key]) and torch.equal(b[key], c[key])

@@ -14,6 +14,7 @@ import pytest
 import igl
 from test_pipeline_gsdf_rules import load_norm_gsdf, to_camera, unpack_gsdf
 
+import hoprep
 from cli.hoprep_main import main as hoprep_main
 from hoprep.datasets import open_dataset
 from hoprep.pipeline import CheckOptions, build_sdf_samples, output_paths
@@ -84,6 +85,8 @@ def test_store_and_annotations_match_the_npz_files(obman_run):
     with SampleStore(paths["store"]) as store:
         assert store.ids == ids
         assert store.metadata["sampling"]["num_samples"] == N
+        assert store.metadata["toolkit_version"] == hoprep.__version__
+        assert sum(store.metadata["sign_methods"]["hand"].values()) == len(ids)
         assert "winding" in store.metadata["distance_method"]
         for sid in ids[:3]:
             pair = store.read(sid)
@@ -114,10 +117,6 @@ def test_workers_and_resume_give_identical_files(synth_obman, mano_root, obman_r
     s3 = build_sdf_samples("obman", synth_obman, "train", tmp_path, workers=1, **kw)
     assert s3["counts"]["skipped"] == s2["counts"]["total"] - s2["counts"]["failed"]
     assert store.read_bytes() == output_paths(ref, "train", "obman")["store"].read_bytes()
-    # a shard writes its own run files; ids of the shards partition the split
-    s4 = build_sdf_samples("obman", synth_obman, "train", tmp_path, shard=(1, 2), **kw)
-    assert s4["counts"]["total"] == len(ids) // 2 and s4["shard"] == "1/2"
-    assert (tmp_path / "splits" / "train.shard1of2.json").is_file()
 
 
 def test_killed_run_resumes_to_identical_files(synth_obman, mano_root, obman_run, tmp_path):
@@ -152,11 +151,15 @@ def test_dexycb_crops_and_cameras(synth_dexycb, mano_root, tmp_path):
     from hoprep import crop
 
     summary = build_sdf_samples("dexycb", synth_dexycb, "train", tmp_path, num_samples=N,
-                                mano_root=mano_root, progress=False, checks=CHECKS)
-    ids = json.loads(output_paths(tmp_path, "train", "dexycb")["ids"].read_text())
+                                mano_root=mano_root, progress=False, checks=CHECKS, shard=(0, 8))
+    ids = json.loads((tmp_path / "splits" / "train.shard0of8.json").read_text())
     assert ids and summary["counts"]["failed"] == 0
-    coco = json.loads(output_paths(tmp_path, "train", "dexycb")["annotations"].read_text())
+    for sid in ids:  # the DexYCB samples load with gSDF's rules too
+        samples, _ = unpack_gsdf(pair_paths(tmp_path, sid)["obj"], False, 100, np.random.default_rng(0))
+        assert np.isfinite(samples).all()
+    coco = json.loads((tmp_path / "dexycb_train.shard0of8.json").read_text())
     ann = coco["annotations"][0]
+    assert sorted(a["file_name"] for a in coco["annotations"]) == ids
     import cv2
     image = cv2.imread(str(tmp_path / "rgb" / f"{ann['file_name']}.jpg"))
     assert image.shape == (256, 256, 3)

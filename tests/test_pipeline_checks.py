@@ -83,11 +83,17 @@ def test_batch_goes_on_and_strict_fails_warnings(synth_obman, mano_root, tmp_pat
     _edit_model(root, mano_root, shard[0], lambda v, f: (v * 1000, f))  # millimetres
     _edit_model(root, mano_root, shard[1], lambda v, f: (np.vstack([v, [[0, 0, .5], [0, 0, .6], [0, 0, .7]]]),
                                               np.vstack([f, [[len(v), len(v) + 1, len(v) + 2]]])))
+    sheet = trimesh.creation.box(extents=(0.8, 0.8, 1e-3))  # one-sided open sheet
+    _edit_model(root, mano_root, shard[2], lambda v, f: (sheet.vertices, sheet.faces[sheet.face_normals[:, 2] > 0.9]))
     kw = dict(num_samples=400, mano_root=mano_root, progress=False, checks=COARSE, shard=(0, 3))
     s = build_sdf_samples("obman", root, "train", tmp_path / "out", **kw)
-    assert s["counts"]["ok"] == len(shard) - 1 and s["counts"]["failed"] == 1
+    assert s["counts"]["ok"] == len(shard) - 2 and s["counts"]["failed"] == 1
     assert "wrong units" in s["failures"][shard[0]]
-    assert not pair_paths(tmp_path / "out", shard[0])["norm"].exists()
+    assert s["rejections"] == {checking.DOUBLE_SIDED: 1} and s["rejected"] == {shard[2]: checking.DOUBLE_SIDED}
+    for bad in (shard[0], shard[2]):  # neither a failed nor a rejected pair leaves files
+        assert not any(p.exists() for p in pair_paths(tmp_path / "out", bad).values())
+    ids = json.loads((tmp_path / "out" / "splits" / "train.shard0of3.json").read_text())
+    assert ids == sorted(set(shard) - {shard[0], shard[2]})
     assert any("degenerate" in w for w in s["warnings"][shard[1]])
     strict = build_sdf_samples("obman", root, "train", tmp_path / "strict", strict=True, **kw)
     assert set(strict["failures"]) == {shard[0], shard[1]} and "--strict" in strict["failures"][shard[1]]

@@ -150,3 +150,25 @@ def test_keep_info_false_leaves_info_in_markers(tmp_path):
     assert read_marker(st, "003").status == "rejected"
     with pytest.raises(HoprepError, match="marker"):
         read_marker(st, "zzz")
+
+
+class DyingTask(FileTask):
+    """Kills its worker process at one id, like the out-of-memory killer would."""
+
+    def __call__(self, id):
+        if id == "004":
+            import os
+            os._exit(9)
+        return super().__call__(id)
+
+
+def test_dead_worker_fails_its_ids_and_the_run_goes_on(tmp_path):
+    ids = [f"{i:03d}" for i in range(40)]
+    summ = run_tasks(DyingTask(tmp_path), ids, workers=2, progress=False)
+    failed = {o.id for o in summ.by_status("failed")}
+    assert "004" in failed and "007" in failed
+    assert all("worker process died" in o.error for o in summ.by_status("failed") if o.id[-1] != "7")
+    # at most a window (4 x workers) of ids was in flight at the crash; later ones ran in a new pool
+    late = [o for o in summ.outcomes if o.id >= "030"]
+    assert all(o.status != "failed" or o.id.endswith("7") for o in late)
+    assert summ.counts["total"] == 40

@@ -111,3 +111,25 @@ def test_writer_failure_leaves_no_file(tmp_path):
     assert list(tmp_path.iterdir()) == []
     with pytest.raises(InputError, match="not found"):
         SampleStore(target)
+
+
+_FORKED_STORE = None
+
+
+def _pos_sum(i):
+    return float(_FORKED_STORE.read(i)["hand"]["pos"].sum())
+
+
+def test_store_reads_in_forked_workers(tmp_path):
+    """A store opened (and read) in the parent is read correctly by forked DataLoader-like workers."""
+    import multiprocessing
+
+    global _FORKED_STORE
+    rng = np.random.default_rng(5)
+    for i in ("p0", "p1", "p2"):
+        _write_pair(tmp_path / "out", i, rng, n=100)
+    _FORKED_STORE = SampleStore(build_store(tmp_path / "out", ["p0", "p1", "p2"], tmp_path / "s.h5"))
+    expected = [_pos_sum(i) for i in range(3)]  # the parent's handle is open now
+    with multiprocessing.get_context("fork").Pool(2) as pool:
+        assert pool.map(_pos_sum, [0, 1, 2, 2, 1, 0]) == expected + expected[::-1]
+    _FORKED_STORE.close()

@@ -192,3 +192,12 @@ def test_same_seed_same_bytes(tmp_path, mano_root):
     depth = cv2.imread(str(next((tmp_path / "a").rglob("aligned_depth_to_color_000002.png"))),
                        cv2.IMREAD_UNCHANGED)
     assert depth.dtype == np.uint16 and 300 < depth[depth > 0].min() < depth.max() < 2000
+
+
+def test_bad_sizes_fail_at_the_door(tmp_path):
+    from hoprep.errors import HoprepError
+
+    for kw in ({"num_subjects": 11}, {"num_serials": 0}, {"num_frames": 1}):
+        with pytest.raises(HoprepError):
+            dexycb.generate(tmp_path / "out", progress=False, **kw)
+    assert not (tmp_path / "out").exists()

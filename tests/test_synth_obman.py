@@ -147,8 +147,12 @@ def test_object_file_and_transform_match_the_description(synth_obman, pairs):
     for _, _, meta in pairs:
         obj_v, _ = _obj_camera(synth_obman, meta)
         rest = _rest_points(meta, obj_v)
+        assert 0.03 <= np.ptp(rest, axis=0).max() <= 0.2 + 1e-9   # hand-held sizes
         # The written mesh, through affine + flip, lies on the recorded analytic surface.
         assert np.abs(object_sdf(meta["synth_object"], rest)).max() < 2e-4
+        # ... and the recorded rest -> camera pose (float64) places the rest frame the same way.
+        pose = meta["synth_rest_to_camera"]
+        np.testing.assert_allclose(rest @ pose[:3, :3].T + pose[:3, 3], obj_v, atol=2e-6)
 
 
 def test_contact_gaps_reach_their_targets(synth_obman, pairs):
@@ -209,3 +213,15 @@ def test_same_seed_same_bytes_any_worker_count(tmp_path, mano_root):
     assert files_a == files_b and len(files_a) >= 3 * 3 + 3
     for rel in files_a:
         assert filecmp.cmp(a / rel, b / rel, shallow=False), rel
+
+
+def test_bad_input_fails_at_the_door(tmp_path):
+    from hoprep.errors import HoprepError, InputError
+
+    empty = tmp_path / "no_mano"
+    empty.mkdir()
+    with pytest.raises(InputError, match="no_mano"):
+        obman.generate(tmp_path / "out", num=3, mano_root=empty, progress=False)
+    with pytest.raises(HoprepError, match="num must be >= 1"):
+        obman.generate(tmp_path / "out", num=0, progress=False)
+    assert not (tmp_path / "out").exists()

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import json
 
+from hoprep.errors import HoprepError
 from hoprep.runner import parse_shard
 
 NAME = "build-sdf-samples"
@@ -16,14 +18,32 @@ DESCRIPTION = (
     "skips finished pairs. See docs/build-sdf-samples.md.")
 
 
+def _shard(text: str) -> tuple[int, int]:
+    try:
+        return parse_shard(text)
+    except HoprepError as exc:  # argparse prints ArgumentTypeError as a usage error
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _option(text: str) -> tuple[str, object]:
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        return key, json.loads(value)  # numbers, true/false, null
+    except json.JSONDecodeError:
+        return key, value
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", metavar="DATASET", help="dataset name: obman or dexycb")
     parser.add_argument("root", metavar="ROOT", help="dataset root directory")
-    parser.add_argument("--out", required=True, help="output directory (created if missing)")
+    parser.add_argument("--out", required=True, default=argparse.SUPPRESS,
+                        help="output directory, created if missing (required)")
     parser.add_argument("--split", default="train", help="split to process (default: train)")
     parser.add_argument("--workers", type=int, default=1,
                         help="worker processes; 1 runs in this process (default: 1)")
-    parser.add_argument("--shard", type=parse_shard, default=None, metavar="K/N",
+    parser.add_argument("--shard", type=_shard, default=None, metavar="K/N",
                         help="process only shard K of N (0 <= K < N) of the sorted ids "
                              "(default: all ids)")
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
@@ -37,6 +57,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mano-root", default=None,
                         help="directory with MANO_RIGHT.pkl / MANO_LEFT.pkl "
                              "(default: the license-free stand-in)")
+    parser.add_argument("--dataset-option", type=_option, action="append", default=[],
+                        metavar="KEY=VALUE",
+                        help="adapter option, repeatable, e.g. setup=s1 or split_file=PATH for "
+                             "dexycb (default: none; see docs/readers.md)")
     parser.add_argument("--no-images", action="store_true",
                         help="do not write the 256x256 DexYCB crops rgb/ID.jpg (default: write them)")
     parser.add_argument("--no-check", action="store_true",
@@ -56,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         args.dataset, args.root, args.split, args.out, workers=args.workers, shard=args.shard,
         scheduler=args.scheduler, seed=args.seed, strict=args.strict,
         num_samples=args.num_samples, mano_root=args.mano_root, images=not args.no_images,
-        checks=CheckOptions(run=not args.no_check, num_views=args.check_views,
+        dataset_options=dict(args.dataset_option), checks=CheckOptions(run=not args.no_check, num_views=args.check_views,
                             resolution=args.check_resolution), progress=not args.quiet)
     c = summary["counts"]
     print(f"{c['ok']} pairs written, {c['rejected']} rejected, {c['failed']} failed "

@@ -7,9 +7,9 @@
   meshes' axis-aligned bounding boxes, padded by one voxel on each side; the grid points inside
   both meshes times ``h^3``.
 
-Inside means a negative signed distance, its sign decided by the mesh's own method
-(:func:`inside_mesh`: pseudo-normal on closed meshes, generalised winding number on open or
-non-manifold ones, so non-watertight predictions are handled).
+Inside means a negative signed distance, its sign decided by the mesh's
+:class:`~hoprep.geometry.sdf.MeshDistance` sign method (the ``inside_test`` convention;
+default the generalised winding number, so non-watertight predictions are handled).
 
 Both are computed on the predicted meshes as predicted (no alignment: a scale would change the
 depth and the volume). Metres inside; cm, cm^3 and % at the reporting edge.
@@ -90,10 +90,11 @@ def aabb_intersection_grid(verts_a: np.ndarray, verts_b: np.ndarray,
 def inside_mesh(mesh: MeshDistance, points: np.ndarray) -> np.ndarray:
     """(N,) bool: points strictly inside a mesh, by its signed distance's sign.
 
-    The sign is the mesh's own method (:class:`hoprep.geometry.sdf.MeshDistance`:
-    pseudo-normal, exact, on closed oriented meshes; generalised winding number on any other).
-    Batches over ``WINDING_BATCH`` points go to the winding number directly, which agrees with
-    the pseudo-normal on closed meshes and is cheaper per point there.
+    The sign is the mesh's own method (:class:`hoprep.geometry.sdf.MeshDistance`, chosen by
+    the ``inside_test`` convention: winding number by default; ``auto`` gives the exact
+    pseudo-normal on closed oriented meshes). Batches over ``WINDING_BATCH`` points go to the
+    winding number directly (no closest-point query; it agrees with the pseudo-normal on
+    closed meshes).
     """
     if len(points) == 0:
         return np.zeros(0, dtype=bool)

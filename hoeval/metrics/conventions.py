@@ -39,10 +39,10 @@ class Conventions:
         Global seed; each sample's streams derive from (seed, id).
     inside_test : str
         How the contact and volume metrics decide "inside" (the sign of the signed
-        distance), passed to :class:`hoprep.geometry.sdf.MeshDistance`: ``auto`` (default:
-        pseudo-normal on closed oriented meshes, where it is exact; generalised winding number
-        on open or non-manifold ones), ``winding-number`` (always) or ``pseudonormal``
-        (closed meshes only).
+        distance), passed to :class:`hoprep.geometry.sdf.MeshDistance`: ``winding-number``
+        (default: generalised winding number ``|w| >= 0.5``, robust for non-watertight
+        predictions, docs/metrics.md), ``auto`` (pseudo-normal on closed oriented meshes,
+        winding number on others) or ``pseudonormal`` (closed meshes only).
     icp_max_iter, icp_tol_m : int, float
         ICP stopping rule: at most this many iterations, or an RMS improvement below
         ``icp_tol_m`` metres.
@@ -59,7 +59,7 @@ class Conventions:
     voxel_size_m: float = 0.005
     n_points: int = 30_000
     seed: int = 0
-    inside_test: str = "auto"
+    inside_test: str = "winding-number"
     icp_max_iter: int = 100
     icp_tol_m: float = 1e-5
     iou_points: int = 20_000

@@ -10,7 +10,8 @@ import numpy as np
 
 from hoeval.metrics.registry import MetricSpec, register
 
-__all__ = ["evaluate_object_pose", "check_center", "check_corners", "center_error_m", "corner_error_m"]
+__all__ = ["evaluate_object_pose", "check_center", "check_corners", "center_error_m",
+           "corner_error_m"]
 
 
 def check_center(center, name: str = "center") -> np.ndarray:

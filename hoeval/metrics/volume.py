@@ -58,11 +58,21 @@ def volumetric_iou(bounds_a: np.ndarray, inside_a: InsideTest, bounds_b: np.ndar
     lo = np.minimum(bounds_a[0], bounds_b[0])
     hi = np.maximum(bounds_a[1], bounds_b[1])
     points = rng.uniform(lo, hi, size=(int(n_points), 3))
-    in_a, in_b = inside_a(points), inside_b(points)
+    # A point outside a solid's bounding box is outside the solid: only the rest is tested.
+    in_a = _inside_within(points, bounds_a, inside_a)
+    in_b = _inside_within(points, bounds_b, inside_b)
     union = int(np.count_nonzero(in_a | in_b))
     if union == 0:
         raise ValueError("no sample inside either solid: IoU undefined")
     return float(np.count_nonzero(in_a & in_b) / union)
+
+
+def _inside_within(points: np.ndarray, bounds: np.ndarray, inside: InsideTest) -> np.ndarray:
+    """``inside(points)``, asked only for the points in ``bounds`` (the others are outside)."""
+    mask = np.all((points >= bounds[0]) & (points <= bounds[1]), axis=1)
+    result = np.zeros(len(points), dtype=bool)
+    result[mask] = inside(points[mask])
+    return result
 
 
 def _bounds(vertices: np.ndarray) -> np.ndarray:

@@ -47,7 +47,8 @@ class TriangleTable:
 
         Returns
         -------
-        closest : (N, 3) float64
+        closest_t : (3, N) float64
+            The closest points, one row per coordinate.
         region : (N,) int8
         offset : (3, N) float64
             ``points - closest``, one row per coordinate (for the distance and the sign).
@@ -58,7 +59,7 @@ class TriangleTable:
         ap = points_t - a
         rel, region = _closest_rel(ap, ab, ac, np.take(self.abab, face),
                                    np.take(self.abac, face), np.take(self.acac, face))
-        return (a + rel).T, region, ap - rel
+        return a + rel, region, ap - rel
 
 
 def closest_point_on_triangles(p, a, b, c) -> tuple[np.ndarray, np.ndarray]:

@@ -3,7 +3,8 @@
 Method (chosen by measurement, see docs/geometry.md):
 
 1. closest triangle: fcpw's vectorised BVH query (float32, on coordinates centred on the
-   mesh so that float32 spacing stays small);
+   mesh so that float32 spacing stays small), on the points sorted along a Morton curve;
+   batches of 8,192 points or more run in two threads over four spatial chunks;
 2. closest point and distance: recomputed exactly in float64 on that triangle;
 3. sign: for a closed, edge-manifold, consistently oriented mesh, the angle-weighted
    pseudo-normal of the closest feature (face, edge or vertex; Baerentzen & Aanaes 2005),
@@ -21,6 +22,7 @@ can state it. Note trimesh's ``signed_distance`` is positive inside; this module
 from __future__ import annotations
 
 import operator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import fcpw
@@ -40,6 +42,10 @@ WINDING_NUMBER = "winding-number"
 HYBRID = "pseudonormal+winding-number"
 _SIGN_METHODS = ("auto", PSEUDONORMAL, WINDING_NUMBER)
 _PRIMITIVE = operator.attrgetter("primitive_index")
+# Queries of at least this many points run in _THREADS threads over _CHUNKS chunks.
+_PARALLEL_MIN_POINTS = 8192
+_THREADS = 2
+_CHUNKS = 4
 
 
 @dataclass(frozen=True)
@@ -142,7 +148,7 @@ class MeshDistance:
         closest_point : (N, 3) float64
         face : (N,) int64
         """
-        distance, closest, face, _, _ = self._query(as_points(points))
+        distance, closest, face, _ = self._query(as_points(points), signed=False)
         return distance, closest, face
 
     def signed_distance(self, points) -> SignedDistance:
@@ -158,36 +164,56 @@ class MeshDistance:
         SignedDistance
         """
         pts = as_points(points)
-        distance, closest, face, region, offset = self._query(pts)
-        if self.sign_method == WINDING_NUMBER:
+        pseudonormal = self.sign_method != WINDING_NUMBER
+        distance, closest, face, outside = self._query(pts, signed=pseudonormal)
+        if not pseudonormal:
             outside = ~self.contains(pts)
-        else:
-            outside = self._pseudonormal_outside(offset, face, region)
-            if self._suspect is not None:
-                check = np.flatnonzero(self._suspect[face])
-                outside[check] = ~self.contains(pts[check])
+        elif self._suspect is not None:
+            check = np.flatnonzero(self._suspect[face])
+            outside[check] = ~self.contains(pts[check])
         return SignedDistance(np.where(outside, distance, -distance), closest, face,
                               self.sign_method)
 
-    def _query(self, pts: np.ndarray) -> tuple[np.ndarray, ...]:
-        """fcpw picks the closest triangle (float32); the rest is exact float64 on it."""
-        if len(pts) == 0:
-            return (np.zeros(0), np.zeros((0, 3)), np.zeros(0, np.int64),
-                    np.zeros(0, np.int8), np.zeros((3, 0)))
+    def _query(self, pts: np.ndarray, signed: bool) -> tuple[np.ndarray, ...]:
+        """Distance, closest point, face and (if ``signed``) pseudo-normal side, in order."""
+        n = len(pts)
+        if n == 0:
+            return np.zeros(0), np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, bool)
         # Queries in Morton order walk the BVH coherently: 30-45% faster than random order.
         pts_t = np.ascontiguousarray(pts.T)
         order = _morton_order(pts_t)
-        query = np.empty((3, len(pts)), np.float32)
-        np.subtract(np.take(pts_t, order, axis=1), self._center[:, None], out=query,
-                    casting="same_kind")
+        sorted_t = np.take(pts_t, order, axis=1)
+        if n < _PARALLEL_MIN_POINTS:
+            parts = [self._query_sorted(sorted_t, signed)]
+        else:
+            # fcpw and most numpy steps release the GIL: two threads over spatial chunks
+            # overlap one chunk's Python-level steps with another's query.
+            cuts = np.linspace(0, n, _CHUNKS + 1).astype(int)
+            with ThreadPoolExecutor(_THREADS) as pool:
+                parts = list(pool.map(lambda ab: self._query_sorted(
+                    sorted_t[:, ab[0]:ab[1]], signed), zip(cuts[:-1], cuts[1:])))
+        distance, face, outside = np.empty(n), np.empty(n, np.int64), np.zeros(n, bool)
+        closest_t = np.empty((3, n))
+        distance[order] = np.concatenate([p[0] for p in parts])
+        closest_t[:, order] = np.concatenate([p[1] for p in parts], axis=1)
+        face[order] = np.concatenate([p[2] for p in parts])
+        if signed:
+            outside[order] = np.concatenate([p[3] for p in parts])
+        return distance, closest_t.T, face, outside
+
+    def _query_sorted(self, pts_t: np.ndarray, signed: bool) -> tuple[np.ndarray, ...]:
+        """fcpw picks the closest triangle (float32); the rest is exact float64 on it."""
+        query = np.empty(pts_t.shape, np.float32)
+        np.subtract(pts_t, self._center[:, None], out=query, casting="same_kind")
         hits = fcpw.interaction_3D_list()
         # query.T is the (N, 3) Fortran-ordered float32 array fcpw expects, without a copy
-        self._scene.find_closest_points(query.T, np.full(len(pts), np.inf, np.float32), hits)
-        face = np.empty(len(pts), np.int64)
-        face[order] = np.fromiter(map(_PRIMITIVE, hits), np.int64, len(pts))
-        closest, region, offset = self._triangles.closest(pts_t, face)
+        self._scene.find_closest_points(query.T, np.full(len(query.T), np.inf, np.float32),
+                                        hits)
+        face = np.fromiter(map(_PRIMITIVE, hits), np.int64, len(query.T))
+        closest_t, region, offset = self._triangles.closest(pts_t, face)
         distance = np.sqrt(offset[0] ** 2 + offset[1] ** 2 + offset[2] ** 2)
-        return distance, closest, face, region, offset
+        outside = self._pseudonormal_outside(offset, face, region) if signed else None
+        return distance, closest_t, face, outside
 
     def winding_number(self, points) -> np.ndarray:
         """Generalised winding number (N,) float64: ~1 inside, ~0 outside (fast, approximate)."""
@@ -202,7 +228,7 @@ class MeshDistance:
         Robust for open and non-manifold meshes; ``|w|`` makes it independent of a global
         orientation flip. Points on the surface may fall either way.
         """
-        return np.abs(self.winding_number(points)) >= 0.5
+        return _inside(self.winding_number(points))
 
     def _pseudonormal_outside(self, offset, face, region) -> np.ndarray:
         """True where ``offset`` (point minus closest point, (3, N)) leaves the surface."""
@@ -279,5 +305,9 @@ def winding_number(vertices, faces, points, exact: bool = False) -> np.ndarray:
 
 def contains(vertices, faces, points) -> np.ndarray:
     """(N,) bool: True where a point is inside the mesh (``|winding number| >= 0.5``)."""
-    verts, tris = as_mesh(vertices, faces)
-    return np.abs(winding_number(verts, tris, points)) >= 0.5
+    return _inside(winding_number(vertices, faces, points))
+
+
+def _inside(w: np.ndarray) -> np.ndarray:
+    """The inside rule for winding numbers: ``|w| >= 0.5`` (either global orientation)."""
+    return np.abs(w) >= 0.5

@@ -36,8 +36,10 @@ from hoprep.pipeline.task import PairTask
 from hoprep.runner import RunSummary, read_marker, run_tasks
 from hoprep.store import build_store
 
-DISTANCE_METHOD = ("exact point-to-triangle distance (fcpw BVH picks the triangle, float64 on it); "
-                   "sign: angle-weighted pseudo-normal for closed oriented meshes, generalised "
+# The per-pair sign methods (``SignedDistance.method``) are counted in ``sign_methods``.
+DISTANCE_METHOD = ("exact point-to-triangle distance (hoprep.geometry.sdf: fcpw BVH picks the "
+                   "triangle, float64 on it); sign: angle-weighted pseudo-normal for closed "
+                   "oriented meshes (winding number near self-intersections), generalised "
                    "winding number otherwise; every point kept")
 
 

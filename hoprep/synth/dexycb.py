@@ -23,6 +23,7 @@ the master camera's frame.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +32,7 @@ from scipy.spatial.transform import Rotation
 from hoprep.errors import HoprepError
 from hoprep.geometry.raycast import RayScene
 from hoprep.io import write_bytes_atomic, write_json_atomic, write_npz_atomic
-from hoprep.mano import resolve_mano_root
+from hoprep.mano import load_mano, resolve_mano_root
 from hoprep.runner import Outcome, run_tasks
 from hoprep.seeding import rng_for
 from hoprep.synth import render as R
@@ -170,7 +171,7 @@ class SequenceTask:
         return Outcome(id=id)
 
 
-def _scene(cfg: _Config, s: int, q: int, rng: np.random.Generator, side: str):
+def _scene(cfg: _Config, s: int, rng: np.random.Generator, side: str):
     """Objects, grasp and motion of one sequence in the world frame."""
     root = Path(cfg.mano_root)
     grasped = int(rng.integers(1, len(YCB_CLASSES) + 1))
@@ -202,7 +203,7 @@ def write_sequence(cfg: _Config, s: int, q: int, seq_dir: Path) -> None:
     """Simulate, render and write one sequence (module docstring)."""
     rng = rng_for(cfg.seed, f"synth/dexycb/{s}/{q}")
     side = "left" if is_left(s, q) else "right"
-    ycb_ids, grasped, betas, motion, obj_pose = _scene(cfg, s, q, rng, side)
+    ycb_ids, grasped, betas, motion, obj_pose = _scene(cfg, s, rng, side)
     model, layer = mano_layer(Path(cfg.mano_root), side)
     hand_v, hand_j, j0 = hand_frames(motion, model, layer, betas)
     F = cfg.num_frames
@@ -229,7 +230,7 @@ def write_sequence(cfg: _Config, s: int, q: int, seq_dir: Path) -> None:
     master = None
     for serial, cam in rig.items():
         w2c, c2w, K = _inv(cam["cam_to_world"]), cam["cam_to_world"], cam["K"]
-        bg = R.noise_background(rng_for(cfg.seed, f"synth/dexycb/{s}/{q}/bg/{serial}"), WIDTH, HEIGHT)
+        bg = _background(cfg.seed, serial)
         pose_m = np.zeros((F, 1, 51), np.float32)
         obj_hits = {key: R.cast(m, K, WIDTH, HEIGHT, c2w, sc) for key, (m, sc) in obj_scenes.items()}
         for f in range(F):
@@ -247,6 +248,14 @@ def write_sequence(cfg: _Config, s: int, q: int, seq_dir: Path) -> None:
         if master is None:
             master = (pose_m, w2c[None, None] @ obj_world)
     _write_sequence_meta(cfg, s, seq_dir, side, ycb_ids, grasped, *master)
+
+
+@lru_cache(maxsize=8)
+def _background(seed: int, serial: str) -> np.ndarray:
+    """The room behind the table as seen by one camera: the same in every sequence."""
+    bg = R.noise_background(rng_for(seed, f"synth/dexycb/background/{serial}"), WIDTH, HEIGHT)
+    bg.setflags(write=False)
+    return bg
 
 
 def _write_frame(cfg: _Config, cam_dir: Path, f: int, K: np.ndarray, rgb: np.ndarray,
@@ -311,6 +320,8 @@ def generate(out_dir, seed: int = 0, num_subjects: int = 3, num_sequences: int =
         if not ok:
             raise HoprepError(msg)
     root = resolve_mano_root(mano_root)
+    for side in ("right", "left"):   # a missing or broken model fails here, naming the file
+        load_mano(root, side)
     cfg = _Config(str(out_dir), int(seed), str(root), int(num_subjects), int(num_sequences),
                   int(num_serials), int(num_frames), bool(depth), options or GraspOptions())
     write_static(cfg)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import pickle
 from pathlib import Path
 from typing import Any
@@ -22,20 +21,25 @@ def obj_bytes(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | Non
     ``normals`` (V, 3) and ``uvs`` (V, 2), when given, are per vertex and share the vertex
     index in every ``f v/vt/vn`` triple.
     """
-    buf = io.BytesIO()
     fmt = f"%.{decimals}f"
-    np.savetxt(buf, np.asarray(vertices, dtype=np.float64), fmt=f"v {fmt} {fmt} {fmt}")
+    parts = [_rows(f"v {fmt} {fmt} {fmt}\n", vertices)]
     if uvs is not None:
-        np.savetxt(buf, np.asarray(uvs, dtype=np.float64), fmt="vt %.6f %.6f")
+        parts.append(_rows("vt %.6f %.6f\n", uvs))
     if normals is not None:
-        np.savetxt(buf, np.asarray(normals, dtype=np.float64), fmt="vn %.6f %.6f %.6f")
+        parts.append(_rows("vn %.6f %.6f %.6f\n", normals))
     f1 = np.asarray(faces, dtype=np.int64) + 1
     if normals is not None and uvs is not None:
-        rep = np.repeat(f1, 3, axis=1)
-        np.savetxt(buf, rep, fmt="f %d/%d/%d %d/%d/%d %d/%d/%d")
+        parts.append(_rows("f %d/%d/%d %d/%d/%d %d/%d/%d\n", np.repeat(f1, 3, axis=1)))
     else:
-        np.savetxt(buf, f1, fmt="f %d %d %d")
-    return buf.getvalue()
+        parts.append(_rows("f %d %d %d\n", f1))
+    return "".join(parts).encode("ascii")
+
+
+def _rows(line_fmt: str, arr) -> str:
+    """Format every row of ``arr`` with ``line_fmt`` (one C-level % over the whole array)."""
+    a = np.asarray(arr)
+    values = a.ravel().tolist()
+    return (line_fmt * len(a)) % tuple(values)
 
 
 def write_obj(path: str | Path, vertices, faces, normals=None, uvs=None) -> None:

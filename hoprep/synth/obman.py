@@ -31,7 +31,7 @@ import numpy as np
 
 from hoprep.errors import HoprepError
 from hoprep.io import write_bytes_atomic, write_json_atomic
-from hoprep.mano import face_part_labels, resolve_mano_root
+from hoprep.mano import face_part_labels, load_mano, resolve_mano_root
 from hoprep.runner import Outcome, run_tasks
 from hoprep.seeding import rng_for
 from hoprep.synth import render as R
@@ -48,6 +48,7 @@ __all__ = ["SPLITS", "split_counts", "frame_index", "frame_position", "pair_ids"
 SPLITS = ("train", "val", "test")
 SPLIT_SHARES = {"train": 0.7, "val": 0.1, "test": 0.2}
 SEGM_PALM, SEGM_FINGERS, SEGM_OBJECT = 22, 24, 100   # ObMan pass indices (datasets.md 1.4)
+MAX_EXTENT_M = 0.20   # largest object side after the per-pair rescaling
 SKIPPED_RESIDUE = 3   # frame indices i with i % 7 == 3 are skipped (ObMan-like id gaps)
 
 
@@ -144,7 +145,9 @@ def build_pair(cfg: _Config, split: str, frame: str, g: int) -> list[bytes]:
     """The encoded files (rgb, segm, meta, [depth]) of pair number ``g``."""
     rng = rng_for(cfg.seed, f"synth/obman/{split}/{frame}")
     obj = pool_object(cfg.seed, g % cfg.num_objects)
-    factor = float(rng.uniform(0.9, 1.1))
+    # Rescale by 0.9-1.1, keeping the object within the 20 cm of hand-held objects.
+    extent = float((obj["verts"].max(axis=0) - obj["verts"].min(axis=0)).max())
+    factor = min(float(rng.uniform(0.9, 1.1)), MAX_EXTENT_M / extent)
     desc = scale_description(obj["desc"], factor)
     rest_verts = obj["verts"] * factor
     root = Path(cfg.mano_root)
@@ -174,6 +177,9 @@ def build_pair(cfg: _Config, split: str, frame: str, g: int) -> list[bytes]:
         "synth_contact_gap_target_m": grasp.gap_target_m, "synth_contact_gap_m": grasp.gap_m,
         **images["meta"],
     }
+    meta["synth_rest_to_camera"] = np.eye(4)
+    meta["synth_rest_to_camera"][:3, :3] = grasp.obj_rot
+    meta["synth_rest_to_camera"][:3, 3] = grasp.obj_trans + trans
     for key in ("coords_3d", "verts_3d", "coords_2d"):
         meta[key] = meta[key].astype(np.float32)
     files = [R.encode_jpg(images["rgb"]), R.encode_png(images["segm"]), pickle_bytes(meta)]
@@ -263,6 +269,7 @@ def generate(out_dir, num: int, seed: int = 0, workers: int = 1, mano_root=None,
     out = Path(out_dir)
     counts = split_counts(num)
     root = resolve_mano_root(mano_root)
+    load_mano(root, "right")   # a missing or broken model fails here, naming the file
     n_obj = int(num_objects) if num_objects else min(num, 200)
     if n_obj < 1:
         raise HoprepError(f"num_objects must be >= 1, got {num_objects}")

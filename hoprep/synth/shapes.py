@@ -151,7 +151,7 @@ def sample_obman_object(rng: np.random.Generator, shape: str | None = None) -> d
         parts, overlap = mug_parts(u(0.035, 0.045), u(0.04, 0.055), u(0.018, 0.024),
                                    u(0.005, 0.007))
     elif shape == "bottle":
-        parts, overlap = bottle_parts(u(0.028, 0.04), u(0.05, 0.075), u(0.01, 0.015),
+        parts, overlap = bottle_parts(u(0.028, 0.04), u(0.05, 0.065), u(0.01, 0.015),
                                       u(0.025, 0.04))
     else:
         raise ValueError(f"unknown shape {shape!r}; known: {sorted(OBMAN_SHAPES)}")

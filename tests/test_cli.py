@@ -1,0 +1,64 @@
+"""The two commands: help texts, one-line errors, exit codes (run as real subprocesses)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from cli import _common, hoeval_commands, hoprep_commands
+
+
+def _run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", *args], capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("prog,package", [("cli.hoprep_main", hoprep_commands),
+                                          ("cli.hoeval_main", hoeval_commands)])
+def test_help_lists_every_subcommand_with_a_description(prog, package):
+    res = _run(prog, "--help")
+    assert res.returncode == 0, res.stderr
+    for mod in _common.discover(package):
+        assert mod.NAME in res.stdout
+        assert mod.HELP.split()[0] in res.stdout
+
+
+@pytest.mark.parametrize("prog,package", [("cli.hoprep_main", hoprep_commands),
+                                          ("cli.hoeval_main", hoeval_commands)])
+def test_every_subcommand_has_help(prog, package):
+    for mod in _common.discover(package):
+        res = _run(prog, mod.NAME, "--help")
+        assert res.returncode == 0, (mod.NAME, res.stderr)
+        assert "usage:" in res.stdout
+
+
+def test_expected_subcommands_exist():
+    hoprep_names = {m.NAME for m in _common.discover(hoprep_commands)}
+    hoeval_names = {m.NAME for m in _common.discover(hoeval_commands)}
+    assert {"synth", "export-gt", "build-sdf-samples", "mano-standin"} <= hoprep_names
+    assert {"score", "leaderboard", "report"} <= hoeval_names
+
+
+def test_error_is_one_line_without_traceback(tmp_path):
+    missing = tmp_path / "no_such_dataset"
+    res = _run("cli.hoprep_main", "export-gt", "obman", str(missing), "--out", str(tmp_path / "gt"))
+    assert res.returncode != 0
+    lines = [ln for ln in res.stderr.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, res.stderr
+    assert "Traceback" not in res.stderr
+    assert str(missing) in lines[0]
+
+
+def test_debug_prints_the_traceback(tmp_path):
+    missing = tmp_path / "no_such_dataset"
+    res = _run("cli.hoprep_main", "--debug", "export-gt", "obman", str(missing), "--out", str(tmp_path / "gt"))
+    assert res.returncode != 0
+    assert "Traceback" in res.stderr
+
+
+def test_mano_standin_command_writes_loadable_files(tmp_path):
+    res = _run("cli.hoprep_main", "mano-standin", "--out", str(tmp_path))
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "MANO_RIGHT.pkl").is_file() and (tmp_path / "MANO_LEFT.pkl").is_file()
+    assert "778 vertices" in res.stdout
