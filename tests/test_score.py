@@ -202,3 +202,19 @@ def test_reproducible_with_one_or_two_workers(perturbed, tmp_path):
     other_seed = Conventions(**{**CONV.as_dict(), "seed": 1})
     three = score(pred, gt, tmp_path / "s1", other_seed, workers=1, progress=False)
     assert three.csv_path.read_bytes() != one.csv_path.read_bytes()
+
+
+def test_object_gets_the_hands_transform(tmp_path):
+    """Only the object moved: the hand's ICP (identity) leaves it moved; per-part fixes it."""
+    gt = write_gt(tmp_path / "gt", ["o"])
+    write_pred(tmp_path / "pred", "o", hand_mesh(), similarity(obj_mesh(), 1.2, [0.0, 0.01, 0.0]))
+    rows = {}
+    for align in ("scale-translation", "scale-translation-per-part"):
+        conv = Conventions(align=align, n_points=4000)
+        rows[align] = score(tmp_path / "pred", gt, tmp_path / align, conv, metrics=["surface"],
+                            progress=False).rows[0]
+    floor_obj = sampling_floor_cm2(obj_mesh(), 4000)
+    assert rows["scale-translation-per-part"]["cd_obj_cm2"] == pytest.approx(floor_obj, rel=0.15)
+    assert rows["scale-translation"]["cd_obj_cm2"] > 10 * floor_obj
+    assert rows["scale-translation"]["cd_hand_cm2"] == pytest.approx(
+        rows["scale-translation-per-part"]["cd_hand_cm2"])

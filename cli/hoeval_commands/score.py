@@ -16,7 +16,8 @@ def add_arguments(parser) -> None:
     from hoeval.metrics.conventions import ALIGN_CHOICES, CENTER_CHOICES, JOINT_CHOICES
 
     parser.add_argument("pred_dir", type=Path, help="prediction directory (gSDF layout)")
-    parser.add_argument("--gt", type=Path, required=True, help="ground-truth export directory")
+    parser.add_argument("--gt", type=Path, required=True,
+                        help="ground-truth export directory (`hoprep export-gt`; required)")
     parser.add_argument("--out", type=Path, default=None,
                         help="output directory (default: PRED_DIR/eval)")
     parser.add_argument("--align", choices=ALIGN_CHOICES, default="scale-translation",
@@ -30,9 +31,9 @@ def add_arguments(parser) -> None:
                         help="intersection-volume grid spacing, cm (default: 0.5)")
     parser.add_argument("--points", type=int, default=30_000,
                         help="surface samples per mesh, count (default: 30000)")
-    parser.add_argument("--iou-points", type=int, default=None,
-                        help="uniform samples for the volumetric IoU, count "
-                             "(default: the library's, see docs/hoeval-score.md)")
+    parser.add_argument("--iou-points", type=int, default=20_000,
+                        help="uniform samples in the union box for the volumetric IoU, count "
+                             "(default: 20000; HALO uses 100000)")
     parser.add_argument("--seed", type=int, default=0,
                         help="global seed; each sample's draws derive from (seed, id) (default: 0)")
     parser.add_argument("--workers", type=int, default=1,
@@ -47,10 +48,9 @@ def run(args) -> int:
     from hoeval.metrics.conventions import Conventions
     from hoeval.score import format_table, score
 
-    extra = {} if args.iou_points is None else {"iou_points": args.iou_points}
     conv = Conventions(align=args.align, joints=args.joints, center=args.center,
                        voxel_size_m=args.voxel / 100.0, n_points=args.points, seed=args.seed,
-                       **extra)
+                       iou_points=args.iou_points)
     names = None if args.metrics is None else [n for n in args.metrics.split(",") if n.strip()]
     result = score(args.pred_dir, args.gt, args.out, conv, names, workers=args.workers,
                    progress=not args.no_progress)

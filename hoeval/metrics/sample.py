@@ -173,9 +173,11 @@ class SampleContext:
         try:
             values = compute()
         except Unavailable as exc:
-            if exc.shared:
+            if exc.from_input:
+                pass  # the status already names the unavailable input
+            elif exc.shared:
                 self.reasons.append(exc.reason)
-            elif not exc.from_input:
+            else:
                 self.reasons.append(f"{'/'.join(names)}: {exc.reason}")
             return {n: float("nan") for n in names}
         except (ValueError, HoprepError) as exc:
