@@ -1,7 +1,8 @@
 """Benchmark: the signed-distance stage against bare closest-point queries and libigl.
 
 For a MANO-topology hand (the license-free stand-in, 778 vertices, 1552 closed faces) and
-torus objects of 1k, 5k and 20k triangles, each placed against the hand, the pair is
+objects of about 1k, 5k and 20k triangles (a torus of long thin triangles and a bumpy
+icosphere of well-shaped ones, see object_mesh), each placed against the hand, the pair is
 normalised and 40,000 points are drawn as in sdf_sampling.md section 2 (20,000 per mesh);
 every mesh is then queried with all 40,000 points, as the pipeline does (self and other).
 
@@ -16,9 +17,11 @@ Columns (best of --repeat rounds, milliseconds; each round runs every method onc
              hand intersects itself a little, so it takes the hybrid sign)
   ours_wn    the same with the winding-number sign (the path for non-watertight meshes)
   igl_sd     igl.signed_distance, default sign type
-Checks, on the median over rounds of the ratio within a round (robust to the load of a
-shared machine): ours <= 1.3 x floor, igl_sd >= 4 x ours. "cpu o/f" and "cpu i/o" are the
-same two ratios in CPU time of all threads (process time), for information. Agreement: max | |ours| - igl
+Checks: ours <= 1.3 x floor and igl_sd >= 4 x ours, on the ratio of the best times
+("ours/floor", "igl_sd/ours") and on the median over rounds of the ratio within a round
+("med o/f", "med i/o": methods next to each other in a round see nearly the same load of a
+shared machine). "cpu o/f" and "cpu i/o": the same medians in CPU time of all threads
+(process time), for information. Agreement: max | |ours| - igl
 unsigned | and the number of sign flips against igl's exact winding number (inside where
 |w| >= 0.5).
 
@@ -60,13 +63,26 @@ def hand_mesh() -> tuple[np.ndarray, np.ndarray]:
     return layer(pose).vertices[0], np.asarray(model.faces_closed)
 
 
-def torus_object(n_faces: int, hand_vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A torus of about ``n_faces`` triangles, 8 cm across, touching the hand's palm side."""
-    sections = {1000: (25, 20), 5000: (50, 50), 20000: (100, 100)}[n_faces]
-    mesh = trimesh.creation.torus(0.03, 0.012, major_sections=sections[0],
-                                  minor_sections=sections[1])
+def object_mesh(shape: str, n_faces: int, hand_vertices: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """An object about 8 cm across, touching the hand's palm side.
+
+    ``torus``: exactly ``n_faces`` long thin triangles (a genus-1, non-convex shape);
+    ``blob``: an icosphere (1280, 5120 or 20480 well-shaped triangles) with a smooth bumpy
+    radius, closer to a scanned object.
+    """
+    if shape == "torus":
+        sections = {1000: (25, 20), 5000: (50, 50), 20000: (100, 100)}[n_faces]
+        mesh = trimesh.creation.torus(0.03, 0.012, major_sections=sections[0],
+                                      minor_sections=sections[1])
+        verts = mesh.vertices
+    else:
+        mesh = trimesh.creation.icosphere({1000: 3, 5000: 4, 20000: 5}[n_faces])
+        d = mesh.vertices
+        bump = 1 + 0.2 * np.sin(3 * d[:, 0]) * np.cos(2 * d[:, 1]) + 0.1 * np.sin(5 * d[:, 2])
+        verts = 0.04 * d * bump[:, None]
     center = hand_vertices.mean(axis=0) + np.array([0.0, -0.04, 0.0])
-    return mesh.vertices + center, mesh.faces
+    return verts + center, mesh.faces
 
 
 class FcpwUnsigned:
@@ -122,8 +138,8 @@ def bench_mesh(v, f, points, repeat):
     runs, cpu = timings({**unsigned, **signed}, repeat)
     times = {k: float(t.min()) for k, t in runs.items()}
     floor_name = min(unsigned, key=times.get)
-    paired = {"ours/floor": float(np.median(runs["ours"] / runs[floor_name])),
-              "igl_sd/ours": float(np.median(runs["igl_sd"] / runs["ours"])),
+    paired = {"med ours/floor": float(np.median(runs["ours"] / runs[floor_name])),
+              "med igl_sd/ours": float(np.median(runs["igl_sd"] / runs["ours"])),
               "cpu ours/floor": float(np.median(cpu["ours"] / cpu[floor_name])),
               "cpu igl_sd/ours": float(np.median(cpu["igl_sd"] / cpu["ours"]))}
     res = ours.signed_distance(points)
@@ -143,35 +159,39 @@ def main() -> int:
     args = parser.parse_args()
     hand_v, hand_f = hand_mesh()
     rows = []
-    for n_obj in (1000, 5000, 20000):
-        obj_v, obj_f = torus_object(n_obj, hand_v)
+    for shape, n_obj in [(s, n) for s in ("torus", "blob") for n in (1000, 5000, 20000)]:
+        obj_v, obj_f = object_mesh(shape, n_obj, hand_v)
         offset, scale = normalization(hand_v, obj_v)
         hv, ov = apply(hand_v, offset, scale), apply(obj_v, offset, scale)
-        rng = rng_for(0, f"bench/sdf/{n_obj}")
+        rng = rng_for(0, f"bench/sdf/{shape}/{n_obj}")
         points = np.concatenate([sdf_sample_points(hv, hand_f, rng)[0],
                                  sdf_sample_points(ov, obj_f, rng)[0]])
-        if n_obj == 1000:
+        if (shape, n_obj) == ("torus", 1000):
             rows.append(("hand", len(hand_f), bench_mesh(hv, hand_f, points, args.repeat)))
-        rows.append((f"torus{n_obj // 1000}k", len(obj_f),
+        rows.append((f"{shape}{n_obj // 1000}k", len(obj_f),
                      bench_mesh(ov, obj_f, points, args.repeat)))
     print(f"40,000 points per query (normalised units), best of {args.repeat} rounds, "
-          "milliseconds; ours/floor and igl_sd/ours: median of the per-round ratios")
+          "milliseconds; ratios of the best times, then (med) medians of the per-round "
+          "ratios and (cpu) the same in CPU time of all threads")
     cols = ["build", "fcpw", "igl_pmsd"] + (["pcu_cp"] if pcu else []) + \
-        ["floor", "fcpw_z", "ours", "ours/floor", "ours/fcpw_z", "ours_wn", "igl_sd",
-         "igl_sd/ours", "cpu o/f", "cpu i/o", "max|d-igl|", "flips_wn"]
+        ["floor", "fcpw_z", "ours", "ours_wn", "igl_sd", "ours/fcpw_z", "ours/floor",
+         "igl_sd/ours", "med o/f", "med i/o", "cpu o/f", "cpu i/o", "max|d-igl|", "flips_wn"]
     print(f"{'mesh':<9}{'faces':>7}" + "".join(f"{c:>12}" for c in cols))
-    ok = True
+    ok = {"best-of": True, "median": True}
     for name, n_faces, r in rows:
-        ratio, speedup = r["ours/floor"], r["igl_sd/ours"]
-        ok &= ratio <= 1.3 and speedup >= 4
+        ratio, speedup = r["ours"] / r["floor"], r["igl_sd"] / r["ours"]
+        ok["best-of"] &= ratio <= 1.3 and speedup >= 4
+        ok["median"] &= r["med ours/floor"] <= 1.3 and r["med igl_sd/ours"] >= 4
         vals = [r["build_ms"], r["fcpw"], r["igl_pmsd"]] + ([r["pcu_cp"]] if pcu else []) + \
-            [r["floor"], r["fcpw_z"], r["ours"], ratio, r["ours"] / r["fcpw_z"], r["ours_wn"],
-             r["igl_sd"], speedup, r["cpu ours/floor"], r["cpu igl_sd/ours"]]
+            [r["floor"], r["fcpw_z"], r["ours"], r["ours_wn"], r["igl_sd"],
+             r["ours"] / r["fcpw_z"], ratio, speedup, r["med ours/floor"],
+             r["med igl_sd/ours"], r["cpu ours/floor"], r["cpu igl_sd/ours"]]
         print(f"{name:<9}{n_faces:>7}" + "".join(f"{x:>12.2f}" for x in vals)
               + f"{r['max_diff']:>12.1e}{r['sign_flips']:>12d}")
     print(f"floor library per row: {', '.join(r['floor_name'] for _, _, r in rows)}; "
-          f"sign method: {rows[0][2]['method']}")
-    print("targets (ours <= 1.3 x floor, igl_sd >= 4 x ours):", "met" if ok else "NOT met")
+          f"sign method per row: {', '.join(r['method'] for _, _, r in rows)}")
+    print("targets (ours <= 1.3 x floor, igl_sd >= 4 x ours) on every row: "
+          + "; ".join(f"{k} {'met' if v else 'NOT met'}" for k, v in ok.items()))
     bench_double_sided(hand_v, hand_f)
     return 0
 

@@ -27,6 +27,7 @@ from hoeval.io import (GtIndex, Sample, load_gt_sample, load_prediction, predict
 from hoeval.metrics import Conventions, metric_specs, select
 from hoeval.metrics.aggregate import summarize
 from hoeval.metrics.sample import SampleContext
+from hoeval.metrics.surface import FSCORE_CURVE_MM
 from hoprep.io import write_json_atomic, write_text_atomic
 from hoprep.runner import Outcome, run_tasks, stage
 
@@ -43,7 +44,8 @@ def _input_reasons(gt: Sample, pred: Sample) -> list[str]:
 
 
 def score_sample(id: str, gt: Sample, pred: Sample, conventions: Conventions,
-                 families=None, timings: dict | None = None) -> tuple[dict[str, float], str]:
+                 families=None, timings: dict | None = None,
+                 curves: dict | None = None) -> tuple[dict[str, float], str]:
     """Every selected metric of one sample, and its status.
 
     Parameters
@@ -57,6 +59,10 @@ def score_sample(id: str, gt: Sample, pred: Sample, conventions: Conventions,
     timings : dict or None
         When given, seconds per family are added to it (shared steps such as sampling and
         the ICP count towards the first family that needs them, ``surface`` by default).
+    curves : dict or None
+        When given, receives the per-part F-score curves (``{"hand": (40,) float64}``, at
+        :data:`hoeval.metrics.surface.FSCORE_CURVE_MM`) of the parts the surface family
+        scored.
 
     Returns
     -------
@@ -66,11 +72,14 @@ def score_sample(id: str, gt: Sample, pred: Sample, conventions: Conventions,
         ``ok``, or the reasons (``;``-separated): unavailable inputs first, then metrics
         that failed on available inputs.
     """
-    ctx = SampleContext(id, gt, pred, conventions)
+    families = families if families is not None else select(None)
+    ctx = SampleContext(id, gt, pred, conventions, [f.name for f in families])
     values: dict[str, float] = {}
-    for family in families if families is not None else select(None):
+    for family in families:
         with stage(timings if timings is not None else {}, family.name):
             values.update(family.evaluate(ctx))
+    if curves is not None:
+        curves.update(ctx.curves)
     reasons = list(dict.fromkeys(_input_reasons(gt, pred) + ctx.reasons))
     return values, "ok" if not reasons else "; ".join(reasons)
 
@@ -86,12 +95,15 @@ class ScoreTask:
 
     def __call__(self, id: str) -> Outcome:
         timings: dict[str, float] = {}
+        curves: dict = {}
         with stage(timings, "load"):
             gt = load_gt_sample(self.gt_index, id)
             pred = load_prediction(self.pred_dir, id)
         values, status = score_sample(id, gt, pred, self.conventions, select(self.family_names),
-                                      timings)
-        return Outcome(id=id, info={"values": values, "status": status}, timings=timings)
+                                      timings, curves)
+        info = {"values": values, "status": status,
+                "fscore_curve": {part: c.tolist() for part, c in curves.items()}}
+        return Outcome(id=id, info=info, timings=timings)
 
     def outputs(self, id: str) -> list[Path]:
         return []  # nothing per sample: the rows are collected and written once
@@ -117,6 +129,19 @@ def _rows(outcomes, names: list[str]) -> list[dict]:
         rows.append({"id": out.id, **{n: values.get(n, math.nan) for n in names},
                      "status": status})
     return rows
+
+
+def _curve_summary(outcomes) -> dict:
+    """Mean F-score curve per part over the samples that have one (the report's plot)."""
+    per_part: dict[str, list] = {}
+    for out in outcomes:
+        if out.status != "failed":
+            for part, curve in out.info.get("fscore_curve", {}).items():
+                per_part.setdefault(part, []).append(curve)
+    return {part: {"thresholds_mm": list(FSCORE_CURVE_MM),
+                   "mean": np.mean(np.asarray(c, dtype=np.float64), axis=0).tolist(),
+                   "count": len(c)}
+            for part, c in per_part.items()}
 
 
 def _csv_text(rows: list[dict], names: list[str]) -> str:
@@ -199,6 +224,9 @@ def score(pred_dir: str | Path, gt_dir: str | Path, out_dir: str | Path | None =
     names = [m for f in families for m in f.metric_names]
     rows = _rows(run.outcomes, names)
     summary = _summary(index, pred_dir, rows, families, conv, unknown, run)
+    curve = _curve_summary(run.outcomes)
+    if curve:
+        summary["fscore_curve"] = curve
     out = out if out is not None else pred_dir / "eval"
     csv_path, summary_path = out / "per_sample.csv", out / "summary.json"
     write_text_atomic(csv_path, _csv_text(rows, names))

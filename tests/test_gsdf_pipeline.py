@@ -256,3 +256,15 @@ def test_sample_cache_gives_the_same_items(data_dir):
     assert len(cached._cache) == 1
     for key in ("points", "hand_sdf", "obj_sdf", "labels"):
         assert torch.equal(a[key], b[key]) and torch.equal(b[key], c[key])
+
+
+def test_bundled_weights_load_and_reconstruct(data_dir, mano_root):
+    from hoeval.gsdf.reconstruct import WEIGHTS_DIR, load_model, reconstruct_one
+
+    if not (WEIGHTS_DIR / "tiny.pt").is_file():
+        pytest.skip("no bundled weights in this checkout")
+    model = load_model("bundled", mano_root=mano_root)          # checksum and MANO hash verified
+    assert model.cfg.name == "tiny"
+    ds = gdata.GsdfDataset(data_dir, data_dir / "annotations.json", model.cfg)
+    pred = reconstruct_one(model, ds[0], 12)
+    assert pred["joints"].shape == (21, 3) and np.isfinite(pred["joints"]).all()

@@ -17,6 +17,9 @@ import pytest
 import trimesh
 
 from hoeval.metrics import Conventions
+from hoeval.metrics.surface import FSCORE_CURVE_MM, fscore, fscore_curve
+from hoeval.report.plots import fscore_curves
+from hoeval.report.runs import load_run
 from hoeval.score import score
 from hoprep.datasets.files import write_obj
 from hoprep.io import write_json_atomic
@@ -218,3 +221,76 @@ def test_object_gets_the_hands_transform(tmp_path):
     assert rows["scale-translation"]["cd_obj_cm2"] > 10 * floor_obj
     assert rows["scale-translation"]["cd_hand_cm2"] == pytest.approx(
         rows["scale-translation-per-part"]["cd_hand_cm2"])
+
+
+# -- the F-score curve of summary.json (read by hoeval report's curve plot) ---------------------
+
+def test_curve_is_the_fscore_at_each_threshold():
+    # GT points at 1, 3 mm from the prediction, predicted points at 2 mm from the GT.
+    sq_gp, sq_pg = np.array([1e-6, 9e-6]), np.array([4e-6])
+    curve = fscore_curve(sq_gp, sq_pg, [0.5, 1.0, 1.5, 2.5, 3.5])
+    # recall 0, 0, .5, .5, 1 (strict <); precision 0, 0, 0, 1, 1
+    assert curve.tolist() == [0.0, 0.0, 0.0, pytest.approx(2 / 3), 1.0]
+    assert len(FSCORE_CURVE_MM) == 40 and FSCORE_CURVE_MM[0] == 0.5 and FSCORE_CURVE_MM[-1] == 20
+
+
+def test_summary_curve(perturbed_result):
+    summary, metrics = perturbed_result.summary, perturbed_result.summary["metrics"]
+    block = summary["fscore_curve"]
+    assert set(block) == {"hand", "obj"}
+    for part, table in (("hand", (1, 5)), ("obj", (5, 10))):
+        thr, mean = np.array(block[part]["thresholds_mm"]), np.array(block[part]["mean"])
+        assert thr.tolist() == list(FSCORE_CURVE_MM) and mean.shape == (40,)
+        assert np.all(np.diff(mean) >= 0) and 0 <= mean[0] and mean[-1] <= 1
+        assert block[part]["count"] == metrics[f"fs_{part}_{table[0]}mm"]["count"]
+        for mm in table:   # the table's F-scores are points of the curve
+            k = FSCORE_CURVE_MM.index(mm)
+            assert mean[k] == pytest.approx(metrics[f"fs_{part}_{mm}mm"]["mean"], rel=1e-12)
+    # The moved sample is scored after alignment, the exact one is exact: the curve rises
+    # from a low value at 0.5 mm (4,000 points: spacing ~1 mm on the hand) to 1.
+    assert block["hand"]["mean"][0] < 0.9 and block["hand"]["mean"][-1] == 1.0
+
+
+def test_report_reads_the_curve(perturbed_result):
+    on_disk = json.loads(perturbed_result.summary_path.read_text())
+    assert on_disk["fscore_curve"]["obj"]["mean"] == perturbed_result.summary["fscore_curve"][
+        "obj"]["mean"]
+    curves = fscore_curves(load_run(perturbed_result.summary_path.parent))
+    assert set(curves) == {"hand", "obj"} and curves["hand"][0][9] == 5.0
+
+
+def test_fscore_curve_matches_fscore_on_random_distances():
+    rng = np.random.default_rng(3)
+    sq_gp, sq_pg = rng.uniform(0, 4e-4, 500), rng.uniform(0, 4e-4, 700)
+    curve = fscore_curve(sq_gp, sq_pg)
+    assert np.all(np.diff(curve) >= 0)
+    assert curve[FSCORE_CURVE_MM.index(10)] == fscore(sq_gp, sq_pg, 10 * 1e-3)
+
+
+def test_shared_winding_queries_give_the_same_numbers():
+    """Contact and IoU share the predicted meshes' winding-number calls: same numbers."""
+    from hoeval.io import Mesh, Sample
+    from hoeval.metrics import select
+    from hoeval.metrics.sample import SampleContext
+    from hoeval.score import score_sample
+    from hoprep.geometry.sdf import contains
+    gt, pred = Sample(), Sample()
+    gt.hand, gt.obj = Mesh(*hand_mesh()), Mesh(*obj_mesh())
+    s, t = 1.05, np.array([0.002, 0.001, -0.003])
+    pred.hand, pred.obj = (Mesh(*similarity(hand_mesh(), s, t)),
+                           Mesh(*similarity(obj_mesh(), 0.95, t)))
+    together, _ = score_sample("x", gt, pred, CONV)
+    alone = {**score_sample("x", gt, pred, CONV, select(["contact"]))[0],
+             **score_sample("x", gt, pred, CONV, select(["iou"]))[0]}
+    names = ("contact_ratio_pct", "pen_depth_cm", "intersect_vol_cm3", "iou_hand", "iou_obj")
+    assert [together[n] for n in names] == [alone[n] for n in names]
+    assert together["contact_ratio_pct"] == 100.0 and 0.5 < together["iou_obj"] < 1.0
+    # The batched test equals libigl's on each set alone, and the IoU's set was kept.
+    ctx = SampleContext("x", gt, pred, CONV)
+    probe = pred.hand.vertices[:50]
+    queries = ctx.iou_samples("obj").pred_query
+    assert np.array_equal(ctx.inside("pred", "obj", probe),
+                          contains(pred.obj.vertices, pred.obj.faces, probe))
+    kept = ctx.inside("pred", "obj", queries)
+    assert kept is ctx.inside("pred", "obj", queries)
+    assert np.array_equal(kept, contains(pred.obj.vertices, pred.obj.faces, queries))

@@ -109,3 +109,29 @@ def test_cli(broken, tmp_path, capsys):
                                        "auc_pck_0_5cm"}
     assert summary["conventions"]["voxel_size_m"] == pytest.approx(0.01)
     assert hoeval_main(["score", str(pred), "--gt", str(tmp_path / "missing")]) == 1
+
+
+def test_plain_obj_reader_equals_trimesh(tmp_path):
+    import trimesh
+
+    from hoeval.io import _read_plain_obj
+    from hoprep.datasets.files import write_obj
+    verts, faces = obj_mesh(2)
+    write_obj(tmp_path / "plain.obj", verts, faces)            # what export-gt writes
+    plain = _read_plain_obj(tmp_path / "plain.obj")
+    tm = trimesh.load(tmp_path / "plain.obj", force="mesh", process=False, maintain_order=True)
+    assert np.array_equal(plain[0], tm.vertices) and np.array_equal(plain[1], tm.faces)
+    mesh = load_mesh(tmp_path / "plain.obj")
+    assert np.array_equal(mesh.vertices, tm.vertices) and np.array_equal(mesh.faces, faces)
+    # Anything but plain v/f lines goes to trimesh, with the same result.
+    v = "".join(f"v {x!r} {y!r} {z!r}\n" for x, y, z in verts.tolist())
+    slashed = v + "".join(f"f {a + 1}/1 {b + 1}/1 {c + 1}/1\n" for a, b, c in faces)
+    interleaved = "v 0 0 0\nf 1 2 3\nv 1 0 0\nv 0 1 0\n"
+    commented = "# a comment\n" + v + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces)
+    for name, text in (("slashed", slashed), ("interleaved", interleaved),
+                       ("commented", commented)):
+        (tmp_path / f"{name}.obj").write_text(text)
+        assert _read_plain_obj(tmp_path / f"{name}.obj") is None
+    for name in ("commented",):
+        mesh = load_mesh(tmp_path / f"{name}.obj")
+        assert np.array_equal(mesh.vertices, verts) and np.array_equal(mesh.faces, faces)

@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from typing import Callable
+
 from hoeval.metrics.registry import MetricSpec, register
-from hoprep.geometry.sdf import MeshDistance
+from hoprep.geometry.sdf import WINDING_NUMBER, MeshDistance
 
 __all__ = ["inside_mesh", "min_signed_distance", "penetration_depth_m",
            "aabb_intersection_grid", "intersection_volume_m3", "contact_measures",
@@ -28,6 +30,23 @@ __all__ = ["inside_mesh", "min_signed_distance", "penetration_depth_m",
 
 # Above this many query points an inside test uses the winding number (see inside_mesh).
 WINDING_BATCH = 20_000
+
+# An inside test by the generalised winding number, (N, 3) -> (N,) bool, that may share
+# libigl's per-call set-up with other queries on the same mesh (SampleContext.inside).
+WindingInside = Callable[[np.ndarray], np.ndarray]
+
+
+def _signed(mesh: MeshDistance, points: np.ndarray, winding: WindingInside | None) -> np.ndarray:
+    """``mesh.signed_distance(points).distance``, the winding-number sign from ``winding``.
+
+    For a mesh whose sign method is the winding number, MeshDistance's signed distance is the
+    closest-point distance, negated where the winding number says inside: the same numbers
+    here, with the inside test done by ``winding`` (None: by the mesh itself).
+    """
+    if winding is None or mesh.sign_method != WINDING_NUMBER:
+        return mesh.signed_distance(points).distance
+    distance = mesh.closest(points)[0]
+    return np.where(winding(points), -distance, distance)
 
 
 def min_signed_distance(hand_vertices: np.ndarray, obj: MeshDistance) -> float:
@@ -87,20 +106,22 @@ def aabb_intersection_grid(verts_a: np.ndarray, verts_b: np.ndarray,
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
 
 
-def inside_mesh(mesh: MeshDistance, points: np.ndarray) -> np.ndarray:
+def inside_mesh(mesh: MeshDistance, points: np.ndarray,
+                winding: WindingInside | None = None) -> np.ndarray:
     """(N,) bool: points strictly inside a mesh, by its signed distance's sign.
 
     The sign is the mesh's own method (:class:`hoprep.geometry.sdf.MeshDistance`, chosen by
     the ``inside_test`` convention: winding number by default; ``auto`` gives the exact
     pseudo-normal on closed oriented meshes). Batches over ``WINDING_BATCH`` points go to the
     winding number directly (no closest-point query; it agrees with the pseudo-normal on
-    closed meshes).
+    closed meshes). ``winding``, when given, is that mesh's winding-number inside test
+    (see :func:`contact_measures`).
     """
     if len(points) == 0:
         return np.zeros(0, dtype=bool)
     if len(points) > WINDING_BATCH:
-        return mesh.contains(points)
-    return mesh.signed_distance(points).distance < 0
+        return mesh.contains(points) if winding is None else winding(points)
+    return _signed(mesh, points, winding) < 0
 
 
 def intersection_volume_m3(hand: MeshDistance, obj: MeshDistance, voxel_size_m: float) -> float:
@@ -121,21 +142,27 @@ def intersection_volume_m3(hand: MeshDistance, obj: MeshDistance, voxel_size_m: 
     return int(np.count_nonzero(inside_mesh(obj, in_hand))) * voxel_size_m ** 3
 
 
-def contact_measures(hand: MeshDistance, obj: MeshDistance,
-                     voxel_size_m: float) -> tuple[float, float]:
+def contact_measures(hand: MeshDistance, obj: MeshDistance, voxel_size_m: float,
+                     hand_winding: WindingInside | None = None,
+                     obj_winding: WindingInside | None = None) -> tuple[float, float]:
     """``(min_sd_m, intersection_volume_m3)`` of a hand-object pair in one object query.
 
     Equal to :func:`min_signed_distance` and :func:`intersection_volume_m3`, but the hand's
     vertices and the grid points inside the hand go to the object in a single signed-distance
     call, so an open object pays for its winding-number structure once.
+
+    ``hand_winding`` / ``obj_winding``: optional winding-number inside tests of the two
+    meshes, used where a mesh's sign method is the winding number (the same numbers; the
+    scorer passes tests that share libigl's set-up with the IoU's queries).
     """
     grid = aabb_intersection_grid(hand.vertices, obj.vertices, voxel_size_m)
-    in_hand = grid[inside_mesh(hand, grid)]
+    in_hand = grid[inside_mesh(hand, grid, hand_winding)]
     if len(in_hand) > WINDING_BATCH:
-        return (min_signed_distance(hand.vertices, obj),
-                int(np.count_nonzero(inside_mesh(obj, in_hand))) * voxel_size_m ** 3)
+        return (float(np.min(_signed(obj, hand.vertices, obj_winding))),
+                int(np.count_nonzero(inside_mesh(obj, in_hand, obj_winding)))
+                * voxel_size_m ** 3)
     n = len(hand.vertices)
-    sd = obj.signed_distance(np.concatenate([hand.vertices, in_hand])).distance
+    sd = _signed(obj, np.concatenate([hand.vertices, in_hand]), obj_winding)
     return float(sd[:n].min()), int(np.count_nonzero(sd[n:] < 0)) * voxel_size_m ** 3
 
 
@@ -150,9 +177,10 @@ def evaluate_contact(sample) -> dict:
     names = ("contact_ratio_pct", "pen_depth_cm", "intersect_vol_cm3")
 
     def compute():
-        min_sd, volume = contact_measures(sample.mesh_distance("pred", "hand"),
-                                          sample.mesh_distance("pred", "obj"),
-                                          sample.conv.voxel_size_m)
+        min_sd, volume = contact_measures(
+            sample.mesh_distance("pred", "hand"), sample.mesh_distance("pred", "obj"),
+            sample.conv.voxel_size_m, lambda p: sample.inside("pred", "hand", p),
+            lambda p: sample.inside("pred", "obj", p))
         return {"contact_ratio_pct": 100.0 if min_sd <= 0 else 0.0,
                 "pen_depth_cm": 100.0 * penetration_depth_m(min_sd),
                 "intersect_vol_cm3": 1e6 * volume}

@@ -10,10 +10,35 @@ translation without rebuilding it, because for ``s > 0``
 
 from __future__ import annotations
 
+from contextlib import nullcontext
+
 import numpy as np
 from pykdtree.kdtree import KDTree
 
+try:  # optional: without it, queries run on pykdtree's default OpenMP thread count
+    from threadpoolctl import ThreadpoolController
+except ImportError:  # pragma: no cover - depends on the environment
+    ThreadpoolController = None
+
 __all__ = ["PointTree"]
+
+_OPENMP = None
+
+
+def _one_thread():
+    """A context running pykdtree's OpenMP queries on one thread.
+
+    Measured on the shared 2-core machine (docs/benchmarks.md): a 30k x 30k query takes
+    17-23 ms on one thread and 33 ms on two, because OpenMP's spinning threads compete with
+    the machine's other work; and ``hoeval score --workers N`` already runs one sample per
+    core, where threads inside a query would only oversubscribe the cores.
+    """
+    global _OPENMP
+    if ThreadpoolController is None:
+        return nullcontext()
+    if _OPENMP is None:  # scanning the loaded libraries once (pykdtree's libgomp is loaded)
+        _OPENMP = ThreadpoolController().select(user_api="openmp")
+    return _OPENMP.limit(limits=1)
 
 
 class PointTree:
@@ -37,8 +62,8 @@ class PointTree:
         if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
             raise ValueError(f"points must be a non-empty (N, 3) array, got {pts.shape}")
         self.points = pts
-        # pykdtree: exact queries, OpenMP threads; about 2x faster than scipy's cKDTree with
-        # all threads on 30k x 30k points (docs/benchmarks.md).
+        # pykdtree: exact queries, faster than scipy's cKDTree on one thread for 30k x 30k
+        # points (docs/benchmarks.md).
         self._tree = KDTree(pts, leafsize=16)
 
     def query(self, queries: np.ndarray, scale: float = 1.0,
@@ -63,12 +88,14 @@ class PointTree:
         """
         q = np.ascontiguousarray(queries, dtype=np.float64)
         if shift is None and scale == 1.0:
-            sq, idx = self._tree.query(q, k=1, sqr_dists=True)
+            with _one_thread():
+                sq, idx = self._tree.query(q, k=1, sqr_dists=True)
             return np.asarray(sq, dtype=np.float64), idx.astype(np.int64)
         if not scale > 0:
             raise ValueError(f"scale must be > 0, got {scale}")
         shift = np.zeros(3) if shift is None else np.asarray(shift, dtype=np.float64)
-        _, idx = self._tree.query(np.ascontiguousarray((q - shift) / scale), k=1)
+        with _one_thread():
+            _, idx = self._tree.query(np.ascontiguousarray((q - shift) / scale), k=1)
         idx = idx.astype(np.int64)
         # Distances recomputed in the query frame, so they equal those of a tree built on the
         # transformed points (to the last bit of the subtraction), not a rescaled value.

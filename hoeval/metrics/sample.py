@@ -21,10 +21,11 @@ from hoeval.metrics.align import Similarity, scale_translation_icp
 from hoeval.metrics.conventions import Conventions
 from hoeval.metrics.nn import PointTree
 from hoeval.metrics.surface import NNDistances, nn_distances
+from hoeval.metrics.volume import IouSamples, iou_samples
 from hoprep.errors import HoprepError
 from hoprep.geometry._arrays import face_normals
 from hoprep.geometry.sampling import sample_surface
-from hoprep.geometry.sdf import MeshDistance
+from hoprep.geometry.sdf import MeshDistance, contains
 from hoprep.seeding import rng_for
 
 __all__ = ["Unavailable", "Surface", "SampleContext", "sample_points"]
@@ -80,14 +81,21 @@ class SampleContext:
     id : str
     gt, pred : hoeval.io.Sample
     conventions : Conventions
+    families : iterable of str or None
+        Names of the families that will run (None: all); a step shared with a family that
+        will not run is not prepared for it.
     """
 
-    def __init__(self, id: str, gt: Sample, pred: Sample, conventions: Conventions):
+    def __init__(self, id: str, gt: Sample, pred: Sample, conventions: Conventions,
+                 families: Iterable[str] | None = None):
         self.id = id
         self.gt = gt
         self.pred = pred
         self.conv = conventions
+        self._with_iou = families is None or "iou" in families
         self.reasons: list[str] = []
+        #: Per-part curves left by families for the summary (``{"hand": (K,) array}``).
+        self.curves: dict[str, np.ndarray] = {}
         self._cache: dict = {}
 
     def _cached(self, key, make: Callable):
@@ -153,6 +161,45 @@ class SampleContext:
                 return align.matches  # the ICP's matching at its result is this computation
             return nn_distances(gt.tree, pred.tree, align.scale, align.shift)
         return self._cached(("distances", part), make)
+
+    def iou_samples(self, part: str) -> IouSamples:
+        """The IoU samples of ``part`` (seeded by (seed, id, part)) in the aligned frame."""
+        def make():
+            gt, pred = self.mesh("gt", part), self.mesh("pred", part)
+            align = self.alignment(part)
+            rng = rng_for(self.conv.seed, f"hoeval/iou/{self.id}/{part}")
+            return iou_samples(pred.vertices, gt.vertices, align.scale, align.shift,
+                               self.conv.iou_points, rng)
+        return self._cached(("iou_samples", part), make)
+
+    def inside(self, who: str, part: str, points: np.ndarray) -> np.ndarray:
+        """(N,) bool: generalised winding number ``|w| >= 0.5`` of ``points`` on a mesh.
+
+        libigl rebuilds its winding-number tree at every call (about 50 ms on a 20k-face
+        mesh, 150 ms on 100k), and a predicted mesh is tested by two families (contact and
+        IoU): the first call on a predicted mesh also evaluates that mesh's IoU samples and
+        keeps them for the IoU family. The numbers are the same as from separate calls
+        (each query is evaluated on its own against the same tree).
+        """
+        kept = self._cache.get(("inside", who, part))
+        if kept is not None and kept[0] is points:
+            return kept[1]
+        mesh = self.mesh(who, part)
+        extra = self._iou_queries(who, part) if kept is None else None
+        if extra is None or extra is points:
+            return contains(mesh.vertices, mesh.faces, points)
+        result = contains(mesh.vertices, mesh.faces, np.concatenate([points, extra]))
+        self._cache[("inside", who, part)] = (extra, result[len(points):])
+        return result[:len(points)]
+
+    def _iou_queries(self, who: str, part: str) -> np.ndarray | None:
+        """The predicted mesh's IoU queries, when the IoU family will ask for them."""
+        if who != "pred" or not self._with_iou:
+            return None
+        try:
+            return self.iou_samples(part).pred_query
+        except (Unavailable, ValueError, HoprepError):
+            return None  # the IoU family meets (and reports) the same problem itself
 
     def mesh_distance(self, who: str, part: str) -> MeshDistance:
         """A reusable distance / inside-test structure on a mesh (NEGATIVE INSIDE)."""

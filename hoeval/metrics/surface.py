@@ -21,8 +21,9 @@ import numpy as np
 from hoeval.metrics.nn import PointTree
 from hoeval.metrics.registry import MetricSpec, register
 
-__all__ = ["NNDistances", "nn_distances", "chamfer_cm2", "fscore", "chamfer_l1_mm",
-           "normal_consistency", "evaluate_surface", "evaluate_surface_halo"]
+__all__ = ["NNDistances", "nn_distances", "chamfer_cm2", "fscore", "fscore_curve",
+           "chamfer_l1_mm", "normal_consistency", "evaluate_surface", "evaluate_surface_halo",
+           "FSCORE_CURVE_MM"]
 
 M2_TO_CM2 = 1.0e4
 M_TO_MM = 1.0e3
@@ -103,6 +104,27 @@ def fscore(sq_gp: np.ndarray, sq_pg: np.ndarray, threshold_m: float) -> float:
     return 2.0 * precision * recall / (precision + recall)
 
 
+def fscore_curve(sq_gp: np.ndarray, sq_pg: np.ndarray,
+                 thresholds_mm=None) -> np.ndarray:
+    """F-score at each threshold, from the same distances (no further neighbour query).
+
+    Parameters
+    ----------
+    sq_gp, sq_pg : (NG,), (NP,) float64
+        Squared nearest-neighbour distances in m^2.
+    thresholds_mm : sequence of float or None
+        Thresholds in mm (default :data:`FSCORE_CURVE_MM`: 0.5 to 20 mm in 0.5 mm steps).
+
+    Returns
+    -------
+    (K,) float64
+        :func:`fscore` at each threshold: non-decreasing in the threshold, and equal to the
+        table's F-scores (1, 5, 10 mm are on the default grid).
+    """
+    thresholds = FSCORE_CURVE_MM if thresholds_mm is None else thresholds_mm
+    return np.array([fscore(sq_gp, sq_pg, mm * 1e-3) for mm in thresholds])
+
+
 def chamfer_l1_mm(sq_gp: np.ndarray, sq_pg: np.ndarray) -> float:
     """Chamfer-L1 ``0.5 * (mean(d_gp) + mean(d_pg))`` with unsquared distances, in mm.
 
@@ -142,6 +164,9 @@ def normal_consistency(gt_normals: np.ndarray, pred_normals: np.ndarray,
 # -- registered families ------------------------------------------------------------------
 # F-score thresholds of the benchmark tables: hand 1 and 5 mm, object 5 and 10 mm.
 FSCORE_THRESHOLDS_MM = {"hand": (1, 5), "obj": (5, 10)}
+# The report's F-score curve: 40 thresholds, 0.5 to 20 mm (exact multiples of 0.5, so the
+# table's thresholds are on it and give the same values).
+FSCORE_CURVE_MM = tuple(0.5 * k for k in range(1, 41))
 _SURFACE_CONVENTIONS = ("align", "n_points", "seed", "icp_max_iter", "icp_tol_m")
 
 
@@ -158,7 +183,10 @@ def _surface_specs():
 
 @register("surface", _surface_specs(), _SURFACE_CONVENTIONS)
 def evaluate_surface(sample) -> dict:
-    """Chamfer distances and F-scores of hand and object (sample: a SampleContext)."""
+    """Chamfer distances and F-scores of hand and object (sample: a SampleContext).
+
+    Also leaves each part's F-score curve (:func:`fscore_curve`) in ``sample.curves``.
+    """
     out = {}
     for part in ("hand", "obj"):
         names = [f"cd_{part}_cm2"] + [f"fs_{part}_{mm}mm" for mm in FSCORE_THRESHOLDS_MM[part]]
@@ -168,6 +196,7 @@ def evaluate_surface(sample) -> dict:
             vals = {names[0]: chamfer_cm2(nn.sq_gp, nn.sq_pg)}
             for name, mm in zip(names[1:], FSCORE_THRESHOLDS_MM[part]):
                 vals[name] = fscore(nn.sq_gp, nn.sq_pg, mm * 1e-3)
+            sample.curves[part] = fscore_curve(nn.sq_gp, nn.sq_pg)
             return vals
         out.update(sample.guard(names, compute))
     return out

@@ -10,17 +10,51 @@ The draw is seeded per sample, so the estimate is reproducible; its standard err
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
 from hoeval.metrics.registry import MetricSpec, register
-from hoprep.geometry.sdf import contains
-from hoprep.seeding import rng_for
 
-__all__ = ["volumetric_iou", "evaluate_iou"]
+__all__ = ["volumetric_iou", "union_box_samples", "iou_from_inside", "IouSamples",
+           "iou_samples", "evaluate_iou"]
 
 InsideTest = Callable[[np.ndarray], np.ndarray]
+
+
+def union_box_samples(bounds_a: np.ndarray, bounds_b: np.ndarray, n_points: int,
+                      rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Uniform samples in the union bounding box, and which lie in each box.
+
+    Returns
+    -------
+    points : (n, 3) float64
+    in_box_a, in_box_b : (n,) bool
+        A point outside a solid's bounding box is outside the solid: only the points of a
+        box need that solid's inside test.
+    """
+    lo = np.minimum(bounds_a[0], bounds_b[0])
+    hi = np.maximum(bounds_a[1], bounds_b[1])
+    points = rng.uniform(lo, hi, size=(int(n_points), 3))
+    return points, _in_box(points, bounds_a), _in_box(points, bounds_b)
+
+
+def iou_from_inside(in_box_a: np.ndarray, inside_a: np.ndarray, in_box_b: np.ndarray,
+                    inside_b: np.ndarray) -> float:
+    """IoU from the inside tests of the points in each box (``inside_a``: (in_box_a.sum(),)).
+
+    Raises
+    ------
+    ValueError
+        When no sample falls inside either solid (IoU undefined).
+    """
+    in_a, in_b = np.zeros(len(in_box_a), bool), np.zeros(len(in_box_b), bool)
+    in_a[in_box_a], in_b[in_box_b] = inside_a, inside_b
+    union = int(np.count_nonzero(in_a | in_b))
+    if union == 0:
+        raise ValueError("no sample inside either solid: IoU undefined")
+    return float(np.count_nonzero(in_a & in_b) / union)
 
 
 def volumetric_iou(bounds_a: np.ndarray, inside_a: InsideTest, bounds_b: np.ndarray,
@@ -55,28 +89,44 @@ def volumetric_iou(bounds_a: np.ndarray, inside_a: InsideTest, bounds_b: np.ndar
     >>> iou
     1.0
     """
-    lo = np.minimum(bounds_a[0], bounds_b[0])
-    hi = np.maximum(bounds_a[1], bounds_b[1])
-    points = rng.uniform(lo, hi, size=(int(n_points), 3))
-    # A point outside a solid's bounding box is outside the solid: only the rest is tested.
-    in_a = _inside_within(points, bounds_a, inside_a)
-    in_b = _inside_within(points, bounds_b, inside_b)
-    union = int(np.count_nonzero(in_a | in_b))
-    if union == 0:
-        raise ValueError("no sample inside either solid: IoU undefined")
-    return float(np.count_nonzero(in_a & in_b) / union)
+    points, box_a, box_b = union_box_samples(bounds_a, bounds_b, n_points, rng)
+    return iou_from_inside(box_a, inside_a(points[box_a]), box_b, inside_b(points[box_b]))
 
 
-def _inside_within(points: np.ndarray, bounds: np.ndarray, inside: InsideTest) -> np.ndarray:
-    """``inside(points)``, asked only for the points in ``bounds`` (the others are outside)."""
-    mask = np.all((points >= bounds[0]) & (points <= bounds[1]), axis=1)
-    result = np.zeros(len(points), dtype=bool)
-    result[mask] = inside(points[mask])
-    return result
+def _in_box(points: np.ndarray, bounds: np.ndarray) -> np.ndarray:
+    return np.all((points >= bounds[0]) & (points <= bounds[1]), axis=1)
 
 
 def _bounds(vertices: np.ndarray) -> np.ndarray:
     return np.stack([vertices.min(axis=0), vertices.max(axis=0)])
+
+
+@dataclass(frozen=True)
+class IouSamples:
+    """The IoU samples of one part, and the queries each mesh's inside test gets.
+
+    Attributes
+    ----------
+    in_box_pred, in_box_gt : (n,) bool
+        Samples in the aligned prediction's / the GT's bounding box.
+    pred_query : (in_box_pred.sum(), 3) float64
+        Those samples mapped back into the prediction's own frame (inside-ness is invariant
+        under ``x -> s x + t``, ``s > 0``, so the predicted mesh is tested as loaded).
+    gt_query : (in_box_gt.sum(), 3) float64
+    """
+
+    in_box_pred: np.ndarray
+    in_box_gt: np.ndarray
+    pred_query: np.ndarray
+    gt_query: np.ndarray
+
+
+def iou_samples(pred_vertices: np.ndarray, gt_vertices: np.ndarray, scale: float,
+                shift: np.ndarray, n_points: int, rng: np.random.Generator) -> IouSamples:
+    """Samples in the union box of the GT and the prediction mapped by ``scale * x + shift``."""
+    points, box_pred, box_gt = union_box_samples(_bounds(pred_vertices * scale + shift),
+                                                 _bounds(gt_vertices), n_points, rng)
+    return IouSamples(box_pred, box_gt, (points[box_pred] - shift) / scale, points[box_gt])
 
 
 @register("iou",
@@ -84,24 +134,17 @@ def _bounds(vertices: np.ndarray) -> np.ndarray:
            MetricSpec("iou_obj", "1", True, "object volumetric IoU")],
           ("align", "iou_points", "seed"))
 def evaluate_iou(sample) -> dict:
-    """Volumetric IoU of hand and object after the alignment (sample: a SampleContext)."""
+    """Volumetric IoU of hand and object after the alignment (sample: a SampleContext).
+
+    The inside tests go through ``sample.inside``, which evaluates the predicted meshes'
+    samples together with the contact family's queries (one libigl set-up per mesh).
+    """
     out = {}
     for part in ("hand", "obj"):
         def compute(part=part):
-            gt = sample.mesh("gt", part)
-            pred = sample.mesh("pred", part)
-            align = sample.alignment(part)
-
-            # Inside-ness is invariant under x -> s x + t (s > 0): test the samples mapped
-            # back into the prediction's own frame.
-            def inside_pred(points):
-                return contains(pred.vertices, pred.faces, (points - align.shift) / align.scale)
-
-            def inside_gt(points):
-                return contains(gt.vertices, gt.faces, points)
-            rng = rng_for(sample.conv.seed, f"hoeval/iou/{sample.id}/{part}")
-            iou = volumetric_iou(_bounds(align.apply(pred.vertices)), inside_pred,
-                                 _bounds(gt.vertices), inside_gt, sample.conv.iou_points, rng)
-            return {f"iou_{part}": iou}
+            s = sample.iou_samples(part)
+            return {f"iou_{part}": iou_from_inside(
+                s.in_box_pred, sample.inside("pred", part, s.pred_query),
+                s.in_box_gt, sample.inside("gt", part, s.gt_query))}
         out.update(sample.guard([f"iou_{part}"], compute))
     return out

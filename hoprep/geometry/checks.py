@@ -88,7 +88,7 @@ def clean_mesh(vertices, faces, fix_winding: bool = True
     """Clean a mesh and report what changed.
 
     Steps: merge vertices at identical positions, drop zero-area faces, drop duplicate faces
-    (same three vertices in any order, so a flipped copy counts as a duplicate: the first is
+    (same three vertices in any order, so a flipped copy counts as a duplicate: one copy is
     kept), drop unreferenced vertices (all pymeshlab); then, with ``fix_winding``, orient
     faces consistently per component and outward when the mesh is watertight (trimesh).
 

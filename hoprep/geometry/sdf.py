@@ -32,7 +32,7 @@ import numpy as np
 from hoprep.errors import InputError
 from hoprep.geometry import _topology
 from hoprep.geometry._arrays import as_mesh, as_points
-from hoprep.geometry._triangle import EDGE, FACE, VERTEX, TriangleTable
+from hoprep.geometry._triangle import TriangleTable
 
 __all__ = ["HYBRID", "PSEUDONORMAL", "WINDING_NUMBER", "MeshDistance", "SignedDistance",
            "contains", "signed_distance", "winding_number"]
@@ -125,7 +125,12 @@ class MeshDistance:
     def _prepare_pseudonormals(self, welded_vertices: np.ndarray, twins: np.ndarray) -> None:
         face_n, edge_n, vertex_n = _topology.pseudo_normals(welded_vertices, self._welded,
                                                             twins)
-        self._normals = np.ascontiguousarray(face_n.T), edge_n, vertex_n
+        # One row per (face, region code): the pseudo-normal of that feature of that face,
+        # so that the sign test is a single gather. Stacked in the order of the region codes
+        # of hoprep.geometry._triangle: FACE 0, VERTEX 1-3, EDGE 4-6.
+        feature_n = np.stack([face_n, *(vertex_n[self._welded[:, k]] for k in range(3)),
+                              *(edge_n[:, k] for k in range(3))], axis=1)
+        self._feature_normals = np.ascontiguousarray(feature_n.reshape(-1, 3).T)  # (3, 7F)
         # A closed mesh whose faces all point inwards: the enclosed region is still inside.
         self._flip = -1.0 if _topology.signed_volume(self.vertices, self.faces) < 0 else 1.0
         suspect = _topology.suspect_faces(self.vertices, self.faces, self._welded, self._flip)
@@ -179,7 +184,8 @@ class MeshDistance:
         n = len(pts)
         if n == 0:
             return np.zeros(0), np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, bool)
-        # Queries in Morton order walk the BVH coherently: 30-45% faster than random order.
+        # Queries in Morton order walk the BVH coherently: 15-45% faster than random order
+        # (bench/bench_sdf.py).
         pts_t = np.ascontiguousarray(pts.T)
         order = _morton_order(pts_t)
         sorted_t = np.take(pts_t, order, axis=1)
@@ -232,19 +238,8 @@ class MeshDistance:
 
     def _pseudonormal_outside(self, offset, face, region) -> np.ndarray:
         """True where ``offset`` (point minus closest point, (3, N)) leaves the surface."""
-        face_n, edge_n, vertex_n = self._normals
-        side = sum(offset[k] * np.take(face_n[k], face) for k in range(3))
-        # Closest points on an edge or a vertex use that feature's pseudo-normal instead.
-        rest = np.flatnonzero(region != FACE)
-        if len(rest):
-            where, on = region[rest], face[rest]
-            normal = np.empty((len(rest), 3))
-            for k in range(3):
-                at = where == EDGE[k]
-                normal[at] = edge_n[on[at], k]
-                at = where == VERTEX[k]
-                normal[at] = vertex_n[self._welded[on[at], k]]
-            side[rest] = np.einsum("ij,ji->i", normal, offset[:, rest])
+        normal = np.take(self._feature_normals, face * 7 + region, axis=1)
+        side = offset[0] * normal[0] + offset[1] * normal[1] + offset[2] * normal[2]
         return self._flip * side > 0
 
 
