@@ -37,7 +37,7 @@ from hoeval_baseline import baseline_sample  # noqa: E402
 from hoeval.io import Mesh, Sample  # noqa: E402
 from hoeval.metrics import Conventions  # noqa: E402
 from hoeval.score import score, score_sample  # noqa: E402
-from hoprep.datasets.files import write_obj  # noqa: E402
+from hoprep.meshio import write_obj  # noqa: E402
 from hoprep.io import write_json_atomic  # noqa: E402
 from hoprep.mano import ManoLayer, load_mano, resolve_mano_root  # noqa: E402
 from hoprep.seeding import rng_for  # noqa: E402

@@ -6,8 +6,12 @@ What the reference scripts do, on today's stack (docs/metrics.md, anchors.md):
 - scipy ``cKDTree`` with ``workers=1`` (no threads);
 - the scale-translation ICP rebuilding a tree on the moved prediction at every iteration;
 - libigl ``igl.signed_distance`` (its default sign) for the hand vertices and on the whole
-  intersection-volume grid for both meshes, and (winding-number sign, the IoU convention) on
-  all IoU samples.
+  intersection-volume grid for both meshes;
+- libigl's fast winding number (``|w| >= 0.5``, the IoU convention) on all IoU samples, for
+  both meshes. (An earlier version asked ``igl.signed_distance`` with the winding-number
+  sign for this inside test: that also computes a closest point per sample, which an inside
+  test does not need, and made the baseline about 0.6 s per sample slower than a
+  straightforward one.)
 
 It reuses only the toolkit's pure formulas (Chamfer, F-score, joints, ...), so that the speed
 difference comes from the procedure, and so that given the same surface samples the two give
@@ -58,8 +62,8 @@ def icp(src, dst, max_iter=100, tol=1e-5):
     return best[0], best[1]
 
 
-def _inside(points, mesh, sign_type=igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_DEFAULT):
-    return igl.signed_distance(points, mesh.vertices, mesh.faces, sign_type)[0] < 0
+def _inside(points, mesh):
+    return igl.signed_distance(points, mesh.vertices, mesh.faces)[0] < 0
 
 
 def baseline_sample(id, gt, pred, conv, sampler=trimesh_sampler) -> dict:
@@ -95,9 +99,8 @@ def _iou(id, part, gt, pred, scale, shift, conv):
     lo = np.minimum(p.vertices.min(0), g.vertices.min(0))
     hi = np.maximum(p.vertices.max(0), g.vertices.max(0))
     pts = rng_for(conv.seed, f"hoeval/iou/{id}/{part}").uniform(lo, hi, (conv.iou_points, 3))
-    # The IoU convention is the winding number (robust for open meshes): same sign here.
-    fwn = igl.SignedDistanceType.SIGNED_DISTANCE_TYPE_FAST_WINDING_NUMBER
-    a, b = _inside(pts, p, fwn), _inside(pts, g, fwn)
+    # The IoU convention is the generalised winding number (robust for open meshes).
+    a, b = (np.abs(igl.fast_winding_number(m.vertices, m.faces, pts)) >= 0.5 for m in (p, g))
     return np.count_nonzero(a & b) / max(np.count_nonzero(a | b), 1)
 
 

@@ -17,8 +17,8 @@ from hoprep.datasets.files import (
     load_npz,
     load_pickle_dict,
     read_obj,
-    write_obj,
 )
+from hoprep.meshio import write_obj
 from hoprep.datasets.transforms import (
     CAM_FLIP,
     apply_transform,

@@ -21,7 +21,7 @@ from hoeval.metrics.surface import FSCORE_CURVE_MM, fscore, fscore_curve
 from hoeval.report.plots import fscore_curves
 from hoeval.report.runs import load_run
 from hoeval.score import score
-from hoprep.datasets.files import write_obj
+from hoprep.meshio import write_obj
 from hoprep.io import write_json_atomic
 
 HAND_CENTER = np.array([0.0, 0.0, 0.5])
@@ -278,7 +278,7 @@ def test_shared_winding_queries_give_the_same_numbers():
     gt.hand, gt.obj = Mesh(*hand_mesh()), Mesh(*obj_mesh())
     s, t = 1.05, np.array([0.002, 0.001, -0.003])
     pred.hand, pred.obj = (Mesh(*similarity(hand_mesh(), s, t)),
-                           Mesh(*similarity(obj_mesh(), 0.95, t)))
+                           Mesh(*similarity(obj_mesh(), s, t + [0.0, 0.003, 0.0])))
     together, _ = score_sample("x", gt, pred, CONV)
     alone = {**score_sample("x", gt, pred, CONV, select(["contact"]))[0],
              **score_sample("x", gt, pred, CONV, select(["iou"]))[0]}

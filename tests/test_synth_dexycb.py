@@ -14,7 +14,8 @@ import yaml
 from hoprep.geometry.raycast import RayScene
 from hoprep.mano import ManoLayer, load_mano
 from hoprep.synth import dexycb
-from hoprep.synth.camera import intrinsics, pixel_rays, project
+from hoprep.crop import project
+from hoprep.synth.camera import intrinsics, pixel_rays
 from hoprep.synth.ycb import YCB_CLASSES
 
 
@@ -74,7 +75,7 @@ def test_labels_dtypes_shapes_and_projection(synth_dexycb, sequences):
                 assert lab["pose_m"].dtype == np.float32 and lab["pose_m"].shape == (1, 51)
                 assert lab["joint_3d"].dtype == np.float32 and lab["joint_3d"].shape == (1, 21, 3)
                 assert lab["joint_2d"].dtype == np.float32 and lab["joint_2d"].shape == (1, 21, 2)
-                np.testing.assert_allclose(project(lab["joint_3d"][0], K), lab["joint_2d"][0],
+                np.testing.assert_allclose(project(K, lab["joint_3d"][0]), lab["joint_2d"][0],
                                            atol=1e-3)
                 rot = lab["pose_y"][:, :, :3].astype(np.float64)
                 np.testing.assert_allclose(rot @ rot.transpose(0, 2, 1),

@@ -16,7 +16,8 @@ from hoprep.geometry.sdf import signed_distance
 from hoprep.mano import ManoLayer, load_mano
 from hoprep.safe_pickle import restricted_load
 from hoprep.synth import obman
-from hoprep.synth.camera import CAM_EXTR, OBMAN_K, pixel_rays, project
+from hoprep.crop import project
+from hoprep.synth.camera import CAM_EXTR, OBMAN_K, pixel_rays
 from hoprep.synth.grasp import GraspOptions, sample_gap
 from hoprep.synth.shapes import object_sdf
 
@@ -95,7 +96,7 @@ def test_coords_2d_are_the_projection_and_hand_is_in_range(pairs, mano_root):
     model = load_mano(mano_root, "right")
     for _, _, meta in pairs:
         cam = meta["coords_3d"].astype(np.float64) @ CAM_EXTR.T
-        np.testing.assert_allclose(project(cam, OBMAN_K), meta["coords_2d"], atol=1e-3)
+        np.testing.assert_allclose(project(OBMAN_K, cam), meta["coords_2d"], atol=1e-3)
         assert 0.35 < cam[9, 2] < 1.6          # middle finger base at the drawn depth
         np.testing.assert_allclose(meta["pca_pose"] @ model.hands_components,
                                    meta["hand_pose"][3:], atol=1e-9)

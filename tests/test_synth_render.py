@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from hoprep.synth import render as R
-from hoprep.synth.camera import OBMAN_K, look_at, pixel_rays, project
+from hoprep.crop import project
+from hoprep.synth.camera import OBMAN_K, look_at, pixel_rays
 from hoprep.synth.obman import encode_depth
 from hoprep.synth.primitives import primitive_mesh
 
@@ -15,11 +16,11 @@ def test_pixel_rays_invert_the_projection():
     K = np.array([[613.0, 0.5, 313.0], [0.0, 612.0, 245.0], [0.0, 0.0, 1.0]])
     rays = pixel_rays(K, 640, 480)
     idx = np.array([0, 639, 640 * 100 + 17, 640 * 480 - 1])
-    uv = project(rays[idx] * 0.7, K)
+    uv = project(K, rays[idx] * 0.7)
     np.testing.assert_allclose(uv, np.stack([idx % 640, idx // 640], axis=1), atol=1e-9)
     np.testing.assert_allclose(pixel_rays(K, 640, 480, idx), rays[idx])
     with pytest.raises(ValueError):
-        project([[0.0, 0.0, -1.0]], K)
+        project(K, [[0.0, 0.0, -1.0]])
 
 
 def test_look_at_points_the_optical_axis():

@@ -18,7 +18,7 @@ from tqdm import tqdm
 import hoprep
 from hoprep import crop
 from hoprep.datasets.base import Dataset
-from hoprep.datasets.files import write_obj
+from hoprep.meshio import write_obj
 from hoprep.datasets.record import Record
 from hoprep.io import write_json_atomic
 

@@ -7,7 +7,6 @@ of one-line message (``<path>: <problem>``) and the batch can skip the sample.
 
 from __future__ import annotations
 
-import io
 import re
 import zipfile
 from collections.abc import Iterable
@@ -18,7 +17,6 @@ import numpy as np
 
 from hoprep.errors import InputError
 from hoprep.geometry._arrays import as_mesh
-from hoprep.io import write_text_atomic
 from hoprep.safe_pickle import restricted_load
 
 
@@ -171,16 +169,6 @@ def _faces_general(lines: list[str], path: Path) -> np.ndarray:
             idx = [i - 1 if i > 0 else n_verts + i for i in idx]
             faces.extend([idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1))
     return np.array(faces, dtype=np.int64).reshape(-1, 3)
-
-
-def write_obj(path: str | Path, vertices: np.ndarray, faces: np.ndarray) -> None:
-    """Write a triangle mesh as OBJ atomically (``%.9g``: 1e-9 m resolution near 1 m)."""
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    buf = io.StringIO()
-    np.savetxt(buf, vertices, fmt="v %.9g %.9g %.9g")
-    np.savetxt(buf, faces + 1, fmt="f %d %d %d")
-    write_text_atomic(path, buf.getvalue())
 
 
 def check_image(path: str | Path) -> tuple[int, int]:

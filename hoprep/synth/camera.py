@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["OBMAN_K", "OBMAN_SIZE", "CAM_EXTR", "intrinsics", "project", "pixel_rays", "look_at"]
+__all__ = ["OBMAN_K", "OBMAN_SIZE", "CAM_EXTR", "intrinsics", "pixel_rays", "look_at"]
 
 OBMAN_SIZE = 256
 # ObMan: 60 mm lens, 32 mm sensor, 256 px (datasets.md 1.3).
@@ -20,15 +20,6 @@ CAM_EXTR = np.diag([1.0, -1.0, -1.0])
 def intrinsics(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
     """(3, 3) float64 camera matrix."""
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-
-
-def project(points: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Project camera-frame points (N, 3) (metres, z > 0) to pixels (N, 2) float64 (u, v)."""
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    if (p[:, 2] <= 0).any():
-        raise ValueError("cannot project points at or behind the camera (z <= 0)")
-    uvw = p @ np.asarray(K, dtype=np.float64).T
-    return uvw[:, :2] / uvw[:, 2:3]
 
 
 def pixel_rays(K: np.ndarray, width: int, height: int, flat: np.ndarray | None = None) -> np.ndarray:

@@ -35,7 +35,8 @@ from hoprep.mano import face_part_labels, load_mano, resolve_mano_root
 from hoprep.runner import Outcome, run_tasks
 from hoprep.seeding import rng_for
 from hoprep.synth import render as R
-from hoprep.synth.camera import CAM_EXTR, OBMAN_K, OBMAN_SIZE, project
+from hoprep.crop import project
+from hoprep.synth.camera import CAM_EXTR, OBMAN_K, OBMAN_SIZE
 from hoprep.synth.files import pickle_bytes, write_obj
 from hoprep.synth.grasp import GraspOptions, mano_layer
 from hoprep.synth.scene import make_grasp, place_in_view
@@ -166,7 +167,7 @@ def build_pair(cfg: _Config, split: str, frame: str, g: int) -> list[bytes]:
     affine[:3, 3] = CAM_EXTR @ (grasp.obj_trans + trans)
     meta = {
         "coords_3d": (grasp.joints + trans) @ CAM_EXTR.T, "verts_3d": hand[0] @ CAM_EXTR.T,
-        "coords_2d": project(grasp.joints + trans, OBMAN_K),
+        "coords_2d": project(OBMAN_K, grasp.joints + trans),
         "affine_transform": affine.astype(np.float32), "obj_scale": scale,
         "pca_pose": grasp.pca.astype(np.float64), "hand_pose": [float(v) for v in grasp.full_pose],
         "hand_global_rot": [float(v) for v in grasp.global_rot],
