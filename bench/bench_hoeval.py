@@ -9,14 +9,15 @@ Side by side in one run, on the same in-memory meshes:
 
 - ``toolkit``: :func:`hoeval.score.score_sample` (every family, default conventions);
 - ``baseline``: bench/hoeval_baseline.py, the straightforward published procedure (trimesh
-  sampling, cKDTree workers=1, tree rebuilt per ICP iteration, igl.signed_distance on full
-  grids). Both draw their surface samples from the same seeded streams, so their numbers
+  sampling, cKDTree workers=1, tree rebuilt per ICP iteration, igl.signed_distance on the
+  hand vertices and the full grid, igl.fast_winding_number on all IoU samples). Both draw their surface samples from the same seeded streams, so their numbers
   agree to float rounding; the table prints the largest difference.
 
-Then a throughput run of ``hoeval.score.score`` (files on disk, 2 workers) gives the estimate
-for the 6,285 ObMan test samples.
+Then a throughput run of ``hoeval.score.score`` (files on disk, 2 workers) over
+``--throughput-samples`` scenes (objects of ~20k and ~100k triangles alternating) gives the
+estimate for the 6,285 ObMan test samples.
 
-    python bench/bench_hoeval.py --samples 3
+    python bench/bench_hoeval.py --samples 3 --throughput-samples 50
 """
 
 from __future__ import annotations
@@ -139,16 +140,16 @@ def main(argv=None) -> int:
     ap.add_argument("--points", type=int, default=30_000, help="surface samples (default 30000)")
     ap.add_argument("--seed", type=int, default=0, help="seed (default 0)")
     ap.add_argument("--workers", type=int, default=2, help="throughput-run processes (default 2)")
+    ap.add_argument("--throughput-samples", type=int, default=50,
+                    help="scenes scored from files in the throughput run (default 50)")
     args = ap.parse_args(argv)
     conv = Conventions(n_points=args.points, seed=args.seed)
     layer = ManoLayer(load_mano(resolve_mano_root(None), side="right"), use_pca=True,
                       ncomps=45, flat_hand_mean=True)
     print(f"{'case':<16} {'obj tris':>8} {'toolkit ms':>10} {'baseline ms':>11} {'ratio':>6}"
           f"  largest |toolkit - baseline|")
-    all_scenes = []
     for target, n_grid in GRID_FOR_TRIANGLES.items():
         scenes = [scene(layer, k, n_grid, args.seed) for k in range(args.samples)]
-        all_scenes += scenes
         res = compare(f"mano+mc{target // 1000}k", scenes, conv)
         worst = sorted(res["worst"].items(), key=lambda kv: -kv[1])[:3]
         tris = int(np.mean([len(p.obj.faces) for _, p in scenes]))
@@ -157,6 +158,9 @@ def main(argv=None) -> int:
               + ", ".join(f"{n} {v:.2g}" for n, v in worst) + f"  [status {res['status']}]")
         print(" " * 16 + " toolkit ms per family: " + ", ".join(
             f"{k} {1e3 * v:.0f}" for k, v in res["stages"].items()))
+    grids = list(GRID_FOR_TRIANGLES.values())
+    all_scenes = [scene(layer, 1000 + k, grids[k % len(grids)], args.seed)
+                  for k in range(args.throughput_samples)]
     with tempfile.TemporaryDirectory() as tmp:
         gt_dir, pred_dir = write_layout(Path(tmp), all_scenes)
         t0 = time.perf_counter()
@@ -166,9 +170,10 @@ def main(argv=None) -> int:
     stages = res.summary["stage_s"]
     per = stages["total"]["mean"]            # one sample, loading included, in a worker
     print(f"throughput: {len(all_scenes)} samples from files, {args.workers} workers: wall "
-          f"{wall:.1f} s (pool start-up included); per sample {per:.2f} s (load "
+          f"{wall:.1f} s (pool start-up included); per sample {per:.2f} s in a worker (load "
           f"{stages['load']['mean']:.2f} s) -> 6,285 samples on {args.workers} cores ~ "
-          f"{6285 * per / args.workers / 60:.0f} min")
+          f"{6285 * per / args.workers / 60:.0f} min (from the wall time: "
+          f"{6285 * wall / len(all_scenes) / 60:.0f} min)")
     return 0
 
 

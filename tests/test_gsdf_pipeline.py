@@ -268,3 +268,23 @@ def test_bundled_weights_load_and_reconstruct(data_dir, mano_root):
     ds = gdata.GsdfDataset(data_dir, data_dir / "annotations.json", model.cfg)
     pred = reconstruct_one(model, ds[0], 12)
     assert pred["joints"].shape == (21, 3) and np.isfinite(pred["joints"]).all()
+
+
+def test_video_variant_attends_to_neighbour_frames(mano_root):
+    from hoprep.mano import load_mano
+    from hoeval.gsdf.model import GSDFNet
+
+    torch.manual_seed(0)
+    cfg = _cfg(num_frames=3, transformer_layers=1, transformer_heads=2)
+    net = GSDFNet(cfg, TorchMano(load_mano(mano_root))).eval()
+    k = torch.tensor([[[F_PX, 0, S / 2], [0, F_PX, S / 2], [0, 0, 1]]])
+    clip = torch.rand(1, 3, 3, S, S)
+    root, wrist, pts = torch.tensor([0.5]), torch.tensor([[0.0, 0.0, 0.5]]), torch.rand(1, 16, 3) - 0.5
+    with torch.no_grad():
+        a = net.encode(clip, k, root)
+        other = clip.clone()
+        other[:, 0] = torch.rand(1, 3, S, S)                 # change the previous frame only
+        b = net.encode(other, k, root)
+        sa, sb = net.decode(a, wrist, pts), net.decode(b, wrist, pts)
+    assert torch.equal(a["joints"], b["joints"])             # the pose comes from the middle frame
+    assert not torch.allclose(sa["hand_sdf"], sb["hand_sdf"])  # the SDF features see the clip

@@ -17,9 +17,9 @@ depth and the volume). Metres inside; cm, cm^3 and % at the reporting edge.
 
 from __future__ import annotations
 
-import numpy as np
-
 from typing import Callable
+
+import numpy as np
 
 from hoeval.metrics.registry import MetricSpec, register
 from hoprep.geometry.sdf import WINDING_NUMBER, MeshDistance
