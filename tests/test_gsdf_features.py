@@ -110,10 +110,15 @@ def test_decoder_output_and_skip():
 
 
 def test_losses_analytic():
-    pred = torch.tensor([0.2, -0.01, 0.03])
-    tgt = torch.tensor([0.04, -0.2, 0.0])
-    # clamps to 0.05: |0.05-0.04| + |-0.01+0.05| + |0.03-0| = 0.08, mean 0.08/3
-    assert torch.isclose(clamped_l1(pred, tgt, 0.05), torch.tensor(0.08 / 3))
+    pred = torch.tensor([0.2, -0.01, 0.03, 0.3, -0.3], requires_grad=True)
+    tgt = torch.tensor([0.04, -0.2, 0.0, 0.2, -0.02])
+    # target clamped to 0.05; the prediction only towards a saturated target:
+    # |0.2-0.04| + |-0.01+0.05| + |0.03-0| + |0.05-0.05| + |-0.3+0.02| = 0.51
+    loss = clamped_l1(pred, tgt, 0.05)
+    assert torch.isclose(loss, torch.tensor(0.51 / 5))
+    loss.backward()
+    # No gradient where both are saturated on the same side; a pull back everywhere else.
+    assert torch.equal(pred.grad, torch.tensor([1.0, 1.0, 1.0, 0.0, -1.0]) / 5)
     rots = random_rotations(5, torch.Generator().manual_seed(0))
     assert torch.allclose(rots @ rots.transpose(1, 2), torch.eye(3).expand(5, 3, 3), atol=1e-5)
     joints = torch.randn(2, 21, 3, generator=G)

@@ -15,8 +15,18 @@ import torch.nn.functional as F
 
 
 def clamped_l1(pred: torch.Tensor, target: torch.Tensor, clamp: float) -> torch.Tensor:
-    """Mean |clamp(pred) - clamp(target)| with both clamped to [-clamp, clamp] (DeepSDF)."""
-    return (pred.clamp(-clamp, clamp) - target.clamp(-clamp, clamp)).abs().mean()
+    """Clamped L1 (DeepSDF) that keeps a gradient where the prediction sits on the wrong side.
+
+    The target is clamped to [-clamp, clamp]. The prediction is clamped only towards a
+    saturated target (``min(pred, clamp)`` where the target is >= clamp, ``max(pred, -clamp)``
+    where it is <= -clamp): this equals ``|clamp(pred) - clamp(target)|`` wherever that has a
+    gradient, but a prediction beyond the clamp on the far side (say +0.1 for an inside
+    point) is still pulled back, where the plain form gives it no gradient at all and a
+    decoder that drifts there never recovers.
+    """
+    t = target.clamp(-clamp, clamp)
+    p = torch.where(t >= clamp, pred.clamp(max=clamp), torch.where(t <= -clamp, pred.clamp(min=-clamp), pred))
+    return (p - t).abs().mean()
 
 
 def random_rotations(n: int, generator: torch.Generator | None = None, dtype=torch.float32) -> torch.Tensor:

@@ -100,18 +100,20 @@ class MeshDistance:
         if sign_method not in _SIGN_METHODS:
             raise InputError(None, f"sign_method must be one of {_SIGN_METHODS}, got {sign_method!r}")
         self.vertices, self.faces = as_mesh(vertices, faces)
-        welded_vertices, self._welded = _topology.weld_by_position(self.vertices, self.faces)
-        #: True when the welded mesh is closed, edge-manifold and consistently oriented.
-        twins = _topology.edge_twins(self._welded)
-        self.closed = twins is not None
-        if sign_method == PSEUDONORMAL and not self.closed:
-            raise InputError(None, "the pseudo-normal sign needs a closed, consistently "
-                             "oriented mesh; use sign_method='winding-number' or 'auto'")
         self._suspect = None
-        if sign_method == WINDING_NUMBER or not self.closed:
-            self.sign_method = WINDING_NUMBER
-        else:
-            self._prepare_pseudonormals(welded_vertices, twins)
+        #: True when the welded mesh is closed, edge-manifold and consistently oriented;
+        #: None when not examined (a forced winding-number sign does not need the topology).
+        self.closed = None
+        self.sign_method = WINDING_NUMBER
+        if sign_method != WINDING_NUMBER:
+            welded_vertices, self._welded = _topology.weld_by_position(self.vertices, self.faces)
+            twins = _topology.edge_twins(self._welded)
+            self.closed = twins is not None
+            if sign_method == PSEUDONORMAL and not self.closed:
+                raise InputError(None, "the pseudo-normal sign needs a closed, consistently "
+                                 "oriented mesh; use sign_method='winding-number' or 'auto'")
+            if self.closed:
+                self._prepare_pseudonormals(welded_vertices, twins)
         # fcpw works in float32: centre the coordinates so that their spacing stays small.
         self._center = 0.5 * (self.vertices.min(axis=0) + self.vertices.max(axis=0))
         self._scene = fcpw.scene_3D()
