@@ -19,6 +19,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="model/training configuration (default: tiny)")
     t.add_argument("--out", required=True, help="run directory for checkpoints and logs; no default")
     t.add_argument("--epochs", type=int, default=None, help="number of epochs (default: the config's)")
+    t.add_argument("--pose-warmup-epochs", type=int, default=None,
+                   help="first epochs train the joint and centre heads only, no SDF losses "
+                        "(default: the config's)")
+    t.add_argument("--rot-aug-deg", type=float, default=None,
+                   help="in-plane rotation augmentation range +-, degrees (default: the config's)")
+    t.add_argument("--lr", type=float, default=None, help="Adam learning rate (default: the config's)")
     t.add_argument("--batch-size", type=int, default=None, help="pairs per batch (default: the config's)")
     t.add_argument("--recon-scale", type=float, default=None,
                    help="network frame = (x - wrist) * recon_scale / 2, x in metres (default: the config's, 6.5)")
@@ -64,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
         from hoeval.gsdf.train import train
 
         cfg = get_config(args.config, epochs=args.epochs, batch_size=args.batch_size,
+                         pose_warmup_epochs=args.pose_warmup_epochs, rot_aug_deg=args.rot_aug_deg, lr=args.lr,
                          recon_scale=args.recon_scale, seed=args.seed)
         path = train(args.data, cfg, args.out, device=args.device, resume=args.resume,
                      annotations=args.annotations, store_path=args.store, split=args.split,

@@ -56,6 +56,7 @@ class GsdfConfig:
     color_aug: float = 0.2              # per-channel factor in [1 - c, 1 + c]
     # --- training ---
     epochs: int = 40
+    pose_warmup_epochs: int = 0         # first epochs train the pose/centre heads only (no SDF losses)
     batch_size: int = 8
     lr: float = 3e-4
     lr_decay_epochs: list = field(default_factory=lambda: [30])
@@ -87,6 +88,8 @@ class GsdfConfig:
             (self.num_frames in (1, 3), "num_frames must be 1 or 3"),
             (self.kine_source in ("pred", "gt"), "kine_source must be 'pred' or 'gt'"),
             (self.mesh_resolution >= 8, "mesh_resolution must be >= 8"),
+            (0 <= self.pose_warmup_epochs < max(self.epochs, 1) or self.epochs == 0,
+             "pose_warmup_epochs must be in [0, epochs)"),
             (self.num_frames == 1 or self.transformer_layers > 0,
              "the video variant (num_frames 3) needs transformer_layers > 0"),
         ]
@@ -116,7 +119,9 @@ class GsdfConfig:
 
 
 def _tiny() -> GsdfConfig:
-    return GsdfConfig()
+    # Pose warm-up (the reference pre-trains the pose network): the kinematic features are
+    # built from the predicted joints, useless before the pose head has learnt something.
+    return GsdfConfig(epochs=90, pose_warmup_epochs=30, lr_decay_epochs=[75])
 
 
 def _small() -> GsdfConfig:

@@ -83,12 +83,13 @@ def gsdf_loss(out: dict, batch: dict, cfg, generator: torch.Generator | None = N
     wrist = batch["wrist"][:, None]
     pj, tj = (out["joints"] - wrist) * s, (batch["joints"] - wrist) * s
     terms = {
-        "hand_sdf": clamped_l1(out["hand_sdf"], batch["hand_sdf"], cfg.clamp_dist),
-        "obj_sdf": clamped_l1(out["obj_sdf"], batch["obj_sdf"], cfg.clamp_dist),
-        "cls": part_loss(out["hand_cls"], batch["labels"]),
         "joints": ((pj - tj) ** 2).sum(-1).mean(),
         "center": ((out["center"] - batch["center"]) * s).pow(2).sum(-1).mean(),
     }
+    if "hand_sdf" in out:  # absent in the pose warm-up (model.forward(pose_only=True))
+        terms.update(hand_sdf=clamped_l1(out["hand_sdf"], batch["hand_sdf"], cfg.clamp_dist),
+                     obj_sdf=clamped_l1(out["obj_sdf"], batch["obj_sdf"], cfg.clamp_dist),
+                     cls=part_loss(out["hand_cls"], batch["labels"]))
     if cfg.w_ordinal > 0 and cfg.ordinal_views > 0:
         rots = random_rotations(cfg.ordinal_views, generator).to(pj)
         terms["ordinal"] = ordinal_depth_loss(pj - pj[:, :1], tj - tj[:, :1], rots)

@@ -130,9 +130,14 @@ class GSDFNet(nn.Module):
         return {"hand_sdf": raw[..., 0], "hand_cls": raw[..., 1:],
                 "obj_sdf": self.obj_decoder(torch.cat([vis, kin_o], -1))[..., 0]}
 
-    def forward(self, batch: dict) -> dict:
-        """Training pass: encode, then decode the batch's points around the true wrist."""
+    def forward(self, batch: dict, pose_only: bool = False) -> dict:
+        """Training pass: encode, then decode the batch's points around the true wrist.
+
+        ``pose_only`` (the pose warm-up) skips the decoders: only ``joints`` and ``center``.
+        """
         state = self.encode(batch["image"], batch["k"], batch["root_depth"])
+        if pose_only:
+            return {"joints": state["joints"], "center": state["center"]}
         kine = batch["joints"] if self.cfg.kine_source == "gt" else None
         out = self.decode(state, batch["wrist"], batch["points"], kine)
         out.update(joints=state["joints"], center=state["center"])

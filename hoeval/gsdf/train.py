@@ -158,13 +158,14 @@ class _Run:
     def train_epoch(self, loader, epoch: int, failures: dict) -> None:
         """One pass over ``loader``; appends one log line per step."""
         self.model.train()
+        pose_only = epoch < self.cfg.pose_warmup_epochs
         with open(self.log_path, "a") as log:
             for batch, bad in tqdm(loader, desc=f"gsdf epoch {epoch + 1}/{self.cfg.epochs}", leave=False):
                 failures.update(bad)
                 if batch is None:
                     continue
                 batch = to_device(batch, self.device)
-                loss, terms = gsdf_loss(self.model(batch), batch, self.cfg, self.gen)
+                loss, terms = gsdf_loss(self.model(batch, pose_only), batch, self.cfg, self.gen)
                 self.opt.zero_grad(set_to_none=True)
                 loss.backward()
                 self.opt.step()

@@ -15,14 +15,19 @@ __all__ = ["evaluate_joints", "check_joints", "joint_errors_m", "procrustes_erro
 WRIST = 0
 
 
-def check_joints(joints, name: str = "joints") -> np.ndarray:
-    """Return ``joints`` as (21, 3) float64 of finite values, else raise ValueError."""
-    arr = np.asarray(joints, dtype=np.float64)
-    if arr.shape != (21, 3):
-        raise ValueError(f"{name} must have shape (21, 3), got {arr.shape}")
+def finite_points(values, count: int, name: str) -> np.ndarray:
+    """Return ``values`` as (count, 3) float64 of finite values, else raise ValueError."""
+    arr = np.asarray(values, dtype=np.float64)
+    if arr.shape != (count, 3):
+        raise ValueError(f"{name} must have shape ({count}, 3), got {arr.shape}")
     if not np.isfinite(arr).all():
         raise ValueError(f"{name} contain NaN or infinite values")
     return arr
+
+
+def check_joints(joints, name: str = "joints") -> np.ndarray:
+    """Return ``joints`` as (21, 3) float64 of finite values, else raise ValueError."""
+    return finite_points(joints, 21, name)
 
 
 def joint_errors_m(pred: np.ndarray, gt: np.ndarray, mode: str = "wrist-relative") -> np.ndarray:

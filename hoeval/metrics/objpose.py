@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from hoeval.metrics.joints import finite_points
 from hoeval.metrics.registry import MetricSpec, register
 
 __all__ = ["evaluate_object_pose", "check_center", "check_corners", "center_error_m",
@@ -26,12 +27,7 @@ def check_center(center, name: str = "center") -> np.ndarray:
 
 def check_corners(corners, name: str = "corners") -> np.ndarray:
     """Return ``corners`` as (8, 3) float64 of finite values, else raise ValueError."""
-    arr = np.asarray(corners, dtype=np.float64)
-    if arr.shape != (8, 3):
-        raise ValueError(f"{name} must have shape (8, 3), got {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{name} contain NaN or infinite values")
-    return arr
+    return finite_points(corners, 8, name)
 
 
 def _reference(wrist: np.ndarray | None, mode: str, who: str) -> np.ndarray:
