@@ -186,14 +186,17 @@ def test_train_resume_predict_through_the_cli(data_dir, mano_root, tmp_path):
 
     run = tmp_path / "run"
     common = ["--data", str(data_dir), "--out", str(run), "--mano-root", str(mano_root)]
-    assert main(["gsdf", "train", *common, "--epochs", "2", "--batch-size", "2", "--max-steps", "2"]) == 0
+    assert main(["gsdf", "train", *common, "--epochs", "2", "--batch-size", "2", "--max-steps", "2",
+                 "--pose-warmup", "0.5"]) == 0
     steps = [json.loads(ln)["step"] for ln in (run / "log.jsonl").read_text().splitlines()]
     assert steps == [1, 2] and (run / "checkpoints" / "last.pt").is_file()
     assert main(["gsdf", "train", *common]) == 1                        # refuses to overwrite
     assert main(["gsdf", "train", *common, "--resume"]) == 0            # epoch 2 of 2
     lines = [json.loads(ln) for ln in (run / "log.jsonl").read_text().splitlines()]
     assert [ln["step"] for ln in lines] == [1, 2, 3, 4] and lines[-1]["epoch"] == 1
-    assert {"hand_sdf", "obj_sdf", "cls", "joints", "center", "ordinal", "total"} <= set(lines[0])
+    # epoch 0 is the pose warm-up (joint and centre terms only), epoch 1 has every term
+    assert {"joints", "center", "ordinal", "total"} <= set(lines[0]) and "hand_sdf" not in lines[0]
+    assert {"hand_sdf", "obj_sdf", "cls", "joints", "center", "ordinal", "total"} <= set(lines[-1])
     pred = tmp_path / "pred"
     assert main(["gsdf", "predict", "--weights", str(run / "model.pt"), "--data", str(data_dir),
                  "--out", str(pred), "--resolution", "10", "--mano-root", str(mano_root)]) == 0

@@ -19,11 +19,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="model/training configuration (default: tiny)")
     t.add_argument("--out", required=True, help="run directory for checkpoints and logs; no default")
     t.add_argument("--epochs", type=int, default=None, help="number of epochs (default: the config's)")
-    t.add_argument("--pose-warmup-epochs", type=int, default=None,
-                   help="first epochs train the joint and centre heads only, no SDF losses "
-                        "(default: the config's)")
+    t.add_argument("--pose-warmup", type=float, default=None,
+                   help="fraction of the epochs at the start that train the joint and centre heads "
+                        "only, no SDF losses (default: the config's; tiny 1/3)")
     t.add_argument("--rot-aug-deg", type=float, default=None,
                    help="in-plane rotation augmentation range +-, degrees (default: the config's)")
+    t.add_argument("--pose-map", default=None, choices=["s32", "s8"],
+                   help="backbone map feeding the joint and centre heads (default: the config's)")
     t.add_argument("--lr", type=float, default=None, help="Adam learning rate (default: the config's)")
     t.add_argument("--batch-size", type=int, default=None, help="pairs per batch (default: the config's)")
     t.add_argument("--recon-scale", type=float, default=None,
@@ -46,6 +48,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="SDF grid points per axis over +-2/recon_scale m (default: the config's)")
     p.add_argument("--limit", type=int, default=None, help="reconstruct only the first N ids (default: all)")
     _common_io(p, split="test")
+    b = sub.add_parser("baseline", help="write a template-hand / mean-sphere baseline from a prediction directory",
+                       formatter_class=fmt)
+    b.add_argument("--pred", required=True, help="gSDF prediction directory whose joints and centres are "
+                   "re-used; no default")
+    b.add_argument("--train-gt", required=True, help="export-gt of the training split (mean hand, mean "
+                   "object radius); no default")
+    b.add_argument("--hand", default="ik", choices=["ik", "mean"],
+                   help="ik: MANO template posed by IK at the predicted joints; mean: mean training hand "
+                        "at the predicted wrist (default: ik)")
+    b.add_argument("--out", required=True, help="baseline prediction directory; no default")
+    b.add_argument("--mano-root", default=None,
+                   help="directory with MANO_RIGHT.pkl (default: the license-free stand-in)")
 
 
 def _common_io(p: argparse.ArgumentParser, split: str) -> None:
@@ -64,13 +78,20 @@ def _common_io(p: argparse.ArgumentParser, split: str) -> None:
 def run(args: argparse.Namespace) -> int:
     from hoeval.gsdf import setup_torch
 
+    if args.gsdf_command == "baseline":
+        from hoeval.gsdf.baselines import write_baseline
+
+        n = write_baseline(args.pred, args.out, args.train_gt, hand=args.hand, mano_root=args.mano_root)
+        print(f"baseline ({args.hand} hand, mean sphere): {n} samples in {args.out}")
+        return 0
     setup_torch(args.device, args.threads)
     if args.gsdf_command == "train":
         from hoeval.gsdf.config import get_config
         from hoeval.gsdf.train import train
 
         cfg = get_config(args.config, epochs=args.epochs, batch_size=args.batch_size,
-                         pose_warmup_epochs=args.pose_warmup_epochs, rot_aug_deg=args.rot_aug_deg, lr=args.lr,
+                         pose_warmup=args.pose_warmup, rot_aug_deg=args.rot_aug_deg, lr=args.lr,
+                         pose_map=args.pose_map,
                          recon_scale=args.recon_scale, seed=args.seed)
         path = train(args.data, cfg, args.out, device=args.device, resume=args.resume,
                      annotations=args.annotations, store_path=args.store, split=args.split,

@@ -37,6 +37,7 @@ class GsdfConfig:
     image_size: int = 64                # square crop, pixels
     heatmap_size: int = 16              # H = W = D of the volumetric joint heatmaps
     depth_range_m: float = 0.28         # heatmap depth covers root depth +- this
+    pose_map: str = "s32"               # backbone map feeding the joint / centre heads: s32 | s8
     sdf_latent: int = 64                # visual latent fed to the decoders
     decoder_dims: list = field(default_factory=lambda: [128, 128, 128, 128])
     decoder_dropout: float = 0.0
@@ -56,7 +57,7 @@ class GsdfConfig:
     color_aug: float = 0.2              # per-channel factor in [1 - c, 1 + c]
     # --- training ---
     epochs: int = 40
-    pose_warmup_epochs: int = 0         # first epochs train the pose/centre heads only (no SDF losses)
+    pose_warmup: float = 0.0            # fraction of the epochs that train the pose/centre heads only
     batch_size: int = 8
     lr: float = 3e-4
     lr_decay_epochs: list = field(default_factory=lambda: [30])
@@ -80,6 +81,7 @@ class GsdfConfig:
         checks = [
             (self.backbone in BACKBONES, f"backbone must be one of {BACKBONES}"),
             (self.sharing in SHARING, f"sharing must be one of {SHARING}"),
+            (self.pose_map in ("s32", "s8"), "pose_map must be 's32' or 's8'"),
             (self.hand_feature in HAND_FEATURES, f"hand_feature must be one of {sorted(HAND_FEATURES)}"),
             (self.obj_feature in OBJ_FEATURES, f"obj_feature must be one of {sorted(OBJ_FEATURES)}"),
             (self.image_size % 32 == 0 and self.image_size >= 32, "image_size must be a multiple of 32"),
@@ -88,8 +90,7 @@ class GsdfConfig:
             (self.num_frames in (1, 3), "num_frames must be 1 or 3"),
             (self.kine_source in ("pred", "gt"), "kine_source must be 'pred' or 'gt'"),
             (self.mesh_resolution >= 8, "mesh_resolution must be >= 8"),
-            (0 <= self.pose_warmup_epochs < max(self.epochs, 1) or self.epochs == 0,
-             "pose_warmup_epochs must be in [0, epochs)"),
+            (0.0 <= self.pose_warmup < 1.0, "pose_warmup must be a fraction in [0, 1)"),
             (self.num_frames == 1 or self.transformer_layers > 0,
              "the video variant (num_frames 3) needs transformer_layers > 0"),
         ]
@@ -97,6 +98,11 @@ class GsdfConfig:
             if not ok:
                 raise HoprepError(f"gsdf config {self.name!r}: {msg}")
         return self
+
+    @property
+    def pose_warmup_epochs(self) -> int:
+        """Number of leading epochs without SDF losses (``round(pose_warmup * epochs)``)."""
+        return int(round(self.pose_warmup * self.epochs))
 
     @property
     def hand_feature_dim(self) -> int:
@@ -121,7 +127,9 @@ class GsdfConfig:
 def _tiny() -> GsdfConfig:
     # Pose warm-up (the reference pre-trains the pose network): the kinematic features are
     # built from the predicted joints, useless before the pose head has learnt something.
-    return GsdfConfig(epochs=90, pose_warmup_epochs=30, lr_decay_epochs=[75])
+    # The heads read the stride-8 map (8 x 8 cells at 64 px, not 2 x 2), and in-plane rotations
+    # multiply the 280 training views (docs/validation.md).
+    return GsdfConfig(epochs=90, pose_warmup=1 / 3, lr_decay_epochs=[75], pose_map="s8", rot_aug_deg=180.0)
 
 
 def _small() -> GsdfConfig:

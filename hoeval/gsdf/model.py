@@ -37,8 +37,11 @@ class GSDFNet(nn.Module):
                                else make_backbone(cfg.backbone, cfg.backbone_width))
         ch = self.pose_backbone.channels
         mid = max(32, ch["s32"] // 2)
-        self.hand_head = VolumeHead(ch["s32"], 21, cfg.heatmap_size, mid)
-        self.center_head = VolumeHead(ch["s32"], 1, cfg.heatmap_size, mid)
+        # The tiny backbone's stride-32 map of a 64-px crop is 2 x 2 cells: too coarse to
+        # localise joints (its heads predicted the mean wrist), hence pose_map "s8".
+        pm, up = cfg.pose_map, (3 if cfg.pose_map == "s32" else 1)
+        self.hand_head = VolumeHead(ch[pm], 21, cfg.heatmap_size, mid, up)
+        self.center_head = VolumeHead(ch[pm], 1, cfg.heatmap_size, mid, up)
         cmap = ch["s32"] // 2
         if cfg.sharing == "asymmetric":
             self.neck, self.map_stride = UpNeck(ch["s8"], ch["s32"], cmap), 8
@@ -83,8 +86,9 @@ class GSDFNet(nn.Module):
         fmap = fmap.reshape(b, t, *fmap.shape[1:])
         fmap = self.transformer(fmap) if self.transformer is not None else fmap[:, t // 2]
         stride, d, rng = 4, self.cfg.heatmap_size, self.cfg.depth_range_m
-        joints = decode_volume(self.hand_head(pose_feats["s32"]), k, root_depth, stride, d, rng)
-        center_src = (shape_feats["s32"].reshape(b, t, *shape_feats["s32"].shape[1:])[:, t // 2])
+        pm = self.cfg.pose_map
+        joints = decode_volume(self.hand_head(pose_feats[pm]), k, root_depth, stride, d, rng)
+        center_src = (shape_feats[pm].reshape(b, t, *shape_feats[pm].shape[1:])[:, t // 2])
         center = decode_volume(self.center_head(center_src), k, root_depth, stride, d, rng)[:, 0]
         return {"joints": joints, "center": center, "map": fmap, "k": k}
 

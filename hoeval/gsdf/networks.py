@@ -89,12 +89,13 @@ def make_backbone(name: str, width: int) -> nn.Module:
 
 
 class VolumeHead(nn.Module):
-    """Three x2 deconvolutions from stride 32 to stride 4, then ``J * D`` heatmap channels."""
+    """x2 deconvolutions to stride 4 (three from stride 32, one from stride 8), then ``J * D``
+    heatmap channels."""
 
-    def __init__(self, cin: int, num_joints: int, depth: int, mid: int):
+    def __init__(self, cin: int, num_joints: int, depth: int, mid: int, num_up: int = 3):
         super().__init__()
         layers = []
-        for i in range(3):
+        for i in range(num_up):
             layers += [nn.ConvTranspose2d(cin if i == 0 else mid, mid, 4, 2, 1, bias=False),
                        nn.BatchNorm2d(mid), nn.ReLU(inplace=True)]
         self.up = nn.Sequential(*layers)
