@@ -291,3 +291,17 @@ def test_video_variant_attends_to_neighbour_frames(mano_root):
         sa, sb = net.decode(a, wrist, pts), net.decode(b, wrist, pts)
     assert torch.equal(a["joints"], b["joints"])             # the pose comes from the middle frame
     assert not torch.allclose(sa["hand_sdf"], sb["hand_sdf"])  # the SDF features see the clip
+
+
+def test_cli_selects_the_ablation_variants(data_dir, mano_root, tmp_path):
+    """--hand-feature / --obj-feature / --visual-features reach the saved configuration."""
+    import torch
+
+    from cli.hoeval_main import main
+
+    run = tmp_path / "abl"
+    assert main(["gsdf", "train", "--data", str(data_dir), "--out", str(run), "--mano-root", str(mano_root),
+                 "--epochs", "1", "--batch-size", "2", "--max-steps", "1", "--hand-feature", "wrist",
+                 "--obj-feature", "center", "--visual-features", "global"]) == 0
+    cfg = torch.load(run / "model.pt", map_location="cpu", weights_only=False)["config"]
+    assert (cfg["hand_feature"], cfg["obj_feature"], cfg["local_features"]) == ("wrist", "center", False)

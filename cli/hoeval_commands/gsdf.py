@@ -27,6 +27,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--pose-map", default=None, choices=["s32", "s8"],
                    help="backbone map feeding the joint and centre heads (default: the config's)")
     t.add_argument("--lr", type=float, default=None, help="Adam learning rate (default: the config's)")
+    t.add_argument("--hand-feature", default=None, choices=["none", "wrist", "kine"],
+                   help="hand kinematic feature (gSDF Table 1: point only, wrist frame, all 16 joint "
+                        "frames) (default: the config's, kine)")
+    t.add_argument("--obj-feature", default=None, choices=["none", "center", "center_joints", "kine"],
+                   help="object kinematic feature (gSDF Table 2) (default: the config's, kine)")
+    t.add_argument("--visual-features", default=None, choices=["global", "local"],
+                   help="visual features fed to the decoders (gSDF Table 3) (default: the config's, local)")
     t.add_argument("--batch-size", type=int, default=None, help="pairs per batch (default: the config's)")
     t.add_argument("--recon-scale", type=float, default=None,
                    help="network frame = (x - wrist) * recon_scale / 2, x in metres (default: the config's, 6.5)")
@@ -91,7 +98,10 @@ def run(args: argparse.Namespace) -> int:
 
         cfg = get_config(args.config, epochs=args.epochs, batch_size=args.batch_size,
                          pose_warmup=args.pose_warmup, rot_aug_deg=args.rot_aug_deg, lr=args.lr,
-                         pose_map=args.pose_map,
+                         pose_map=args.pose_map, hand_feature=args.hand_feature,
+                         obj_feature=args.obj_feature,
+                         local_features=None if args.visual_features is None
+                         else args.visual_features == "local",
                          recon_scale=args.recon_scale, seed=args.seed)
         path = train(args.data, cfg, args.out, device=args.device, resume=args.resume,
                      annotations=args.annotations, store_path=args.store, split=args.split,
