@@ -52,14 +52,7 @@ class ResNet18(nn.Module):
                 nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
 
     def forward(self, x):
-        x = self.stem(x)
-        out = {}
-        for i, stage in enumerate(self.stages):
-            x = stage(x)
-            if i == 1:
-                out["s8"] = x
-        out["s32"] = x
-        return out
+        return _stage_maps(self.stages, self.stem(x), s8_stage=1)
 
 
 class TinyCNN(nn.Module):
@@ -75,13 +68,18 @@ class TinyCNN(nn.Module):
         self.channels = {"s8": 4 * w, "s32": 8 * w}
 
     def forward(self, x):
-        out = {}
-        for i, stage in enumerate(self.stages):
-            x = stage(x)
-            if i == 2:
-                out["s8"] = x
-        out["s32"] = x
-        return out
+        return _stage_maps(self.stages, x, s8_stage=2)
+
+
+def _stage_maps(stages: nn.ModuleList, x: torch.Tensor, s8_stage: int) -> dict:
+    """Run ``stages`` in order; keep the stride-8 map (after ``s8_stage``) and the last one."""
+    out = {}
+    for i, stage in enumerate(stages):
+        x = stage(x)
+        if i == s8_stage:
+            out["s8"] = x
+    out["s32"] = x
+    return out
 
 
 def make_backbone(name: str, width: int) -> nn.Module:
