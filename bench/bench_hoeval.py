@@ -37,6 +37,8 @@ from hoeval_baseline import baseline_sample  # noqa: E402
 
 from hoeval.io import Mesh, Sample  # noqa: E402
 from hoeval.metrics import Conventions  # noqa: E402
+from hoeval.metrics.nn import one_thread  # noqa: E402
+from hoeval.metrics.sample import SampleContext  # noqa: E402
 from hoeval.score import score, score_sample  # noqa: E402
 from hoprep.meshio import write_obj  # noqa: E402
 from hoprep.io import write_json_atomic  # noqa: E402
@@ -90,23 +92,49 @@ def scene(layer, i: int, n_grid: int, seed: int) -> tuple[Sample, Sample]:
 
 
 def timed(fn, *args):
-    t0 = time.perf_counter()
+    """``fn(*args)``, its wall-clock seconds and this process's CPU seconds."""
+    t0, c0 = time.perf_counter(), time.process_time()
     out = fn(*args)
-    return out, time.perf_counter() - t0
+    return out, (time.perf_counter() - t0, time.process_time() - c0)
+
+
+def nn_floor(id, gt, pred, conv) -> float:
+    """Seconds of the bare nearest-neighbour queries the procedure needs on this sample.
+
+    The toolkit's own surfaces and ICP (not timed) give the point sets and the iteration
+    count; then the two-way queries are timed again alone: one pair per ICP iteration for
+    the hand and one for the object (pykdtree, one thread, the toolkit's trees).
+    """
+    ctx = SampleContext(id, gt, pred, conv)
+    align = ctx.alignment("hand")
+    pairs = [("hand", align.iterations), ("obj", 1)]
+    with one_thread():
+        t0 = time.perf_counter()
+        for part, count in pairs:
+            g, p = ctx.surface("gt", part).tree, ctx.surface("pred", part).tree
+            for _ in range(count):
+                g.query(p.points * align.scale + align.shift)
+                p.query(g.points, align.scale, align.shift)
+        return time.perf_counter() - t0
 
 
 def compare(case, scenes, conv) -> dict:
     """Time both implementations on the same scenes; largest difference per metric."""
-    fast_t, base_t, worst, stages = [], [], {}, {}
+    fast_t, base_t, floor_t, worst, stages = [], [], [], {}, {}
+    score_sample("warm-up", *scenes[0], conv)  # numba's kernels load once per process
     for k, (gt, pred) in enumerate(scenes):
         (fast, status), tf = timed(score_sample, f"{case}_{k}", gt, pred, conv, None, stages)
         base, tb = timed(baseline_sample, f"{case}_{k}", gt, pred, conv)
         fast_t.append(tf)
         base_t.append(tb)
+        floor_t.append(nn_floor(f"{case}_{k}", gt, pred, conv))
         for name, value in base.items():
             worst[name] = max(worst.get(name, 0.0), abs(fast[name] - value))
-    return {"fast": np.median(fast_t), "base": np.median(base_t), "worst": worst,
-            "status": status, "stages": {k: v / len(scenes) for k, v in stages.items()}}
+    fast_t, base_t = np.array(fast_t), np.array(base_t)   # (scenes, wall / cpu)
+    return {"fast": np.median(fast_t[:, 0]), "base": np.median(base_t[:, 0]),
+            "fast_cpu": np.median(fast_t[:, 1]), "base_cpu": np.median(base_t[:, 1]),
+            "floor": np.median(floor_t), "worst": worst, "status": status,
+            "stages": {k: v / len(scenes) for k, v in stages.items()}}
 
 
 def write_layout(root: Path, scenes) -> tuple[Path, Path]:
@@ -147,17 +175,19 @@ def main(argv=None) -> int:
     layer = ManoLayer(load_mano(resolve_mano_root(None), side="right"), use_pca=True,
                       ncomps=45, flat_hand_mean=True)
     print(f"{'case':<16} {'obj tris':>8} {'toolkit ms':>10} {'baseline ms':>11} {'ratio':>6}"
-          f"  largest |toolkit - baseline|")
+          f" {'cpu ratio':>9}  largest |toolkit - baseline|")
     for target, n_grid in GRID_FOR_TRIANGLES.items():
         scenes = [scene(layer, k, n_grid, args.seed) for k in range(args.samples)]
         res = compare(f"mano+mc{target // 1000}k", scenes, conv)
         worst = sorted(res["worst"].items(), key=lambda kv: -kv[1])[:3]
         tris = int(np.mean([len(p.obj.faces) for _, p in scenes]))
         print(f"{'mano+mc' + str(target // 1000) + 'k':<16} {tris:>8} {1e3 * res['fast']:>10.0f} "
-              f"{1e3 * res['base']:>11.0f} {res['base'] / res['fast']:>5.1f}x  "
+              f"{1e3 * res['base']:>11.0f} {res['base'] / res['fast']:>5.1f}x "
+              f"{res['base_cpu'] / res['fast_cpu']:>8.1f}x  "
               + ", ".join(f"{n} {v:.2g}" for n, v in worst) + f"  [status {res['status']}]")
         print(" " * 16 + " toolkit ms per family: " + ", ".join(
-            f"{k} {1e3 * v:.0f}" for k, v in res["stages"].items()))
+            f"{k} {1e3 * v:.0f}" for k, v in res["stages"].items())
+            + f"; bare NN queries alone {1e3 * res['floor']:.0f} ms")
     grids = list(GRID_FOR_TRIANGLES.values())
     all_scenes = [scene(layer, 1000 + k, grids[k % len(grids)], args.seed)
                   for k in range(args.throughput_samples)]

@@ -26,7 +26,9 @@ unsigned | and the number of sign flips against igl's exact winding number (insi
 |w| >= 0.5).
 
 A second table times the double-sided-triangle test (sdf_sampling.md section 7, 100 views)
-at several resolutions, to choose its default.
+at several resolutions, to choose its default. A last line times fcpw's bare query (with
+its numpy conversion and the reading of the distances) on the hand's 40,000 points as two
+halves in two threads against one thread doing both.
 
 Run:  python bench/bench_sdf.py [--repeat 7]
 """
@@ -36,6 +38,7 @@ from __future__ import annotations
 import argparse
 import operator
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import fcpw
 import igl
@@ -167,6 +170,7 @@ def main() -> int:
         points = np.concatenate([sdf_sample_points(hv, hand_f, rng)[0],
                                  sdf_sample_points(ov, obj_f, rng)[0]])
         if (shape, n_obj) == ("torus", 1000):
+            hand_rows = (hv, hand_f, points)
             rows.append(("hand", len(hand_f), bench_mesh(hv, hand_f, points, args.repeat)))
         rows.append((f"{shape}{n_obj // 1000}k", len(obj_f),
                      bench_mesh(ov, obj_f, points, args.repeat)))
@@ -193,7 +197,19 @@ def main() -> int:
     print("targets (ours <= 1.3 x floor, igl_sd >= 4 x ours) on every row: "
           + "; ".join(f"{k} {'met' if v else 'NOT met'}" for k, v in ok.items()))
     bench_double_sided(hand_v, hand_f)
+    bench_threads(*hand_rows, args.repeat)
     return 0
+
+
+def bench_threads(v, f, points, repeat) -> None:
+    """Median wall time of fcpw's query: two halves in two threads vs one thread."""
+    fc = FcpwUnsigned(v, f)
+    halves = np.array_split(points, 2)
+    with ThreadPoolExecutor(2) as pool:
+        runs, _ = timings({"one thread": lambda: [fc(h) for h in halves],
+                           "two threads": lambda: list(pool.map(fc, halves))}, repeat)
+    print("\nfcpw query of the hand's points, median ms: "
+          + ", ".join(f"{k} {np.median(t):.1f}" for k, t in runs.items()))
 
 
 def bench_double_sided(hand_v, hand_f) -> None:

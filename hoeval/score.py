@@ -26,6 +26,7 @@ from hoeval.io import (GtIndex, Sample, load_gt_sample, load_prediction, predict
                        read_gt_index)
 from hoeval.metrics import Conventions, metric_specs, select
 from hoeval.metrics.aggregate import summarize
+from hoeval.metrics.nn import one_thread
 from hoeval.metrics.sample import SampleContext
 from hoeval.metrics.surface import FSCORE_CURVE_MM
 from hoprep.io import write_json_atomic, write_text_atomic
@@ -75,9 +76,10 @@ def score_sample(id: str, gt: Sample, pred: Sample, conventions: Conventions,
     families = families if families is not None else select(None)
     ctx = SampleContext(id, gt, pred, conventions, [f.name for f in families])
     values: dict[str, float] = {}
-    for family in families:
-        with stage(timings if timings is not None else {}, family.name):
-            values.update(family.evaluate(ctx))
+    with one_thread():
+        for family in families:
+            with stage(timings if timings is not None else {}, family.name):
+                values.update(family.evaluate(ctx))
     if curves is not None:
         curves.update(ctx.curves)
     reasons = list(dict.fromkeys(_input_reasons(gt, pred) + ctx.reasons))

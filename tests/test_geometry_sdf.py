@@ -7,9 +7,17 @@ import pytest
 import trimesh
 
 from hoprep.errors import InputError
+from hoprep.geometry import _fcpw
 from hoprep.geometry._triangle import EDGE, FACE, VERTEX, closest_point_on_triangles
-from hoprep.geometry.sdf import (HYBRID, PSEUDONORMAL, WINDING_NUMBER, MeshDistance, contains,
-                                 signed_distance, winding_number)
+from hoprep.geometry.sdf import (
+    HYBRID,
+    PSEUDONORMAL,
+    WINDING_NUMBER,
+    MeshDistance,
+    contains,
+    signed_distance,
+    winding_number,
+)
 
 
 def _segment_dist2(p, s, e):
@@ -238,6 +246,57 @@ def test_closest_point_regions():
                                          [0.5, 0, 0], [0.5, 0.5, 0], [0, 0.5, 0]], atol=1e-15)
 
 
+def test_closest_point_on_random_and_degenerate_triangles():
+    rng = np.random.default_rng(11)
+    n = 3000
+    a, b, c = (rng.normal(size=(n, 3)) for _ in range(3))
+    # slivers: a collinear triangle, a repeated corner, a point triangle
+    b[:100] = a[:100] + 0.5 * (c[:100] - a[:100])
+    b[100:200] = a[100:200]
+    b[200:300] = c[200:300] = a[200:300]
+    pts = rng.normal(scale=2.0, size=(n, 3))
+    closest, region = closest_point_on_triangles(pts, a, b, c)
+    ref = np.array([brute_force_distance(np.stack([a[i], b[i], c[i]]), np.array([[0, 1, 2]]),
+                                         pts[i:i + 1])[0] for i in range(n)])
+    np.testing.assert_allclose(np.linalg.norm(pts - closest, axis=1), ref, rtol=0, atol=1e-12)
+    # the region names the feature holding the closest point
+    corners = np.stack([a, b, c], axis=1)
+    for k in range(3):
+        at = region == VERTEX[k]
+        np.testing.assert_allclose(closest[at], corners[at, k], rtol=0, atol=1e-14)
+        on = region == EDGE[k]
+        s, e = corners[on, k], corners[on, (k + 1) % 3]
+        # on the segment from s to e, strictly between its ends
+        cross = np.linalg.norm(np.cross(closest[on] - s, e - s), axis=1)
+        assert cross.max() < 1e-12 * max(1.0, np.abs(e - s).max())
+        assert (np.linalg.norm(closest[on] - s, axis=1) > 0).all()
+        assert (np.linalg.norm(closest[on] - e, axis=1) > 0).all()
+    assert {FACE, *VERTEX, *EDGE} <= set(region[300:].tolist())
+    assert not (region[:300] == FACE).any()  # no interior to a zero-area triangle
+
+
+def test_fcpw_results_read_from_memory_match_their_attributes(monkeypatch):
+    v, f = _blob(subdiv=3)
+    pts = _near_surface(v, f, 9000, np.random.default_rng(13), 0.01)
+    md = MeshDistance(v, f)
+    assert _fcpw._hit_layout() is not None  # the fast path is in use with this fcpw
+    fast = md.signed_distance(pts)
+    monkeypatch.setattr(_fcpw, "_LAYOUT", [None])  # force the attribute path
+    slow = md.signed_distance(pts)
+    np.testing.assert_array_equal(fast.face, slow.face)
+    np.testing.assert_array_equal(fast.distance, slow.distance)
+
+
+def test_cached_winding_number_matches_the_one_shot_call():
+    v, f = _blob()
+    pts = _points_around(v, 400, np.random.default_rng(12))
+    md = MeshDistance(v, f, sign_method=WINDING_NUMBER)
+    first, again = md.winding_number(pts), md.winding_number(pts[::-1])
+    np.testing.assert_array_equal(first, winding_number(v, f, pts))
+    np.testing.assert_array_equal(again, first[::-1])
+    assert md.closed is None  # the forced winding-number sign skips the topology
+
+
 def test_winding_number_and_contains():
     s = trimesh.creation.icosphere(3, radius=1.0)
     rng = np.random.default_rng(5)
@@ -276,8 +335,8 @@ def test_bad_input_is_rejected():
 
 
 def test_result_does_not_depend_on_point_order_or_batching():
-    # queries are reordered along a Morton curve inside, and large batches are split over
-    # threads (10,000 points: threaded; 2,500: not); results must come back in place
+    # queries are reordered along a Morton curve inside, and processed in chunks of 8,192
+    # points (10,000 points: two chunks; 2,500: one); results must come back in place
     v, f = _blob()
     rng = np.random.default_rng(8)
     pts = _near_surface(v, f, 10000, rng, 0.005)

@@ -172,6 +172,29 @@ def test_overlapping_spheres_contact():
         min_signed_distance(va, open_b), intersection_volume_m3(MeshDistance(va, fa), open_b, h))
 
 
+def test_winding_contact_measures_equal_the_signed_distance_definition():
+    from hoeval.metrics.contact import winding_contact_measures
+    from hoeval.metrics.inside import InsideTest
+    r, h = 0.02, 0.002
+    va, fa = _sphere_mesh(r, [0.0, 0.0, 0.0], 3)
+    for d, open_obj in ((0.03, False), (0.03, True), (0.05, False)):
+        vb, fb = _sphere_mesh(r, [d, 0.0, 0.0], 3)
+        fb = fb[5:] if open_obj else fb
+        hand, obj = MeshDistance(va, fa), MeshDistance(vb, fb)
+        min_sd, volume = contact_measures(hand, obj, h)
+        asked = []
+
+        def distance(p):
+            asked.append(len(p))
+            return obj.closest(p)[0]
+        touching, depth, vol = winding_contact_measures(
+            va, vb, InsideTest(va, fa), InsideTest(vb, fb), distance, h)
+        assert touching == (min_sd <= 0) and vol == volume
+        assert depth == pytest.approx(penetration_depth_m(min_sd), abs=1e-12)
+        # Distances are asked only for the hand vertices inside the object, if any.
+        assert asked == ([] if d == 0.05 else [int(np.sum(obj.signed_distance(va).distance < 0))])
+
+
 def test_disjoint_spheres_no_contact():
     va, fa = _sphere_mesh(0.02, [0.0, 0.0, 0.0], 3)
     vb, fb = _sphere_mesh(0.02, [0.05, 0.0, 0.0], 3)

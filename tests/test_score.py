@@ -285,9 +285,23 @@ def test_shared_winding_queries_give_the_same_numbers():
     names = ("contact_ratio_pct", "pen_depth_cm", "intersect_vol_cm3", "iou_hand", "iou_obj")
     assert [together[n] for n in names] == [alone[n] for n in names]
     assert together["contact_ratio_pct"] == 100.0 and 0.5 < together["iou_obj"] < 1.0
-    # The batched test equals libigl's on each set alone, and the IoU's set was kept.
+    # Closed meshes: the exact winding number, equal to libigl's on these sets.
     ctx = SampleContext("x", gt, pred, CONV)
+    assert ctx.inside_test("pred", "obj").exact
     probe = pred.hand.vertices[:50]
+    queries = ctx.iou_samples("obj").pred_query
+    for pts in (probe, queries):
+        assert np.array_equal(ctx.inside("pred", "obj", pts),
+                              contains(pred.obj.vertices, pred.obj.faces, pts))
+    # An open predicted object: libigl's test, whose first call also evaluates and keeps the
+    # IoU's set; contact and IoU together give the numbers they give alone.
+    pred.obj = Mesh(pred.obj.vertices, pred.obj.faces[4:])
+    together, _ = score_sample("x", gt, pred, CONV)
+    alone = {**score_sample("x", gt, pred, CONV, select(["contact"]))[0],
+             **score_sample("x", gt, pred, CONV, select(["iou"]))[0]}
+    assert [together[n] for n in names] == [alone[n] for n in names]
+    ctx = SampleContext("x", gt, pred, CONV)
+    assert not ctx.inside_test("pred", "obj").exact
     queries = ctx.iou_samples("obj").pred_query
     assert np.array_equal(ctx.inside("pred", "obj", probe),
                           contains(pred.obj.vertices, pred.obj.faces, probe))

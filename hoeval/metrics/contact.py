@@ -7,9 +7,11 @@
   meshes' axis-aligned bounding boxes, padded by one voxel on each side; the grid points inside
   both meshes times ``h^3``.
 
-Inside means a negative signed distance, its sign decided by the mesh's
-:class:`~hoprep.geometry.sdf.MeshDistance` sign method (the ``inside_test`` convention;
-default the generalised winding number, so non-watertight predictions are handled).
+Inside is decided by the ``inside_test`` convention: by default the generalised winding number
+``|w| >= 0.5`` (non-watertight predictions are handled; exact on closed meshes,
+:mod:`hoeval.metrics.inside`), and :func:`winding_contact_measures` computes the three numbers
+from inside tests first; otherwise the sign of the mesh's
+:class:`~hoprep.geometry.sdf.MeshDistance` (:func:`contact_measures`).
 
 Both are computed on the predicted meshes as predicted (no alignment: a scale would change the
 depth and the volume). Metres inside; cm, cm^3 and % at the reporting edge.
@@ -26,27 +28,13 @@ from hoprep.geometry.sdf import WINDING_NUMBER, MeshDistance
 
 __all__ = ["inside_mesh", "min_signed_distance", "penetration_depth_m",
            "aabb_intersection_grid", "intersection_volume_m3", "contact_measures",
-           "evaluate_contact"]
+           "winding_contact_measures", "evaluate_contact"]
 
 # Above this many query points an inside test uses the winding number (see inside_mesh).
 WINDING_BATCH = 20_000
 
-# An inside test by the generalised winding number, (N, 3) -> (N,) bool, that may share
-# libigl's per-call set-up with other queries on the same mesh (SampleContext.inside).
+# An inside test, (N, 3) -> (N,) bool (e.g. SampleContext.inside on one mesh).
 WindingInside = Callable[[np.ndarray], np.ndarray]
-
-
-def _signed(mesh: MeshDistance, points: np.ndarray, winding: WindingInside | None) -> np.ndarray:
-    """``mesh.signed_distance(points).distance``, the winding-number sign from ``winding``.
-
-    For a mesh whose sign method is the winding number, MeshDistance's signed distance is the
-    closest-point distance, negated where the winding number says inside: the same numbers
-    here, with the inside test done by ``winding`` (None: by the mesh itself).
-    """
-    if winding is None or mesh.sign_method != WINDING_NUMBER:
-        return mesh.signed_distance(points).distance
-    distance = mesh.closest(points)[0]
-    return np.where(winding(points), -distance, distance)
 
 
 def min_signed_distance(hand_vertices: np.ndarray, obj: MeshDistance) -> float:
@@ -106,22 +94,20 @@ def aabb_intersection_grid(verts_a: np.ndarray, verts_b: np.ndarray,
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
 
 
-def inside_mesh(mesh: MeshDistance, points: np.ndarray,
-                winding: WindingInside | None = None) -> np.ndarray:
+def inside_mesh(mesh: MeshDistance, points: np.ndarray) -> np.ndarray:
     """(N,) bool: points strictly inside a mesh, by its signed distance's sign.
 
     The sign is the mesh's own method (:class:`hoprep.geometry.sdf.MeshDistance`, chosen by
     the ``inside_test`` convention: winding number by default; ``auto`` gives the exact
     pseudo-normal on closed oriented meshes). Batches over ``WINDING_BATCH`` points go to the
     winding number directly (no closest-point query; it agrees with the pseudo-normal on
-    closed meshes). ``winding``, when given, is that mesh's winding-number inside test
-    (see :func:`contact_measures`).
+    closed meshes).
     """
     if len(points) == 0:
         return np.zeros(0, dtype=bool)
     if len(points) > WINDING_BATCH:
-        return mesh.contains(points) if winding is None else winding(points)
-    return _signed(mesh, points, winding) < 0
+        return mesh.contains(points)
+    return mesh.signed_distance(points).distance < 0
 
 
 def intersection_volume_m3(hand: MeshDistance, obj: MeshDistance, voxel_size_m: float) -> float:
@@ -142,28 +128,60 @@ def intersection_volume_m3(hand: MeshDistance, obj: MeshDistance, voxel_size_m: 
     return int(np.count_nonzero(inside_mesh(obj, in_hand))) * voxel_size_m ** 3
 
 
-def contact_measures(hand: MeshDistance, obj: MeshDistance, voxel_size_m: float,
-                     hand_winding: WindingInside | None = None,
-                     obj_winding: WindingInside | None = None) -> tuple[float, float]:
+def contact_measures(hand: MeshDistance, obj: MeshDistance,
+                     voxel_size_m: float) -> tuple[float, float]:
     """``(min_sd_m, intersection_volume_m3)`` of a hand-object pair in one object query.
 
     Equal to :func:`min_signed_distance` and :func:`intersection_volume_m3`, but the hand's
     vertices and the grid points inside the hand go to the object in a single signed-distance
     call, so an open object pays for its winding-number structure once.
-
-    ``hand_winding`` / ``obj_winding``: optional winding-number inside tests of the two
-    meshes, used where a mesh's sign method is the winding number (the same numbers; the
-    scorer passes tests that share libigl's set-up with the IoU's queries).
     """
     grid = aabb_intersection_grid(hand.vertices, obj.vertices, voxel_size_m)
-    in_hand = grid[inside_mesh(hand, grid, hand_winding)]
+    in_hand = grid[inside_mesh(hand, grid)]
     if len(in_hand) > WINDING_BATCH:
-        return (float(np.min(_signed(obj, hand.vertices, obj_winding))),
-                int(np.count_nonzero(inside_mesh(obj, in_hand, obj_winding)))
-                * voxel_size_m ** 3)
+        return (min_signed_distance(hand.vertices, obj),
+                int(np.count_nonzero(inside_mesh(obj, in_hand))) * voxel_size_m ** 3)
     n = len(hand.vertices)
-    sd = _signed(obj, np.concatenate([hand.vertices, in_hand]), obj_winding)
+    sd = obj.signed_distance(np.concatenate([hand.vertices, in_hand])).distance
     return float(sd[:n].min()), int(np.count_nonzero(sd[n:] < 0)) * voxel_size_m ** 3
+
+
+def winding_contact_measures(hand_vertices: np.ndarray, obj_vertices: np.ndarray,
+                             hand_inside: WindingInside, obj_inside: WindingInside,
+                             obj_distance: Callable[[np.ndarray], np.ndarray],
+                             voxel_size_m: float) -> tuple[bool, float, float]:
+    """``(touching, penetration_depth_m, intersection_volume_m3)`` by inside tests first.
+
+    The same numbers as :func:`contact_measures` when both meshes' sign is the winding
+    number, computed in the order that needs least: the hand's vertices and the grid
+    points inside the hand go to the object's inside test in one call; the distances to
+    the object (``obj_distance``: unsigned, (N, 3) -> (N,), typically a
+    :class:`~hoprep.geometry.sdf.MeshDistance` built on demand) are asked only for the
+    vertices inside it, whose largest distance is ``|min_sd|``. Without such a vertex there
+    is no contact and no distance is computed. (A vertex exactly on the surface but with
+    ``|w| < 0.5`` would have ``min_sd = 0``, contact; here it is not inside: a set of
+    measure zero.)
+
+    Parameters
+    ----------
+    hand_vertices, obj_vertices : (Vh, 3), (Vo, 3) float64
+        Predicted hand and object vertices, metres.
+    hand_inside, obj_inside : callable
+        Inside tests of the two meshes, (N, 3) -> (N,) bool.
+    obj_distance : callable
+        Unsigned distance to the object mesh, metres.
+    voxel_size_m : float
+        Grid spacing of the intersection volume, metres.
+    """
+    grid = aabb_intersection_grid(hand_vertices, obj_vertices, voxel_size_m)
+    in_hand = grid[hand_inside(grid)] if len(grid) else grid
+    n = len(hand_vertices)
+    in_obj = obj_inside(np.concatenate([hand_vertices, in_hand]))
+    volume = int(np.count_nonzero(in_obj[n:])) * voxel_size_m ** 3
+    entering = hand_vertices[in_obj[:n]]
+    if len(entering) == 0:
+        return False, 0.0, volume
+    return True, float(np.max(obj_distance(entering))), volume
 
 
 @register("contact",
@@ -177,11 +195,19 @@ def evaluate_contact(sample) -> dict:
     names = ("contact_ratio_pct", "pen_depth_cm", "intersect_vol_cm3")
 
     def compute():
-        min_sd, volume = contact_measures(
-            sample.mesh_distance("pred", "hand"), sample.mesh_distance("pred", "obj"),
-            sample.conv.voxel_size_m, lambda p: sample.inside("pred", "hand", p),
-            lambda p: sample.inside("pred", "obj", p))
-        return {"contact_ratio_pct": 100.0 if min_sd <= 0 else 0.0,
-                "pen_depth_cm": 100.0 * penetration_depth_m(min_sd),
+        if sample.conv.inside_test == WINDING_NUMBER:
+            touching, depth, volume = winding_contact_measures(
+                sample.mesh("pred", "hand").vertices, sample.mesh("pred", "obj").vertices,
+                lambda p: sample.inside("pred", "hand", p),
+                lambda p: sample.inside("pred", "obj", p),
+                lambda p: sample.mesh_distance("pred", "obj").closest(p)[0],
+                sample.conv.voxel_size_m)
+        else:
+            min_sd, volume = contact_measures(
+                sample.mesh_distance("pred", "hand"), sample.mesh_distance("pred", "obj"),
+                sample.conv.voxel_size_m)
+            touching, depth = min_sd <= 0, penetration_depth_m(min_sd)
+        return {"contact_ratio_pct": 100.0 if touching else 0.0,
+                "pen_depth_cm": 100.0 * depth,
                 "intersect_vol_cm3": 1e6 * volume}
     return sample.guard(names, compute)

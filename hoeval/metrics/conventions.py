@@ -38,11 +38,11 @@ class Conventions:
     seed : int
         Global seed; each sample's streams derive from (seed, id).
     inside_test : str
-        How the contact and volume metrics decide "inside" (the sign of the signed
-        distance), passed to :class:`hoprep.geometry.sdf.MeshDistance`: ``winding-number``
-        (default: generalised winding number ``|w| >= 0.5``, robust for non-watertight
-        predictions, docs/metrics.md), ``auto`` (pseudo-normal on closed oriented meshes,
-        winding number on others) or ``pseudonormal`` (closed meshes only).
+        How the contact and volume metrics decide "inside": ``winding-number`` (default:
+        generalised winding number ``|w| >= 0.5``, robust for non-watertight predictions,
+        docs/metrics.md; exact on closed meshes, :mod:`hoeval.metrics.inside`), or the sign
+        of :class:`hoprep.geometry.sdf.MeshDistance`: ``auto`` (pseudo-normal on closed
+        oriented meshes, winding number on others) or ``pseudonormal`` (closed meshes only).
     icp_max_iter, icp_tol_m : int, float
         ICP stopping rule: at most this many iterations, or an RMS improvement below
         ``icp_tol_m`` metres.

@@ -20,25 +20,45 @@ try:  # optional: without it, queries run on pykdtree's default OpenMP thread co
 except ImportError:  # pragma: no cover - depends on the environment
     ThreadpoolController = None
 
-__all__ = ["PointTree"]
+__all__ = ["PointTree", "one_thread"]
 
 _OPENMP = None
+_DEPTH = [0]  # open one-thread contexts in this thread
 
 
-def _one_thread():
-    """A context running pykdtree's OpenMP queries on one thread.
+def one_thread():
+    """A context running pykdtree's OpenMP queries on one thread (cheap when nested).
 
     Measured on the shared 2-core machine (docs/benchmarks.md): a 30k x 30k query takes
     17-23 ms on one thread and 33 ms on two, because OpenMP's spinning threads compete with
     the machine's other work; and ``hoeval score --workers N`` already runs one sample per
-    core, where threads inside a query would only oversubscribe the cores.
+    core, where threads inside a query would only oversubscribe the cores. The scorer holds
+    one such context over a whole sample, so the queries inside it do not set it again.
     """
     global _OPENMP
-    if ThreadpoolController is None:
+    if ThreadpoolController is None or _DEPTH[0]:
         return nullcontext()
     if _OPENMP is None:  # scanning the loaded libraries once (pykdtree's libgomp is loaded)
         _OPENMP = ThreadpoolController().select(user_api="openmp")
-    return _OPENMP.limit(limits=1)
+    return _Limited(_OPENMP)
+
+
+class _Limited:
+    """``_OPENMP.limit(limits=1)``, counting the nesting depth."""
+
+    def __init__(self, controller):
+        self._controller = controller
+        self._limit = None
+
+    def __enter__(self):
+        self._limit = self._controller.limit(limits=1)
+        _DEPTH[0] += 1
+        return self
+
+    def __exit__(self, *exc):
+        _DEPTH[0] -= 1
+        self._limit.restore_original_limits()
+        return False
 
 
 class PointTree:
@@ -88,13 +108,13 @@ class PointTree:
         """
         q = np.ascontiguousarray(queries, dtype=np.float64)
         if shift is None and scale == 1.0:
-            with _one_thread():
+            with one_thread():
                 sq, idx = self._tree.query(q, k=1, sqr_dists=True)
             return np.asarray(sq, dtype=np.float64), idx.astype(np.int64)
         if not scale > 0:
             raise ValueError(f"scale must be > 0, got {scale}")
         shift = np.zeros(3) if shift is None else np.asarray(shift, dtype=np.float64)
-        with _one_thread():
+        with one_thread():
             _, idx = self._tree.query(np.ascontiguousarray((q - shift) / scale), k=1)
         idx = idx.astype(np.int64)
         # Distances recomputed in the query frame, so they equal those of a tree built on the

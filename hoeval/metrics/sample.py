@@ -19,13 +19,14 @@ import numpy as np
 from hoeval.io import Mesh, Sample
 from hoeval.metrics.align import Similarity, scale_translation_icp
 from hoeval.metrics.conventions import Conventions
+from hoeval.metrics.inside import InsideTest
 from hoeval.metrics.nn import PointTree
 from hoeval.metrics.surface import NNDistances, nn_distances
 from hoeval.metrics.volume import IouSamples, iou_samples
 from hoprep.errors import HoprepError
 from hoprep.geometry._arrays import face_normals
 from hoprep.geometry.sampling import sample_surface
-from hoprep.geometry.sdf import MeshDistance, contains
+from hoprep.geometry.sdf import MeshDistance
 from hoprep.seeding import rng_for
 
 __all__ = ["Unavailable", "Surface", "SampleContext", "sample_points"]
@@ -63,14 +64,15 @@ class Surface:
 
 def sample_points(mesh: Mesh, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """``n`` area-uniform surface points (N, 3) and the unit normals of their faces (N, 3)."""
-    points, face = sample_surface(mesh.vertices, mesh.faces, n, rng)
+    unit, area = face_normals(mesh.vertices, mesh.faces)
+    points, face = sample_surface(mesh.vertices, mesh.faces, n, rng, areas=area)
     # Ordered by face: neighbouring faces are near each other in mesh order, so queries in
     # this order hit the k-d tree's cache far better (about 1.3x faster nearest neighbours).
     # Every metric is a mean over points: the order only moves the last bits of a sum.
     order = np.argsort(face, kind="stable")
     points, face = points[order], face[order]
     # Zero-area faces are never sampled (inverse-CDF draw), so every normal here is unit.
-    return points, face_normals(mesh.vertices, mesh.faces[face])[0]
+    return points, unit[face]
 
 
 class SampleContext:
@@ -172,23 +174,33 @@ class SampleContext:
                                self.conv.iou_points, rng)
         return self._cached(("iou_samples", part), make)
 
+    def inside_test(self, who: str, part: str) -> InsideTest:
+        """The reusable inside test of a mesh (exact winding number when it is closed)."""
+        def make():
+            mesh = self.mesh(who, part)
+            return InsideTest(mesh.vertices, mesh.faces)
+        return self._cached(("inside_test", who, part), make)
+
     def inside(self, who: str, part: str, points: np.ndarray) -> np.ndarray:
         """(N,) bool: generalised winding number ``|w| >= 0.5`` of ``points`` on a mesh.
 
-        libigl rebuilds its winding-number tree at every call (about 50 ms on a 20k-face
-        mesh, 150 ms on 100k), and a predicted mesh is tested by two families (contact and
-        IoU): the first call on a predicted mesh also evaluates that mesh's IoU samples and
-        keeps them for the IoU family. The numbers are the same as from separate calls
-        (each query is evaluated on its own against the same tree).
+        On a closed mesh the exact winding number of :class:`hoeval.metrics.inside.InsideTest`
+        (built once per mesh). On an open one libigl's fast winding number, which rebuilds
+        its tree at every call (about 50 ms on a 20k-face mesh, 150 ms on 100k); a
+        predicted mesh is tested by two families (contact and IoU), so the first call on an
+        open predicted mesh also evaluates that mesh's IoU samples and keeps them for the IoU
+        family. The numbers are the same as from separate calls.
         """
+        test = self.inside_test(who, part)
+        if test.exact:
+            return test(points)
         kept = self._cache.get(("inside", who, part))
         if kept is not None and kept[0] is points:
             return kept[1]
-        mesh = self.mesh(who, part)
         extra = self._iou_queries(who, part) if kept is None else None
         if extra is None or extra is points:
-            return contains(mesh.vertices, mesh.faces, points)
-        result = contains(mesh.vertices, mesh.faces, np.concatenate([points, extra]))
+            return test(points)
+        result = test(np.concatenate([points, extra]))
         self._cache[("inside", who, part)] = (extra, result[len(points):])
         return result[:len(points)]
 

@@ -2,7 +2,8 @@
 
 Points are drawn uniformly in the union of the two solids' bounding boxes; each is tested
 against both meshes with the generalised winding number (``|w| >= 0.5``: robust for open
-predictions and for GT meshes that are not watertight, as ShapeNet's often are);
+predictions and for GT meshes that are not watertight, as ShapeNet's often are; exact on
+closed meshes, :mod:`hoeval.metrics.inside`);
 ``IoU = |inside both| / |inside either|``.
 The draw is seeded per sample, so the estimate is reproducible; its standard error is about
 ``sqrt(IoU (1 - IoU) / n_union)``.

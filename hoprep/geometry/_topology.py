@@ -57,7 +57,7 @@ def count_components(faces: np.ndarray, n_vert: int) -> int:
     cols = faces[:, 1:].reshape(-1)
     graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_vert, n_vert))
     labels = connected_components(graph, directed=False)[1]
-    return int(len(np.unique(labels[faces.reshape(-1)])))
+    return len(np.unique(labels[faces.reshape(-1)]))
 
 
 def signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:

@@ -1,8 +1,13 @@
 """Exact closest point on triangles, vectorised over rows, in float64.
 
-The region test follows the Voronoi-region classification of a point against a triangle
-(vertex, edge or face region), as described in C. Ericson, *Real-Time Collision Detection*,
-section 5.1.5. The region is returned too: the sign test needs the closest *feature*.
+A point whose projection falls strictly inside its triangle (all three barycentric
+numerators positive, Cramer's rule) has its closest point there, in the face region. Any
+other point has its closest point on the boundary: the nearest of the three edges,
+each a clamped segment projection, and a clamp at an end means a vertex region. This is
+the Voronoi-region classification of C. Ericson, *Real-Time Collision Detection*, section
+5.1.5, written as three segment tests instead of the region cascade (fewer array passes,
+and degenerate zero-area triangles need no special case). The region is returned too: the
+sign test needs the closest *feature*.
 
 Arrays are handled component by component ((3, N) rows): on 40,000 points this is several
 times faster than ``einsum`` over (N, 3) arrays, and the signed-distance budget is tight.
@@ -32,9 +37,8 @@ class TriangleTable:
         self.a = np.ascontiguousarray(tri[:, 0].T)             # (3, F)
         self.ab = np.ascontiguousarray((tri[:, 1] - tri[:, 0]).T)
         self.ac = np.ascontiguousarray((tri[:, 2] - tri[:, 0]).T)
-        self.abab = (self.ab * self.ab).sum(axis=0)
-        self.abac = (self.ab * self.ac).sum(axis=0)
-        self.acac = (self.ac * self.ac).sum(axis=0)
+        self.dots = _edge_dots(self.ab, self.ac, np.ascontiguousarray(
+            (tri[:, 2] - tri[:, 1]).T))                        # (6, F), see _edge_dots
 
     def closest(self, points_t: np.ndarray, face: np.ndarray) -> tuple[np.ndarray, ...]:
         """Closest point on triangle ``face[i]`` to point ``points_t[:, i]``.
@@ -55,11 +59,13 @@ class TriangleTable:
         """
         # np.take on C-ordered (3, F) tables keeps every row contiguous (fast ufuncs)
         a = np.take(self.a, face, axis=1)
-        ab, ac = np.take(self.ab, face, axis=1), np.take(self.ac, face, axis=1)
         ap = points_t - a
-        rel, region = _closest_rel(ap, ab, ac, np.take(self.abab, face),
-                                   np.take(self.abac, face), np.take(self.acac, face))
-        return a + rel, region, ap - rel
+        rel, region = _closest_rel(ap, np.take(self.ab, face, axis=1),
+                                   np.take(self.ac, face, axis=1),
+                                   np.take(self.dots, face, axis=1))
+        a += rel   # a and ap are this call's own arrays: closest point and offset in place
+        ap -= rel
+        return a, region, ap
 
 
 def closest_point_on_triangles(p, a, b, c) -> tuple[np.ndarray, np.ndarray]:
@@ -77,82 +83,85 @@ def closest_point_on_triangles(p, a, b, c) -> tuple[np.ndarray, np.ndarray]:
     region : (N,) int8
         The closest feature: ``FACE`` (0), ``VERTEX[k]`` (1 + k), ``EDGE[k]`` (4 + k).
     """
-    ab, ac, ap = (np.ascontiguousarray(x.T) for x in (b - a, c - a, p - a))
-    rel, region = _closest_rel(ap, ab, ac, (ab * ab).sum(0), (ab * ac).sum(0),
-                               (ac * ac).sum(0))
+    ab, ac, bc, ap = (np.ascontiguousarray(x.T) for x in (b - a, c - a, c - b, p - a))
+    rel, region = _closest_rel(ap, ab, ac, _edge_dots(ab, ac, bc))
     return a + rel.T, region
 
 
-def _closest_rel(ap, ab, ac, abab, abac, acac):
+def _edge_dots(ab: np.ndarray, ac: np.ndarray, bc: np.ndarray) -> np.ndarray:
+    """(6, F) per-triangle constants: ab.ab, ab.ac, ac.ac, Cramer's denominator, bc.bc and
+    the reciprocal of that denominator (0 for a degenerate triangle)."""
+    abab, abac, acac = (ab * ab).sum(axis=0), (ab * ac).sum(axis=0), (ac * ac).sum(axis=0)
+    denom = abab * acac - abac * abac
+    inv = np.divide(1.0, denom, out=np.zeros_like(denom), where=denom > 0)
+    return np.stack([abab, abac, acac, denom, (bc * bc).sum(axis=0), inv])
+
+
+def _closest_rel(ap, ab, ac, dots):
     """Core of the region test; returns (closest - a as (3, N), region)."""
-    d1 = ab[0] * ap[0] + ab[1] * ap[1] + ab[2] * ap[2]
-    d2 = ac[0] * ap[0] + ac[1] * ap[1] + ac[2] * ap[2]
-    # barycentric numerators of the projection on the plane (Cramer's rule)
-    vb = acac * d1 - abac * d2
-    vc = abab * d2 - abac * d1
-    va = abab * acac - abac * abac - vb - vc
-    # Most points project inside their closest triangle: treat those in one pass and run
-    # the full region cascade only on the rest (all of va, vb, vc > 0 excludes the others).
-    inside = (va > 0) & (vb > 0) & (vc > 0)
-    denom = va + vb + vc
-    wb = np.where(inside, vb, 0.0) / np.where(inside, denom, 1.0)
-    wc = np.where(inside, vc, 0.0) / np.where(inside, denom, 1.0)
+    abab, abac, acac, denom, _, inv_denom = dots
+    # in-place arithmetic: fewer temporaries, so the arrays of a chunk stay in cache
+    tmp = np.empty(len(ap[0]))
+    d1 = ab[0] * ap[0]
+    d1 += np.multiply(ab[1], ap[1], out=tmp)
+    d1 += np.multiply(ab[2], ap[2], out=tmp)
+    d2 = ac[0] * ap[0]
+    d2 += np.multiply(ac[1], ap[1], out=tmp)
+    d2 += np.multiply(ac[2], ap[2], out=tmp)
+    # barycentric numerators of the projection on the plane (Cramer's rule), made weights
+    # by the reciprocal of their sum denom where the projection is strictly inside
+    wb = acac * d1
+    wb -= np.multiply(abac, d2, out=tmp)
+    wc = abab * d2
+    wc -= np.multiply(abac, d1, out=tmp)
+    inside = np.add(wb, wc, out=tmp) < denom
+    inside &= wb > 0
+    inside &= wc > 0
+    wb *= inv_denom
+    wc *= inv_denom
     region = np.zeros(len(d1), np.int8)
     rest = np.flatnonzero(~inside)
     if len(rest):
-        wb[rest], wc[rest], region[rest] = _cascade(
-            d1[rest], d2[rest], abab[rest], abac[rest], acac[rest],
-            va[rest], vb[rest], vc[rest])
-    rel = wb * ab + wc * ac
-    if len(rest):
-        # Degenerate (zero-area) triangles (never "inside"): the closest point lies on an edge.
-        bad = rest[~np.isfinite(rel[:, rest]).all(axis=0)]
-        if len(bad):
-            rel[:, bad], region[bad] = _closest_on_edges(ap[:, bad].T, ab[:, bad].T, ac[:, bad].T)
+        ap_rest = np.take(ap, rest, axis=1)
+        wb[rest], wc[rest], region[rest] = _on_boundary(
+            ap_rest[0] ** 2 + ap_rest[1] ** 2 + ap_rest[2] ** 2, d1[rest], d2[rest],
+            np.take(dots, rest, axis=1))
+    rel = ab * wb
+    rel += ac * wc
     return rel, region
 
 
-def _cascade(d1, d2, abab, abac, acac, va, vb, vc):
-    """Ericson's region cascade: barycentric weights (of b, c) and region of each row."""
-    # dots of the edges with p - b and p - c follow from d1, d2 and the edge dots
-    d3, d4 = d1 - abab, d2 - abac
-    d5, d6 = d1 - abac, d2 - acac
+def _on_boundary(ap2, d1, d2, dots):
+    """Nearest point on the three edges: weights of b and c, and the region code.
+
+    ``ap2`` is ``|p - a|^2``, ``d1``, ``d2`` the dots of ``p - a`` with ab and ac; the
+    squared distance to a segment point ``s + t e`` is ``|p - s|^2 - t (2 (p - s).e - t e.e)``.
+    """
+    abab, abac, acac, _, bcbc, _ = dots
+    d_bc = (d2 - abac) - (d1 - abab)  # (p - b).(c - b)
+    # segment parameters: ab from a, bc from b, ca from a (towards c); a zero-length edge
+    # gives 0/0, taken as 0 (its start point)
+    t = np.empty((3, len(d1)))
     with np.errstate(divide="ignore", invalid="ignore"):
-        denom = va + vb + vc
-        wb, wc = vb / denom, vc / denom
-        region = np.zeros(len(d1), np.int8)
-        # Later assignments take precedence: walk the regions in reverse order of the test.
-        steps = [
-            ((va <= 0) & (d4 >= d3) & (d5 >= d6), EDGE[1], None, None),
-            ((vb <= 0) & (d2 >= 0) & (d6 <= 0), EDGE[2], 0.0, d2 / (d2 - d6)),
-            ((d6 >= 0) & (d5 <= d6), VERTEX[2], 0.0, 1.0),
-            ((vc <= 0) & (d1 >= 0) & (d3 <= 0), EDGE[0], d1 / (d1 - d3), 0.0),
-            ((d3 >= 0) & (d4 <= d3), VERTEX[1], 1.0, 0.0),
-            ((d1 <= 0) & (d2 <= 0), VERTEX[0], 0.0, 0.0),
-        ]
-        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        for cond, code, b_weight, c_weight in steps:
-            if b_weight is None:  # edge bc: b + t (c - b)
-                b_weight, c_weight = 1.0 - t_bc, t_bc
-            wb = np.where(cond, b_weight, wb)
-            wc = np.where(cond, c_weight, wc)
-            region = np.where(cond, code, region)
+        np.divide(d1, abab, out=t[0])
+        np.divide(d_bc, bcbc, out=t[1])
+        np.divide(d2, acac, out=t[2])
+    t[np.isnan(t)] = 0.0
+    np.clip(t, 0.0, 1.0, out=t)
+    q_ab = ap2 - t[0] * (2.0 * d1 - t[0] * abab)
+    q_bc = (ap2 - 2.0 * d1 + abab) - t[1] * (2.0 * d_bc - t[1] * bcbc)
+    q_ca = ap2 - t[2] * (2.0 * d2 - t[2] * acac)
+    on_ca = q_ca < np.minimum(q_ab, q_bc)
+    on_bc = (q_bc < q_ab) & ~on_ca
+    on_ab = ~(on_bc | on_ca)
+    # masks as 0/1 factors: every sum below has a single non-zero term, so it is exact
+    t_best = t[0] * on_ab + t[1] * on_bc + t[2] * on_ca
+    wb = t_best * on_ab + (1.0 - t_best) * on_bc
+    wc = t_best * ~on_ab
+    # the feature: the edge, or its start / end vertex where the parameter was clamped
+    edge = EDGE[0] + on_bc + 2 * on_ca.astype(np.int8)
+    start = VERTEX[0] + on_bc.astype(np.int8)                   # a, b, a
+    end = VERTEX[1] + (on_bc | on_ca).astype(np.int8)           # b, c, c
+    at_start, at_end = t_best == 0.0, t_best == 1.0
+    region = edge + at_start * (start - edge) + at_end * (end - edge)
     return wb, wc, region.astype(np.int8)
-
-
-def _closest_on_edges(ap, ab, ac) -> tuple[np.ndarray, np.ndarray]:
-    """Closest point (relative to a, as (3, M)) on the three edges, with its edge code."""
-    zero = np.zeros_like(ap)
-    best = np.full(len(ap), np.inf)
-    rel = np.zeros_like(ap)
-    region = np.zeros(len(ap), np.int8)
-    for k, (s, e) in enumerate([(zero, ab), (ab, ac), (ac, zero)]):
-        se = e - s
-        length2 = (se * se).sum(axis=1)
-        t = np.divide(((ap - s) * se).sum(axis=1), length2, out=np.zeros(len(ap)),
-                      where=length2 > 0)
-        q = s + np.clip(t, 0.0, 1.0)[:, None] * se
-        dist2 = ((ap - q) ** 2).sum(axis=1)
-        better = dist2 < best
-        best[better], rel[better], region[better] = dist2[better], q[better], EDGE[k]
-    return rel.T, region

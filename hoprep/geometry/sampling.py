@@ -16,8 +16,8 @@ from hoprep.geometry._arrays import as_mesh, face_normals
 __all__ = ["sample_surface", "sdf_sample_points"]
 
 
-def sample_surface(vertices, faces, n: int, rng: np.random.Generator
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def sample_surface(vertices, faces, n: int, rng: np.random.Generator,
+                   areas: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Draw ``n`` points uniformly by area on a triangle mesh.
 
     A triangle is chosen with probability proportional to its area, then a point uniformly
@@ -33,6 +33,9 @@ def sample_surface(vertices, faces, n: int, rng: np.random.Generator
         Number of points (>= 0).
     rng : numpy.random.Generator
         Source of randomness.
+    areas : (F,) float64 or None
+        The faces' areas when the caller has them (``face_normals(vertices, faces)[1]``):
+        the same draws, without computing them again.
 
     Returns
     -------
@@ -43,7 +46,9 @@ def sample_surface(vertices, faces, n: int, rng: np.random.Generator
     verts, tris = as_mesh(vertices, faces)
     if int(n) != n or n < 0:
         raise InputError(None, f"n must be a non-negative integer, got {n!r}")
-    _, area = face_normals(verts, tris)
+    area = face_normals(verts, tris)[1] if areas is None else np.asarray(areas, np.float64)
+    if area.shape != (len(tris),):
+        raise InputError(None, f"areas must have shape ({len(tris)},), got {area.shape}")
     cumulative = np.cumsum(area)
     total = cumulative[-1]
     if not total > 0:

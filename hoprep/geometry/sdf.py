@@ -3,8 +3,9 @@
 Method (chosen by measurement, see docs/geometry.md):
 
 1. closest triangle: fcpw's vectorised BVH query (float32, on coordinates centred on the
-   mesh so that float32 spacing stays small), on the points sorted along a Morton curve;
-   batches of 8,192 points or more run in two threads over four spatial chunks;
+   mesh so that float32 spacing stays small), on the points sorted along a Morton curve,
+   in one thread (fcpw's binding holds the GIL: threads gain nothing), the triangle
+   indices read straight from fcpw's result vector (:mod:`hoprep.geometry._fcpw`);
 2. closest point and distance: recomputed exactly in float64 on that triangle;
 3. sign: for a closed, edge-manifold, consistently oriented mesh, the angle-weighted
    pseudo-normal of the closest feature (face, edge or vertex; Baerentzen & Aanaes 2005),
@@ -21,8 +22,6 @@ can state it. Note trimesh's ``signed_distance`` is positive inside; this module
 
 from __future__ import annotations
 
-import operator
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import fcpw
@@ -32,6 +31,7 @@ import numpy as np
 from hoprep.errors import InputError
 from hoprep.geometry import _topology
 from hoprep.geometry._arrays import as_mesh, as_points
+from hoprep.geometry._fcpw import primitive_indices
 from hoprep.geometry._triangle import TriangleTable
 
 __all__ = ["HYBRID", "PSEUDONORMAL", "WINDING_NUMBER", "MeshDistance", "SignedDistance",
@@ -41,11 +41,10 @@ PSEUDONORMAL = "pseudonormal"
 WINDING_NUMBER = "winding-number"
 HYBRID = "pseudonormal+winding-number"
 _SIGN_METHODS = ("auto", PSEUDONORMAL, WINDING_NUMBER)
-_PRIMITIVE = operator.attrgetter("primitive_index")
-# Queries of at least this many points run in _THREADS threads over _CHUNKS chunks.
-_PARALLEL_MIN_POINTS = 8192
-_THREADS = 2
-_CHUNKS = 4
+# Points per chunk of a query. Chunks of 8,192 keep every temporary small enough for the
+# allocator to recycle: with 16,384 or more, each 40,000-point query took ~1,200-2,100
+# fresh pages from the kernel (minor page faults), 3-7 ms of system time on the bench.
+_CHUNK_POINTS = 8192
 
 
 @dataclass(frozen=True)
@@ -101,6 +100,7 @@ class MeshDistance:
             raise InputError(None, f"sign_method must be one of {_SIGN_METHODS}, got {sign_method!r}")
         self.vertices, self.faces = as_mesh(vertices, faces)
         self._suspect = None
+        self._winding = None  # built on the first winding-number query
         #: True when the welded mesh is closed, edge-manifold and consistently oriented;
         #: None when not examined (a forced winding-number sign does not need the topology).
         self.closed = None
@@ -132,9 +132,11 @@ class MeshDistance:
         # of hoprep.geometry._triangle: FACE 0, VERTEX 1-3, EDGE 4-6.
         feature_n = np.stack([face_n, *(vertex_n[self._welded[:, k]] for k in range(3)),
                               *(edge_n[:, k] for k in range(3))], axis=1)
-        self._feature_normals = np.ascontiguousarray(feature_n.reshape(-1, 3).T)  # (3, 7F)
-        # A closed mesh whose faces all point inwards: the enclosed region is still inside.
+        # A closed mesh whose faces all point inwards: the enclosed region is still inside,
+        # so the normals are turned to point outwards.
         self._flip = -1.0 if _topology.signed_volume(self.vertices, self.faces) < 0 else 1.0
+        self._feature_normals = np.ascontiguousarray(
+            self._flip * feature_n.reshape(-1, 3).T)  # (3, 7F)
         suspect = _topology.suspect_faces(self.vertices, self.faces, self._welded, self._flip)
         #: Faces (bool (F,)) near which the winding number decides the sign instead.
         self._suspect = suspect if suspect.any() else None
@@ -186,49 +188,51 @@ class MeshDistance:
         n = len(pts)
         if n == 0:
             return np.zeros(0), np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, bool)
-        # Queries in Morton order walk the BVH coherently: 15-45% faster than random order
-        # (bench/bench_sdf.py).
         pts_t = np.ascontiguousarray(pts.T)
-        order = _morton_order(pts_t)
-        sorted_t = np.take(pts_t, order, axis=1)
-        if n < _PARALLEL_MIN_POINTS:
-            parts = [self._query_sorted(sorted_t, signed)]
-        else:
-            # fcpw and most numpy steps release the GIL: two threads over spatial chunks
-            # overlap one chunk's Python-level steps with another's query.
-            cuts = np.linspace(0, n, _CHUNKS + 1).astype(int)
-            with ThreadPoolExecutor(_THREADS) as pool:
-                parts = list(pool.map(lambda ab: self._query_sorted(
-                    sorted_t[:, ab[0]:ab[1]], signed), zip(cuts[:-1], cuts[1:])))
-        distance, face, outside = np.empty(n), np.empty(n, np.int64), np.zeros(n, bool)
-        closest_t = np.empty((3, n))
-        distance[order] = np.concatenate([p[0] for p in parts])
-        closest_t[:, order] = np.concatenate([p[1] for p in parts], axis=1)
-        face[order] = np.concatenate([p[2] for p in parts])
-        if signed:
-            outside[order] = np.concatenate([p[3] for p in parts])
+        face = self._closest_faces(pts_t)
+        distance, closest_t, outside = np.empty(n), np.empty((3, n)), np.empty(n, bool)
+        # The exact float64 step, in the points' own order (its small per-face tables need
+        # no coherence) and after all fcpw queries (which would evict its arrays from cache).
+        for start in range(0, n, _CHUNK_POINTS):
+            span = slice(start, min(start + _CHUNK_POINTS, n))
+            closest_t[:, span], region, offset = self._triangles.closest(pts_t[:, span],
+                                                                          face[span])
+            distance[span] = np.sqrt(offset[0] ** 2 + offset[1] ** 2 + offset[2] ** 2)
+            if signed:
+                outside[span] = self._pseudonormal_outside(offset, face[span], region)
         return distance, closest_t.T, face, outside
 
-    def _query_sorted(self, pts_t: np.ndarray, signed: bool) -> tuple[np.ndarray, ...]:
-        """fcpw picks the closest triangle (float32); the rest is exact float64 on it."""
-        query = np.empty(pts_t.shape, np.float32)
-        np.subtract(pts_t, self._center[:, None], out=query, casting="same_kind")
+    def _closest_faces(self, pts_t: np.ndarray) -> np.ndarray:
+        """(N,) int64: the triangle fcpw finds closest (in float32) to each point (3, N).
+
+        Queries in Morton order walk the BVH coherently: 15-45% faster than random order
+        (bench/bench_sdf.py). One thread: fcpw's Python binding holds the GIL during a query
+        (two threads' query calls never overlap; docs/benchmarks.md).
+        """
+        n = pts_t.shape[1]
+        order = _morton_order(pts_t)
+        face = np.empty(n, np.int64)
+        # one result list, resized by fcpw for every chunk
         hits = fcpw.interaction_3D_list()
-        # query.T is the (N, 3) Fortran-ordered float32 array fcpw expects, without a copy
-        self._scene.find_closest_points(query.T, np.full(len(query.T), np.inf, np.float32),
-                                        hits)
-        face = np.fromiter(map(_PRIMITIVE, hits), np.int64, len(query.T))
-        closest_t, region, offset = self._triangles.closest(pts_t, face)
-        distance = np.sqrt(offset[0] ** 2 + offset[1] ** 2 + offset[2] ** 2)
-        outside = self._pseudonormal_outside(offset, face, region) if signed else None
-        return distance, closest_t, face, outside
+        radius = np.full(min(n, _CHUNK_POINTS), np.inf, np.float32)
+        for start in range(0, n, _CHUNK_POINTS):
+            chunk = order[start:start + _CHUNK_POINTS]
+            query = np.empty((3, len(chunk)), np.float32)
+            np.subtract(np.take(pts_t, chunk, axis=1), self._center[:, None], out=query,
+                        casting="same_kind")
+            # query.T is the (M, 3) Fortran-ordered float32 array fcpw expects, not a copy
+            self._scene.find_closest_points(query.T, radius[:len(chunk)], hits)
+            face[chunk] = primitive_indices(hits, len(chunk), len(self.faces))
+        return face
 
     def winding_number(self, points) -> np.ndarray:
         """Generalised winding number (N,) float64: ~1 inside, ~0 outside (fast, approximate)."""
         pts = as_points(points)
         if len(pts) == 0:
             return np.zeros(0)
-        return igl.fast_winding_number(self.vertices, self.faces, pts)
+        if self._winding is None:
+            self._winding = _FastWinding(self.vertices, self.faces)
+        return self._winding(pts)
 
     def contains(self, points) -> np.ndarray:
         """Inside test (N,) bool by the winding number, ``|w| >= 0.5``.
@@ -241,8 +245,31 @@ class MeshDistance:
     def _pseudonormal_outside(self, offset, face, region) -> np.ndarray:
         """True where ``offset`` (point minus closest point, (3, N)) leaves the surface."""
         normal = np.take(self._feature_normals, face * 7 + region, axis=1)
-        side = offset[0] * normal[0] + offset[1] * normal[1] + offset[2] * normal[2]
-        return self._flip * side > 0
+        side = offset[0] * normal[0]
+        side += offset[1] * normal[1]
+        side += offset[2] * normal[2]
+        return side > 0
+
+
+class _FastWinding:
+    """libigl's fast winding number with its hierarchy built once for many queries.
+
+    Same values as ``igl.fast_winding_number(vertices, faces, points)``, which rebuilds the
+    hierarchy on every call (1.4 ms on the 1552-face hand, 25 ms at 20k faces); libigl
+    builds without ``FastWindingNumberBVH`` fall back to that call.
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        self._mesh = vertices, faces
+        self._bvh = None
+        if hasattr(igl, "FastWindingNumberBVH"):
+            self._bvh = igl.FastWindingNumberBVH()
+            self._bvh.init(vertices, faces)
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        if self._bvh is None:
+            return igl.fast_winding_number(*self._mesh, points)
+        return self._bvh.winding_number(points)
 
 
 def _spread_bits(bits: int) -> np.ndarray:

@@ -1,0 +1,238 @@
+"""Inside tests by the generalised winding number, exact and fast on closed meshes.
+
+The generalised winding number ``w`` of a point (Jacobson et al. 2013) is the solid angle the
+mesh subtends, over ``4 pi``; a point is inside where ``|w| >= 0.5``. For a *closed* mesh
+(every undirected edge used as often in one direction as in the other: a 2-cycle, which
+allows self-intersections, nested shells and non-manifold edges), ``w`` is an integer and
+equals the signed number of times a ray from the point crosses the surface:
+
+    w(q) = sum over the triangles the ray q + t (0, 0, 1), t > 0, crosses of sign(n_z)
+
+(``n`` the face normal of the triangle's vertex order). :class:`InsideTest` computes that
+count exactly, with a 2-D grid over the triangles' projections onto the xy plane, in a
+compiled kernel (numba). A vertical ray through an edge or a vertex is assigned to exactly
+one of the triangles around it by simulation of simplicity: the query is displaced by
+``(eps, eps**2)`` in x and y, and every edge's orientation test is evaluated once in a
+canonical vertex order, so the two triangles of an edge take complementary decisions.
+Points exactly on the surface (``w = 1/2`` in theory) count as inside when the surface is
+at or above them along z.
+
+Meshes that are not closed (open predictions, ShapeNet objects with holes) go to libigl's
+fast winding number (:func:`hoprep.geometry.sdf.contains`), which approximates ``w`` away
+from 0 and 1 too. On closed meshes the two agree except within libigl's approximation error
+of the surface (docs/hoeval-score.md).
+
+Speed (docs/benchmarks.md, ``bench/bench_hoeval.py``): on a 100k-face marching-cubes mesh
+and 20,000 points, building and querying take a few milliseconds where libigl's fast
+winding number (whose Python binding rebuilds its tree at every call) takes about 100.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from hoprep.geometry.sdf import contains as fast_winding_contains
+
+__all__ = ["InsideTest", "is_closed"]
+
+# Grid cells per triangle at most (the grid side is sized from the triangles' extents).
+_MAX_CELLS_PER_FACE = 4
+
+
+@numba.njit(cache=True)
+def _edge_balance_zero(faces: np.ndarray, n_vertices: int) -> bool:
+    """True when every undirected edge is used equally often in both directions."""
+    n_edges = 3 * faces.shape[0]
+    size = 1
+    while size < 2 * n_edges:
+        size *= 2
+    keys = np.full(size, -1, dtype=np.int64)
+    balance = np.zeros(size, dtype=np.int64)
+    mask = size - 1
+    for f in range(faces.shape[0]):
+        for k in range(3):
+            a = faces[f, k]
+            b = faces[f, (k + 1) % 3]
+            if a == b:
+                continue  # a degenerate edge has no direction: it cannot unbalance w
+            lo, hi, sign = (a, b, 1) if a < b else (b, a, -1)
+            key = lo * n_vertices + hi
+            slot = (key * 0x9E3779B97F4A7C15) & mask
+            while keys[slot] != -1 and keys[slot] != key:
+                slot = (slot + 1) & mask
+            keys[slot] = key
+            balance[slot] += sign
+    for slot in range(size):
+        if balance[slot] != 0:
+            return False
+    return True
+
+
+def is_closed(vertices: np.ndarray, faces: np.ndarray) -> bool:
+    """True when the mesh is a closed 2-cycle (its winding number is an exact integer).
+
+    Every undirected edge must be traversed as often from one end as from the other: a
+    closed, consistently oriented surface, possibly self-intersecting, non-manifold or in
+    several shells. Vertex positions are not welded: a seam of duplicated vertices is open.
+    """
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    if len(faces) == 0:
+        return False
+    return bool(_edge_balance_zero(faces, len(vertices)))
+
+
+@numba.njit(cache=True)
+def _mean_xy_extent(v: np.ndarray, faces: np.ndarray) -> float:
+    """Mean over faces of the larger side of the face's bounding box in xy."""
+    total = 0.0
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        wx = max(v[a, 0], v[b, 0], v[c, 0]) - min(v[a, 0], v[b, 0], v[c, 0])
+        wy = max(v[a, 1], v[b, 1], v[c, 1]) - min(v[a, 1], v[b, 1], v[c, 1])
+        total += max(wx, wy)
+    return total / max(faces.shape[0], 1)
+
+
+@numba.njit(cache=True)
+def _build_grid(v: np.ndarray, faces: np.ndarray, lo_x: float, lo_y: float, cell: float,
+                nx: int, ny: int):
+    """Bucket each face into the xy cells its projected bounding box touches (CSR)."""
+    n_faces = faces.shape[0]
+    ranges = np.empty((n_faces, 4), dtype=np.int64)
+    counts = np.zeros(nx * ny + 1, dtype=np.int64)
+    for f in range(n_faces):
+        x0 = min(v[faces[f, 0], 0], v[faces[f, 1], 0], v[faces[f, 2], 0])
+        x1 = max(v[faces[f, 0], 0], v[faces[f, 1], 0], v[faces[f, 2], 0])
+        y0 = min(v[faces[f, 0], 1], v[faces[f, 1], 1], v[faces[f, 2], 1])
+        y1 = max(v[faces[f, 0], 1], v[faces[f, 1], 1], v[faces[f, 2], 1])
+        i0 = min(max(int(np.floor((x0 - lo_x) / cell)), 0), nx - 1)
+        i1 = min(max(int(np.floor((x1 - lo_x) / cell)), 0), nx - 1)
+        j0 = min(max(int(np.floor((y0 - lo_y) / cell)), 0), ny - 1)
+        j1 = min(max(int(np.floor((y1 - lo_y) / cell)), 0), ny - 1)
+        ranges[f, 0], ranges[f, 1], ranges[f, 2], ranges[f, 3] = i0, i1, j0, j1
+        for i in range(i0, i1 + 1):
+            for j in range(j0, j1 + 1):
+                counts[i * ny + j + 1] += 1
+    for c in range(nx * ny):
+        counts[c + 1] += counts[c]
+    fill = counts[:-1].copy()
+    members = np.empty(counts[-1], dtype=np.int64)
+    for f in range(n_faces):
+        for i in range(ranges[f, 0], ranges[f, 1] + 1):
+            for j in range(ranges[f, 2], ranges[f, 3] + 1):
+                members[fill[i * ny + j]] = f
+                fill[i * ny + j] += 1
+    return counts, members
+
+
+@numba.njit(cache=True, inline="always")
+def _edge_side(v: np.ndarray, i: int, j: int, qx: float, qy: float):
+    """Orientation of q against the directed edge i -> j in xy: (value, nonzero sign).
+
+    Evaluated in the canonical order (smaller vertex index first) and negated for the other
+    direction, so both faces of an edge see bitwise opposite values. The sign of a zero is
+    that of q moved by (eps, eps^2): the sign of -dy, or of dx when the edge is parallel to x.
+    """
+    a, b, flip = (i, j, 1.0) if i < j else (j, i, -1.0)
+    dx = v[b, 0] - v[a, 0]
+    dy = v[b, 1] - v[a, 1]
+    side = dx * (qy - v[a, 1]) - dy * (qx - v[a, 0])
+    tie = -dy if dy != 0.0 else dx
+    sign = (1.0 if side > 0.0 else -1.0) if side != 0.0 else (1.0 if tie > 0.0 else -1.0)
+    return flip * side, flip * sign
+
+
+@numba.njit(cache=True)
+def _crossings(v: np.ndarray, faces: np.ndarray, counts: np.ndarray, members: np.ndarray,
+               lo_x: float, lo_y: float, hi_x: float, hi_y: float, cell: float, nx: int,
+               ny: int, q: np.ndarray) -> np.ndarray:
+    """Signed crossings of the +z ray from each query point (the exact winding number)."""
+    out = np.zeros(q.shape[0], dtype=np.int64)
+    for p in range(q.shape[0]):
+        qx, qy, qz = q[p, 0], q[p, 1], q[p, 2]
+        if qx < lo_x or qx > hi_x or qy < lo_y or qy > hi_y:
+            continue
+        i = min(max(int(np.floor((qx - lo_x) / cell)), 0), nx - 1)
+        j = min(max(int(np.floor((qy - lo_y) / cell)), 0), ny - 1)
+        c = i * ny + j
+        w = 0
+        for m in range(counts[c], counts[c + 1]):
+            f = members[m]
+            a, b, d = faces[f, 0], faces[f, 1], faces[f, 2]
+            if a == b or b == d or d == a:
+                continue
+            e_ab, s_ab = _edge_side(v, a, b, qx, qy)
+            e_bc, s_bc = _edge_side(v, b, d, qx, qy)
+            e_ca, s_ca = _edge_side(v, d, a, qx, qy)
+            if s_ab != s_bc or s_bc != s_ca:
+                continue  # q is outside the face's projection
+            # Height of the face over q: barycentric weights are the opposite edge tests
+            # (all of the face's orientation sign s_ab, or zero).
+            above = e_bc * (v[a, 2] - qz) + e_ca * (v[b, 2] - qz) + e_ab * (v[d, 2] - qz)
+            if above * s_ab >= 0.0:
+                w += 1 if s_ab > 0 else -1
+        out[p] = w
+    return out
+
+
+class InsideTest:
+    """Reusable inside test of one mesh: ``|generalised winding number| >= 0.5``.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float64
+    faces : (F, 3) int
+
+    Attributes
+    ----------
+    exact : bool
+        True for a closed mesh (:func:`is_closed`): the winding number is the exact signed
+        crossing count. False: libigl's fast winding number at each call.
+
+    Examples
+    --------
+    >>> v = np.array([[0., 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+    >>> f = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])   # outward tetrahedron
+    >>> test = InsideTest(v, f)
+    >>> test.exact, test(np.array([[0.1, 0.1, 0.1], [1.0, 1.0, 1.0]])).tolist()
+    (True, [True, False])
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        self.vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+        self.faces = np.ascontiguousarray(faces, dtype=np.int64)
+        self.exact = is_closed(self.vertices, self.faces)
+        if self.exact:
+            self._grid = self._make_grid()
+
+    def _make_grid(self):
+        v, f = self.vertices, self.faces
+        lo, hi = v[:, :2].min(axis=0), v[:, :2].max(axis=0)
+        extent = _mean_xy_extent(v, f)
+        area = float(np.prod(np.maximum(hi - lo, 1e-12)))
+        # Cells about half a face's projected extent (measured: fewest tests per query),
+        # but no more than a few cells per face.
+        cell = max(0.5 * extent, np.sqrt(area / (_MAX_CELLS_PER_FACE * len(f))), 1e-12)
+        nx, ny = (int(n) for n in np.maximum(np.ceil((hi - lo) / cell), 1))
+        counts, members = _build_grid(v, f, lo[0], lo[1], cell, nx, ny)
+        return counts, members, float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]), \
+            cell, nx, ny
+
+    def winding_number(self, points: np.ndarray) -> np.ndarray:
+        """(N,) int64 exact winding numbers (closed meshes only)."""
+        if not self.exact:
+            raise ValueError("the exact winding number needs a closed mesh")
+        pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        counts, members, lo_x, lo_y, hi_x, hi_y, cell, nx, ny = self._grid
+        return _crossings(self.vertices, self.faces, counts, members, lo_x, lo_y, hi_x, hi_y,
+                          cell, nx, ny, pts)
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        """(N,) bool: inside (``|w| >= 0.5``)."""
+        pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        if len(pts) == 0:
+            return np.zeros(0, dtype=bool)
+        if self.exact:
+            return self.winding_number(pts) != 0
+        return fast_winding_contains(self.vertices, self.faces, pts)
