@@ -22,8 +22,10 @@ setup_torch("cpu", 1)
 from hoeval.gsdf.config import get_config
 from hoeval.gsdf.train import train
 name, hand, obj, local, epochs = sys.argv[1:]
+# pose_warmup and center_backbone as when the table in docs/validation.md was made (the
+# tiny defaults then: 1/3 warm-up, centre head on the shape backbone)
 cfg = get_config("tiny", epochs=int(epochs), seed=0, hand_feature=hand, obj_feature=obj,
-                 local_features=(local == "True"))
+                 local_features=(local == "True"), pose_warmup=1 / 3, center_backbone="shape")
 train("samples", cfg, f"abl_{name}", images="obman", cache=True)
 PY
 }

@@ -145,3 +145,31 @@ def test_configs_validate():
         GsdfConfig.from_dict({"bogus": 1})
     with pytest.raises(HoprepError, match="unknown gsdf config"):
         get_config("huge")
+
+
+@pytest.mark.parametrize("source, trains_pose, trains_shape", [
+    ("shape", False, True), ("pose", True, False), ("pose_detached", False, False)])
+def test_center_backbone_decides_which_backbone_the_centre_loss_trains(source, trains_pose, trains_shape):
+    from hoeval.gsdf.config import get_config
+    from hoeval.gsdf.train import build_model
+
+    torch.manual_seed(0)
+    cfg = get_config("tiny", backbone_width=8, sdf_latent=16, decoder_dims=[16, 16], center_backbone=source)
+    model = build_model(cfg)
+    k = torch.tensor([[[60.0, 0, 31.5], [0, 60.0, 31.5], [0, 0, 1]]])
+    state = model.encode(torch.rand(1, 3, 64, 64), k, torch.tensor([0.5]))
+    state["center"].sum().backward()
+    grad = lambda m: any(p.grad is not None and p.grad.abs().sum() > 0 for p in m.parameters())  # noqa: E731
+    assert grad(model.center_head)
+    assert grad(model.pose_backbone) == trains_pose
+    assert grad(model.shape_backbone) == trains_shape
+
+
+def test_center_map_picks_the_map_and_its_upsampling():
+    from hoeval.gsdf.config import get_config
+    from hoeval.gsdf.train import build_model
+
+    small = dict(backbone_width=8, sdf_latent=16, decoder_dims=[16, 16])
+    deconvs = lambda m: sum(isinstance(x, torch.nn.ConvTranspose2d) for x in m.center_head.up)  # noqa: E731
+    assert deconvs(build_model(get_config("tiny", **small))) == 1          # pose_map s8
+    assert deconvs(build_model(get_config("tiny", center_map="s32", **small))) == 3

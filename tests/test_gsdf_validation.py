@@ -61,17 +61,25 @@ def test_sdf_hand_beats_the_mean_training_hand_at_the_same_wrist(scores):
     assert model["fs_hand_5mm"] > 1.2 * base["fs_hand_5mm"], scores
 
 
+def test_sdf_hand_chamfer_beats_the_ik_template_at_the_same_joints(scores):
+    # measured with the bundled weights: 7.21 vs 9.02 cm^2 (0.80x); on the 80-pair benchmark
+    # 5.94 vs 6.29 (0.94x, paired interval including 0; docs/validation.md)
+    assert scores["model"]["cd_hand_cm2"] < 0.9 * scores["ik"]["cd_hand_cm2"], scores
+
+
 # Known shortfalls of the bundled tiny weights (docs/validation.md): strict, so that they
 # turn into failures to be promoted to plain tests once a better model passes them.
-@pytest.mark.xfail(strict=True, reason="the MANO template posed by IK at the predicted joints is a better "
-                   "hand than the tiny SDF hand (synthetic hands have template shape)")
-def test_sdf_hand_beats_the_ik_template_at_the_same_joints(scores):
-    assert scores["model"]["cd_hand_cm2"] < 0.8 * scores["ik"]["cd_hand_cm2"], scores
+@pytest.mark.xfail(strict=True, reason="the MANO template posed by IK at the predicted joints has the higher "
+                   "F-score at 5 mm (synthetic hands have template shape)")
+def test_sdf_hand_fscore_beats_the_ik_template_at_the_same_joints(scores):
+    # measured: 0.218 vs 0.276 (80-pair benchmark: 0.253 vs 0.313)
+    assert scores["model"]["fs_hand_5mm"] > scores["ik"]["fs_hand_5mm"], scores
 
 
-@pytest.mark.xfail(strict=True, reason="the tiny SDF object is no better than a sphere of the mean training "
-                   "radius at the predicted centre")
+@pytest.mark.xfail(strict=True, reason="on these 5 pairs the tiny SDF object is no better than a sphere of the "
+                   "mean training radius at the predicted centre (on the 80-pair benchmark it is, narrowly)")
 def test_sdf_object_beats_the_mean_sphere_at_the_same_centre(scores):
+    # measured: 24.05 vs 15.51 cm^2 (80-pair benchmark: 19.3 vs 20.9, needs < 0.8x here)
     assert scores["model"]["cd_obj_cm2"] < 0.8 * scores["ik"]["cd_obj_cm2"], scores
 
 

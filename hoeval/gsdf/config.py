@@ -19,6 +19,7 @@ HAND_FEATURES = {"none": 3, "wrist": 6, "kine": 51}
 OBJ_FEATURES = {"none": 3, "center": 6, "center_joints": 69, "kine": 72}
 BACKBONES = ("tiny_cnn", "resnet18")
 SHARING = ("single", "symmetric", "asymmetric")
+CENTER_BACKBONES = ("shape", "pose", "pose_detached")
 
 
 @dataclass
@@ -38,6 +39,11 @@ class GsdfConfig:
     heatmap_size: int = 16              # H = W = D of the volumetric joint heatmaps
     depth_range_m: float = 0.28         # heatmap depth covers root depth +- this
     pose_map: str = "s32"               # backbone map feeding the joint / centre heads: s32 | s8
+    center_map: str = ""                # map feeding the object-centre head: s32 | s8 | "" (= pose_map)
+    # Backbone feeding the object-centre head: "shape" (the shape backbone, trained by the
+    # centre loss too), "pose" (the pose backbone, trained by it too) or "pose_detached" (the
+    # pose backbone's map without gradient: the centre loss trains the head only).
+    center_backbone: str = "shape"
     sdf_latent: int = 64                # visual latent fed to the decoders
     decoder_dims: list = field(default_factory=lambda: [128, 128, 128, 128])
     decoder_dropout: float = 0.0
@@ -82,6 +88,8 @@ class GsdfConfig:
             (self.backbone in BACKBONES, f"backbone must be one of {BACKBONES}"),
             (self.sharing in SHARING, f"sharing must be one of {SHARING}"),
             (self.pose_map in ("s32", "s8"), "pose_map must be 's32' or 's8'"),
+            (self.center_map in ("", "s32", "s8"), "center_map must be 's32', 's8' or '' (pose_map)"),
+            (self.center_backbone in CENTER_BACKBONES, f"center_backbone must be one of {CENTER_BACKBONES}"),
             (self.hand_feature in HAND_FEATURES, f"hand_feature must be one of {sorted(HAND_FEATURES)}"),
             (self.obj_feature in OBJ_FEATURES, f"obj_feature must be one of {sorted(OBJ_FEATURES)}"),
             (self.image_size % 32 == 0 and self.image_size >= 32, "image_size must be a multiple of 32"),
@@ -105,6 +113,11 @@ class GsdfConfig:
         return int(round(self.pose_warmup * self.epochs))
 
     @property
+    def center_map_name(self) -> str:
+        """Backbone map of the object-centre head (``center_map``, else ``pose_map``)."""
+        return self.center_map or self.pose_map
+
+    @property
     def hand_feature_dim(self) -> int:
         return HAND_FEATURES[self.hand_feature]
 
@@ -126,10 +139,13 @@ class GsdfConfig:
 
 def _tiny() -> GsdfConfig:
     # Pose warm-up (the reference pre-trains the pose network): the kinematic features are
-    # built from the predicted joints, useless before the pose head has learnt something.
-    # The heads read the stride-8 map (8 x 8 cells at 64 px, not 2 x 2), and in-plane rotations
-    # multiply the 280 training views (docs/validation.md).
-    return GsdfConfig(epochs=90, pose_warmup=1 / 3, lr_decay_epochs=[75], pose_map="s8", rot_aug_deg=180.0)
+    # built from the predicted joints, useless before the pose head has learnt something;
+    # 30 of 150 epochs. The heads read the stride-8 map (8 x 8 cells at 64 px, not 2 x 2), and
+    # in-plane rotations multiply the 280 training views. The centre head reads the pose
+    # backbone's map without training it: on the shape backbone it over-fitted the 280 pairs
+    # and the SDF objects were no better than a sphere (docs/validation.md).
+    return GsdfConfig(epochs=150, pose_warmup=0.2, lr_decay_epochs=[135], pose_map="s8", rot_aug_deg=180.0,
+                      center_backbone="pose_detached")
 
 
 def _small() -> GsdfConfig:

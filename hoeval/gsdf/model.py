@@ -7,7 +7,10 @@ symmetric, but the shape branch fuses its stride-8 and stride-32 maps (an upsamp
 so that the geometry-aligned local features come from a finer map.
 
 The joint heatmaps give 2.5-D coordinates; depth is relative to the wrist's depth
-(``root_depth``), which the reference takes from the ground truth at test time too.
+(``root_depth``), which the reference takes from the ground truth at test time too. The
+object-centre heatmap is decoded the same way from the map named by ``center_map`` of the
+backbone named by ``center_backbone`` (``pose_detached``: the pose backbone's map with the
+gradient stopped, so that the centre loss trains the head only).
 """
 
 from __future__ import annotations
@@ -39,9 +42,11 @@ class GSDFNet(nn.Module):
         mid = max(32, ch["s32"] // 2)
         # The tiny backbone's stride-32 map of a 64-px crop is 2 x 2 cells: too coarse to
         # localise joints (its heads predicted the mean wrist), hence pose_map "s8".
-        pm, up = cfg.pose_map, (3 if cfg.pose_map == "s32" else 1)
-        self.hand_head = VolumeHead(ch[pm], 21, cfg.heatmap_size, mid, up)
-        self.center_head = VolumeHead(ch[pm], 1, cfg.heatmap_size, mid, up)
+        # The centre head may read another map (``center_map``) than the joint head, and the
+        # pose or the shape backbone (``center_backbone``; see encode).
+        pm, cm = cfg.pose_map, cfg.center_map_name
+        self.hand_head = VolumeHead(ch[pm], 21, cfg.heatmap_size, mid, 3 if pm == "s32" else 1)
+        self.center_head = VolumeHead(ch[cm], 1, cfg.heatmap_size, mid, 3 if cm == "s32" else 1)
         cmap = ch["s32"] // 2
         if cfg.sharing == "asymmetric":
             self.neck, self.map_stride = UpNeck(ch["s8"], ch["s32"], cmap), 8
@@ -86,9 +91,14 @@ class GSDFNet(nn.Module):
         fmap = fmap.reshape(b, t, *fmap.shape[1:])
         fmap = self.transformer(fmap) if self.transformer is not None else fmap[:, t // 2]
         stride, d, rng = 4, self.cfg.heatmap_size, self.cfg.depth_range_m
-        pm = self.cfg.pose_map
+        pm, cm = self.cfg.pose_map, self.cfg.center_map_name
         joints = decode_volume(self.hand_head(pose_feats[pm]), k, root_depth, stride, d, rng)
-        center_src = (shape_feats[pm].reshape(b, t, *shape_feats[pm].shape[1:])[:, t // 2])
+        if self.cfg.center_backbone == "pose":
+            center_src = pose_feats[cm]
+        elif self.cfg.center_backbone == "pose_detached":
+            center_src = pose_feats[cm].detach()
+        else:
+            center_src = shape_feats[cm].reshape(b, t, *shape_feats[cm].shape[1:])[:, t // 2]
         center = decode_volume(self.center_head(center_src), k, root_depth, stride, d, rng)[:, 0]
         return {"joints": joints, "center": center, "map": fmap, "k": k}
 

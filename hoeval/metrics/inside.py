@@ -58,7 +58,7 @@ def _edge_balance_zero(faces: np.ndarray, n_vertices: int) -> bool:
                 continue  # a degenerate edge has no direction: it cannot unbalance w
             lo, hi, sign = (a, b, 1) if a < b else (b, a, -1)
             key = lo * n_vertices + hi
-            slot = (key * 0x9E3779B97F4A7C15) & mask
+            slot = (key * 0x5851F42D4C957F2D) & mask  # int64 multiply, wrapping
             while keys[slot] != -1 and keys[slot] != key:
                 slot = (slot + 1) & mask
             keys[slot] = key
