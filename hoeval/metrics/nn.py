@@ -23,7 +23,7 @@ except ImportError:  # pragma: no cover - depends on the environment
 __all__ = ["PointTree", "one_thread"]
 
 _OPENMP = None
-_DEPTH = [0]  # open one-thread contexts in this thread
+_DEPTH = [0]  # open one-thread contexts (the scorer runs one sample at a time per process)
 
 
 def one_thread():
