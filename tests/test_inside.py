@@ -82,3 +82,12 @@ def test_open_meshes_go_to_libigl():
     q = np.random.default_rng(4).uniform(-0.03, 0.03, (500, 3))
     assert not test.exact and np.array_equal(test(q), contains(v, f[3:], q))
     assert test(np.zeros((0, 3))).shape == (0,)
+
+
+def test_flat_meshes_keep_a_small_grid():
+    # A closed but flat mesh (two triangles back to back, in the xz plane): zero xy area.
+    v = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.0, 0.1]])
+    f = np.array([[0, 1, 2], [0, 2, 1]])
+    test = InsideTest(v, f)
+    assert test.exact and test._grid[7] * test._grid[8] <= 4 * len(f) + 64
+    assert not test(np.array([[0.02, 0.0, 0.02], [0.02, 0.01, 0.02]])).any()

@@ -214,6 +214,8 @@ class InsideTest:
         # Cells about half a face's projected extent (measured: fewest tests per query),
         # but no more than a few cells per face.
         cell = max(0.5 * extent, np.sqrt(area / (_MAX_CELLS_PER_FACE * len(f))), 1e-12)
+        # A box flat in x or y (a planar or vertical mesh) has area ~0: cap the cells anyway.
+        cell = max(cell, float(np.max(hi - lo)) / (_MAX_CELLS_PER_FACE * len(f) + 64))
         nx, ny = (int(n) for n in np.maximum(np.ceil((hi - lo) / cell), 1))
         counts, members = _build_grid(v, f, lo[0], lo[1], cell, nx, ny)
         return counts, members, float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]), \
