@@ -91,3 +91,14 @@ def test_flat_meshes_keep_a_small_grid():
     test = InsideTest(v, f)
     assert test.exact and test._grid[7] * test._grid[8] <= 4 * len(f) + 64
     assert not test(np.array([[0.02, 0.0, 0.02], [0.02, 0.01, 0.02]])).any()
+
+
+def test_large_faces_among_small_ones_keep_the_grid_bounded():
+    box = trimesh.creation.box(extents=(0.2, 0.2, 0.2))
+    vs, fs = _sphere(0.01, [0.05, 0.05, 0.0], subdivisions=4)     # 5,120 small faces
+    v = np.vstack([box.vertices, vs])
+    f = np.vstack([box.faces, fs + len(box.vertices)])
+    test = InsideTest(v, f)
+    assert test.exact and len(test._grid[1]) <= 32 * len(f)
+    pts = np.array([[0.05, 0.05, 0.0], [-0.05, -0.05, 0.0], [0.15, 0.0, 0.0]])
+    assert test.winding_number(pts).tolist() == [2, 1, 0]

@@ -38,6 +38,8 @@ __all__ = ["InsideTest", "is_closed"]
 
 # Grid cells per triangle at most (the grid side is sized from the triangles' extents).
 _MAX_CELLS_PER_FACE = 4
+# Grid entries (face, cell) per face at most, on average.
+_MAX_ENTRIES_PER_FACE = 32
 
 
 @numba.njit(cache=True)
@@ -95,24 +97,31 @@ def _mean_xy_extent(v: np.ndarray, faces: np.ndarray) -> float:
 
 
 @numba.njit(cache=True)
-def _build_grid(v: np.ndarray, faces: np.ndarray, lo_x: float, lo_y: float, cell: float,
-                nx: int, ny: int):
-    """Bucket each face into the xy cells its projected bounding box touches (CSR)."""
+def _face_cells(v: np.ndarray, faces: np.ndarray, lo_x: float, lo_y: float, cell: float,
+                nx: int, ny: int) -> np.ndarray:
+    """(F, 4) int64 cell ranges ``i0, i1, j0, j1`` of each face's xy bounding box."""
     n_faces = faces.shape[0]
     ranges = np.empty((n_faces, 4), dtype=np.int64)
-    counts = np.zeros(nx * ny + 1, dtype=np.int64)
     for f in range(n_faces):
         x0 = min(v[faces[f, 0], 0], v[faces[f, 1], 0], v[faces[f, 2], 0])
         x1 = max(v[faces[f, 0], 0], v[faces[f, 1], 0], v[faces[f, 2], 0])
         y0 = min(v[faces[f, 0], 1], v[faces[f, 1], 1], v[faces[f, 2], 1])
         y1 = max(v[faces[f, 0], 1], v[faces[f, 1], 1], v[faces[f, 2], 1])
-        i0 = min(max(int(np.floor((x0 - lo_x) / cell)), 0), nx - 1)
-        i1 = min(max(int(np.floor((x1 - lo_x) / cell)), 0), nx - 1)
-        j0 = min(max(int(np.floor((y0 - lo_y) / cell)), 0), ny - 1)
-        j1 = min(max(int(np.floor((y1 - lo_y) / cell)), 0), ny - 1)
-        ranges[f, 0], ranges[f, 1], ranges[f, 2], ranges[f, 3] = i0, i1, j0, j1
-        for i in range(i0, i1 + 1):
-            for j in range(j0, j1 + 1):
+        ranges[f, 0] = min(max(int(np.floor((x0 - lo_x) / cell)), 0), nx - 1)
+        ranges[f, 1] = min(max(int(np.floor((x1 - lo_x) / cell)), 0), nx - 1)
+        ranges[f, 2] = min(max(int(np.floor((y0 - lo_y) / cell)), 0), ny - 1)
+        ranges[f, 3] = min(max(int(np.floor((y1 - lo_y) / cell)), 0), ny - 1)
+    return ranges
+
+
+@numba.njit(cache=True)
+def _build_grid(faces: np.ndarray, ranges: np.ndarray, nx: int, ny: int):
+    """Bucket each face into the xy cells its projected bounding box touches (CSR)."""
+    n_faces = faces.shape[0]
+    counts = np.zeros(nx * ny + 1, dtype=np.int64)
+    for f in range(n_faces):
+        for i in range(ranges[f, 0], ranges[f, 1] + 1):
+            for j in range(ranges[f, 2], ranges[f, 3] + 1):
                 counts[i * ny + j + 1] += 1
     for c in range(nx * ny):
         counts[c + 1] += counts[c]
@@ -216,8 +225,15 @@ class InsideTest:
         cell = max(0.5 * extent, np.sqrt(area / (_MAX_CELLS_PER_FACE * len(f))), 1e-12)
         # A box flat in x or y (a planar or vertical mesh) has area ~0: cap the cells anyway.
         cell = max(cell, float(np.max(hi - lo)) / (_MAX_CELLS_PER_FACE * len(f) + 64))
-        nx, ny = (int(n) for n in np.maximum(np.ceil((hi - lo) / cell), 1))
-        counts, members = _build_grid(v, f, lo[0], lo[1], cell, nx, ny)
+        while True:
+            nx, ny = (int(n) for n in np.maximum(np.ceil((hi - lo) / cell), 1))
+            ranges = _face_cells(v, f, lo[0], lo[1], cell, nx, ny)
+            spans = (ranges[:, 1] - ranges[:, 0] + 1) * (ranges[:, 3] - ranges[:, 2] + 1)
+            # Large faces among many small ones would fill many cells each: coarsen then.
+            if int(spans.sum()) <= _MAX_ENTRIES_PER_FACE * len(f) or nx * ny == 1:
+                break
+            cell *= 2.0
+        counts, members = _build_grid(f, ranges, nx, ny)
         return counts, members, float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]), \
             cell, nx, ny
 
