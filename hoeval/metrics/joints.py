@@ -15,14 +15,19 @@ __all__ = ["evaluate_joints", "check_joints", "joint_errors_m", "procrustes_erro
 WRIST = 0
 
 
+def finite_array(values, shape: tuple, name: str) -> np.ndarray:
+    """Return ``values`` as float64 of ``shape`` and finite values, else raise ValueError."""
+    arr = np.asarray(values, dtype=np.float64)
+    if arr.shape != tuple(shape):
+        raise ValueError(f"{name} must have shape {tuple(shape)}, got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} contains NaN or infinite values")
+    return arr
+
+
 def finite_points(values, count: int, name: str) -> np.ndarray:
     """Return ``values`` as (count, 3) float64 of finite values, else raise ValueError."""
-    arr = np.asarray(values, dtype=np.float64)
-    if arr.shape != (count, 3):
-        raise ValueError(f"{name} must have shape ({count}, 3), got {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{name} contain NaN or infinite values")
-    return arr
+    return finite_array(values, (count, 3), name)
 
 
 def check_joints(joints, name: str = "joints") -> np.ndarray:

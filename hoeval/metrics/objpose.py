@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hoeval.metrics.joints import finite_points
+from hoeval.metrics.joints import finite_array, finite_points
 from hoeval.metrics.registry import MetricSpec, register
 
 __all__ = ["evaluate_object_pose", "check_center", "check_corners", "center_error_m",
@@ -17,12 +17,7 @@ __all__ = ["evaluate_object_pose", "check_center", "check_corners", "center_erro
 
 def check_center(center, name: str = "center") -> np.ndarray:
     """Return ``center`` as (3,) float64 of finite values, else raise ValueError."""
-    arr = np.asarray(center, dtype=np.float64)
-    if arr.shape != (3,):
-        raise ValueError(f"{name} must have shape (3,), got {arr.shape}")
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{name} contains NaN or infinite values")
-    return arr
+    return finite_array(center, (3,), name)
 
 
 def check_corners(corners, name: str = "corners") -> np.ndarray:
