@@ -103,7 +103,7 @@ def nn_floor(id, gt, pred, conv) -> float:
 
     The toolkit's own surfaces and ICP (not timed) give the point sets and the iteration
     count; then the two-way queries are timed again alone: one pair per ICP iteration for
-    the hand and one for the object (pykdtree, one thread, the toolkit's trees).
+    the hand and one for the object (the toolkit's trees, cold: no warm start).
     """
     ctx = SampleContext(id, gt, pred, conv)
     align = ctx.alignment("hand")
@@ -113,8 +113,8 @@ def nn_floor(id, gt, pred, conv) -> float:
         for part, count in pairs:
             g, p = ctx.surface("gt", part).tree, ctx.surface("pred", part).tree
             for _ in range(count):
-                g.query(p.points * align.scale + align.shift)
-                p.query(g.points, align.scale, align.shift)
+                g.query_moved(p, align.scale, align.shift)
+                p.query(g, align.scale, align.shift)
         return time.perf_counter() - t0
 
 

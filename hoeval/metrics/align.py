@@ -11,7 +11,8 @@ points ``G``:
 4. stop when the RMS pair distance improves by less than ``tol_m`` or after ``max_iter``
    iterations; the best transform seen is returned.
 
-The trees are built once on the untransformed point sets (see :mod:`hoeval.metrics.nn`).
+The trees are built once on the untransformed point sets (see :mod:`hoeval.metrics.nn`), and
+each iteration's exact searches start from the previous iteration's matches.
 """
 
 from __future__ import annotations
@@ -137,10 +138,11 @@ def scale_translation_icp(src: PointTree, dst: PointTree, max_iter: int = 100,
     best = Similarity(scale, shift)
     prev = np.inf
     n_pairs = len(src.points) + len(dst.points)
+    idx_sd = idx_ds = None
     for it in range(1, int(max_iter) + 1):
-        moved = src.points * scale + shift
-        sq_sd, idx_sd = dst.query(moved)
-        sq_ds, idx_ds = src.query(dst.points, scale, shift)
+        # The previous iteration's matches warm-start the exact searches (same answer).
+        sq_sd, idx_sd = dst.query_moved(src, scale, shift, init=idx_sd)
+        sq_ds, idx_ds = src.query(dst, scale, shift, init=idx_ds)
         rms = float(np.sqrt((sq_sd.sum() + sq_ds.sum()) / n_pairs))
         if rms < best.rms_m or not np.isfinite(best.rms_m):
             best = Similarity(scale, shift, rms, it, NNDistances(sq_ds, idx_ds, sq_sd, idx_sd))

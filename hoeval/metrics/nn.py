@@ -6,6 +6,11 @@ translation without rebuilding it, because for ``s > 0``
     argmin_j |s * p_j + t - x| = argmin_j |p_j - (x - t) / s|
 
 (distances are scaled by ``s``, the ordering is unchanged).
+
+Queries are exact. When the queries are themselves a :class:`PointTree`'s points (every
+Chamfer match is), they are answered a leaf at a time (:mod:`hoeval.metrics._kdtree`), and
+a previous match can be passed as a warm start (``init``): the ICP's next iteration moves
+every point a little, so last iteration's partner bounds the search tightly.
 """
 
 from __future__ import annotations
@@ -13,9 +18,10 @@ from __future__ import annotations
 from contextlib import nullcontext
 
 import numpy as np
-from pykdtree.kdtree import KDTree
 
-try:  # optional: without it, queries run on pykdtree's default OpenMP thread count
+from hoeval.metrics import _kdtree
+
+try:  # optional: without it, OpenMP libraries run on their default thread count
     from threadpoolctl import ThreadpoolController
 except ImportError:  # pragma: no cover - depends on the environment
     ThreadpoolController = None
@@ -27,18 +33,17 @@ _DEPTH = [0]  # open one-thread contexts (the scorer runs one sample at a time p
 
 
 def one_thread():
-    """A context running pykdtree's OpenMP queries on one thread (cheap when nested).
+    """A context limiting the loaded OpenMP libraries to one thread (cheap when nested).
 
-    Measured on the shared 2-core machine (docs/benchmarks.md): a 30k x 30k query takes
-    17-23 ms on one thread and 33 ms on two, because OpenMP's spinning threads compete with
-    the machine's other work; and ``hoeval score --workers N`` already runs one sample per
-    core, where threads inside a query would only oversubscribe the cores. The scorer holds
-    one such context over a whole sample, so the queries inside it do not set it again.
+    ``hoeval score --workers N`` runs one sample per core, where threads inside a library
+    call would only oversubscribe the cores (measured for pykdtree's OpenMP queries, which
+    took 17-23 ms on one thread and 33 ms on two on the shared 2-core machine). The scorer
+    holds one such context over a whole sample, so the calls inside it do not set it again.
     """
     global _OPENMP
     if ThreadpoolController is None or _DEPTH[0]:
         return nullcontext()
-    if _OPENMP is None:  # scanning the loaded libraries once (pykdtree's libgomp is loaded)
+    if _OPENMP is None:  # scanning the loaded libraries once
         _OPENMP = ThreadpoolController().select(user_api="openmp")
     return _Limited(_OPENMP)
 
@@ -62,12 +67,15 @@ class _Limited:
 
 
 class PointTree:
-    """A k-d tree on ``(N, 3)`` float64 points with a scale-translation aware query.
+    """A k-d tree on ``(N, 3)`` float64 points with scale-translation aware queries.
 
     Parameters
     ----------
     points : (N, 3) float64
-        The point set (metres). N >= 1.
+        The point set (metres), finite. N >= 1.
+    leaf_size : int
+        Points per leaf at most; a leaf is also the block of queries this set's points are
+        answered in when they query another tree (16 measured best, docs/benchmarks.md).
 
     Examples
     --------
@@ -77,27 +85,38 @@ class PointTree:
     (1, 0.01)
     """
 
-    def __init__(self, points: np.ndarray):
+    def __init__(self, points: np.ndarray, leaf_size: int = 16):
         pts = np.ascontiguousarray(points, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
             raise ValueError(f"points must be a non-empty (N, 3) array, got {pts.shape}")
+        if not np.isfinite(pts).all():
+            raise ValueError("points must be finite (NaN or inf found)")
+        if leaf_size < 1:
+            raise ValueError(f"leaf_size must be >= 1, got {leaf_size}")
         self.points = pts
-        # pykdtree: exact queries, faster than scipy's cKDTree on one thread for 30k x 30k
-        # points (docs/benchmarks.md).
-        self._tree = KDTree(pts, leafsize=16)
+        (self._tree_points, self._order, self._lo, self._hi, self._start, self._end,
+         self._left, self._depth) = _kdtree.build(pts, int(leaf_size))
+        self._rank = np.empty_like(self._order)
+        self._rank[self._order] = np.arange(len(self._order))
+        self._blocks = _kdtree.leaf_blocks(self._start, self._end, self._left)
 
-    def query(self, queries: np.ndarray, scale: float = 1.0,
-              shift: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def query(self, queries: "np.ndarray | PointTree", scale: float = 1.0,
+              shift: np.ndarray | None = None, *,
+              init: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Nearest tree point of each query, the tree being mapped by ``scale * p + shift``.
 
         Parameters
         ----------
-        queries : (M, 3) float64
-            Query points (metres).
+        queries : (M, 3) float64 or PointTree
+            Query points (metres), or a tree whose points are the queries (faster: its
+            leaves are the query blocks; an array is given a tree of its own first).
         scale : float
             Positive scale applied to the tree's points.
         shift : (3,) float64 or None
             Translation applied after the scale.
+        init : (M,) int64 or None
+            Optional warm start: any index into ``points`` per query (a previous match).
+            It only bounds the search, so the answer is the same with or without it.
 
         Returns
         -------
@@ -106,18 +125,57 @@ class PointTree:
         index : (M,) int64
             Index of that point in ``points``.
         """
-        q = np.ascontiguousarray(queries, dtype=np.float64)
-        if shift is None and scale == 1.0:
-            with one_thread():
-                sq, idx = self._tree.query(q, k=1, sqr_dists=True)
-            return np.asarray(sq, dtype=np.float64), idx.astype(np.int64)
-        if not scale > 0:
-            raise ValueError(f"scale must be > 0, got {scale}")
-        shift = np.zeros(3) if shift is None else np.asarray(shift, dtype=np.float64)
-        with one_thread():
-            _, idx = self._tree.query(np.ascontiguousarray((q - shift) / scale), k=1)
-        idx = idx.astype(np.int64)
+        scale, shift = _check_similarity(scale, shift)
+        qtree = queries if isinstance(queries, PointTree) else PointTree(queries)
+        # Queries in the tree's frame: (x - t) / s (exact for the identity).
+        idx = self._nearest(qtree, 1.0, -shift, scale, init)
         # Distances recomputed in the query frame, so they equal those of a tree built on the
         # transformed points (to the last bit of the subtraction), not a rescaled value.
-        diff = (self.points[idx] * scale + shift) - q
+        diff = (self.points[idx] * scale + shift) - qtree.points
         return np.einsum("ij,ij->i", diff, diff), idx
+
+    def query_moved(self, queries: "PointTree", scale: float = 1.0,
+                    shift: np.ndarray | None = None, *,
+                    init: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest tree point of each point of ``queries`` mapped by ``scale * q + shift``.
+
+        The mirror of :meth:`query`: here the queries move and the tree stays. Parameters
+        and returns as there; distances are measured to the moved queries.
+        """
+        scale, shift = _check_similarity(scale, shift)
+        idx = self._nearest(queries, scale, shift, 1.0, init)
+        diff = self.points[idx] - (queries.points * scale + shift)
+        return np.einsum("ij,ij->i", diff, diff), idx
+
+    def _nearest(self, qtree: "PointTree", mul: float, add: np.ndarray, div: float,
+                 init: np.ndarray | None) -> np.ndarray:
+        """Indices into ``points`` of the nearest point to each ``(q * mul + add) / div``."""
+        q = qtree._tree_points
+        if not (mul == 1.0 and div == 1.0 and not add.any()):
+            with np.errstate(over="ignore", invalid="ignore"):
+                q = (q * mul + add) / div
+            if not np.isfinite(q).all():
+                raise ValueError("transformed queries are not finite (scale or shift too large)")
+        if init is None:
+            start = np.full(len(q), -1, dtype=np.int64)
+        else:
+            init = np.asarray(init, dtype=np.int64)
+            if init.shape != (len(q),) or init.min() < 0 or init.max() >= len(self.points):
+                raise ValueError(f"init must be {len(q)} indices into {len(self.points)} points")
+            start = self._rank[init[qtree._order]]
+        _, found = _kdtree.nearest_blocks(self._tree_points, self._lo, self._hi, self._start,
+                                          self._end, self._left, self._depth,
+                                          np.ascontiguousarray(q), *qtree._blocks, start)
+        idx = np.empty(len(q), dtype=np.int64)
+        idx[qtree._order] = self._order[found]
+        return idx
+
+
+def _check_similarity(scale: float, shift: np.ndarray | None) -> tuple[float, np.ndarray]:
+    scale = float(scale)
+    if not (scale > 0 and np.isfinite(scale)):
+        raise ValueError(f"scale must be finite and > 0, got {scale}")
+    shift = np.zeros(3) if shift is None else np.asarray(shift, dtype=np.float64).reshape(3)
+    if not np.isfinite(shift).all():
+        raise ValueError(f"shift must be finite, got {shift}")
+    return scale, shift

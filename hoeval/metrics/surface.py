@@ -60,10 +60,8 @@ def nn_distances(gt_tree: PointTree, pred_tree: PointTree, scale: float = 1.0,
     shift : (3,) float64 or None
         Translation applied to the prediction after scaling, metres.
     """
-    sq_gp, idx_gp = pred_tree.query(gt_tree.points, scale, shift)
-    moved = pred_tree.points if shift is None and scale == 1.0 else (
-        pred_tree.points * scale + (0.0 if shift is None else shift))
-    sq_pg, idx_pg = gt_tree.query(moved)
+    sq_gp, idx_gp = pred_tree.query(gt_tree, scale, shift)
+    sq_pg, idx_pg = gt_tree.query_moved(pred_tree, scale, shift)
     return NNDistances(sq_gp, idx_gp, sq_pg, idx_pg)
 
 
