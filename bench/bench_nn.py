@@ -10,6 +10,7 @@ scale-translation ICP on the hand (both-way matches each iteration, the closed-f
 - ``block tree, cold``: the same tree without the warm start;
 - ``pykdtree``: pykdtree's KDTree (leaf size 16, one OpenMP thread), the toolkit's previous
   backend (skipped when pykdtree is not installed: ``pip install -e ".[bench]"``);
+  with the points in spatial order, as the toolkit gave them to it (sorted by face);
 - ``cKDTree``: scipy's cKDTree with ``workers=1``, the straightforward baseline.
 
 The table gives the milliseconds per sample (tree builds; queries), the ratio of each
@@ -32,7 +33,7 @@ from scipy.spatial import cKDTree
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_hoeval import scene  # noqa: E402
 
-from hoeval.metrics import Conventions  # noqa: E402
+from hoeval.metrics import Conventions, _kdtree  # noqa: E402
 from hoeval.metrics.align import fit_scale_translation, initial_scale_translation  # noqa: E402
 from hoeval.metrics.nn import PointTree, one_thread  # noqa: E402
 from hoeval.metrics.sample import SampleContext  # noqa: E402
@@ -128,8 +129,11 @@ def main(argv=None) -> int:
     run(backends["block tree, warm"], *([np.random.default_rng(0).random((64, 3))] * 4), 5, 1e-5)
     for k in range(args.samples):
         ctx = SampleContext(f"nn{k}", *scene(layer, k, 70, args.seed), conv)
-        sets = [ctx.surface(who, part).points for part in ("hand", "obj")
-                for who in ("pred", "gt")]
+        # Every backend gets the points in a k-d tree's spatial order: what helps a
+        # single-query tree most (1.5-2x over the sampler's random order; the toolkit's
+        # own tree reorders its points anyway).
+        sets = [pts[_kdtree.build(pts, 16)[1]] for pts in (
+            ctx.surface(who, part).points for part in ("hand", "obj") for who in ("pred", "gt"))]
         results = {}
         with one_thread():
             for name, make in backends.items():
@@ -138,8 +142,9 @@ def main(argv=None) -> int:
         ref = results["cKDTree"]
         iterations.append(ref["iterations"])
         for res in results.values():
-            same &= (res["iterations"] == ref["iterations"] and res["rms"] == ref["rms"]
-                     and np.array_equal(res["obj"], ref["obj"]))
+            same &= bool(res["iterations"] == ref["iterations"]
+                         and np.isclose(res["rms"], ref["rms"], rtol=1e-12, atol=0)
+                         and np.allclose(res["obj"], ref["obj"], rtol=1e-12, atol=0))
     ours = sums["block tree, warm"].sum()
     print(f"{args.samples} scenes, {args.points} points per surface, ICP iterations "
           f"{iterations}; ms per sample")
@@ -147,7 +152,7 @@ def main(argv=None) -> int:
     for name, (build, query) in sums.items():
         b, q = 1e3 * build / args.samples, 1e3 * query / args.samples
         print(f"{name:<18} {b:>7.1f} {q:>8.1f} {b + q:>7.1f} {(build + query) / ours:>15.2f}x")
-    print("same iterations, RMS and object distances in every backend:", same)
+    print("same iterations, RMS and object distances (to 1e-12) in every backend:", same)
     return 0 if same else 1
 
 

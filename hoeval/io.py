@@ -16,9 +16,11 @@ those into per-item problems so that one bad file never stops a run.
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numba
 import numpy as np
 import trimesh
 
@@ -107,28 +109,76 @@ def read_gt_index(gt_dir: str | Path) -> GtIndex:
 def _read_plain_obj(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     """Vertices and faces of an OBJ holding only ``v x y z`` then ``f a b c`` lines, else None.
 
-    That is what ``hoprep export-gt`` writes (hoprep.datasets.files.write_obj). One split of
-    the file into tokens instead of trimesh's per-line regular expressions: about 2.5x faster
-    on a 100k-face object, and the same numbers (the same decimal-to-double conversion).
-    Anything else (normals, texture coordinates, ``a/b/c`` faces, quads, comments, negative
-    indices) returns None and goes to trimesh.
+    That is what ``hoprep export-gt`` writes (hoprep.datasets.files.write_obj). A compiled
+    pass checks the layout line by line (a tag, exactly three fields of number characters,
+    every ``v`` line before the first ``f`` line), then numpy converts each section in one
+    call: about 2x faster than splitting the file into Python tokens, which was 2.5x faster
+    than trimesh's per-line regular expressions on a 100k-face object, and the same numbers
+    (the same correctly rounded decimal-to-double conversion). Anything else (normals,
+    texture coordinates, ``a/b/c`` faces, quads, comments, blank lines, negative indices,
+    CRLF line ends) returns None and goes to trimesh.
     """
     with open(path, "rb") as fh:
-        tokens = fh.read().split()
-    tags = tokens[0::4]
-    n_v = tags.count(b"v")
-    if len(tokens) % 4 or n_v == 0 or n_v + tags.count(b"f") != len(tags) \
-            or tags[:n_v].count(b"v") != n_v:  # every v line before the first f line
+        data = fh.read()
+    n_v, n_f, split = _plain_obj_layout(np.frombuffer(data, dtype=np.uint8))
+    if n_v <= 0 or n_f <= 0:
         return None
-    del tags
-    v_tok, f_tok = tokens[:4 * n_v], tokens[4 * n_v:]
-    del v_tok[0::4], f_tok[0::4]
-    try:
-        verts = np.array(v_tok, dtype=np.float64).reshape(-1, 3)
-        faces = np.array(f_tok, dtype=np.int64).reshape(-1, 3) - 1
-    except ValueError:  # e.g. "1/1/1" face entries
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy warns (does not raise) on an unparsable field
+        try:
+            verts = np.fromstring(data[:split].replace(b"v", b" "), dtype=np.float64, sep=" ")
+            faces = np.fromstring(data[split:].replace(b"f", b" "), dtype=np.int64, sep=" ")
+        except (ValueError, DeprecationWarning):
+            return None
+    if len(verts) != 3 * n_v or len(faces) != 3 * n_f:
         return None
-    return (verts, faces) if len(faces) and faces.min() >= 0 else None
+    faces = faces.reshape(-1, 3) - 1
+    return (verts.reshape(-1, 3), faces) if faces.min() >= 0 else None
+
+
+@numba.njit(cache=True)
+def _plain_obj_layout(data: np.ndarray) -> tuple[int, int, int]:
+    """``(vertex lines, face lines, byte offset of the first face line)``, or -1s.
+
+    Accepted: lines ``v F F F`` (F: characters of a decimal number) and then ``f I I I`` (I:
+    digits), fields separated by spaces, every line ended by a newline.
+    """
+    n, i = data.shape[0], 0
+    n_v = n_f = 0
+    split = -1
+    while i < n:
+        tag = data[i]
+        if tag == 118:                               # "v"
+            if n_f:
+                return -1, -1, -1                    # a vertex after the first face
+            n_v += 1
+        elif tag == 102:                             # "f"
+            if not n_f:
+                split = i
+            n_f += 1
+        else:
+            return -1, -1, -1
+        i += 1
+        fields = 0
+        while i < n and data[i] != 10:               # up to the newline
+            if data[i] != 32:
+                return -1, -1, -1
+            while i < n and data[i] == 32:
+                i += 1
+            if i >= n or data[i] == 10:
+                break                                # trailing spaces
+            fields += 1
+            while i < n and data[i] != 32 and data[i] != 10:
+                c = data[i]
+                digit = 48 <= c <= 57
+                if not (digit or (tag == 118 and (c == 46 or c == 43 or c == 45 or c == 101
+                                                  or c == 69))):      # . + - e E
+                    return -1, -1, -1
+                i += 1
+        if fields != 3 or i >= n:                    # three fields, and a newline
+            return -1, -1, -1
+        i += 1
+    return n_v, n_f, split
 
 
 def load_mesh(path: str | Path, max_extent_m: float = MAX_EXTENT_M) -> Mesh:

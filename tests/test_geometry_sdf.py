@@ -362,3 +362,19 @@ def test_mesh_far_from_origin_keeps_float64_accuracy():
                                atol=1e-6)
     near = signed_distance(v, f, pts - np.array([120.0, -80.0, 300.0]))
     np.testing.assert_array_equal(res.distance < 0, near.distance < 0)
+
+
+@pytest.mark.parametrize("sign_method", ["auto", "winding-number"])
+def test_few_queries_build_gives_the_same_distances(sign_method):
+    # the other BVH split and the per-query triangle table change the speed, not the answer
+    v, f = _blob(subdiv=3)
+    rng = np.random.default_rng(10)
+    pts = np.concatenate([_near_surface(v, f, 300, rng, 0.004), v[:20]])
+    full = MeshDistance(v, f, sign_method).signed_distance(pts)
+    light = MeshDistance(v, f, sign_method, few_queries=True).signed_distance(pts)
+    np.testing.assert_array_equal(light.distance, full.distance)
+    # a point nearest to a shared vertex or edge may get another of its faces (same point,
+    # up to the rounding of that face's arithmetic)
+    np.testing.assert_allclose(light.closest_point, full.closest_point, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(np.abs(light.distance), brute_force_distance(v, f, pts),
+                               rtol=0, atol=1e-8)

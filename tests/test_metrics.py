@@ -70,6 +70,19 @@ def test_fscore_is_strict_and_zero_when_nothing_matches():
         fscore(sq, sq, 0.0)
 
 
+def test_fscore_curve_equals_fscore_at_every_threshold():
+    rng = np.random.default_rng(11)
+    sq_gp, sq_pg = rng.exponential(1e-5, 3000), rng.exponential(3e-5, 2500)
+    sq_gp[:50] = 0.005 ** 2          # exactly at a threshold: not counted (strict <)
+    for thresholds in (surface.FSCORE_CURVE_MM, (5.0, 0.5, 1.0, 1.0, 20.0)):
+        curve = surface.fscore_curve(sq_gp, sq_pg, thresholds)
+        expected = [fscore(sq_gp, sq_pg, mm * 1e-3) for mm in thresholds]
+        np.testing.assert_array_equal(curve, expected)
+    assert np.all(np.diff(surface.fscore_curve(sq_gp, sq_pg)) >= 0)
+    far = np.ones(10)
+    np.testing.assert_array_equal(surface.fscore_curve(far, far, (1.0, 2.0)), [0.0, 0.0])
+
+
 def test_transformed_query_equals_tree_on_transformed_points():
     pts, q = sphere_points(3000, 0.05, 3), sphere_points(2000, 0.05, 4)
     s, t = 1.3, np.array([0.01, -0.02, 0.03])

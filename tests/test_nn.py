@@ -15,7 +15,7 @@ from hoeval.metrics.nn import PointTree
 def brute_force(points: np.ndarray, queries: np.ndarray) -> np.ndarray:
     """Squared distance from each query to its nearest point, by comparing all pairs."""
     diff = queries[:, None, :] - points[None, :, :]
-    return np.einsum("ijk,ijk->ij", diff, diff).min(axis=1)
+    return ((diff[..., 0] ** 2 + diff[..., 1] ** 2) + diff[..., 2] ** 2).min(axis=1)
 
 
 def surface_points(n: int, seed: int, center=(0.0, 0.0, 0.0)) -> np.ndarray:
@@ -33,7 +33,8 @@ def assert_exact(tree: PointTree, queries, sq: np.ndarray, idx: np.ndarray,
     q = queries.points if isinstance(queries, PointTree) else np.asarray(queries)
     mapped = tree.points * scale + np.asarray(shift)
     ref_d, ref_i = cKDTree(mapped).query(q, k=2)
-    np.testing.assert_array_equal(sq, np.einsum("ij,ij->i", mapped[idx] - q, mapped[idx] - q))
+    diff = mapped[idx] - q
+    np.testing.assert_array_equal(sq, (diff[:, 0] ** 2 + diff[:, 1] ** 2) + diff[:, 2] ** 2)
     np.testing.assert_allclose(np.sqrt(sq), ref_d[:, 0], rtol=1e-12, atol=1e-15)
     # Indices agree wherever the nearest point is unique (random data: everywhere).
     unique = ref_d[:, 0] < ref_d[:, 1] if len(tree.points) > 1 else np.ones(len(q), bool)

@@ -128,10 +128,23 @@ def test_plain_obj_reader_equals_trimesh(tmp_path):
     slashed = v + "".join(f"f {a + 1}/1 {b + 1}/1 {c + 1}/1\n" for a, b, c in faces)
     interleaved = "v 0 0 0\nf 1 2 3\nv 1 0 0\nv 0 1 0\n"
     commented = "# a comment\n" + v + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces)
+    f = "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces)
+    crlf = (v + f).replace("\n", "\r\n")
+    four_fields = v.replace("\n", " 1\n", 1) + f
+    bad_number = v.replace(" ", " 1.2.", 1) + f        # number characters, not a number
+    blank_line = v + "\n" + f
+    no_final_newline = (v + f)[:-1]
     for name, text in (("slashed", slashed), ("interleaved", interleaved),
-                       ("commented", commented)):
-        (tmp_path / f"{name}.obj").write_text(text)
-        assert _read_plain_obj(tmp_path / f"{name}.obj") is None
+                       ("commented", commented), ("crlf", crlf), ("four_fields", four_fields),
+                       ("bad_number", bad_number), ("blank_line", blank_line),
+                       ("no_final_newline", no_final_newline)):
+        (tmp_path / f"{name}.obj").write_bytes(text.encode())
+        assert _read_plain_obj(tmp_path / f"{name}.obj") is None, name
+    # Runs of spaces and trailing spaces are still plain.
+    spaced = (v + f).replace(" ", "  ").replace("\n", " \n")
+    (tmp_path / "spaced.obj").write_text(spaced)
+    plain = _read_plain_obj(tmp_path / "spaced.obj")
+    assert np.array_equal(plain[0], verts) and np.array_equal(plain[1], faces)
     for name in ("commented",):
         mesh = load_mesh(tmp_path / f"{name}.obj")
         assert np.array_equal(mesh.vertices, verts) and np.array_equal(mesh.faces, faces)

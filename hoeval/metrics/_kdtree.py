@@ -33,7 +33,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["build", "leaf_blocks", "nearest_blocks"]
+__all__ = ["build", "leaf_blocks", "nearest_blocks", "match"]
 
 # Deeper than this, nodes split at the median index (bounded depth on pathological inputs).
 _MIDPOINT_DEPTH = 40
@@ -289,4 +289,46 @@ def nearest_blocks(pts, lo, hi, start, end, left, depth, queries, b_start, b_end
                     best, best_i = _scan_leaf(pts, start[node], end[node], q0, q1, q2,
                                               best, best_i)
             sq[i], index[i] = best, best_i
+    return sq, index
+
+
+@numba.njit(cache=True)
+def match(pts, order, rank, lo, hi, start, end, left, depth, q_pts, q_order, b_start, b_end,
+          mul, add, div, tree_scale, tree_shift, q_scale, q_shift, init):
+    """:func:`nearest_blocks` between two trees, with the frames of both applied inside.
+
+    The queries (``q_pts``: the query tree's points in its tree order) are searched at
+    ``(q * mul + add) / div`` in the target's frame; each answer's squared distance is
+    reported as ``|(p * tree_scale + tree_shift) - (q * q_scale + q_shift)|^2`` (the squares
+    of x, y and z summed in that order). ``init``: a target index (input order) per query
+    (input order), or an empty array for none.
+
+    Returns
+    -------
+    sq : (M,) float64
+        Reported squared distances, in the queries' input order.
+    index : (M,) int64
+        Index of the nearest target point in the target's input order.
+    """
+    m = q_pts.shape[0]
+    queries = np.empty((m, 3))
+    for k in range(m):
+        for c in range(3):
+            queries[k, c] = (q_pts[k, c] * mul + add[c]) / div
+    seeds = np.full(m, -1, dtype=np.int64)
+    if init.shape[0] == m:
+        for k in range(m):
+            seeds[k] = rank[init[q_order[k]]]
+    _, found = nearest_blocks(pts, lo, hi, start, end, left, depth, queries, b_start, b_end,
+                              seeds)
+    sq = np.empty(m)
+    index = np.empty(m, dtype=np.int64)
+    for k in range(m):
+        j, i = found[k], q_order[k]
+        index[i] = order[j]
+        d = 0.0
+        for c in range(3):
+            v = (pts[j, c] * tree_scale + tree_shift[c]) - (q_pts[k, c] * q_scale + q_shift[c])
+            d += v * v
+        sq[i] = d
     return sq, index

@@ -19,12 +19,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from hoeval.metrics.nn import PointTree
 from hoeval.metrics.surface import NNDistances
 
-__all__ = ["Similarity", "initial_scale_translation", "fit_scale_translation",
+__all__ = ["Similarity", "initial_scale_translation", "fit_scale_translation", "fit_matched",
            "scale_translation_icp"]
 
 
@@ -90,7 +91,7 @@ def fit_scale_translation(p: np.ndarray, q: np.ndarray) -> tuple[float, np.ndarr
     Parameters
     ----------
     p, q : (K, 3) float64
-        Paired points.
+        Paired points, K >= 1.
 
     Returns
     -------
@@ -107,10 +108,64 @@ def fit_scale_translation(p: np.ndarray, q: np.ndarray) -> tuple[float, np.ndarr
     >>> round(s, 12), t.round(12).tolist()
     (2.0, [0.0, 0.0, 1.0])
     """
-    p_mean, q_mean = p.mean(axis=0), q.mean(axis=0)
-    pc = p - p_mean
-    denom = float(np.einsum("ij,ij->", pc, pc))
-    scale = float(np.einsum("ij,ij->", pc, q - q_mean)) / denom if denom > 0 else 0.0
+    p = np.ascontiguousarray(p, dtype=np.float64)
+    q = np.ascontiguousarray(q, dtype=np.float64)
+    if p.shape != q.shape or p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
+        raise ValueError(f"p and q must be equal non-empty (K, 3) arrays, got {p.shape}, {q.shape}")
+    return fit_matched(p, q, np.arange(len(p)), np.zeros(0, dtype=np.int64))
+
+
+def fit_matched(src: np.ndarray, dst: np.ndarray, idx_sd: np.ndarray,
+                idx_ds: np.ndarray) -> tuple[float, np.ndarray]:
+    """:func:`fit_scale_translation` over both-way matches, without gathering the pairs.
+
+    The pairs are ``(src[i], dst[idx_sd[i]])`` for every ``i`` and ``(src[idx_ds[j]], dst[j])``
+    for every ``j``: one ICP iteration's matches. Sums are taken in blocks of 256 terms
+    (float64 error like numpy's pairwise sums).
+    """
+    scale, shift = _fit_kernel(src, dst, np.asarray(idx_sd, dtype=np.int64),
+                               np.asarray(idx_ds, dtype=np.int64))
+    return float(scale), shift
+
+
+_BLOCK = 256
+
+
+@numba.njit(cache=True)
+def _pair(src, dst, idx_sd, idx_ds, k):
+    """Row indices (into src, dst) of pair ``k``."""
+    n1 = idx_sd.shape[0]
+    if k < n1:
+        return k, idx_sd[k]
+    return idx_ds[k - n1], k - n1
+
+
+@numba.njit(cache=True)
+def _fit_kernel(src, dst, idx_sd, idx_ds):
+    n = idx_sd.shape[0] + idx_ds.shape[0]
+    total = np.zeros(6)          # sum p (3), sum q (3)
+    part = np.zeros(6)
+    for k in range(n):
+        i, j = _pair(src, dst, idx_sd, idx_ds, k)
+        for c in range(3):
+            part[c] += src[i, c]
+            part[3 + c] += dst[j, c]
+        if (k + 1) % _BLOCK == 0 or k == n - 1:
+            total += part
+            part[:] = 0.0
+    p_mean, q_mean = total[:3] / n, total[3:] / n
+    pp = pq = pp_part = pq_part = 0.0
+    for k in range(n):
+        i, j = _pair(src, dst, idx_sd, idx_ds, k)
+        for c in range(3):
+            a = src[i, c] - p_mean[c]
+            pp_part += a * a
+            pq_part += a * (dst[j, c] - q_mean[c])
+        if (k + 1) % _BLOCK == 0 or k == n - 1:
+            pp += pp_part
+            pq += pq_part
+            pp_part = pq_part = 0.0
+    scale = pq / pp if pp > 0 else 0.0
     return scale, q_mean - scale * p_mean
 
 
@@ -149,9 +204,7 @@ def scale_translation_icp(src: PointTree, dst: PointTree, max_iter: int = 100,
         if prev - rms < tol_m:
             break
         prev = rms
-        p = np.concatenate([src.points, src.points[idx_ds]])
-        q = np.concatenate([dst.points[idx_sd], dst.points])
-        new_scale, new_shift = fit_scale_translation(p, q)
+        new_scale, new_shift = fit_matched(src.points, dst.points, idx_sd, idx_ds)
         if not new_scale > 0:
             break
         scale, shift = new_scale, new_shift

@@ -127,12 +127,10 @@ class PointTree:
         """
         scale, shift = _check_similarity(scale, shift)
         qtree = queries if isinstance(queries, PointTree) else PointTree(queries)
-        # Queries in the tree's frame: (x - t) / s (exact for the identity).
-        idx = self._nearest(qtree, 1.0, -shift, scale, init)
-        # Distances recomputed in the query frame, so they equal those of a tree built on the
-        # transformed points (to the last bit of the subtraction), not a rescaled value.
-        diff = (self.points[idx] * scale + shift) - qtree.points
-        return np.einsum("ij,ij->i", diff, diff), idx
+        # Searched in the tree's frame at (x - t) / s (exact for the identity); distances
+        # reported in the query frame, |(s p + t) - x|, so they equal those of a tree built
+        # on the transformed points (to the last bit of the subtraction), not a rescaled value.
+        return self._match(qtree, 1.0, -shift, scale, scale, shift, 1.0, _ZERO, init)
 
     def query_moved(self, queries: "PointTree", scale: float = 1.0,
                     shift: np.ndarray | None = None, *,
@@ -143,32 +141,34 @@ class PointTree:
         and returns as there; distances are measured to the moved queries.
         """
         scale, shift = _check_similarity(scale, shift)
-        idx = self._nearest(queries, scale, shift, 1.0, init)
-        diff = self.points[idx] - (queries.points * scale + shift)
-        return np.einsum("ij,ij->i", diff, diff), idx
+        return self._match(queries, scale, shift, 1.0, 1.0, _ZERO, scale, shift, init)
 
-    def _nearest(self, qtree: "PointTree", mul: float, add: np.ndarray, div: float,
-                 init: np.ndarray | None) -> np.ndarray:
-        """Indices into ``points`` of the nearest point to each ``(q * mul + add) / div``."""
-        q = qtree._tree_points
+    def _match(self, qtree: "PointTree", mul, add, div, tree_scale, tree_shift, q_scale,
+               q_shift, init) -> tuple[np.ndarray, np.ndarray]:
+        """Search at ``(q * mul + add) / div``; report ``|(p s_t + t_t) - (q s_q + t_q)|^2``."""
         if not (mul == 1.0 and div == 1.0 and not add.any()):
+            lo, hi = qtree._lo[0], qtree._hi[0]   # the queries' box bounds every query
             with np.errstate(over="ignore", invalid="ignore"):
-                q = (q * mul + add) / div
-            if not np.isfinite(q).all():
+                corners = (np.stack([lo, hi]) * mul + add) / div
+            if not np.isfinite(corners).all():
                 raise ValueError("transformed queries are not finite (scale or shift too large)")
         if init is None:
-            start = np.full(len(q), -1, dtype=np.int64)
+            init = _NO_INIT
         else:
             init = np.asarray(init, dtype=np.int64)
-            if init.shape != (len(q),) or init.min() < 0 or init.max() >= len(self.points):
-                raise ValueError(f"init must be {len(q)} indices into {len(self.points)} points")
-            start = self._rank[init[qtree._order]]
-        _, found = _kdtree.nearest_blocks(self._tree_points, self._lo, self._hi, self._start,
-                                          self._end, self._left, self._depth,
-                                          np.ascontiguousarray(q), *qtree._blocks, start)
-        idx = np.empty(len(q), dtype=np.int64)
-        idx[qtree._order] = self._order[found]
-        return idx
+            if init.shape != (len(qtree.points),) or init.min() < 0 \
+                    or init.max() >= len(self.points):
+                raise ValueError(f"init must be {len(qtree.points)} indices into "
+                                 f"{len(self.points)} points")
+        return _kdtree.match(self._tree_points, self._order, self._rank, self._lo, self._hi,
+                             self._start, self._end, self._left, self._depth,
+                             qtree._tree_points, qtree._order, *qtree._blocks,
+                             float(mul), add, float(div), float(tree_scale), tree_shift,
+                             float(q_scale), q_shift, init)
+
+
+_ZERO = np.zeros(3)
+_NO_INIT = np.zeros(0, dtype=np.int64)
 
 
 def _check_similarity(scale: float, shift: np.ndarray | None) -> tuple[float, np.ndarray]:

@@ -66,11 +66,7 @@ def sample_points(mesh: Mesh, n: int, rng: np.random.Generator) -> tuple[np.ndar
     """``n`` area-uniform surface points (N, 3) and the unit normals of their faces (N, 3)."""
     unit, area = face_normals(mesh.vertices, mesh.faces)
     points, face = sample_surface(mesh.vertices, mesh.faces, n, rng, areas=area)
-    # Ordered by face: neighbouring faces are near each other in mesh order, so queries in
-    # this order hit the k-d tree's cache far better (about 1.3x faster nearest neighbours).
-    # Every metric is a mean over points: the order only moves the last bits of a sum.
-    order = np.argsort(face, kind="stable")
-    points, face = points[order], face[order]
+    # In the sampler's order: the k-d tree groups the points by place itself.
     # Zero-area faces are never sampled (inverse-CDF draw), so every normal here is unit.
     return points, unit[face]
 
@@ -214,10 +210,16 @@ class SampleContext:
             return None  # the IoU family meets (and reports) the same problem itself
 
     def mesh_distance(self, who: str, part: str) -> MeshDistance:
-        """A reusable distance / inside-test structure on a mesh (NEGATIVE INSIDE)."""
+        """A reusable distance / inside-test structure on a mesh (NEGATIVE INSIDE).
+
+        Built for few queries: the scorer asks it for the hand vertices inside the object
+        (and, under the other inside-test conventions, for the grid points inside the hand),
+        thousands of points at most, where building the faster BVH would cost more.
+        """
         def make():
             mesh = self.mesh(who, part)
-            return MeshDistance(mesh.vertices, mesh.faces, sign_method=self.conv.inside_test)
+            return MeshDistance(mesh.vertices, mesh.faces, sign_method=self.conv.inside_test,
+                                few_queries=True)
         return self._cached(("mesh_distance", who, part), make)
 
     # -- failure handling ---------------------------------------------------------------

@@ -84,6 +84,12 @@ class MeshDistance:
         oriented (after welding vertices at equal positions), else the winding number;
         ``"winding-number"`` forces the winding number. The method finally used (with the
         self-intersection fallback) is in :attr:`sign_method` and in every result.
+    few_queries : bool
+        Build for a few hundred query points rather than tens of thousands: fcpw's BVH is
+        split at the centre of the longest axis (built 2-3x faster than the surface-area
+        heuristic, queried a little slower), and the float64 triangle table is made at each
+        query for the faces found only. The same distances either way (``hoeval`` uses it
+        for the hand vertices inside an object).
 
     Examples
     --------
@@ -95,7 +101,7 @@ class MeshDistance:
     ([-0.5, 2.0], 'pseudonormal')
     """
 
-    def __init__(self, vertices, faces, sign_method: str = "auto"):
+    def __init__(self, vertices, faces, sign_method: str = "auto", few_queries: bool = False):
         if sign_method not in _SIGN_METHODS:
             raise InputError(None, f"sign_method must be one of {_SIGN_METHODS}, got {sign_method!r}")
         self.vertices, self.faces = as_mesh(vertices, faces)
@@ -121,8 +127,10 @@ class MeshDistance:
         self._scene.set_object_vertices(
             np.asfortranarray(self.vertices - self._center, dtype=np.float32), 0)
         self._scene.set_object_triangles(np.asfortranarray(self.faces, dtype=np.int32), 0)
-        self._scene.build(fcpw.aggregate_type.bvh_surface_area, True)
-        self._triangles = TriangleTable(self.vertices, self.faces)
+        self._scene.build(fcpw.aggregate_type.bvh_longest_axis_center if few_queries
+                          else fcpw.aggregate_type.bvh_surface_area, True)
+        #: None with ``few_queries``: each query tabulates the faces it found.
+        self._triangles = None if few_queries else TriangleTable(self.vertices, self.faces)
 
     def _prepare_pseudonormals(self, welded_vertices: np.ndarray, twins: np.ndarray) -> None:
         face_n, edge_n, vertex_n = _topology.pseudo_normals(welded_vertices, self._welded,
@@ -193,10 +201,13 @@ class MeshDistance:
         distance, closest_t, outside = np.empty(n), np.empty((3, n)), np.empty(n, bool)
         # The exact float64 step, in the points' own order (its small per-face tables need
         # no coherence) and after all fcpw queries (which would evict its arrays from cache).
+        table, local = self._triangles, face
+        if table is None:
+            found, local = np.unique(face, return_inverse=True)
+            table = TriangleTable(self.vertices, self.faces[found])
         for start in range(0, n, _CHUNK_POINTS):
             span = slice(start, min(start + _CHUNK_POINTS, n))
-            closest_t[:, span], region, offset = self._triangles.closest(pts_t[:, span],
-                                                                          face[span])
+            closest_t[:, span], region, offset = table.closest(pts_t[:, span], local[span])
             distance[span] = np.sqrt(offset[0] ** 2 + offset[1] ** 2 + offset[2] ** 2)
             if signed:
                 outside[span] = self._pseudonormal_outside(offset, face[span], region)
