@@ -181,6 +181,65 @@ def _plain_obj_layout(data: np.ndarray) -> tuple[int, int, int]:
     return n_v, n_f, split
 
 
+_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2",
+              "int16": "i2", "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4",
+              "uint": "u4", "uint32": "u4", "float": "f4", "float32": "f4", "double": "f8",
+              "float64": "f8"}
+
+
+def _read_plain_ply(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """Vertices and faces of a binary PLY of triangles (what trimesh and gSDF write), else None.
+
+    Accepted: ``format binary_little_endian`` or ``binary_big_endian``, an ``element vertex``
+    of scalar properties including x, y and z, then an ``element face`` with the single
+    property ``list <count> <index> vertex_indices`` (or ``vertex_index``), every count 3,
+    and nothing after the faces. The arrays are read in place by numpy (about 10x faster
+    than trimesh's loader, which also hashes them). Anything else (ASCII, quads, more
+    elements, texture coordinates) returns None and goes to trimesh.
+    """
+    with open(path, "rb") as fh:
+        data = fh.read()
+    end = data.find(b"end_header\n")
+    if not data.startswith(b"ply\n") or end < 0:
+        return None
+    lines = data[:end].decode("ascii", "replace").split("\n")[1:]
+    order, elements = None, []
+    for line in lines:
+        words = line.split()
+        if not words or words[0] in ("comment", "obj_info"):
+            continue
+        if words[0] == "format" and len(words) == 3:
+            order = {"binary_little_endian": "<", "binary_big_endian": ">"}.get(words[1])
+        elif words[0] == "element" and len(words) == 3 and words[2].isdigit():
+            elements.append((words[1], int(words[2]), []))
+        elif words[0] == "property" and elements:
+            elements[-1][2].append(words[1:])
+        else:
+            return None
+    if order is None or [e[0] for e in elements] != ["vertex", "face"]:
+        return None
+    (_, n_v, v_props), (_, n_f, f_props) = elements
+    try:
+        v_dtype = np.dtype([(name, order + _PLY_TYPES[kind]) for kind, name in v_props])
+        (kind, count_t, index_t, name), = f_props
+        if kind != "list" or name not in ("vertex_indices", "vertex_index"):
+            return None
+        f_dtype = np.dtype([("n", order + _PLY_TYPES[count_t]),
+                            ("i", order + _PLY_TYPES[index_t], 3)])
+    except (KeyError, TypeError, ValueError):  # unknown type, a list vertex property, ...
+        return None
+    body = end + len(b"end_header\n")
+    if not {"x", "y", "z"} <= set(v_dtype.names) or n_v == 0 or n_f == 0 \
+            or len(data) != body + n_v * v_dtype.itemsize + n_f * f_dtype.itemsize:
+        return None
+    vertex = np.frombuffer(data, v_dtype, n_v, body)
+    face = np.frombuffer(data, f_dtype, n_f, body + n_v * v_dtype.itemsize)
+    if not np.all(face["n"] == 3):
+        return None
+    verts = np.stack([vertex["x"], vertex["y"], vertex["z"]], axis=1).astype(np.float64)
+    return verts, face["i"].astype(np.int64)
+
+
 def load_mesh(path: str | Path, max_extent_m: float = MAX_EXTENT_M) -> Mesh:
     """Load a triangle mesh (``.ply``, ``.obj``, ``.glb``; a scene is merged into one mesh).
 
@@ -192,7 +251,8 @@ def load_mesh(path: str | Path, max_extent_m: float = MAX_EXTENT_M) -> Mesh:
     """
     path = require_file(path)
     try:
-        plain = _read_plain_obj(path) if path.suffix.lower() == ".obj" else None
+        plain = {".obj": _read_plain_obj, ".ply": _read_plain_ply}.get(
+            path.suffix.lower(), lambda _: None)(path)
         if plain is not None:
             verts, faces = plain
         else:

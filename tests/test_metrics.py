@@ -92,6 +92,24 @@ def test_transformed_query_equals_tree_on_transformed_points():
     np.testing.assert_allclose(sq_a, sq_b, rtol=1e-12, atol=1e-18)
 
 
+def test_fit_over_matches_equals_the_fit_over_gathered_pairs():
+    rng = np.random.default_rng(12)
+    src = sphere_points(3000, 0.05, 13) * [1.0, 0.7, 0.5]
+    dst = src * 1.1 + [0.01, 0.0, -0.02] + rng.normal(0, 1e-3, src.shape)
+    idx_sd, idx_ds = rng.integers(0, 3000, 3000), rng.integers(0, 3000, 3000)
+    scale, shift = align.fit_matched(src, dst, idx_sd, idx_ds)
+    p, q = np.concatenate([src, src[idx_ds]]), np.concatenate([dst[idx_sd], dst])
+    pc, qc = p - p.mean(axis=0), q - q.mean(axis=0)
+    ref_scale = np.sum(pc * qc) / np.sum(pc * pc)          # the closed form, in numpy
+    ref_shift = q.mean(axis=0) - ref_scale * p.mean(axis=0)
+    assert align.fit_scale_translation(p, q)[0] == pytest.approx(ref_scale, rel=1e-13)
+    assert scale == pytest.approx(ref_scale, rel=1e-13)
+    np.testing.assert_allclose(shift, ref_shift, rtol=0, atol=1e-15)
+    # exact pairs: the transform itself
+    scale, shift = align.fit_matched(src, dst, np.arange(3000), np.arange(3000))
+    assert scale == pytest.approx(1.1, rel=1e-2)
+
+
 @pytest.mark.parametrize("scale,shift", [(1.25, (0.02, -0.01, 0.03)), (0.8, (0.0, 0.05, 0.0))])
 def test_icp_recovers_scale_and_shift(scale, shift):
     # A non-symmetric shape (ellipsoid), so the alignment has one right answer.

@@ -148,3 +148,51 @@ def test_plain_obj_reader_equals_trimesh(tmp_path):
     for name in ("commented",):
         mesh = load_mesh(tmp_path / f"{name}.obj")
         assert np.array_equal(mesh.vertices, verts) and np.array_equal(mesh.faces, faces)
+
+
+def test_binary_ply_reader_equals_trimesh(tmp_path):
+    import trimesh
+
+    from hoeval.io import _read_plain_ply
+    verts, faces = obj_mesh(2)
+    tm = trimesh.Trimesh(verts, faces, process=False)
+    cases = {"float": trimesh.exchange.ply.export_ply(tm),                 # what gSDF writes
+             "normals": trimesh.exchange.ply.export_ply(tm, include_attributes=True,
+                                                        vertex_normal=True)}
+    header = (f"ply\nformat binary_big_endian 1.0\nelement vertex {len(verts)}\n"
+              "property double x\nproperty double y\nproperty double z\nproperty uchar red\n"
+              f"element face {len(faces)}\nproperty list uchar uint vertex_indices\n"
+              "end_header\n").encode()
+    rows = np.zeros(len(verts), dtype=[("xyz", ">f8", 3), ("red", "u1")])
+    rows["xyz"] = verts
+    tris = np.zeros(len(faces), dtype=[("n", "u1"), ("i", ">u4", 3)])
+    tris["n"], tris["i"] = 3, faces
+    cases["double_big_endian"] = header + rows.tobytes() + tris.tobytes()
+    for name, data in cases.items():
+        (tmp_path / f"{name}.ply").write_bytes(data)
+        plain = _read_plain_ply(tmp_path / f"{name}.ply")
+        ref = trimesh.load(tmp_path / f"{name}.ply", force="mesh", process=False,
+                           maintain_order=True)
+        assert np.array_equal(plain[0], ref.vertices) and np.array_equal(plain[1], ref.faces), name
+        mesh = load_mesh(tmp_path / f"{name}.ply")
+        assert np.array_equal(mesh.vertices, ref.vertices) and np.array_equal(mesh.faces, faces)
+    np.testing.assert_array_equal(_read_plain_ply(tmp_path / "double_big_endian.ply")[0], verts)
+    # Anything else goes to trimesh (and a damaged file is an error naming it).
+    square = np.zeros(1, dtype=[("n", "u1"), ("i", "<i4", 4)])
+    square["n"], square["i"] = 4, [0, 1, 2, 3]
+    quad = (b"ply\nformat binary_little_endian 1.0\nelement vertex 4\nproperty float x\n"
+            b"property float y\nproperty float z\nelement face 1\n"
+            b"property list uchar int vertex_indices\nend_header\n"
+            + np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], "<f4").tobytes()
+            + square.tobytes())
+    others = {"ascii": trimesh.exchange.ply.export_ply(tm, encoding="ascii"), "quad": quad,
+              "trailing": cases["float"] + b"\0\0\0\0",
+              "truncated": cases["float"][:-4],
+              "no_faces": cases["float"].replace(b"element face", b"element edge")}
+    for name, data in others.items():
+        (tmp_path / f"{name}.ply").write_bytes(data)
+        assert _read_plain_ply(tmp_path / f"{name}.ply") is None, name
+    mesh = load_mesh(tmp_path / "ascii.ply")
+    assert np.allclose(mesh.vertices, verts, atol=1e-6) and np.array_equal(mesh.faces, faces)
+    with pytest.raises(InputError, match="truncated.ply"):
+        load_mesh(tmp_path / "truncated.ply")

@@ -132,41 +132,45 @@ _BLOCK = 256
 
 
 @numba.njit(cache=True)
-def _pair(src, dst, idx_sd, idx_ds, k):
-    """Row indices (into src, dst) of pair ``k``."""
-    n1 = idx_sd.shape[0]
-    if k < n1:
-        return k, idx_sd[k]
-    return idx_ds[k - n1], k - n1
-
-
-@numba.njit(cache=True)
 def _fit_kernel(src, dst, idx_sd, idx_ds):
-    n = idx_sd.shape[0] + idx_ds.shape[0]
-    total = np.zeros(6)          # sum p (3), sum q (3)
-    part = np.zeros(6)
-    for k in range(n):
-        i, j = _pair(src, dst, idx_sd, idx_ds, k)
-        for c in range(3):
-            part[c] += src[i, c]
-            part[3 + c] += dst[j, c]
-        if (k + 1) % _BLOCK == 0 or k == n - 1:
-            total += part
-            part[:] = 0.0
-    p_mean, q_mean = total[:3] / n, total[3:] / n
-    pp = pq = pp_part = pq_part = 0.0
-    for k in range(n):
-        i, j = _pair(src, dst, idx_sd, idx_ds, k)
-        for c in range(3):
-            a = src[i, c] - p_mean[c]
-            pp_part += a * a
-            pq_part += a * (dst[j, c] - q_mean[c])
-        if (k + 1) % _BLOCK == 0 or k == n - 1:
-            pp += pp_part
-            pq += pq_part
-            pp_part = pq_part = 0.0
+    n1, n2 = idx_sd.shape[0], idx_ds.shape[0]
+    n = n1 + n2
+    # Pass 1: the means. Pair k is (src[i], dst[j]) with (i, j) = (k, idx_sd[k]) for
+    # k < n1, else (idx_ds[k - n1], k - n1).
+    total = np.zeros(6)
+    for b0 in range(0, n, _BLOCK):
+        s0 = s1 = s2 = t0 = t1 = t2 = 0.0
+        for k in range(b0, min(b0 + _BLOCK, n)):
+            i, j = (k, idx_sd[k]) if k < n1 else (idx_ds[k - n1], k - n1)
+            s0 += src[i, 0]
+            s1 += src[i, 1]
+            s2 += src[i, 2]
+            t0 += dst[j, 0]
+            t1 += dst[j, 1]
+            t2 += dst[j, 2]
+        total[0] += s0
+        total[1] += s1
+        total[2] += s2
+        total[3] += t0
+        total[4] += t1
+        total[5] += t2
+    pm0, pm1, pm2 = total[0] / n, total[1] / n, total[2] / n
+    qm0, qm1, qm2 = total[3] / n, total[4] / n, total[5] / n
+    # Pass 2: the centred sums.
+    pp = pq = 0.0
+    for b0 in range(0, n, _BLOCK):
+        bpp = bpq = 0.0
+        for k in range(b0, min(b0 + _BLOCK, n)):
+            i, j = (k, idx_sd[k]) if k < n1 else (idx_ds[k - n1], k - n1)
+            a0, a1, a2 = src[i, 0] - pm0, src[i, 1] - pm1, src[i, 2] - pm2
+            bpp += a0 * a0 + a1 * a1 + a2 * a2
+            bpq += a0 * (dst[j, 0] - qm0) + a1 * (dst[j, 1] - qm1) + a2 * (dst[j, 2] - qm2)
+        pp += bpp
+        pq += bpq
     scale = pq / pp if pp > 0 else 0.0
-    return scale, q_mean - scale * p_mean
+    shift = np.empty(3)
+    shift[0], shift[1], shift[2] = qm0 - scale * pm0, qm1 - scale * pm1, qm2 - scale * pm2
+    return scale, shift
 
 
 def scale_translation_icp(src: PointTree, dst: PointTree, max_iter: int = 100,
