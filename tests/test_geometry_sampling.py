@@ -57,6 +57,28 @@ def test_zero_area_faces_are_never_chosen_and_bad_input_is_rejected():
         sample_surface(v, f, -1, np.random.default_rng(0))
 
 
+def test_sample_surface_makes_trimesh_draws_and_face_normals_are_np_cross():
+    from hoprep.geometry._arrays import face_normals
+    mesh = trimesh.creation.icosphere(3)
+    v = mesh.vertices * [0.05, 0.03, 0.02] + [0.0, 0.1, 0.5]
+    f = np.r_[mesh.faces, [[0, 0, 1]], [[2, 3, 3]]]            # two degenerate faces
+    unit, area = face_normals(v, f)
+    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    norm = np.sqrt(cross[:, 0] ** 2 + cross[:, 1] ** 2 + cross[:, 2] ** 2)
+    np.testing.assert_array_equal(area, 0.5 * norm)
+    np.testing.assert_array_equal(unit[:-2], cross[:-2] / norm[:-2, None])
+    np.testing.assert_array_equal(unit[-2:], 0.0)
+    with pytest.raises(InputError, match="outside"):
+        face_normals(v, f + len(v))
+    # The same faces as trimesh's sampler from the same generator (the draws are searched
+    # in sorted order inside), and the same points to rounding.
+    points, face = sample_surface(v, f, 5000, np.random.default_rng(3))
+    ref_points, ref_face = trimesh.sample.sample_surface(
+        trimesh.Trimesh(v, f, process=False), 5000, seed=np.random.default_rng(3))
+    np.testing.assert_array_equal(face, ref_face)
+    np.testing.assert_allclose(points, ref_points, rtol=0, atol=1e-15)
+
+
 def test_sdf_sample_points_follow_the_recipe():
     s = trimesh.creation.icosphere(4, radius=0.5)
     pts, src = sdf_sample_points(s.vertices, s.faces, np.random.default_rng(2))

@@ -44,30 +44,53 @@ _MAX_ENTRIES_PER_FACE = 32
 
 @numba.njit(cache=True)
 def _edge_balance_zero(faces: np.ndarray, n_vertices: int) -> bool:
-    """True when every undirected edge is used equally often in both directions."""
-    n_edges = 3 * faces.shape[0]
-    size = 1
-    while size < 2 * n_edges:
-        size *= 2
-    keys = np.full(size, -1, dtype=np.int64)
-    balance = np.zeros(size, dtype=np.int64)
-    mask = size - 1
-    for f in range(faces.shape[0]):
+    """True when every undirected edge is used equally often in both directions.
+
+    The half-edges are bucketed by their lower vertex (a counting sort), then each vertex's
+    few edges are balanced per upper vertex: no hash table to allocate and clear.
+    """
+    n_faces = faces.shape[0]
+    start = np.zeros(n_vertices + 1, dtype=np.int64)
+    for f in range(n_faces):
         for k in range(3):
-            a = faces[f, k]
-            b = faces[f, (k + 1) % 3]
-            if a == b:
-                continue  # a degenerate edge has no direction: it cannot unbalance w
-            lo, hi, sign = (a, b, 1) if a < b else (b, a, -1)
-            key = lo * n_vertices + hi
-            slot = (key * 0x5851F42D4C957F2D) & mask  # int64 multiply, wrapping
-            while keys[slot] != -1 and keys[slot] != key:
-                slot = (slot + 1) & mask
-            keys[slot] = key
-            balance[slot] += sign
-    for slot in range(size):
-        if balance[slot] != 0:
-            return False
+            a, b = faces[f, k], faces[f, (k + 1) % 3]
+            if a != b:  # a degenerate edge has no direction: it cannot unbalance w
+                start[min(a, b) + 1] += 1
+    for v in range(n_vertices):
+        start[v + 1] += start[v]
+    fill = start[:-1].copy()
+    upper = np.empty(start[n_vertices], dtype=np.int64)
+    sign = np.empty(start[n_vertices], dtype=np.int64)
+    for f in range(n_faces):
+        for k in range(3):
+            a, b = faces[f, k], faces[f, (k + 1) % 3]
+            if a != b:
+                lo = min(a, b)
+                upper[fill[lo]] = max(a, b)
+                sign[fill[lo]] = 1 if a < b else -1
+                fill[lo] += 1
+    for v in range(n_vertices):
+        s, e = start[v], start[v + 1]
+        if e - s > 16:  # a high-degree vertex: sort its edges, then sum runs
+            rank = np.argsort(upper[s:e])
+            up, sg = upper[s:e][rank], sign[s:e][rank]
+            total = sg[0]
+            for i in range(1, e - s):
+                if up[i] != up[i - 1]:
+                    if total != 0:
+                        return False
+                    total = 0
+                total += sg[i]
+            if total != 0:
+                return False
+        else:
+            for i in range(s, e):
+                total = 0
+                for j in range(s, e):
+                    if upper[j] == upper[i]:
+                        total += sign[j]
+                if total != 0:
+                    return False
     return True
 
 
