@@ -26,6 +26,7 @@ import trimesh
 
 from hoprep.datasets.files import check_mesh, get_array, require_file
 from hoprep.errors import InputError
+from hoprep.geometry._arrays import bounds
 
 __all__ = ["Mesh", "Sample", "GtIndex", "read_gt_index", "load_mesh", "load_gt_sample",
            "load_prediction", "prediction_ids", "MESH_SUFFIXES", "MAX_EXTENT_M"]
@@ -264,7 +265,8 @@ def load_mesh(path: str | Path, max_extent_m: float = MAX_EXTENT_M) -> Mesh:
     if len(verts) == 0 or len(faces) == 0:
         raise InputError(path, "mesh is empty (no vertices or no faces)")
     verts, faces = check_mesh(verts, faces, path)
-    extent = float(np.max(verts.max(axis=0) - verts.min(axis=0)))
+    lo, hi = bounds(verts)
+    extent = float(np.max(hi - lo))
     if extent > max_extent_m:
         raise InputError(path, f"bounding box is {extent:.4g} m across (> {max_extent_m:g} m): "
                                "wrong units? meshes must be in metres, not millimetres")

@@ -129,3 +129,15 @@ def test_normalization_rejects_bad_input():
         normalization([[0, 0, 0.0]], [[1, 1, 1.0]], buffer=0)
     with pytest.raises(InputError, match="scale"):
         apply([[0, 0, 0.0]], [0, 0, 0], [0.0])
+
+
+def test_bounds_equal_numpy_column_min_and_max():
+    from hoprep.geometry._arrays import bounds
+    rng = np.random.default_rng(4)
+    for pts in (rng.normal(size=(1000, 3)), rng.normal(size=(1, 3)), rng.normal(size=(7, 2)),
+                np.ones((5, 3))):
+        lo, hi = bounds(pts)
+        np.testing.assert_array_equal(lo, pts.min(axis=0))
+        np.testing.assert_array_equal(hi, pts.max(axis=0))
+    with pytest.raises(InputError):
+        bounds(np.zeros((0, 3)))

@@ -25,6 +25,7 @@ import numpy as np
 
 from hoeval.metrics.registry import MetricSpec, register
 from hoprep.geometry.sdf import WINDING_NUMBER, MeshDistance
+from hoprep.geometry._arrays import bounds
 
 __all__ = ["inside_mesh", "min_signed_distance", "penetration_depth_m",
            "aabb_intersection_grid", "intersection_volume_m3", "contact_measures",
@@ -80,8 +81,8 @@ def aabb_intersection_grid(verts_a: np.ndarray, verts_b: np.ndarray,
     """
     if not voxel_size_m > 0:
         raise ValueError(f"voxel size must be > 0 m, got {voxel_size_m}")
-    lo = np.maximum(verts_a.min(axis=0), verts_b.min(axis=0))
-    hi = np.minimum(verts_a.max(axis=0), verts_b.max(axis=0))
+    (lo_a, hi_a), (lo_b, hi_b) = bounds(verts_a), bounds(verts_b)
+    lo, hi = np.maximum(lo_a, lo_b), np.minimum(hi_a, hi_b)
     if np.any(lo > hi):
         return np.zeros((0, 3))
     h = voxel_size_m

@@ -33,6 +33,7 @@ import numba
 import numpy as np
 
 from hoprep.geometry.sdf import contains as fast_winding_contains
+from hoprep.geometry._arrays import bounds
 
 __all__ = ["InsideTest", "is_closed"]
 
@@ -240,7 +241,7 @@ class InsideTest:
 
     def _make_grid(self):
         v, f = self.vertices, self.faces
-        lo, hi = v[:, :2].min(axis=0), v[:, :2].max(axis=0)
+        lo, hi = (b[:2] for b in bounds(v))
         extent = _mean_xy_extent(v, f)
         area = float(np.prod(np.maximum(hi - lo, 1e-12)))
         # Cells about half a face's projected extent (measured: fewest tests per query),

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+from hoprep.geometry._arrays import bounds
 
 from hoeval.metrics.registry import MetricSpec, register
 
@@ -94,12 +95,12 @@ def volumetric_iou(bounds_a: np.ndarray, inside_a: InsideTest, bounds_b: np.ndar
     return iou_from_inside(box_a, inside_a(points[box_a]), box_b, inside_b(points[box_b]))
 
 
-def _in_box(points: np.ndarray, bounds: np.ndarray) -> np.ndarray:
-    return np.all((points >= bounds[0]) & (points <= bounds[1]), axis=1)
+def _in_box(points: np.ndarray, box: np.ndarray) -> np.ndarray:
+    return np.all((points >= box[0]) & (points <= box[1]), axis=1)
 
 
 def _bounds(vertices: np.ndarray) -> np.ndarray:
-    return np.stack([vertices.min(axis=0), vertices.max(axis=0)])
+    return np.stack(bounds(vertices))
 
 
 @dataclass(frozen=True)

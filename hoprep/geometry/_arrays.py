@@ -75,3 +75,28 @@ def _face_normals(v, f):
             unit[i, 0], unit[i, 1], unit[i, 2] = c0 / norm, c1 / norm, c2 / norm
         area[i] = 0.5 * norm
     return unit, area
+
+
+def bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(lo, hi)``: the per-column minimum and maximum of (N, D) finite points, N >= 1.
+
+    The same values as ``points.min(axis=0), points.max(axis=0)`` in one compiled pass
+    (numpy's column reductions over a C-ordered (N, 3) array are several times slower).
+    """
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    if pts.ndim != 2 or len(pts) == 0:
+        raise InputError(None, f"bounds need a non-empty (N, D) array, got {pts.shape}")
+    return _bounds(pts)
+
+
+@numba.njit(cache=True)
+def _bounds(pts):
+    lo, hi = pts[0].copy(), pts[0].copy()
+    for i in range(1, pts.shape[0]):
+        for d in range(pts.shape[1]):
+            x = pts[i, d]
+            if x < lo[d]:
+                lo[d] = x
+            elif x > hi[d]:
+                hi[d] = x
+    return lo, hi

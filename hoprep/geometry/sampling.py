@@ -8,6 +8,7 @@ reproducible for a given seed and key.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from hoprep.errors import InputError
@@ -62,11 +63,25 @@ def sample_surface(vertices, faces, n: int, rng: np.random.Generator,
     face_index[order] = np.searchsorted(cumulative, draws[order], side="right")
     face_index = np.minimum(face_index, len(tris) - 1)
     uv = rng.random((int(n), 2))
-    fold = uv.sum(axis=1) > 1.0
-    uv[fold] = 1.0 - uv[fold]
-    a, b, c = (verts[tris[face_index, k]] for k in range(3))
-    points = a + uv[:, :1] * (b - a) + uv[:, 1:] * (c - a)
-    return points, face_index
+    return _points_in_faces(verts, tris, face_index, uv), face_index
+
+
+@numba.njit(cache=True)
+def _points_in_faces(verts, tris, face_index, uv):
+    """``a + u (b - a) + v (c - a)`` on each chosen face, ``(u, v)`` folded when ``u + v > 1``.
+
+    The arithmetic of the numpy expression, element by element, in one pass.
+    """
+    points = np.empty((face_index.shape[0], 3))
+    for i in range(face_index.shape[0]):
+        u, v = uv[i, 0], uv[i, 1]
+        if u + v > 1.0:
+            u, v = 1.0 - u, 1.0 - v
+        a, b, c = tris[face_index[i], 0], tris[face_index[i], 1], tris[face_index[i], 2]
+        for d in range(3):
+            points[i, d] = (verts[a, d] + u * (verts[b, d] - verts[a, d])) \
+                + v * (verts[c, d] - verts[a, d])
+    return points
 
 
 def sdf_sample_points(vertices, faces, rng: np.random.Generator, n_total: int = 20000,

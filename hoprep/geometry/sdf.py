@@ -30,7 +30,7 @@ import numpy as np
 
 from hoprep.errors import InputError
 from hoprep.geometry import _topology
-from hoprep.geometry._arrays import as_mesh, as_points
+from hoprep.geometry._arrays import as_mesh, as_points, bounds
 from hoprep.geometry._fcpw import primitive_indices
 from hoprep.geometry._triangle import TriangleTable
 
@@ -121,7 +121,8 @@ class MeshDistance:
             if self.closed:
                 self._prepare_pseudonormals(welded_vertices, twins)
         # fcpw works in float32: centre the coordinates so that their spacing stays small.
-        self._center = 0.5 * (self.vertices.min(axis=0) + self.vertices.max(axis=0))
+        lo, hi = bounds(self.vertices)
+        self._center = 0.5 * (lo + hi)
         self._scene = fcpw.scene_3D()
         self._scene.set_object_count(1)
         self._scene.set_object_vertices(
