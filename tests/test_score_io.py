@@ -196,3 +196,31 @@ def test_binary_ply_reader_equals_trimesh(tmp_path):
     assert np.allclose(mesh.vertices, verts, atol=1e-6) and np.array_equal(mesh.faces, faces)
     with pytest.raises(InputError, match="truncated.ply"):
         load_mesh(tmp_path / "truncated.ply")
+
+
+def test_plain_obj_numbers_convert_like_float(tmp_path):
+    from hoeval.io import _parse_plain_obj, _plain_obj_layout, _read_plain_obj
+    rng = np.random.default_rng(6)
+    fields = []
+    for _ in range(3000):
+        digits = int(rng.integers(1, 16))
+        mantissa = str(rng.integers(0, 10 ** digits)).zfill(int(rng.integers(1, digits + 1)))
+        cut = int(rng.integers(0, len(mantissa) + 1))
+        text = mantissa[:cut] + "." + mantissa[cut:] if rng.random() < 0.8 else mantissa
+        if rng.random() < 0.3:
+            text += rng.choice(["e", "E"]) + rng.choice(["", "+", "-"]) + str(rng.integers(0, 7))
+        fields.append(rng.choice(["", "-", "+"]) + text)
+    body = "".join(f"v {a} {b} {c}\n" for a, b, c in zip(*[iter(fields)] * 3)) + "f 1 2 3\n"
+    raw = np.frombuffer(body.encode(), dtype=np.uint8)
+    verts, faces, exact = _parse_plain_obj(raw, *_plain_obj_layout(raw)[:2])
+    expected = np.array([float(f) for f in fields]).reshape(-1, 3)
+    assert exact
+    np.testing.assert_array_equal(verts, expected)
+    np.testing.assert_array_equal(np.signbit(verts), np.signbit(expected))   # -0.0 stays
+    # 17 significant digits (what repr writes) or a large exponent: numpy's conversion
+    # takes over, with the same result as float().
+    for odd in ("0.12345678901234567", "1e-30", "123456789.123456789e5"):
+        (tmp_path / "odd.obj").write_text(f"v {odd} 0 1\nv 0 1 0\nv 1 0 0\nf 1 2 3\n")
+        raw = np.frombuffer((tmp_path / "odd.obj").read_bytes(), dtype=np.uint8)
+        assert not _parse_plain_obj(raw, 3, 1)[2]
+        assert _read_plain_obj(tmp_path / "odd.obj")[0][0, 0] == float(odd)
