@@ -121,20 +121,29 @@ def _mean_xy_extent(v: np.ndarray, faces: np.ndarray) -> float:
 
 
 @numba.njit(cache=True)
-def _face_cells(v: np.ndarray, faces: np.ndarray, lo_x: float, lo_y: float, cell: float,
+def _face_boxes(v: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F, 4) float64 ``x_min, x_max, y_min, y_max`` of each face's projection."""
+    boxes = np.empty((faces.shape[0], 4))
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        boxes[f, 0] = min(v[a, 0], v[b, 0], v[c, 0])
+        boxes[f, 1] = max(v[a, 0], v[b, 0], v[c, 0])
+        boxes[f, 2] = min(v[a, 1], v[b, 1], v[c, 1])
+        boxes[f, 3] = max(v[a, 1], v[b, 1], v[c, 1])
+    return boxes
+
+
+@numba.njit(cache=True)
+def _face_cells(boxes: np.ndarray, lo_x: float, lo_y: float, cell: float,
                 nx: int, ny: int) -> np.ndarray:
     """(F, 4) int64 cell ranges ``i0, i1, j0, j1`` of each face's xy bounding box."""
-    n_faces = faces.shape[0]
+    n_faces = boxes.shape[0]
     ranges = np.empty((n_faces, 4), dtype=np.int64)
     for f in range(n_faces):
-        x0 = min(v[faces[f, 0], 0], v[faces[f, 1], 0], v[faces[f, 2], 0])
-        x1 = max(v[faces[f, 0], 0], v[faces[f, 1], 0], v[faces[f, 2], 0])
-        y0 = min(v[faces[f, 0], 1], v[faces[f, 1], 1], v[faces[f, 2], 1])
-        y1 = max(v[faces[f, 0], 1], v[faces[f, 1], 1], v[faces[f, 2], 1])
-        ranges[f, 0] = min(max(int(np.floor((x0 - lo_x) / cell)), 0), nx - 1)
-        ranges[f, 1] = min(max(int(np.floor((x1 - lo_x) / cell)), 0), nx - 1)
-        ranges[f, 2] = min(max(int(np.floor((y0 - lo_y) / cell)), 0), ny - 1)
-        ranges[f, 3] = min(max(int(np.floor((y1 - lo_y) / cell)), 0), ny - 1)
+        ranges[f, 0] = min(max(int(np.floor((boxes[f, 0] - lo_x) / cell)), 0), nx - 1)
+        ranges[f, 1] = min(max(int(np.floor((boxes[f, 1] - lo_x) / cell)), 0), nx - 1)
+        ranges[f, 2] = min(max(int(np.floor((boxes[f, 2] - lo_y) / cell)), 0), ny - 1)
+        ranges[f, 3] = min(max(int(np.floor((boxes[f, 3] - lo_y) / cell)), 0), ny - 1)
     return ranges
 
 
@@ -177,10 +186,14 @@ def _edge_side(v: np.ndarray, i: int, j: int, qx: float, qy: float):
 
 
 @numba.njit(cache=True)
-def _crossings(v: np.ndarray, faces: np.ndarray, counts: np.ndarray, members: np.ndarray,
-               lo_x: float, lo_y: float, hi_x: float, hi_y: float, cell: float, nx: int,
-               ny: int, q: np.ndarray) -> np.ndarray:
-    """Signed crossings of the +z ray from each query point (the exact winding number)."""
+def _crossings(v: np.ndarray, faces: np.ndarray, boxes: np.ndarray, counts: np.ndarray,
+               members: np.ndarray, lo_x: float, lo_y: float, hi_x: float, hi_y: float,
+               cell: float, nx: int, ny: int, q: np.ndarray) -> np.ndarray:
+    """Signed crossings of the +z ray from each query point (the exact winding number).
+
+    A face whose projected box does not hold q (strictly outside it: q moved by
+    ``(eps, eps**2)`` is then outside too) is skipped before the edge tests.
+    """
     out = np.zeros(q.shape[0], dtype=np.int64)
     for p in range(q.shape[0]):
         qx, qy, qz = q[p, 0], q[p, 1], q[p, 2]
@@ -192,6 +205,8 @@ def _crossings(v: np.ndarray, faces: np.ndarray, counts: np.ndarray, members: np
         w = 0
         for m in range(counts[c], counts[c + 1]):
             f = members[m]
+            if qx < boxes[f, 0] or qx > boxes[f, 1] or qy < boxes[f, 2] or qy > boxes[f, 3]:
+                continue
             a, b, d = faces[f, 0], faces[f, 1], faces[f, 2]
             if a == b or b == d or d == a:
                 continue
@@ -249,16 +264,17 @@ class InsideTest:
         cell = max(0.5 * extent, np.sqrt(area / (_MAX_CELLS_PER_FACE * len(f))), 1e-12)
         # A box flat in x or y (a planar or vertical mesh) has area ~0: cap the cells anyway.
         cell = max(cell, float(np.max(hi - lo)) / (_MAX_CELLS_PER_FACE * len(f) + 64))
+        boxes = _face_boxes(v, f)
         while True:
             nx, ny = (int(n) for n in np.maximum(np.ceil((hi - lo) / cell), 1))
-            ranges = _face_cells(v, f, lo[0], lo[1], cell, nx, ny)
+            ranges = _face_cells(boxes, lo[0], lo[1], cell, nx, ny)
             spans = (ranges[:, 1] - ranges[:, 0] + 1) * (ranges[:, 3] - ranges[:, 2] + 1)
             # Large faces among many small ones would fill many cells each: coarsen then.
             if int(spans.sum()) <= _MAX_ENTRIES_PER_FACE * len(f) or nx * ny == 1:
                 break
             cell *= 2.0
         counts, members = _build_grid(f, ranges, nx, ny)
-        return counts, members, float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]), \
+        return boxes, counts, members, float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]), \
             cell, nx, ny
 
     def winding_number(self, points: np.ndarray) -> np.ndarray:
@@ -266,9 +282,7 @@ class InsideTest:
         if not self.exact:
             raise ValueError("the exact winding number needs a closed mesh")
         pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
-        counts, members, lo_x, lo_y, hi_x, hi_y, cell, nx, ny = self._grid
-        return _crossings(self.vertices, self.faces, counts, members, lo_x, lo_y, hi_x, hi_y,
-                          cell, nx, ny, pts)
+        return _crossings(self.vertices, self.faces, *self._grid, pts)
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: inside (``|w| >= 0.5``)."""
