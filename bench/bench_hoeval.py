@@ -23,6 +23,7 @@ estimate for the 6,285 ObMan test samples.
 from __future__ import annotations
 
 import argparse
+import resource
 import sys
 import tempfile
 import time
@@ -193,10 +194,10 @@ def main(argv=None) -> int:
                   for k in range(args.throughput_samples)]
     with tempfile.TemporaryDirectory() as tmp:
         gt_dir, pred_dir = write_layout(Path(tmp), all_scenes)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _children_cpu_s()
         res = score(pred_dir, gt_dir, Path(tmp) / "eval", conv, workers=args.workers,
                     progress=False)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, _children_cpu_s() - c0
     stages = res.summary["stage_s"]
     per = stages["total"]["mean"]            # one sample, loading included, in a worker
     print(f"throughput: {len(all_scenes)} samples from files, {args.workers} workers: wall "
@@ -204,7 +205,18 @@ def main(argv=None) -> int:
           f"{stages['load']['mean']:.2f} s) -> 6,285 samples on {args.workers} cores ~ "
           f"{6285 * per / args.workers / 60:.0f} min (from the wall time: "
           f"{6285 * wall / len(all_scenes) / 60:.0f} min)")
+    per_cpu = stages["cpu"]["mean"]
+    print(f"  CPU time per sample in a worker {per_cpu:.2f} s -> 6,285 samples ~ "
+          f"{6285 * per_cpu / args.workers / 60:.0f} min on {args.workers} cores nothing else "
+          f"uses; the workers' CPU time, start-up included: {cpu / len(all_scenes):.2f} s per "
+          "sample")
     return 0
+
+
+def _children_cpu_s() -> float:
+    """CPU seconds of this process's ended (waited-for) child processes."""
+    use = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return use.ru_utime + use.ru_stime
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -98,6 +99,7 @@ class ScoreTask:
     def __call__(self, id: str) -> Outcome:
         timings: dict[str, float] = {}
         curves: dict = {}
+        cpu0 = time.process_time()
         with stage(timings, "load"):
             gt = load_gt_sample(self.gt_index, id)
             pred = load_prediction(self.pred_dir, id)
@@ -105,6 +107,9 @@ class ScoreTask:
                                       timings, curves)
         info = {"values": values, "status": status,
                 "fscore_curve": {part: c.tolist() for part, c in curves.items()}}
+        # The process's CPU seconds for the sample (all its threads): below the wall time
+        # when the cores are shared with other work.
+        timings["cpu"] = time.process_time() - cpu0
         return Outcome(id=id, info=info, timings=timings)
 
     def outputs(self, id: str) -> list[Path]:
