@@ -208,8 +208,8 @@ def main(argv=None) -> int:
     per_cpu = stages["cpu"]["mean"]
     print(f"  CPU time per sample in a worker {per_cpu:.2f} s -> 6,285 samples ~ "
           f"{6285 * per_cpu / args.workers / 60:.0f} min on {args.workers} cores nothing else "
-          f"uses; the workers' CPU time, start-up included: {cpu / len(all_scenes):.2f} s per "
-          "sample")
+          "uses" + (f"; the workers' CPU time, start-up included: {cpu / len(all_scenes):.2f} s "
+                    "per sample" if args.workers > 1 else ""))
     return 0
 
 
