@@ -36,9 +36,11 @@ def one_thread():
     """A context limiting the loaded OpenMP libraries to one thread (cheap when nested).
 
     ``hoeval score --workers N`` runs one sample per core, where threads inside a library
-    call would only oversubscribe the cores (measured for pykdtree's OpenMP queries, which
-    took 17-23 ms on one thread and 33 ms on two on the shared 2-core machine). The scorer
-    holds one such context over a whole sample, so the calls inside it do not set it again.
+    call would only oversubscribe the cores (measured for pykdtree's OpenMP queries, the
+    previous backend: 17-23 ms on one thread, 33 ms on two on the shared 2-core machine).
+    The toolkit's own kernels are single-threaded; the context stays for the libraries
+    loaded beside them. The scorer holds one over a whole sample, so the calls inside it do
+    not set it again.
     """
     global _OPENMP
     if ThreadpoolController is None or _DEPTH[0]:
