@@ -78,6 +78,9 @@ def test_fscore_curve_equals_fscore_at_every_threshold():
         curve = surface.fscore_curve(sq_gp, sq_pg, thresholds)
         expected = [fscore(sq_gp, sq_pg, mm * 1e-3) for mm in thresholds]
         np.testing.assert_array_equal(curve, expected)
+        for mm, value in zip(thresholds, curve):   # the definition, written out in numpy
+            r, p = np.mean(sq_gp < (mm * 1e-3) ** 2), np.mean(sq_pg < (mm * 1e-3) ** 2)
+            assert value == 2 * p * r / (p + r)
     assert np.all(np.diff(surface.fscore_curve(sq_gp, sq_pg)) >= 0)
     far = np.ones(10)
     np.testing.assert_array_equal(surface.fscore_curve(far, far, (1.0, 2.0)), [0.0, 0.0])

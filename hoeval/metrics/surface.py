@@ -94,12 +94,7 @@ def fscore(sq_gp: np.ndarray, sq_pg: np.ndarray, threshold_m: float) -> float:
     """
     if not threshold_m > 0:
         raise ValueError(f"threshold must be > 0 m, got {threshold_m}")
-    t2 = threshold_m * threshold_m
-    recall = float(np.mean(sq_gp < t2))
-    precision = float(np.mean(sq_pg < t2))
-    if precision + recall == 0.0:
-        return 0.0
-    return 2.0 * precision * recall / (precision + recall)
+    return float(_fscores(sq_gp, sq_pg, np.array([threshold_m * threshold_m]))[0])
 
 
 def fscore_curve(sq_gp: np.ndarray, sq_pg: np.ndarray,
@@ -125,8 +120,11 @@ def fscore_curve(sq_gp: np.ndarray, sq_pg: np.ndarray,
         return np.zeros(0)
     if not t2.min() > 0:
         raise ValueError(f"thresholds must be > 0 mm, got {list(thresholds)}")
-    # One pass per direction: the count below every threshold, the same shares as
-    # fscore's means (an exact integer count over the same n).
+    return _fscores(sq_gp, sq_pg, t2)
+
+
+def _fscores(sq_gp: np.ndarray, sq_pg: np.ndarray, t2: np.ndarray) -> np.ndarray:
+    """F-score at each squared threshold ``t2`` (m^2, > 0): one counting pass per direction."""
     recall = _shares_below(sq_gp, t2)
     precision = _shares_below(sq_pg, t2)
     total = precision + recall
