@@ -94,7 +94,12 @@ def fscore(sq_gp: np.ndarray, sq_pg: np.ndarray, threshold_m: float) -> float:
     """
     if not threshold_m > 0:
         raise ValueError(f"threshold must be > 0 m, got {threshold_m}")
-    return float(_fscores(sq_gp, sq_pg, np.array([threshold_m * threshold_m]))[0])
+    t2 = threshold_m * threshold_m
+    recall = float(np.mean(sq_gp < t2))
+    precision = float(np.mean(sq_pg < t2))
+    if precision + recall == 0.0:
+        return 0.0
+    return 2.0 * precision * recall / (precision + recall)
 
 
 def fscore_curve(sq_gp: np.ndarray, sq_pg: np.ndarray,
@@ -115,35 +120,7 @@ def fscore_curve(sq_gp: np.ndarray, sq_pg: np.ndarray,
         table's F-scores (1, 5, 10 mm are on the default grid).
     """
     thresholds = FSCORE_CURVE_MM if thresholds_mm is None else thresholds_mm
-    t2 = np.array([(mm * 1e-3) * (mm * 1e-3) for mm in thresholds], dtype=np.float64)
-    if len(t2) == 0:
-        return np.zeros(0)
-    if not t2.min() > 0:
-        raise ValueError(f"thresholds must be > 0 mm, got {list(thresholds)}")
-    return _fscores(sq_gp, sq_pg, t2)
-
-
-def _fscores(sq_gp: np.ndarray, sq_pg: np.ndarray, t2: np.ndarray) -> np.ndarray:
-    """F-score at each squared threshold ``t2`` (m^2, > 0): one counting pass per direction."""
-    recall = _shares_below(sq_gp, t2)
-    precision = _shares_below(sq_pg, t2)
-    total = precision + recall
-    with np.errstate(invalid="ignore"):
-        curve = 2.0 * precision * recall / total
-    return np.where(total == 0.0, 0.0, curve)
-
-
-def _shares_below(sq: np.ndarray, t2: np.ndarray) -> np.ndarray:
-    """Share of ``sq`` strictly below each of the thresholds ``t2`` (any order)."""
-    order = np.argsort(t2, kind="stable")
-    ts = t2[order]
-    # bins[i] = number of thresholds <= sq[i]; sq[i] < ts[k] exactly when bins[i] <= k
-    # (equal thresholds give equal counts either way).
-    bins = np.searchsorted(ts, sq, side="right")
-    below = np.cumsum(np.bincount(bins, minlength=len(ts) + 1))[:len(ts)]
-    shares = np.empty(len(ts))
-    shares[order] = below / len(sq)
-    return shares
+    return np.array([fscore(sq_gp, sq_pg, mm * 1e-3) for mm in thresholds])
 
 
 def chamfer_l1_mm(sq_gp: np.ndarray, sq_pg: np.ndarray) -> float:

@@ -88,8 +88,9 @@ class MeshDistance:
         Build for a few hundred query points rather than tens of thousands: fcpw's BVH is
         split at the centre of the longest axis (built 2-3x faster than the surface-area
         heuristic, queried a little slower), and the float64 triangle table is made at each
-        query for the faces found only. The same distances either way (``hoeval`` uses it
-        for the hand vertices inside an object).
+        query for the faces found only. The same distances either way, but for the last
+        bit where a point is equally near two faces and the other BVH picks the other one
+        (``hoeval`` uses it for the hand vertices inside an object).
 
     Examples
     --------
