@@ -23,6 +23,8 @@ estimate for the 6,285 ObMan test samples.
 from __future__ import annotations
 
 import argparse
+import cProfile
+import pstats
 import resource
 import sys
 import tempfile
@@ -171,6 +173,9 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2, help="throughput-run processes (default 2)")
     ap.add_argument("--throughput-samples", type=int, default=50,
                     help="scenes scored from files in the throughput run (default 50)")
+    ap.add_argument("--profile", action="store_true",
+                    help="then score the same files again in this process under cProfile and "
+                         "print the 15 functions with the most own time")
     args = ap.parse_args(argv)
     conv = Conventions(n_points=args.points, seed=args.seed)
     layer = ManoLayer(load_mano(resolve_mano_root(None), side="right"), use_pca=True,
@@ -198,6 +203,13 @@ def main(argv=None) -> int:
         res = score(pred_dir, gt_dir, Path(tmp) / "eval", conv, workers=args.workers,
                     progress=False)
         wall, cpu = time.perf_counter() - t0, _children_cpu_s() - c0
+        if args.profile:
+            profiler = cProfile.Profile()
+            profiler.runcall(score, pred_dir, gt_dir, Path(tmp) / "profiled", conv, workers=1,
+                             progress=False)
+            print(f"cProfile, 1 worker, {len(all_scenes)} samples (divide by the count for "
+                  "one sample):")
+            pstats.Stats(profiler).sort_stats("tottime").print_stats(15)
     stages = res.summary["stage_s"]
     per = stages["total"]["mean"]            # one sample, loading included, in a worker
     print(f"throughput: {len(all_scenes)} samples from files, {args.workers} workers: wall "
