@@ -278,15 +278,29 @@ def _run_pool(task: Task, ids: list[str], workers: int, mp_context: str,
         pass
 
 
+_INSTALLED: list = []  # the task of this worker process (set by the pool's initializer)
+
+
+def _install_task(task: Task) -> None:
+    _INSTALLED[:] = [task]
+
+
+def _run_installed(id: str) -> Outcome:
+    return _run_one(_INSTALLED[0], id)
+
+
 def _pool_pass(task: Task, it: Iterator[str], workers: int, mp_context: str,
                collect: Callable[[Outcome], None]) -> bool:
     """Drain ``it`` through one pool; True when the pool broke and ids may be left."""
-    # A bounded window of pending futures keeps memory flat for runs over 100k ids.
+    # A bounded window of pending futures keeps memory flat for runs over 100k ids. The
+    # task goes to each worker once, at its start: a task holding a whole dataset's index
+    # (hoeval's GT annotations) would otherwise be pickled again for every id.
     window, pending = 4 * workers, {}
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context(mp_context)) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context(mp_context),
+                             initializer=_install_task, initargs=(task,)) as pool:
         while True:
             while len(pending) < window and (nxt := next(it, None)) is not None:
-                pending[pool.submit(_run_one, task, nxt)] = nxt
+                pending[pool.submit(_run_installed, nxt)] = nxt
             if not pending:
                 return False
             done, _ = wait(pending, return_when=FIRST_COMPLETED)

@@ -207,7 +207,7 @@ def test_overlapping_spheres_contact():
 
 
 def test_winding_contact_measures_equal_the_signed_distance_definition():
-    from hoeval.metrics.contact import winding_contact_measures
+    from hoeval.metrics.contact import farthest_surface_distance, winding_contact_measures
     from hoeval.metrics.inside import InsideTest
     r, h = 0.02, 0.002
     va, fa = _sphere_mesh(r, [0.0, 0.0, 0.0], 3)
@@ -218,15 +218,54 @@ def test_winding_contact_measures_equal_the_signed_distance_definition():
         min_sd, volume = contact_measures(hand, obj, h)
         asked = []
 
-        def distance(p):
+        def depth_of(p):
             asked.append(len(p))
-            return obj.closest(p)[0]
+            return farthest_surface_distance(vb, fb, p, np.linalg.norm(p - vb[0], axis=1))
         touching, depth, vol = winding_contact_measures(
-            va, vb, InsideTest(va, fa), InsideTest(vb, fb), distance, h)
+            va, vb, InsideTest(va, fa), InsideTest(vb, fb), depth_of, h)
         assert touching == (min_sd <= 0) and vol == volume
         assert depth == pytest.approx(penetration_depth_m(min_sd), abs=1e-12)
         # Distances are asked only for the hand vertices inside the object, if any.
         assert asked == ([] if d == 0.05 else [int(np.sum(obj.signed_distance(va).distance < 0))])
+
+
+def _all_face_distances(v, f, pts):
+    """(N, F) exact distance of every point to every face (the brute-force reference)."""
+    from hoprep.geometry._triangle import TriangleTable
+    table = TriangleTable(v, f)
+    n = len(pts)
+    faces = np.tile(np.arange(len(f)), n)
+    _, _, off = table.closest(np.ascontiguousarray(np.repeat(pts, len(f), axis=0).T), faces)
+    return np.sqrt(off[0] ** 2 + off[1] ** 2 + off[2] ** 2).reshape(n, len(f))
+
+
+def test_farthest_surface_distance_is_the_exact_maximum():
+    from hoeval.metrics.contact import farthest_surface_distance
+    # A box of half-sizes (0.03, 0.02, 0.01): a point's depth is its distance to the nearest
+    # face plane, exactly.
+    box = trimesh.creation.box(extents=(0.06, 0.04, 0.02))
+    v, f = np.asarray(box.vertices), np.asarray(box.faces, dtype=np.int64)
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-1, 1, (200, 3)) * [0.029, 0.019, 0.009]
+    depth = np.min(np.abs(np.abs(pts) - [0.03, 0.02, 0.01]), axis=1)
+    far = np.max(np.linalg.norm(pts[:, None] - v[None], axis=2), axis=1)   # any vertex bounds it
+    got = farthest_surface_distance(v, f, pts, far)
+    assert got == pytest.approx(depth.max(), abs=1e-15)
+    # Against every face of a finer mesh (a sphere), with loose and with tight bounds.
+    vs, fs = _sphere_mesh(0.02, [0.0, 0.0, 0.0], 3)
+    pts = rng.normal(size=(40, 3)) * 0.006
+    exact = _all_face_distances(vs, fs, pts).min(axis=1)
+    assert farthest_surface_distance(vs, fs, pts, exact + 0.05) == exact.max()
+    assert farthest_surface_distance(vs, fs, pts, exact) == exact.max()
+    # Points at the centre of the sphere are almost equally far from every face: more
+    # candidate pairs than the brute force takes (the BVH path).
+    centre = rng.normal(size=(5, 3)) * 1e-4
+    d = _all_face_distances(vs, fs, centre).min(axis=1).max()
+    assert farthest_surface_distance(vs, fs, centre, np.full(5, 0.03)) == pytest.approx(
+        d, abs=1e-12)
+    # A bound below the true distance finds no face: the point still gets its distance.
+    assert farthest_surface_distance(vs, fs, pts[:1], exact[:1] * 0.5) == pytest.approx(
+        exact[0], abs=1e-12)
 
 
 def test_disjoint_spheres_no_contact():

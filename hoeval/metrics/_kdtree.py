@@ -2,25 +2,30 @@
 
 Both sides of a Chamfer match are dense samples of surfaces, and the query points are
 themselves a tree's point set. So the queries are taken a leaf at a time (a *block* of up
-to ``leaf_size`` neighbouring points), and the work a single-query search repeats for each
-point is done once per block:
+to ``_WIDTH`` neighbouring points), and blocks that share a node of at most ``_GROUP``
+points form a *group*; the work a single-query search repeats for each point is done once
+per group or block:
 
 1. an upper bound ``u_i`` on each query's nearest distance: the distance to a known target
    point (warm start: the previous ICP iteration's match; cold: the nearest target point of
-   the block's box centre, by an ordinary search), and ``U = max_i u_i``;
-2. one traversal of the target tree collects the target leaves whose box lies within ``U``
-   of the block's box, sorted by that box-to-box distance;
-3. each query scans those leaves in that order, skipping a leaf whose box is farther than
-   its best distance so far and stopping at the first leaf whose box-to-box distance is.
+   the block's box centre, by an ordinary search);
+2. one traversal of the target tree per group collects the target leaves whose box lies
+   within the group's largest ``u_i`` of the group's box;
+3. each block keeps those within its own largest bound ``U`` of its box, sorted by that
+   box-to-box distance;
+4. the block's queries scan those leaves together, in that order: for each target point,
+   one pass over the (padded, fixed-width) block updates every query's best, which the
+   compiler turns into vector instructions. A leaf is skipped when its box is at least
+   as far as every query's best so far, and the scan stops at the first leaf whose
+   box-to-box distance is at least the largest best.
 
 The result is exact: a target point nearer to query ``i`` than ``u_i <= U`` lies in a leaf
-whose box is within ``U`` of the query, hence of the block's box, so it is among the
-candidates, and a leaf is only skipped when every point in it is at least as far as the
-best already found. Ties (equal squared distances) keep the first point met.
+whose box is within ``U`` of the query, hence of the block's (and the group's) box, so it
+is among the candidates, and a leaf is only skipped when every point in it is at least as
+far as each query's best already found. Ties (equal squared distances) keep the first
+point met.
 
-Measured on the ICP's own query sets (docs/benchmarks.md, ``bench/bench_nn.py``): about
-2-2.5x faster than pykdtree's single-query search on one thread, and 3-5x faster than
-scipy's cKDTree.
+Measured on the ICP's own query sets (docs/benchmarks.md, ``bench/bench_nn.py``).
 
 Trees split at the middle of the widest side of the node's box (sliding midpoint, as
 pykdtree does), which adapts to surfaces; below ``_MIDPOINT_DEPTH`` levels they split at
@@ -33,23 +38,29 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-__all__ = ["build", "leaf_blocks", "nearest_blocks", "match"]
+__all__ = ["build", "query_blocks", "match"]
 
 # Deeper than this, nodes split at the median index (bounded depth on pathological inputs).
 _MIDPOINT_DEPTH = 40
 # Candidate lists longer than this are sorted by argsort rather than by insertion.
 _INSERTION_SORT_MAX = 32
+# Queries answered together, one vector pass per target point (16 measured best).
+_WIDTH = 16
+# Queries sharing one traversal of the target tree (a node of at most this many points).
+_GROUP = 128
 
 
 @numba.njit(cache=True)
 def _box_of(pts, s, e, lo, hi, node):
-    """Tight box of ``pts[s:e]`` into ``lo[node], hi[node]``."""
-    for d in range(3):
-        mn, mx = np.inf, -np.inf
-        for i in range(s, e):
-            mn = min(mn, pts[i, d])
-            mx = max(mx, pts[i, d])
-        lo[node, d], hi[node, d] = mn, mx
+    """Tight box of ``pts[s:e]`` into ``lo[node], hi[node]`` (one pass, no branches)."""
+    l0 = l1 = l2 = np.inf
+    h0 = h1 = h2 = -np.inf
+    for i in range(s, e):
+        x, y, z = pts[i, 0], pts[i, 1], pts[i, 2]
+        l0, h0, l1, h1 = min(l0, x), max(h0, x), min(l1, y), max(h1, y)
+        l2, h2 = min(l2, z), max(h2, z)
+    lo[node, 0], lo[node, 1], lo[node, 2] = l0, l1, l2
+    hi[node, 0], hi[node, 1], hi[node, 2] = h0, h1, h2
 
 
 @numba.njit(cache=True)
@@ -100,32 +111,24 @@ def build(points: np.ndarray, leaf_size: int):
         n_nodes += 2
         m = s
         if level[node] < _MIDPOINT_DEPTH:
-            # Partition (coordinates below mid first), collecting both children's boxes.
             mid = 0.5 * (lo[node, d] + hi[node, d])
-            for c in range(3):
-                lo[child, c] = lo[child + 1, c] = np.inf
-                hi[child, c] = hi[child + 1, c] = -np.inf
-            i, j = s, e - 1
-            while i <= j:
-                side = child if pts[i, d] < mid else child + 1
-                for c in range(3):
-                    lo[side, c] = min(lo[side, c], pts[i, c])
-                    hi[side, c] = max(hi[side, c], pts[i, c])
-                if side == child:
-                    i += 1
-                else:
-                    for c in range(3):
-                        pts[i, c], pts[j, c] = pts[j, c], pts[i, c]
-                    order[i], order[j] = order[j], order[i]
-                    j -= 1
-            m = i
+            # Partition (coordinates below mid first) by always swapping and advancing
+            # the boundary on the condition: no branch to mispredict.
+            m = s
+            for i in range(s, e):
+                below = pts[i, d] < mid
+                x0, x1, x2, o = pts[i, 0], pts[i, 1], pts[i, 2], order[i]
+                pts[i, 0], pts[i, 1], pts[i, 2], order[i] = (pts[m, 0], pts[m, 1], pts[m, 2],
+                                                             order[m])
+                pts[m, 0], pts[m, 1], pts[m, 2], order[m] = x0, x1, x2, o
+                m += below
         if m == s or m == e:  # deep, or all coordinates equal along d: split at the median
             rank = np.argsort(pts[s:e, d], kind="mergesort")
             block, block_order = pts[s:e][rank], order[s:e][rank]
             pts[s:e], order[s:e] = block, block_order
             m = (s + e) // 2
-            _box_of(pts, s, m, lo, hi, child)
-            _box_of(pts, m, e, lo, hi, child + 1)
+        _box_of(pts, s, m, lo, hi, child)
+        _box_of(pts, m, e, lo, hi, child + 1)
         start[child], end[child] = s, m
         start[child + 1], end[child + 1] = m, e
         left[node] = child
@@ -138,21 +141,51 @@ def build(points: np.ndarray, leaf_size: int):
 
 
 @numba.njit(cache=True)
-def leaf_blocks(start: np.ndarray, end: np.ndarray, left: np.ndarray):
-    """The tree-order ranges ``(block_start, block_end)`` of the leaves, in tree order."""
-    count = 0
-    for k in range(left.shape[0]):
-        if left[k] < 0:
-            count += 1
-    b_start = np.empty(count, dtype=np.int64)
-    b_end = np.empty(count, dtype=np.int64)
-    count = 0
-    for k in range(left.shape[0]):
-        if left[k] < 0:
-            b_start[count], b_end[count] = start[k], end[k]
-            count += 1
-    order = np.argsort(b_start)
-    return b_start[order], b_end[order]
+def query_blocks(start: np.ndarray, end: np.ndarray, left: np.ndarray):
+    """The query blocks and groups of a tree, in tree order.
+
+    A block is a leaf's range, cut into pieces of at most ``_WIDTH`` points; a group is the
+    range of a node of at most ``_GROUP`` points (or a leaf) whose parent is larger, and
+    holds whole blocks.
+
+    Returns
+    -------
+    b_start, b_end : (B,) int64
+        Each block's range in tree order, ascending.
+    g_first : (G + 1,) int64
+        Group ``g`` holds blocks ``g_first[g]:g_first[g + 1]``.
+    """
+    n_nodes = left.shape[0]
+    n = end[0] - start[0]
+    b_start = np.empty(n, dtype=np.int64)
+    b_end = np.empty(n, dtype=np.int64)
+    g_first = np.empty(n_nodes + 1, dtype=np.int64)
+    stack = np.empty(n_nodes, dtype=np.int64)
+    inner = np.empty(n_nodes, dtype=np.int64)
+    n_b = n_g = 0
+    sp, stack[0] = 1, 0
+    while sp > 0:  # depth first, left child first: the ranges come in tree order
+        sp -= 1
+        node = stack[sp]
+        if end[node] - start[node] > _GROUP and left[node] >= 0:
+            stack[sp], stack[sp + 1] = left[node] + 1, left[node]
+            sp += 2
+            continue
+        g_first[n_g] = n_b
+        n_g += 1
+        ip, inner[0] = 1, node
+        while ip > 0:
+            ip -= 1
+            k = inner[ip]
+            if left[k] >= 0:
+                inner[ip], inner[ip + 1] = left[k] + 1, left[k]
+                ip += 2
+                continue
+            for s in range(start[k], end[k], _WIDTH):
+                b_start[n_b], b_end[n_b] = s, min(s + _WIDTH, end[k])
+                n_b += 1
+    g_first[n_g] = n_b
+    return b_start[:n_b].copy(), b_end[:n_b].copy(), g_first[:n_g + 1].copy()
 
 
 @numba.njit(inline="always")
@@ -199,136 +232,175 @@ def _nearest_one(pts, lo, hi, start, end, left, q0, q1, q2, stack, stack_d):
         node, nd = stack[sp], stack_d[sp]
 
 
+@numba.njit(inline="always")
+def _moved(q_pts, i, mul, add, div):
+    """Query ``i`` in the target's frame: ``(q * mul + add) / div``."""
+    return ((q_pts[i, 0] * mul + add[0]) / div, (q_pts[i, 1] * mul + add[1]) / div,
+            (q_pts[i, 2] * mul + add[2]) / div)
+
+
 @numba.njit(cache=True)
-def nearest_blocks(pts, lo, hi, start, end, left, depth, queries, b_start, b_end, init):
-    """Exact nearest target point of every query, block by block.
+def match(pts, lo, hi, start, end, left, depth, q_pts, b_start, b_end, g_first,
+          mul, add, div, tree_scale, tree_shift, q_scale, q_shift, init):
+    """Exact nearest target point of every query, a group and a block at a time.
 
     Parameters
     ----------
     pts, lo, hi, start, end, left, depth
         The target tree (:func:`build`).
-    queries : (M, 3) float64
-        Finite query points in the target's frame, ordered so that each block
-        ``queries[b_start[b]:b_end[b]]`` is spatially compact (a leaf of their own tree).
-    b_start, b_end : (B,) int64
-        The blocks.
-    init : (M,) int64
-        A target point (tree order) per query to bound its distance with, or -1 for all
-        queries of a block (then the block's centre is searched for one).
+    q_pts : (M, 3) float64
+        The query tree's points in its tree order.
+    b_start, b_end, g_first
+        Its blocks and groups (:func:`query_blocks`).
+    mul, add, div
+        The queries are searched at ``(q * mul + add) / div`` in the target's frame.
+    tree_scale, tree_shift, q_scale, q_shift
+        Each answer's squared distance is reported as
+        ``|(p * tree_scale + tree_shift) - (q * q_scale + q_shift)|^2`` (the squares of x, y
+        and z summed in that order).
+    init : (M,) int64 or (0,) int64
+        A target point (tree order) per query bounding its distance (a warm start), or an
+        empty array: each block then searches the point nearest its box's centre.
 
     Returns
     -------
     sq : (M,) float64
-        Squared distance to the nearest target point.
-    index : (M,) int64
-        Its index in tree order.
+        Reported squared distances, per query in the query tree's order.
+    found : (M,) int64
+        The nearest target point of each query, in the target's tree order.
     """
-    m = queries.shape[0]
+    m = q_pts.shape[0]
     sq = np.empty(m)
-    index = np.empty(m, dtype=np.int64)
+    found = np.empty(m, dtype=np.int64)
+    cold = init.shape[0] != m
+    first = np.empty(m, dtype=np.int64)   # the point bounding each query's search
+    bound_sq = np.empty(m)
     stack = np.empty(depth + 2, dtype=np.int64)
     stack_d = np.empty(depth + 2)
+    g_cand = np.empty(left.shape[0], dtype=np.int64)
     cand = np.empty(left.shape[0], dtype=np.int64)
     cand_d = np.empty(left.shape[0])
-    for b in range(b_start.shape[0]):
-        s, e = b_start[b], b_end[b]
+    qx, qy, qz = np.empty(_WIDTH), np.empty(_WIDTH), np.empty(_WIDTH)
+    best = np.empty(_WIDTH)
+    best_i = np.empty(_WIDTH, dtype=np.int64)
+    for g in range(g_first.shape[0] - 1):
+        b0, b1 = g_first[g], g_first[g + 1]
+        if cold:  # the target point nearest each block's box centre
+            for b in range(b0, b1):
+                l0 = l1 = l2 = np.inf
+                h0 = h1 = h2 = -np.inf
+                for i in range(b_start[b], b_end[b]):
+                    x, y, z = _moved(q_pts, i, mul, add, div)
+                    l0, h0, l1, h1 = min(l0, x), max(h0, x), min(l1, y), max(h1, y)
+                    l2, h2 = min(l2, z), max(h2, z)
+                seed = _nearest_one(pts, lo, hi, start, end, left, 0.5 * (l0 + h0),
+                                    0.5 * (l1 + h1), 0.5 * (l2 + h2), stack, stack_d)
+                for i in range(b_start[b], b_end[b]):
+                    first[i] = seed
+        else:
+            for i in range(b_start[b0], b_end[b1 - 1]):
+                first[i] = init[i]
+        # One traversal for the group: the target leaves within its largest bound.
         l0 = l1 = l2 = np.inf
         h0 = h1 = h2 = -np.inf
-        for i in range(s, e):
-            l0, h0 = min(l0, queries[i, 0]), max(h0, queries[i, 0])
-            l1, h1 = min(l1, queries[i, 1]), max(h1, queries[i, 1])
-            l2, h2 = min(l2, queries[i, 2]), max(h2, queries[i, 2])
-        seed = -1
-        if init[s] < 0:
-            seed = _nearest_one(pts, lo, hi, start, end, left, 0.5 * (l0 + h0),
-                                0.5 * (l1 + h1), 0.5 * (l2 + h2), stack, stack_d)
-        bound = 0.0
-        for i in range(s, e):
-            j = init[i] if seed < 0 else seed
-            a, c, d = pts[j, 0] - queries[i, 0], pts[j, 1] - queries[i, 1], pts[j, 2] - queries[i, 2]
-            sq[i], index[i] = a * a + c * c + d * d, j
-            bound = max(bound, sq[i])
-        # Target leaves whose box is within sqrt(bound) of the block's box.
-        n_cand, sp, node = 0, 0, 0
+        g_bound = 0.0
+        for i in range(b_start[b0], b_end[b1 - 1]):
+            x, y, z = _moved(q_pts, i, mul, add, div)
+            l0, h0, l1, h1 = min(l0, x), max(h0, x), min(l1, y), max(h1, y)
+            l2, h2 = min(l2, z), max(h2, z)
+            j = first[i]
+            a, c, d = pts[j, 0] - x, pts[j, 1] - y, pts[j, 2] - z
+            bound_sq[i] = a * a + c * c + d * d
+            g_bound = max(g_bound, bound_sq[i])
+        n_g, sp, node = 0, 0, 0
         while True:
             v0 = max(lo[node, 0] - h0, l0 - hi[node, 0], 0.0)
             v1 = max(lo[node, 1] - h1, l1 - hi[node, 1], 0.0)
             v2 = max(lo[node, 2] - h2, l2 - hi[node, 2], 0.0)
-            dd = v0 * v0 + v1 * v1 + v2 * v2
-            if dd <= bound:
+            if v0 * v0 + v1 * v1 + v2 * v2 <= g_bound:
                 child = left[node]
                 if child >= 0:
                     stack[sp] = child + 1
                     sp += 1
                     node = child
                     continue
-                cand[n_cand], cand_d[n_cand] = node, dd
-                n_cand += 1
+                g_cand[n_g] = node
+                n_g += 1
             if sp == 0:
                 break
             sp -= 1
             node = stack[sp]
-        if n_cand <= _INSERTION_SORT_MAX:
-            for k in range(1, n_cand):
-                node, dd, t = cand[k], cand_d[k], k
-                while t > 0 and cand_d[t - 1] > dd:
-                    cand[t], cand_d[t] = cand[t - 1], cand_d[t - 1]
-                    t -= 1
-                cand[t], cand_d[t] = node, dd
-        else:
-            rank = np.argsort(cand_d[:n_cand], kind="mergesort")
-            cand[:n_cand], cand_d[:n_cand] = cand[:n_cand][rank], cand_d[:n_cand][rank]
-        for i in range(s, e):
-            q0, q1, q2 = queries[i, 0], queries[i, 1], queries[i, 2]
-            best, best_i = sq[i], index[i]
+        for b in range(b0, b1):
+            s, n = b_start[b], b_end[b] - b_start[b]
+            l0 = l1 = l2 = np.inf
+            h0 = h1 = h2 = -np.inf
+            bound = 0.0
+            for i in range(_WIDTH):  # a full-width block: unused lanes never match
+                if i < n:
+                    x, y, z = _moved(q_pts, s + i, mul, add, div)
+                    l0, h0, l1, h1 = min(l0, x), max(h0, x), min(l1, y), max(h1, y)
+                    l2, h2 = min(l2, z), max(h2, z)
+                    qx[i], qy[i], qz[i] = x, y, z
+                    best[i], best_i[i] = bound_sq[s + i], first[s + i]
+                    bound = max(bound, best[i])
+                else:
+                    qx[i] = qy[i] = qz[i] = np.nan
+                    best[i], best_i[i] = -1.0, 0
+            # The group's leaves within this block's bound, nearest first.
+            n_cand = 0
+            for k in range(n_g):
+                node = g_cand[k]
+                v0 = max(lo[node, 0] - h0, l0 - hi[node, 0], 0.0)
+                v1 = max(lo[node, 1] - h1, l1 - hi[node, 1], 0.0)
+                v2 = max(lo[node, 2] - h2, l2 - hi[node, 2], 0.0)
+                dd = v0 * v0 + v1 * v1 + v2 * v2
+                if dd <= bound:
+                    cand[n_cand], cand_d[n_cand] = node, dd
+                    n_cand += 1
+            if n_cand <= _INSERTION_SORT_MAX:
+                for k in range(1, n_cand):
+                    node, dd, t = cand[k], cand_d[k], k
+                    while t > 0 and cand_d[t - 1] > dd:
+                        cand[t], cand_d[t] = cand[t - 1], cand_d[t - 1]
+                        t -= 1
+                    cand[t], cand_d[t] = node, dd
+            else:
+                rank = np.argsort(cand_d[:n_cand], kind="mergesort")
+                cand[:n_cand], cand_d[:n_cand] = cand[:n_cand][rank], cand_d[:n_cand][rank]
+            # Every query against every point of each leaf (one vector pass per point),
+            # until the next leaf is farther than every query's best.
             for k in range(n_cand):
-                if cand_d[k] >= best:
+                worst = 0.0
+                for i in range(_WIDTH):
+                    worst = max(worst, best[i])
+                if cand_d[k] >= worst:
                     break
                 node = cand[k]
-                if _box_sq(q0, q1, q2, lo, hi, node) < best:
-                    best, best_i = _scan_leaf(pts, start[node], end[node], q0, q1, q2,
-                                              best, best_i)
-            sq[i], index[i] = best, best_i
-    return sq, index
-
-
-@numba.njit(cache=True)
-def match(pts, order, rank, lo, hi, start, end, left, depth, q_pts, q_order, b_start, b_end,
-          mul, add, div, tree_scale, tree_shift, q_scale, q_shift, init):
-    """:func:`nearest_blocks` between two trees, with the frames of both applied inside.
-
-    The queries (``q_pts``: the query tree's points in its tree order) are searched at
-    ``(q * mul + add) / div`` in the target's frame; each answer's squared distance is
-    reported as ``|(p * tree_scale + tree_shift) - (q * q_scale + q_shift)|^2`` (the squares
-    of x, y and z summed in that order). ``init``: a target index (input order) per query
-    (input order), or an empty array for none.
-
-    Returns
-    -------
-    sq : (M,) float64
-        Reported squared distances, in the queries' input order.
-    index : (M,) int64
-        Index of the nearest target point in the target's input order.
-    """
-    m = q_pts.shape[0]
-    queries = np.empty((m, 3))
-    for k in range(m):
-        for c in range(3):
-            queries[k, c] = (q_pts[k, c] * mul + add[c]) / div
-    seeds = np.full(m, -1, dtype=np.int64)
-    if init.shape[0] == m:
-        for k in range(m):
-            seeds[k] = rank[init[q_order[k]]]
-    _, found = nearest_blocks(pts, lo, hi, start, end, left, depth, queries, b_start, b_end,
-                              seeds)
-    sq = np.empty(m)
-    index = np.empty(m, dtype=np.int64)
-    for k in range(m):
-        j, i = found[k], q_order[k]
-        index[i] = order[j]
-        d = 0.0
-        for c in range(3):
-            v = (pts[j, c] * tree_scale + tree_shift[c]) - (q_pts[k, c] * q_scale + q_shift[c])
-            d += v * v
-        sq[i] = d
-    return sq, index
+                a0, a1, a2 = lo[node, 0], lo[node, 1], lo[node, 2]
+                c0, c1, c2 = hi[node, 0], hi[node, 1], hi[node, 2]
+                needed = 0
+                for i in range(_WIDTH):  # lanes this leaf could improve
+                    v0 = max(a0 - qx[i], qx[i] - c0, 0.0)
+                    v1 = max(a1 - qy[i], qy[i] - c1, 0.0)
+                    v2 = max(a2 - qz[i], qz[i] - c2, 0.0)
+                    needed += v0 * v0 + v1 * v1 + v2 * v2 < best[i]
+                if needed == 0:
+                    continue
+                for t in range(start[node], end[node]):
+                    px, py, pz = pts[t, 0], pts[t, 1], pts[t, 2]
+                    for i in range(_WIDTH):
+                        a, c, d = px - qx[i], py - qy[i], pz - qz[i]
+                        dd = a * a + c * c + d * d
+                        nearer = dd < best[i]
+                        best[i] = dd if nearer else best[i]
+                        best_i[i] = t if nearer else best_i[i]
+            for i in range(n):
+                j, k = best_i[i], s + i
+                found[k] = j
+                d = 0.0
+                for c in range(3):
+                    v = ((pts[j, c] * tree_scale + tree_shift[c])
+                         - (q_pts[k, c] * q_scale + q_shift[c]))
+                    d += v * v
+                sq[k] = d
+    return sq, found

@@ -28,6 +28,9 @@ from hoeval.metrics.surface import NNDistances
 __all__ = ["Similarity", "initial_scale_translation", "fit_scale_translation", "fit_matched",
            "scale_translation_icp"]
 
+# Terms per partial sum in the compiled reductions (float64 error like numpy's pairwise sums).
+_BLOCK = 256
+
 
 @dataclass(frozen=True)
 class Similarity:
@@ -76,13 +79,37 @@ def initial_scale_translation(src: np.ndarray, dst: np.ndarray) -> tuple[float, 
     ValueError
         When ``src`` has zero spread (all points equal): no scale can be defined.
     """
-    c_src, c_dst = src.mean(axis=0), dst.mean(axis=0)
-    r_src = np.sqrt(np.mean(np.sum((src - c_src) ** 2, axis=1)))
-    r_dst = np.sqrt(np.mean(np.sum((dst - c_dst) ** 2, axis=1)))
+    c_src, r_src = _centroid_rms(np.ascontiguousarray(src, dtype=np.float64))
+    c_dst, r_dst = _centroid_rms(np.ascontiguousarray(dst, dtype=np.float64))
     if not r_src > 0:
         raise ValueError("source points have zero spread; cannot fit a scale")
     scale = float(r_dst / r_src)
     return scale, c_dst - scale * c_src
+
+
+@numba.njit(cache=True)
+def _centroid_rms(points: np.ndarray):
+    """Centroid (3,) and RMS distance to it of (N, 3) points (sums in blocks of 256 terms)."""
+    n = points.shape[0]
+    total = np.zeros(3)
+    for b0 in range(0, n, _BLOCK):
+        s0 = s1 = s2 = 0.0
+        for i in range(b0, min(b0 + _BLOCK, n)):
+            s0 += points[i, 0]
+            s1 += points[i, 1]
+            s2 += points[i, 2]
+        total[0] += s0
+        total[1] += s1
+        total[2] += s2
+    c = total / n
+    sq = 0.0
+    for b0 in range(0, n, _BLOCK):
+        part = 0.0
+        for i in range(b0, min(b0 + _BLOCK, n)):
+            a0, a1, a2 = points[i, 0] - c[0], points[i, 1] - c[1], points[i, 2] - c[2]
+            part += a0 * a0 + a1 * a1 + a2 * a2
+        sq += part
+    return c, np.sqrt(sq / n)
 
 
 def fit_scale_translation(p: np.ndarray, q: np.ndarray) -> tuple[float, np.ndarray]:
@@ -128,7 +155,6 @@ def fit_matched(src: np.ndarray, dst: np.ndarray, idx_sd: np.ndarray,
     return float(scale), shift
 
 
-_BLOCK = 256
 
 
 @numba.njit(cache=True)
@@ -194,22 +220,28 @@ def scale_translation_icp(src: PointTree, dst: PointTree, max_iter: int = 100,
         The transform with the lowest RMS seen, its RMS and the iteration count.
     """
     scale, shift = initial_scale_translation(src.points, dst.points)
-    best = Similarity(scale, shift)
+    best_scale, best_shift, best_rms, best_t = scale, shift, np.inf, None
     prev = np.inf
     n_pairs = len(src.points) + len(dst.points)
-    idx_sd = idx_ds = None
+    # Everything in the trees' own orders: each iteration's matches warm-start the next
+    # searches (same answer), and only the best iteration's are put back in input order.
+    f_sd = f_ds = None
     for it in range(1, int(max_iter) + 1):
-        # The previous iteration's matches warm-start the exact searches (same answer).
-        sq_sd, idx_sd = dst.query_moved(src, scale, shift, init=idx_sd)
-        sq_ds, idx_ds = src.query(dst, scale, shift, init=idx_ds)
+        sq_sd, f_sd = dst.query_moved_tree_order(src, scale, shift, f_sd)
+        sq_ds, f_ds = src.query_tree_order(dst, scale, shift, f_ds)
         rms = float(np.sqrt((sq_sd.sum() + sq_ds.sum()) / n_pairs))
-        if rms < best.rms_m or not np.isfinite(best.rms_m):
-            best = Similarity(scale, shift, rms, it, NNDistances(sq_ds, idx_ds, sq_sd, idx_sd))
+        if rms < best_rms or best_t is None:
+            best_scale, best_shift, best_rms = scale, shift, rms
+            best_t = (sq_sd, f_sd, sq_ds, f_ds)
         if prev - rms < tol_m:
             break
         prev = rms
-        new_scale, new_shift = fit_matched(src.points, dst.points, idx_sd, idx_ds)
+        new_scale, new_shift = fit_matched(src.tree_points, dst.tree_points, f_sd, f_ds)
         if not new_scale > 0:
             break
         scale, shift = new_scale, new_shift
-    return Similarity(best.scale, best.shift, best.rms_m, it, best.matches)
+    sq_sd, f_sd, sq_ds, f_ds = best_t
+    sq_pg, idx_pg = dst.in_input_order(src, sq_sd, f_sd)
+    sq_gp, idx_gp = src.in_input_order(dst, sq_ds, f_ds)
+    return Similarity(best_scale, best_shift, best_rms, it,
+                      NNDistances(sq_gp, idx_gp, sq_pg, idx_pg))

@@ -47,8 +47,10 @@ _MAX_ENTRIES_PER_FACE = 32
 def _edge_balance_zero(faces: np.ndarray, n_vertices: int) -> bool:
     """True when every undirected edge is used equally often in both directions.
 
-    The half-edges are bucketed by their lower vertex (a counting sort), then each vertex's
-    few edges are balanced per upper vertex: no hash table to allocate and clear.
+    The half-edges are bucketed by their lower vertex (a counting sort), each stored as
+    ``2 * upper + (1 if it runs upwards)``; each vertex's edges are then balanced in a
+    scratch array indexed by the upper vertex, cleared as it is read: no hash table, and
+    linear in the number of edges.
     """
     n_faces = faces.shape[0]
     start = np.zeros(n_vertices + 1, dtype=np.int64)
@@ -60,38 +62,26 @@ def _edge_balance_zero(faces: np.ndarray, n_vertices: int) -> bool:
     for v in range(n_vertices):
         start[v + 1] += start[v]
     fill = start[:-1].copy()
-    upper = np.empty(start[n_vertices], dtype=np.int64)
-    sign = np.empty(start[n_vertices], dtype=np.int64)
+    edge = np.empty(start[n_vertices], dtype=np.int64)
     for f in range(n_faces):
         for k in range(3):
             a, b = faces[f, k], faces[f, (k + 1) % 3]
             if a != b:
                 lo = min(a, b)
-                upper[fill[lo]] = max(a, b)
-                sign[fill[lo]] = 1 if a < b else -1
+                edge[fill[lo]] = 2 * max(a, b) + (1 if a < b else 0)
                 fill[lo] += 1
+    balance = np.zeros(n_vertices, dtype=np.int64)
     for v in range(n_vertices):
         s, e = start[v], start[v + 1]
-        if e - s > 16:  # a high-degree vertex: sort its edges, then sum runs
-            rank = np.argsort(upper[s:e])
-            up, sg = upper[s:e][rank], sign[s:e][rank]
-            total = sg[0]
-            for i in range(1, e - s):
-                if up[i] != up[i - 1]:
-                    if total != 0:
-                        return False
-                    total = 0
-                total += sg[i]
-            if total != 0:
-                return False
-        else:
-            for i in range(s, e):
-                total = 0
-                for j in range(s, e):
-                    if upper[j] == upper[i]:
-                        total += sign[j]
-                if total != 0:
-                    return False
+        for i in range(s, e):
+            balance[edge[i] >> 1] += 2 * (edge[i] & 1) - 1
+        unbalanced = False
+        for i in range(s, e):
+            up = edge[i] >> 1
+            unbalanced |= balance[up] != 0
+            balance[up] = 0
+        if unbalanced:
+            return False
     return True
 
 

@@ -100,7 +100,7 @@ class PointTree:
          self._left, self._depth) = _kdtree.build(pts, int(leaf_size))
         self._rank = np.empty_like(self._order)
         self._rank[self._order] = np.arange(len(self._order))
-        self._blocks = _kdtree.leaf_blocks(self._start, self._end, self._left)
+        self._blocks = _kdtree.query_blocks(self._start, self._end, self._left)
 
     def query(self, queries: "np.ndarray | PointTree", scale: float = 1.0,
               shift: np.ndarray | None = None, *,
@@ -127,12 +127,9 @@ class PointTree:
         index : (M,) int64
             Index of that point in ``points``.
         """
-        scale, shift = _check_similarity(scale, shift)
         qtree = queries if isinstance(queries, PointTree) else PointTree(queries)
-        # Searched in the tree's frame at (x - t) / s (exact for the identity); distances
-        # reported in the query frame, |(s p + t) - x|, so they equal those of a tree built
-        # on the transformed points (to the last bit of the subtraction), not a rescaled value.
-        return self._match(qtree, 1.0, -shift, scale, scale, shift, 1.0, _ZERO, init)
+        init_t = self._init_in_tree_order(qtree, init)
+        return self.in_input_order(qtree, *self.query_tree_order(qtree, scale, shift, init_t))
 
     def query_moved(self, queries: "PointTree", scale: float = 1.0,
                     shift: np.ndarray | None = None, *,
@@ -142,8 +139,61 @@ class PointTree:
         The mirror of :meth:`query`: here the queries move and the tree stays. Parameters
         and returns as there; distances are measured to the moved queries.
         """
+        init_t = self._init_in_tree_order(queries, init)
+        return self.in_input_order(
+            queries, *self.query_moved_tree_order(queries, scale, shift, init_t))
+
+    def query_tree_order(self, queries: "PointTree", scale: float = 1.0,
+                         shift: np.ndarray | None = None,
+                         init: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`query` with every array in tree order: no reordering on either side.
+
+        ``init`` and the returned indices are positions in this tree's :attr:`tree_points`;
+        ``init`` and both returned arrays run over ``queries.tree_points``. For a loop that
+        passes each answer back as the next warm start (the ICP).
+        """
+        scale, shift = _check_similarity(scale, shift)
+        # Searched in the tree's frame at (x - t) / s (exact for the identity); distances
+        # reported in the query frame, |(s p + t) - x|, so they equal those of a tree built
+        # on the transformed points (to the last bit of the subtraction), not a rescaled value.
+        return self._match(queries, 1.0, -shift, scale, scale, shift, 1.0, _ZERO, init)
+
+    def query_moved_tree_order(self, queries: "PointTree", scale: float = 1.0,
+                               shift: np.ndarray | None = None,
+                               init: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`query_moved` with every array in tree order (as :meth:`query_tree_order`)."""
         scale, shift = _check_similarity(scale, shift)
         return self._match(queries, scale, shift, 1.0, 1.0, _ZERO, scale, shift, init)
+
+    @property
+    def tree_points(self) -> np.ndarray:
+        """The points in tree order: ``tree_points[k] == points[order[k]]``."""
+        return self._tree_points
+
+    @property
+    def order(self) -> np.ndarray:
+        """``(N,)`` int64: the input index of each point in tree order."""
+        return self._order
+
+    def _init_in_tree_order(self, qtree: "PointTree", init) -> np.ndarray | None:
+        """A warm start in input order (query -> point) as tree positions on both sides."""
+        if init is None:
+            return None
+        init = np.asarray(init, dtype=np.int64)
+        if init.shape != (len(qtree.points),) or init.min() < 0 \
+                or init.max() >= len(self.points):
+            raise ValueError(f"init must be {len(qtree.points)} indices into "
+                             f"{len(self.points)} points")
+        return self._rank[init[qtree._order]]
+
+    def in_input_order(self, qtree: "PointTree", sq_t: np.ndarray,
+                       found_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Tree-order answers for ``qtree``'s points as :meth:`query` returns them."""
+        sq = np.empty_like(sq_t)
+        sq[qtree._order] = sq_t
+        index = np.empty_like(found_t)
+        index[qtree._order] = self._order[found_t]
+        return sq, index
 
     def _match(self, qtree: "PointTree", mul, add, div, tree_scale, tree_shift, q_scale,
                q_shift, init) -> tuple[np.ndarray, np.ndarray]:
@@ -156,15 +206,12 @@ class PointTree:
                 raise ValueError("transformed queries are not finite (scale or shift too large)")
         if init is None:
             init = _NO_INIT
-        else:
-            init = np.asarray(init, dtype=np.int64)
-            if init.shape != (len(qtree.points),) or init.min() < 0 \
-                    or init.max() >= len(self.points):
-                raise ValueError(f"init must be {len(qtree.points)} indices into "
-                                 f"{len(self.points)} points")
-        return _kdtree.match(self._tree_points, self._order, self._rank, self._lo, self._hi,
-                             self._start, self._end, self._left, self._depth,
-                             qtree._tree_points, qtree._order, *qtree._blocks,
+        elif init.shape != (len(qtree.points),) or init.dtype != np.int64 \
+                or init.min() < 0 or init.max() >= len(self.points):
+            raise ValueError(f"init must be {len(qtree.points)} int64 tree positions into "
+                             f"{len(self.points)} points")
+        return _kdtree.match(self._tree_points, self._lo, self._hi, self._start, self._end,
+                             self._left, self._depth, qtree._tree_points, *qtree._blocks,
                              float(mul), add, float(div), float(tree_scale), tree_shift,
                              float(q_scale), q_shift, init)
 

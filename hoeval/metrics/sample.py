@@ -209,6 +209,21 @@ class SampleContext:
         except (Unavailable, ValueError, HoprepError):
             return None  # the IoU family meets (and reports) the same problem itself
 
+    def surface_distance_bound(self, who: str, part: str, points: np.ndarray) -> np.ndarray:
+        """(N,) upper bounds of the points' distances to a mesh's surface, metres.
+
+        The distance to the nearest of the mesh's surface samples when they exist (the
+        surface families drew them), else to the nearest vertex (a tree built once).
+        """
+        surface = self._cache.get(("surface", who, part))
+        if isinstance(surface, Surface):
+            tree = surface.tree
+        else:
+            tree = self._cached(("vertex_tree", who, part),
+                                lambda: PointTree(self.mesh(who, part).vertices))
+        sq, _ = tree.query(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+        return np.sqrt(sq)
+
     def mesh_distance(self, who: str, part: str) -> MeshDistance:
         """A reusable distance / inside-test structure on a mesh (NEGATIVE INSIDE).
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from hoeval.metrics.nn import PointTree
@@ -120,7 +121,48 @@ def fscore_curve(sq_gp: np.ndarray, sq_pg: np.ndarray,
         table's F-scores (1, 5, 10 mm are on the default grid).
     """
     thresholds = FSCORE_CURVE_MM if thresholds_mm is None else thresholds_mm
-    return np.array([fscore(sq_gp, sq_pg, mm * 1e-3) for mm in thresholds])
+    t2 = np.array([(mm * 1e-3) * (mm * 1e-3) for mm in thresholds], dtype=np.float64)
+    if not (t2 > 0).all():
+        raise ValueError(f"thresholds must be > 0 mm, got {list(thresholds)}")
+    # Counted in one pass per direction (thresholds sorted); the shares are count / n, the
+    # same numbers as fscore's np.mean of the comparisons.
+    order = np.argsort(t2, kind="stable")
+    recall = np.empty(len(t2))
+    precision = np.empty(len(t2))
+    recall[order] = _count_below(np.ascontiguousarray(sq_gp, dtype=np.float64), t2[order])
+    precision[order] = _count_below(np.ascontiguousarray(sq_pg, dtype=np.float64), t2[order])
+    recall /= len(sq_gp)
+    precision /= len(sq_pg)
+    total = precision + recall
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(total == 0.0, 0.0, 2.0 * precision * recall / total)
+
+
+@numba.njit(cache=True)
+def _count_below(values: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
+    """(K,) float64: ``#{values < thresholds[k]}`` for ascending ``thresholds``.
+
+    Each value is placed by a binary search (the number of thresholds ``<=`` it), then
+    the counts are accumulated: strict ``<`` as in :func:`fscore`.
+    """
+    k = thresholds.shape[0]
+    hist = np.zeros(k + 1, dtype=np.int64)
+    for i in range(values.shape[0]):
+        x = values[i]
+        lo, hi = 0, k        # the first threshold > x lies in [lo, hi]
+        while lo < hi:
+            mid = (lo + hi) >> 1
+            if thresholds[mid] <= x:
+                lo = mid + 1
+            else:
+                hi = mid
+        hist[lo] += 1
+    counts = np.empty(k)
+    total = 0
+    for j in range(k):
+        total += hist[j]
+        counts[j] = total
+    return counts
 
 
 def chamfer_l1_mm(sq_gp: np.ndarray, sq_pg: np.ndarray) -> float:
@@ -154,9 +196,25 @@ def normal_consistency(gt_normals: np.ndarray, pred_normals: np.ndarray,
         In [0, 1]; 1 for identical surfaces. The absolute value makes it blind to face
         orientation, as in the occupancy-network definition.
     """
-    cos_gp = np.abs(np.einsum("ij,ij->i", gt_normals, pred_normals[nn.idx_gp]))
-    cos_pg = np.abs(np.einsum("ij,ij->i", pred_normals, gt_normals[nn.idx_pg]))
-    return float(0.5 * (np.mean(cos_gp) + np.mean(cos_pg)))
+    gt_n = np.ascontiguousarray(gt_normals, dtype=np.float64)
+    pred_n = np.ascontiguousarray(pred_normals, dtype=np.float64)
+    mean_gp = _mean_abs_cosine(gt_n, pred_n, np.asarray(nn.idx_gp, dtype=np.int64))
+    mean_pg = _mean_abs_cosine(pred_n, gt_n, np.asarray(nn.idx_pg, dtype=np.int64))
+    return float(0.5 * (mean_gp + mean_pg))
+
+
+@numba.njit(cache=True)
+def _mean_abs_cosine(a: np.ndarray, b: np.ndarray, match: np.ndarray) -> float:
+    """``mean_i |a[i] . b[match[i]]|`` in one pass (sums in blocks of 256 terms)."""
+    n = a.shape[0]
+    total = 0.0
+    for b0 in range(0, n, 256):
+        part = 0.0
+        for i in range(b0, min(b0 + 256, n)):
+            j = match[i]
+            part += abs(a[i, 0] * b[j, 0] + a[i, 1] * b[j, 1] + a[i, 2] * b[j, 2])
+        total += part
+    return total / n
 
 
 # -- registered families ------------------------------------------------------------------

@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
+import numba
 import numpy as np
 from hoprep.geometry._arrays import bounds
 
@@ -96,7 +97,19 @@ def volumetric_iou(bounds_a: np.ndarray, inside_a: InsideTest, bounds_b: np.ndar
 
 
 def _in_box(points: np.ndarray, box: np.ndarray) -> np.ndarray:
-    return np.all((points >= box[0]) & (points <= box[1]), axis=1)
+    """(N,) bool: ``box[0] <= p <= box[1]`` in every coordinate."""
+    return _in_box_kernel(np.ascontiguousarray(points, dtype=np.float64),
+                          np.asarray(box, dtype=np.float64))
+
+
+@numba.njit(cache=True)
+def _in_box_kernel(points, box):
+    out = np.empty(points.shape[0], dtype=np.bool_)
+    for i in range(points.shape[0]):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        out[i] = (box[0, 0] <= x <= box[1, 0] and box[0, 1] <= y <= box[1, 1]
+                  and box[0, 2] <= z <= box[1, 2])
+    return out
 
 
 def _bounds(vertices: np.ndarray) -> np.ndarray:
@@ -126,8 +139,10 @@ class IouSamples:
 def iou_samples(pred_vertices: np.ndarray, gt_vertices: np.ndarray, scale: float,
                 shift: np.ndarray, n_points: int, rng: np.random.Generator) -> IouSamples:
     """Samples in the union box of the GT and the prediction mapped by ``scale * x + shift``."""
-    points, box_pred, box_gt = union_box_samples(_bounds(pred_vertices * scale + shift),
-                                                 _bounds(gt_vertices), n_points, rng)
+    # The box of the mapped vertices is the mapped box (x -> s x + t, s > 0, is monotone
+    # in floating point too), without mapping every vertex.
+    pred_box = _bounds(pred_vertices) * scale + shift
+    points, box_pred, box_gt = union_box_samples(pred_box, _bounds(gt_vertices), n_points, rng)
     return IouSamples(box_pred, box_gt, (points[box_pred] - shift) / scale, points[box_gt])
 
 

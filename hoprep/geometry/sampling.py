@@ -54,16 +54,43 @@ def sample_surface(vertices, faces, n: int, rng: np.random.Generator,
     total = cumulative[-1]
     if not total > 0:
         raise InputError(None, "cannot sample a mesh whose total area is zero")
-    # searchsorted on the running area is an exact inverse-CDF draw and never picks a
-    # zero-area face; the clip guards the u == total edge case of floating point.
-    # (Searched in sorted order, which is kinder to the cache: the same indices, ~2x faster.)
+    # The first face whose running area exceeds the draw (searchsorted's side="right"): an
+    # exact inverse-CDF draw that never picks a zero-area face; the last face takes the
+    # u == total edge case of floating point.
     draws = rng.random(int(n)) * total
-    order = np.argsort(draws)
-    face_index = np.empty(int(n), dtype=np.int64)
-    face_index[order] = np.searchsorted(cumulative, draws[order], side="right")
-    face_index = np.minimum(face_index, len(tris) - 1)
+    face_index = _inverse_cdf(cumulative, draws)
     uv = rng.random((int(n), 2))
     return _points_in_faces(verts, tris, face_index, uv), face_index
+
+
+@numba.njit(cache=True)
+def _inverse_cdf(cumulative, draws):
+    """``min(searchsorted(cumulative, draws, side="right"), F - 1)`` through a bucket index.
+
+    ``[0, cumulative[-1])`` is cut into F equal buckets; each knows the first face whose
+    running area exceeds its lower end, so a draw starts there and steps forward (one or
+    two steps on average) instead of a binary search over all faces in random order.
+    """
+    n_faces = cumulative.shape[0]
+    width = cumulative[-1] / n_faces
+    first = np.empty(n_faces, dtype=np.int64)
+    f = 0
+    for k in range(n_faces):
+        lo = k * width
+        while f < n_faces - 1 and cumulative[f] <= lo:
+            f += 1
+        first[k] = f
+    out = np.empty(draws.shape[0], dtype=np.int64)
+    for i in range(draws.shape[0]):
+        x = draws[i]
+        k = min(max(int(x / width), 0), n_faces - 1)
+        while k > 0 and k * width > x:   # rounding put x below its bucket's lower end
+            k -= 1
+        f = first[k]
+        while f < n_faces - 1 and cumulative[f] <= x:
+            f += 1
+        out[i] = f
+    return out
 
 
 @numba.njit(cache=True)
