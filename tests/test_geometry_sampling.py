@@ -79,6 +79,22 @@ def test_sample_surface_makes_trimesh_draws_and_face_normals_are_np_cross():
     np.testing.assert_allclose(points, ref_points, rtol=0, atol=1e-15)
 
 
+def test_face_draws_equal_searchsorted_on_skewed_areas_and_at_the_ends():
+    from hoprep.geometry.sampling import _inverse_cdf
+    rng = np.random.default_rng(11)
+    for n_faces in (1, 2, 7, 1000):
+        for _ in range(10):
+            area = rng.random(n_faces) ** 6                 # a few faces hold most of the area
+            area[rng.random(n_faces) < 0.3] = 0.0           # and many have none
+            area[0] += 1e-3
+            cumulative = np.cumsum(area)
+            total = cumulative[-1]
+            draws = np.concatenate([rng.random(5000) * total, cumulative,
+                                    [0.0, total, np.nextafter(total, 0.0)]])
+            expected = np.minimum(np.searchsorted(cumulative, draws, side="right"), n_faces - 1)
+            np.testing.assert_array_equal(_inverse_cdf(cumulative, draws), expected)
+
+
 def test_sdf_sample_points_follow_the_recipe():
     s = trimesh.creation.icosphere(4, radius=0.5)
     pts, src = sdf_sample_points(s.vertices, s.faces, np.random.default_rng(2))

@@ -55,6 +55,38 @@ def test_surface_to_surface_both_ways_matches_ckdtree(leaf_size):
     np.testing.assert_allclose(np.sqrt(sq), ref_d, rtol=1e-12, atol=1e-15)
 
 
+@pytest.mark.parametrize("leaf_size", [1, 5, 16, 40, 200])
+def test_query_blocks_cover_every_point_once_in_groups(leaf_size):
+    tree = PointTree(surface_points(3000, 7), leaf_size)
+    b_start, b_end, g_first = tree._blocks
+    # Blocks tile [0, N) in order, each of 1 to _WIDTH points inside one leaf.
+    assert b_start[0] == 0 and b_end[-1] == len(tree.points)
+    np.testing.assert_array_equal(b_start[1:], b_end[:-1])
+    assert np.all((b_end - b_start >= 1) & (b_end - b_start <= _kdtree._WIDTH))
+    leaves = [(s, e) for s, e, c in zip(tree._start, tree._end, tree._left) if c < 0]
+    assert all(any(s <= bs and be <= e for s, e in leaves) for bs, be in zip(b_start, b_end))
+    # Groups hold whole blocks, in order, and at most _GROUP points unless a single leaf.
+    assert g_first[0] == 0 and g_first[-1] == len(b_start) and np.all(np.diff(g_first) > 0)
+    for g in range(len(g_first) - 1):
+        size = b_end[g_first[g + 1] - 1] - b_start[g_first[g]]
+        assert size <= max(_kdtree._GROUP, leaf_size)
+
+
+def test_tree_order_queries_equal_input_order_queries():
+    gt = PointTree(surface_points(4000, 4))
+    pred = PointTree(surface_points(3500, 5) * 0.97)
+    s, t = 1.02, np.array([0.001, -0.002, 0.0005])
+    sq_t, found_t = pred.query_tree_order(gt, s, t)
+    sq, idx = pred.query(gt, s, t)
+    np.testing.assert_array_equal(sq[gt.order], sq_t)
+    np.testing.assert_array_equal(idx[gt.order], pred.order[found_t])
+    sq_t, found_t = gt.query_moved_tree_order(pred, s, t, np.zeros(len(pred.points), np.int64))
+    sq, idx = gt.query_moved(pred, s, t)
+    np.testing.assert_array_equal(sq[pred.order], sq_t)
+    np.testing.assert_array_equal(idx[pred.order], gt.order[found_t])
+    np.testing.assert_array_equal(gt.tree_points, gt.points[gt.order])
+
+
 def test_warm_start_from_any_index_gives_the_same_answer():
     gt = PointTree(surface_points(4000, 2))
     pred = PointTree(surface_points(3000, 3) * 1.1)

@@ -172,3 +172,23 @@ def test_dead_worker_fails_its_ids_and_the_run_goes_on(tmp_path):
     late = [o for o in summ.outcomes if o.id >= "030"]
     assert all(o.status != "failed" or o.id.endswith("7") for o in late)
     assert summ.counts["total"] == 40
+
+
+class CountedUnpickling(FileTask):
+    """A FileTask that records (in a file per process) every time it is unpickled."""
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        import os
+        log = self.out / "unpickled"
+        log.mkdir(parents=True, exist_ok=True)
+        with open(log / str(os.getpid()), "a") as fh:
+            fh.write("x")
+
+
+def test_pool_ships_the_task_once_per_worker(tmp_path):
+    # A task that holds a whole dataset's index must not be pickled again for every id.
+    summ = run_tasks(CountedUnpickling(tmp_path), IDS, workers=2, progress=False)
+    assert summ.counts["ok"] == 10 and summ.counts["failed"] == 1
+    counts = [len(p.read_text()) for p in (tmp_path / "unpickled").iterdir()]
+    assert 1 <= len(counts) <= 2 and all(c == 1 for c in counts)
