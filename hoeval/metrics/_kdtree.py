@@ -7,17 +7,15 @@ points form a *group*; the work a single-query search repeats for each point is 
 per group or block:
 
 1. an upper bound ``u_i`` on each query's nearest distance: the distance to a known target
-   point (warm start: the previous ICP iteration's match; cold: the nearest target point of
-   the block's box centre, by an ordinary search);
+   point (warm start: the previous ICP iteration's match; cold: the nearest point of the
+   target leaf that the block's centre descends to);
 2. one traversal of the target tree per group collects the target leaves whose box lies
    within the group's largest ``u_i`` of the group's box;
-3. each block keeps those within its own largest bound ``U`` of its box, sorted by that
-   box-to-box distance;
-4. the block's queries scan those leaves together, in that order: for each target point,
-   one pass over the (padded, fixed-width) block updates every query's best, which the
-   compiler turns into vector instructions. A leaf is skipped when its box is at least
-   as far as every query's best so far, and the scan stops at the first leaf whose
-   box-to-box distance is at least the largest best.
+3. each block keeps those within its own largest bound ``U`` of its box;
+4. the block's queries scan those leaves together: for each target point, one pass over
+   the (padded, fixed-width) block updates every query's best, which the compiler turns
+   into vector instructions. A leaf is skipped when its box-to-box distance is at least
+   every query's best so far, or when each query's own distance to its box is.
 
 The result is exact: a target point nearer to query ``i`` than ``u_i <= U`` lies in a leaf
 whose box is within ``U`` of the query, hence of the block's (and the group's) box, so it
@@ -42,8 +40,6 @@ __all__ = ["build", "query_blocks", "match"]
 
 # Deeper than this, nodes split at the median index (bounded depth on pathological inputs).
 _MIDPOINT_DEPTH = 40
-# Candidate lists longer than this are sorted by argsort rather than by insertion.
-_INSERTION_SORT_MAX = 32
 # Queries answered together, one vector pass per target point (16 measured best).
 _WIDTH = 16
 # Queries sharing one traversal of the target tree (a node of at most this many points).
@@ -207,31 +203,6 @@ def _scan_leaf(pts, s, e, q0, q1, q2, best, best_i):
     return best, best_i
 
 
-@numba.njit(cache=True)
-def _nearest_one(pts, lo, hi, start, end, left, q0, q1, q2, stack, stack_d):
-    """Index (tree order) of the nearest point to one query: depth-first, nearer child first."""
-    best, best_i, sp, node = np.inf, -1, 0, 0
-    nd = _box_sq(q0, q1, q2, lo, hi, 0)
-    while True:
-        if nd < best:
-            child = left[node]
-            if child < 0:
-                best, best_i = _scan_leaf(pts, start[node], end[node], q0, q1, q2, best, best_i)
-            else:
-                dl = _box_sq(q0, q1, q2, lo, hi, child)
-                dr = _box_sq(q0, q1, q2, lo, hi, child + 1)
-                near, far, nd, fd = (child, child + 1, dl, dr) if dl <= dr else (
-                    child + 1, child, dr, dl)
-                stack[sp], stack_d[sp] = far, fd
-                sp += 1
-                node = near
-                continue
-        if sp == 0:
-            return best_i
-        sp -= 1
-        node, nd = stack[sp], stack_d[sp]
-
-
 @numba.njit(inline="always")
 def _moved(q_pts, i, mul, add, div):
     """Query ``i`` in the target's frame: ``(q * mul + add) / div``."""
@@ -260,7 +231,7 @@ def match(pts, lo, hi, start, end, left, depth, q_pts, b_start, b_end, g_first,
         and z summed in that order).
     init : (M,) int64 or (0,) int64
         A target point (tree order) per query bounding its distance (a warm start), or an
-        empty array: each block then searches the point nearest its box's centre.
+        empty array: each block's queries are then bounded by one point near its centre.
 
     Returns
     -------
@@ -276,8 +247,9 @@ def match(pts, lo, hi, start, end, left, depth, q_pts, b_start, b_end, g_first,
     first = np.empty(m, dtype=np.int64)   # the point bounding each query's search
     bound_sq = np.empty(m)
     stack = np.empty(depth + 2, dtype=np.int64)
-    stack_d = np.empty(depth + 2)
     g_cand = np.empty(left.shape[0], dtype=np.int64)
+    gl0, gl1, gl2 = np.empty(left.shape[0]), np.empty(left.shape[0]), np.empty(left.shape[0])
+    gh0, gh1, gh2 = np.empty(left.shape[0]), np.empty(left.shape[0]), np.empty(left.shape[0])
     cand = np.empty(left.shape[0], dtype=np.int64)
     cand_d = np.empty(left.shape[0])
     qx, qy, qz = np.empty(_WIDTH), np.empty(_WIDTH), np.empty(_WIDTH)
@@ -285,7 +257,7 @@ def match(pts, lo, hi, start, end, left, depth, q_pts, b_start, b_end, g_first,
     best_i = np.empty(_WIDTH, dtype=np.int64)
     for g in range(g_first.shape[0] - 1):
         b0, b1 = g_first[g], g_first[g + 1]
-        if cold:  # the target point nearest each block's box centre
+        if cold:  # a target point near each block's centre: the nearest in its leaf
             for b in range(b0, b1):
                 l0 = l1 = l2 = np.inf
                 h0 = h1 = h2 = -np.inf
@@ -293,8 +265,15 @@ def match(pts, lo, hi, start, end, left, depth, q_pts, b_start, b_end, g_first,
                     x, y, z = _moved(q_pts, i, mul, add, div)
                     l0, h0, l1, h1 = min(l0, x), max(h0, x), min(l1, y), max(h1, y)
                     l2, h2 = min(l2, z), max(h2, z)
-                seed = _nearest_one(pts, lo, hi, start, end, left, 0.5 * (l0 + h0),
-                                    0.5 * (l1 + h1), 0.5 * (l2 + h2), stack, stack_d)
+                c0, c1, c2 = 0.5 * (l0 + h0), 0.5 * (l1 + h1), 0.5 * (l2 + h2)
+                node = 0
+                while left[node] >= 0:
+                    child = left[node]
+                    dl = _box_sq(c0, c1, c2, lo, hi, child)
+                    dr = _box_sq(c0, c1, c2, lo, hi, child + 1)
+                    node = child if dl <= dr else child + 1
+                _, seed = _scan_leaf(pts, start[node], end[node], c0, c1, c2, np.inf,
+                                     start[node])
                 for i in range(b_start[b], b_end[b]):
                     first[i] = seed
         else:
@@ -325,6 +304,8 @@ def match(pts, lo, hi, start, end, left, depth, q_pts, b_start, b_end, g_first,
                     node = child
                     continue
                 g_cand[n_g] = node
+                gl0[n_g], gl1[n_g], gl2[n_g] = lo[node, 0], lo[node, 1], lo[node, 2]
+                gh0[n_g], gh1[n_g], gh2[n_g] = hi[node, 0], hi[node, 1], hi[node, 2]
                 n_g += 1
             if sp == 0:
                 break
@@ -346,35 +327,23 @@ def match(pts, lo, hi, start, end, left, depth, q_pts, b_start, b_end, g_first,
                 else:
                     qx[i] = qy[i] = qz[i] = np.nan
                     best[i], best_i[i] = -1.0, 0
-            # The group's leaves within this block's bound, nearest first.
+            # The group's leaves within this block's bound (kept without a branch).
             n_cand = 0
             for k in range(n_g):
-                node = g_cand[k]
-                v0 = max(lo[node, 0] - h0, l0 - hi[node, 0], 0.0)
-                v1 = max(lo[node, 1] - h1, l1 - hi[node, 1], 0.0)
-                v2 = max(lo[node, 2] - h2, l2 - hi[node, 2], 0.0)
+                v0 = max(gl0[k] - h0, l0 - gh0[k], 0.0)
+                v1 = max(gl1[k] - h1, l1 - gh1[k], 0.0)
+                v2 = max(gl2[k] - h2, l2 - gh2[k], 0.0)
                 dd = v0 * v0 + v1 * v1 + v2 * v2
-                if dd <= bound:
-                    cand[n_cand], cand_d[n_cand] = node, dd
-                    n_cand += 1
-            if n_cand <= _INSERTION_SORT_MAX:
-                for k in range(1, n_cand):
-                    node, dd, t = cand[k], cand_d[k], k
-                    while t > 0 and cand_d[t - 1] > dd:
-                        cand[t], cand_d[t] = cand[t - 1], cand_d[t - 1]
-                        t -= 1
-                    cand[t], cand_d[t] = node, dd
-            else:
-                rank = np.argsort(cand_d[:n_cand], kind="mergesort")
-                cand[:n_cand], cand_d[:n_cand] = cand[:n_cand][rank], cand_d[:n_cand][rank]
+                cand[n_cand], cand_d[n_cand] = g_cand[k], dd
+                n_cand += dd <= bound
             # Every query against every point of each leaf (one vector pass per point),
-            # until the next leaf is farther than every query's best.
+            # but for leaves farther than every query's best, or than each one's own.
             for k in range(n_cand):
                 worst = 0.0
                 for i in range(_WIDTH):
                     worst = max(worst, best[i])
                 if cand_d[k] >= worst:
-                    break
+                    continue
                 node = cand[k]
                 a0, a1, a2 = lo[node, 0], lo[node, 1], lo[node, 2]
                 c0, c1, c2 = hi[node, 0], hi[node, 1], hi[node, 2]

@@ -41,6 +41,8 @@ __all__ = ["InsideTest", "is_closed"]
 _MAX_CELLS_PER_FACE = 4
 # Grid entries (face, cell) per face at most, on average.
 _MAX_ENTRIES_PER_FACE = 32
+# From this many faces on, grid cells of a whole face extent instead of half of one.
+_MANY_FACES = 10_000
 
 
 @numba.njit(cache=True)
@@ -195,16 +197,18 @@ def _crossings(v: np.ndarray, faces: np.ndarray, boxes: np.ndarray, counts: np.n
         w = 0
         for m in range(counts[c], counts[c + 1]):
             f = members[m]
-            if qx < boxes[f, 0] or qx > boxes[f, 1] or qy < boxes[f, 2] or qy > boxes[f, 3]:
-                continue
+            if (qx < boxes[f, 0]) | (qx > boxes[f, 1]) | (qy < boxes[f, 2]) | (qy > boxes[f, 3]):
+                continue  # (one branch for the four tests)
             a, b, d = faces[f, 0], faces[f, 1], faces[f, 2]
             if a == b or b == d or d == a:
                 continue
             e_ab, s_ab = _edge_side(v, a, b, qx, qy)
             e_bc, s_bc = _edge_side(v, b, d, qx, qy)
-            e_ca, s_ca = _edge_side(v, d, a, qx, qy)
-            if s_ab != s_bc or s_bc != s_ca:
+            if s_ab != s_bc:
                 continue  # q is outside the face's projection
+            e_ca, s_ca = _edge_side(v, d, a, qx, qy)
+            if s_bc != s_ca:
+                continue
             # Height of the face over q: barycentric weights are the opposite edge tests
             # (all of the face's orientation sign s_ab, or zero).
             above = e_bc * (v[a, 2] - qz) + e_ca * (v[b, 2] - qz) + e_ab * (v[d, 2] - qz)
@@ -250,8 +254,10 @@ class InsideTest:
         extent = _mean_xy_extent(v, f)
         area = float(np.prod(np.maximum(hi - lo, 1e-12)))
         # Cells about half a face's projected extent (measured: fewest tests per query),
-        # but no more than a few cells per face.
-        cell = max(0.5 * extent, np.sqrt(area / (_MAX_CELLS_PER_FACE * len(f))), 1e-12)
+        # a whole one on meshes of many faces (where the finer grid's build costs more
+        # than it saves on the ~20k IoU queries), and no more than a few cells per face.
+        per_extent = 0.5 if len(f) < _MANY_FACES else 1.0
+        cell = max(per_extent * extent, np.sqrt(area / (_MAX_CELLS_PER_FACE * len(f))), 1e-12)
         # A box flat in x or y (a planar or vertical mesh) has area ~0: cap the cells anyway.
         cell = max(cell, float(np.max(hi - lo)) / (_MAX_CELLS_PER_FACE * len(f) + 64))
         boxes = _face_boxes(v, f)
