@@ -101,42 +101,36 @@ def is_closed(vertices: np.ndarray, faces: np.ndarray) -> bool:
 
 
 @numba.njit(cache=True)
-def _mean_xy_extent(v: np.ndarray, faces: np.ndarray) -> float:
-    """Mean over faces of the larger side of the face's bounding box in xy."""
-    total = 0.0
-    for f in range(faces.shape[0]):
-        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        wx = max(v[a, 0], v[b, 0], v[c, 0]) - min(v[a, 0], v[b, 0], v[c, 0])
-        wy = max(v[a, 1], v[b, 1], v[c, 1]) - min(v[a, 1], v[b, 1], v[c, 1])
-        total += max(wx, wy)
-    return total / max(faces.shape[0], 1)
-
-
-@numba.njit(cache=True)
-def _face_boxes(v: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(F, 4) float64 ``x_min, x_max, y_min, y_max`` of each face's projection."""
+def _face_boxes(v: np.ndarray, faces: np.ndarray):
+    """(F, 4) float64 ``x_min, x_max, y_min, y_max`` of each face's projection, and the mean
+    over faces of the larger side of that box."""
     boxes = np.empty((faces.shape[0], 4))
+    total = 0.0
     for f in range(faces.shape[0]):
         a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
         boxes[f, 0] = min(v[a, 0], v[b, 0], v[c, 0])
         boxes[f, 1] = max(v[a, 0], v[b, 0], v[c, 0])
         boxes[f, 2] = min(v[a, 1], v[b, 1], v[c, 1])
         boxes[f, 3] = max(v[a, 1], v[b, 1], v[c, 1])
-    return boxes
+        total += max(boxes[f, 1] - boxes[f, 0], boxes[f, 3] - boxes[f, 2])
+    return boxes, total / max(faces.shape[0], 1)
 
 
 @numba.njit(cache=True)
 def _face_cells(boxes: np.ndarray, lo_x: float, lo_y: float, cell: float,
-                nx: int, ny: int) -> np.ndarray:
-    """(F, 4) int64 cell ranges ``i0, i1, j0, j1`` of each face's xy bounding box."""
+                nx: int, ny: int):
+    """(F, 4) int64 cell ranges ``i0, i1, j0, j1`` of each face's xy bounding box, and the
+    number of (face, cell) entries they make."""
     n_faces = boxes.shape[0]
     ranges = np.empty((n_faces, 4), dtype=np.int64)
+    entries = 0
     for f in range(n_faces):
         ranges[f, 0] = min(max(int(np.floor((boxes[f, 0] - lo_x) / cell)), 0), nx - 1)
         ranges[f, 1] = min(max(int(np.floor((boxes[f, 1] - lo_x) / cell)), 0), nx - 1)
         ranges[f, 2] = min(max(int(np.floor((boxes[f, 2] - lo_y) / cell)), 0), ny - 1)
         ranges[f, 3] = min(max(int(np.floor((boxes[f, 3] - lo_y) / cell)), 0), ny - 1)
-    return ranges
+        entries += (ranges[f, 1] - ranges[f, 0] + 1) * (ranges[f, 3] - ranges[f, 2] + 1)
+    return ranges, entries
 
 
 @numba.njit(cache=True)
@@ -251,7 +245,7 @@ class InsideTest:
     def _make_grid(self):
         v, f = self.vertices, self.faces
         lo, hi = (b[:2] for b in bounds(v))
-        extent = _mean_xy_extent(v, f)
+        boxes, extent = _face_boxes(v, f)
         area = float(np.prod(np.maximum(hi - lo, 1e-12)))
         # Cells about half a face's projected extent (measured: fewest tests per query),
         # a whole one on meshes of many faces (where the finer grid's build costs more
@@ -260,13 +254,11 @@ class InsideTest:
         cell = max(per_extent * extent, np.sqrt(area / (_MAX_CELLS_PER_FACE * len(f))), 1e-12)
         # A box flat in x or y (a planar or vertical mesh) has area ~0: cap the cells anyway.
         cell = max(cell, float(np.max(hi - lo)) / (_MAX_CELLS_PER_FACE * len(f) + 64))
-        boxes = _face_boxes(v, f)
         while True:
             nx, ny = (int(n) for n in np.maximum(np.ceil((hi - lo) / cell), 1))
-            ranges = _face_cells(boxes, lo[0], lo[1], cell, nx, ny)
-            spans = (ranges[:, 1] - ranges[:, 0] + 1) * (ranges[:, 3] - ranges[:, 2] + 1)
+            ranges, entries = _face_cells(boxes, lo[0], lo[1], cell, nx, ny)
             # Large faces among many small ones would fill many cells each: coarsen then.
-            if int(spans.sum()) <= _MAX_ENTRIES_PER_FACE * len(f) or nx * ny == 1:
+            if entries <= _MAX_ENTRIES_PER_FACE * len(f) or nx * ny == 1:
                 break
             cell *= 2.0
         counts, members = _build_grid(f, ranges, nx, ny)
