@@ -11,8 +11,15 @@ same thing, in the same run, and the two results are compared:
 - closedness: ``hoeval.metrics.inside.is_closed`` vs counting directed edges with ``np.unique``;
 - inside test of 20,000 points in the box: ``InsideTest`` (build + query) vs libigl's fast
   winding number;
-- contact distances of 300 points: ``MeshDistance(few_queries=True)`` vs the default build
-  (build + query);
+- penetration depth (the largest distance to the mesh) of 150 points in a 1 cm ball 1.5 cm
+  inside the mesh (a finger pushed in), and of 300 points spread under the whole surface:
+  ``contact.farthest_surface_distance`` (bounds from a tree of 30,000 surface samples, as
+  the scorer has them; the spread points go to its BVH fallback) vs a BVH
+  (``MeshDistance(few_queries=True)``, build + query);
+- the F-score curve (40 thresholds, 2 x 30,000 distances): ``surface.fscore_curve`` vs one
+  ``fscore`` (``np.mean`` of a comparison) per threshold;
+- normal consistency over 2 x 30,000 matches: ``surface.normal_consistency`` vs gathering the
+  normals and ``np.einsum``;
 - the ICP's fit over 2 x 30,000 matches: ``align.fit_matched`` vs gathering the pairs and
   ``np.mean`` / ``np.einsum``;
 - reading the mesh: ``hoeval.io`` (plain OBJ, binary PLY) vs ``trimesh.load``.
@@ -39,6 +46,10 @@ from bench_hoeval import object_mesh  # noqa: E402
 
 from hoeval.io import _read_plain_obj, _read_plain_ply  # noqa: E402
 from hoeval.metrics.align import fit_matched  # noqa: E402
+from hoeval.metrics.contact import farthest_surface_distance  # noqa: E402
+from hoeval.metrics.nn import PointTree  # noqa: E402
+from hoeval.metrics.surface import (FSCORE_CURVE_MM, NNDistances, fscore, fscore_curve,  # noqa: E402
+                                    normal_consistency)
 from hoeval.metrics.inside import InsideTest, is_closed  # noqa: E402
 from hoprep.geometry._arrays import bounds, face_normals  # noqa: E402
 from hoprep.geometry.sampling import sample_surface  # noqa: E402
@@ -82,6 +93,12 @@ def numpy_fit(src, dst, idx_sd, idx_ds):
     return scale, q.mean(axis=0) - scale * p.mean(axis=0)
 
 
+def numpy_normal_consistency(gt_n, pred_n, nn):
+    cos_gp = np.abs(np.einsum("ij,ij->i", gt_n, pred_n[nn.idx_gp]))
+    cos_pg = np.abs(np.einsum("ij,ij->i", pred_n, gt_n[nn.idx_pg]))
+    return float(0.5 * (np.mean(cos_gp) + np.mean(cos_pg)))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=7, help="timed calls per part (default 7)")
@@ -92,9 +109,16 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(0)
     lo, hi = v.min(axis=0), v.max(axis=0)
     box_points = rng.uniform(lo, hi, (20_000, 3))
-    near = v[rng.permutation(len(v))[:300]] * 0.98
+    spread = v[rng.permutation(len(v))[:300]] * 0.98
+    inner = v[np.argmax(v[:, 2])] - [0.0, 0.0, 0.015]     # 1.5 cm below the top
+    ball = rng.normal(size=(150, 3))
+    ball = inner + 0.005 * ball / np.linalg.norm(ball, axis=1)[:, None] * rng.random((150, 1))
     src, dst = rng.normal(size=(30_000, 3)), rng.normal(size=(30_000, 3))
     idx_sd, idx_ds = rng.integers(0, 30_000, 30_000), rng.integers(0, 30_000, 30_000)
+    samples = PointTree(sample_surface(v, f, 30_000, np.random.default_rng(2))[0])
+    sq_a, sq_b = (rng.uniform(0, 0.02, 30_000) ** 2 for _ in range(2))
+    normals_a, normals_b = (x / np.linalg.norm(x, axis=1)[:, None] for x in (src, dst))
+    matches = NNDistances(sq_a, idx_ds, sq_b, idx_sd)
     tmp = Path(tempfile.mkdtemp())
     write_obj(tmp / "mesh.obj", v, f)
     tm.export(tmp / "mesh.ply")
@@ -113,10 +137,20 @@ def main(argv=None) -> int:
         ("inside test, 20k points", lambda: InsideTest(v, f)(box_points),
          lambda: np.abs(igl.fast_winding_number(v, f, box_points)) >= 0.5,
          lambda a, b: np.mean(a == b) > 0.999),
-        ("contact distances, 300 points",
-         lambda: MeshDistance(v, f, "winding-number", few_queries=True).closest(near)[0],
-         lambda: MeshDistance(v, f, "winding-number").closest(near)[0],
-         lambda a, b: np.allclose(a, b, rtol=1e-15, atol=0)),   # a tie may pick another face
+        ("penetration depth, 150 in a ball",
+         lambda: farthest_surface_distance(v, f, ball, np.sqrt(samples.query(ball)[0])),
+         lambda: MeshDistance(v, f, "winding-number", few_queries=True).closest(ball)[0].max(),
+         lambda a, b: abs(a - b) < 1e-12),
+        ("penetration depth, 300 spread",
+         lambda: farthest_surface_distance(v, f, spread, np.sqrt(samples.query(spread)[0])),
+         lambda: MeshDistance(v, f, "winding-number", few_queries=True).closest(spread)[0].max(),
+         lambda a, b: abs(a - b) < 1e-12),
+        ("F-score curve, 40 thresholds", lambda: fscore_curve(sq_a, sq_b),
+         lambda: np.array([fscore(sq_a, sq_b, mm * 1e-3) for mm in FSCORE_CURVE_MM]),
+         np.array_equal),
+        ("normal consistency", lambda: normal_consistency(normals_a, normals_b, matches),
+         lambda: numpy_normal_consistency(normals_a, normals_b, matches),
+         lambda a, b: abs(a - b) < 1e-14),
         ("ICP fit, 60k matches", lambda: fit_matched(src, dst, idx_sd, idx_ds),
          lambda: numpy_fit(src, dst, idx_sd, idx_ds),
          lambda a, b: np.isclose(a[0], b[0], rtol=1e-12) and np.allclose(a[1], b[1])),

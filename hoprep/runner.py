@@ -292,9 +292,9 @@ def keep_freed_memory() -> bool:
 
     A pool worker allocates and frees arrays of megabytes for every id; by default glibc
     maps each large one afresh and returns it on free, so every id pays the page faults
-    of zeroed pages again (measured for ``hoeval score``: 0.37 against 0.14 s of system
-    time over 60 samples, docs/benchmarks.md). Called in the pool's worker processes only;
-    True when the C library took the settings (False elsewhere than glibc).
+    of zeroed pages again (system time; ``bench/bench_hoeval.py`` prints the workers').
+    Called in the pool's worker processes only; True when the C library took the settings
+    (False elsewhere than glibc).
     """
     try:
         mallopt = ctypes.CDLL(None).mallopt

@@ -38,8 +38,10 @@ WINDING_BATCH = 20_000
 
 # An inside test, (N, 3) -> (N,) bool (e.g. SampleContext.inside on one mesh).
 WindingInside = Callable[[np.ndarray], np.ndarray]
-# farthest_surface_distance: above this many (point, face) pairs per face, a BVH instead.
+# farthest_surface_distance: above this many (point, face) pairs, or box tests, per face of
+# the mesh, a BVH instead (bench/bench_hoeval_parts.py times both ways).
 _PAIRS_PER_FACE = 2.0
+_CHECKS_PER_FACE = 32.0
 # Bounds are widened by this (relative, and metres) against the rounding of where they come
 # from (surface samples are convex combinations of the vertices, computed in float64).
 _BOUND_SLACK = (1e-9, 1e-12)
@@ -202,7 +204,8 @@ def farthest_surface_distance(vertices: np.ndarray, faces: np.ndarray, points: n
     distance to each such face is the float64 closest-point arithmetic of
     :class:`hoprep.geometry._triangle.TriangleTable`. When the candidates would be many
     (a point equally far from most of the mesh, as at the centre of a sphere), those
-    points go to a BVH (:class:`~hoprep.geometry.sdf.MeshDistance`) instead.
+    points go to a BVH (:class:`~hoprep.geometry.sdf.MeshDistance`) instead; so do points
+    spread over the whole mesh (too many box tests).
 
     Parameters
     ----------
@@ -238,7 +241,8 @@ def farthest_surface_distance(vertices: np.ndarray, faces: np.ndarray, points: n
 def _nearest_distances(v, f, pts, bound) -> np.ndarray:
     """Each point's distance to the mesh, knowing it is at most ``bound``."""
     pair_point, pair_face = _faces_within(v, f, pts, bound,
-                                          int(_PAIRS_PER_FACE * len(f)) + len(pts))
+                                          int(_PAIRS_PER_FACE * len(f)) + len(pts),
+                                          int(_CHECKS_PER_FACE * len(f)) + len(pts))
     if len(pair_point) and pair_point[-1] < 0:   # too many candidates: a BVH
         return MeshDistance(v, f, sign_method=WINDING_NUMBER,
                             few_queries=True).closest(pts)[0]
@@ -256,11 +260,12 @@ def _nearest_distances(v, f, pts, bound) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _faces_within(v, f, pts, bound, max_pairs):
+def _faces_within(v, f, pts, bound, max_pairs, max_checks):
     """(point, face) pairs whose face bounding box lies within the point's bound.
 
-    Faces are first tested against the points' common box widened by the largest bound.
-    When more than ``max_pairs`` pairs would be made, the last pair is ``(-1, -1)``.
+    Faces are first tested against the points' common box widened by the largest bound,
+    then each survivor against each point. When that would take more than ``max_checks``
+    box tests, or make more than ``max_pairs`` pairs, the last pair is ``(-1, -1)``.
     """
     n = pts.shape[0]
     r = 0.0
@@ -271,9 +276,9 @@ def _faces_within(v, f, pts, bound, max_pairs):
         for c in range(3):
             lo[c] = min(lo[c], pts[i, c])
             hi[c] = max(hi[c], pts[i, c])
-    pair_point = np.empty(max_pairs + 1, dtype=np.int64)
-    pair_face = np.empty(max_pairs + 1, dtype=np.int64)
-    k = 0
+    near = np.empty(f.shape[0], dtype=np.int64)
+    boxes = np.empty((f.shape[0], 6))
+    n_near = 0
     for j in range(f.shape[0]):
         a, b, c = f[j, 0], f[j, 1], f[j, 2]
         l0 = min(v[a, 0], v[b, 0], v[c, 0])
@@ -285,15 +290,26 @@ def _faces_within(v, f, pts, bound, max_pairs):
         if (l0 > hi[0] + r or h0 < lo[0] - r or l1 > hi[1] + r or h1 < lo[1] - r
                 or l2 > hi[2] + r or h2 < lo[2] - r):
             continue
+        near[n_near] = j
+        boxes[n_near, 0], boxes[n_near, 1], boxes[n_near, 2] = l0, l1, l2
+        boxes[n_near, 3], boxes[n_near, 4], boxes[n_near, 5] = h0, h1, h2
+        n_near += 1
+    pair_point = np.empty(max_pairs + 1, dtype=np.int64)
+    pair_face = np.empty(max_pairs + 1, dtype=np.int64)
+    if n_near * n > max_checks:
+        pair_point[0] = pair_face[0] = -1
+        return pair_point[:1], pair_face[:1]
+    k = 0
+    for m in range(n_near):
         for i in range(n):
-            x0 = max(l0 - pts[i, 0], pts[i, 0] - h0, 0.0)
-            x1 = max(l1 - pts[i, 1], pts[i, 1] - h1, 0.0)
-            x2 = max(l2 - pts[i, 2], pts[i, 2] - h2, 0.0)
+            x0 = max(boxes[m, 0] - pts[i, 0], pts[i, 0] - boxes[m, 3], 0.0)
+            x1 = max(boxes[m, 1] - pts[i, 1], pts[i, 1] - boxes[m, 4], 0.0)
+            x2 = max(boxes[m, 2] - pts[i, 2], pts[i, 2] - boxes[m, 5], 0.0)
             if x0 * x0 + x1 * x1 + x2 * x2 <= bound[i] * bound[i]:
                 if k == max_pairs:
                     pair_point[k] = pair_face[k] = -1
                     return pair_point[:k + 1], pair_face[:k + 1]
-                pair_point[k], pair_face[k] = i, j
+                pair_point[k], pair_face[k] = i, near[m]
                 k += 1
     return pair_point[:k], pair_face[:k]
 

@@ -142,19 +142,19 @@ def fscore_curve(sq_gp: np.ndarray, sq_pg: np.ndarray,
 def _count_below(values: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
     """(K,) float64: ``#{values < thresholds[k]}`` for ascending ``thresholds``.
 
-    Each value is placed by a binary search without branches (the number of thresholds
-    ``<=`` it), then the counts are accumulated: strict ``<`` as in :func:`fscore`.
+    Each value is placed by counting the thresholds ``<=`` it (one comparison per
+    threshold, which the compiler turns into vector instructions: faster than a search
+    for the 40 of the curve), then the counts are accumulated: strict ``<`` as in
+    :func:`fscore`.
     """
     k = thresholds.shape[0]
     hist = np.zeros(k + 1, dtype=np.int64)
     for i in range(values.shape[0]):
         x = values[i]
-        base, n = 0, k
-        while n > 1:          # thresholds[:base] are all <= x
-            half = n >> 1
-            base = base + half if thresholds[base + half - 1] <= x else base
-            n -= half
-        hist[base + (1 if n == 1 and thresholds[base] <= x else 0)] += 1
+        below = 0
+        for j in range(k):
+            below += thresholds[j] <= x
+        hist[below] += 1
     counts = np.empty(k)
     total = 0
     for j in range(k):
