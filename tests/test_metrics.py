@@ -84,6 +84,9 @@ def test_fscore_curve_equals_fscore_at_every_threshold():
     assert np.all(np.diff(surface.fscore_curve(sq_gp, sq_pg)) >= 0)
     far = np.ones(10)
     np.testing.assert_array_equal(surface.fscore_curve(far, far, (1.0, 2.0)), [0.0, 0.0])
+    sq_gp[7] = np.nan                 # counted below no threshold, as np.mean(sq < t2) does
+    np.testing.assert_array_equal(surface.fscore_curve(sq_gp, sq_pg, (0.5, 5.0)),
+                                  [fscore(sq_gp, sq_pg, mm * 1e-3) for mm in (0.5, 5.0)])
 
 
 def test_transformed_query_equals_tree_on_transformed_points():

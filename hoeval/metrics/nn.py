@@ -206,8 +206,8 @@ class PointTree:
                 raise ValueError("transformed queries are not finite (scale or shift too large)")
         if init is None:
             init = _NO_INIT
-        elif init.shape != (len(qtree.points),) or init.dtype != np.int64 \
-                or init.min() < 0 or init.max() >= len(self.points):
+        elif (init := np.asarray(init)).shape != (len(qtree.points),) \
+                or init.dtype != np.int64 or init.min() < 0 or init.max() >= len(self.points):
             raise ValueError(f"init must be {len(qtree.points)} int64 tree positions into "
                              f"{len(self.points)} points")
         return _kdtree.match(self._tree_points, self._lo, self._hi, self._start, self._end,

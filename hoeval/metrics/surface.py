@@ -154,7 +154,7 @@ def _count_below(values: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
         below = 0
         for j in range(k):
             below += thresholds[j] <= x
-        hist[below] += 1
+        hist[below if x == x else k] += 1   # NaN is below no threshold, as in fscore
     counts = np.empty(k)
     total = 0
     for j in range(k):
