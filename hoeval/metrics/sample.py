@@ -227,9 +227,11 @@ class SampleContext:
     def mesh_distance(self, who: str, part: str) -> MeshDistance:
         """A reusable distance / inside-test structure on a mesh (NEGATIVE INSIDE).
 
-        Built for few queries: the scorer asks it for the hand vertices inside the object
-        (and, under the other inside-test conventions, for the grid points inside the hand),
-        thousands of points at most, where building the faster BVH would cost more.
+        Built for few queries: under the inside-test conventions other than the winding
+        number, the contact family asks it for the hand vertices and the grid points inside
+        the hand, thousands of points at most, where building the faster BVH would cost
+        more. (Under the default convention the depth needs no such structure:
+        :func:`hoeval.metrics.contact.farthest_surface_distance`.)
         """
         def make():
             mesh = self.mesh(who, part)
