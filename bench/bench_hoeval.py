@@ -159,10 +159,15 @@ def write_layout(root: Path, scenes) -> tuple[Path, Path]:
         write_json_atomic(pred_dir / "hand_pose" / f"{i}.json", {"joints": pred.joints})
         write_json_atomic(pred_dir / "obj_pose" / f"{i}.json",
                           {"center": pred.center, "corners": pred.corners})
+    write_gt_index(gt_dir, anns, ids)
+    return gt_dir, pred_dir
+
+
+def write_gt_index(gt_dir: Path, anns: list[dict], ids: list[str]) -> None:
+    """The annotation, id and info files of a GT export (``hoeval.io.read_gt_index``)."""
     write_json_atomic(gt_dir / "annotations.json", {"images": [], "annotations": anns})
     write_json_atomic(gt_dir / "ids.json", ids)
     write_json_atomic(gt_dir / "gt_info.json", {"dataset": "bench", "split": "test"})
-    return gt_dir, pred_dir
 
 
 def main(argv=None) -> int:

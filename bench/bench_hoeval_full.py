@@ -30,12 +30,11 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_hoeval import GRID_FOR_TRIANGLES, scene, write_layout  # noqa: E402
+from bench_hoeval import GRID_FOR_TRIANGLES, scene, write_gt_index, write_layout  # noqa: E402
 
 from hoeval.io import read_gt_index  # noqa: E402
 from hoeval.metrics import Conventions, select  # noqa: E402
 from hoeval.score import ScoreTask  # noqa: E402
-from hoprep.io import write_json_atomic  # noqa: E402
 from hoprep.mano import ManoLayer, load_mano, resolve_mano_root  # noqa: E402
 
 
@@ -60,9 +59,7 @@ def link_layout(src_gt: Path, src_pred: Path, root: Path, n: int) -> tuple[Path,
             os.link(src_pred / "sdf_mesh" / f"{s}_{part}.ply",
                     pred_dir / "sdf_mesh" / f"{i}_{part}.ply")
         out_anns.append({**anns[k % len(anns)], "id": k, "file_name": i})
-    write_json_atomic(gt_dir / "annotations.json", {"images": [], "annotations": out_anns})
-    write_json_atomic(gt_dir / "ids.json", ids)
-    write_json_atomic(gt_dir / "gt_info.json", {"dataset": "bench", "split": "test"})
+    write_gt_index(gt_dir, out_anns, ids)
     return gt_dir, pred_dir
 
 

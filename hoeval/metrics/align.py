@@ -87,29 +87,11 @@ def initial_scale_translation(src: np.ndarray, dst: np.ndarray) -> tuple[float, 
     return scale, c_dst - scale * c_src
 
 
-@numba.njit(cache=True)
-def _centroid_rms(points: np.ndarray):
-    """Centroid (3,) and RMS distance to it of (N, 3) points (sums in blocks of 256 terms)."""
-    n = points.shape[0]
-    total = np.zeros(3)
-    for b0 in range(0, n, _BLOCK):
-        s0 = s1 = s2 = 0.0
-        for i in range(b0, min(b0 + _BLOCK, n)):
-            s0 += points[i, 0]
-            s1 += points[i, 1]
-            s2 += points[i, 2]
-        total[0] += s0
-        total[1] += s1
-        total[2] += s2
-    c = total / n
-    sq = 0.0
-    for b0 in range(0, n, _BLOCK):
-        part = 0.0
-        for i in range(b0, min(b0 + _BLOCK, n)):
-            a0, a1, a2 = points[i, 0] - c[0], points[i, 1] - c[1], points[i, 2] - c[2]
-            part += a0 * a0 + a1 * a1 + a2 * a2
-        sq += part
-    return c, np.sqrt(sq / n)
+def _centroid_rms(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Centroid (3,) and RMS distance to it of (N, 3) points (the fit's blocked sums)."""
+    n = len(points)
+    mean, _, pp, _ = _fit_sums(points, points, np.arange(n), _NO_PAIRS)
+    return mean, float(np.sqrt(pp / n))
 
 
 def fit_scale_translation(p: np.ndarray, q: np.ndarray) -> tuple[float, np.ndarray]:
@@ -150,15 +132,19 @@ def fit_matched(src: np.ndarray, dst: np.ndarray, idx_sd: np.ndarray,
     for every ``j``: one ICP iteration's matches. Sums are taken in blocks of 256 terms
     (float64 error like numpy's pairwise sums).
     """
-    scale, shift = _fit_kernel(src, dst, np.asarray(idx_sd, dtype=np.int64),
-                               np.asarray(idx_ds, dtype=np.int64))
-    return float(scale), shift
+    p_mean, q_mean, pp, pq = _fit_sums(src, dst, np.asarray(idx_sd, dtype=np.int64),
+                                       np.asarray(idx_ds, dtype=np.int64))
+    scale = pq / pp if pp > 0 else 0.0
+    return float(scale), q_mean - scale * p_mean
 
 
+_NO_PAIRS = np.zeros(0, dtype=np.int64)
 
 
 @numba.njit(cache=True)
-def _fit_kernel(src, dst, idx_sd, idx_ds):
+def _fit_sums(src, dst, idx_sd, idx_ds):
+    """Means of both sides of the pairs, and the centred sums ``sum |p - p_mean|^2`` and
+    ``sum (p - p_mean) . (q - q_mean)``, over the pairs of :func:`fit_matched`."""
     n1, n2 = idx_sd.shape[0], idx_ds.shape[0]
     n = n1 + n2
     # Pass 1: the means. Pair k is (src[i], dst[j]) with (i, j) = (k, idx_sd[k]) for
@@ -180,8 +166,9 @@ def _fit_kernel(src, dst, idx_sd, idx_ds):
         total[3] += t0
         total[4] += t1
         total[5] += t2
-    pm0, pm1, pm2 = total[0] / n, total[1] / n, total[2] / n
-    qm0, qm1, qm2 = total[3] / n, total[4] / n, total[5] / n
+    p_mean, q_mean = total[:3] / n, total[3:] / n
+    pm0, pm1, pm2 = p_mean[0], p_mean[1], p_mean[2]
+    qm0, qm1, qm2 = q_mean[0], q_mean[1], q_mean[2]
     # Pass 2: the centred sums.
     pp = pq = 0.0
     for b0 in range(0, n, _BLOCK):
@@ -193,10 +180,7 @@ def _fit_kernel(src, dst, idx_sd, idx_ds):
             bpq += a0 * (dst[j, 0] - qm0) + a1 * (dst[j, 1] - qm1) + a2 * (dst[j, 2] - qm2)
         pp += bpp
         pq += bpq
-    scale = pq / pp if pp > 0 else 0.0
-    shift = np.empty(3)
-    shift[0], shift[1], shift[2] = qm0 - scale * pm0, qm1 - scale * pm1, qm2 - scale * pm2
-    return scale, shift
+    return p_mean, q_mean, pp, pq
 
 
 def scale_translation_icp(src: PointTree, dst: PointTree, max_iter: int = 100,
