@@ -10,7 +10,7 @@ scale-translation ICP on the hand (both-way matches each iteration, the closed-f
 - ``block tree, cold``: the same tree without the warm start;
 - ``pykdtree``: pykdtree's KDTree (leaf size 16, one OpenMP thread), the toolkit's previous
   backend (skipped when pykdtree is not installed: ``pip install -e ".[bench]"``);
-  with the points in spatial order, as the toolkit gave them to it (sorted by face);
+  every backend gets the points in a k-d tree's spatial order;
 - ``cKDTree``: scipy's cKDTree with ``workers=1``, the straightforward baseline.
 
 The table gives the milliseconds per sample (tree builds; queries), the ratio of each
