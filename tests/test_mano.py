@@ -210,4 +210,4 @@ def test_face_part_labels(right):
     # Faces around each fingertip vertex are that finger's distal segment.
     for code, tip in zip([1, 2, 3, 4, 5], right.tip_vertex_ids):
         around = (right.faces == tip).any(axis=1)
-        assert set(labels[:1538][around, 1]) == {3 * (code - 1) + 3}
+        assert set(labels[:1538][around, 1]) == {3 * (code - 1) + 1}

@@ -129,8 +129,9 @@ def _model_from_dict(data, path: Path, side: str) -> ManoModel:
     if parents[0] != -1 or any(not 0 <= parents[j] < j for j in range(1, N_JOINTS)):
         raise InputError(path, f"key 'kintree_table': parents {parents.tolist()} are not a tree "
                                "rooted at joint 0 with each parent before its child")
+    v_template = _checked(data, "v_template", (N_VERTS, 3), path)
     try:
-        closed = closed_faces(faces)
+        closed = closed_faces(faces, v_template)
     except ValueError as exc:
         raise InputError(path, f"key 'f': {exc}") from exc
     closed.setflags(write=False)
@@ -138,7 +139,7 @@ def _model_from_dict(data, path: Path, side: str) -> ManoModel:
     tips = np.asarray(TIP_VERTEX_IDS[side], dtype=np.int64)
     tips.setflags(write=False)
     return ManoModel(
-        side=side, path=path, v_template=_checked(data, "v_template", (N_VERTS, 3), path),
+        side=side, path=path, v_template=v_template,
         faces=faces, faces_closed=closed,
         J_regressor=_checked(data, "J_regressor", (N_JOINTS, N_VERTS), path),
         weights=_checked(data, "weights", (N_VERTS, N_JOINTS), path),

@@ -3,8 +3,9 @@
 
 The pickles are written the way the official ones are (protocol 2, Python-2 byte strings,
 ``numpy.core.multiarray._reconstruct`` arrays, ``scipy.sparse.csc.csc_matrix`` regressor, and
-``shapedirs`` as a ``chumpy.reordering.Select`` over a ``chumpy.ch.Ch``), so
-:func:`hoprep.mano.load_mano` reads both through the same code path. Generation is deterministic
+``shapedirs`` as a ``chumpy.reordering.Select`` over a ``chumpy.ch.Ch`` whose pickled state is
+the one chumpy's own ``__setstate__`` accepts), so :func:`hoprep.mano.load_mano` reads both
+through the same code path and chumpy-based code (manopth) unpickles it like the official file. Generation is deterministic
 (byte-identical files for the same generator version) and takes well under a second.
 """
 
@@ -235,18 +236,37 @@ def mirror_model(right: dict) -> dict:
     return left
 
 
+def _chumpy_state(terms: dict) -> dict:
+    """The pickled state of a freshly built chumpy object holding ``terms``.
+
+    chumpy's ``Ch.__setstate__`` makes the state the object's whole ``__dict__`` and then sets
+    each differentiable term again, which needs the bookkeeping ``Ch.__new__`` creates; its
+    ``__getstate__`` writes all of it but ``_parents`` and ``_cache``. So the state carries
+    that bookkeeping as a new object has it: no dirty terms (setting the terms marks them),
+    no iteration, no cached properties, neither dense nor sparse forcing.
+    """
+    return {"_dirty_vars": set(), "_itr": None, "_depends_on_deps": {}, "_make_dense": False,
+            "_make_sparse": False, **terms}
+
+
 class _ChumpyCh:
-    """Written as ``chumpy.ch.Ch`` (state: ``x``)."""
+    """Written as ``chumpy.ch.Ch`` (terms: ``x``; state as chumpy's ``__getstate__``)."""
 
     def __init__(self, x: np.ndarray):
         self.x = x
 
+    def __getstate__(self) -> dict:
+        return _chumpy_state({"x": self.x})
+
 
 class _ChumpySelect:
-    """Written as ``chumpy.reordering.Select`` (state: ``a``, ``idxs``, ``preferred_shape``)."""
+    """Written as ``chumpy.reordering.Select`` (terms: ``a``, ``idxs``, ``preferred_shape``)."""
 
     def __init__(self, a: _ChumpyCh, idxs: np.ndarray, preferred_shape: tuple):
         self.a, self.idxs, self.preferred_shape = a, idxs, preferred_shape
+
+    def __getstate__(self) -> dict:
+        return _chumpy_state({"a": self.a, "idxs": self.idxs, "preferred_shape": self.preferred_shape})
 
 
 def as_chumpy_select(shapedirs: np.ndarray) -> _ChumpySelect:
