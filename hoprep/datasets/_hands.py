@@ -34,3 +34,12 @@ def mano_layer(mano_root: str | Path | None, side: str, *, use_pca: bool, flat_h
     from hoprep.mano import resolve_mano_root
 
     return _layer(str(resolve_mano_root(mano_root)), side, use_pca, flat_hand_mean, center_idx)
+
+
+def check_provenance(recorded, mano_root: str | Path | None, side: str, where: str | Path) -> None:
+    """Stop (``ManoMismatchError``) when a meta's ``synth_mano`` names another MANO model than
+    the one ``mano_root`` gives for ``side``; nothing to check when ``recorded`` is None."""
+    from hoprep.mano.provenance import check_provenance as check
+
+    if recorded is not None:
+        check(recorded, mano_model(mano_root, side), where)

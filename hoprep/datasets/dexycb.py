@@ -210,6 +210,9 @@ class DexYCBDataset(Dataset):
             for k in ("num_frames", "ycb_grasp_ind"):
                 if not isinstance(meta.get(k), int) or meta[k] < 0:
                     raise InputError(path, f"{k!r} must be a non-negative integer")
+            # Synthetic data made with another MANO model stops the run (not an InputError).
+            _hands.check_provenance(meta.get("synth_mano"), self.mano_root,
+                                    str(meta["mano_sides"][0]), path)
             self._metas[key] = meta
         return self._metas[key]
 

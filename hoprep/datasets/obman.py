@@ -35,6 +35,7 @@ from hoprep.datasets.transforms import (
     rotation_to_axis_angle,
 )
 from hoprep.errors import InputError
+from hoprep.mano.provenance import PROVENANCE_KEY
 
 #: ObMan's renderer camera: 60 mm lens, 32 mm sensor, 256 x 256 pixels (datasets.md 1.3).
 OBMAN_K = np.array([[480.0, 0.0, 128.0], [0.0, 480.0, 128.0], [0.0, 0.0, 1.0]])
@@ -69,12 +70,22 @@ class ObManDataset(Dataset):
         Directory with ``MANO_RIGHT.pkl``; default the stand-in (hoprep.mano).
     check_images : bool
         Decode ``rgb/<id>.jpg`` to check it (default True).
+    max_hand_fit_rmse_m : float
+        A pair fails when the MANO hand fitted to ``verts_3d`` (``pca_pose``, zero betas,
+        rigid wrist) leaves a larger RMS residual (default 0.01 m): the hand is not this
+        model's, e.g. real ObMan read with the stand-in.
+
+    Raises
+    ------
+    ManoMismatchError
+        At open: the split's first meta records (``synth_mano``) another MANO model than
+        ``mano_root`` gives.
     """
 
     name = "obman"
 
     def __init__(self, root, split, *, shapenet_root=None, split_file=None, mano_root=None,
-                 check_images: bool = True):
+                 check_images: bool = True, max_hand_fit_rmse_m: float = 0.01):
         super().__init__(root, split)
         self.split_dir = self.root / split
         if not (self.split_dir / "meta").is_dir():
@@ -86,10 +97,25 @@ class ObManDataset(Dataset):
         self.split_file = None if split_file is None else Path(split_file)
         self.mano_root = mano_root
         self.check_images = check_images
+        self.max_hand_fit_rmse_m = float(max_hand_fit_rmse_m)
         self.options = {"shapenet_root": _str_or_none(self.shapenet_root),
                         "split_file": _str_or_none(self.split_file),
-                        "mano_root": _str_or_none(mano_root), "check_images": bool(check_images)}
+                        "mano_root": _str_or_none(mano_root), "check_images": bool(check_images),
+                        "max_hand_fit_rmse_m": self.max_hand_fit_rmse_m}
         self._meshes: OrderedDict[Path, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+        self._check_first_meta()
+
+    def _check_first_meta(self) -> None:
+        """Stop at open when the split's first meta was made with another MANO model."""
+        first = min((self.split_dir / "meta").glob("*.pkl"), default=None)
+        if first is None:
+            return
+        try:
+            meta = load_pickle_dict(first)
+        except InputError:
+            return   # a broken meta fails when its pair is read
+        _hands.check_provenance(meta.get(PROVENANCE_KEY), self.mano_root,
+                                as_str(meta.get("side", "right")), first)
 
     def _candidate_ids(self) -> list[str]:
         if self.split_file is not None:
@@ -103,11 +129,18 @@ class ObManDataset(Dataset):
                                         "but its meta file is missing")
         meta = load_pickle_dict(meta_path)
         side = as_str(meta.get("side", "right"))
+        _hands.check_provenance(meta.get(PROVENANCE_KEY), self.mano_root, side, meta_path)
         hand_verts = get_array(meta, "verts_3d", (778, 3), meta_path) @ CAM_FLIP
         joints_3d = get_array(meta, "coords_3d", (21, 3), meta_path) @ CAM_FLIP
         joints_2d = get_array(meta, "coords_2d", (21, 2), meta_path)
         pca_pose = get_array(meta, "pca_pose", (45,), meta_path)
         hand_pose, hand_trans, fit_rmse = self._hand_pose(pca_pose, hand_verts, side)
+        if not fit_rmse <= self.max_hand_fit_rmse_m:
+            raise InputError(meta_path, f"verts_3d is not a hand of this MANO model: the fit of "
+                                        f"the model's hand (pca_pose, zero betas) leaves "
+                                        f"{1000 * fit_rmse:.1f} mm RMS, above "
+                                        f"{1000 * self.max_hand_fit_rmse_m:.1f} mm (wrong "
+                                        "--mano-root, or the stand-in used for real data?)")
         obj = self._object(meta, meta_path)
         image_path = self.split_dir / "rgb" / f"{sample_id}.jpg"
         image_size = check_image(image_path) if self.check_images else (256, 256)

@@ -4,6 +4,9 @@ Wraps :mod:`hoprep.geometry.checks` with the pipeline's policy:
 
 * broken input (NaN, empty mesh, a mesh in millimetres instead of metres) raises
   :class:`~hoprep.errors.InputError`: the pair fails and the error is recorded;
+* so does an implausible scene (:func:`check_plausible`: an object smaller than 1 cm or larger
+  than 60 cm, a hand more than 25 cm from it), which is what a wrong assumption about the
+  input's conventions (ObMan's object scale, a wrong MANO model) looks like;
 * a pair that fails the double-sided-triangle test (sdf_sampling.md section 7) is *rejected*
   (:class:`PairRejected`, with the two ratios), as the reference rejects it;
 * what cleaning had to repair is returned as warnings (``--strict`` turns them into failures).
@@ -47,6 +50,10 @@ class CheckedPair:
 #: A mesh wider than this (metres) is taken to be in millimetres (a hand is ~0.2 m, the
 #: largest YCB / ShapeNet grasp objects well under 1 m).
 MAX_EXTENT_M = 3.0
+#: Plausible hand-held object: bounding-box diagonal in the camera frame (metres).
+OBJ_DIAGONAL_RANGE_M = (0.01, 0.60)
+#: Largest plausible distance from the hand to the object's bounding box (metres).
+MAX_HAND_OBJECT_GAP_M = 0.25
 DOUBLE_SIDED = "double_sided_triangles"
 
 
@@ -66,6 +73,7 @@ def check_pair(record: Record, opts: CheckOptions) -> CheckedPair:
     """
     hand_v, hand_f = _sane(record, "hand", record.hand_verts, record.hand_faces)
     obj_v, obj_f = _sane(record, "obj", record.obj_verts, record.obj_faces)
+    check_plausible(record, hand_v, obj_v)
     warnings: list[str] = []
     hand_report = checks.check_mesh(hand_v, hand_f)
     if not hand_report.watertight:
@@ -79,8 +87,57 @@ def check_pair(record: Record, opts: CheckOptions) -> CheckedPair:
         if getattr(obj_report, name):
             warnings.append(f"object mesh: cleaning changed {getattr(obj_report, name)} "
                             f"{name.replace('_', ' ')}")
+    if obj_report.boundary_edges:
+        warnings.append(f"object mesh has holes: {obj_report.boundary_edges} boundary edges in "
+                        f"{obj_report.holes} loop(s) after cleaning (the inside/outside sign "
+                        "comes from the generalised winding number)")
     report = {"hand": dataclasses.asdict(hand_report), "obj": dataclasses.asdict(obj_report)}
     return CheckedPair(hand_v, hand_f, obj_v, obj_f, warnings, report)
+
+
+def check_plausible(record: Record, hand_verts: np.ndarray, obj_verts: np.ndarray) -> None:
+    """Fail a pair whose object size or hand-object distance no grasp can have.
+
+    The object's bounding-box diagonal in the camera frame must lie in
+    :data:`OBJ_DIAGONAL_RANGE_M` and the hand must come within :data:`MAX_HAND_OBJECT_GAP_M`
+    of the object's bounding box. For ObMan the message also gives the size under the other
+    reading of its metas (the model multiplied by ``obj_scale`` before ``affine_transform``,
+    as obman_train's reader does), so that a wrong convention shows on the first pair.
+
+    Raises
+    ------
+    InputError
+        The pair is implausible; the message names the numbers and the likely cause.
+    """
+    lo, hi = OBJ_DIAGONAL_RANGE_M
+    diagonal = float(np.linalg.norm(np.ptp(obj_verts, axis=0)))
+    if not lo <= diagonal <= hi:
+        raise InputError(None, f"{record.id}: the object is {100 * diagonal:.1f} cm across "
+                               f"(bounding-box diagonal in the camera frame), outside the "
+                               f"{100 * lo:.0f}-{100 * hi:.0f} cm of a hand-held object; "
+                               + _other_convention(record, diagonal))
+    box_lo, box_hi = obj_verts.min(axis=0), obj_verts.max(axis=0)
+    outside = np.maximum(box_lo - hand_verts, 0.0) + np.maximum(hand_verts - box_hi, 0.0)
+    gap = float(np.sqrt((outside ** 2).sum(axis=1)).min())
+    if gap > MAX_HAND_OBJECT_GAP_M:
+        raise InputError(None, f"{record.id}: the hand is {100 * gap:.1f} cm from the object's "
+                               f"bounding box (at most {100 * MAX_HAND_OBJECT_GAP_M:.0f} cm in a "
+                               "grasp): the hand and the object are not in the same frame or "
+                               "scale (object transform convention, MANO model, units?)")
+
+
+def _other_convention(record: Record, diagonal: float) -> str:
+    """What the other reading of the object transform would give (ObMan), for the message."""
+    scale = record.extra.get("obj_scale") if record.dataset == "obman" else None
+    if scale is None:
+        return "wrong object transform or units?"
+    lo, hi = OBJ_DIAGONAL_RANGE_M
+    other = diagonal * float(scale)
+    verdict = "plausible" if lo <= other <= hi else "not plausible either"
+    return (f"that is with affine_transform applied to the model's vertices as they are (the "
+            f"ObMan reader's convention, the one followed here); multiplying them by "
+            f"obj_scale = {float(scale):.4g} first (obman_train's convention) would give "
+            f"{100 * other:.1f} cm, {verdict}")
 
 
 def double_sided(hand_verts_n: np.ndarray, hand_faces: np.ndarray, obj_verts_n: np.ndarray,

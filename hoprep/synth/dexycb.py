@@ -2,7 +2,7 @@
 
 ``generate(out_dir, ...)`` writes::
 
-    DIR/<subject>/<YYYYMMDD_HHMMSS>/meta.yml, pose.npz
+    DIR/<subject>/<YYYYMMDD_HHMMSS>/meta.yml, pose.npz        (meta.yml + ``synth_mano``)
     DIR/<subject>/<sequence>/<serial>/color_%06d.jpg          640 x 480
     DIR/<subject>/<sequence>/<serial>/labels_%06d.npz         seg, pose_y, pose_m, joint_3d, joint_2d
     DIR/<subject>/<sequence>/<serial>/aligned_depth_to_color_%06d.png   uint16 mm (depth=True)
@@ -33,6 +33,7 @@ from hoprep.errors import HoprepError
 from hoprep.geometry.raycast import RayScene
 from hoprep.io import write_bytes_atomic, write_json_atomic, write_npz_atomic
 from hoprep.mano import load_mano, resolve_mano_root
+from hoprep.mano.provenance import PROVENANCE_KEY, model_identity
 from hoprep.runner import Outcome, run_tasks
 from hoprep.seeding import rng_for
 from hoprep.synth import render as R
@@ -279,7 +280,8 @@ def _write_sequence_meta(cfg, s, seq_dir, side, ycb_ids, grasped, pose_m, obj_ma
         "serials": list(SERIALS[:cfg.num_serials]), "num_frames": int(cfg.num_frames),
         "extrinsics": extr_name, "ycb_ids": [int(c) for c in ycb_ids],
         "ycb_grasp_ind": int(ycb_ids.index(grasped)), "mano_sides": [side],
-        "mano_calib": [f"{mano_stem}_{side}"]})
+        "mano_calib": [f"{mano_stem}_{side}"],
+        PROVENANCE_KEY: model_identity(load_mano(Path(cfg.mano_root), side))})
     quat = Rotation.from_matrix(obj_master[..., :3, :3].reshape(-1, 3, 3)).as_quat()
     pose_y = np.concatenate([quat.reshape(obj_master.shape[:2] + (4,)), obj_master[..., :3, 3]], -1)
     write_npz_atomic(seq_dir / "pose.npz", compressed=True, pose_y=pose_y.astype(np.float32),

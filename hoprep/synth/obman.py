@@ -4,7 +4,8 @@
 
     DIR/{train,val,test}/rgb/<id>.jpg     256 x 256 RGB, ray-cast, Lambert-shaded
     DIR/{train,val,test}/segm/<id>.png    cv2 channels [full scene, hand only, object only]
-    DIR/{train,val,test}/meta/<id>.pkl    ObMan meta dict (+ ``synth_*`` keys)
+    DIR/{train,val,test}/meta/<id>.pkl    ObMan meta dict (+ ``synth_*`` keys; ``synth_mano``
+                                          names the MANO model, hoprep.mano.provenance)
     DIR/{train,val,test}/depth/<id>.png   only with ``depth=True`` (ObMan's encoding)
     DIR/ShapeNetCore.v2/<class_id>/<sample_id>/models/model_normalized.obj
     DIR/synth_info.json                   parameters, split counts, failures
@@ -32,6 +33,7 @@ import numpy as np
 from hoprep.errors import HoprepError
 from hoprep.io import write_bytes_atomic, write_json_atomic
 from hoprep.mano import face_part_labels, load_mano, resolve_mano_root
+from hoprep.mano.provenance import PROVENANCE_KEY, model_identity
 from hoprep.runner import Outcome, run_tasks
 from hoprep.seeding import rng_for
 from hoprep.synth import render as R
@@ -175,6 +177,7 @@ def build_pair(cfg: _Config, split: str, frame: str, g: int) -> list[bytes]:
         "class_id": obj["class_id"], "sample_id": obj["sample_id"],
         "obj_path": model_path(obj["class_id"], obj["sample_id"]),
         "synth_object": desc, "synth_contact_mode": grasp.gap_mode,
+        PROVENANCE_KEY: model_identity(model),
         "synth_contact_gap_target_m": grasp.gap_target_m, "synth_contact_gap_m": grasp.gap_m,
         **images["meta"],
     }
