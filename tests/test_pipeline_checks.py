@@ -40,6 +40,39 @@ def test_broken_meshes_fail_with_a_clear_error(record):
     assert checked.warnings == [] and checked.report["hand"]["watertight"]
 
 
+def test_object_of_implausible_size_fails_naming_the_other_convention(record):
+    # The meta read the other way round: the model left at ShapeNet's unit diagonal.
+    scale = float(record.extra["obj_scale"])
+    centre = record.obj_verts.mean(axis=0)
+    unit = dataclasses.replace(record, obj_verts=centre + (record.obj_verts - centre) / scale)
+    with pytest.raises(InputError, match="outside the 1-60 cm") as info:
+        checking.check_pair(unit, COARSE)
+    msg = str(info.value)
+    assert record.id in msg and "obman_train" in msg and msg.endswith(", plausible")
+    tiny = dataclasses.replace(record, obj_verts=centre + (record.obj_verts - centre) * 0.02)
+    with pytest.raises(InputError, match="not plausible either"):
+        checking.check_pair(tiny, COARSE)
+    other = dataclasses.replace(unit, dataset="dexycb")
+    with pytest.raises(InputError, match="wrong object transform or units"):
+        checking.check_pair(other, COARSE)
+
+
+def test_hand_far_from_the_object_fails(record):
+    far = dataclasses.replace(record, hand_verts=record.hand_verts + [0.0, 0.0, 0.4])
+    with pytest.raises(InputError, match=r"the hand is \d+\.\d cm from the object"):
+        checking.check_pair(far, COARSE)
+    near = dataclasses.replace(record, hand_verts=record.hand_verts + [0.0, 0.0, 0.1])
+    checking.check_pair(near, COARSE)
+
+
+def test_object_with_holes_gets_a_warning_with_the_count(record):
+    open_faces = record.obj_faces[2:]   # two faces gone: one or two holes
+    checked = checking.check_pair(dataclasses.replace(record, obj_faces=open_faces), COARSE)
+    boundary = checked.report["obj"]["boundary_edges"]
+    assert boundary > 0
+    assert [w for w in checked.warnings if f"has holes: {boundary} boundary edges" in w]
+
+
 def test_cleaning_repairs_become_warnings(record):
     v = np.vstack([record.obj_verts, [[0, 0, 0.5], [0, 0, 0.6], [0, 0, 0.7]]])  # collinear
     n = len(record.obj_verts)
@@ -96,6 +129,8 @@ def test_batch_goes_on_and_strict_fails_warnings(synth_obman, mano_root, tmp_pat
     assert ids == sorted(set(shard) - {shard[0], shard[2]})
     assert any("degenerate" in w for w in s["warnings"][shard[1]])
     strict = build_sdf_samples("obman", root, "train", tmp_path / "strict", strict=True, **kw)
-    assert set(strict["failures"]) == {shard[0], shard[1]} and "--strict" in strict["failures"][shard[1]]
+    # With --strict the open sheet's hole warning fails it before the double-sided test.
+    assert set(strict["failures"]) == set(shard[:3]) and "--strict" in strict["failures"][shard[1]]
+    assert "has holes" in strict["failures"][shard[2]]
     summary = json.loads((tmp_path / "strict" / "run_summary_train.shard0of3.json").read_text())
-    assert summary["counts"]["failed"] == 2 and summary["options"]["strict"] is True
+    assert summary["counts"]["failed"] == 3 and summary["options"]["strict"] is True
