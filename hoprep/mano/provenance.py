@@ -101,8 +101,9 @@ def check_provenance(recorded: Any, model, where: str | Path) -> None:
     fp = model_fingerprint(model)
     if recorded["fingerprint"] == fp:
         return
-    ours = fp == standin_fingerprint(model.side)
+    made = _describe(recorded["fingerprint"], bool(recorded.get("standin")))
+    used = _describe(fp, fp == standin_fingerprint(model.side))
     raise ManoMismatchError(
-        f"{where}: the data was made with the MANO model {_describe(recorded['fingerprint'], bool(recorded.get('standin')))}, "
-        f"but the model in use ({model.path}) is {_describe(fp, ours)}: pass the --mano-root the "
-        "data was generated with (none for the stand-in)")
+        f"{where}: the data was made with the MANO model {made}, but the model in use "
+        f"({model.path}) is {used}: pass the --mano-root the data was generated with (none "
+        "for the stand-in)")

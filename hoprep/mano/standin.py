@@ -5,8 +5,9 @@ The pickles are written the way the official ones are (protocol 2, Python-2 byte
 ``numpy.core.multiarray._reconstruct`` arrays, ``scipy.sparse.csc.csc_matrix`` regressor, and
 ``shapedirs`` as a ``chumpy.reordering.Select`` over a ``chumpy.ch.Ch`` whose pickled state is
 the one chumpy's own ``__setstate__`` accepts), so :func:`hoprep.mano.load_mano` reads both
-through the same code path and chumpy-based code (manopth) unpickles it like the official file. Generation is deterministic
-(byte-identical files for the same generator version) and takes well under a second.
+through the same code path and chumpy-based code (manopth) unpickles it like the official
+file. Generation is deterministic (byte-identical files for the same generator version) and
+takes well under a second.
 """
 
 from __future__ import annotations
