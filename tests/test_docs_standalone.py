@@ -123,3 +123,13 @@ def test_every_declared_dependency_is_explained():
     missing = sorted({dist for _, dist in _declared()
                       if not re.search(rf"(?<![\w-]){re.escape(dist)}(?![\w-])", section, re.I)})
     assert not missing, f"not in docs/architecture.md, Dependencies: {missing}"
+
+
+def test_every_named_markdown_page_is_in_the_repository():
+    # Bare names too ("see architecture.md"): a page the repository does not hold is a dead end.
+    have = {p.name for p in ROOT.glob("*.md")} | {p.name for p in _text_files() if p.suffix == ".md"}
+    named = re.compile(r"(?<![\w/.-])([\w-]+\.md)\b")
+    bad = sorted({f"{path.relative_to(ROOT)}: {m.group(1)}" for path in _text_files()
+                  for m in named.finditer(path.read_text(encoding="utf-8"))
+                  if m.group(1) not in have})
+    assert not bad, "\n".join(bad)
