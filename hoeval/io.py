@@ -2,8 +2,11 @@
 
 Layouts (docs/architecture.md):
 
-- ground truth (``hoprep export-gt``): ``gt_info.json``, ``annotations.json`` (COCO-style),
-  ``ids.json``, ``mesh_hand/ID.obj``, ``mesh_obj/ID.obj``;
+- ground truth (``hoprep export-gt``): gSDF's tree ``OUT`` with its index
+  ``OUT/hoprep/DATASET_STAGE/gt_info.json``, which names the COCO-style annotations, the id
+  list and the ``mesh_hand`` / ``mesh_obj`` folders relative to itself; the older flat layout
+  (``gt_info.json``, ``annotations.json``, ``ids.json``, ``mesh_hand/ID.obj``,
+  ``mesh_obj/ID.obj`` in one folder) is read too;
 - predictions (gSDF's output): ``sdf_mesh/ID_hand.ply`` and ``sdf_mesh/ID_obj.ply`` (also
   ``.obj`` / ``.glb``), ``hand_pose/ID.json`` ``{"joints": 21x3}``, ``obj_pose/ID.json``
   ``{"center": 3, "corners": 8x3 (optional)}``; every file may be missing.
@@ -28,7 +31,7 @@ from hoprep.datasets.files import check_mesh, get_array, require_file
 from hoprep.errors import InputError
 from hoprep.geometry._arrays import bounds
 
-__all__ = ["Mesh", "Sample", "GtIndex", "read_gt_index", "load_mesh", "load_gt_sample",
+__all__ = ["Mesh", "Sample", "GtIndex", "find_gt_info", "read_gt_index", "load_mesh", "load_gt_sample",
            "load_prediction", "prediction_ids", "MESH_SUFFIXES", "MAX_EXTENT_M"]
 
 MESH_SUFFIXES = (".ply", ".obj", ".glb")
@@ -64,13 +67,24 @@ class Sample:
 
 @dataclass(frozen=True)
 class GtIndex:
-    """The ground-truth export: its directory, metadata, ids and annotations by id."""
+    """The ground-truth export: its directory, metadata, ids and annotations by id.
+
+    ``hand_dir``, ``obj_dir`` and ``annotations_path`` default to ``root/mesh_hand``,
+    ``root/mesh_obj`` and ``root/annotations.json`` (the flat layout).
+    """
 
     root: Path
     dataset: str
     split: str
     ids: tuple[str, ...]
     annotations: dict
+    hand_dir: Path | None = None
+    obj_dir: Path | None = None
+    annotations_path: Path | None = None
+
+    def mesh_dir(self, part: str) -> Path:
+        found = self.hand_dir if part == "mesh_hand" else self.obj_dir
+        return found if found is not None else self.root / part
 
 
 def _read_json(path: Path):
@@ -81,8 +95,37 @@ def _read_json(path: Path):
         raise InputError(path, f"not readable JSON ({exc})") from exc
 
 
+def find_gt_info(gt_dir: str | Path) -> Path:
+    """The ``gt_info.json`` of ``gt_dir``: its own, else the export in ``gt_dir/hoprep/*/``.
+
+    With several exports there, the only one of a ``test`` split is taken.
+    """
+    root = Path(gt_dir)
+    if (root / "gt_info.json").is_file():
+        return root / "gt_info.json"
+    found = sorted(root.glob("hoprep/*/gt_info.json"))
+    tests = [p for p in found if _split_of(p) == "test"]
+    if len(found) == 1 or len(tests) == 1:
+        return found[0] if len(found) == 1 else tests[0]
+    if found:
+        raise InputError(root, "holds several ground-truth exports ("
+                               + ", ".join(str(p.parent.relative_to(root)) for p in found)
+                               + "); pass one of those folders as --gt")
+    return root / "gt_info.json"  # require_file names it as missing
+
+
+def _split_of(info_path: Path) -> str | None:
+    try:
+        return json.loads(info_path.read_text(encoding="utf-8")).get("split")
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
 def read_gt_index(gt_dir: str | Path) -> GtIndex:
-    """Read ``gt_info.json``, ``ids.json`` and the annotations of a GT export.
+    """Read ``gt_info.json``, the id list and the annotations of a GT export.
+
+    ``gt_dir`` is gSDF's tree written by ``hoprep export-gt`` (with one export; else its
+    ``hoprep/DATASET_STAGE`` folder) or a flat GT folder.
 
     Raises
     ------
@@ -90,8 +133,9 @@ def read_gt_index(gt_dir: str | Path) -> GtIndex:
         When a metadata file is missing or malformed (this stops the run: without it there
         is nothing to score against).
     """
-    root = Path(gt_dir)
-    info = _read_json(root / "gt_info.json")
+    info_path = find_gt_info(gt_dir)
+    root = info_path.parent
+    info = _read_json(info_path)
     if not isinstance(info, dict):
         raise InputError(root / "gt_info.json", "expected a JSON object")
     ids_path = root / info.get("ids", "ids.json")
@@ -104,7 +148,8 @@ def read_gt_index(gt_dir: str | Path) -> GtIndex:
         raise InputError(ann_path, "expected a COCO-style object with an 'annotations' list")
     by_id = {str(a.get("file_name")): a for a in coco["annotations"] if isinstance(a, dict)}
     return GtIndex(root, str(info.get("dataset", "")), str(info.get("split", "")),
-                   tuple(sorted(set(ids))), by_id)
+                   tuple(sorted(set(ids))), by_id, hand_dir=root / info.get("mesh_hand", "mesh_hand"),
+                   obj_dir=root / info.get("mesh_obj", "mesh_obj"), annotations_path=ann_path)
 
 
 def _read_plain_obj(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
@@ -385,9 +430,9 @@ def load_gt_sample(index: GtIndex, id: str) -> Sample:
     """Load the GT meshes and annotation of ``id`` (problems recorded, never raised)."""
     gt = Sample()
     ann = index.annotations.get(id)
-    ann_path = index.root / "annotations.json"
-    gt.hand = _try(gt, "hand_mesh", lambda: load_mesh(index.root / "mesh_hand" / f"{id}.obj"))
-    gt.obj = _try(gt, "obj_mesh", lambda: load_mesh(index.root / "mesh_obj" / f"{id}.obj"))
+    ann_path = index.annotations_path or index.root / "annotations.json"
+    gt.hand = _try(gt, "hand_mesh", lambda: load_mesh(index.mesh_dir("mesh_hand") / f"{id}.obj"))
+    gt.obj = _try(gt, "obj_mesh", lambda: load_mesh(index.mesh_dir("mesh_obj") / f"{id}.obj"))
     if ann is None:
         for item in ("joints", "center", "corners"):
             gt.problems[item] = f"{ann_path}: no annotation with file_name {id!r}"

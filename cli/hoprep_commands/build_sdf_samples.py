@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import json
 
+from cli.hoprep_commands._data_options import add_dataset_arguments, adapter_options
 from hoprep.errors import HoprepError
 from hoprep.runner import parse_shard
 
@@ -13,9 +13,10 @@ HELP = "sample points and exact signed distances for every hand-object pair of a
 DESCRIPTION = (
     "Read every pair of DATASET at ROOT, check and normalise its meshes, sample points near "
     "both surfaces and in the unit cube, compute exact signed distances (negative inside) and "
-    "hand-part labels, and write sdf_hand/, sdf_obj/, norm/ npz files, an HDF5 store, COCO-style "
-    "annotations, the id list and a run summary under OUT. Restarting with the same options "
-    "skips finished pairs. See docs/build-sdf-samples.md.")
+    "hand-part labels, and write them into gSDF's own dataset tree under OUT (npz files, "
+    "COCO-style annotations, split file, LMDB stores; our HDF5 store, id list and run summary "
+    "under OUT/hoprep/), so that gSDF's datasets/obman or datasets/dexycb can be a link to OUT. "
+    "Restarting with the same options skips finished pairs. See docs/build-sdf-samples.md.")
 
 
 def _shard(text: str) -> tuple[int, int]:
@@ -23,16 +24,6 @@ def _shard(text: str) -> tuple[int, int]:
         return parse_shard(text)
     except HoprepError as exc:  # argparse prints ArgumentTypeError as a usage error
         raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def _option(text: str) -> tuple[str, object]:
-    key, sep, value = text.partition("=")
-    if not sep or not key:
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
-    try:
-        return key, json.loads(value)  # numbers, true/false, null
-    except json.JSONDecodeError:
-        return key, value
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -54,15 +45,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="treat mesh warnings as failures (default: off)")
     parser.add_argument("--num-samples", type=int, default=20000,
                         help="points per mesh, hand and object each (default: 20000)")
-    parser.add_argument("--mano-root", default=None,
-                        help="directory with MANO_RIGHT.pkl / MANO_LEFT.pkl "
-                             "(default: the license-free stand-in)")
-    parser.add_argument("--dataset-option", type=_option, action="append", default=[],
-                        metavar="KEY=VALUE",
-                        help="adapter option, repeatable, e.g. setup=s1 or split_file=PATH for "
-                             "dexycb (default: none; see docs/readers.md)")
+    add_dataset_arguments(parser)
     parser.add_argument("--no-images", action="store_true",
                         help="do not write the 256x256 DexYCB crops rgb/ID.jpg (default: write them)")
+    parser.add_argument("--no-lmdb", action="store_true",
+                        help="do not write gSDF's LMDB stores at the end (default: write them; "
+                             "DexYCB: train split only)")
     parser.add_argument("--no-check", action="store_true",
                         help="skip the double-sided-triangle test (default: run it)")
     parser.add_argument("--check-views", type=int, default=100,
@@ -80,13 +68,32 @@ def run(args: argparse.Namespace) -> int:
         args.dataset, args.root, args.split, args.out, workers=args.workers, shard=args.shard,
         scheduler=args.scheduler, seed=args.seed, strict=args.strict,
         num_samples=args.num_samples, mano_root=args.mano_root, images=not args.no_images,
-        dataset_options=dict(args.dataset_option), checks=CheckOptions(run=not args.no_check, num_views=args.check_views,
+        lmdb=not args.no_lmdb, dataset_options=adapter_options(args, with_mano=False),
+        checks=CheckOptions(run=not args.no_check, num_views=args.check_views,
                             resolution=args.check_resolution), progress=not args.quiet)
     c = summary["counts"]
     print(f"{c['ok']} pairs written, {c['rejected']} rejected, {c['failed']} failed "
           f"({c['skipped']} already done); summary: {summary['outputs']['summary']}")
-    for reason, n in summary["rejections"].items():
-        print(f"  rejected ({reason}): {n}")
+    for line in rejection_lines(summary):
+        print(line)
     for sid, err in list(summary["failures"].items())[:10]:
         print(f"  failed {sid}: {err}")
     return 0 if c["failed"] == 0 and not summary["listing_failures"] else 1
+
+
+def rejection_lines(summary: dict) -> list[str]:
+    """Counts by reason, each with its first pair's message and numbers."""
+    lines = []
+    details = summary.get("rejected_details", {})
+    for reason, n in summary["rejections"].items():
+        first = next((sid for sid, d in details.items() if d.get("reason") == reason), None)
+        line = f"  rejected ({reason}): {n}"
+        if first is not None:
+            d = details[first]
+            line += f", e.g. {first}: {d.get('message')}"
+            if "thresholds" in d:
+                t = d["thresholds"]
+                line += (f" (thresholds: {t['max_wrong_observation_ratio']} of the pixels, "
+                         f"{t['max_bad_triangle_ratio']} of the triangles)")
+        lines.append(line)
+    return lines

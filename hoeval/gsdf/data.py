@@ -35,10 +35,11 @@ _IMAGE_EXTS = (".jpg", ".png", ".jpeg")
 def find_file(root: Path, split: str, kind: str, explicit: str | Path | None = None) -> Path:
     """Locate the annotations json (``kind='json'``) or the sample store (``'h5'``) of a split.
 
-    ``explicit`` wins. Otherwise, in ``root``: the store ``sdf_SPLIT.h5`` (else the one ``*.h5``
-    naming the split, else the only ``*.h5``); the annotations: the ``*SPLIT*.json`` holding a
-    COCO ``annotations`` list (``DATASET_SPLIT.json`` of build-sdf-samples), else
-    ``annotations.json`` (the ground-truth export).
+    ``explicit`` wins. Otherwise, in ``root`` and its ``hoprep/*/`` folders (build-sdf-samples
+    keeps the store there): the store ``sdf_SPLIT.h5`` (else the one ``*.h5`` naming the
+    split, else the only ``*.h5``); the annotations: the ``*SPLIT*.json`` holding a COCO
+    ``annotations`` list (gSDF's ``DATASET_STAGE.json``), else ``annotations.json`` (the
+    older flat ground-truth export).
     """
     root = Path(root)
     if explicit is not None:
@@ -47,7 +48,7 @@ def find_file(root: Path, split: str, kind: str, explicit: str | Path | None = N
             raise InputError(p, f"{'annotations' if kind == 'json' else 'sample store'} file not found")
         return p
     if kind == "h5":
-        cands = sorted(root.glob("*.h5"))
+        cands = sorted(root.glob("*.h5")) + sorted(root.glob("hoprep/*/*.h5"))
         named = [p for p in cands if p.name == f"sdf_{split}.h5"] or [p for p in cands if split in p.name]
         pick = named or (cands if len(cands) == 1 else [])
         if len(pick) != 1:
@@ -93,13 +94,15 @@ def load_annotations(path: Path) -> dict[str, dict]:
 def image_path(roots: list[Path], ann: dict, split: str) -> Path:
     """The image of an annotation: ``<root>[/<split>]/{rgb,images,...}/<file_name>.{jpg,png}``.
 
-    ``roots`` are searched in order: build-sdf-samples writes DexYCB crops to ``OUT/rgb``;
-    ObMan images stay in the dataset (``ROOT/SPLIT/rgb``; ids repeat across splits, so only
-    the split's own folder is searched there).
+    ``roots`` are searched in order: build-sdf-samples writes DexYCB crops to
+    ``OUT/hoprep/dexycb_SPLIT_SETUP/rgb`` and links ObMan's images at ``OUT/data/SPLIT/rgb``;
+    in the dataset they are at ``ROOT/SPLIT/rgb`` (ids repeat across splits, so only the
+    split's own folder is searched there).
     """
     name = str(ann["file_name"])
     for root in roots:
-        for base in (root, root / split):
+        for base in (root, root / split, root / "data" / split,
+                     *sorted(root.glob(f"hoprep/*_{split}_s[0-3]"))):
             for d in ("",) + _IMAGE_DIRS:
                 for ext in _IMAGE_EXTS:
                     p = base / d / f"{name}{ext}"

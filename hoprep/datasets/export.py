@@ -1,13 +1,17 @@
-"""Ground-truth export: records -> ``GT_DIR`` (docs/architecture.md, read by ``hoeval score``).
+"""Ground-truth export: records -> gSDF's tree under ``OUT`` (read by gSDF's evaluation and ``hoeval score``).
 
-``GT_DIR/mesh_hand/ID.obj``, ``mesh_obj/ID.obj`` (camera frame, metres), ``annotations.json``
-(COCO-style, sdf_sampling.md section 6), ``ids.json``, ``gt_info.json`` and ``failures.json``.
+In gSDF's layout (:mod:`hoprep.layout`): the test meshes (camera frame, metres) at
+``data/STAGE/mesh_hand/ID.obj`` and ``mesh_obj/ID.obj`` (DexYCB: ``data/mesh_data/...``),
+the COCO-style annotations ``DATASET_STAGE.json`` (sdf_sampling.md section 6) and gSDF's split
+file ``splits/STAGE_TAG.json``; our index in ``hoprep/DATASET_STAGE/``: ``gt_info.json``
+(paths relative to it), ``gt_ids.json`` and ``gt_failures.json``.
 :func:`build_annotation` is the one place that turns a record into an annotation dict; the
 SDF-sample pipeline reuses it and adds its own fields (``sdf_scale``, ``sdf_offset``, crop).
 """
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -18,9 +22,10 @@ from tqdm import tqdm
 import hoprep
 from hoprep import crop
 from hoprep.datasets.base import Dataset
-from hoprep.meshio import write_obj
+from hoprep.meshio import obj_bytes
 from hoprep.datasets.record import Record
-from hoprep.io import write_json_atomic
+from hoprep.io import write_bytes_atomic, write_json_atomic
+from hoprep.layout import Layout, claim_shared, split_ids
 
 #: gSDF's integer hand side (its ObMan loader sets ``hand_side = 1`` for the right hand).
 HAND_SIDE_CODE = {"right": 1, "left": 0}
@@ -77,17 +82,19 @@ def build_image(record: Record) -> dict[str, Any]:
 
 
 def export_ground_truth(dataset: Dataset, out_dir: str | Path, progress: bool = True) -> dict[str, Any]:
-    """Write the ground-truth layout of ``dataset`` (one split) under ``out_dir``.
+    """Write the ground truth of ``dataset`` (one split) into gSDF's tree under ``out_dir``.
 
     Every file is written atomically; a sample that cannot be read is reported on stderr (one
-    line naming the file), left out, and listed in ``failures.json``.
+    line naming the file), left out, and listed in ``gt_failures.json``. DexYCB's
+    ``mesh_data`` is shared across setups: a mesh already there with the same bytes is left
+    alone, and one recorded by another run with other bytes is never overwritten.
 
     Returns
     -------
     dict
         The ``gt_info.json`` content (with ``n_samples``, ``n_failures``, ``skipped``).
     """
-    out = Path(out_dir)
+    layout = Layout.of(out_dir, dataset.name, dataset.split, dataset.options)
     images, annotations, ids = [], [], []
 
     def report(sid: str, message: str) -> None:
@@ -97,17 +104,33 @@ def export_ground_truth(dataset: Dataset, out_dir: str | Path, progress: bool = 
     bar = tqdm(dataset.iter_records(on_error=report), total=dataset.num_candidates(),
                desc=f"export {dataset.name} {dataset.split}", unit="sample", disable=not progress)
     for record in bar:
-        write_obj(out / "mesh_hand" / f"{record.id}.obj", record.hand_verts, record.hand_faces)
-        write_obj(out / "mesh_obj" / f"{record.id}.obj", record.obj_verts, record.obj_faces)
+        for part, v, f in (("mesh_hand", record.hand_verts, record.hand_faces),
+                           ("mesh_obj", record.obj_verts, record.obj_faces)):
+            _write_mesh(layout, record.id, layout.mesh_dir(part) / f"{record.id}.obj", obj_bytes(v, f))
         images.append(build_image(record))
         annotations.append(build_annotation(record))
         ids.append(record.id)
-    write_json_atomic(out / "annotations.json", {"images": images, "annotations": annotations})
-    write_json_atomic(out / "ids.json", sorted(ids))
-    write_json_atomic(out / "failures.json", dict(sorted(dataset.failures.items())), indent=1)
-    info = {"dataset": dataset.name, "split": dataset.split, "annotations": "annotations.json",
-            "ids": "ids.json", "failures": "failures.json", "version": hoprep.__version__,
-            "n_samples": len(ids), "n_failures": len(dataset.failures),
+    write_json_atomic(layout.annotations, {"images": images, "annotations": annotations})
+    split_file = layout.split_file(len(annotations))
+    write_json_atomic(split_file, split_ids([a["id"] for a in annotations]), indent=2)
+    extras = layout.extras
+    write_json_atomic(extras / "gt_ids.json", sorted(ids))
+    write_json_atomic(extras / "gt_failures.json", dict(sorted(dataset.failures.items())), indent=1)
+    # the GT index (hoeval.io.read_gt_index) names gSDF's files relative to itself
+    rel = lambda p: os.path.relpath(p, extras)  # noqa: E731
+    info = {"dataset": dataset.name, "split": dataset.split, "setup": layout.setup,
+            "stage": layout.stage, "annotations": rel(layout.annotations), "ids": "gt_ids.json",
+            "mesh_hand": rel(layout.mesh_dir("mesh_hand")), "mesh_obj": rel(layout.mesh_dir("mesh_obj")),
+            "split_file": rel(split_file), "failures": "gt_failures.json",
+            "version": hoprep.__version__, "n_samples": len(ids), "n_failures": len(dataset.failures),
             "skipped": dict(sorted(dataset.skipped.items())), "options": dataset.options}
-    write_json_atomic(out / "gt_info.json", info, indent=1)
+    write_json_atomic(extras / "gt_info.json", info, indent=1)
     return info
+
+
+def _write_mesh(layout: Layout, id: str, path: Path, data: bytes) -> None:
+    if layout.shared:
+        claim_shared(layout, id, path, lambda p: p.read_bytes() == data,
+                     lambda: write_bytes_atomic(path, data))
+    else:
+        write_bytes_atomic(path, data)

@@ -1,25 +1,26 @@
 """``build_sdf_samples``: run the per-pair task over a split, then write the run-level files.
 
-Layout under ``out`` (docs/build-sdf-samples.md):
+The files go into gSDF's own dataset tree (:mod:`hoprep.layout`, docs/build-sdf-samples.md);
+for ObMan's train split (DexYCB: ``train`` with setup s0, stage ``train_s0``):
 
-``sdf_hand/ID.npz``, ``sdf_obj/ID.npz``, ``norm/ID.npz``
+``data/STAGE/{sdf_hand,sdf_obj,norm}/ID.npz`` (DexYCB: ``data/sdf_data/...``)
     per pair (sdf_sampling.md section 5), in the pair's normalised frame;
-``rgb/ID.jpg``
-    DexYCB only: the 256x256 crop gSDF trains on;
-``sdf_SPLIT.h5``
-    the consolidated HDF5 store (:mod:`hoprep.store`), built from the npz files at the end;
-``DATASET_SPLIT.json``
+``DATASET_STAGE.json``
     COCO-style annotations (the readers' ``build_annotation`` plus ``sdf_scale``,
     ``sdf_offset`` and, for DexYCB, the crop cameras);
-``splits/SPLIT.json``
-    the sorted ids that have samples;
-``run_summary_SPLIT.json``
-    counts, rejections by reason, failures with their errors, per-stage timings;
-``.hoprep_state/SPLIT/ID.json``
-    completion markers (resume).
+``splits/STAGE_TAG.json``
+    gSDF's split file: the annotation ids of the pairs with samples (8-digit strings);
+``data/STAGE/*.lmdb`` (DexYCB: ``data/*_SETUP.lmdb``)
+    gSDF's LMDB stores (:mod:`hoprep.lmdb_store`), built from the finished pairs at the end;
+``hoprep/DATASET_STAGE/``
+    our extras: ``sdf_SPLIT.h5`` (the HDF5 store, :mod:`hoprep.store`), ``ids.json`` (the
+    sorted ids with samples), ``run_summary.json`` (counts, rejections with their numbers,
+    failures, per-stage timings), ``state/ID.json`` (completion markers, resume) and, for
+    DexYCB, the crops ``rgb/ID.jpg``.
 
-With ``shard=(k, n)`` the run-level files get a ``.shardKofN`` suffix; one more run without
-a shard (it skips every finished pair) writes the files of the whole split.
+With ``shard=(k, n)`` the store, annotations, id list and summary get a ``.shardKofN``
+suffix and no split file or LMDB is written; one more run without a shard (it skips every
+finished pair) writes the files of the whole split.
 """
 
 from __future__ import annotations
@@ -29,12 +30,15 @@ import json
 from pathlib import Path
 from typing import Any
 
+from hoprep import lmdb_store
 from hoprep.datasets import open_dataset
 from hoprep.io import atomic_path, write_json_atomic
+from hoprep.layout import link_dataset, split_ids
 from hoprep.pipeline.config import BuildOptions, CheckOptions, SamplingOptions, output_paths
 from hoprep.pipeline.task import PairTask
+from hoprep.errors import HoprepError
 from hoprep.runner import RunSummary, read_marker, run_tasks
-from hoprep.store import build_store
+from hoprep.store import build_store, pair_paths
 
 # The per-pair sign methods (``SignedDistance.method``) are counted in ``sign_methods``.
 DISTANCE_METHOD = ("exact point-to-triangle distance (hoprep.geometry.sdf: fcpw BVH picks the "
@@ -47,7 +51,7 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
                       workers: int = 1, shard: tuple[int, int] | None = None,
                       scheduler: str | None = None, seed: int = 0, strict: bool = False,
                       num_samples: int = 20000, mano_root: str | Path | None = None,
-                      images: bool = True, sampling: SamplingOptions | None = None,
+                      images: bool = True, lmdb: bool = True, sampling: SamplingOptions | None = None,
                       checks: CheckOptions | None = None, dataset_options: dict[str, Any] | None = None,
                       progress: bool = True) -> dict[str, Any]:
     """Build the SDF training samples of one split of a dataset.
@@ -71,18 +75,20 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
         MANO directory; None uses the stand-in.
     images : bool
         Write the DexYCB crops ``rgb/ID.jpg``.
+    lmdb : bool
+        Write gSDF's LMDB stores at the end (ObMan: every split; DexYCB: train only).
 
     Returns
     -------
     dict
-        The run summary (also written to ``run_summary_SPLIT.json``).
+        The run summary (also written to ``hoprep/DATASET_STAGE/run_summary.json``).
     """
     sampling = sampling or SamplingOptions(num_samples=int(num_samples))
     opts = BuildOptions(dataset=dataset, root=str(root), split=split, out=str(out), seed=int(seed),
                         strict=bool(strict), mano_root=None if mano_root is None else str(mano_root),
-                        images=images, sampling=sampling, checks=checks or CheckOptions(),
+                        images=images, lmdb=bool(lmdb), sampling=sampling, checks=checks or CheckOptions(),
                         dataset_options=tuple(sorted((dataset_options or {}).items())))
-    paths = output_paths(out, split, dataset)
+    paths = output_paths(out, split, dataset, dict(opts.dataset_options))
     ds = open_dataset(dataset, root, split, **opts.adapter_options())
     ids = ds.ids()
     summary = run_tasks(PairTask(opts), ids, workers=workers, shard=shard, scheduler=scheduler,
@@ -92,45 +98,119 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
         suffix = f".shard{shard[0]}of{shard[1]}"
         paths = {k: (p.with_name(p.stem + suffix + p.suffix) if k in ("store", "annotations", "ids", "summary")
                      else p) for k, p in paths.items()}
-    return _write_run_files(opts, summary, paths, dict(ds.failures))
+    return _write_run_files(opts, summary, paths, dict(ds.failures), whole=shard is None)
 
 
 def _write_run_files(opts: BuildOptions, summary: RunSummary, paths: dict[str, Path],
-                     listing_failures: dict[str, str]) -> dict[str, Any]:
-    """Store, annotations, id list and summary, from the outcomes (deterministic: sorted ids)."""
+                     listing_failures: dict[str, str], whole: bool = True) -> dict[str, Any]:
+    """Store, annotations, split files, LMDB and summary, from the outcomes (sorted ids)."""
     ok_ids = [o.id for o in summary.by_status("ok")]
-    sign_methods = _write_annotations(paths["annotations"], paths["state"], ok_ids)
+    sign_methods, ann_ids = _write_annotations(paths["annotations"], paths["state"], ok_ids)
     metadata = {**opts.metadata(), "distance_method": DISTANCE_METHOD,
                 "sign_methods": sign_methods, "num_pairs": len(ok_ids)}
     if ok_ids:
-        build_store(opts.out, ok_ids, paths["store"], metadata)
+        build_store(paths["sdf_root"], ok_ids, paths["store"], metadata)
     write_json_atomic(paths["ids"], ok_ids)
+    outputs = {k: str(p) for k, p in paths.items() if k not in ("state", "splits")}
+    if whole:
+        outputs.update(_write_gsdf_files(opts, paths, ok_ids, ann_ids))
     result = {"tool": "hoprep build-sdf-samples", **summary.to_json(),
+              "rejected_details": _rejection_details(opts, summary, paths["state"]),
               "listing_failures": dict(sorted(listing_failures.items())),
               "metadata": metadata,
               "options": dataclasses.asdict(opts),
-              "outputs": {k: str(p) for k, p in paths.items() if k != "state"},
+              "outputs": outputs,
               "store_written": bool(ok_ids)}
     write_json_atomic(paths["summary"], result, indent=1)
     return result
 
 
-def _write_annotations(path: Path, state_dir: Path, ids: list[str]) -> dict[str, dict[str, int]]:
+def _write_gsdf_files(opts: BuildOptions, paths: dict[str, Path], ok_ids: list[str],
+                      ann_ids: list[int]) -> dict[str, str]:
+    """gSDF's split file, the links to the dataset's images and the LMDB stores."""
+    layout = opts.layout()
+    split_file = layout.split_file(len(ann_ids))
+    write_json_atomic(split_file, split_ids(ann_ids), indent=2)
+    written = {"split_file": str(split_file)}
+    links = link_dataset(layout, opts.root)
+    if links:
+        written["links"] = ", ".join(links)
+    if opts.lmdb and layout.writes_lmdb and ok_ids:
+        written.update(_write_lmdb(opts, paths, ok_ids))
+    return written
+
+
+def _write_lmdb(opts: BuildOptions, paths: dict[str, Path], ok_ids: list[str]) -> dict[str, str]:
+    layout = opts.layout()
+    lmdb_store.remove_stale(layout.lmdb("rgb").parent)
+    pairs = {sid: pair_paths(paths["sdf_root"], sid) for sid in ok_ids}
+    rows = opts.sampling.num_samples
+    written = {}
+    for name, is_hand, mesh in (("sdf_hand", True, "hand"), ("sdf_obj", False, "obj")):
+        written[f"lmdb_{name}"] = str(lmdb_store.write_sdf_lmdb(
+            layout.lmdb(name), layout.lmdb_name(name), {s: p[mesh] for s, p in pairs.items()},
+            is_hand, rows))
+    images = {"rgb": {}, "segm": {}}
+    if layout.shared:
+        if opts.images:
+            images["rgb"] = {s: paths["rgb"] / f"{s}.jpg" for s in ok_ids}
+    else:
+        split_dir = Path(opts.root) / opts.split
+        for name, ext in (("rgb", ".jpg"), ("segm", ".png")):
+            found = {s: split_dir / name / f"{s}{ext}" for s in ok_ids}
+            if all(p.is_file() for p in found.values()):
+                images[name] = found
+    for name, files in images.items():
+        if files:
+            written[f"lmdb_{name}"] = str(lmdb_store.write_image_lmdb(
+                layout.lmdb(name), layout.lmdb_name(name), files))
+    return written
+
+
+def _rejection_details(opts: BuildOptions, summary: RunSummary, state_dir: Path) -> dict[str, Any]:
+    """Per rejected pair: the reason, its message and the check's numbers and thresholds."""
+    thresholds = {"max_wrong_observation_ratio": opts.checks.max_wrong_observation_ratio,
+                  "max_bad_triangle_ratio": opts.checks.max_bad_triangle_ratio}
+    details = {}
+    for o in summary.by_status("rejected"):
+        info = o.info or _marker_info(state_dir, o.id)
+        entry: dict[str, Any] = {"reason": o.reason, "message": info.get("message")}
+        checks = info.get("checks") or {}
+        numbers = {mesh: {k: checks[f"double_sided_{mesh}"].get(k)
+                          for k in ("back_pixel_ratio", "back_face_ratio", "passed")}
+                   for mesh in ("hand", "obj") if isinstance(checks.get(f"double_sided_{mesh}"), dict)}
+        if numbers:
+            entry["double_sided"] = numbers
+            entry["thresholds"] = thresholds
+        details[o.id] = entry
+    return details
+
+
+def _marker_info(state_dir: Path, id: str) -> dict[str, Any]:
+    try:
+        return read_marker(state_dir, id).info
+    except HoprepError:
+        return {}
+
+
+def _write_annotations(path: Path, state_dir: Path,
+                       ids: list[str]) -> tuple[dict[str, dict[str, int]], list[int]]:
     """Stream the COCO file from the completion markers, one pair at a time.
 
     Holding every annotation of a 100k-pair split as Python lists would take gigabytes, so
     each is read from its marker, written, and dropped. Returns how many pairs used each
-    sign method, per mesh.
+    sign method, per mesh, and the annotation ids.
     """
     counts: dict[str, dict[str, int]] = {"hand": {}, "obj": {}}
-    images = []
+    images, ann_ids = [], []
     with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as f:
         f.write('{"annotations": [')
         for k, sid in enumerate(ids):
             info = read_marker(state_dir, sid).info
             f.write(("" if k == 0 else ", ") + json.dumps(info["annotation"]))
             images.append(info["image"])
+            ann_ids.append(int(info["annotation"]["id"]))
             for mesh, method in info["sign_methods"].items():
                 counts[mesh][method] = counts[mesh].get(method, 0) + 1
         f.write('], "images": ' + json.dumps(images) + "}")
-    return counts
+    return counts, ann_ids

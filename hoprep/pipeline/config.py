@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import hoprep
+from hoprep.layout import Layout
 
 
 @dataclass(frozen=True)
@@ -60,11 +61,12 @@ class BuildOptions:
     Attributes
     ----------
     dataset, root, split : the dataset to read (``hoprep.datasets.open_dataset``).
-    out : output directory (layout: :func:`output_paths`).
+    out : output directory (layout: :func:`output_paths`, :mod:`hoprep.layout`).
     seed : int, the run's seed (``hoprep.seeding.rng_for(seed, key)``).
     strict : bool, turn mesh warnings into failures.
     mano_root : MANO directory or None for the stand-in.
     images : bool, write the 256x256 crops ``rgb/ID.jpg`` (DexYCB only).
+    lmdb : bool, write gSDF's LMDB stores at the end of the run.
     jpeg_quality : int, quality of the crops.
     dataset_options : extra keyword arguments for the dataset adapter.
     """
@@ -77,6 +79,7 @@ class BuildOptions:
     strict: bool = False
     mano_root: str | None = None
     images: bool = True
+    lmdb: bool = True
     jpeg_quality: int = 95
     sampling: SamplingOptions = field(default_factory=SamplingOptions)
     checks: CheckOptions = field(default_factory=CheckOptions)
@@ -86,6 +89,7 @@ class BuildOptions:
         """SHA-256 of the options that change the per-pair outputs (not ``out``)."""
         d = dataclasses.asdict(self)
         d.pop("out")
+        d.pop("lmdb")  # run-level files only
         d["version"] = hoprep.__version__
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
 
@@ -96,23 +100,36 @@ class BuildOptions:
             options.setdefault("mano_root", self.mano_root)
         return options
 
+    def layout(self) -> Layout:
+        return Layout.of(self.out, self.dataset, self.split, dict(self.dataset_options))
+
     def metadata(self) -> dict[str, Any]:
         """Run metadata for the HDF5 store and the summary (JSON-able)."""
         return {"toolkit": "hoprep", "toolkit_version": hoprep.__version__,
-                "dataset": self.dataset, "split": self.split, "seed": self.seed,
+                "dataset": self.dataset, "split": self.split, "setup": self.layout().setup,
+                "seed": self.seed,
                 "sampling": dataclasses.asdict(self.sampling),
                 "checks": dataclasses.asdict(self.checks), "sign_convention": "negative inside",
                 "frame": "normalised: x_n = (x + offset) * scale"}
 
 
-def output_paths(out: str | Path, split: str, dataset: str) -> dict[str, Path]:
-    """Run-level output files under ``out`` (per-pair files: ``hoprep.store.pair_paths``)."""
-    out = Path(out)
+def output_paths(out: str | Path, split: str, dataset: str,
+                 options: dict[str, Any] | None = None) -> dict[str, Path]:
+    """Run-level output files under ``out`` (:class:`hoprep.layout.Layout`).
+
+    ``options`` are the adapter options (DexYCB's ``setup`` picks the stage). Keys:
+    ``annotations`` (gSDF's COCO file), ``sdf_root`` (``hoprep.store.pair_paths`` base),
+    ``splits`` (folder of gSDF's split files) and our extras ``store``, ``ids``,
+    ``summary``, ``state``, ``rgb`` (DexYCB crops).
+    """
+    layout = Layout.of(out, dataset, split, options)
     return {
-        "store": out / f"sdf_{split}.h5",
-        "annotations": out / f"{dataset}_{split}.json",
-        "ids": out / "splits" / f"{split}.json",
-        "summary": out / f"run_summary_{split}.json",
-        "state": out / ".hoprep_state" / split,
-        "rgb": out / "rgb",
+        "annotations": layout.annotations,
+        "sdf_root": layout.sdf_root,
+        "splits": layout.out / "splits",
+        "store": layout.extras / f"sdf_{split}.h5",
+        "ids": layout.extras / "ids.json",
+        "summary": layout.extras / "run_summary.json",
+        "state": layout.state,
+        "rgb": layout.extras / "rgb",
     }

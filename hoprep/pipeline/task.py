@@ -1,8 +1,12 @@
 """One pair, start to end: the picklable task that :func:`hoprep.runner.run_tasks` runs.
 
 read the record -> check and clean the meshes -> normalise -> sample -> distances and labels
--> write ``sdf_hand/ID.npz``, ``sdf_obj/ID.npz``, ``norm/ID.npz`` (and ``rgb/ID.jpg`` for
-DexYCB). Every file is written atomically; the runner writes the completion marker after.
+-> write ``sdf_hand/ID.npz``, ``sdf_obj/ID.npz``, ``norm/ID.npz`` under the layout's
+``sdf_root`` (and the crop ``rgb/ID.jpg`` in the run's extras for DexYCB). Every file is
+written atomically; the runner writes the completion marker after. DexYCB's per-pair folders
+are shared across splits and setups (gSDF's layout): a file already holding the same samples
+is left untouched, and one another run recorded with other samples is never overwritten
+(:func:`hoprep.layout.claim_shared`).
 """
 
 from __future__ import annotations
@@ -19,11 +23,12 @@ from hoprep.datasets.export import build_annotation, build_image
 from hoprep.datasets.record import Record
 from hoprep.errors import HoprepError, InputError
 from hoprep.io import write_bytes_atomic
+from hoprep.layout import claim_shared
 from hoprep.pipeline import checking, stages
 from hoprep.pipeline.config import BuildOptions, output_paths
 from hoprep.runner import Outcome, stage
 from hoprep.seeding import rng_for
-from hoprep.store import pair_paths, write_norm_file, write_sample_file
+from hoprep.store import SAMPLE_KEYS, pair_paths, read_norm_file, read_sample_file, write_norm_file, write_sample_file
 
 # The dataset adapter of each worker process, opened on first use (adapters cache metas,
 # calibrations and object meshes, so one per process is both faster and bounded).
@@ -44,10 +49,14 @@ class PairTask:
             _DATASETS[key] = open_dataset(o.dataset, o.root, o.split, **o.adapter_options())
         return _DATASETS[key]
 
+    def paths(self) -> dict[str, Path]:
+        o = self.opts
+        return output_paths(o.out, o.split, o.dataset, dict(o.dataset_options))
+
     def outputs(self, id: str) -> list[Path]:
-        paths = list(pair_paths(self.opts.out, id).values())
+        paths = list(pair_paths(self.paths()["sdf_root"], id).values())
         if self._writes_image():
-            paths.append(output_paths(self.opts.out, self.opts.split, self.opts.dataset)["rgb"] / f"{id}.jpg")
+            paths.append(self.paths()["rgb"] / f"{id}.jpg")
         return paths
 
     def _writes_image(self) -> bool:
@@ -72,10 +81,7 @@ class PairTask:
             labels = stages.hand_part_labels(opts.mano_root, record.hand_side)
             samples = stages.pair_samples(pair, hand_pts, hand_src, obj_pts, labels)
         with stage(timings, "write"):
-            paths = pair_paths(opts.out, id)
-            write_sample_file(paths["hand"], samples.hand)
-            write_sample_file(paths["obj"], samples.obj)
-            write_norm_file(paths["norm"], pair.offset, pair.scale)
+            self._write_pair(id, samples, pair)
             annotation = self._annotation(record, pair)
             if self._writes_image():
                 self._write_crop(record, np.asarray(annotation["bbox"]))
@@ -84,6 +90,23 @@ class PairTask:
                 "counts": {m: [len(s["pos"]), len(s["neg"])] for m, s in
                            (("hand", samples.hand), ("obj", samples.obj))}}
         return Outcome(id, warnings=checked.warnings, timings=timings, info=info)
+
+    def _write_pair(self, id: str, samples, pair: stages.NormalisedPair) -> None:
+        paths = pair_paths(self.paths()["sdf_root"], id)
+        layout = self.opts.layout()
+        writes = {
+            "hand": (lambda: write_sample_file(paths["hand"], samples.hand),
+                     lambda p: _same_samples(p, samples.hand)),
+            "obj": (lambda: write_sample_file(paths["obj"], samples.obj),
+                    lambda p: _same_samples(p, samples.obj)),
+            "norm": (lambda: write_norm_file(paths["norm"], pair.offset, pair.scale),
+                     lambda p: _same_norm(p, pair.offset, pair.scale)),
+        }
+        for key, (write, same) in writes.items():
+            if layout.shared:
+                claim_shared(layout, id, paths[key], same, write)
+            else:
+                write()
 
     def _prepare(self, id: str, timings: dict[str, float]):
         """Read, check, normalise and run the double-sided test (which may reject the pair)."""
@@ -126,6 +149,25 @@ class PairTask:
                                [cv2.IMWRITE_JPEG_QUALITY, int(self.opts.jpeg_quality)])
         if not ok:
             raise HoprepError(f"{record.id}: JPEG encoding of the crop failed")
-        out = output_paths(self.opts.out, self.opts.split, self.opts.dataset)["rgb"]
+        out = self.paths()["rgb"]
         write_bytes_atomic(out / f"{record.id}.jpg", buf.tobytes())
 
+
+
+def _same_samples(path: Path, arrays: dict[str, np.ndarray]) -> bool:
+    """Whether the sample file at ``path`` holds exactly ``arrays`` (as written)."""
+    try:
+        old = read_sample_file(path)
+    except HoprepError:
+        return False
+    return all(k in old and np.array_equal(old[k], np.asarray(arrays[k], dtype=old[k].dtype))
+               for k in SAMPLE_KEYS)
+
+
+def _same_norm(path: Path, offset: np.ndarray, scale: np.ndarray) -> bool:
+    try:
+        old_offset, old_scale = read_norm_file(path)
+    except HoprepError:
+        return False
+    return (np.array_equal(old_offset, np.asarray(offset, old_offset.dtype).reshape(old_offset.shape))
+            and np.array_equal(old_scale, np.asarray(scale, old_scale.dtype).reshape(old_scale.shape)))

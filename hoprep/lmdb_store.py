@@ -1,0 +1,151 @@
+"""gSDF's LMDB stores, written from the finished pairs of a run (docs/build-sdf-samples.md).
+
+gSDF trains from LMDB (``use_lmdb: True``): one environment per kind, key = the ASCII id, value =
+raw bytes, plus a ``meta_info.json`` in the environment's folder that its loader reads
+(``datasets/sdf_dataset.py``, ``datasets/base_dataset.py``; written by its
+``preprocess/cocoify_*.py`` ``create_lmdb``):
+
+``sdf_hand.lmdb``, ``sdf_obj.lmdb``
+    float32 rows ``[x, y, z, sdf_hand, sdf_obj, label]``, positives first then negatives, zero
+    rows after them up to the sample count (20,000 by default). The hand file's label is
+    column 0 of ``lab_pos``/``lab_neg``, the object file's column 0 of ``lab_*_other``; the
+    object file's own distance goes to column 4 and the hand distance to column 3, as the
+    loader expects. ``meta_info.json``: ``name``, ``pos_num``, ``neg_num``, ``dim`` (6), ``keys``
+    (sorted; ``pos_num[i]`` belongs to ``keys[i]``).
+``rgb.lmdb``, ``segm.lmdb``
+    the decoded image (``cv2.imread(..., IMREAD_UNCHANGED)``: uint8 H x W x C, BGR) as bytes;
+    ``meta_info.json``: ``name``.
+
+Each store is built in a temporary folder next to its final place and renamed into place when
+complete, so a killed run leaves either the previous store or none, never half of one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import cv2
+import lmdb
+import numpy as np
+
+from hoprep.errors import HoprepError, InputError
+from hoprep.store import read_sample_file
+
+#: Columns per SDF row (gSDF's ``meta_info['dim']``).
+SDF_DIM = 6
+_COMMIT_EVERY = 100
+
+
+def pack_sdf(arrays: dict[str, np.ndarray], is_hand: bool, rows: int) -> tuple[np.ndarray, int, int]:
+    """One pair's samples as gSDF's LMDB value: (rows, 6) float32, and the pos / neg counts."""
+    lab = "lab_{}" if is_hand else "lab_{}_other"
+    parts = []
+    for half in ("pos", "neg"):
+        own, other = arrays[half], arrays[f"{half}_other"]
+        labels = arrays[lab.format(half)][:, :1].astype(np.float32)
+        if is_hand:
+            parts.append(np.hstack([own, other, labels]))
+        else:
+            parts.append(np.hstack([own[:, :3], other, own[:, 3:4], labels]))
+    real = np.vstack(parts).astype(np.float32)
+    packed = np.zeros((max(rows, len(real)), SDF_DIM), np.float32)
+    packed[:len(real)] = real
+    return packed, len(arrays["pos"]), len(arrays["neg"])
+
+
+def _put_all(env: lmdb.Environment, records: Iterable[tuple[str, bytes]]) -> None:
+    """Put every record, committing every 100 (as gSDF's create_lmdb)."""
+    txn = env.begin(write=True)
+    try:
+        for k, (key, value) in enumerate(records):
+            txn.put(key.encode("ascii"), value)
+            if (k + 1) % _COMMIT_EVERY == 0:
+                txn.commit()
+                txn = env.begin(write=True)
+        txn.commit()
+    except BaseException:
+        txn.abort()
+        raise
+
+
+def write_lmdb(path: str | Path, records: Iterable[tuple[str, bytes]], meta: dict,
+               map_size: int) -> Path:
+    """Write an LMDB environment at ``path`` (a folder) with ``meta_info.json``, atomically.
+
+    ``records`` are ``(ascii key, bytes)`` pairs; ``map_size`` bounds the environment (twice
+    the data is ample: values are stored in overflow pages with little overhead).
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        env = lmdb.open(str(tmp), map_size=max(int(map_size), 1 << 20), subdir=True)
+        try:
+            _put_all(env, records)
+        except lmdb.MapFullError as exc:
+            raise HoprepError(f"{path}: LMDB map of {map_size} bytes too small ({exc})") from None
+        finally:
+            env.close()
+        with open(tmp / "meta_info.json", "w", encoding="utf-8") as f:
+            json.dump(meta, f, indent=2)
+        _swap_in(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return path
+
+
+def _swap_in(tmp: Path, path: Path) -> None:
+    """Rename the finished ``tmp`` folder to ``path``, replacing an older store."""
+    old = path.with_name(f".{path.name}.old{os.getpid()}")
+    if path.exists():
+        os.rename(path, old)
+    os.rename(tmp, path)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def remove_stale(folder: Path) -> None:
+    """Remove temporary stores a killed run left in ``folder``."""
+    if folder.is_dir():
+        for p in folder.glob(".*.lmdb.tmp*"):
+            shutil.rmtree(p, ignore_errors=True)
+
+
+def write_sdf_lmdb(path: str | Path, name: str, files: dict[str, Path], is_hand: bool,
+                   rows: int) -> Path:
+    """The ``sdf_hand`` / ``sdf_obj`` store of the npz ``files`` (``{id: path}``), streamed."""
+    keys = sorted(files)
+    meta = {"name": name, "pos_num": [], "neg_num": [], "dim": SDF_DIM, "keys": keys}
+
+    def records() -> Iterator[tuple[str, bytes]]:
+        for key in keys:
+            packed, n_pos, n_neg = pack_sdf(read_sample_file(files[key]), is_hand, rows)
+            meta["pos_num"].append(n_pos)
+            meta["neg_num"].append(n_neg)
+            yield key, packed.tobytes()
+
+    # meta is complete when write_lmdb writes it, after the last record
+    return write_lmdb(path, records(), meta, map_size=2 * rows * SDF_DIM * 4 * len(keys) + (1 << 22))
+
+
+def _image_records(files: dict[str, Path]) -> Iterator[tuple[str, bytes]]:
+    for key in sorted(files):
+        image = cv2.imread(str(files[key]), cv2.IMREAD_UNCHANGED)
+        if image is None:
+            raise InputError(files[key], "cannot decode the image for the LMDB store")
+        yield key, np.ascontiguousarray(image).tobytes()
+
+
+def write_image_lmdb(path: str | Path, name: str, files: dict[str, Path]) -> Path:
+    """The ``rgb`` / ``segm`` store of the image ``files`` (``{id: path}``), decoded as gSDF does."""
+    if not files:
+        raise HoprepError(f"{path}: no images to store")
+    first = cv2.imread(str(files[min(files)]), cv2.IMREAD_UNCHANGED)
+    per_image = first.nbytes if first is not None else 0
+    return write_lmdb(path, _image_records(files), {"name": name},
+                      map_size=4 * per_image * len(files) + (1 << 22))
