@@ -31,10 +31,14 @@ def test_obman_export_matches_records_and_reads_in_hoeval(synth_obman, mano_root
     assert rc == 0
     records = {r.id: r for r in open_dataset("obman", synth_obman, "test",
                                              mano_root=mano_root).iter_records()}
-    info = _json(out / "gt_info.json")
+    extras = out / "hoprep" / "obman_test"
+    info = _json(extras / "gt_info.json")
     assert info["dataset"] == "obman" and info["split"] == "test" and info["n_samples"] == len(records)
-    assert _json(out / "ids.json") == sorted(records) and _json(out / "failures.json") == {}
-    coco = _json(out / "annotations.json")
+    assert _json(extras / "gt_ids.json") == sorted(records) and _json(extras / "gt_failures.json") == {}
+    coco = _json(out / "obman_test.json")  # gSDF's names: obman_STAGE.json, data/STAGE/mesh_*
+    # gSDF's split file: the annotation ids as 8-digit strings, read with int()
+    split = _json(out / "splits" / f"test_{len(records)}.json")
+    assert sorted(int(i) for i in split) == sorted(a["id"] for a in coco["annotations"])
     assert [im["file_name"] for im in coco["images"]] == [a["file_name"] for a in coco["annotations"]]
     for ann in coco["annotations"]:
         r = records[ann["file_name"]]
@@ -45,7 +49,7 @@ def test_obman_export_matches_records_and_reads_in_hoeval(synth_obman, mano_root
         assert np.allclose(ann["hand_joints_3d"], r.joints_3d, atol=0)
         assert np.allclose(ann["obj_corners_3d"], r.obj_corners_3d, atol=0)
         for part, verts, faces in (("hand", r.hand_verts, r.hand_faces), ("obj", r.obj_verts, r.obj_faces)):
-            v, f = read_obj(out / f"mesh_{part}" / f"{r.id}.obj")
+            v, f = read_obj(out / "data" / "test" / f"mesh_{part}" / f"{r.id}.obj")
             assert np.abs(v - verts).max() < 1e-8 and np.array_equal(f, faces)
     assert not [p for p in out.rglob("*") if ".tmp" in p.name]  # atomic writes left nothing
     from hoeval.io import load_gt_sample, read_gt_index
@@ -69,10 +73,12 @@ def test_dexycb_export_with_a_damaged_sample(synth_dexycb, mano_root, tmp_path, 
     assert rc == 0
     err = capsys.readouterr().err
     assert err.count("skipped") == 1 and str(labels) in err
-    failures = _json(out / "failures.json")
+    extras = out / "hoprep" / "dexycb_val_s0"
+    failures = _json(extras / "gt_failures.json")
     assert list(failures) == [ids[0]] and str(labels) in failures[ids[0]]
-    assert _json(out / "ids.json") == sorted(ids[1:])
-    coco = _json(out / "annotations.json")
+    assert _json(extras / "gt_ids.json") == sorted(ids[1:])
+    coco = _json(out / "dexycb_val_s0.json")
+    assert all((out / "data" / "mesh_data" / "mesh_hand" / f"{i}.obj").is_file() for i in ids[1:])
     for ann in coco["annotations"]:
         assert set(ann) == ANN_KEYS | {"ycb_id"}
         x0, y0, w, h = ann["bbox"]
@@ -81,7 +87,7 @@ def test_dexycb_export_with_a_damaged_sample(synth_dexycb, mano_root, tmp_path, 
         pts = np.vstack([ann["hand_joints_2d"], project(K, np.array(ann["obj_corners_3d"]))])
         assert np.isclose(w, h) and (pts >= [x0, y0]).all() and (pts <= [x0 + w, y0 + h]).all()
         assert ann["image_size"] == [480, 640]
-    assert _json(out / "gt_info.json")["n_failures"] == 1
+    assert _json(extras / "gt_info.json")["n_failures"] == 1
 
 
 def test_build_annotation_is_json_ready(synth_obman, mano_root):
@@ -92,7 +98,8 @@ def test_build_annotation_is_json_ready(synth_obman, mano_root):
 
 @pytest.mark.parametrize("argv, message", [
     (["export-gt", "nope", ".", "--out", "x"], "unknown dataset"),
-    (["export-gt", "obman", "{root}", "--setup", "s1", "--out", "x"], "unknown option"),
+    (["export-gt", "obman", "{root}", "--setup", "s1", "--out", "x"], "--setup is for dexycb only"),
+    (["export-gt", "obman", "{root}", "--dataset-option", "setup=s1", "--out", "x"], "unknown option"),
 ])
 def test_cli_user_errors_are_one_line(argv, message, synth_obman, capsys):
     argv = [a.format(root=synth_obman) for a in argv]

@@ -26,6 +26,11 @@ CHECKS = CheckOptions(num_views=8, resolution=24)
 CHECK_ARGS = ["--check-views", "8", "--check-resolution", "24"]
 
 
+def pairs(out, sid, dataset="obman", split="train"):
+    """The per-pair files of ``sid`` in the gSDF tree under ``out``."""
+    return pair_paths(output_paths(out, split, dataset)["sdf_root"], sid)
+
+
 @pytest.fixture(scope="module")
 def obman_run(synth_obman, mano_root, tmp_path_factory):
     out = tmp_path_factory.mktemp("sdf_obman")
@@ -44,7 +49,7 @@ def test_main_job_outputs_load_with_gsdf_rules(obman_run, synth_obman, mano_root
     assert ids == sorted(ids) and len(ids) == summary["counts"]["ok"] >= 5
     rng = np.random.default_rng(0)
     for sid in ids:
-        p = pair_paths(out, sid)
+        p = pairs(out, sid)
         for mesh in ("hand", "obj"):
             arrays = read_sample_file(p[mesh])  # the exact contract: keys, dtypes, shapes
             assert len(arrays["pos"]) + len(arrays["neg"]) == N
@@ -54,10 +59,10 @@ def test_main_job_outputs_load_with_gsdf_rules(obman_run, synth_obman, mano_root
         offset, scale = load_norm_gsdf(p["norm"])
         assert offset.dtype == np.float32 and scale.shape == (1,)
     # labels: hand points near the surface carry finger labels, not only the palm
-    hand = read_sample_file(pair_paths(out, ids[0])["hand"])
+    hand = read_sample_file(pairs(out, ids[0])["hand"])
     assert len(np.unique(hand["lab_neg"][:, 0])) >= 4
     assert not hand["lab_pos_other"].any()
-    assert not read_sample_file(pair_paths(out, ids[0])["obj"])["lab_pos"].any()
+    assert not read_sample_file(pairs(out, ids[0])["obj"])["lab_pos"].any()
 
 
 def test_distances_are_exact_in_metres(obman_run, synth_obman, mano_root):
@@ -65,8 +70,8 @@ def test_distances_are_exact_in_metres(obman_run, synth_obman, mano_root):
     out, _ = obman_run
     sid = json.loads(output_paths(out, "train", "obman")["ids"].read_text())[0]
     record = open_dataset("obman", synth_obman, "train", mano_root=str(mano_root)).read(sid)
-    offset, scale = load_norm_gsdf(pair_paths(out, sid)["norm"])
-    samples, _ = unpack_gsdf(pair_paths(out, sid)["hand"], True, 400, np.random.default_rng(1))
+    offset, scale = load_norm_gsdf(pairs(out, sid)["norm"])
+    samples, _ = unpack_gsdf(pairs(out, sid)["hand"], True, 400, np.random.default_rng(1))
     cam = to_camera(samples, offset, scale)
     # libigl's exact point-mesh distance and exact winding number, in metres, as the reference
     for col, verts, faces in ((3, record.hand_verts, record.hand_faces),
@@ -91,13 +96,13 @@ def test_store_and_annotations_match_the_npz_files(obman_run):
         for sid in ids[:3]:
             pair = store.read(sid)
             for mesh in ("hand", "obj"):
-                arrays = read_sample_file(pair_paths(out, sid)[mesh])
+                arrays = read_sample_file(pairs(out, sid)[mesh])
                 for k in SAMPLE_KEYS:
                     assert np.array_equal(pair[mesh][k], arrays[k])
     coco = json.loads(paths["annotations"].read_text())
     anns = {a["file_name"]: a for a in coco["annotations"]}
     assert sorted(anns) == ids and len(coco["images"]) == len(ids)
-    offset, scale = load_norm_gsdf(pair_paths(out, ids[0])["norm"])
+    offset, scale = load_norm_gsdf(pairs(out, ids[0])["norm"])
     assert anns[ids[0]]["sdf_scale"] == float(scale[0])
     assert anns[ids[0]]["sdf_offset"] == offset.astype(float).tolist()
     assert anns[ids[0]]["bbox"] == [0.0, 0.0, 256.0, 256.0]
@@ -109,8 +114,8 @@ def test_workers_and_resume_give_identical_files(synth_obman, mano_root, obman_r
     s2 = build_sdf_samples("obman", synth_obman, "train", tmp_path, workers=2, **kw)
     ids = json.loads(output_paths(ref, "train", "obman")["ids"].read_text())
     for sid in ids:
-        for key, path in pair_paths(tmp_path, sid).items():
-            assert path.read_bytes() == pair_paths(ref, sid)[key].read_bytes(), (sid, key)
+        for key, path in pairs(tmp_path, sid).items():
+            assert path.read_bytes() == pairs(ref, sid)[key].read_bytes(), (sid, key)
     store = output_paths(tmp_path, "train", "obman")["store"]
     assert store.read_bytes() == output_paths(ref, "train", "obman")["store"].read_bytes()
     # a restart with the same options skips every pair and rebuilds identical run files
@@ -141,8 +146,8 @@ def test_killed_run_resumes_to_identical_files(synth_obman, mano_root, obman_run
                                 mano_root=mano_root, progress=False, checks=CHECKS)
     assert summary["counts"]["skipped"] == done and summary["counts"]["ok"] == len(ids)
     for sid in ids:
-        for key, path in pair_paths(tmp_path, sid).items():
-            assert path.read_bytes() == pair_paths(ref, sid)[key].read_bytes(), (sid, key)
+        for key, path in pairs(tmp_path, sid).items():
+            assert path.read_bytes() == pairs(ref, sid)[key].read_bytes(), (sid, key)
     assert output_paths(tmp_path, "train", "obman")["store"].read_bytes() == \
         output_paths(ref, "train", "obman")["store"].read_bytes()
 
@@ -152,16 +157,17 @@ def test_dexycb_crops_and_cameras(synth_dexycb, mano_root, tmp_path):
 
     summary = build_sdf_samples("dexycb", synth_dexycb, "train", tmp_path, num_samples=N,
                                 mano_root=mano_root, progress=False, checks=CHECKS, shard=(0, 8))
-    ids = json.loads((tmp_path / "splits" / "train.shard0of8.json").read_text())
+    paths = output_paths(tmp_path, "train", "dexycb")
+    ids = json.loads((paths["ids"].with_name("ids.shard0of8.json")).read_text())
     assert ids and summary["counts"]["failed"] == 0
     for sid in ids:  # the DexYCB samples load with gSDF's rules too
-        samples, _ = unpack_gsdf(pair_paths(tmp_path, sid)["obj"], False, 100, np.random.default_rng(0))
+        samples, _ = unpack_gsdf(pairs(tmp_path, sid, "dexycb")["obj"], False, 100, np.random.default_rng(0))
         assert np.isfinite(samples).all()
-    coco = json.loads((tmp_path / "dexycb_train.shard0of8.json").read_text())
+    coco = json.loads((tmp_path / "dexycb_train_s0.shard0of8.json").read_text())
     ann = coco["annotations"][0]
     assert sorted(a["file_name"] for a in coco["annotations"]) == ids
     import cv2
-    image = cv2.imread(str(tmp_path / "rgb" / f"{ann['file_name']}.jpg"))
+    image = cv2.imread(str(paths["rgb"] / f"{ann['file_name']}.jpg"))
     assert image.shape == (256, 256, 3)
     K_crop = np.array(ann["crop_intrinsics"])
     uv = crop.project(K_crop, np.array(ann["hand_joints_3d"]))

@@ -90,12 +90,22 @@ def test_batch_goes_on_and_strict_fails_warnings(synth_obman, mano_root, tmp_pat
     assert s["counts"]["ok"] == len(shard) - 2 and s["counts"]["failed"] == 1
     assert "wrong units" in s["failures"][shard[0]]
     assert s["rejections"] == {checking.DOUBLE_SIDED: 1} and s["rejected"] == {shard[2]: checking.DOUBLE_SIDED}
+    # the summary gives the rejection's numbers and thresholds; the command prints one example
+    detail = s["rejected_details"][shard[2]]
+    assert detail["thresholds"] == {"max_wrong_observation_ratio": COARSE.max_wrong_observation_ratio,
+                                    "max_bad_triangle_ratio": COARSE.max_bad_triangle_ratio}
+    obj = detail["double_sided"]["obj"]
+    assert obj["passed"] is False and obj["back_pixel_ratio"] > COARSE.max_wrong_observation_ratio
+    from cli.hoprep_commands.build_sdf_samples import rejection_lines
+    (line,) = rejection_lines(s)
+    assert f"{checking.DOUBLE_SIDED}): 1, e.g. {shard[2]}" in line and "seen from the back" in line
+    assert f"{COARSE.max_bad_triangle_ratio} of the triangles" in line
     for bad in (shard[0], shard[2]):  # neither a failed nor a rejected pair leaves files
-        assert not any(p.exists() for p in pair_paths(tmp_path / "out", bad).values())
-    ids = json.loads((tmp_path / "out" / "splits" / "train.shard0of3.json").read_text())
+        assert not any(p.exists() for p in pair_paths(tmp_path / "out" / "data" / "train", bad).values())
+    ids = json.loads((tmp_path / "out" / "hoprep" / "obman_train" / "ids.shard0of3.json").read_text())
     assert ids == sorted(set(shard) - {shard[0], shard[2]})
     assert any("degenerate" in w for w in s["warnings"][shard[1]])
     strict = build_sdf_samples("obman", root, "train", tmp_path / "strict", strict=True, **kw)
     assert set(strict["failures"]) == {shard[0], shard[1]} and "--strict" in strict["failures"][shard[1]]
-    summary = json.loads((tmp_path / "strict" / "run_summary_train.shard0of3.json").read_text())
+    summary = json.loads((tmp_path / "strict" / "hoprep" / "obman_train" / "run_summary.shard0of3.json").read_text())
     assert summary["counts"]["failed"] == 2 and summary["options"]["strict"] is True
