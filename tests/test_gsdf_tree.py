@@ -1,0 +1,230 @@
+"""build-sdf-samples and export-gt write gSDF's own tree: names, split files, LMDB, isolation.
+
+The readers below follow gSDF's loaders (``datasets/obman/obman.py``, ``datasets/dexycb/dexycb.py``,
+``datasets/sdf_dataset.py``): they are written here from those rules, independently of
+hoprep's writers.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import cv2
+import lmdb
+import numpy as np
+import pytest
+
+from cli.hoprep_main import main as hoprep_main
+from hoprep.datasets import open_dataset
+from hoprep.errors import HoprepError
+from hoprep.lmdb_store import write_lmdb
+
+N = 1000
+CHECK_ARGS = ["--check-views", "8", "--check-resolution", "24", "--num-samples", str(N), "--quiet"]
+SUBJECTS = ("20200709-subject-01", "20200813-subject-02", "20200820-subject-03")
+
+
+def _files(root: Path) -> dict[str, str]:
+    """sha256 of every regular file written under ``root`` (links into the dataset left out)."""
+    out = {}
+    for p in sorted(root.rglob("*")):
+        rel = p.relative_to(root)
+        if any((root / q).is_symlink() for q in [*reversed(rel.parents)][1:] + [rel]):
+            continue
+        if p.is_file():
+            out[str(rel)] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return out
+
+
+def _json(path: Path):
+    return json.loads(path.read_text())
+
+
+def _gsdf_read_sdf_lmdb(path: Path, key: str) -> np.ndarray:
+    """gSDF's unpack_sdf_lmdb up to the split into samples: float32 rows from the meta."""
+    env = lmdb.open(str(path), readonly=True, lock=False, readahead=False, meminit=False)
+    meta = _json(path / "meta_info.json")
+    with env.begin(write=False) as txn:
+        buf = txn.get(key.encode("ascii"))
+    env.close()
+    i = meta["keys"].index(key)
+    rows = np.array(np.frombuffer(buf, dtype=np.float32))
+    total = meta["pos_num"][i] + meta["neg_num"][i]
+    return rows.reshape(-1, meta["dim"])[:total], meta["pos_num"][i]
+
+
+def _check_sdf_lmdb(lmdb_dir: Path, name: str, npz: Path, key: str, is_hand: bool) -> None:
+    rows, n_pos = _gsdf_read_sdf_lmdb(lmdb_dir, key)
+    z = np.load(npz)
+    # gSDF's create_lmdb: hand [pos|pos_other|lab_pos[:,0]]; object [xyz|pos_other|sdf|lab_pos_other[:,0]]
+    for half, sl in (("pos", slice(0, n_pos)), ("neg", slice(n_pos, None))):
+        own, other = z[half], z[f"{half}_other"][:, 0]
+        lab = z[f"lab_{half}" if is_hand else f"lab_{half}_other"][:, 0]
+        got = rows[sl]
+        assert np.array_equal(got[:, :3], own[:, :3])
+        assert np.array_equal(got[:, 3], own[:, 3] if is_hand else other)
+        assert np.array_equal(got[:, 4], other if is_hand else own[:, 3])
+        assert np.array_equal(got[:, 5], lab.astype(np.float32))
+    meta = _json(lmdb_dir / "meta_info.json")
+    assert meta["name"] == name and meta["dim"] == 6 and meta["keys"] == sorted(meta["keys"])
+
+
+@pytest.fixture(scope="module")
+def obman_tree(synth_obman, mano_root, tmp_path_factory):
+    out = tmp_path_factory.mktemp("obman_tree")
+    base = ["--out", str(out), "--mano-root", str(mano_root)]
+    assert hoprep_main(["build-sdf-samples", "obman", str(synth_obman), "--split", "train", *base, *CHECK_ARGS]) == 0
+    train_files = _files(out)
+    assert hoprep_main(["build-sdf-samples", "obman", str(synth_obman), "--split", "test", *base, *CHECK_ARGS]) == 0
+    assert hoprep_main(["export-gt", "obman", str(synth_obman), "--split", "test", *base, "--no-progress"]) == 0
+    return out, train_files
+
+
+def test_obman_splits_never_touch_each_other(obman_tree, synth_obman, mano_root):
+    out, train_files = obman_tree
+    ids = open_dataset("obman", synth_obman, "train", check_images=False).ids()
+    test_ids = open_dataset("obman", synth_obman, "test", check_images=False).ids()
+    assert set(ids) & set(test_ids), "the synthetic splits must share ids for this test to bite"
+    after = _files(out)
+    changed = [f for f, h in train_files.items() if after.get(f) != h]
+    assert not changed and any(f.startswith("data/train/sdf_hand/") for f in train_files)
+    # the resume markers are keyed by split too: a rerun of train finds every pair done
+    summary = _json(out / "hoprep" / "obman_train" / "run_summary.json")
+    assert hoprep_main(["build-sdf-samples", "obman", str(synth_obman), "--split", "train", "--out", str(out),
+                        "--mano-root", str(mano_root), *CHECK_ARGS]) == 0
+    again = _json(out / "hoprep" / "obman_train" / "run_summary.json")
+    assert again["counts"]["skipped"] == summary["counts"]["ok"] + summary["counts"]["rejected"]
+    summaries = lambda files: {f: h for f, h in files.items() if not f.endswith("run_summary.json")}  # noqa: E731
+    assert summaries(_files(out)) == summaries(after)  # and the rerun rewrote the same bytes
+
+
+def test_obman_tree_loads_the_way_gsdf_reads_it(obman_tree, synth_obman):
+    out, _ = obman_tree
+    for stage in ("train", "test"):
+        coco = _json(out / f"obman_{stage}.json")
+        anns = {a["id"]: a for a in coco["annotations"]}
+        images = {im["id"]: im for im in coco["images"]}
+        (split_path,) = (out / "splits").glob(f"{stage}_*.json")
+        split = [int(i) for i in _json(split_path)]  # gSDF: [int(idx) for idx in split]
+        assert sorted(split) == sorted(anns) and split_path.stem.split("_")[0] == stage
+        for aid in split:
+            name = images[anns[aid]["image_id"]]["file_name"]
+            assert (out / "data" / stage / "rgb" / f"{name}.jpg").is_file()
+            assert (out / "data" / stage / "segm" / f"{name}.png").is_file()
+            if stage == "train":
+                assert {"sdf_scale", "sdf_offset"} <= set(anns[aid])
+                for mesh in ("sdf_hand", "sdf_obj"):
+                    assert (out / "data" / "train" / mesh / f"{name}.npz").is_file()
+            else:
+                for mesh in ("mesh_hand", "mesh_obj"):
+                    assert (out / "data" / "test" / mesh / f"{name}.obj").is_file()
+    # our id list stays available under its own name
+    ids = _json(out / "hoprep" / "obman_train" / "ids.json")
+    assert ids == sorted(a["file_name"] for a in _json(out / "obman_train.json")["images"])
+
+
+def test_obman_lmdb_reads_back_equal_to_the_npz(obman_tree, synth_obman):
+    out, _ = obman_tree
+    data = out / "data" / "train"
+    ids = _json(out / "hoprep" / "obman_train" / "ids.json")
+    for name, is_hand in (("sdf_hand", True), ("sdf_obj", False)):
+        meta = _json(data / f"{name}.lmdb" / "meta_info.json")
+        assert meta["keys"] == ids and len(meta["pos_num"]) == len(ids)
+        for sid in ids:
+            _check_sdf_lmdb(data / f"{name}.lmdb", f"obman_{name}_train", data / name / f"{sid}.npz", sid, is_hand)
+    # images: gSDF's load_img_lmdb reshapes the uint8 buffer to (256, 256, 3)
+    for name, ext, meta_name in (("rgb", ".jpg", "obman_rgb_train"), ("segm", ".png", "obman_seg_train")):
+        env = lmdb.open(str(data / f"{name}.lmdb"), readonly=True, lock=False)
+        with env.begin() as txn:
+            for sid in ids:
+                img = np.frombuffer(txn.get(sid.encode("ascii")), np.uint8).reshape(256, 256, 3)
+                ref = cv2.imread(str(synth_obman / "train" / name / f"{sid}{ext}"), cv2.IMREAD_UNCHANGED)
+                assert np.array_equal(img, ref)
+        env.close()
+        assert _json(data / f"{name}.lmdb" / "meta_info.json") == {"name": meta_name}
+    assert not list(out.rglob("*.tmp*"))
+
+
+def test_hoeval_reads_the_export_in_the_tree(obman_tree):
+    from hoeval.io import load_gt_sample, read_gt_index
+
+    out, _ = obman_tree
+    index = read_gt_index(out)  # the tree, not a folder of ours
+    assert index.split == "test" and index.ids
+    sample = load_gt_sample(index, index.ids[0])
+    assert not sample.problems and sample.hand.vertices.shape == (778, 3)
+    assert index.mesh_dir("mesh_hand").resolve() == (out / "data" / "test" / "mesh_hand").resolve()
+
+
+def test_no_lmdb_flag(synth_obman, mano_root, tmp_path):
+    argv = ["build-sdf-samples", "obman", str(synth_obman), "--split", "val", "--out", str(tmp_path),
+            "--mano-root", str(mano_root), "--no-lmdb", "--no-check", *CHECK_ARGS]
+    assert hoprep_main(argv) == 0
+    assert (tmp_path / "obman_val.json").is_file() and not list(tmp_path.rglob("*.lmdb"))
+
+
+def test_dexycb_setups_share_sdf_data_without_overwriting(synth_dexycb, mano_root, tmp_path):
+    out = tmp_path / "out"
+    train = open_dataset("dexycb", synth_dexycb, "train", check_images=False).ids()[:4]
+    test = open_dataset("dexycb", synth_dexycb, "test", check_images=False).ids()
+    (tmp_path / "train.json").write_text(json.dumps(train))
+    base = ["--out", str(out), "--mano-root", str(mano_root)]
+    build = ["build-sdf-samples", "dexycb", str(synth_dexycb), *base, *CHECK_ARGS]
+    assert hoprep_main([*build, "--split", "train", "--split-file", str(tmp_path / "train.json")]) == 0
+    train_files = _files(out)
+    # the same frames under setup s1 (same samples), the test split, its ground truth
+    assert hoprep_main([*build, "--split", "train", "--setup", "s1", "--split-file", str(tmp_path / "train.json")]) == 0
+    (tmp_path / "test.json").write_text(json.dumps(test[:2]))
+    assert hoprep_main([*build, "--split", "test", "--split-file", str(tmp_path / "test.json")]) == 0
+    assert hoprep_main(["export-gt", "dexycb", str(synth_dexycb), "--split", "test", *base, "--no-progress"]) == 0
+    after = _files(out)
+    assert not [f for f, h in train_files.items() if after.get(f) != h]
+    # other samples for the same frames (another seed) are refused, naming the owner
+    assert hoprep_main([*build, "--split", "train", "--setup", "s1", "--seed", "1",
+                        "--split-file", str(tmp_path / "train.json")]) == 1
+    summary = _json(out / "hoprep" / "dexycb_train_s1" / "run_summary.json")
+    assert summary["counts"]["failed"] == len(train)
+    assert all("dexycb_train_s0" in e for e in summary["failures"].values())
+    refused = _files(out)
+    assert {f: h for f, h in refused.items() if "_s1" not in f} == {f: h for f, h in after.items() if "_s1" not in f}
+    # gSDF's names: dexycb_train_s0.json, splits/train_s0_N.json of annotation ids, sdf_data, LMDB
+    coco = _json(out / "dexycb_train_s0.json")
+    images = {im["id"]: im["file_name"] for im in coco["images"]}
+    split = [int(i) for i in _json(out / "splits" / f"train_s0_{len(train)}.json")]
+    assert sorted(split) == sorted(a["id"] for a in coco["annotations"])
+    for aid in split:
+        name = images[aid]
+        parts = name.split("_")
+        subject = SUBJECTS[int(parts[0]) - 1]  # gSDF's _SUBJECTS[int(id.split('_')[0]) - 1]
+        image = out / "data" / subject / "_".join(parts[1:3]) / parts[-2] / f"color_{parts[-1].rjust(6, '0')}.jpg"
+        assert image.is_file()
+        for name_, is_hand in (("sdf_hand", True), ("sdf_obj", False)):
+            _check_sdf_lmdb(out / "data" / f"{name_}_s0.lmdb", f"dexycb_{name_}_train_s0",
+                            out / "data" / "sdf_data" / name_ / f"{name}.npz", name, is_hand)
+    env = lmdb.open(str(out / "data" / "rgb_s0.lmdb"), readonly=True, lock=False)
+    with env.begin() as txn:
+        crop = np.frombuffer(txn.get(images[split[0]].encode("ascii")), np.uint8).reshape(256, 256, 3)
+    env.close()
+    assert crop.std() > 0
+    # test split: no LMDB (gSDF's names carry no split), meshes where gSDF's evaluation reads them
+    assert sorted(p.name for p in (out / "data").glob("*.lmdb")) == sorted(
+        f"{k}_{s}.lmdb" for k in ("rgb", "sdf_hand", "sdf_obj") for s in ("s0", "s1"))
+    gt = _json(out / "hoprep" / "dexycb_test_s0" / "gt_ids.json")
+    assert gt and all((out / "data" / "mesh_data" / "mesh_obj" / f"{i}.obj").is_file() for i in gt)
+    assert (out / "dexycb_test_s0.json").is_file()
+
+
+def test_lmdb_write_is_atomic(tmp_path):
+    path = tmp_path / "sdf_hand.lmdb"
+    write_lmdb(path, [("a", b"1234")], {"name": "old"}, map_size=1 << 20)
+
+    def broken():
+        yield "b", b"5678"
+        raise HoprepError("killed")
+
+    with pytest.raises(HoprepError):
+        write_lmdb(path, broken(), {"name": "new"}, map_size=1 << 20)
+    assert _json(path / "meta_info.json") == {"name": "old"}  # the previous store, whole
+    assert [p.name for p in tmp_path.iterdir()] == ["sdf_hand.lmdb"]  # no half store left
