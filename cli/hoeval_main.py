@@ -8,15 +8,19 @@ import hoprep
 from cli import _common, hoeval_commands
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = _common.build_parser(
+def build_parser():
+    """The ``hoeval`` argument parser (also used to check the command lines of the docs)."""
+    return _common.build_parser(
         "hoeval",
         "Score hand-object reconstructions (Chamfer, F-score, joint and object errors, contact) "
         "and compare runs. Lengths are metres inside; reports name their units (cm, mm).",
         hoeval_commands,
         hoprep.__version__,
     )
-    return _common.run_cli(parser, argv)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return _common.run_cli(build_parser(), argv)
 
 
 if __name__ == "__main__":  # pragma: no cover
