@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
             ok = summary["counts"]["ok"]
             rows.append((workers, summary["counts"]["total"], ok, wall, ok / wall,
                          summary["timings_s"]))
-        sid = json.loads((tmp / "out1" / "splits" / "train.json").read_text())[0]
+        sid = json.loads((tmp / "out1" / "hoprep" / "obman_train" / "ids.json").read_text())[0]
         probe = subprocess.run([sys.executable, "-c", _MEMORY_PROBE, str(tmp / "obman"), str(tmp / "mano"),
                                 sid, str(args.num_samples)], capture_output=True, text=True, check=True)
         memory = json.loads(probe.stdout.strip().splitlines()[-1])

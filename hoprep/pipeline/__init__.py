@@ -1,7 +1,7 @@
 """``build-sdf-samples``: SDF training samples for a dataset split, in the gSDF layout.
 
 >>> from hoprep.pipeline import build_sdf_samples                        # doctest: +SKIP
->>> summary = build_sdf_samples("obman", "data/obman", "train", "out/obman_train", workers=2)
+>>> summary = build_sdf_samples("obman", "data/obman", "train", "out/obman", workers=2)
 
 Modules: :mod:`~hoprep.pipeline.config` (options, output layout), :mod:`~hoprep.pipeline.checking`
 (mesh checks, rejections), :mod:`~hoprep.pipeline.stages` (normalise, sample, distances,
