@@ -158,11 +158,15 @@ def test_hoeval_reads_the_export_in_the_tree(obman_tree):
     assert index.mesh_dir("mesh_hand").resolve() == (out / "data" / "test" / "mesh_hand").resolve()
 
 
-def test_no_lmdb_flag(synth_obman, mano_root, tmp_path):
+def test_no_lmdb_flag_and_the_real_data_flags(synth_obman, mano_root, tmp_path):
     argv = ["build-sdf-samples", "obman", str(synth_obman), "--split", "val", "--out", str(tmp_path),
-            "--mano-root", str(mano_root), "--no-lmdb", "--no-check", *CHECK_ARGS]
+            "--mano-root", str(mano_root), "--shapenet-root", str(synth_obman / "ShapeNetCore.v2"),
+            "--no-lmdb", "--no-check", *CHECK_ARGS]
     assert hoprep_main(argv) == 0
     assert (tmp_path / "obman_val.json").is_file() and not list(tmp_path.rglob("*.lmdb"))
+    summary = _json(tmp_path / "hoprep" / "obman_val" / "run_summary.json")
+    assert summary["counts"]["ok"] > 0
+    assert dict(summary["options"]["dataset_options"])["shapenet_root"] == str(synth_obman / "ShapeNetCore.v2")
 
 
 def test_dexycb_setups_share_sdf_data_without_overwriting(synth_dexycb, mano_root, tmp_path):
