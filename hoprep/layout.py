@@ -146,11 +146,15 @@ def split_ids(annotation_ids: list[int]) -> list[str]:
     return [str(int(i)).rjust(8, "0") for i in sorted(annotation_ids)]
 
 
-def link_dir(link: Path, target: Path) -> None:
-    """Make ``link`` a symbolic link to ``target`` (replacing an older link, never a real folder)."""
+def link_dir(link: Path, target: Path, replace: bool = True) -> None:
+    """Make ``link`` a symbolic link to ``target``.
+
+    An older link is replaced only with ``replace`` (a link of this run's own folder); a
+    real folder is never touched.
+    """
     target = Path(target).resolve()
     if link.is_symlink():
-        if Path(os.readlink(link)) == target:
+        if Path(os.readlink(link)) == target or not replace:
             return
         link.unlink()
     elif link.exists():
@@ -167,14 +171,15 @@ def link_dataset(layout: Layout, root: str | Path) -> list[str]:
     """Link the dataset's image folders where gSDF's loader looks for them; returns the links made.
 
     ObMan: ``data/STAGE/rgb`` and ``segm`` -> ``ROOT/SPLIT/rgb``, ``segm``. DexYCB: every
-    subject folder, ``calibration`` and ``models`` of ROOT -> ``data/``.
+    subject folder, ``calibration`` and ``models`` of ROOT -> ``data/`` (shared by every
+    setup: a link already there is kept).
     """
     root = Path(root)
     made = []
     if layout.shared:
         for p in sorted(root.iterdir()):
             if p.is_dir() and (_SUBJECT.fullmatch(p.name) or p.name in ("calibration", "models")):
-                link_dir(layout.data / p.name, p)
+                link_dir(layout.data / p.name, p, replace=False)
                 made.append(p.name)
     else:
         for name in ("rgb", "segm"):
