@@ -57,8 +57,8 @@ def adapter_options(args: argparse.Namespace, with_mano: bool = True) -> dict[st
 
     Raises
     ------
-    SystemExit
-        Via ``argparse`` style: a dataset-specific option given for another dataset.
+    HoprepError
+        A dataset-specific option given for another dataset (the CLI prints one line).
     """
     from hoprep.errors import HoprepError
 
