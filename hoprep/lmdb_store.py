@@ -26,7 +26,7 @@ import json
 import os
 import shutil
 from pathlib import Path
-from typing import Iterable, Iterator
+from typing import Callable, Iterable, Iterator
 
 import cv2
 import lmdb
@@ -133,19 +133,29 @@ def write_sdf_lmdb(path: str | Path, name: str, files: dict[str, Path], is_hand:
     return write_lmdb(path, records(), meta, map_size=2 * rows * SDF_DIM * 4 * len(keys) + (1 << 22))
 
 
-def _image_records(files: dict[str, Path]) -> Iterator[tuple[str, bytes]]:
-    for key in sorted(files):
-        image = cv2.imread(str(files[key]), cv2.IMREAD_UNCHANGED)
-        if image is None:
-            raise InputError(files[key], "cannot decode the image for the LMDB store")
-        yield key, np.ascontiguousarray(image).tobytes()
+def write_array_lmdb(path: str | Path, name: str, keys: list[str],
+                     load: Callable[[str], np.ndarray]) -> Path:
+    """A store of uint8 images ``load(key)`` (decoded, H x W x C) as raw bytes, keys sorted."""
+    keys = sorted(keys)
+    if not keys:
+        raise HoprepError(f"{path}: no images to store")
+    first = load(keys[0])
+
+    def records() -> Iterator[tuple[str, bytes]]:
+        for key in keys:
+            yield key, np.ascontiguousarray(first if key == keys[0] else load(key)).tobytes()
+
+    return write_lmdb(path, records(), {"name": name}, map_size=4 * first.nbytes * len(keys) + (1 << 22))
+
+
+def read_image(path: Path) -> np.ndarray:
+    """``cv2.imread(path, IMREAD_UNCHANGED)``, as gSDF's create_lmdb reads its images."""
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise InputError(path, "cannot decode the image for the LMDB store")
+    return image
 
 
 def write_image_lmdb(path: str | Path, name: str, files: dict[str, Path]) -> Path:
     """The ``rgb`` / ``segm`` store of the image ``files`` (``{id: path}``), decoded as gSDF does."""
-    if not files:
-        raise HoprepError(f"{path}: no images to store")
-    first = cv2.imread(str(files[min(files)]), cv2.IMREAD_UNCHANGED)
-    per_image = first.nbytes if first is not None else 0
-    return write_lmdb(path, _image_records(files), {"name": name},
-                      map_size=4 * per_image * len(files) + (1 << 22))
+    return write_array_lmdb(path, name, list(files), lambda key: read_image(files[key]))

@@ -207,11 +207,22 @@ def test_dexycb_setups_share_sdf_data_without_overwriting(synth_dexycb, mano_roo
         for name_, is_hand in (("sdf_hand", True), ("sdf_obj", False)):
             _check_sdf_lmdb(out / "data" / f"{name_}_s0.lmdb", f"dexycb_{name_}_train_s0",
                             out / "data" / "sdf_data" / name_ / f"{name}.npz", name, is_hand)
+    # rgb: gSDF crops the original colour image by the annotation's box (bilinear affine warp)
+    anns = {a["file_name"]: a for a in coco["annotations"]}
     env = lmdb.open(str(out / "data" / "rgb_s0.lmdb"), readonly=True, lock=False)
     with env.begin() as txn:
-        crop = np.frombuffer(txn.get(images[split[0]].encode("ascii")), np.uint8).reshape(256, 256, 3)
+        for name in train:
+            got = np.frombuffer(txn.get(name.encode("ascii")), np.uint8).reshape(256, 256, 3)
+            parts = name.split("_")
+            original = cv2.imread(str(synth_dexycb / SUBJECTS[int(parts[0]) - 1] / "_".join(parts[1:3]) / parts[-2]
+                                      / f"color_{int(parts[-1]):06d}.jpg"))
+            x0, y0, w, h = anns[name]["bbox"]
+            warp = np.array([[256 / w, 0, -x0 * 256 / w], [0, 256 / h, -y0 * 256 / h]])
+            ref = cv2.warpAffine(original, warp, (256, 256), flags=cv2.INTER_LINEAR)
+            assert np.abs(got.astype(int) - ref).max() <= 1 and got.std() > 0
+            ours = cv2.imread(str(out / "hoprep" / "dexycb_train_s0" / "rgb" / f"{name}.jpg"))
+            assert np.abs(got.astype(float) - ours).mean() < 3  # our JPEG crop shows the same
     env.close()
-    assert crop.std() > 0
     # test split: no LMDB (gSDF's names carry no split), meshes where gSDF's evaluation reads them
     assert sorted(p.name for p in (out / "data").glob("*.lmdb")) == sorted(
         f"{k}_{s}.lmdb" for k in ("rgb", "sdf_hand", "sdf_obj") for s in ("s0", "s1"))

@@ -78,7 +78,10 @@ def run(args: argparse.Namespace) -> int:
         print(line)
     for sid, err in list(summary["failures"].items())[:10]:
         print(f"  failed {sid}: {err}")
-    return 0 if c["failed"] == 0 and not summary["listing_failures"] else 1
+    lmdb_error = summary["outputs"].get("lmdb_error")
+    if lmdb_error:
+        print(f"  LMDB stores not written: {lmdb_error}")
+    return 0 if c["failed"] == 0 and not summary["listing_failures"] and not lmdb_error else 1
 
 
 def rejection_lines(summary: dict) -> list[str]:

@@ -30,7 +30,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from hoprep import lmdb_store
+import numpy as np
+
+from hoprep import crop, lmdb_store
 from hoprep.datasets import open_dataset
 from hoprep.io import atomic_path, write_json_atomic
 from hoprep.layout import link_dataset, split_ids
@@ -136,7 +138,10 @@ def _write_gsdf_files(opts: BuildOptions, paths: dict[str, Path], ok_ids: list[s
     if links:
         written["links"] = ", ".join(links)
     if opts.lmdb and layout.writes_lmdb and ok_ids:
-        written.update(_write_lmdb(opts, paths, ok_ids))
+        try:
+            written.update(_write_lmdb(opts, paths, ok_ids))
+        except HoprepError as exc:  # the other run files stand; the summary says why
+            written["lmdb_error"] = str(exc)
     return written
 
 
@@ -150,21 +155,27 @@ def _write_lmdb(opts: BuildOptions, paths: dict[str, Path], ok_ids: list[str]) -
         written[f"lmdb_{name}"] = str(lmdb_store.write_sdf_lmdb(
             layout.lmdb(name), layout.lmdb_name(name), {s: p[mesh] for s, p in pairs.items()},
             is_hand, rows))
-    images = {"rgb": {}, "segm": {}}
-    if layout.shared:
-        if opts.images:
-            images["rgb"] = {s: paths["rgb"] / f"{s}.jpg" for s in ok_ids}
-    else:
-        split_dir = Path(opts.root) / opts.split
-        for name, ext in (("rgb", ".jpg"), ("segm", ".png")):
-            found = {s: split_dir / name / f"{s}{ext}" for s in ok_ids}
-            if all(p.is_file() for p in found.values()):
-                images[name] = found
-    for name, files in images.items():
-        if files:
+    if layout.shared:  # gSDF crops the original image by the annotation's box
+        written["lmdb_rgb"] = str(lmdb_store.write_array_lmdb(
+            layout.lmdb("rgb"), layout.lmdb_name("rgb"), ok_ids,
+            lambda sid: _original_crop(paths["state"], sid)))
+        return written
+    split_dir = Path(opts.root) / opts.split  # ObMan: the dataset's own 256 x 256 images
+    for name, ext in (("rgb", ".jpg"), ("segm", ".png")):
+        files = {s: split_dir / name / f"{s}{ext}" for s in ok_ids}
+        if all(p.is_file() for p in files.values()):
             written[f"lmdb_{name}"] = str(lmdb_store.write_image_lmdb(
                 layout.lmdb(name), layout.lmdb_name(name), files))
     return written
+
+
+def _original_crop(state_dir: Path, id: str):
+    """The 256 x 256 crop of a pair's original image (BGR uint8), from its marker's box."""
+    info = read_marker(state_dir, id).info
+    if not info.get("image_path"):
+        raise HoprepError(f"{id}: no image recorded for the rgb LMDB store")
+    return crop.crop_image(lmdb_store.read_image(Path(info["image_path"])),
+                           np.asarray(info["annotation"]["bbox"], float))
 
 
 def _rejection_details(opts: BuildOptions, summary: RunSummary, state_dir: Path) -> dict[str, Any]:

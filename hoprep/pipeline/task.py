@@ -86,6 +86,7 @@ class PairTask:
             if self._writes_image():
                 self._write_crop(record, np.asarray(annotation["bbox"]))
         info = {"annotation": annotation, "image": build_image(record),
+                "image_path": None if record.image_path is None else str(record.image_path),
                 "sign_methods": samples.sign_methods, "checks": checked.report,
                 "counts": {m: [len(s["pos"]), len(s["neg"])] for m, s in
                            (("hand", samples.hand), ("obj", samples.obj))}}
