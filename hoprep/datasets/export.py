@@ -117,7 +117,10 @@ def export_ground_truth(dataset: Dataset, out_dir: str | Path, progress: bool = 
     write_json_atomic(extras / "gt_ids.json", sorted(ids))
     write_json_atomic(extras / "gt_failures.json", dict(sorted(dataset.failures.items())), indent=1)
     # the GT index (hoeval.io.read_gt_index) names gSDF's files relative to itself
-    rel = lambda p: os.path.relpath(p, extras)  # noqa: E731
+
+    def rel(path: Path) -> str:
+        return os.path.relpath(path, extras)
+
     info = {"dataset": dataset.name, "split": dataset.split, "setup": layout.setup,
             "stage": layout.stage, "annotations": rel(layout.annotations), "ids": "gt_ids.json",
             "mesh_hand": rel(layout.mesh_dir("mesh_hand")), "mesh_obj": rel(layout.mesh_dir("mesh_obj")),

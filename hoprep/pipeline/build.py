@@ -34,11 +34,11 @@ import numpy as np
 
 from hoprep import crop, lmdb_store
 from hoprep.datasets import open_dataset
+from hoprep.errors import HoprepError
 from hoprep.io import atomic_path, write_json_atomic
 from hoprep.layout import link_dataset, split_ids
 from hoprep.pipeline.config import BuildOptions, CheckOptions, SamplingOptions, output_paths
 from hoprep.pipeline.task import PairTask
-from hoprep.errors import HoprepError
 from hoprep.runner import RunSummary, read_marker, run_tasks
 from hoprep.store import build_store, pair_paths
 

@@ -28,7 +28,8 @@ from hoprep.pipeline import checking, stages
 from hoprep.pipeline.config import BuildOptions, output_paths
 from hoprep.runner import Outcome, stage
 from hoprep.seeding import rng_for
-from hoprep.store import SAMPLE_KEYS, pair_paths, read_norm_file, read_sample_file, write_norm_file, write_sample_file
+from hoprep.store import (SAMPLE_KEYS, pair_paths, read_norm_file, read_sample_file, write_norm_file,
+                          write_sample_file)
 
 # The dataset adapter of each worker process, opened on first use (adapters cache metas,
 # calibrations and object meshes, so one per process is both faster and bounded).
@@ -93,6 +94,7 @@ class PairTask:
         return Outcome(id, warnings=checked.warnings, timings=timings, info=info)
 
     def _write_pair(self, id: str, samples, pair: stages.NormalisedPair) -> None:
+        """The three npz files; in a shared folder (DexYCB) through :func:`claim_shared`."""
         paths = pair_paths(self.paths()["sdf_root"], id)
         layout = self.opts.layout()
         writes = {
@@ -154,7 +156,6 @@ class PairTask:
         write_bytes_atomic(out / f"{record.id}.jpg", buf.tobytes())
 
 
-
 def _same_samples(path: Path, arrays: dict[str, np.ndarray]) -> bool:
     """Whether the sample file at ``path`` holds exactly ``arrays`` (as written)."""
     try:
@@ -166,6 +167,7 @@ def _same_samples(path: Path, arrays: dict[str, np.ndarray]) -> bool:
 
 
 def _same_norm(path: Path, offset: np.ndarray, scale: np.ndarray) -> bool:
+    """Whether the norm file at ``path`` holds exactly ``offset`` and ``scale`` (as written)."""
     try:
         old_offset, old_scale = read_norm_file(path)
     except HoprepError:
