@@ -51,6 +51,7 @@ def test_obman_export_matches_records_and_reads_in_hoeval(synth_obman, mano_root
         for part, verts, faces in (("hand", r.hand_verts, r.hand_faces), ("obj", r.obj_verts, r.obj_faces)):
             v, f = read_obj(out / "data" / "test" / f"mesh_{part}" / f"{r.id}.obj")
             assert np.abs(v - verts).max() < 1e-8 and np.array_equal(f, faces)
+        assert (out / "data" / "test" / "rgb" / f"{r.id}.jpg").is_file()  # gSDF's test loader reads it
     assert not [p for p in out.rglob("*") if ".tmp" in p.name]  # atomic writes left nothing
     from hoeval.io import load_gt_sample, read_gt_index
 

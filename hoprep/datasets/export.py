@@ -4,7 +4,8 @@ In gSDF's layout (:mod:`hoprep.layout`): the test meshes (camera frame, metres) 
 ``data/STAGE/mesh_hand/ID.obj`` and ``mesh_obj/ID.obj`` (DexYCB: ``data/mesh_data/...``),
 the COCO-style annotations ``DATASET_STAGE.json`` (sdf_sampling.md section 6) and gSDF's split
 file ``splits/STAGE_TAG.json``; our index in ``hoprep/DATASET_STAGE/``: ``gt_info.json``
-(paths relative to it), ``gt_ids.json`` and ``gt_failures.json``.
+(paths relative to it), ``gt_ids.json`` and ``gt_failures.json``; and the links to the
+dataset's images where gSDF's test loader reads them (:func:`hoprep.layout.link_dataset`).
 :func:`build_annotation` is the one place that turns a record into an annotation dict; the
 SDF-sample pipeline reuses it and adds its own fields (``sdf_scale``, ``sdf_offset``, crop).
 """
@@ -25,7 +26,7 @@ from hoprep.datasets.base import Dataset
 from hoprep.meshio import obj_bytes
 from hoprep.datasets.record import Record
 from hoprep.io import write_bytes_atomic, write_json_atomic
-from hoprep.layout import Layout, claim_shared, split_ids
+from hoprep.layout import Layout, claim_shared, link_dataset, split_ids
 
 #: gSDF's integer hand side (its ObMan loader sets ``hand_side = 1`` for the right hand).
 HAND_SIDE_CODE = {"right": 1, "left": 0}
@@ -128,6 +129,7 @@ def export_ground_truth(dataset: Dataset, out_dir: str | Path, progress: bool = 
             "version": hoprep.__version__, "n_samples": len(ids), "n_failures": len(dataset.failures),
             "skipped": dict(sorted(dataset.skipped.items())), "options": dataset.options}
     write_json_atomic(extras / "gt_info.json", info, indent=1)
+    link_dataset(layout, dataset.root)  # gSDF's test loader reads the images through these
     return info
 
 
