@@ -3,7 +3,7 @@
 # features (Table 3) on the synthetic benchmark; results in docs/validation.md.
 #
 # Usage: bench/ablation_gsdf.sh WORKDIR [EPOCHS]
-# WORKDIR must hold the seed-0 synthetic data made with hoeval/gsdf/weights/README.md:
+# WORKDIR must hold the seed-0 synthetic data made with hogsdf/weights/README.md:
 #   obman/ (hoprep synth obman --num 400 --seed 0), samples/ (build-sdf-samples, train split),
 #   gt/ (hoprep export-gt of the test split).
 # `hoeval gsdf train` has no flags for hand_feature / obj_feature / local_features, so the
@@ -17,10 +17,10 @@ cd "$WORK"
 train_variant() {  # NAME HAND_FEATURE OBJ_FEATURE LOCAL(True|False)
     python - "$1" "$2" "$3" "$4" "$EPOCHS" <<'PY'
 import sys
-from hoeval.gsdf import setup_torch
+from hogsdf import setup_torch
 setup_torch("cpu", 1)
-from hoeval.gsdf.config import get_config
-from hoeval.gsdf.train import train
+from hogsdf.config import get_config
+from hogsdf.train import train
 name, hand, obj, local, epochs = sys.argv[1:]
 # pose_warmup and center_backbone as when the table in docs/validation.md was made (the
 # tiny defaults then: 1/3 warm-up, centre head on the shape backbone)

@@ -2,7 +2,7 @@
 
 Side by side in one run:
 
-- forward kinematics: ``hoeval.gsdf.kinematics.TorchMano`` (torch, batched) against the
+- forward kinematics: ``hogsdf.kinematics.TorchMano`` (torch, batched) against the
   baseline ``hoprep.mano.ManoLayer`` (numpy), same poses; the largest joint difference is
   printed so that the two are seen to agree;
 - inverse kinematics (21 joints -> 48 pose values) per batch;
@@ -23,11 +23,11 @@ import numpy as np
 import torch
 
 from hoprep.mano import ManoLayer, load_mano, resolve_mano_root
-from hoeval.gsdf.config import get_config
-from hoeval.gsdf.kinematics import TorchMano, inverse_kinematics
-from hoeval.gsdf.losses import gsdf_loss
-from hoeval.gsdf.model import GSDFNet
-from hoeval.gsdf.reconstruct import reconstruct_one
+from hogsdf.config import get_config
+from hogsdf.kinematics import TorchMano, inverse_kinematics
+from hogsdf.losses import gsdf_loss
+from hogsdf.model import GSDFNet
+from hogsdf.reconstruct import reconstruct_one
 
 
 def _timed(fn, repeat: int) -> float:

@@ -1,4 +1,4 @@
-"""Kinematic and visual point features, volumetric heads and losses of hoeval.gsdf."""
+"""Kinematic and visual point features, volumetric heads and losses of hogsdf."""
 
 import numpy as np
 import pytest
@@ -6,10 +6,10 @@ import pytest
 torch = pytest.importorskip("torch")
 torch.set_num_threads(1)   # tiny tensors: threads only add contention on a shared machine
 
-from hoeval.gsdf import features as F  # noqa: E402
-from hoeval.gsdf.kinematics import rodrigues  # noqa: E402
-from hoeval.gsdf.losses import clamped_l1, ordinal_depth_loss, part_loss, random_rotations  # noqa: E402
-from hoeval.gsdf.networks import ResNet18, SDFDecoder, decode_volume, encode_volume, soft_argmax  # noqa: E402
+from hogsdf import features as F  # noqa: E402
+from hogsdf.kinematics import rodrigues  # noqa: E402
+from hogsdf.losses import clamped_l1, ordinal_depth_loss, part_loss, random_rotations  # noqa: E402
+from hogsdf.networks import ResNet18, SDFDecoder, decode_volume, encode_volume, soft_argmax  # noqa: E402
 
 G = torch.Generator().manual_seed(0)
 
@@ -134,7 +134,7 @@ def test_losses_analytic():
 
 def test_configs_validate():
     from hoprep.errors import HoprepError
-    from hoeval.gsdf.config import GsdfConfig, get_config
+    from hogsdf.config import GsdfConfig, get_config
 
     paper = get_config("paper")
     assert (paper.image_size, paper.heatmap_size, paper.num_points, paper.lr) == (256, 64, 2000, 1e-4)
@@ -150,8 +150,8 @@ def test_configs_validate():
 @pytest.mark.parametrize("source, trains_pose, trains_shape", [
     ("shape", False, True), ("pose", True, False), ("pose_detached", False, False)])
 def test_center_backbone_decides_which_backbone_the_centre_loss_trains(source, trains_pose, trains_shape):
-    from hoeval.gsdf.config import get_config
-    from hoeval.gsdf.train import build_model
+    from hogsdf.config import get_config
+    from hogsdf.train import build_model
 
     torch.manual_seed(0)
     cfg = get_config("tiny", backbone_width=8, sdf_latent=16, decoder_dims=[16, 16], center_backbone=source)
@@ -166,8 +166,8 @@ def test_center_backbone_decides_which_backbone_the_centre_loss_trains(source, t
 
 
 def test_center_map_picks_the_map_and_its_upsampling():
-    from hoeval.gsdf.config import get_config
-    from hoeval.gsdf.train import build_model
+    from hogsdf.config import get_config
+    from hogsdf.train import build_model
 
     small = dict(backbone_width=8, sdf_latent=16, decoder_dims=[16, 16])
     deconvs = lambda m: sum(isinstance(x, torch.nn.ConvTranspose2d) for x in m.center_head.up)  # noqa: E731

@@ -1,4 +1,4 @@
-"""Torch MANO forward kinematics and inverse kinematics from 21 joints (hoeval.gsdf)."""
+"""Torch MANO forward kinematics and inverse kinematics from 21 joints (hogsdf)."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,7 @@ import pytest
 torch = pytest.importorskip("torch")
 torch.set_num_threads(1)   # tiny tensors: threads only add contention on a shared machine
 
-from hoeval.gsdf.kinematics import TorchMano, inverse_kinematics, matrix_to_axis_angle, rodrigues  # noqa: E402
+from hogsdf.kinematics import TorchMano, inverse_kinematics, matrix_to_axis_angle, rodrigues  # noqa: E402
 
 
 @pytest.fixture(scope="module")

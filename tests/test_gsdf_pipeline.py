@@ -1,4 +1,4 @@
-"""hoeval.gsdf end to end on a small data directory in the real formats.
+"""hogsdf end to end on a small data directory in the real formats.
 
 The directory is built here: an HDF5 sample store (hoprep.store) whose samples are analytic
 signed distances (hand = union of balls at the joints, object = a ball), COCO-style
@@ -17,9 +17,9 @@ torch.set_num_threads(1)   # tiny tensors: threads only add contention on a shar
 
 from hoprep.errors import HoprepError, InputError  # noqa: E402
 from hoprep.store import SampleStoreWriter, split_samples  # noqa: E402
-from hoeval.gsdf import data as gdata  # noqa: E402
-from hoeval.gsdf.config import get_config  # noqa: E402
-from hoeval.gsdf.kinematics import TorchMano  # noqa: E402
+from hogsdf import data as gdata  # noqa: E402
+from hogsdf.config import get_config  # noqa: E402
+from hogsdf.kinematics import TorchMano  # noqa: E402
 
 S, F_PX, BALL_M, OBJ_R_M = 64, 110.0, 0.012, 0.03
 IDS = ["00000001", "00000002", "00000003"]
@@ -147,8 +147,8 @@ def test_bad_annotation_file_names_the_file(tmp_path):
 @pytest.mark.parametrize("sharing", ["single", "symmetric", "asymmetric"])
 def test_training_reduces_the_loss_on_a_fixed_batch(data_dir, mano_root, sharing):
     from hoprep.mano import load_mano
-    from hoeval.gsdf.losses import gsdf_loss
-    from hoeval.gsdf.model import GSDFNet
+    from hogsdf.losses import gsdf_loss
+    from hogsdf.model import GSDFNet
 
     torch.manual_seed(0)
     # SDF terms only: the joint terms would dominate 20 steps.
@@ -168,7 +168,7 @@ def test_training_reduces_the_loss_on_a_fixed_batch(data_dir, mano_root, sharing
 
 
 def test_surface_of_an_analytic_sphere():
-    from hoeval.gsdf.reconstruct import grid_points, surface
+    from hogsdf.reconstruct import grid_points, surface
 
     res, rs = 40, 6.5
     g = grid_points(res)
@@ -210,7 +210,7 @@ def test_train_resume_predict_through_the_cli(data_dir, mano_root, tmp_path):
 
 
 def test_weights_resolution(tmp_path):
-    from hoeval.gsdf.reconstruct import resolve_weights
+    from hogsdf.reconstruct import resolve_weights
 
     with pytest.raises(InputError, match="not found"):
         resolve_weights(tmp_path / "missing.pt")
@@ -262,7 +262,7 @@ def test_sample_cache_gives_the_same_items(data_dir):
 
 
 def test_bundled_weights_load_and_reconstruct(data_dir, mano_root):
-    from hoeval.gsdf.reconstruct import WEIGHTS_DIR, load_model, reconstruct_one
+    from hogsdf.reconstruct import WEIGHTS_DIR, load_model, reconstruct_one
 
     if not (WEIGHTS_DIR / "tiny.pt").is_file():
         pytest.skip("no bundled weights in this checkout")
@@ -275,7 +275,7 @@ def test_bundled_weights_load_and_reconstruct(data_dir, mano_root):
 
 def test_video_variant_attends_to_neighbour_frames(mano_root):
     from hoprep.mano import load_mano
-    from hoeval.gsdf.model import GSDFNet
+    from hogsdf.model import GSDFNet
 
     torch.manual_seed(0)
     cfg = _cfg(num_frames=3, transformer_layers=1, transformer_heads=2)

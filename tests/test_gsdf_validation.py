@@ -2,7 +2,7 @@
 
 A small ObMan-layout benchmark is synthesised with a seed the weights never saw (seed 0 made
 the training data), its ground truth exported, the bundled model run on the test pairs and
-two baselines written from the model's own joints and centre (hoeval.gsdf.baselines):
+two baselines written from the model's own joints and centre (hogsdf.baselines):
 the MANO template posed by inverse kinematics at the predicted joints, the mean training
 hand at the predicted wrist, and a sphere of the mean training object radius at the
 predicted centre. All three prediction directories are scored by ``hoeval score``; the
@@ -19,8 +19,8 @@ torch.set_num_threads(1)   # small tensors: threads only add contention on a sha
 from hoprep.datasets import open_dataset  # noqa: E402
 from hoprep.datasets.export import export_ground_truth  # noqa: E402
 from hoprep.synth.obman import generate  # noqa: E402
-from hoeval.gsdf.baselines import write_baseline  # noqa: E402
-from hoeval.gsdf.reconstruct import WEIGHTS_DIR, predict  # noqa: E402
+from hogsdf.baselines import write_baseline  # noqa: E402
+from hogsdf.reconstruct import WEIGHTS_DIR, predict  # noqa: E402
 from hoeval.metrics.conventions import Conventions  # noqa: E402
 from hoeval.score import score  # noqa: E402
 
@@ -87,8 +87,8 @@ def test_ik_baseline_hand_gives_back_a_mano_hand_from_its_joints():
     """The IK template at exact joints is the hand itself up to the unobservable twist."""
     import numpy as np
     from hoprep.mano import load_mano, resolve_mano_root
-    from hoeval.gsdf.baselines import ik_hand
-    from hoeval.gsdf.kinematics import TorchMano
+    from hogsdf.baselines import ik_hand
+    from hogsdf.kinematics import TorchMano
 
     mano = TorchMano(load_mano(resolve_mano_root(None), side="right"))
     rng = np.random.default_rng(3)

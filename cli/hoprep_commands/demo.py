@@ -9,7 +9,7 @@ HELP = "synthesise, build SDF samples, reconstruct with the bundled gSDF model, 
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from hoeval.demo import DEMO_SEED
+    from cli.demo import DEMO_SEED
 
     parser.add_argument("--out", required=True, default=argparse.SUPPRESS,
                         help="output directory (data/, samples/, gt/, pred/, pred/eval/report.html)")
@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from hoeval.demo import run_demo
+    from cli.demo import run_demo
 
     res = run_demo(args.out, num=args.num, seed=args.seed, workers=args.workers,
                    weights=args.weights, mano_root=args.mano_root, progress=not args.no_progress)

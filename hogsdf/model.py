@@ -18,10 +18,10 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from hoeval.gsdf import features as feats
-from hoeval.gsdf.config import GsdfConfig
-from hoeval.gsdf.kinematics import TorchMano, inverse_kinematics
-from hoeval.gsdf.networks import (FeatureTransformer, SDFDecoder, UpNeck, VolumeHead,
+from hogsdf import features as feats
+from hogsdf.config import GsdfConfig
+from hogsdf.kinematics import TorchMano, inverse_kinematics
+from hogsdf.networks import (FeatureTransformer, SDFDecoder, UpNeck, VolumeHead,
                                   _conv_bn, decode_volume, make_backbone)
 
 _MEAN = (0.485, 0.456, 0.406)

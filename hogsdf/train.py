@@ -20,11 +20,11 @@ from tqdm import tqdm
 from hoprep.errors import HoprepError, InputError
 from hoprep.io import atomic_path, write_json_atomic, write_text_atomic
 from hoprep.store import SampleStore
-from hoeval.gsdf.config import GsdfConfig
-from hoeval.gsdf.data import GsdfDataset, find_file
-from hoeval.gsdf.kinematics import TorchMano
-from hoeval.gsdf.losses import gsdf_loss
-from hoeval.gsdf.model import GSDFNet
+from hogsdf.config import GsdfConfig
+from hogsdf.data import GsdfDataset, find_file
+from hogsdf.kinematics import TorchMano
+from hogsdf.losses import gsdf_loss
+from hogsdf.model import GSDFNet
 
 CHECKPOINT_VERSION = 1
 

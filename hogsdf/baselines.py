@@ -7,7 +7,7 @@ SDF at all; scoring both with ``hoeval score`` tells what the SDF decoders add:
 * ``mean`` hand: the vertex-wise mean of the training hand meshes, wrist-relative, camera
   frame, placed at the predicted wrist (shape and orientation of the average training hand);
 * ``ik`` hand: the MANO template posed by inverse kinematics from the predicted joints
-  (template betas, twist-free rotations, :func:`hoeval.gsdf.kinematics.inverse_kinematics`),
+  (template betas, twist-free rotations, :func:`hogsdf.kinematics.inverse_kinematics`),
   translated onto the predicted wrist;
 * object: a sphere of the mean training object radius at the predicted centre.
 
@@ -25,7 +25,7 @@ import trimesh
 
 from hoprep.errors import InputError
 from hoprep.io import write_bytes_atomic, write_json_atomic
-from hoeval.gsdf.kinematics import TorchMano, inverse_kinematics
+from hogsdf.kinematics import TorchMano, inverse_kinematics
 from hoeval.io import load_gt_sample, read_gt_index
 
 HAND_BASELINES = ("mean", "ik")

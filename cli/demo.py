@@ -16,7 +16,7 @@ from typing import Any, Callable
 
 from hoprep.errors import HoprepError
 
-# The bundled weights were trained on synthetic data of another seed (hoeval/gsdf/weights/
+# The bundled weights were trained on synthetic data of another seed (hogsdf/weights/
 # README.md), so the demo's test split is unseen by the model.
 DEMO_SEED = 7
 
@@ -52,7 +52,7 @@ def run_demo(out: str | Path, num: int = 40, seed: int = DEMO_SEED, workers: int
         Real MANO directory; None uses the license-free stand-in.
     """
     try:
-        from hoeval.gsdf.reconstruct import predict
+        from hogsdf.reconstruct import predict
     except ImportError as exc:  # torch is the optional [model] extra
         raise HoprepError("the demo reconstructs with the bundled gSDF model, which needs PyTorch: "
                           "pip install torch==2.13.0 && pip install -e '.[model]'") from exc

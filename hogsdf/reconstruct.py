@@ -25,8 +25,8 @@ from tqdm import tqdm
 
 from hoprep.errors import HoprepError, InputError
 from hoprep.io import write_bytes_atomic, write_json_atomic
-from hoeval.gsdf.config import GsdfConfig
-from hoeval.gsdf.data import GsdfDataset, find_file
+from hogsdf.config import GsdfConfig
+from hogsdf.data import GsdfDataset, find_file
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"
 
@@ -52,7 +52,7 @@ def resolve_weights(spec: str | Path) -> Path:
 
 def load_model(weights: str | Path, device: str = "cpu", mano_root=None):
     """Model in eval mode from a ``model.pt`` / ``last.pt`` file (or ``"bundled"``)."""
-    from hoeval.gsdf.train import build_model, mano_fingerprint
+    from hogsdf.train import build_model, mano_fingerprint
 
     path = resolve_weights(weights)
     try:

@@ -3,7 +3,7 @@
 A data directory holds the COCO-style annotations (sdf_sampling.md section 6), the images and,
 for training, the HDF5 sample store (``hoprep.store``). One item is an image crop (with its
 intrinsics), the hand joints, the object centre and, for training, points with their hand and
-object signed distances in the network frame (:mod:`hoeval.gsdf.samples`).
+object signed distances in the network frame (:mod:`hogsdf.samples`).
 
 Crops use ``hoprep.crop``'s affine crop and its exact intrinsics (``K_crop = A @ K``), so the
 projection of camera-frame points lands where the warp moves them; 3-D targets stay in the
@@ -25,8 +25,8 @@ from torch.utils.data import Dataset
 from hoprep import crop
 from hoprep.errors import InputError
 from hoprep.seeding import rng_for
-from hoeval.gsdf import samples
-from hoeval.gsdf.config import GsdfConfig
+from hogsdf import samples
+from hogsdf.config import GsdfConfig
 
 _IMAGE_DIRS = ("rgb", "images", "image", "color")
 _IMAGE_EXTS = (".jpg", ".png", ".jpeg")

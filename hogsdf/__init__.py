@@ -2,12 +2,12 @@
 
 Submodules (docs/gsdf.md): ``config`` (no torch), ``kinematics``, ``features``, ``networks``,
 ``model``, ``losses``, ``samples`` (no torch), ``data``, ``train``, ``reconstruct``. This
-package file imports nothing, so that ``hoeval.gsdf.config`` works without torch; the
+package file imports nothing, so that ``hogsdf.config`` works without torch; the
 others need it::
 
-    from hoeval.gsdf.config import get_config
-    from hoeval.gsdf.train import train
-    from hoeval.gsdf.reconstruct import predict
+    from hogsdf.config import get_config
+    from hogsdf.train import train
+    from hogsdf.reconstruct import predict
 """
 
 __all__ = ["setup_torch", "config", "data", "features", "kinematics", "losses", "model", "networks", "reconstruct",

@@ -77,7 +77,7 @@ def gsdf_loss(out: dict, batch: dict, cfg, generator: torch.Generator | None = N
 
     ``out`` holds the network's ``hand_sdf``, ``hand_cls``, ``obj_sdf``, ``joints``, ``center``;
     ``batch`` the targets ``hand_sdf``, ``obj_sdf``, ``labels`` (at the same points), ``joints``, ``center``,
-    ``wrist`` (camera metres) as produced by :mod:`hoeval.gsdf.data`.
+    ``wrist`` (camera metres) as produced by :mod:`hogsdf.data`.
     """
     s = cfg.recon_scale / 2
     wrist = batch["wrist"][:, None]

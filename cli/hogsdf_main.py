@@ -1,0 +1,142 @@
+"""``hogsdf train|predict|baseline``: the bundled gSDF model (needs the optional extra ``[model]``).
+
+``hoeval gsdf ...`` is an alias of the same commands (``cli/hoeval_commands/gsdf.py``).
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Sequence
+
+import hoprep
+from cli import _common
+
+HELP = "train the bundled gSDF model or reconstruct meshes with it (needs torch: pip install .[model])"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="gsdf_command", metavar="ACTION", required=True)
+    # Plain formatter: every help text states its default itself.
+    fmt = argparse.HelpFormatter
+    t = sub.add_parser("train", help="train on a build-sdf-samples output", formatter_class=fmt)
+    t.add_argument("--data", required=True, help="build-sdf-samples output directory (HDF5 store, "
+                   "annotations json, images); no default")
+    t.add_argument("--config", default="tiny", choices=["tiny", "small", "paper"],
+                   help="model/training configuration (default: tiny)")
+    t.add_argument("--out", required=True, help="run directory for checkpoints and logs; no default")
+    t.add_argument("--epochs", type=int, default=None, help="number of epochs (default: the config's)")
+    t.add_argument("--pose-warmup", type=float, default=None,
+                   help="fraction of the epochs at the start that train the joint and centre heads "
+                        "only, no SDF losses (default: the config's; tiny 1/3)")
+    t.add_argument("--rot-aug-deg", type=float, default=None,
+                   help="in-plane rotation augmentation range +-, degrees (default: the config's)")
+    t.add_argument("--pose-map", default=None, choices=["s32", "s8"],
+                   help="backbone map feeding the joint and centre heads (default: the config's)")
+    t.add_argument("--lr", type=float, default=None, help="Adam learning rate (default: the config's)")
+    t.add_argument("--hand-feature", default=None, choices=["none", "wrist", "kine"],
+                   help="hand kinematic feature (gSDF Table 1: point only, wrist frame, all 16 joint "
+                        "frames) (default: the config's, kine)")
+    t.add_argument("--obj-feature", default=None, choices=["none", "center", "center_joints", "kine"],
+                   help="object kinematic feature (gSDF Table 2) (default: the config's, kine)")
+    t.add_argument("--visual-features", default=None, choices=["global", "local"],
+                   help="visual features fed to the decoders (gSDF Table 3) (default: the config's, local)")
+    t.add_argument("--batch-size", type=int, default=None, help="pairs per batch (default: the config's)")
+    t.add_argument("--recon-scale", type=float, default=None,
+                   help="network frame = (x - wrist) * recon_scale / 2, x in metres (default: the config's, 6.5)")
+    t.add_argument("--seed", type=int, default=None, help="run seed (default: the config's, 0)")
+    t.add_argument("--max-steps", type=int, default=None, help="stop after this many steps (default: none)")
+    t.add_argument("--workers", type=int, default=0, help="data loader processes (default: 0, in-process)")
+    _common_io(t, split="train")
+    t.add_argument("--store", default=None, help="HDF5 sample store (default: found under --data by split)")
+    t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/last.pt (default: off)")
+    t.add_argument("--cache-samples", action="store_true",
+                   help="keep each pair's samples in memory after the first epoch, ~0.8 MB per pair "
+                        "(default: off, read from the store every time)")
+    p = sub.add_parser("predict", help="reconstruct meshes and poses into a predictions directory",
+                       formatter_class=fmt)
+    p.add_argument("--weights", default="bundled", help="model.pt / last.pt path, or 'bundled' (default: bundled)")
+    p.add_argument("--data", required=True, help="directory with the split's annotations json and images; no default")
+    p.add_argument("--out", required=True, help="predictions directory (PRED_DIR); no default")
+    p.add_argument("--resolution", type=int, default=None,
+                   help="SDF grid points per axis over +-2/recon_scale m (default: the config's)")
+    p.add_argument("--limit", type=int, default=None, help="reconstruct only the first N ids (default: all)")
+    _common_io(p, split="test")
+    b = sub.add_parser("baseline", help="write a template-hand / mean-sphere baseline from a prediction directory",
+                       formatter_class=fmt)
+    b.add_argument("--pred", required=True, help="gSDF prediction directory whose joints and centres are "
+                   "re-used; no default")
+    b.add_argument("--train-gt", required=True, help="export-gt of the training split (mean hand, mean "
+                   "object radius); no default")
+    b.add_argument("--hand", default="ik", choices=["ik", "mean"],
+                   help="ik: MANO template posed by IK at the predicted joints; mean: mean training hand "
+                        "at the predicted wrist (default: ik)")
+    b.add_argument("--out", required=True, help="baseline prediction directory; no default")
+    b.add_argument("--mano-root", default=None,
+                   help="directory with MANO_RIGHT.pkl (default: the license-free stand-in)")
+
+
+def _common_io(p: argparse.ArgumentParser, split: str) -> None:
+    p.add_argument("--split", default=split, help=f"split name used to find the files (default: {split})")
+    p.add_argument("--annotations", default=None, help="annotations json (default: found under --data by split)")
+    p.add_argument("--images", default=None,
+                   help="directory holding the images when they are not under --data, e.g. the ObMan "
+                        "root (default: none, images under --data)")
+    p.add_argument("--device", default="cpu", choices=["cpu", "cuda"], help="torch device (default: cpu)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="CPU threads for torch (default: torch's choice; 1 is fastest on a busy machine)")
+    p.add_argument("--mano-root", default=None,
+                   help="directory with MANO_RIGHT.pkl (default: the license-free stand-in)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from hogsdf import setup_torch
+
+    if args.gsdf_command == "baseline":
+        from hogsdf.baselines import write_baseline
+
+        n = write_baseline(args.pred, args.out, args.train_gt, hand=args.hand, mano_root=args.mano_root)
+        print(f"baseline ({args.hand} hand, mean sphere): {n} samples in {args.out}")
+        return 0
+    setup_torch(args.device, args.threads)
+    if args.gsdf_command == "train":
+        from hogsdf.config import get_config
+        from hogsdf.train import train
+
+        cfg = get_config(args.config, epochs=args.epochs, batch_size=args.batch_size,
+                         pose_warmup=args.pose_warmup, rot_aug_deg=args.rot_aug_deg, lr=args.lr,
+                         pose_map=args.pose_map, hand_feature=args.hand_feature,
+                         obj_feature=args.obj_feature,
+                         local_features=None if args.visual_features is None
+                         else args.visual_features == "local",
+                         recon_scale=args.recon_scale, seed=args.seed)
+        path = train(args.data, cfg, args.out, device=args.device, resume=args.resume,
+                     annotations=args.annotations, store_path=args.store, split=args.split,
+                     mano_root=args.mano_root, max_steps=args.max_steps, workers=args.workers,
+                     images=args.images, cache=args.cache_samples)
+        print(f"weights: {path}")
+        return 0
+    from hogsdf.reconstruct import predict
+
+    failures = predict(args.weights, args.data, args.out, split=args.split, device=args.device,
+                       annotations=args.annotations, resolution=args.resolution,
+                       mano_root=args.mano_root, limit=args.limit, images=args.images)
+    print(f"predictions: {args.out} ({len(failures)} failures, see failures.json)")
+    return 0
+
+
+def _run_named(args: argparse.Namespace) -> int:
+    args.command = args.gsdf_command  # error lines read "hogsdf train: error: ..."
+    return run(args)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="hogsdf", description=HELP)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {hoprep.__version__}")
+    parser.add_argument("--debug", action="store_true", help="print full tracebacks on errors")
+    add_arguments(parser)
+    parser.set_defaults(_run=_run_named)
+    return _common.run_cli(parser, argv)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
