@@ -1,4 +1,4 @@
-"""``hogsdf train|predict|baseline``: the bundled gSDF model (needs the optional extra ``[model]``).
+"""``hogsdf train|predict|describe|baseline``: the bundled gSDF model (needs the optional extra ``[model]``).
 
 ``hoeval gsdf ...`` is an alias of the same commands (``cli/hoeval_commands/gsdf.py``).
 """
@@ -10,6 +10,9 @@ from typing import Sequence
 
 import hoprep
 from cli import _common
+from hogsdf.config import CONFIGS
+
+CONFIG_NAMES = sorted(CONFIGS)
 
 HELP = "train the bundled gSDF model or reconstruct meshes with it (needs torch: pip install .[model])"
 
@@ -21,8 +24,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t = sub.add_parser("train", help="train on a build-sdf-samples output", formatter_class=fmt)
     t.add_argument("--data", required=True, help="build-sdf-samples output directory (HDF5 store, "
                    "annotations json, images); no default")
-    t.add_argument("--config", default="tiny", choices=["tiny", "small", "paper"],
-                   help="model/training configuration (default: tiny)")
+    t.add_argument("--config", default="tiny", choices=CONFIG_NAMES,
+                   help="model/training configuration; paper-obman / paper-dexycb are the release's "
+                        "recipe, paper = paper-obman (default: tiny)")
     t.add_argument("--out", required=True, help="run directory for checkpoints and logs; no default")
     t.add_argument("--epochs", type=int, default=None, help="number of epochs (default: the config's)")
     t.add_argument("--pose-warmup", type=float, default=None,
@@ -46,6 +50,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--seed", type=int, default=None, help="run seed (default: the config's, 0)")
     t.add_argument("--max-steps", type=int, default=None, help="stop after this many steps (default: none)")
     t.add_argument("--workers", type=int, default=0, help="data loader processes (default: 0, in-process)")
+    t.add_argument("--stage", default="joint", choices=["joint", "pose", "sdf"],
+                   help="joint: everything together; pose: the pose network alone; sdf: the rest, with "
+                        "the pose network of --pose-weights loaded and frozen (default: joint)")
+    t.add_argument("--pose-weights", default=None,
+                   help="model.pt of a --stage pose run, for --stage sdf (default: none)")
+    t.add_argument("--backbone-weights", default=None,
+                   help="local ResNet-18 state dict in torchvision's key layout initialising the "
+                        "backbones that train (nothing is downloaded) (default: none, from scratch)")
+    t.add_argument("--amp", action="store_true", help="bfloat16 mixed precision, CUDA only (default: off)")
+    t.add_argument("--no-progress", action="store_true", help="hide the progress bar (default: shown)")
     _common_io(t, split="train")
     t.add_argument("--store", default=None, help="HDF5 sample store (default: found under --data by split)")
     t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/last.pt (default: off)")
@@ -61,6 +75,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="SDF grid points per axis over +-2/recon_scale m (default: the config's)")
     p.add_argument("--limit", type=int, default=None, help="reconstruct only the first N ids (default: all)")
     _common_io(p, split="test")
+    d = sub.add_parser("describe", help="print a configuration's parameter count per part and per stage",
+                       formatter_class=fmt)
+    d.add_argument("--config", default="tiny", choices=CONFIG_NAMES, help="configuration (default: tiny)")
+    d.add_argument("--mano-root", default=None,
+                   help="directory with MANO_RIGHT.pkl (default: the license-free stand-in)")
     b = sub.add_parser("baseline", help="write a template-hand / mean-sphere baseline from a prediction directory",
                        formatter_class=fmt)
     b.add_argument("--pred", required=True, help="gSDF prediction directory whose joints and centres are "
@@ -97,6 +116,12 @@ def run(args: argparse.Namespace) -> int:
         n = write_baseline(args.pred, args.out, args.train_gt, hand=args.hand, mano_root=args.mano_root)
         print(f"baseline ({args.hand} hand, mean sphere): {n} samples in {args.out}")
         return 0
+    if args.gsdf_command == "describe":
+        from hogsdf.config import get_config
+        from hogsdf.train import describe
+
+        print(describe(get_config(args.config), mano_root=args.mano_root))
+        return 0
     setup_torch(args.device, args.threads)
     if args.gsdf_command == "train":
         from hogsdf.config import get_config
@@ -112,7 +137,9 @@ def run(args: argparse.Namespace) -> int:
         path = train(args.data, cfg, args.out, device=args.device, resume=args.resume,
                      annotations=args.annotations, store_path=args.store, split=args.split,
                      mano_root=args.mano_root, max_steps=args.max_steps, workers=args.workers,
-                     images=args.images, cache=args.cache_samples)
+                     images=args.images, cache=args.cache_samples, stage=args.stage,
+                     pose_weights=args.pose_weights, backbone_weights=args.backbone_weights,
+                     amp=args.amp, progress=not args.no_progress)
         print(f"weights: {path}")
         return 0
     from hogsdf.reconstruct import predict

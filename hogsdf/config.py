@@ -1,10 +1,16 @@
-"""Model and training configurations: ``tiny``, ``small`` and ``paper``.
+"""Model and training configurations: ``tiny``, ``small``, ``paper-obman``, ``paper-dexycb``.
 
 Plain dataclasses (no torch), so that the CLI can list and validate a configuration before
-torch is imported. ``paper`` follows the gSDF release (``playground/hsdf_osdf_2net_pa``):
-ResNet-18 pose and shape backbones, 256 x 256 crops, 64^3 joint heatmaps, SDF latent 256,
-5-layer 512-wide decoders with dropout 0.2, 2000 points per pair, ``clamp_dist`` 0.05,
-Adam lr 1e-4 halved at epochs 600 and 1200 of 1600, loss weights 0.5 / 0.5 / 0.05 / 0.5 / 0.5.
+torch is imported. ``paper-obman`` and ``paper-dexycb`` are the gSDF release's recipe
+(``playground/hsdf_osdf_2net_pa``, yaml ``*_presnet18_sresnet18_hkine6_okine6``), item by item
+(docs/gsdf.md has the table): ResNet-18 pose and shape backbones, 256 x 256 crops, 64^3 joint
+heatmaps over +- 0.28 m, the SDF feature map from one x2 deconvolution of the stride-32 map
+(16 x 16 x 256), SDF latent 256, DeepSDF decoders (5 layers 512 wide, weight norm, dropout 0.2,
+skip at layer 2, tanh), point encodings ``hkine6`` / ``okine6`` (``hand_feature="wrist"``,
+``obj_feature="center"``), no part classification, 2000 points per pair, ``clamp_dist`` 0.05,
+Adam lr 1e-4 halved at epochs 600 and 1200 of 1600, 64 pairs per GPU, cross-supervision from
+epoch 1201, SDF loss weights 0.5 / 0.5, centre loss 0.5 x MSE in metres; the pose network is
+trained first (``--stage pose``) and frozen. ``paper`` is ``paper-obman``.
 ``tiny`` keeps every stage but shrinks all sizes so that it trains on 2 CPU cores.
 """
 
@@ -19,6 +25,12 @@ HAND_FEATURES = {"none": 3, "wrist": 6, "kine": 51}
 OBJ_FEATURES = {"none": 3, "center": 6, "center_joints": 69, "kine": 72}
 BACKBONES = ("tiny_cnn", "resnet18")
 SHARING = ("single", "symmetric", "asymmetric")
+SDF_NECKS = ("", "unet")
+DECODERS = ("plain", "deepsdf")
+CENTER_LOSSES = ("net_sum", "mse_m")
+SDF_LOSSES = ("one_sided", "clamped")
+ORDINALS = ("views", "release")
+ROT_AUGS = ("uniform", "gauss")
 CENTER_BACKBONES = ("shape", "pose", "pose_detached")
 
 
@@ -47,20 +59,34 @@ class GsdfConfig:
     sdf_latent: int = 64                # visual latent fed to the decoders
     decoder_dims: list = field(default_factory=lambda: [128, 128, 128, 128])
     decoder_dropout: float = 0.0
-    num_classes: int = 6                # hand parts (datasets.md 3.7 column 0)
+    num_classes: int = 6                # hand parts (datasets.md 3.7 column 0); 0: no part classification
     hand_feature: str = "kine"          # none | wrist | kine
     obj_feature: str = "kine"           # none | center | center_joints | kine
     local_features: bool = True         # geometry-aligned (pixel-aligned) visual features
     transformer_layers: int = 0         # 0: no feature refinement
     transformer_heads: int = 4
     num_frames: int = 1                 # 3 for the video variant (DexYCB layout)
+    # SDF feature map: "" = by ``sharing`` (asymmetric: stride-8 + stride-32 fused, at stride 8;
+    # else a 1x1 conv of the stride-32 map); "unet" = the release's UNet(C32, C32/2, 1): one x2
+    # deconvolution of the stride-32 map (stride 16).
+    sdf_neck: str = ""
+    # Decoder: "plain" (ReLU MLP, skip = concatenation at the middle layer, linear output) or
+    # "deepsdf" (the release's SDFHead: weight norm on the hidden layers, dropout on every
+    # hidden layer, the layer before the skip outputs width - input width, tanh output).
+    decoder: str = "plain"
+    detach_center: bool = True          # object centre detached in the object encoding (release: not)
     # --- samples ---
     num_points: int = 512               # per pair, half hand branch, half object branch
     clamp_dist: float = 0.05            # SDF clamp (normalised units for labels, network units for the loss)
     recon_scale: float = 6.5
     # --- augmentation ---
     rot_aug_deg: float = 0.0            # in-plane rotation range +- (degrees)
+    # "uniform": angle uniform in +- rot_aug_deg; "gauss" (release): clip(randn, -2, 2) x
+    # rot_aug_deg with probability rot_aug_prob, else 0.
+    rot_aug: str = "uniform"
+    rot_aug_prob: float = 1.0
     color_aug: float = 0.2              # per-channel factor in [1 - c, 1 + c]
+    trans_aug: float = 0.0              # crop box shift, uniform +- this fraction of its size per axis
     # --- training ---
     epochs: int = 40
     pose_warmup: float = 0.0            # fraction of the epochs that train the pose/centre heads only
@@ -75,12 +101,25 @@ class GsdfConfig:
     w_center: float = 0.5
     w_ordinal: float = 0.1
     ordinal_views: int = 4
+    # "views": logistic ranking of joint depths over ``ordinal_views`` random rotations;
+    # "release": joint- and part-level ordinal loss over ``ordinal_views`` random views of the
+    # front hemisphere plus the camera view, a random third of the pairs (HandOrdLoss).
+    ordinal: str = "views"
+    center_loss: str = "net_sum"        # net_sum: squared error in network units summed over xyz;
+                                        # mse_m: mean squared error in metres (release)
+    sdf_loss: str = "one_sided"         # one_sided: see losses.clamped_l1; clamped: release's plain form
+    # Epoch (0-based) from which each decoder is supervised by the points of both sample
+    # files; before it, the hand decoder sees the hand file's points only and the object
+    # decoder the object file's (release: 1201). 0 = both from the start.
+    sdf_add_epoch: int = 0
     kine_source: str = "pred"           # pred | gt: which joints build the kinematic features in training
     save_every: int = 1                 # epochs between checkpoints
     seed: int = 0
     # --- reconstruction ---
     mesh_resolution: int = 64           # grid points per axis
     point_chunk: int = 65536            # points per decoder call in reconstruction
+    recon_refine: bool = False          # second pass over the box of negative voxels (release)
+    keep_largest: bool = False          # keep the largest connected component by area (release)
 
     def validate(self) -> "GsdfConfig":
         """Raise ``HoprepError`` when a field is out of range; return ``self``."""
@@ -99,6 +138,15 @@ class GsdfConfig:
             (self.kine_source in ("pred", "gt"), "kine_source must be 'pred' or 'gt'"),
             (self.mesh_resolution >= 8, "mesh_resolution must be >= 8"),
             (0.0 <= self.pose_warmup < 1.0, "pose_warmup must be a fraction in [0, 1)"),
+            (self.sdf_neck in SDF_NECKS, f"sdf_neck must be one of {SDF_NECKS}"),
+            (self.decoder in DECODERS, f"decoder must be one of {DECODERS}"),
+            (self.center_loss in CENTER_LOSSES, f"center_loss must be one of {CENTER_LOSSES}"),
+            (self.sdf_loss in SDF_LOSSES, f"sdf_loss must be one of {SDF_LOSSES}"),
+            (self.ordinal in ORDINALS, f"ordinal must be one of {ORDINALS}"),
+            (self.rot_aug in ROT_AUGS, f"rot_aug must be one of {ROT_AUGS}"),
+            (0.0 <= self.rot_aug_prob <= 1.0, "rot_aug_prob must be in [0, 1]"),
+            (0.0 <= self.trans_aug < 0.5, "trans_aug must be in [0, 0.5)"),
+            (self.sdf_add_epoch >= 0, "sdf_add_epoch must be >= 0"),
             (self.num_frames == 1 or self.transformer_layers > 0,
              "the video variant (num_frames 3) needs transformer_layers > 0"),
         ]
@@ -157,17 +205,29 @@ def _small() -> GsdfConfig:
     )
 
 
-def _paper() -> GsdfConfig:
+def _paper(dataset: str) -> GsdfConfig:
+    # The release (playground/hsdf_osdf_2net_pa, config.py and the two yaml files). The pose
+    # stage's own loss (pose_kpt) is not in the release: joints L2 plus the ordinal loss of
+    # common/loss/ordinal_loss.py (w_joints, w_ordinal), used by ``--stage pose`` only.
     return GsdfConfig(
-        name="paper", backbone="resnet18", backbone_width=64, image_size=256, heatmap_size=64,
-        sdf_latent=256, decoder_dims=[512] * 4, decoder_dropout=0.2, num_points=2000,
-        recon_scale=6.5, epochs=1600, batch_size=64, lr=1e-4, lr_decay_epochs=[600, 1200],
-        lr_decay_factor=0.5, w_hand_sdf=0.5, w_obj_sdf=0.5, w_cls=0.05, w_joints=0.5,
-        w_center=0.5, mesh_resolution=128, transformer_layers=0,
+        name=f"paper-{dataset}", backbone="resnet18", backbone_width=64, sharing="symmetric",
+        image_size=256, heatmap_size=64, depth_range_m=0.28, pose_map="s32", center_map="s32",
+        center_backbone="shape", sdf_latent=256, decoder_dims=[512] * 4, decoder_dropout=0.2,
+        decoder="deepsdf", sdf_neck="unet", num_classes=0, detach_center=False,
+        hand_feature="wrist", obj_feature="center", local_features=True, transformer_layers=0,
+        num_points=2000, clamp_dist=0.05, recon_scale=7.0 if dataset == "obman" else 6.2,
+        rot_aug_deg=45.0, rot_aug="gauss", rot_aug_prob=0.6, color_aug=0.2,
+        trans_aug=0.0 if dataset == "obman" else 0.1,
+        epochs=1600, batch_size=64, lr=1e-4, lr_decay_epochs=[600, 1200], lr_decay_factor=0.5,
+        w_hand_sdf=0.5, w_obj_sdf=0.5, w_cls=0.0, w_joints=1.0, w_center=0.5, w_ordinal=1.0,
+        ordinal_views=20, ordinal="release", center_loss="mse_m", sdf_loss="clamped",
+        sdf_add_epoch=1201, save_every=100, mesh_resolution=128, point_chunk=2 ** 18,
+        recon_refine=True, keep_largest=True,
     )
 
 
-CONFIGS = {"tiny": _tiny, "small": _small, "paper": _paper}
+CONFIGS = {"tiny": _tiny, "small": _small, "paper-obman": lambda: _paper("obman"),
+           "paper-dexycb": lambda: _paper("dexycb"), "paper": lambda: _paper("obman")}
 
 
 def get_config(name: str, **overrides) -> GsdfConfig:
@@ -176,7 +236,7 @@ def get_config(name: str, **overrides) -> GsdfConfig:
     Parameters
     ----------
     name : str
-        ``tiny``, ``small`` or ``paper``.
+        ``tiny``, ``small``, ``paper-obman``, ``paper-dexycb`` (``paper`` = ``paper-obman``).
     **overrides
         Field values replacing the defaults (e.g. ``epochs=2``, ``recon_scale=7.0``).
     """

@@ -125,8 +125,29 @@ def rotate_about(k: np.ndarray, deg: float) -> np.ndarray:
     return np.hstack([r, (c - r @ c)[:, None]])
 
 
-def load_crop(path: Path, ann: dict, size: int, rot_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def draw_geometry_aug(cfg: GsdfConfig, rng: np.random.Generator) -> tuple[float, tuple[float, float]]:
+    """In-plane rotation (degrees) and crop-box shift (fractions of its width and height).
+
+    ``rot_aug="uniform"``: uniform in +- ``rot_aug_deg``; ``"gauss"`` (the release):
+    ``clip(N(0, 1), -2, 2) * rot_aug_deg`` with probability ``rot_aug_prob``, else 0. The shift
+    is uniform in +- ``trans_aug`` per axis (drawn only when ``trans_aug`` > 0).
+    """
+    rot = 0.0
+    if cfg.rot_aug_deg and cfg.rot_aug == "uniform":
+        rot = float(rng.uniform(-cfg.rot_aug_deg, cfg.rot_aug_deg))
+    elif cfg.rot_aug_deg:
+        angle = float(np.clip(rng.standard_normal(), -2.0, 2.0)) * cfg.rot_aug_deg
+        rot = angle if rng.random() < cfg.rot_aug_prob else 0.0
+    shift = tuple(float(v) for v in rng.uniform(-cfg.trans_aug, cfg.trans_aug, 2)) if cfg.trans_aug else (0.0, 0.0)
+    return rot, shift
+
+
+def load_crop(path: Path, ann: dict, size: int, rot_deg: float = 0.0,
+              shift: tuple[float, float] = (0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
     """Read, crop and optionally rotate the image of an annotation.
+
+    ``shift`` moves the crop box by these fractions of its width and height (translation
+    augmentation; the intrinsics follow the box).
 
     The image may be the full frame (cropped here with the annotation's ``bbox``, the whole
     image when absent) or build-sdf-samples' pre-cropped ``rgb/ID.jpg`` (recognised by its size
@@ -148,6 +169,8 @@ def load_crop(path: Path, ann: dict, size: int, rot_deg: float = 0.0) -> tuple[n
     else:
         raise InputError(path, f"image is {h}x{w} px, neither the annotation's image_size "
                                f"{ann.get('image_size')} nor its crop_size {ann.get('crop_size')}")
+    if shift[0] or shift[1]:
+        bbox = bbox + np.array([bbox[2] * shift[0], bbox[3] * shift[1], 0.0, 0.0])
     out = crop.crop_image(img, bbox, (size, size))
     k = crop.crop_intrinsics(k0, bbox, (size, size))
     if rot_deg:
@@ -222,11 +245,11 @@ class GsdfDataset(Dataset):
         id = self.ids[i]
         ann, cfg = self.anns[id], self.cfg
         rng = rng_for(self.seed, f"gsdf/{self.epoch}/{id}")
-        rot = float(rng.uniform(-cfg.rot_aug_deg, cfg.rot_aug_deg)) if self.augment and cfg.rot_aug_deg else 0.0
+        rot, shift = draw_geometry_aug(cfg, rng) if self.augment else (0.0, (0.0, 0.0))
         clip = self.clips[id] if self.clips else [id]
         frames = []
         for fid in clip:
-            img, k = load_crop(image_path(self.roots, self.anns[fid], self.split), ann, cfg.image_size, rot)
+            img, k = load_crop(image_path(self.roots, self.anns[fid], self.split), ann, cfg.image_size, rot, shift)
             frames.append(img)
         image = np.stack(frames) if self.clips else frames[0]
         if self.augment and cfg.color_aug:

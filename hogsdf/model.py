@@ -21,8 +21,8 @@ from torch import nn
 from hogsdf import features as feats
 from hogsdf.config import GsdfConfig
 from hogsdf.kinematics import TorchMano, inverse_kinematics
-from hogsdf.networks import (FeatureTransformer, SDFDecoder, UpNeck, VolumeHead,
-                                  _conv_bn, decode_volume, make_backbone)
+from hogsdf.networks import (DeepSDFDecoder, FeatureTransformer, SDFDecoder, UpNeck, VolumeHead,
+                             _conv_bn, decode_volume, deconv_stack, make_backbone)
 
 _MEAN = (0.485, 0.456, 0.406)
 _STD = (0.229, 0.224, 0.225)
@@ -48,7 +48,9 @@ class GSDFNet(nn.Module):
         self.hand_head = VolumeHead(ch[pm], 21, cfg.heatmap_size, mid, 3 if pm == "s32" else 1)
         self.center_head = VolumeHead(ch[cm], 1, cfg.heatmap_size, mid, 3 if cm == "s32" else 1)
         cmap = ch["s32"] // 2
-        if cfg.sharing == "asymmetric":
+        if cfg.sdf_neck == "unet":
+            self.neck, self.map_stride = deconv_stack(ch["s32"], cmap, 1), 16
+        elif cfg.sharing == "asymmetric":
             self.neck, self.map_stride = UpNeck(ch["s8"], ch["s32"], cmap), 8
         else:
             self.neck, self.map_stride = _conv_bn(ch["s32"], cmap, 1), 32
@@ -56,12 +58,41 @@ class GSDFNet(nn.Module):
         self.transformer = (FeatureTransformer(cmap, cells, cfg.num_frames, cfg.transformer_layers,
                                                cfg.transformer_heads) if cfg.transformer_layers else None)
         self.encoder = nn.Linear(cmap + (4 if cfg.local_features else 0), cfg.sdf_latent)
-        self.hand_decoder = SDFDecoder(cfg.sdf_latent + cfg.hand_feature_dim, cfg.decoder_dims,
-                                       cfg.decoder_dropout, cfg.num_classes)
-        self.obj_decoder = SDFDecoder(cfg.sdf_latent + cfg.obj_feature_dim, cfg.decoder_dims,
-                                      cfg.decoder_dropout, 0)
+        decoder = DeepSDFDecoder if cfg.decoder == "deepsdf" else SDFDecoder
+        self.hand_decoder = decoder(cfg.sdf_latent + cfg.hand_feature_dim, cfg.decoder_dims,
+                                    cfg.decoder_dropout, cfg.num_classes)
+        self.obj_decoder = decoder(cfg.sdf_latent + cfg.obj_feature_dim, cfg.decoder_dims,
+                                   cfg.decoder_dropout, 0)
+        self.pose_frozen = False
         self.register_buffer("mean", torch.tensor(_MEAN).reshape(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(_STD).reshape(1, 3, 1, 1), persistent=False)
+
+    def pose_parts(self) -> dict:
+        """The pose network (the release's ``pose_model``): pose backbone and joint head."""
+        return {"pose_backbone": self.pose_backbone, "hand_head": self.hand_head}
+
+    def parts(self) -> dict:
+        """Every named part of the network (for parameter counts and freezing)."""
+        names = ("pose_backbone", "hand_head", "shape_backbone", "center_head", "neck", "transformer",
+                 "encoder", "hand_decoder", "obj_decoder")
+        return {n: getattr(self, n) for n in names if getattr(self, n) is not None}
+
+    def freeze_pose(self) -> None:
+        """Freeze the pose network: no gradient, batch-norm statistics fixed (eval mode), run
+        under ``no_grad`` (the SDF stage of the release)."""
+        if self.shape_backbone is None:
+            raise ValueError("sharing 'single' has one backbone: the pose network cannot be frozen alone")
+        for part in self.pose_parts().values():
+            part.requires_grad_(False)
+            part.eval()
+        self.pose_frozen = True
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        if self.pose_frozen:
+            for part in self.pose_parts().values():
+                part.eval()
+        return self
 
     def encode(self, images: torch.Tensor, k: torch.Tensor, root_depth: torch.Tensor) -> dict:
         """Run the backbones and the pose heads.
@@ -82,7 +113,9 @@ class GSDFNet(nn.Module):
         b, t = images.shape[:2]
         flat = (images.flatten(0, 1) - self.mean) / self.std
         mid = flat.reshape(b, t, *flat.shape[1:])[:, t // 2]
-        pose_feats = self.pose_backbone(mid)
+        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.pose_frozen):
+            pose_feats = self.pose_backbone(mid)
+            hand_cells = self.hand_head(pose_feats[self.cfg.pose_map])
         if self.shape_backbone is None:
             shape_feats = pose_feats if t == 1 else self.pose_backbone(flat)
         else:
@@ -91,8 +124,8 @@ class GSDFNet(nn.Module):
         fmap = fmap.reshape(b, t, *fmap.shape[1:])
         fmap = self.transformer(fmap) if self.transformer is not None else fmap[:, t // 2]
         stride, d, rng = 4, self.cfg.heatmap_size, self.cfg.depth_range_m
-        pm, cm = self.cfg.pose_map, self.cfg.center_map_name
-        joints = decode_volume(self.hand_head(pose_feats[pm]), k, root_depth, stride, d, rng)
+        cm = self.cfg.center_map_name
+        joints = decode_volume(hand_cells, k, root_depth, stride, d, rng)
         if self.cfg.center_backbone == "pose":
             center_src = pose_feats[cm]
         elif self.cfg.center_backbone == "pose_detached":
@@ -135,7 +168,8 @@ class GSDFNet(nn.Module):
         """
         cfg = self.cfg
         fr = self.hand_frames(state["joints"] if kine_joints is None else kine_joints, origin)
-        center = (state["center"].detach() - origin) * (cfg.recon_scale / 2)
+        center = state["center"].detach() if cfg.detach_center else state["center"]
+        center = (center - origin) * (cfg.recon_scale / 2)
         vis = self.encoder(feats.visual_features(state["map"], points, origin, state["k"],
                                                  cfg.recon_scale, cfg.image_size, cfg.local_features))
         kin_h = feats.hand_features(points, fr["rots"], fr["pos"], cfg.hand_feature)
@@ -144,11 +178,22 @@ class GSDFNet(nn.Module):
         return {"hand_sdf": raw[..., 0], "hand_cls": raw[..., 1:],
                 "obj_sdf": self.obj_decoder(torch.cat([vis, kin_o], -1))[..., 0]}
 
-    def forward(self, batch: dict, pose_only: bool = False) -> dict:
+    def joints(self, images: torch.Tensor, k: torch.Tensor, root_depth: torch.Tensor) -> torch.Tensor:
+        """The pose network alone (``--stage pose``): (B, 21, 3) camera-frame joints, metres."""
+        if images.ndim == 5:
+            images = images[:, images.shape[1] // 2]
+        feats = self.pose_backbone((images - self.mean) / self.std)
+        cells = self.hand_head(feats[self.cfg.pose_map])
+        return decode_volume(cells, k, root_depth, 4, self.cfg.heatmap_size, self.cfg.depth_range_m)
+
+    def forward(self, batch: dict, pose_only: bool = False, joints_only: bool = False) -> dict:
         """Training pass: encode, then decode the batch's points around the true wrist.
 
-        ``pose_only`` (the pose warm-up) skips the decoders: only ``joints`` and ``center``.
+        ``pose_only`` (the pose warm-up) skips the decoders: only ``joints`` and ``center``;
+        ``joints_only`` (the pose stage) runs the pose network alone: only ``joints``.
         """
+        if joints_only:
+            return {"joints": self.joints(batch["image"], batch["k"], batch["root_depth"])}
         state = self.encode(batch["image"], batch["k"], batch["root_depth"])
         if pose_only:
             return {"joints": state["joints"], "center": state["center"]}

@@ -2,7 +2,8 @@
 soft-argmax, the upsampling neck, the feature transformer and the SDF decoder.
 
 ResNet-18 is written out here (basic blocks [2, 2, 2, 2], widths w, 2w, 4w, 8w; w = 64 is
-the standard network) so that torchvision is not needed; weights start from scratch.
+the standard network) so that torchvision is not needed; weights start from scratch or from a
+local file in torchvision's key layout (:func:`from_torchvision_resnet18`).
 Backbones return a dict of feature maps at strides 8 (``s8``) and 32 (``s32``).
 """
 
@@ -92,11 +93,7 @@ class VolumeHead(nn.Module):
 
     def __init__(self, cin: int, num_joints: int, depth: int, mid: int, num_up: int = 3):
         super().__init__()
-        layers = []
-        for i in range(num_up):
-            layers += [nn.ConvTranspose2d(cin if i == 0 else mid, mid, 4, 2, 1, bias=False),
-                       nn.BatchNorm2d(mid), nn.ReLU(inplace=True)]
-        self.up = nn.Sequential(*layers)
+        self.up = deconv_stack(cin, mid, num_up)
         self.out = nn.Conv2d(mid, num_joints * depth, 1)
         self.num_joints, self.depth = num_joints, depth
 
@@ -206,3 +203,115 @@ class SDFDecoder(nn.Module):
                 h = torch.cat([h, x], -1)
             h = self.drop(torch.relu(layer(h)))
         return self.out(h)
+
+
+def deconv_stack(cin: int, cout: int, num_up: int) -> nn.Sequential:
+    """``num_up`` x2 transposed convolutions (4x4, stride 2, no bias), each with BN and ReLU."""
+    layers = []
+    for i in range(num_up):
+        layers += [nn.ConvTranspose2d(cin if i == 0 else cout, cout, 4, 2, 1, bias=False),
+                   nn.BatchNorm2d(cout), nn.ReLU(inplace=True)]
+    return nn.Sequential(*layers)
+
+
+class DeepSDFDecoder(nn.Module):
+    """The release's SDF head: DeepSDF layers with weight norm, dropout and a tanh output.
+
+    Layer widths ``[cin] + dims + [1]``; the input is concatenated again before layer
+    ``len(dims) // 2`` (so the layer before it outputs ``dims[i] - cin``); weight norm and
+    ReLU + dropout on every hidden layer; ``tanh`` on the output. With ``num_classes`` a
+    linear classifier reads the last hidden layer. Output (..., 1 + num_classes).
+    """
+
+    def __init__(self, cin: int, dims: list, dropout: float = 0.2, num_classes: int = 0):
+        super().__init__()
+        widths = [cin] + list(dims) + [1]
+        self.skip = len(dims) // 2
+        layers = []
+        for i in range(len(widths) - 1):
+            out = widths[i + 1] - cin if i + 1 == self.skip else widths[i + 1]
+            lin = nn.Linear(widths[i], out)
+            layers.append(nn.utils.parametrizations.weight_norm(lin) if i < len(dims) else lin)
+        self.layers = nn.ModuleList(layers)
+        self.cls = nn.Linear(widths[-2], num_classes) if num_classes else None
+        self.dropout = dropout
+
+    def forward(self, x):
+        h = x
+        for i, layer in enumerate(self.layers[:-1]):
+            if i == self.skip:
+                h = torch.cat([h, x], -1)
+            h = nn.functional.dropout(torch.relu(layer(h)), self.dropout, self.training)
+        sdf = torch.tanh(self.layers[-1](h))
+        return sdf if self.cls is None else torch.cat([sdf, self.cls(h)], -1)
+
+
+# torchvision's ResNet-18 names -> this module's: stem conv/bn, then layerS.B.{conv1, bn1,
+# conv2, bn2, downsample.0, downsample.1} -> stages.(S-1).B.{body.0.0, body.0.1, body.1.0,
+# body.1.1, short.0, short.1}.
+_TV_BLOCK = {"conv1": "body.0.0", "bn1": "body.0.1", "conv2": "body.1.0", "bn2": "body.1.1",
+             "downsample.0": "short.0", "downsample.1": "short.1"}
+
+
+def from_torchvision_resnet18(state: dict) -> dict:
+    """A torchvision ResNet-18 state dict (``conv1.weight``, ``layer1.0.bn1.running_mean``,
+    ...; ``fc.*`` dropped) renamed for :class:`ResNet18`. Raises ``KeyError`` naming an
+    unknown key."""
+    out = {}
+    for key, value in state.items():
+        if key.startswith("fc."):
+            continue
+        if key.startswith(("conv1.", "bn1.")):
+            mod, _, leaf = key.partition(".")
+            out[f"stem.{0 if mod == 'conv1' else 1}.{leaf}"] = value
+            continue
+        parts = key.split(".")
+        if not (parts[0].startswith("layer") and parts[0][5:].isdigit()):
+            raise KeyError(f"not a torchvision ResNet-18 key: {key!r}")
+        stage, block, rest = int(parts[0][5:]) - 1, parts[1], parts[2:]
+        name = ".".join(rest[:2]) if rest[0] == "downsample" else rest[0]
+        leaf = rest[2:] if rest[0] == "downsample" else rest[1:]
+        if name not in _TV_BLOCK:
+            raise KeyError(f"not a torchvision ResNet-18 key: {key!r}")
+        out[".".join([f"stages.{stage}.{block}", _TV_BLOCK[name], *leaf])] = value
+    return out
+
+
+class DistBatchNorm2d(nn.BatchNorm2d):
+    """BatchNorm2d whose training statistics are taken over every process of the default
+    group (``torch.distributed``), differentiably: SyncBatchNorm for the CPU (gloo), where
+    ``nn.SyncBatchNorm`` refuses to run. Every process must hold the same number of items."""
+
+    def forward(self, x):
+        import torch.distributed as dist
+        from torch.distributed.nn.functional import all_reduce
+
+        if not (self.training and dist.is_available() and dist.is_initialized()):
+            return super().forward(x)
+        world = dist.get_world_size()
+        n = x.numel() // x.shape[1] * world
+        mean = all_reduce(x.mean((0, 2, 3))) / world
+        sq = all_reduce((x * x).mean((0, 2, 3))) / world
+        var = sq - mean * mean
+        with torch.no_grad():
+            m = self.momentum
+            self.running_mean.mul_(1 - m).add_(m * mean)
+            self.running_var.mul_(1 - m).add_(m * var * n / max(n - 1, 1))
+            self.num_batches_tracked.add_(1)
+        y = (x - mean[None, :, None, None]) / torch.sqrt(var[None, :, None, None] + self.eps)
+        return y * self.weight[None, :, None, None] + self.bias[None, :, None, None]
+
+
+def convert_dist_batchnorm(module: nn.Module) -> nn.Module:
+    """Replace every BatchNorm2d of ``module`` by a :class:`DistBatchNorm2d` with its state."""
+    for name, child in module.named_children():
+        if isinstance(child, nn.BatchNorm2d) and not isinstance(child, DistBatchNorm2d):
+            new = DistBatchNorm2d(child.num_features, child.eps, child.momentum).to(child.weight.device)
+            new.load_state_dict(child.state_dict())
+            new.weight.requires_grad_(child.weight.requires_grad)
+            new.bias.requires_grad_(child.bias.requires_grad)
+            new.train(child.training)
+            setattr(module, name, new)
+        else:
+            convert_dist_batchnorm(child)
+    return module

@@ -8,7 +8,9 @@ Writes the layout ``hoeval score`` reads (docs/architecture.md), camera frame, m
     PRED_DIR/failures.json       {ID: reason} for samples that gave no surface or failed
 
 The grid spans the network-frame cube [-1, 1]^3 around the predicted wrist (the reference's
-DeepSDF-style grid), i.e. +- 2 / recon_scale metres. As in the reference, the wrist depth
+DeepSDF-style grid), i.e. +- 2 / recon_scale metres; the release's recipe then samples a second
+grid of the same resolution over the box of negative voxels and keeps the largest connected
+component of each mesh (``recon_refine``, ``keep_largest``). As in the reference, the wrist depth
 that anchors the 2.5-D joint heatmaps is the annotation's (ground truth) wrist depth.
 """
 
@@ -68,48 +70,91 @@ def load_model(weights: str | Path, device: str = "cpu", mano_root=None):
     return model.to(device).eval()
 
 
-def grid_points(resolution: int) -> np.ndarray:
-    """(R^3, 3) float32 network-frame grid over [-1, 1]^3, x slowest (C order)."""
-    ax = np.linspace(-1.0, 1.0, resolution, dtype=np.float32)
-    return np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3)
+def grid_points(resolution: int, lo=-1.0, step: float | None = None) -> np.ndarray:
+    """(R^3, 3) float32 network-frame grid, x slowest (C order): ``lo + i * step`` per axis
+    (default: [-1, 1]^3, step 2 / (R - 1)); ``lo`` a scalar or one value per axis."""
+    if step is None and np.all(np.asarray(lo) == -1.0):
+        ax = np.linspace(-1.0, 1.0, resolution, dtype=np.float32)
+        return np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3)
+    step = 2.0 / (resolution - 1) if step is None else step
+    i = np.arange(resolution, dtype=np.float64) * step
+    lo = np.broadcast_to(np.asarray(lo, np.float64), (3,))
+    axes = [(lo[a] + i).astype(np.float32) for a in range(3)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
 
 
-def surface(volume: np.ndarray, origin_m: np.ndarray, recon_scale: float) -> trimesh.Trimesh | None:
+def largest_component(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """The connected component of largest area (the release keeps only that one)."""
+    parts = mesh.split(only_watertight=False)
+    return max(parts, key=lambda m: m.area) if len(parts) > 1 else mesh
+
+
+def surface(volume: np.ndarray, origin_m: np.ndarray, recon_scale: float, lo=-1.0,
+            step: float | None = None, keep_largest: bool = False) -> trimesh.Trimesh | None:
     """Zero level set of a network-frame SDF volume (R, R, R), negative inside -> camera mesh.
 
-    Faces are oriented with normals pointing outside (towards positive SDF). ``None`` when the
-    volume has no sign change.
+    The volume's samples sit at :func:`grid_points` ``(R, lo, step)``. Faces are oriented with
+    normals pointing outside (towards positive SDF). ``None`` when the volume has no sign
+    change. ``keep_largest``: only the largest connected component (by area).
     """
     if not (volume.min() < 0 < volume.max()):
         return None
     r = volume.shape[0]
-    step = 2.0 / (r - 1)
+    step = 2.0 / (r - 1) if step is None else step
     # scikit-image's default "descent" orients faces outwards for values that grow outwards
     # (negative inside); checked by the tests with the signed volume of a sphere.
     verts, faces, _, _ = measure.marching_cubes(volume, 0.0, spacing=(step,) * 3, gradient_direction="descent")
-    verts = (verts - 1.0) * (2.0 / recon_scale) + np.asarray(origin_m, np.float64)
-    return trimesh.Trimesh(verts, faces, process=False)
+    verts = (verts + np.broadcast_to(np.asarray(lo, np.float64), (3,))) * (2.0 / recon_scale) \
+        + np.asarray(origin_m, np.float64)
+    mesh = trimesh.Trimesh(verts, faces, process=False)
+    return largest_component(mesh) if keep_largest else mesh
 
 
-@torch.no_grad()
-def reconstruct_one(model, item: dict, resolution: int, device: str = "cpu") -> dict:
-    """Predict joints, centre and both meshes for one dataset item (batch of one)."""
-    cfg = model.cfg
-    batch = {k: (v[None].to(device) if torch.is_tensor(v) else v) for k, v in item.items()}
-    state = model.encode(batch["image"], batch["k"], batch["root_depth"])
-    origin = state["joints"][:, 0]
-    pts = torch.from_numpy(grid_points(resolution)).to(device)
+def refined_box(volumes: list[np.ndarray], resolution: int) -> tuple[np.ndarray, float] | None:
+    """The release's second pass: the cube over the voxels that are negative in any of
+    ``volumes`` (first pass over [-1, 1]^3), 2 voxels of margin each side, sampled again at
+    ``resolution``. Returns ``(lo (3,), step)``, or None when no voxel is negative."""
+    idx = np.concatenate([np.argwhere(v < 0) for v in volumes])
+    if not len(idx):
+        return None
+    step = 2.0 / (resolution - 1)
+    lo_i, hi_i = idx.min(0), idx.max(0)
+    size = (float((hi_i - lo_i).max()) + 4) * step
+    return (lo_i - 2) * step - 1.0, size / (resolution - 1)
+
+
+def _sdf_volumes(model, state, origin, pts: np.ndarray, resolution: int, device) -> tuple:
     hand, obj = [], []
-    for chunk in torch.split(pts, cfg.point_chunk):
+    for chunk in torch.split(torch.from_numpy(pts).to(device), model.cfg.point_chunk):
         out = model.decode(state, origin, chunk[None])
         hand.append(out["hand_sdf"][0].cpu())
         obj.append(out["obj_sdf"][0].cpu())
     shape = (resolution,) * 3
+    return torch.cat(hand).numpy().reshape(shape), torch.cat(obj).numpy().reshape(shape)
+
+
+@torch.no_grad()
+def reconstruct_one(model, item: dict, resolution: int, device: str = "cpu") -> dict:
+    """Predict joints, centre and both meshes for one dataset item (batch of one).
+
+    One grid over the network-frame cube [-1, 1]^3; with ``cfg.recon_refine`` a second grid
+    of the same resolution over the box of negative voxels (:func:`refined_box`).
+    """
+    cfg = model.cfg
+    batch = {k: (v[None].to(device) if torch.is_tensor(v) else v) for k, v in item.items()}
+    state = model.encode(batch["image"], batch["k"], batch["root_depth"])
+    origin = state["joints"][:, 0]
+    lo, step = -1.0, None
+    hand, obj = _sdf_volumes(model, state, origin, grid_points(resolution), resolution, device)
+    box = refined_box([hand, obj], resolution) if cfg.recon_refine else None
+    if box is not None:
+        lo, step = box
+        hand, obj = _sdf_volumes(model, state, origin, grid_points(resolution, lo, step), resolution, device)
     o = origin[0].cpu().numpy().astype(np.float64)
+    mesh = lambda v: surface(v, o, cfg.recon_scale, lo, step, cfg.keep_largest)  # noqa: E731
     return {"joints": state["joints"][0].cpu().numpy().astype(np.float64),
             "center": state["center"][0].cpu().numpy().astype(np.float64),
-            "hand_mesh": surface(torch.cat(hand).numpy().reshape(shape), o, cfg.recon_scale),
-            "obj_mesh": surface(torch.cat(obj).numpy().reshape(shape), o, cfg.recon_scale)}
+            "hand_mesh": mesh(hand), "obj_mesh": mesh(obj)}
 
 
 def write_prediction(out: Path, id: str, pred: dict) -> list[str]:

@@ -1,20 +1,31 @@
-"""Training loop: checkpoints, resume, a jsonl loss log, skipped-pair records.
+"""Training loop: stages, checkpoints, resume, a jsonl loss log, skipped-pair records,
+pretrained backbones, several processes (``torch.distributed``) and mixed precision.
 
 A run directory holds ``config.json``, ``log.jsonl`` (one line per step: epoch, step, lr and
 every loss term), ``checkpoints/last.pt`` (model, optimiser, scheduler, epoch, RNG state,
 written atomically after every ``save_every`` epochs), ``failures.json`` (pairs that could
 not be read, with the reason) and, at the end, ``model.pt`` (weights and config only).
+
+Stages (the release trains the pose network first, then freezes it): ``pose`` trains the pose
+backbone and the joint head alone; ``sdf`` loads them from ``pose_weights``, freezes them and
+trains the rest; ``joint`` trains everything together (the ``tiny`` recipe).
+
+Several processes: started by ``torchrun`` (``WORLD_SIZE`` > 1 in the environment), each with
+``batch_size`` pairs per step (per GPU, as in the release), a distributed sampler, synchronised
+batch norm and gradient averaging (DDP); only rank 0 writes the run directory.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
 import torch
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, Sampler
 from tqdm import tqdm
 
 from hoprep.errors import HoprepError, InputError
@@ -25,8 +36,10 @@ from hogsdf.data import GsdfDataset, find_file
 from hogsdf.kinematics import TorchMano
 from hogsdf.losses import gsdf_loss
 from hogsdf.model import GSDFNet
+from hogsdf.networks import convert_dist_batchnorm, from_torchvision_resnet18
 
 CHECKPOINT_VERSION = 1
+STAGES = ("joint", "pose", "sdf")
 
 
 def mano_fingerprint(mano: TorchMano) -> str:
@@ -38,6 +51,141 @@ def build_model(cfg: GsdfConfig, mano_root=None) -> GSDFNet:
     from hoprep.mano import load_mano, resolve_mano_root
 
     return GSDFNet(cfg, TorchMano(load_mano(resolve_mano_root(mano_root), side="right")))
+
+
+def load_backbone_weights(model: GSDFNet, path: str | Path, parts=("pose_backbone", "shape_backbone")) -> list[str]:
+    """Initialise the ResNet-18 backbones named in ``parts`` from a local state dict in
+    torchvision's key layout (``conv1.weight``, ``layer1.0.bn1.weight``, ...; ``fc.*``
+    ignored). Nothing is downloaded. Returns the names of the backbones loaded."""
+    path = Path(path)
+    if model.cfg.backbone != "resnet18" or model.cfg.backbone_width != 64:
+        raise HoprepError(f"{path}: pretrained backbones need backbone resnet18 of width 64 "
+                          f"(config {model.cfg.name!r} has {model.cfg.backbone} width {model.cfg.backbone_width})")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        state = from_torchvision_resnet18(state.get("state_dict", state))
+    except (OSError, RuntimeError, KeyError, AttributeError, ValueError) as exc:
+        raise InputError(path, f"not a torchvision ResNet-18 state dict ({exc})") from exc
+    loaded = []
+    for name in parts:
+        net = getattr(model, name, None)
+        if net is None:
+            continue
+        try:
+            net.load_state_dict(state, strict=True)
+        except RuntimeError as exc:
+            raise InputError(path, f"does not fit the {name}: {str(exc).splitlines()[0]}") from exc
+        loaded.append(name)
+    return loaded
+
+
+def load_pose_weights(model: GSDFNet, path: str | Path) -> None:
+    """Load the pose network (pose backbone and joint head) from a ``--stage pose`` run's
+    ``model.pt`` / ``last.pt`` and freeze it (:meth:`GSDFNet.freeze_pose`)."""
+    path = Path(path)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)["model"]
+    except (OSError, RuntimeError, KeyError, TypeError) as exc:
+        raise InputError(path, f"not a gSDF weights file ({exc})") from exc
+    for name, part in model.pose_parts().items():
+        sub = {k[len(name) + 1:]: v for k, v in state.items() if k.startswith(name + ".")}
+        try:
+            part.load_state_dict(sub, strict=True)
+        except RuntimeError as exc:
+            raise InputError(path, f"its {name} does not fit the config {model.cfg.name!r}: "
+                                   f"{str(exc).splitlines()[0]}") from exc
+    model.freeze_pose()
+
+
+def stage_trainable(model: GSDFNet, stage: str) -> None:
+    """Mark the parameters the stage trains (``pose``: the pose network only; ``sdf``: all but
+    the pose network, which :func:`load_pose_weights` froze; ``joint``: all)."""
+    if stage == "pose":
+        pose = {id(p) for part in model.pose_parts().values() for p in part.parameters()}
+        for p in model.parameters():
+            p.requires_grad_(id(p) in pose)
+    elif stage == "sdf" and not model.pose_frozen:
+        model.freeze_pose()
+
+
+def count_parameters(model: GSDFNet) -> dict:
+    """Parameters per part, in all, and trainable in each stage (``pose``, ``sdf``, ``joint``)."""
+    parts = {n: sum(p.numel() for p in m.parameters()) for n, m in model.parts().items()}
+    pose = sum(parts[n] for n in model.pose_parts())
+    total = sum(p.numel() for p in model.parameters())
+    return {"parts": parts, "total": total, "trainable": {"pose": pose, "sdf": total - pose, "joint": total}}
+
+
+def describe(cfg: GsdfConfig, mano_root=None) -> str:
+    """A table of the parameter counts of ``cfg``'s network (built with random weights)."""
+    c = count_parameters(build_model(cfg, mano_root))
+    rows = [f"gSDF config {cfg.name!r}: parameters per part"]
+    pose_parts = ("pose_backbone", "hand_head")
+    for name, n in c["parts"].items():
+        rows.append(f"  {name:<16} {n:>12,}  {'pose network' if name in pose_parts else 'SDF model'}")
+    rows.append(f"  {'in all':<16} {c['total']:>12,}")
+    for stage in STAGES:
+        rows.append(f"  trainable in the {stage} stage: {c['trainable'][stage]:,}")
+    return "\n".join(rows)
+
+
+class _Dist:
+    """This process's place in a ``torchrun`` job (world 1 without one)."""
+
+    def __init__(self, device: str):
+        import torch.distributed as dist
+
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        self.local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+        self.device = f"cuda:{self.local_rank}" if device == "cuda" and self.world > 1 else device
+        if self.world > 1 and not dist.is_initialized():
+            if device == "cuda":
+                torch.cuda.set_device(self.local_rank)
+            dist.init_process_group("nccl" if device == "cuda" else "gloo")
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    def wrap(self, model: GSDFNet, find_unused: bool) -> torch.nn.Module:
+        """DDP with synchronised batch norm (torch's SyncBatchNorm on CUDA, DistBatchNorm2d on CPU)."""
+        if self.world == 1:
+            return model
+        from torch.nn.parallel import DistributedDataParallel as DDP
+
+        if self.device.startswith("cuda"):
+            model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
+            return DDP(model, device_ids=[self.local_rank], find_unused_parameters=find_unused)
+        return DDP(convert_dist_batchnorm(model), find_unused_parameters=find_unused)
+
+
+class ShardedShuffle(Sampler):
+    """The epoch's shuffled order, dealt out to the processes: process ``rank`` of ``world``
+    gets positions ``rank, rank + world, ...`` (the order padded with its start to a multiple
+    of ``world``), so one step of ``world`` processes with ``b`` pairs each sees the same
+    pairs as one process with ``world * b``. With one process the order is exactly that of a
+    shuffling ``DataLoader`` whose generator is seeded ``seed * 100003 + epoch`` (the loader
+    draws one 64-bit base seed from it before the permutation)."""
+
+    def __init__(self, n: int, world: int = 1, rank: int = 0, seed: int = 0):
+        self.n, self.world, self.rank, self.seed, self.epoch = n, world, rank, seed, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def order(self) -> list[int]:
+        g = torch.Generator().manual_seed(self.seed * 100003 + self.epoch)
+        torch.empty((), dtype=torch.int64).random_(generator=g)
+        perm = torch.randperm(self.n, generator=g).tolist()
+        pad = -len(perm) % self.world
+        return perm + perm[:pad]
+
+    def __iter__(self):
+        return iter(self.order()[self.rank::self.world])
+
+    def __len__(self) -> int:
+        return -(-self.n // self.world)
 
 
 class _Skipping(torch.utils.data.Dataset):
@@ -73,20 +221,23 @@ def save_checkpoint(path: Path, **state) -> None:
         torch.save(state, tmp)
 
 
-def _open_run(out: Path, cfg: GsdfConfig, resume: bool):
+def _open_run(out: Path, cfg: GsdfConfig, resume: bool, write: bool = True):
     ckpt_path = out / "checkpoints" / "last.pt"
     if ckpt_path.is_file() and not resume:
         raise HoprepError(f"{out}: a run exists there; pass --resume to continue it or choose another --out")
     ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False) if resume and ckpt_path.is_file() else None
     if ckpt is not None:
         cfg = GsdfConfig.from_dict(ckpt["config"])
-    write_json_atomic(out / "config.json", cfg.to_dict(), indent=2)
+    if write:
+        write_json_atomic(out / "config.json", cfg.to_dict(), indent=2)
     return cfg, ckpt
 
 
 def train(data: str | Path, cfg: GsdfConfig, out: str | Path, device: str = "cpu", resume: bool = False,
           annotations=None, store_path=None, split: str = "train", mano_root=None,
-          max_steps: int | None = None, workers: int = 0, images=None, cache: bool = False) -> Path:
+          max_steps: int | None = None, workers: int = 0, images=None, cache: bool = False,
+          stage: str = "joint", pose_weights=None, backbone_weights=None, amp: bool = False,
+          progress: bool = True) -> Path:
     """Train gSDF on a ``build-sdf-samples`` output; return the path of ``model.pt``.
 
     Parameters
@@ -100,39 +251,67 @@ def train(data: str | Path, cfg: GsdfConfig, out: str | Path, device: str = "cpu
     images : directory with the images when they are not under ``data`` (ObMan: its root).
     max_steps : stop after this many optimiser steps in all (for smoke runs).
     cache : keep the filtered samples in memory (:class:`GsdfDataset`).
+    stage : ``joint``, ``pose`` or ``sdf`` (module docstring); ``sdf`` needs ``pose_weights``.
+    pose_weights : a ``--stage pose`` run's ``model.pt``, loaded and frozen in the ``sdf`` stage.
+    backbone_weights : torchvision ResNet-18 state dict initialising the backbones that train.
+    amp : bfloat16 autocast (CUDA only).
     """
+    if stage not in STAGES:
+        raise HoprepError(f"stage must be one of {STAGES}, not {stage!r}")
+    if (stage == "sdf") != (pose_weights is not None):
+        raise HoprepError("--pose-weights goes with --stage sdf (and the sdf stage needs it)")
+    if amp and device != "cuda":
+        raise HoprepError("mixed precision (--amp) needs --device cuda")
     out, data = Path(out), Path(data)
-    out.mkdir(parents=True, exist_ok=True)
-    cfg, ckpt = _open_run(out, cfg, resume)
+    dist = _Dist(device)
+    if dist.main:
+        out.mkdir(parents=True, exist_ok=True)
+    cfg, ckpt = _open_run(out, cfg, resume, write=dist.main)
     torch.manual_seed(cfg.seed)
-    run = _Run(cfg, build_model(cfg, mano_root).to(device), device, out / "log.jsonl", max_steps)
+    model = build_model(cfg, mano_root)
+    if backbone_weights is not None:
+        load_backbone_weights(model, backbone_weights,
+                              ("pose_backbone",) if stage == "pose" else
+                              ("shape_backbone",) if stage == "sdf" else ("pose_backbone", "shape_backbone"))
+    if pose_weights is not None:
+        load_pose_weights(model, pose_weights)
+    stage_trainable(model, stage)
+    run = _Run(cfg, model.to(dist.device), dist, out / "log.jsonl", max_steps, stage, amp)
     if ckpt is not None:
         run.restore(ckpt, out)
-    _trim_log(run.log_path, run.step)
+    if dist.main:
+        _trim_log(run.log_path, run.step)
     store = SampleStore(find_file(data, split, "h5", store_path))
     ds = GsdfDataset(data, find_file(data, split, "json", annotations), cfg, store, augment=True, seed=cfg.seed,
                      images=images, split=split, cache=cache)
     wrapped, failures = _Skipping(ds), dict(ds.skipped)
+    sampler = ShardedShuffle(len(wrapped), dist.world, dist.rank, cfg.seed)
     for epoch in range(run.epoch, cfg.epochs):
         ds.epoch = epoch
-        loader = DataLoader(wrapped, cfg.batch_size, shuffle=True, collate_fn=_collate, num_workers=workers,
-                            generator=torch.Generator().manual_seed(cfg.seed * 100003 + epoch))
-        run.train_epoch(loader, epoch, failures)
-        if run.epoch % cfg.save_every == 0 or run.epoch == cfg.epochs or run.stopped:
+        sampler.set_epoch(epoch)
+        loader = DataLoader(wrapped, cfg.batch_size, sampler=sampler, collate_fn=_collate, num_workers=workers)
+        run.train_epoch(loader, epoch, failures, progress and dist.main)
+        if dist.main and (run.epoch % cfg.save_every == 0 or run.epoch == cfg.epochs or run.stopped):
             save_checkpoint(out / "checkpoints" / "last.pt", **run.state())
-        if failures:
+        if failures and dist.main:
             write_json_atomic(out / "failures.json", failures, indent=1)
         if run.stopped:
             break
-    return export_weights(run.model, out / "model.pt")
+    path = export_weights(run.model, out / "model.pt") if dist.main else out / "model.pt"
+    if dist.world > 1:
+        torch.distributed.barrier()
+    return path
 
 
 class _Run:
     """Model, optimiser, schedule and counters of one training run."""
 
-    def __init__(self, cfg: GsdfConfig, model: GSDFNet, device, log_path: Path, max_steps: int | None):
-        self.cfg, self.model, self.device, self.log_path, self.max_steps = cfg, model, device, log_path, max_steps
-        self.opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    def __init__(self, cfg: GsdfConfig, model: GSDFNet, dist: _Dist, log_path: Path, max_steps: int | None,
+                 stage: str = "joint", amp: bool = False):
+        self.cfg, self.model, self.dist, self.log_path, self.max_steps = cfg, model, dist, log_path, max_steps
+        self.device, self.stage, self.amp = dist.device, stage, amp
+        self.net = dist.wrap(model, find_unused=cfg.pose_warmup_epochs > 0 and stage == "joint")
+        self.opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.lr)
         self.sched = torch.optim.lr_scheduler.MultiStepLR(self.opt, cfg.lr_decay_epochs, cfg.lr_decay_factor)
         self.epoch, self.step, self.gen = 0, 0, torch.Generator().manual_seed(cfg.seed)
 
@@ -153,27 +332,41 @@ class _Run:
         return dict(config=self.cfg.to_dict(), model=self.model.state_dict(), optimizer=self.opt.state_dict(),
                     scheduler=self.sched.state_dict(), epoch=self.epoch, step=self.step,
                     generator=self.gen.get_state(), mano=mano_fingerprint(self.model.mano),
-                    version=CHECKPOINT_VERSION)
+                    version=CHECKPOINT_VERSION, stage=self.stage)
 
-    def train_epoch(self, loader, epoch: int, failures: dict) -> None:
-        """One pass over ``loader``; appends one log line per step."""
-        self.model.train()
-        pose_only = epoch < self.cfg.pose_warmup_epochs
-        with open(self.log_path, "a") as log:
-            for batch, bad in tqdm(loader, desc=f"gsdf epoch {epoch + 1}/{self.cfg.epochs}", leave=False):
+    def train_step(self, batch: dict, epoch: int) -> dict:
+        """One optimiser step on ``batch`` (already on the device); returns the loss terms."""
+        pose_only = self.stage == "pose" or epoch < self.cfg.pose_warmup_epochs
+        cast = (torch.autocast("cuda", dtype=torch.bfloat16) if self.amp else nullcontext())
+        with cast:
+            out = self.net(batch, pose_only, joints_only=self.stage == "pose")
+        out = {k: (v.float() if torch.is_tensor(v) else v) for k, v in out.items()}
+        loss, terms = gsdf_loss(out, batch, self.cfg, self.gen, epoch=epoch, stage=self.stage)
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        self.step += 1
+        return terms
+
+    def train_epoch(self, loader, epoch: int, failures: dict, progress: bool = True) -> None:
+        """One pass over ``loader``; rank 0 appends one log line per step."""
+        self.net.train()
+        log = open(self.log_path, "a") if self.dist.main else None
+        try:
+            for batch, bad in tqdm(loader, desc=f"gsdf epoch {epoch + 1}/{self.cfg.epochs}", leave=False,
+                                   disable=not progress):
                 failures.update(bad)
                 if batch is None:
                     continue
-                batch = to_device(batch, self.device)
-                loss, terms = gsdf_loss(self.model(batch, pose_only), batch, self.cfg, self.gen)
-                self.opt.zero_grad(set_to_none=True)
-                loss.backward()
-                self.opt.step()
-                self.step += 1
-                line = {"epoch": epoch, "step": self.step, "lr": self.opt.param_groups[0]["lr"], **terms}
-                log.write(json.dumps(line) + "\n")
+                terms = self.train_step(to_device(batch, self.device), epoch)
+                if log is not None:
+                    line = {"epoch": epoch, "step": self.step, "lr": self.opt.param_groups[0]["lr"], **terms}
+                    log.write(json.dumps(line) + "\n")
                 if self.stopped:
                     break
+        finally:
+            if log is not None:
+                log.close()
         self.sched.step()
         self.epoch = epoch + 1
 
