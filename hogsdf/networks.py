@@ -283,6 +283,8 @@ class DistBatchNorm2d(nn.BatchNorm2d):
     ``nn.SyncBatchNorm`` refuses to run. Every process must hold the same number of items."""
 
     def forward(self, x):
+        import warnings
+
         import torch.distributed as dist
         from torch.distributed.nn.functional import all_reduce
 
@@ -290,8 +292,10 @@ class DistBatchNorm2d(nn.BatchNorm2d):
             return super().forward(x)
         world = dist.get_world_size()
         n = x.numel() // x.shape[1] * world
-        mean = all_reduce(x.mean((0, 2, 3))) / world
-        sq = all_reduce((x * x).mean((0, 2, 3))) / world
+        with warnings.catch_warnings():  # deprecated, but the differentiable all-reduce we need
+            warnings.simplefilter("ignore", FutureWarning)
+            stats = all_reduce(torch.stack([x.mean((0, 2, 3)), (x * x).mean((0, 2, 3))])) / world
+        mean, sq = stats[0], stats[1]
         var = sq - mean * mean
         with torch.no_grad():
             m = self.momentum

@@ -310,7 +310,10 @@ class _Run:
                  stage: str = "joint", amp: bool = False):
         self.cfg, self.model, self.dist, self.log_path, self.max_steps = cfg, model, dist, log_path, max_steps
         self.device, self.stage, self.amp = dist.device, stage, amp
-        self.net = dist.wrap(model, find_unused=cfg.pose_warmup_epochs > 0 and stage == "joint")
+        # Parameters without a gradient in a step (the pose warm-up skips the decoders; heads on
+        # the stride-8 map leave the pose backbone's last stages unused) need DDP's search.
+        unused = (stage == "joint" and cfg.pose_warmup_epochs > 0) or "s8" in (cfg.pose_map, cfg.center_map_name)
+        self.net = dist.wrap(model, find_unused=unused)
         self.opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.lr)
         self.sched = torch.optim.lr_scheduler.MultiStepLR(self.opt, cfg.lr_decay_epochs, cfg.lr_decay_factor)
         self.epoch, self.step, self.gen = 0, 0, torch.Generator().manual_seed(cfg.seed)

@@ -305,3 +305,93 @@ def test_cli_selects_the_ablation_variants(data_dir, mano_root, tmp_path):
                  "--obj-feature", "center", "--visual-features", "global"]) == 0
     cfg = torch.load(run / "model.pt", map_location="cpu", weights_only=False)["config"]
     assert (cfg["hand_feature"], cfg["obj_feature"], cfg["local_features"]) == ("wrist", "center", False)
+
+
+def _state(path):
+    return torch.load(path, map_location="cpu", weights_only=False)["model"]
+
+
+def test_two_stages_pose_then_sdf_with_the_pose_network_frozen(data_dir, mano_root, tmp_path):
+    from hogsdf import train as T
+
+    cfg = _cfg(sharing="symmetric", epochs=1)
+    pose = T.train(data_dir, cfg, tmp_path / "pose", stage="pose", mano_root=mano_root, max_steps=2,
+                   progress=False)
+    lines = [json.loads(ln) for ln in (tmp_path / "pose" / "log.jsonl").read_text().splitlines()]
+    assert {"joints", "ordinal", "total"} == set(lines[0]) - {"epoch", "step", "lr"}
+    p0 = _state(pose)
+    torch.manual_seed(cfg.seed)
+    init = T.build_model(cfg, mano_root).state_dict()
+    conv0 = {n: f"{n}_backbone.stages.0.0.0.weight" for n in ("pose", "shape")}
+    assert not torch.equal(p0[conv0["pose"]], init[conv0["pose"]])          # trained
+    assert torch.equal(p0[conv0["shape"]], init[conv0["shape"]])            # not part of the stage
+
+    # One SDF-stage step by hand: the frozen part gets no gradient, the rest does.
+    model = T.build_model(cfg, mano_root)
+    T.load_pose_weights(model, pose)
+    T.stage_trainable(model, "sdf")
+    model.train()
+    batch = torch.utils.data.default_collate([_dataset(data_dir, cfg, False)[i] for i in range(2)])
+    loss, terms = T.gsdf_loss(model(batch), batch, cfg, stage="sdf")
+    loss.backward()
+    assert "joints" not in terms and {"hand_sdf", "obj_sdf", "center"} <= set(terms)
+    for name, part in model.pose_parts().items():
+        assert not part.training and all(p.grad is None and not p.requires_grad for p in part.parameters())
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in model.shape_backbone.parameters())
+
+    # The whole stage through the CLI: the pose network (weights and batch-norm statistics) does not change.
+    from cli.hogsdf_main import main
+
+    run = tmp_path / "sdf"
+    assert main(["train", "--data", str(data_dir), "--out", str(run), "--mano-root", str(mano_root),
+                 "--stage", "sdf", "--max-steps", "2", "--epochs", "1", "--batch-size", "2",
+                 "--no-progress"]) == 1                                   # needs --pose-weights
+    s = T.train(data_dir, cfg, run, stage="sdf", pose_weights=pose, mano_root=mano_root, max_steps=2,
+                progress=False)
+    s1 = _state(s)
+    pose_keys = [k for k in p0 if k.startswith(("pose_backbone.", "hand_head."))]
+    assert pose_keys and all(torch.equal(s1[k], p0[k]) for k in pose_keys)
+    assert not torch.equal(s1[conv0["shape"]], p0[conv0["shape"]])
+
+
+def _ddp_worker(rank, world, port, data_dir, mano_root, out, cfg_kw):
+    import os
+
+    from hogsdf.train import train
+
+    torch.set_num_threads(1)
+    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank),
+                      MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    try:
+        train(data_dir, _cfg(**cfg_kw), out, mano_root=mano_root, max_steps=1, progress=False)
+    finally:
+        torch.distributed.destroy_process_group()
+
+
+def test_two_processes_step_like_one_with_the_whole_batch(data_dir, mano_root, tmp_path):
+    """2 gloo processes x 1 pair per step == 1 process x 2 pairs (DDP, synchronised batch norm)."""
+    import socket
+
+    import torch.multiprocessing as mp
+
+    from hogsdf.train import build_model, train
+
+    kw = dict(num_classes=0, epochs=1, color_aug=0.0)
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    mp.spawn(_ddp_worker, args=(2, port, data_dir, mano_root, tmp_path / "ddp", {**kw, "batch_size": 1}),
+             nprocs=2, join=True)
+    one = train(data_dir, _cfg(**kw, batch_size=2), tmp_path / "one", mano_root=mano_root, max_steps=1,
+                progress=False)
+    a, b = _state(tmp_path / "ddp" / "model.pt"), _state(one)
+    torch.manual_seed(0)
+    init = build_model(_cfg(**kw), mano_root).state_dict()
+    assert a.keys() == b.keys()
+    for k in a:
+        if a[k].is_floating_point():
+            torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-5, msg=k)
+    # The step moved the weights and the batch-norm statistics (so the comparison means something).
+    assert not torch.equal(a["shape_backbone.stages.0.0.0.weight"], init["shape_backbone.stages.0.0.0.weight"])
+    assert not torch.equal(a["shape_backbone.stages.0.0.1.running_mean"],
+                           init["shape_backbone.stages.0.0.1.running_mean"])
