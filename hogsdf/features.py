@@ -11,6 +11,8 @@ ablation is the first 6 values). Object feature (72 = 3 + 3 + 21 x 3 + 3): the p
 point relative to the object centre, relative to each of the 21 joints, and in the wrist
 frame. Ablations (Tables 1-2): ``none`` (the point only), ``wrist`` (hand: point + wrist
 frame), ``center`` (object: point + relative to the centre), ``center_joints`` (69).
+The 51 / 72 features are the paper's (Eq. 3 / 5); the release's yaml files train with
+``hkine6`` / ``okine6``, which are ``wrist`` and ``center`` here (the ``paper-*`` recipes).
 """
 
 from __future__ import annotations
