@@ -58,7 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--backbone-weights", default=None,
                    help="local ResNet-18 state dict in torchvision's key layout initialising the "
                         "backbones that train (nothing is downloaded) (default: none, from scratch)")
-    t.add_argument("--amp", action="store_true", help="bfloat16 mixed precision, CUDA only (default: off)")
+    t.add_argument("--amp", action="store_true", help="float16 mixed precision with loss scaling, CUDA only (default: off)")
     t.add_argument("--no-progress", action="store_true", help="hide the progress bar (default: shown)")
     _common_io(t, split="train")
     t.add_argument("--store", default=None, help="HDF5 sample store (default: found under --data by split)")

@@ -254,7 +254,7 @@ def train(data: str | Path, cfg: GsdfConfig, out: str | Path, device: str = "cpu
     stage : ``joint``, ``pose`` or ``sdf`` (module docstring); ``sdf`` needs ``pose_weights``.
     pose_weights : a ``--stage pose`` run's ``model.pt``, loaded and frozen in the ``sdf`` stage.
     backbone_weights : torchvision ResNet-18 state dict initialising the backbones that train.
-    amp : bfloat16 autocast (CUDA only).
+    amp : float16 autocast with loss scaling (CUDA only).
     """
     if stage not in STAGES:
         raise HoprepError(f"stage must be one of {STAGES}, not {stage!r}")
@@ -317,6 +317,7 @@ class _Run:
         self.opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=cfg.lr)
         self.sched = torch.optim.lr_scheduler.MultiStepLR(self.opt, cfg.lr_decay_epochs, cfg.lr_decay_factor)
         self.epoch, self.step, self.gen = 0, 0, torch.Generator().manual_seed(cfg.seed)
+        self.scaler = torch.amp.GradScaler("cuda") if amp else None
 
     @property
     def stopped(self) -> bool:
@@ -340,14 +341,20 @@ class _Run:
     def train_step(self, batch: dict, epoch: int) -> dict:
         """One optimiser step on ``batch`` (already on the device); returns the loss terms."""
         pose_only = self.stage == "pose" or epoch < self.cfg.pose_warmup_epochs
-        cast = (torch.autocast("cuda", dtype=torch.bfloat16) if self.amp else nullcontext())
+        # float16 (10-bit mantissa: a 256-px projection within 0.1 px) with loss scaling.
+        cast = torch.autocast("cuda", dtype=torch.float16) if self.amp else nullcontext()
         with cast:
             out = self.net(batch, pose_only, joints_only=self.stage == "pose")
         out = {k: (v.float() if torch.is_tensor(v) else v) for k, v in out.items()}
         loss, terms = gsdf_loss(out, batch, self.cfg, self.gen, epoch=epoch, stage=self.stage)
         self.opt.zero_grad(set_to_none=True)
-        loss.backward()
-        self.opt.step()
+        if self.scaler is None:
+            loss.backward()
+            self.opt.step()
+        else:
+            self.scaler.scale(loss).backward()
+            self.scaler.step(self.opt)
+            self.scaler.update()
         self.step += 1
         return terms
 

@@ -225,3 +225,39 @@ def test_backbone_weights_from_a_torchvision_layout_file(tmp_path):
     torch.save(sd, path)
     with pytest.raises(InputError, match="resnet18.pth"):
         load_backbone_weights(model, path)
+
+
+def test_describe_through_both_command_names(capsys):
+    from cli.hoeval_main import main as hoeval_main
+    from cli.hogsdf_main import main as hogsdf_main
+
+    assert hogsdf_main(["describe", "--config", "paper-obman"]) == 0
+    text = capsys.readouterr().out
+    assert "34,852,074" in text and "trainable in the sdf stage: 19,134,314" in text
+    assert hoeval_main(["gsdf", "describe", "--config", "paper-obman"]) == 0
+    assert capsys.readouterr().out == text
+
+
+def test_metrics_and_pipeline_do_not_import_the_model():
+    import subprocess
+    import sys
+
+    code = ("import sys, hoeval.metrics, hoeval.score, hoprep.pipeline.build; "
+            "print(sorted(m for m in sys.modules if m.startswith('hogsdf') or m == 'torch'))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
+def test_train_refuses_inconsistent_options(tmp_path):
+    from hoprep.errors import HoprepError
+    from hogsdf.train import train
+
+    cfg = get_config("tiny")
+    with pytest.raises(HoprepError, match="--device cuda"):
+        train(tmp_path, cfg, tmp_path / "run", amp=True)
+    with pytest.raises(HoprepError, match="pose-weights"):
+        train(tmp_path, cfg, tmp_path / "run", stage="sdf")
+    with pytest.raises(HoprepError, match="pose-weights"):
+        train(tmp_path, cfg, tmp_path / "run", stage="pose", pose_weights=tmp_path / "p.pt")
+    with pytest.raises(HoprepError, match="stage"):
+        train(tmp_path, cfg, tmp_path / "run", stage="both")
