@@ -326,6 +326,8 @@ class _Run:
     def restore(self, ckpt: dict, out: Path) -> None:
         if ckpt.get("mano") != mano_fingerprint(self.model.mano):
             raise HoprepError(f"{out}: the checkpoint was trained with another MANO model")
+        if ckpt.get("stage", "joint") != self.stage:
+            raise HoprepError(f"{out}: the run is a --stage {ckpt.get('stage', 'joint')} run, not {self.stage}")
         self.model.load_state_dict(ckpt["model"])
         self.opt.load_state_dict(ckpt["optimizer"])
         self.sched.load_state_dict(ckpt["scheduler"])
