@@ -4,7 +4,10 @@ Backbone sharing (Sec. 3.5): ``single`` - one backbone feeds the pose heads and 
 features (its stride-32 map); ``symmetric`` - a pose backbone and a shape backbone of the
 same kind, the SDF features from the shape backbone's stride-32 map; ``asymmetric`` - as
 symmetric, but the shape branch fuses its stride-8 and stride-32 maps (an upsampling neck),
-so that the geometry-aligned local features come from a finer map.
+so that the geometry-aligned local features come from a finer map. ``sdf_neck="unet"`` (the
+release) makes the SDF map one x2 deconvolution of the shape backbone's stride-32 map instead.
+The pose network (pose backbone and joint head, :meth:`GSDFNet.pose_parts`) can be frozen
+(:meth:`GSDFNet.freeze_pose`) for the release's second training stage.
 
 The joint heatmaps give 2.5-D coordinates; depth is relative to the wrist's depth
 (``root_depth``), which the reference takes from the ground truth at test time too. The
@@ -120,7 +123,7 @@ class GSDFNet(nn.Module):
             shape_feats = pose_feats if t == 1 else self.pose_backbone(flat)
         else:
             shape_feats = self.shape_backbone(flat)
-        fmap = self.neck(shape_feats if self.cfg.sharing == "asymmetric" else shape_feats["s32"])
+        fmap = self.neck(shape_feats if isinstance(self.neck, UpNeck) else shape_feats["s32"])
         fmap = fmap.reshape(b, t, *fmap.shape[1:])
         fmap = self.transformer(fmap) if self.transformer is not None else fmap[:, t // 2]
         stride, d, rng = 4, self.cfg.heatmap_size, self.cfg.depth_range_m
