@@ -58,6 +58,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--backbone-weights", default=None,
                    help="local ResNet-18 state dict in torchvision's key layout initialising the "
                         "backbones that train (nothing is downloaded) (default: none, from scratch)")
+    t.add_argument("--init-weights", default=None,
+                   help="gSDF weights initialising every part they have, e.g. a single-frame model "
+                        "for a paper-dexycb-video* run (default: none)")
     t.add_argument("--amp", action="store_true", help="float16 mixed precision with loss scaling, CUDA only (default: off)")
     t.add_argument("--no-progress", action="store_true", help="hide the progress bar (default: shown)")
     _common_io(t, split="train")
@@ -139,6 +142,7 @@ def run(args: argparse.Namespace) -> int:
                      mano_root=args.mano_root, max_steps=args.max_steps, workers=args.workers,
                      images=args.images, cache=args.cache_samples, stage=args.stage,
                      pose_weights=args.pose_weights, backbone_weights=args.backbone_weights,
+                     init_weights=args.init_weights,
                      amp=args.amp, progress=not args.no_progress)
         print(f"weights: {path}")
         return 0

@@ -10,7 +10,9 @@ skip at layer 2, tanh), point encodings ``hkine6`` / ``okine6`` (``hand_feature=
 ``obj_feature="center"``), no part classification, 2000 points per pair, ``clamp_dist`` 0.05,
 Adam lr 1e-4 halved at epochs 600 and 1200 of 1600, 64 pairs per GPU, cross-supervision from
 epoch 1201, SDF loss weights 0.5 / 0.5, centre loss 0.5 x MSE in metres; the pose network is
-trained first (``--stage pose``) and frozen. ``paper`` is ``paper-obman``.
+trained first (``--stage pose``) and frozen. ``paper`` is ``paper-obman``;
+``paper-dexycb-video3`` / ``-video5`` add the release's video transformer
+(``hsdf_osdf_2net_video_pa``).
 ``tiny`` keeps every stage but shrinks all sizes so that it trains on 2 CPU cores.
 """
 
@@ -31,6 +33,7 @@ CENTER_LOSSES = ("net_sum", "mse_m")
 SDF_LOSSES = ("one_sided", "clamped")
 ORDINALS = ("views", "release")
 ROT_AUGS = ("uniform", "gauss")
+TRANSFORMERS = ("cells", "video")
 CENTER_BACKBONES = ("shape", "pose", "pose_detached")
 
 
@@ -65,7 +68,10 @@ class GsdfConfig:
     local_features: bool = True         # geometry-aligned (pixel-aligned) visual features
     transformer_layers: int = 0         # 0: no feature refinement
     transformer_heads: int = 4
-    num_frames: int = 1                 # 3 for the video variant (DexYCB layout)
+    num_frames: int = 1                 # 3 or 5 for the video variant (DexYCB layout)
+    # "cells": one encoder over the cells of all frames (FeatureTransformer); "video": the
+    # release's spatial-then-temporal VideoTransformer (heads of width 256).
+    transformer: str = "cells"
     # SDF feature map: "" = by ``sharing`` (asymmetric: stride-8 + stride-32 fused, at stride 8;
     # else a 1x1 conv of the stride-32 map); "unet" = the release's UNet(C32, C32/2, 1): one x2
     # deconvolution of the stride-32 map (stride 16).
@@ -134,7 +140,8 @@ class GsdfConfig:
             (self.image_size % 32 == 0 and self.image_size >= 32, "image_size must be a multiple of 32"),
             (self.heatmap_size * 4 == self.image_size, "heatmap_size must be image_size / 4 (stride-4 heatmaps)"),
             (self.num_points >= 4 and self.num_points % 4 == 0, "num_points must be a multiple of 4"),
-            (self.num_frames in (1, 3), "num_frames must be 1 or 3"),
+            (self.num_frames in (1, 3, 5), "num_frames must be 1, 3 or 5"),
+            (self.transformer in TRANSFORMERS, f"transformer must be one of {TRANSFORMERS}"),
             (self.kine_source in ("pred", "gt"), "kine_source must be 'pred' or 'gt'"),
             (self.mesh_resolution >= 8, "mesh_resolution must be >= 8"),
             (0.0 <= self.pose_warmup < 1.0, "pose_warmup must be a fraction in [0, 1)"),
@@ -226,8 +233,18 @@ def _paper(dataset: str) -> GsdfConfig:
     )
 
 
+def _paper_video(frames: int) -> GsdfConfig:
+    # playground/hsdf_osdf_2net_video_pa (yaml dexycbs0_{3,5}frames_*): the DexYCB recipe with
+    # a VideoTransformer(image_size 16, depth 8, dim_head 256) over the frames' SDF maps and
+    # 16 pairs per GPU.
+    cfg = _paper("dexycb")
+    return dataclasses.replace(cfg, name=f"paper-dexycb-video{frames}", num_frames=frames, transformer="video",
+                               transformer_layers=8, transformer_heads=4, batch_size=16)
+
+
 CONFIGS = {"tiny": _tiny, "small": _small, "paper-obman": lambda: _paper("obman"),
-           "paper-dexycb": lambda: _paper("dexycb"), "paper": lambda: _paper("obman")}
+           "paper-dexycb": lambda: _paper("dexycb"), "paper": lambda: _paper("obman"),
+           "paper-dexycb-video3": lambda: _paper_video(3), "paper-dexycb-video5": lambda: _paper_video(5)}
 
 
 def get_config(name: str, **overrides) -> GsdfConfig:

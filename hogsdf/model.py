@@ -24,8 +24,8 @@ from torch import nn
 from hogsdf import features as feats
 from hogsdf.config import GsdfConfig
 from hogsdf.kinematics import TorchMano, inverse_kinematics
-from hogsdf.networks import (DeepSDFDecoder, FeatureTransformer, SDFDecoder, UpNeck, VolumeHead,
-                             _conv_bn, decode_volume, deconv_stack, make_backbone)
+from hogsdf.networks import (DeepSDFDecoder, FeatureTransformer, SDFDecoder, UpNeck, VideoTransformer,
+                             VolumeHead, _conv_bn, decode_volume, deconv_stack, make_backbone)
 
 _MEAN = (0.485, 0.456, 0.406)
 _STD = (0.229, 0.224, 0.225)
@@ -58,8 +58,13 @@ class GSDFNet(nn.Module):
         else:
             self.neck, self.map_stride = _conv_bn(ch["s32"], cmap, 1), 32
         cells = (cfg.image_size // self.map_stride) ** 2
-        self.transformer = (FeatureTransformer(cmap, cells, cfg.num_frames, cfg.transformer_layers,
-                                               cfg.transformer_heads) if cfg.transformer_layers else None)
+        if not cfg.transformer_layers:
+            self.transformer = None
+        elif cfg.transformer == "video":
+            self.transformer = VideoTransformer(cmap, cells, cmap, cfg.transformer_layers, cfg.transformer_heads)
+        else:
+            self.transformer = FeatureTransformer(cmap, cells, cfg.num_frames, cfg.transformer_layers,
+                                                  cfg.transformer_heads)
         self.encoder = nn.Linear(cmap + (4 if cfg.local_features else 0), cfg.sdf_latent)
         decoder = DeepSDFDecoder if cfg.decoder == "deepsdf" else SDFDecoder
         self.hand_decoder = decoder(cfg.sdf_latent + cfg.hand_feature_dim, cfg.decoder_dims,

@@ -319,3 +319,59 @@ def convert_dist_batchnorm(module: nn.Module) -> nn.Module:
         else:
             convert_dist_batchnorm(child)
     return module
+
+
+class _PreNormBlock(nn.Module):
+    """Pre-norm transformer layer: ``x + attn(LN(x))``, then ``x + mlp(LN(x))``; attention with
+    ``heads`` heads of width ``head_dim`` (q, k, v without bias), GELU MLP."""
+
+    def __init__(self, dim: int, heads: int, head_dim: int, mlp: int):
+        super().__init__()
+        self.heads, self.head_dim = heads, head_dim
+        self.norm1, self.norm2 = nn.LayerNorm(dim), nn.LayerNorm(dim)
+        self.qkv = nn.Linear(dim, 3 * heads * head_dim, bias=False)
+        self.proj = nn.Linear(heads * head_dim, dim)
+        self.mlp = nn.Sequential(nn.Linear(dim, mlp), nn.GELU(), nn.Linear(mlp, dim))
+
+    def forward(self, x):
+        b, n, _ = x.shape
+        q, k, v = self.qkv(self.norm1(x)).reshape(b, n, 3, self.heads, self.head_dim).permute(2, 0, 3, 1, 4)
+        att = nn.functional.scaled_dot_product_attention(q, k, v)
+        x = x + self.proj(att.transpose(1, 2).reshape(b, n, -1))
+        return x + self.mlp(self.norm2(x))
+
+
+class _PreNormEncoder(nn.Module):
+    def __init__(self, dim: int, depth: int, heads: int, head_dim: int, mlp: int):
+        super().__init__()
+        self.layers = nn.ModuleList(_PreNormBlock(dim, heads, head_dim, mlp) for _ in range(depth))
+        self.norm = nn.LayerNorm(dim)
+
+    def forward(self, x):
+        for layer in self.layers:
+            x = layer(x)
+        return self.norm(x)
+
+
+class VideoTransformer(nn.Module):
+    """The release's video transformer (``hsdf_osdf_2net_video_pa``): each cell of each
+    frame's map embedded linearly, plus a learned position embedding shared by the frames; a
+    spatial encoder over the cells of each frame, then a temporal encoder over the frames of
+    each cell (``depth`` pre-norm layers each, ``heads`` heads of width ``head_dim``, MLP
+    ``4 x dim``, a final LayerNorm). Input (B, T, C, h, w); output the middle frame's refined
+    map (B, dim, h, w)."""
+
+    def __init__(self, channels: int, cells: int, dim: int = 256, depth: int = 8, heads: int = 4,
+                 head_dim: int = 256):
+        super().__init__()
+        self.embed = nn.Linear(channels, dim)
+        self.pos = nn.Parameter(torch.randn(1, 1, cells, dim))
+        self.spatial = _PreNormEncoder(dim, depth, heads, head_dim, 4 * dim)
+        self.temporal = _PreNormEncoder(dim, depth, heads, head_dim, 4 * dim)
+
+    def forward(self, maps):
+        b, t, c, h, w = maps.shape
+        x = self.embed(maps.flatten(3).transpose(2, 3)) + self.pos                  # (B, T, hw, d)
+        x = self.spatial(x.flatten(0, 1)).reshape(b, t, h * w, -1)
+        x = self.temporal(x.transpose(1, 2).flatten(0, 1)).reshape(b, h * w, t, -1)
+        return x[:, :, t // 2].transpose(1, 2).reshape(b, -1, h, w)

@@ -97,6 +97,21 @@ def load_pose_weights(model: GSDFNet, path: str | Path) -> None:
     model.freeze_pose()
 
 
+def load_init_weights(model: GSDFNet, path: str | Path) -> list[str]:
+    """Initialise every part present in a gSDF weights file (the release starts its video
+    model from a trained single-frame model: all parts but the transformer). Returns the parts
+    left at their initial values; a tensor of another shape is one error naming the file."""
+    path = Path(path)
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)["model"]
+        missing, unexpected = model.load_state_dict(state, strict=False)
+    except (OSError, RuntimeError, KeyError, TypeError) as exc:
+        raise InputError(path, f"does not fit the config {model.cfg.name!r} ({str(exc).splitlines()[0]})") from exc
+    if unexpected:
+        raise InputError(path, f"has parameters the config {model.cfg.name!r} lacks, e.g. {unexpected[:3]}")
+    return sorted({k.split(".")[0] for k in missing})
+
+
 def stage_trainable(model: GSDFNet, stage: str) -> None:
     """Mark the parameters the stage trains (``pose``: the pose network only; ``sdf``: all but
     the pose network, which :func:`load_pose_weights` froze; ``joint``: all)."""
@@ -236,8 +251,8 @@ def _open_run(out: Path, cfg: GsdfConfig, resume: bool, write: bool = True):
 def train(data: str | Path, cfg: GsdfConfig, out: str | Path, device: str = "cpu", resume: bool = False,
           annotations=None, store_path=None, split: str = "train", mano_root=None,
           max_steps: int | None = None, workers: int = 0, images=None, cache: bool = False,
-          stage: str = "joint", pose_weights=None, backbone_weights=None, amp: bool = False,
-          progress: bool = True) -> Path:
+          stage: str = "joint", pose_weights=None, backbone_weights=None, init_weights=None,
+          amp: bool = False, progress: bool = True) -> Path:
     """Train gSDF on a ``build-sdf-samples`` output; return the path of ``model.pt``.
 
     Parameters
@@ -254,6 +269,8 @@ def train(data: str | Path, cfg: GsdfConfig, out: str | Path, device: str = "cpu
     stage : ``joint``, ``pose`` or ``sdf`` (module docstring); ``sdf`` needs ``pose_weights``.
     pose_weights : a ``--stage pose`` run's ``model.pt``, loaded and frozen in the ``sdf`` stage.
     backbone_weights : torchvision ResNet-18 state dict initialising the backbones that train.
+    init_weights : a gSDF weights file initialising every part it has (after ``backbone_weights``,
+        before ``pose_weights``), e.g. a single-frame model for the video variant.
     amp : float16 autocast with loss scaling (CUDA only).
     """
     if stage not in STAGES:
@@ -273,6 +290,8 @@ def train(data: str | Path, cfg: GsdfConfig, out: str | Path, device: str = "cpu
         load_backbone_weights(model, backbone_weights,
                               ("pose_backbone",) if stage == "pose" else
                               ("shape_backbone",) if stage == "sdf" else ("pose_backbone", "shape_backbone"))
+    if init_weights is not None:
+        load_init_weights(model, init_weights)
     if pose_weights is not None:
         load_pose_weights(model, pose_weights)
     stage_trainable(model, stage)

@@ -261,3 +261,40 @@ def test_train_refuses_inconsistent_options(tmp_path):
         train(tmp_path, cfg, tmp_path / "run", stage="pose", pose_weights=tmp_path / "p.pt")
     with pytest.raises(HoprepError, match="stage"):
         train(tmp_path, cfg, tmp_path / "run", stage="both")
+
+
+def _encoder(dim=256, depth=8, inner=1024, mlp=1024):  # pre-norm layers + the final LayerNorm
+    layer = 2 * dim + dim * 3 * inner + (inner * dim + dim) + 2 * dim + (dim * mlp + mlp) + (mlp * dim + dim)
+    return depth * layer + 2 * dim
+
+
+@pytest.mark.parametrize("frames", [3, 5])
+def test_video_recipes_have_the_release_transformer(frames, tmp_path):
+    from hogsdf.train import build_model, count_parameters, export_weights, load_init_weights
+
+    cfg = get_config(f"paper-dexycb-video{frames}")
+    assert (cfg.num_frames, cfg.batch_size, cfg.recon_scale) == (frames, 16, 6.2)
+    model = build_model(cfg)
+    c = count_parameters(model)
+    # VideoTransformer(image_size 16, depth 8, heads 4, dim_head 256): embedding, position, two encoders.
+    assert c["parts"]["transformer"] == (256 * 256 + 256) + 256 * 256 + 2 * _encoder()
+    assert c["total"] == 34_852_074 + c["parts"]["transformer"]
+    # Initialised from a single-frame model: everything but the transformer.
+    single = export_weights(build_model(get_config("paper-dexycb")), tmp_path / "single.pt")
+    assert load_init_weights(model, single) == ["transformer"]
+    with pytest.raises(InputError, match="single.pt"):
+        load_init_weights(build_model(get_config("paper-obman", sdf_latent=128)), single)
+
+
+def test_video_transformer_refines_the_middle_frame_from_its_neighbours():
+    from hogsdf.networks import VideoTransformer
+
+    torch.manual_seed(0)
+    vt = VideoTransformer(8, 16, dim=8, depth=2, heads=2, head_dim=4).eval()
+    clip = torch.randn(2, 3, 8, 4, 4)
+    out = vt(clip)
+    assert out.shape == (2, 8, 4, 4)
+    other = clip.clone()
+    other[:, 0] += 1.0
+    assert not torch.allclose(vt(other), out)
+    assert torch.allclose(vt(clip[:1]), out[:1], atol=1e-6)        # items do not mix
