@@ -41,12 +41,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="hand kinematic feature (gSDF Table 1: point only, wrist frame, all 16 joint "
                         "frames) (default: the config's: kine; wrist = the release's hkine6 in paper-*)")
     t.add_argument("--obj-feature", default=None, choices=["none", "center", "center_joints", "kine"],
-                   help="object kinematic feature (gSDF Table 2) (default: the config's: kine; center = the release's okine6 in paper-*)")
+                   help="object kinematic feature (gSDF Table 2) (default: the config's: kine; "
+                        "center = the release's okine6 in paper-*)")
     t.add_argument("--visual-features", default=None, choices=["global", "local"],
                    help="visual features fed to the decoders (gSDF Table 3) (default: the config's, local)")
     t.add_argument("--batch-size", type=int, default=None, help="pairs per batch (default: the config's)")
     t.add_argument("--recon-scale", type=float, default=None,
-                   help="network frame = (x - wrist) * recon_scale / 2, x in metres (default: the config's: 6.5; paper-obman 7.0, paper-dexycb 6.2)")
+                   help="network frame = (x - wrist) * recon_scale / 2, x in metres (default: the "
+                        "config's: 6.5; paper-obman 7.0, paper-dexycb 6.2)")
     t.add_argument("--seed", type=int, default=None, help="run seed (default: the config's, 0)")
     t.add_argument("--max-steps", type=int, default=None, help="stop after this many steps (default: none)")
     t.add_argument("--workers", type=int, default=0, help="data loader processes (default: 0, in-process)")
