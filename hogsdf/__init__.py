@@ -21,7 +21,7 @@ def setup_torch(device: str = "cpu", threads: int | None = None) -> None:
     try:
         import torch
     except ImportError as exc:
-        raise HoprepError("hoeval gsdf needs PyTorch: pip install 'hoprep[model]'") from exc
+        raise HoprepError("hogsdf needs PyTorch: pip install 'hoprep[model]'") from exc
     if device == "cuda" and not torch.cuda.is_available():
         raise HoprepError("--device cuda given but torch sees no CUDA device")
     if device not in ("cpu", "cuda"):

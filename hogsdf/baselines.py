@@ -79,7 +79,7 @@ def write_baseline(pred_dir: str | Path, out_dir: str | Path, train_gt_dir: str 
 
     Parameters
     ----------
-    pred_dir : a ``hoeval gsdf predict`` output (its ``hand_pose`` and ``obj_pose`` are used).
+    pred_dir : a ``hogsdf predict`` output (its ``hand_pose`` and ``obj_pose`` are used).
     out_dir : the baseline's prediction directory (same layout).
     train_gt_dir : ``hoprep export-gt`` of the training split (mean hand, mean object radius).
     hand : ``ik`` or ``mean`` (see the module docstring).

@@ -44,7 +44,7 @@ def resolve_weights(spec: str | Path) -> Path:
     sums = WEIGHTS_DIR / "SHA256SUMS"
     if not p.is_file() or not sums.is_file():
         raise HoprepError("no bundled gSDF weights in this installation; train them with "
-                          "`hoeval gsdf train --config tiny` and pass --weights RUN_DIR/model.pt")
+                          "`hogsdf train --config tiny` and pass --weights RUN_DIR/model.pt")
     want = dict(line.split()[::-1] for line in sums.read_text().splitlines() if line.strip())
     got = hashlib.sha256(p.read_bytes()).hexdigest()
     if want.get(p.name) != got:
