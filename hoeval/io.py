@@ -24,7 +24,7 @@ import numba
 import numpy as np
 import trimesh
 
-from hoprep.datasets.files import check_mesh, get_array, require_file
+from hoprep.datasets.files import check_mesh, get_array, read_obj, require_file
 from hoprep.errors import InputError
 from hoprep.geometry._arrays import bounds
 
@@ -71,6 +71,10 @@ class GtIndex:
     split: str
     ids: tuple[str, ...]
     annotations: dict
+    #: ids whose annotation cannot be used: ``{id: "<file>: <problem>"}`` (e.g. two annotations)
+    conflicts: dict = field(default_factory=dict)
+    #: the file the ids were read from (named when an id is refused)
+    ids_path: Path | None = None
 
 
 def _read_json(path: Path):
@@ -102,9 +106,28 @@ def read_gt_index(gt_dir: str | Path) -> GtIndex:
     coco = _read_json(ann_path)
     if not isinstance(coco, dict) or not isinstance(coco.get("annotations"), list):
         raise InputError(ann_path, "expected a COCO-style object with an 'annotations' list")
-    by_id = {str(a.get("file_name")): a for a in coco["annotations"] if isinstance(a, dict)}
+    by_id, conflicts = _annotations_by_id(coco["annotations"], ann_path)
     return GtIndex(root, str(info.get("dataset", "")), str(info.get("split", "")),
-                   tuple(sorted(set(ids))), by_id)
+                   tuple(sorted(set(ids))), by_id, conflicts, ids_path)
+
+
+def _annotations_by_id(annotations: list, path: Path) -> tuple[dict, dict]:
+    """The annotations by ``file_name``; an id annotated more than once goes to the conflicts.
+
+    Which of two annotations of one id is right cannot be told, so neither is used: that
+    sample's annotation-based metrics are NaN with a status naming the file and the id.
+    """
+    by_id: dict[str, dict] = {}
+    counts: dict[str, int] = {}
+    for a in annotations:
+        if isinstance(a, dict):
+            key = str(a.get("file_name"))
+            by_id[key] = a
+            counts[key] = counts.get(key, 0) + 1
+    conflicts = {k: f"{path}: {n} annotations with file_name {k!r}" for k, n in counts.items() if n > 1}
+    for k in conflicts:
+        del by_id[k]
+    return by_id, conflicts
 
 
 def _read_plain_obj(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
@@ -344,10 +367,16 @@ def load_mesh(path: str | Path, max_extent_m: float = MAX_EXTENT_M) -> Mesh:
             path.suffix.lower(), lambda _: None)(path)
         if plain is not None:
             verts, faces = plain
+        elif path.suffix.lower() == ".obj":
+            # hoprep's OBJ reader: the file's v/f records in order, any text encoding (trimesh
+            # guesses the encoding of a non-UTF-8 file with an optional package)
+            verts, faces = read_obj(path)
         else:
             # process=False / maintain_order: the file's vertices, not merged, not reordered.
             tm = trimesh.load(path, force="mesh", process=False, maintain_order=True)
             verts, faces = np.asarray(tm.vertices), np.asarray(tm.faces)
+    except InputError:
+        raise
     except Exception as exc:  # noqa: BLE001 - trimesh raises many types on bad files
         raise InputError(path, f"not a readable mesh ({type(exc).__name__}: {exc})") from exc
     if len(verts) == 0 or len(faces) == 0:
@@ -389,8 +418,9 @@ def load_gt_sample(index: GtIndex, id: str) -> Sample:
     gt.hand = _try(gt, "hand_mesh", lambda: load_mesh(index.root / "mesh_hand" / f"{id}.obj"))
     gt.obj = _try(gt, "obj_mesh", lambda: load_mesh(index.root / "mesh_obj" / f"{id}.obj"))
     if ann is None:
+        why = index.conflicts.get(id, f"{ann_path}: no annotation with file_name {id!r}")
         for item in ("joints", "center", "corners"):
-            gt.problems[item] = f"{ann_path}: no annotation with file_name {id!r}"
+            gt.problems[item] = why
         return gt
     gt.joints = _try(gt, "joints", lambda: _positions(ann, "hand_joints_3d", (21, 3), ann_path))
     gt.center = _try(gt, "center", lambda: _positions(ann, "obj_center_3d", (3,), ann_path))
@@ -398,21 +428,32 @@ def load_gt_sample(index: GtIndex, id: str) -> Sample:
     return gt
 
 
-def _mesh_file(pred_dir: Path, id: str, part: str) -> Path:
-    """The first existing ``sdf_mesh/ID_part`` file with a known suffix (``.ply`` if none)."""
-    for suffix in MESH_SUFFIXES:
-        path = pred_dir / "sdf_mesh" / f"{id}_{part}{suffix}"
-        if path.is_file():
-            return path
-    return pred_dir / "sdf_mesh" / f"{id}_{part}{MESH_SUFFIXES[0]}"
+def _mesh_file(pred_dir: Path, id: str, part: str) -> tuple[Path, list[Path]]:
+    """The first existing ``sdf_mesh/ID_part`` file with a known suffix (``.ply`` if none),
+    and the other existing ones (ignored)."""
+    found = [pred_dir / "sdf_mesh" / f"{id}_{part}{suffix}" for suffix in MESH_SUFFIXES]
+    found = [p for p in found if p.is_file()]
+    if not found:
+        return pred_dir / "sdf_mesh" / f"{id}_{part}{MESH_SUFFIXES[0]}", []
+    return found[0], found[1:]
+
+
+def _load_pred_mesh(pred: Sample, root: Path, id: str, part: str) -> Mesh | None:
+    """Load ``sdf_mesh/ID_part.*``; several files for one mesh: the first used, a warning."""
+    path, ignored = _mesh_file(root, id, part)
+    mesh = _try(pred, f"{part}_mesh", lambda: load_mesh(path))
+    if ignored and mesh is not None:
+        pred.problems[f"{part}_mesh"] = (f"warning: used {path.name}, ignored "
+                                         f"{', '.join(p.name for p in ignored)}")
+    return mesh
 
 
 def load_prediction(pred_dir: str | Path, id: str) -> Sample:
     """Load whatever the prediction directory holds for ``id`` (problems recorded)."""
     root = Path(pred_dir)
     pred = Sample()
-    pred.hand = _try(pred, "hand_mesh", lambda: load_mesh(_mesh_file(root, id, "hand")))
-    pred.obj = _try(pred, "obj_mesh", lambda: load_mesh(_mesh_file(root, id, "obj")))
+    pred.hand = _load_pred_mesh(pred, root, id, "hand")
+    pred.obj = _load_pred_mesh(pred, root, id, "obj")
     hand_path = root / "hand_pose" / f"{id}.json"
     pred.joints = _try(pred, "joints",
                        lambda: _positions(_read_json(hand_path), "joints", (21, 3), hand_path))

@@ -30,7 +30,7 @@ from hoeval.metrics.aggregate import summarize
 from hoeval.metrics.nn import one_thread
 from hoeval.metrics.sample import SampleContext
 from hoeval.metrics.surface import FSCORE_CURVE_MM
-from hoprep.io import write_json_atomic, write_text_atomic
+from hoprep.io import check_writable, json_text, write_files_atomic
 from hoprep.runner import Outcome, run_tasks, stage
 
 __all__ = ["score_sample", "ScoreTask", "ScoreResult", "score", "format_table"]
@@ -227,7 +227,9 @@ def score(pred_dir: str | Path, gt_dir: str | Path, out_dir: str | Path | None =
     families = select(metrics)
     unknown = sorted(prediction_ids(pred_dir) - set(index.ids))
     task = ScoreTask(index, pred_dir, conv, tuple(f.name for f in families))
-    run = run_tasks(task, list(index.ids), workers=workers, progress=progress, desc="samples")
+    check_writable(out if out is not None else pred_dir / "eval")  # fail before the first sample
+    run = run_tasks(task, list(index.ids), workers=workers, progress=progress, desc="samples",
+                    id_source=index.ids_path)
     names = [m for f in families for m in f.metric_names]
     rows = _rows(run.outcomes, names)
     summary = _summary(index, pred_dir, rows, families, conv, unknown, run)
@@ -236,9 +238,19 @@ def score(pred_dir: str | Path, gt_dir: str | Path, out_dir: str | Path | None =
         summary["fscore_curve"] = curve
     out = out if out is not None else pred_dir / "eval"
     csv_path, summary_path = out / "per_sample.csv", out / "summary.json"
-    write_text_atomic(csv_path, _csv_text(rows, names))
-    write_json_atomic(summary_path, summary, indent=1)
+    write_outputs(csv_path, _csv_text(rows, names), summary_path, summary)
     return ScoreResult(rows, summary, csv_path, summary_path)
+
+
+def write_outputs(csv_path: Path, csv_text: str, summary_path: Path, summary: dict) -> None:
+    """Write ``per_sample.csv`` and ``summary.json``: both are replaced, or neither is.
+
+    Raises
+    ------
+    hoprep.errors.OutputError
+        Naming the file that could not be written (no space left, read-only directory).
+    """
+    write_files_atomic({csv_path: csv_text, summary_path: json_text(summary, indent=1)})
 
 
 def _fmt(value) -> str:

@@ -33,3 +33,20 @@ class InputError(HoprepError):
 
 class UnsafePickleError(InputError):
     """A pickle asked for a global that the restricted unpickler does not allow."""
+
+
+class OutputError(HoprepError):
+    """An output file could not be written (no space left, read-only file system, ...).
+
+    Parameters
+    ----------
+    path : str or Path
+        The file (or directory) that could not be written.
+    problem : str
+        What went wrong, e.g. ``"no space left on device"``.
+    """
+
+    def __init__(self, path: str | Path, problem: str):
+        self.path = Path(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: cannot write: {problem}")

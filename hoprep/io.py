@@ -1,23 +1,64 @@
 """Atomic file output: write to a temporary file in the same directory, then rename.
 
 A run that is killed half-way never leaves a half-written file behind, and a file that
-already exists is only replaced once its successor is complete.
+already exists is only replaced once its successor is complete. A file that cannot be written
+(no space left, read-only file system) raises :class:`hoprep.errors.OutputError` naming it, and
+its temporary file is removed; the temporaries a killed process left are removed by the next
+run (:func:`remove_stale_temps`).
 """
 
 from __future__ import annotations
 
 import contextlib
+import errno
 import io
 import json
 import os
+import re
+import socket
 import tempfile
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterator, Mapping
 
 import numpy as np
 
+from hoprep.errors import OutputError
+
 _UMASK = os.umask(0)
 os.umask(_UMASK)
+
+
+# OSError numbers that mean "this file cannot be written here" (not a bug of the caller).
+_WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EFBIG, errno.EACCES,
+                           errno.EPERM})
+# Temporary files are named ``.STEM.PID-HOST.RANDOM.tmpSUFFIX``: a later run on the same host
+# can tell the ones of a dead process (stale, removed) from those of a running one (kept).
+_TEMP_NAME = re.compile(r"^\..+\.(\d+)-([A-Za-z0-9-]*)\.[a-z0-9_]{8}\.tmp(\.[^.]*)?$")
+
+
+def _host() -> str:
+    return re.sub(r"[^A-Za-z0-9-]", "-", socket.gethostname())[:32]
+
+
+def output_error(path: str | Path, exc: OSError) -> OutputError:
+    """The :class:`OutputError` naming ``path`` for an OSError raised while writing it."""
+    problem = exc.strerror or str(exc)
+    return OutputError(path, problem[:1].lower() + problem[1:])
+
+
+def _new_temp(path: Path) -> Path:
+    """Create an empty temporary file next to ``path`` (same suffix); errors name the directory."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.{os.getpid()}-{_host()}.",
+                                   suffix=f".tmp{path.suffix}", dir=path.parent)
+        os.close(fd)
+        # mkstemp creates files readable by the owner only; outputs are meant to be shared
+        # (served reports, datasets on a cluster): give them the permissions open() would.
+        os.chmod(tmp, 0o666 & ~_UMASK)
+    except OSError as exc:
+        raise output_error(path.parent, exc) from exc
+    return Path(tmp)
 
 
 @contextlib.contextmanager
@@ -25,23 +66,98 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a temporary path next to ``path``; rename it onto ``path`` on success.
 
     The temporary file keeps the suffix of ``path`` so that libraries choosing a format by
-    extension (numpy, trimesh, cv2, h5py) behave as for the final name.
+    extension (numpy, trimesh, cv2, h5py) behave as for the final name. On any error the
+    temporary file is removed; an OSError meaning the file cannot be written (no space left,
+    read-only file system, quota, permissions) becomes an :class:`OutputError` naming ``path``.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
-    os.close(fd)
-    tmp_path = Path(tmp)
-    # mkstemp creates files readable by the owner only; outputs are meant to be shared (served
-    # reports, datasets on a cluster), so give them the permissions a plain open() would.
-    os.chmod(tmp_path, 0o666 & ~_UMASK)
+    tmp_path = _new_temp(path)
     try:
         yield tmp_path
         os.replace(tmp_path, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             tmp_path.unlink()
+        if isinstance(exc, OSError) and exc.errno in _WRITE_ERRNOS:
+            raise output_error(path, exc) from exc
         raise
+
+
+def write_files_atomic(contents: Mapping[str | Path, bytes | str]) -> None:
+    """Write several files so that either all of them are replaced or none is.
+
+    Every file is first written in full to its temporary file; only when all are complete are
+    they renamed into place (renames within a directory do not need space). Text is UTF-8.
+
+    Raises
+    ------
+    OutputError
+        Naming the first file that could not be written; no file of ``contents`` was changed.
+    """
+    temps: list[tuple[Path, Path]] = []
+    try:
+        for path, data in contents.items():
+            path = Path(path)
+            temps.append((_new_temp(path), path))
+            try:
+                temps[-1][0].write_bytes(data.encode("utf-8") if isinstance(data, str) else data)
+            except OSError as exc:
+                raise output_error(path, exc) from exc
+    except BaseException:
+        for tmp, _ in temps:
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+        raise
+    for tmp, path in temps:
+        os.replace(tmp, path)
+
+
+def check_writable(directory: str | Path) -> Path:
+    """Create ``directory`` if needed and check that a file can be created in it.
+
+    Raises
+    ------
+    OutputError
+        Naming the directory (read-only file system, no permission, no space for a new file).
+    """
+    directory = Path(directory)
+    probe = _new_temp(directory / "write_check")
+    probe.unlink()
+    return directory
+
+
+def remove_stale_temps(directory: str | Path) -> list[Path]:
+    """Remove the temporary files that dead processes of this host left in ``directory``.
+
+    Only files named like :func:`atomic_path`'s temporaries are considered, and only those of
+    a process id that no longer runs on this host: a run that is still writing (another shard,
+    another machine on a shared file system) keeps its files. Returns the removed paths.
+    """
+    removed: list[Path] = []
+    try:
+        entries = list(os.scandir(directory))
+    except (FileNotFoundError, NotADirectoryError):
+        return removed
+    host = _host()
+    for entry in entries:
+        m = _TEMP_NAME.match(entry.name)
+        if m and m.group(2) == host and not _alive(int(m.group(1))) and entry.is_file():
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(entry.path)
+                removed.append(Path(entry.path))
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    return True
 
 
 def write_bytes_atomic(path: str | Path, data: bytes) -> None:
@@ -55,9 +171,14 @@ def write_text_atomic(path: str | Path, text: str) -> None:
     write_bytes_atomic(path, text.encode("utf-8"))
 
 
+def json_text(obj: Any, indent: int | None = None) -> str:
+    """``obj`` as JSON text, as :func:`write_json_atomic` writes it (numpy arrays become lists)."""
+    return json.dumps(obj, indent=indent, default=_json_default)
+
+
 def write_json_atomic(path: str | Path, obj: Any, indent: int | None = None) -> None:
     """Write ``obj`` as JSON to ``path`` atomically (numpy arrays become lists)."""
-    write_text_atomic(path, json.dumps(obj, indent=indent, default=_json_default))
+    write_text_atomic(path, json_text(obj, indent=indent))
 
 
 def write_npz_atomic(path: str | Path, compressed: bool = False, **arrays: np.ndarray) -> None:

@@ -26,6 +26,7 @@ import contextlib
 import ctypes
 import dataclasses
 import json
+import logging
 import os
 import time
 import traceback
@@ -38,10 +39,11 @@ from typing import Any, Callable, Iterable, Iterator, Protocol, Sequence
 
 from tqdm.auto import tqdm
 
-from hoprep.errors import HoprepError
-from hoprep.io import write_json_atomic
+from hoprep.errors import HoprepError, OutputError
+from hoprep.io import check_writable, remove_stale_temps, write_json_atomic
 
 STATUSES = ("ok", "rejected", "failed")
+log = logging.getLogger("hoprep.runner")
 
 
 @dataclasses.dataclass
@@ -155,18 +157,39 @@ class _Markers:
         return self.dir / f"{id}.json"
 
     def load(self, task: Task, id: str) -> Outcome | None:
-        """The recorded outcome of ``id`` when its marker and outputs are complete, else None."""
+        """The recorded outcome of ``id`` when its marker and outputs are complete, else None.
+
+        A marker that is not what :meth:`save` writes (hand-edited, from another tool, cut
+        short) is ignored with a warning naming it: the id is computed again.
+        """
+        path = self.path(id)
         try:
-            rec = json.loads(self.path(id).read_text())
-        except (FileNotFoundError, json.JSONDecodeError):
+            rec = json.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
             return None
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            return _bad_marker(path, f"not readable JSON ({exc})")
+        try:
+            outcome, sizes = _marker_fields(rec)
+        except (TypeError, ValueError) as exc:
+            return _bad_marker(path, str(exc))
         if rec.get("fingerprint") != self.fingerprint:
             return None
-        sizes = rec.get("outputs", {})
-        expected = {str(p): _size(p) for p in task.outputs(id)} if rec["outcome"]["status"] == "ok" else {}
+        expected = self._sizes(task, id) if outcome.status == "ok" else {}
         if sizes != expected or any(s is None for s in sizes.values()):
             return None
-        return Outcome(**rec["outcome"], skipped=True)
+        outcome.skipped = True
+        return outcome
+
+    def _sizes(self, task: Task, id: str) -> dict[str, int | None]:
+        """Sizes of the declared outputs, keyed by their path relative to the state directory.
+
+        Relative to the (resolved) state directory, so the same run reached through a
+        relative or an absolute path, from another working directory, or after the output
+        directory was moved, finds its markers valid.
+        """
+        base = os.path.realpath(self.dir)
+        return {os.path.relpath(os.path.realpath(p), base): _size(p) for p in task.outputs(id)}
 
     def load_all(self, task: Task, ids: list[str], keep_info: bool) -> dict[str, Outcome]:
         """The outcomes of the ids already done, by id."""
@@ -180,7 +203,7 @@ class _Markers:
         return done
 
     def save(self, task: Task, out: Outcome) -> None:
-        outputs = {str(p): _size(p) for p in task.outputs(out.id)} if out.status == "ok" else {}
+        outputs = self._sizes(task, out.id) if out.status == "ok" else {}
         missing = [p for p, s in outputs.items() if s is None]
         if missing:
             raise HoprepError(f"task reported success for {out.id} but did not write {missing[0]}")
@@ -192,10 +215,31 @@ def read_marker(state_dir: str | Path, id: str) -> Outcome:
     """The outcome recorded in the completion marker of ``id`` (``skipped`` set)."""
     path = Path(state_dir) / f"{id}.json"
     try:
-        rec = json.loads(path.read_text())
-    except (FileNotFoundError, json.JSONDecodeError) as exc:
+        outcome, _ = _marker_fields(json.loads(path.read_text(encoding="utf-8")))
+    except (OSError, UnicodeDecodeError, ValueError, TypeError) as exc:
         raise HoprepError(f"{path}: no readable completion marker ({exc})") from None
-    return Outcome(**rec["outcome"], skipped=True)
+    outcome.skipped = True
+    return outcome
+
+
+_OUTCOME_FIELDS = {f.name for f in dataclasses.fields(Outcome)} - {"skipped"}
+
+
+def _marker_fields(rec: Any) -> tuple[Outcome, dict]:
+    """The outcome and output sizes of a marker record; ValueError/TypeError when malformed."""
+    if not isinstance(rec, dict) or not isinstance(rec.get("outcome"), dict) \
+            or not isinstance(rec.get("outputs", {}), dict):
+        raise ValueError("expected an object with 'fingerprint', 'outcome' and 'outputs'")
+    fields = rec["outcome"]
+    if set(fields) - _OUTCOME_FIELDS or not isinstance(fields.get("id"), str) \
+            or fields.get("status") not in ("ok", "rejected"):
+        raise ValueError("its 'outcome' is not a recorded ok/rejected outcome")
+    return Outcome(**fields), rec.get("outputs", {})
+
+
+def _bad_marker(path: Path, problem: str) -> None:
+    log.warning("%s: ignoring the completion marker (%s); the id is computed again", path, problem)
+    return None
 
 
 def _size(path: Path | str) -> int | None:
@@ -208,7 +252,8 @@ def _size(path: Path | str) -> int | None:
 def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[int, int] | None = None,
               scheduler: str | None = None, state_dir: str | Path | None = None,
               fingerprint: str = "", progress: bool = True, desc: str = "pairs",
-              mp_context: str = "spawn", keep_info: bool = True) -> "RunSummary":
+              mp_context: str = "spawn", keep_info: bool = True,
+              id_source: str | Path | None = None) -> "RunSummary":
     """Run ``task`` over ``ids`` and return the summary.
 
     Parameters
@@ -232,14 +277,21 @@ def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[
         Keep each ``Outcome.info`` in the returned summary. With False (and a ``state_dir``)
         the info of finished ids lives only in their markers (:func:`read_marker`), so the
         memory of a run over 100k ids does not grow with what the tasks report.
+    id_source : path or None
+        The file the ids came from, named in the failure of an id that cannot name a file
+        (such ids fail one by one; the others run).
     """
     if workers < 1:
         raise HoprepError(f"workers must be >= 1, got {workers}")
     todo_all = select_shard(ids, shard)
-    _check_ids(todo_all)
-    markers = _Markers(Path(state_dir), fingerprint) if state_dir is not None else None
     t0 = time.perf_counter()
-    results = markers.load_all(task, todo_all, keep_info) if markers is not None else {}
+    where = f"{id_source}: " if id_source is not None else ""
+    results = {i: Outcome(i, status="failed", error=where + problem)
+               for i in todo_all if (problem := id_problem(i)) is not None}
+    prepare_outputs(task, [i for i in todo_all if i not in results], state_dir)
+    markers = _Markers(Path(state_dir), fingerprint) if state_dir is not None else None
+    if markers is not None:
+        results.update(markers.load_all(task, [i for i in todo_all if i not in results], keep_info))
     todo = [i for i in todo_all if i not in results]
     bar = tqdm(total=len(todo_all), initial=len(results), desc=desc, disable=not progress,
                dynamic_ncols=True)
@@ -265,10 +317,46 @@ def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[
                                     shard=shard, scheduler=scheduler)
 
 
-def _check_ids(ids: list[str]) -> None:
-    for i in ids:
-        if not i or "/" in i or "\\" in i or i.startswith("."):
-            raise HoprepError(f"id {i!r} cannot name a file (empty, a path separator or a leading dot)")
+def id_problem(id: str) -> str | None:
+    """Why ``id`` cannot name a file (empty, a path separator, a leading dot), or None."""
+    if not id or "/" in id or "\\" in id or id.startswith(".") or "\0" in id:
+        return f"id {id!r} cannot name a file (empty, a path separator or a leading dot)"
+    return None
+
+
+def prepare_outputs(task: Task, ids: Sequence[str], state_dir: str | Path | None) -> None:
+    """Before the first id: check that the outputs can be written, drop stale temporaries.
+
+    The state directory and the directories of the first id's outputs are created and a file
+    is created in each (an :class:`~hoprep.errors.OutputError` naming the directory when
+    that fails: a read-only file system, no permission), and the temporary files a killed
+    run left there (:func:`hoprep.io.remove_stale_temps`) are removed.
+    """
+    dirs = [Path(state_dir)] if state_dir is not None else []
+    if ids:
+        dirs += [Path(p).parent for p in task.outputs(ids[0])]
+    for d in dict.fromkeys(dirs):
+        check_writable(d)
+        for path in remove_stale_temps(d):
+            log.info("removed %s, left by a killed run", path)
+
+
+def finish_run(summary_path: str | Path, summary: dict[str, Any], error: OutputError | None) -> None:
+    """Write a run summary; then raise ``error`` (an output that could not be written), if any.
+
+    The summary is written even when an output failed, so the run's outcome is on disk; when
+    the summary cannot be written either, the error says so.
+    """
+    if error is not None:
+        summary = {**summary, "output_error": str(error)}
+    try:
+        write_json_atomic(summary_path, summary, indent=1)
+    except OutputError as exc:
+        if error is None:
+            raise
+        raise HoprepError(f"{error}; the run summary could not be written either ({exc.problem})") from exc
+    if error is not None:
+        raise HoprepError(f"{error} (run summary: {summary_path})") from error
 
 
 def _run_pool(task: Task, ids: list[str], workers: int, mp_context: str,

@@ -19,6 +19,7 @@ pair is read with a slice. Signed distances are negative inside.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 from pathlib import Path
@@ -28,7 +29,7 @@ import h5py
 import numpy as np
 
 from hoprep.errors import InputError
-from hoprep.io import atomic_path, write_npz_atomic
+from hoprep.io import atomic_path, output_error, write_npz_atomic
 
 MESHES = ("hand", "obj")
 SAMPLE_KEYS = ("pos", "neg", "pos_other", "neg_other",
@@ -144,11 +145,81 @@ def pair_paths(out: str | Path, id: str) -> dict[str, Path]:
             "norm": out / "norm" / f"{id}.npz"}
 
 
+class _WriteErrorSink(io.RawIOBase):
+    """The file HDF5 writes the store through: an OSError of a write is kept, not raised.
+
+    HDF5 cannot recover from a failed write: on a full disk it floods stderr with errors and
+    crashes the process when the file is closed (or at exit). Behind this file object every
+    write "succeeds" from HDF5's side (after the first failure the data go nowhere), so HDF5
+    closes cleanly; :attr:`error` then says that the file is incomplete, and the writer
+    raises and deletes it.
+    """
+
+    def __init__(self, fh: io.FileIO):
+        super().__init__()
+        self._fh = fh
+        self._end = 0  # the end of the file as HDF5 sees it (past the real one after a failure)
+        self.error: OSError | None = None
+
+    def readable(self) -> bool:
+        return True
+
+    def writable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        if whence == io.SEEK_END:
+            return self._fh.seek(max(self._end, os.fstat(self._fh.fileno()).st_size) + offset)
+        return self._fh.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._fh.tell()
+
+    def readinto(self, buffer) -> int:
+        n = self._fh.readinto(buffer) or 0
+        view = memoryview(buffer).cast("B")
+        if n < len(view) and self.error is not None:  # data that went nowhere read as zeros
+            view[n:] = bytes(len(view) - n)
+            self._fh.seek(len(view) - n, 1)
+            n = len(view)
+        return n
+
+    def write(self, data) -> int:
+        view = memoryview(data).cast("B")
+        start = self._fh.tell()
+        done = 0
+        while self.error is None and done < len(view):  # a full disk may write part first
+            try:
+                done += self._fh.write(view[done:]) or 0
+            except OSError as exc:
+                self.error = exc
+        self._fh.seek(start + len(view))
+        self._end = max(self._end, start + len(view))
+        return len(view)
+
+    def truncate(self, size: int | None = None) -> int:
+        try:
+            return self._fh.truncate(size)
+        except OSError as exc:
+            self.error = self.error or exc
+            return self.tell() if size is None else size
+
+    def flush(self) -> None:
+        try:
+            self._fh.flush()
+        except OSError as exc:
+            self.error = self.error or exc
+
+
 class SampleStoreWriter:
     """Write the consolidated HDF5 store, one pair at a time; the file appears on :meth:`close`.
 
     The data go to a temporary file next to ``path`` that is renamed onto ``path`` only when
-    closed without error. No timestamps are stored, so the same pairs in the same order give a
+    closed without error; a failed write (a full disk) raises :class:`hoprep.errors.OutputError`
+    naming ``path`` and removes the temporary file. No timestamps are stored, so the same pairs in the same order give a
     byte-identical file.
 
     Parameters
@@ -167,7 +238,9 @@ class SampleStoreWriter:
         self.path = Path(path)
         self._ctx = atomic_path(self.path)
         self._tmp = self._ctx.__enter__()
-        self._f = h5py.File(self._tmp, "w", track_order=False)
+        self._fh = open(self._tmp, "w+b", buffering=0)
+        self._sink = _WriteErrorSink(self._fh)
+        self._f = h5py.File(self._sink, "w", track_order=False)
         self._ids: list[str] = []
         self._offsets: list[np.ndarray] = []
         self._scales: list[np.ndarray] = []
@@ -200,6 +273,20 @@ class SampleStoreWriter:
 
     def close(self) -> None:
         """Write ids, norms and the row index, then move the file into place."""
+        try:
+            self._finish()
+        except BaseException as exc:
+            self.abort()
+            if self._sink.error is not None and isinstance(exc, (OSError, RuntimeError)):
+                # HDF5's own error for a failed write says less than the OSError behind it
+                raise output_error(self.path, self._sink.error) from self._sink.error
+            raise
+        if self._sink.error is not None:
+            self._ctx.__exit__(RuntimeError, RuntimeError("write failed"), None)
+            raise output_error(self.path, self._sink.error) from self._sink.error
+        self._ctx.__exit__(None, None, None)
+
+    def _finish(self) -> None:
         f = self._f
         opts = {"track_times": False}
         f.create_dataset("ids", data=np.array(self._ids, dtype=object),
@@ -208,13 +295,24 @@ class SampleStoreWriter:
         f.create_dataset("scale", data=np.array(self._scales, np.float32).reshape(-1, 1), **opts)
         for (mesh, half), rows in self._rows.items():
             f.create_dataset(f"{mesh}/{half}_index", data=np.array(rows, np.int64), **opts)
-        f.close()
-        self._ctx.__exit__(None, None, None)
+        self._close_file()
 
     def abort(self) -> None:
         """Drop the temporary file; ``path`` is left as it was."""
+        try:
+            self._close_file()
+        except (OSError, RuntimeError):
+            if self._sink.error is None:
+                raise
+        finally:
+            self._ctx.__exit__(RuntimeError, RuntimeError("aborted"), None)
+
+    def _close_file(self) -> None:
         self._f.close()
-        self._ctx.__exit__(RuntimeError, RuntimeError("aborted"), None)
+        try:
+            self._fh.close()
+        except OSError as exc:
+            self._sink.error = self._sink.error or exc
 
     def __enter__(self) -> "SampleStoreWriter":
         return self
@@ -222,8 +320,11 @@ class SampleStoreWriter:
     def __exit__(self, exc_type, exc, tb) -> None:
         if exc_type is None:
             self.close()
-        else:
-            self.abort()
+            return
+        self.abort()
+        if self._sink.error is not None and isinstance(exc, (OSError, RuntimeError)):
+            # HDF5's own error for a failed write says less than the OSError behind it
+            raise output_error(self.path, self._sink.error) from self._sink.error
 
 
 def build_store(out: str | Path, ids: Iterable[str], path: str | Path,

@@ -121,8 +121,9 @@ def test_shards_partition_sorted_ids():
 
 
 def test_bad_ids_and_workers(tmp_path):
-    with pytest.raises(HoprepError, match="path separator"):
-        run_tasks(FileTask(tmp_path), ["a/b"], progress=False)
+    summ = run_tasks(FileTask(tmp_path), ["a/b", *IDS], progress=False)  # refused per id
+    assert "path separator" in summ.to_json()["failures"]["a/b"]
+    assert summ.counts["failed"] == 2 and summ.counts["total"] == len(IDS) + 1  # + the "7" id
     with pytest.raises(HoprepError, match="workers"):
         run_tasks(FileTask(tmp_path), IDS, workers=0, progress=False)
 

@@ -78,7 +78,7 @@ def test_mesh_loader_errors_name_the_file(tmp_path):
         load_mesh(tmp_path / "nope.ply")
     bad = tmp_path / "x.obj"
     bad.write_text("v 0 0 0\nv 1 0 0\n")
-    with pytest.raises(InputError, match="x.obj: mesh is empty"):
+    with pytest.raises(InputError, match="x.obj: mesh (is empty|has no faces)"):
         load_mesh(bad)
 
 

@@ -113,6 +113,23 @@ class Dataset:
     def _select(self, record: Record) -> None:
         """Raise :class:`SampleSkipped` when a readable record is to be left out."""
 
+    def _index_of(self, sample_id: str) -> int | None:
+        """The integer index (COCO image id) an id gives before reading, when it is known."""
+        return None
+
+    def _listing_source(self) -> Path:
+        """The file or directory the ids are listed from (named when an id is refused)."""
+        split_file = getattr(self, "split_file", None)
+        return Path(split_file) if split_file is not None else self.root
+
+    def _screened_ids(self) -> list[str]:
+        """:meth:`_candidate_ids` less the refused ones, which go to :attr:`failures`."""
+        from hoprep.datasets.files import screen_ids
+
+        ids, refused = screen_ids(self._candidate_ids(), self._listing_source(), self._index_of)
+        self.failures.update(refused)
+        return ids
+
     @property
     def _selects_records(self) -> bool:
         """Whether :meth:`_select` needs the records (then :meth:`ids` reads the split)."""
@@ -129,12 +146,12 @@ class Dataset:
             if self._selects_records:
                 self._ids = [r.id for r in self.iter_records()]
             else:
-                self._ids = list(self._candidate_ids())
+                self._ids = self._screened_ids()
         return list(self._ids)
 
     def num_candidates(self) -> int:
         """Number of samples :meth:`iter_records` will try (before record-level selection)."""
-        return len(self._candidate_ids())
+        return len(self._screened_ids())
 
     def iter_records(self, ids: Iterable[str] | None = None,
                      on_error: Callable[[str, str], None] | None = None) -> Iterator[Record]:
@@ -147,7 +164,7 @@ class Dataset:
         """
         report = on_error or (lambda sid, msg: log.warning("%s", msg))
         explicit = ids is not None
-        for sid in (list(ids) if explicit else self._candidate_ids()):
+        for sid in (list(ids) if explicit else self._screened_ids()):
             try:
                 record = self.read(sid)
                 if not explicit:

@@ -174,7 +174,8 @@ class DexYCBDataset(Dataset):
             subject_dir = self.root / SUBJECTS[s_idx]
             if not subject_dir.is_dir():
                 continue  # a partial copy (or the synthetic benchmark) has fewer subjects
-            sequences = sorted(p.name for p in subject_dir.iterdir() if p.is_dir())
+            sequences = sorted(p.name for p in subject_dir.iterdir()
+                               if p.is_dir() and not p.name.startswith("."))
             for i, seq in enumerate(sequences):
                 if not self.rule.sequence(i):
                     continue

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import re
 import zipfile
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +18,41 @@ import numpy as np
 from hoprep.errors import InputError
 from hoprep.geometry._arrays import as_mesh
 from hoprep.safe_pickle import restricted_load
+
+
+def list_stems(directory: str | Path, suffix: str) -> list[str]:
+    """Sorted stems of the files ``directory/*SUFFIX``, hidden files left out.
+
+    Names starting with a dot are not samples: macOS leaves ``._NAME`` AppleDouble files next
+    to every file copied from it, editors and sync tools leave others.
+    """
+    return sorted(p.stem for p in Path(directory).glob(f"*{suffix}")
+                  if not p.name.startswith(".") and p.is_file())
+
+
+def screen_ids(ids: Iterable[str], source: str | Path,
+               index_of: Callable[[str], int | None] = lambda _: None) -> tuple[list[str], dict[str, str]]:
+    """Split listed ids into usable ones and refusals ``{id: "<source>: <problem>"}``.
+
+    Refused, one by one: an id that cannot name a file (a path separator, ``..``, a leading
+    dot), and every id of a group that gives the same integer index (``23`` and ``00000023``:
+    the COCO annotations would hold image id 23 twice). ``source`` is the file or directory
+    the ids were listed from; the usable ids keep their order (and repeats).
+    """
+    from hoprep.runner import id_problem
+
+    ids = list(ids)
+    refused = {i: f"{source}: {p}" for i in ids if (p := id_problem(i)) is not None}
+    by_index: dict[int, list[str]] = {}
+    for i in dict.fromkeys(ids):  # an id listed twice is the same sample, not a collision
+        if i not in refused and (k := index_of(i)) is not None:
+            by_index.setdefault(k, []).append(i)
+    for k, group in by_index.items():
+        if len(group) > 1:
+            for i in group:
+                refused[i] = (f"{source}: ids {', '.join(map(repr, group))} all give the "
+                              f"integer index {k} (image ids must be distinct)")
+    return [i for i in ids if i not in refused], refused
 
 
 def require_file(path: str | Path) -> Path:

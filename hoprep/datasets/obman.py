@@ -21,6 +21,7 @@ from hoprep.datasets.files import (
     check_image,
     check_mesh,
     get_array,
+    list_stems,
     load_pickle_dict,
     read_obj,
 )
@@ -94,7 +95,13 @@ class ObManDataset(Dataset):
     def _candidate_ids(self) -> list[str]:
         if self.split_file is not None:
             return read_split_file(self.split_file)
-        return sorted(p.stem for p in (self.split_dir / "meta").glob("*.pkl"))
+        return list_stems(self.split_dir / "meta", ".pkl")
+
+    def _index_of(self, sample_id: str) -> int | None:
+        return int(sample_id) if sample_id.isdigit() else None
+
+    def _listing_source(self) -> Path:
+        return self.split_file if self.split_file is not None else self.split_dir / "meta"
 
     def read(self, sample_id: str) -> Record:
         meta_path = self.split_dir / "meta" / f"{sample_id}.pkl"

@@ -30,10 +30,11 @@ from pathlib import Path
 from typing import Any
 
 from hoprep.datasets import open_dataset
-from hoprep.io import atomic_path, write_json_atomic
+from hoprep.errors import OutputError
+from hoprep.io import atomic_path, remove_stale_temps, write_json_atomic
 from hoprep.pipeline.config import BuildOptions, CheckOptions, SamplingOptions, output_paths
 from hoprep.pipeline.task import PairTask
-from hoprep.runner import RunSummary, read_marker, run_tasks
+from hoprep.runner import RunSummary, finish_run, read_marker, run_tasks
 from hoprep.store import build_store
 
 # The per-pair sign methods (``SignedDistance.method``) are counted in ``sign_methods``.
@@ -99,19 +100,28 @@ def _write_run_files(opts: BuildOptions, summary: RunSummary, paths: dict[str, P
                      listing_failures: dict[str, str]) -> dict[str, Any]:
     """Store, annotations, id list and summary, from the outcomes (deterministic: sorted ids)."""
     ok_ids = [o.id for o in summary.by_status("ok")]
-    sign_methods = _write_annotations(paths["annotations"], paths["state"], ok_ids)
-    metadata = {**opts.metadata(), "distance_method": DISTANCE_METHOD,
-                "sign_methods": sign_methods, "num_pairs": len(ok_ids)}
-    if ok_ids:
-        build_store(opts.out, ok_ids, paths["store"], metadata)
-    write_json_atomic(paths["ids"], ok_ids)
+    sign_methods: dict[str, dict[str, int]] = {}
+    metadata = {**opts.metadata(), "distance_method": DISTANCE_METHOD, "num_pairs": len(ok_ids)}
+    error = None
+    try:
+        sign_methods = _write_annotations(paths["annotations"], paths["state"], ok_ids)
+        metadata["sign_methods"] = sign_methods
+        remove_stale_temps(paths["store"].parent)
+        if ok_ids:
+            build_store(opts.out, ok_ids, paths["store"], metadata)
+        else:  # a store of an earlier run must not stand next to this run's empty id list
+            paths["store"].unlink(missing_ok=True)
+        write_json_atomic(paths["ids"], ok_ids)
+    except OutputError as exc:  # e.g. the disk filled: say so in the summary, then fail
+        error = exc
+    metadata["sign_methods"] = sign_methods
     result = {"tool": "hoprep build-sdf-samples", **summary.to_json(),
               "listing_failures": dict(sorted(listing_failures.items())),
               "metadata": metadata,
               "options": dataclasses.asdict(opts),
               "outputs": {k: str(p) for k, p in paths.items() if k != "state"},
-              "store_written": bool(ok_ids)}
-    write_json_atomic(paths["summary"], result, indent=1)
+              "store_written": bool(ok_ids) and error is None}
+    finish_run(paths["summary"], result, error)
     return result
 
 
