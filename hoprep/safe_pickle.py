@@ -8,6 +8,12 @@ does not import on NumPy >= 1.24). Any other global raises :class:`UnsafePickleE
 
 Python-2 pickles are read with ``encoding="latin1"``, which is how numpy's own byte buffers
 survive the str/bytes split.
+
+Memory: a pickle can ask an allowed constructor for memory it does not carry
+(``bytearray(300_000_000)``, ``list(range(10**9))``, an empty array reconstructed with a huge
+shape). The allowed callables are wrapped so that no call allocates more than its arguments,
+read from the file, hold: an integer size, a lazy ``range`` turned into a container, or a
+numpy reconstruction with a non-empty shape is refused as :class:`UnsafePickleError`.
 """
 
 from __future__ import annotations
@@ -82,12 +88,77 @@ def _numpy_global(module: str, name: str) -> Any:
     for prefix in ("numpy.core.", "numpy._core."):
         if module.startswith(prefix):
             sub = module[len(prefix):]
+            if (sub, name) == ("multiarray", "_reconstruct"):
+                return _reconstruct
             if (sub, name) in _NUMPY_CORE_GLOBALS:
-                core = getattr(np, "_core", None) or np.core
-                return getattr(getattr(core, sub), name)
+                return _numpy_core(sub, name)
     if module == "numpy" and name in ("ndarray", "dtype"):
         return getattr(np, name)
     return None
+
+
+def _refuse(what: str) -> UnsafePickleError:
+    return UnsafePickleError(None, f"pickle asks {what}: memory the file does not carry "
+                                   "(refused by the restricted unpickler)")
+
+
+def _sizes_in(args: tuple) -> bool:
+    """Whether ``args`` hold an integer (a size request) or a lazy range (bool excluded)."""
+    return any((isinstance(a, int) and not isinstance(a, bool)) or isinstance(a, range) for a in args)
+
+
+_CONTAINERS = {"set", "frozenset", "list", "dict", "tuple"}
+_SIZED = {"bytes", "bytearray"}
+
+
+def _guarded_builtin(name: str) -> Any:
+    """The builtin ``name``, wrapped when a call of it could allocate beyond its arguments."""
+    fn = getattr(__import__("builtins"), name)
+    if name not in _CONTAINERS | _SIZED:
+        return fn  # scalars, str, slice, range, object: sized by what they are given
+
+    def call(*args: Any, **kwargs: Any) -> Any:
+        if (name in _SIZED and _sizes_in(args)) or (name in _CONTAINERS and any(isinstance(a, range) for a in args)):
+            raise _refuse(f"for {name}({', '.join(type(a).__name__ for a in args)})")
+        return fn(*args, **kwargs)
+
+    call.__name__ = call.__qualname__ = name
+    return call
+
+
+def _empty_size(shape: Any) -> bool:
+    try:
+        return int(np.prod(np.asarray(shape, dtype=np.int64))) == 0
+    except (TypeError, ValueError, OverflowError):
+        return False
+
+
+def _reconstruct(subtype: Any, shape: Any, dtype: Any) -> Any:
+    """numpy's ``_reconstruct``: pickled arrays start empty (shape (0,)) and get their data
+    from the file in ``__setstate__``; a non-empty start would allocate uncarried memory."""
+    if not _empty_size(shape):
+        raise _refuse(f"for an array of shape {shape!r} before its data")
+    return _numpy_core("multiarray", "_reconstruct")(subtype, shape, dtype)
+
+
+def _copyreg_reconstructor(cls: Any, base: Any, state: Any) -> Any:
+    if isinstance(state, (int, range)) and not isinstance(state, bool):
+        raise _refuse(f"for {getattr(cls, '__name__', cls)}({type(state).__name__})")
+    return copyreg._reconstructor(cls, base, state)
+
+
+def _copyreg_newobj(cls: Any, *args: Any) -> Any:
+    if isinstance(cls, type) and issubclass(cls, np.ndarray) and not (args and _empty_size(args[0])):
+        raise _refuse(f"for a {cls.__name__} of shape {args[0] if args else '()'!r}")
+    if _sizes_in(args) and isinstance(cls, type) and issubclass(cls, (bytes, bytearray, list, set,
+                                                                        frozenset, dict, tuple)):
+        raise _refuse(f"for {cls.__name__}.__new__ with a size")
+    return copyreg.__newobj__(cls, *args)
+
+
+def _numpy_core(sub: str, name: str) -> Any:
+    core = getattr(np, "_core", None) or np.core
+    return getattr(getattr(core, sub), name)
 
 
 class RestrictedUnpickler(pickle.Unpickler):
@@ -100,9 +171,11 @@ class RestrictedUnpickler(pickle.Unpickler):
     def find_class(self, module: str, name: str) -> Any:
         module = _MODULE_ALIASES.get(module, module)
         if module == "builtins" and name in _BUILTINS:
-            return getattr(__import__("builtins"), name)
-        if module == "copyreg" and name in ("_reconstructor", "__newobj__"):
-            return getattr(copyreg, name)
+            return _guarded_builtin(name)
+        if module == "copyreg" and name == "_reconstructor":
+            return _copyreg_reconstructor
+        if module == "copyreg" and name == "__newobj__":
+            return _copyreg_newobj
         if module == "_codecs" and name == "encode":
             return _latin1_encode
         if module == "collections" and name == "OrderedDict":
@@ -153,7 +226,9 @@ def restricted_load(file_or_path: str | os.PathLike | BinaryIO) -> Any:
 def _load(f: BinaryIO, source: str | Path | None) -> Any:
     try:
         return RestrictedUnpickler(f, source).load()
-    except UnsafePickleError:
+    except UnsafePickleError as exc:
+        if exc.path is None and source is not None:
+            raise UnsafePickleError(source, exc.problem) from None
         raise
     except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError,
             IndexError, KeyError, ImportError, UnicodeDecodeError, RecursionError) as exc:
