@@ -117,7 +117,16 @@ class SampleContext:
         return value
 
     def mesh(self, who: str, part: str) -> Mesh:
-        return self.item(who, part)
+        """A mesh with a surface: a zero-area one (every face degenerate) is unavailable to
+        every metric, with a reason naming it (its distances and contact would be made up)."""
+        mesh = self.item(who, part)
+
+        def area() -> float:
+            return float(face_normals(mesh.vertices, mesh.faces)[1].sum())
+        if not self._cached(("area", who, part), area) > 0:
+            raise Unavailable(f"{who} {part}_mesh: zero surface area (every face is degenerate)",
+                              shared=True)
+        return mesh
 
     # -- shared intermediate results ----------------------------------------------------
     def surface(self, who: str, part: str) -> Surface:
@@ -145,7 +154,8 @@ class SampleContext:
                 gt = self.surface("gt", source)
             except Unavailable as exc:
                 why = f"{part} not scored: {self.conv.align} alignment needs the {exc.reason}"
-                raise Unavailable(why, from_input=source == part, shared=True) from exc
+                raise Unavailable(why, from_input=exc.from_input and source == part,
+                                  shared=True) from exc
             return scale_translation_icp(pred.tree, gt.tree, self.conv.icp_max_iter,
                                          self.conv.icp_tol_m)
         return self._cached(("alignment", source), make)

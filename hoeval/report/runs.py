@@ -117,9 +117,32 @@ def _read_summary(path: Path) -> dict[str, Any]:
     for name, entry in metrics.items():
         if not isinstance(entry, dict):
             raise InputError(path, f"metric {name!r} must be an object with mean/median/count")
+        _check_numbers(path, name, entry)
     if not isinstance(summary.get("conventions", {}), dict):
         raise InputError(path, "'conventions' must be an object")
     return summary
+
+
+# The numeric fields of a metric entry (hoeval.metrics.aggregate.summarize): a number or null,
+# the intervals two of them.
+_NUMBER_KEYS = ("mean", "median", "std", "count", "missing", "mean_missing_as_no_contact")
+_INTERVAL_KEYS = ("ci95", "ci95_median")
+
+
+def _is_number(value: Any) -> bool:
+    return value is None or (isinstance(value, (int, float)) and not isinstance(value, bool))
+
+
+def _check_numbers(path: Path, name: str, entry: dict) -> None:
+    """Raise naming the file and the key when a numeric field of a metric is not a number."""
+    for key in _NUMBER_KEYS:
+        if key in entry and not _is_number(entry[key]):
+            raise InputError(path, f"metrics.{name}.{key} must be a number or null, "
+                                   f"got {entry[key]!r}")
+    for key in _INTERVAL_KEYS:
+        value = entry.get(key, [None, None])
+        if not (isinstance(value, list) and len(value) == 2 and all(map(_is_number, value))):
+            raise InputError(path, f"metrics.{name}.{key} must be two numbers or nulls, got {value!r}")
 
 
 def _read_per_sample(path: Path) -> tuple[list[str], dict[str, np.ndarray], list[str]]:

@@ -7,7 +7,9 @@ Formatting only: every number comes from :mod:`hoeval.report.table` and
 from __future__ import annotations
 
 import csv
+import html
 import io
+import unicodedata
 from typing import Any, Sequence
 
 from hoeval.report.columns import Column, format_value
@@ -49,7 +51,7 @@ def _kind_label(row: Row) -> str:
 def to_markdown(rows: Sequence[Row], columns: Sequence[Column], title: str = "Leaderboard") -> str:
     """A GitHub-flavoured Markdown table; best values in bold, warnings as numbered notes."""
     header = ["Method", "Kind", "n"] + [c.html_header for c in columns] + ["Warnings"]
-    lines = [f"# {title}", "",
+    lines = [f"# {_md(title)}", "",
              "Arrows give the better direction; CD is the median over samples, all else the mean. "
              "**Bold**: best of the column. Published rows are copied from the paper, not re-computed.",
              "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -66,17 +68,31 @@ def to_markdown(rows: Sequence[Row], columns: Sequence[Column], title: str = "Le
                                        + [marks]) + " |")
     if numbers:
         lines += ["", "Warnings (conventions that differ from the reference, other caveats):", ""]
-        lines += [f"{k}. {w}" for w, k in numbers.items()]
-    notes = [f"- {r.name}: {r.note}" for r in rows if r.note]
-    notes += [f"- {src}: {note}" for src, note in
+        lines += [f"{k}. {_md(w)}" for w, k in numbers.items()]
+    notes = [f"- {_md(r.name)}: {_md(r.note)}" for r in rows if r.note]
+    notes += [f"- {_md(src)}: {_md(note)}" for src, note in
               dict.fromkeys((r.source, r.source_note) for r in rows if r.source_note)]
     if notes:
         lines += ["", "Notes:", ""] + notes
     return "\n".join(lines) + "\n"
 
 
+def _one_line(text: str) -> str:
+    """``text`` with line breaks and other control characters as spaces."""
+    return "".join(" " if unicodedata.category(c) == "Cc" else c for c in str(text))
+
+
 def _md(text: str) -> str:
-    return text.replace("|", "\\|")
+    """Text for a Markdown table cell or note: one line, HTML escaped (as the page does), and
+    no ``|`` that would end the cell."""
+    return html.escape(_one_line(text), quote=False).replace("|", "\\|")
+
+
+def _csv_text(text: Any) -> str:
+    """A text field of the CSV: one line, and no leading ``= + - @`` that a spreadsheet would
+    run as a formula (such a field gets a leading ``'``)."""
+    text = _one_line("" if text is None else text)
+    return "'" + text if text[:1] in ("=", "+", "-", "@") else text
 
 
 def to_csv(rows: Sequence[Row], columns: Sequence[Column]) -> str:
@@ -91,7 +107,8 @@ def to_csv(rows: Sequence[Row], columns: Sequence[Column]) -> str:
         counts = ["" if row.cells[c.metric].count is None else str(row.cells[c.metric].count)
                   for c in columns]
         best = ";".join(c.label for c in columns if c.metric in row.best)
-        writer.writerow([row.name, row.kind, row.source,
+        writer.writerow([_csv_text(row.name), row.kind, _csv_text(row.source),
                          "" if row.n_samples is None else row.n_samples]
-                        + values + counts + [best, "; ".join(row.warnings), row.note])
+                        + values + counts + [best, _csv_text("; ".join(row.warnings)),
+                                             _csv_text(row.note)])
     return buf.getvalue()
