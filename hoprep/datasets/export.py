@@ -18,6 +18,7 @@ from tqdm import tqdm
 import hoprep
 from hoprep import crop
 from hoprep.datasets.base import Dataset
+from hoprep.datasets.files import units_problem
 from hoprep.meshio import write_obj
 from hoprep.datasets.record import Record
 from hoprep.io import write_json_atomic
@@ -96,7 +97,13 @@ def export_ground_truth(dataset: Dataset, out_dir: str | Path, progress: bool = 
     # The bar counts written samples out of the candidates (failures and skips never tick).
     bar = tqdm(dataset.iter_records(on_error=report), total=dataset.num_candidates(),
                desc=f"export {dataset.name} {dataset.split}", unit="sample", disable=not progress)
+    from hoprep.pipeline.checking import MAX_EXTENT_M  # here: the pipeline imports this module
+
     for record in bar:
+        if (problem := units_problem(record, MAX_EXTENT_M)) is not None:
+            dataset.failures[record.id] = problem  # the same units check as build-sdf-samples
+            report(record.id, problem)
+            continue
         write_obj(out / "mesh_hand" / f"{record.id}.obj", record.hand_verts, record.hand_faces)
         write_obj(out / "mesh_obj" / f"{record.id}.obj", record.obj_verts, record.obj_faces)
         images.append(build_image(record))

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from hoprep.errors import InputError
-from hoprep.geometry._arrays import as_mesh
+from hoprep.geometry._arrays import as_mesh, face_normals
 from hoprep.safe_pickle import restricted_load
 
 
@@ -122,12 +122,37 @@ def get_array(data: dict, key: str, shape: tuple, path: str | Path, dtype=np.flo
     return arr
 
 
+# Below this share of its bounding box's squared extent, a mesh's area is rounding noise.
+_MIN_AREA_RATIO = 1e-12
+
+
 def check_mesh(vertices, faces, path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (V, 3) float64 and faces (F, 3) int64 after checking them; errors name ``path``."""
+    """Vertices (V, 3) float64 and faces (F, 3) int64 after checking them; errors name ``path``.
+
+    A mesh without surface (every face degenerate: collinear or repeated vertices) is refused
+    here, where the file is known, rather than failing later in sampling or distances.
+    """
     try:
-        return as_mesh(vertices, faces, name="mesh")
+        v, f = as_mesh(vertices, faces, name="mesh")
     except InputError as exc:
         raise InputError(path, exc.problem) from exc
+    if len(f) and not float(face_normals(v, f)[1].sum()) > _MIN_AREA_RATIO * float(np.ptp(v, axis=0).max()) ** 2:
+        raise InputError(path, "mesh has zero surface area (every face is degenerate)")
+    return v, f
+
+
+def units_problem(record, max_extent_m: float) -> str | None:
+    """Why ``record``'s meshes are not in metres (a mesh wider than ``max_extent_m``), or None.
+
+    The check ``build-sdf-samples`` applies to every pair (``hoprep.pipeline.checking``), for
+    the writers that do not run the full mesh check (``export-gt``).
+    """
+    for mesh, verts in (("hand", record.hand_verts), ("object", record.obj_verts)):
+        extent = float(np.ptp(np.asarray(verts, dtype=np.float64), axis=0).max()) if len(verts) else 0.0
+        if extent > max_extent_m:
+            return (f"{record.id}: {mesh} mesh is {extent:.1f} m wide: wrong units? (millimetres "
+                    "instead of metres; meshes must be in metres)")
+    return None
 
 
 def read_obj(path: str | Path) -> tuple[np.ndarray, np.ndarray]:

@@ -23,7 +23,7 @@ from hoprep.pipeline import checking, stages
 from hoprep.pipeline.config import BuildOptions, output_paths
 from hoprep.runner import Outcome, stage
 from hoprep.seeding import rng_for
-from hoprep.store import pair_paths, write_norm_file, write_sample_file
+from hoprep.store import check_samples, pair_paths, write_norm_file, write_sample_file
 
 # The dataset adapter of each worker process, opened on first use (adapters cache metas,
 # calibrations and object meshes, so one per process is both faster and bounded).
@@ -73,6 +73,7 @@ class PairTask:
             samples = stages.pair_samples(pair, hand_pts, hand_src, obj_pts, labels)
         with stage(timings, "write"):
             paths = pair_paths(opts.out, id)
+            check_samples(samples.obj, paths["obj"])  # before any file: all or nothing per pair
             write_sample_file(paths["hand"], samples.hand)
             write_sample_file(paths["obj"], samples.obj)
             write_norm_file(paths["norm"], pair.offset, pair.scale)
