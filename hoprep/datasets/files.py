@@ -122,8 +122,10 @@ def get_array(data: dict, key: str, shape: tuple, path: str | Path, dtype=np.flo
     return arr
 
 
-# Below this share of its bounding box's squared extent, a mesh's area is rounding noise.
-_MIN_AREA_RATIO = 1e-12
+# Below this share of its bounding box's squared extent, a mesh's area is rounding noise: a
+# collinear mesh stored in float32 has ~1e-5 of it; real hands and objects have ~1, a 1 mm
+# thin 10 cm blade 1e-2.
+_MIN_AREA_RATIO = 1e-4
 
 
 def check_mesh(vertices, faces, path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -137,7 +139,7 @@ def check_mesh(vertices, faces, path: str | Path) -> tuple[np.ndarray, np.ndarra
     except InputError as exc:
         raise InputError(path, exc.problem) from exc
     if len(f) and not float(face_normals(v, f)[1].sum()) > _MIN_AREA_RATIO * float(np.ptp(v, axis=0).max()) ** 2:
-        raise InputError(path, "mesh has zero surface area (every face is degenerate)")
+        raise InputError(path, "mesh has zero surface area (every face is degenerate, up to rounding)")
     return v, f
 
 

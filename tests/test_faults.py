@@ -1,0 +1,479 @@
+"""The fault suite: bad input and faults thrown at build-sdf-samples, export-gt, hoeval score,
+leaderboard and report, each with the behaviour docs/reliability.md promises.
+
+One small synthetic ObMan root (4 training pairs), one SDF build, one GT export and one
+scored prediction are made once per session; every test damages a copy. Filesystem faults
+(a full disk, a read-only file system) use a small tmpfs and need root (CI runs as root);
+elsewhere they skip with the reason.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import os
+import pickle
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from cli.hoprep_main import main as hoprep_main
+from hoeval.io import load_gt_sample, load_mesh, load_prediction, read_gt_index
+from hoeval.metrics import Conventions
+from hoeval.report import build_leaderboard, load_run
+from hoeval.score import score
+from hoprep.datasets import open_dataset
+from hoprep.datasets.export import export_ground_truth
+from hoprep.datasets.files import read_obj
+from hoprep.errors import InputError, OutputError, UnsafePickleError
+from hoprep.io import atomic_path
+from hoprep.pipeline import CheckOptions, build_sdf_samples, output_paths
+from hoprep.safe_pickle import restricted_load, restricted_loads
+from hoprep.store import pair_paths
+
+N = 300  # points per mesh: the recipe is the same, the suite stays fast
+KW = {"num_samples": N, "checks": CheckOptions(run=False), "progress": False}
+CONV = Conventions(n_points=2000)
+METRICS = ["surface", "contact"]
+
+
+# -- fixtures ------------------------------------------------------------------------------
+@pytest.fixture(scope="session")
+def fault_root(tmp_path_factory, mano_root):
+    """A synthetic ObMan root; its train split holds 4 pairs."""
+    from hoprep.synth.obman import generate
+
+    root = tmp_path_factory.mktemp("fault_obman")
+    generate(root, num=6, seed=0, workers=1, mano_root=mano_root)
+    return root
+
+
+@pytest.fixture(scope="session")
+def built(fault_root, mano_root, tmp_path_factory):
+    """One finished build of the train split (do not modify: copy it)."""
+    out = tmp_path_factory.mktemp("fault_build")
+    summary = build_sdf_samples("obman", fault_root, "train", out, mano_root=mano_root, **KW)
+    assert summary["counts"]["ok"] == 4
+    return out
+
+
+@pytest.fixture(scope="session")
+def gt_dir(fault_root, mano_root, tmp_path_factory):
+    out = tmp_path_factory.mktemp("fault_gt")
+    export_ground_truth(open_dataset("obman", fault_root, "train", mano_root=mano_root), out,
+                        progress=False)
+    return out
+
+
+@pytest.fixture(scope="session")
+def perfect_pred(gt_dir, tmp_path_factory):
+    """A prediction equal to the GT: meshes as binary PLY, joints and object centres."""
+    pred = tmp_path_factory.mktemp("fault_pred")
+    index = read_gt_index(gt_dir)
+    for sid in index.ids:
+        for part in ("hand", "obj"):
+            v, f = read_obj(gt_dir / f"mesh_{part}" / f"{sid}.obj")
+            _write_ply(pred / "sdf_mesh" / f"{sid}_{part}.ply", v, f)
+        ann = index.annotations[sid]
+        _write_json(pred / "hand_pose" / f"{sid}.json", {"joints": ann["hand_joints_3d"]})
+        _write_json(pred / "obj_pose" / f"{sid}.json", {"center": ann["obj_center_3d"]})
+    return pred
+
+
+@pytest.fixture(scope="session")
+def scored(perfect_pred, gt_dir, tmp_path_factory):
+    """The perfect prediction scored (a run directory with summary.json, per_sample.csv)."""
+    out = tmp_path_factory.mktemp("fault_scored")
+    score(perfect_pred, gt_dir, out, conventions=CONV, metrics=METRICS, progress=False)
+    return out
+
+
+def _write_ply(path: Path, v, f) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    trimesh.Trimesh(v, f, process=False).export(path)
+
+
+def _write_json(path: Path, obj) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(obj))
+
+
+def _linked_copy(src: Path, dst: Path) -> Path:
+    """A copy of a directory tree whose files are symlinks (cheap; replace a file to damage it)."""
+    return Path(shutil.copytree(src, dst, copy_function=os.symlink))
+
+
+def _replace(path: Path, data: bytes) -> None:
+    path.unlink()
+    path.write_bytes(data)
+
+
+def _temps(root: Path) -> list[Path]:
+    return [p for p in root.rglob("*") if ".tmp" in p.name]
+
+
+def _ids(out: Path) -> list[str]:
+    return json.loads(output_paths(out, "train", "obman")["ids"].read_text())
+
+
+@contextlib.contextmanager
+def _tmpfs(path: Path, size: str = "5m"):
+    """A small tmpfs at ``path`` (root only), unmounted afterwards."""
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("a tmpfs needs root (CI runs the suite as root)")
+    path.mkdir(parents=True, exist_ok=True)
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+                      capture_output=True).returncode != 0:
+        pytest.skip("mount -t tmpfs is not permitted here (a container without CAP_SYS_ADMIN)")
+    try:
+        yield path
+    finally:
+        subprocess.run(["umount", "-l", str(path)], capture_output=True)
+
+
+def _fill(directory: Path, leave: int) -> None:
+    """Write a ballast file so that about ``leave`` bytes stay free under ``directory``."""
+    free = shutil.disk_usage(directory).free
+    with open(directory / "ballast", "wb") as fh:
+        fh.write(b"\0" * max(free - leave, 0))
+
+
+def _one_error_line(err: str) -> str:
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+# -- 1, 2: a full disk -----------------------------------------------------------------------
+def test_f01_disk_full_while_the_store_is_written(built, tmp_path, capsys):
+    with _tmpfs(tmp_path / "fs") as fs:
+        out = Path(shutil.copytree(built, fs / "out"))
+        output_paths(out, "train", "obman")["store"].unlink()
+        _fill(fs, leave=64 << 10)  # the npz files are there; the store does not fit
+        summary_path = output_paths(out, "train", "obman")["summary"]
+        summary_path.unlink()
+        capsys.readouterr()
+        rc = hoprep_main(["build-sdf-samples", "obman", str(_root_of(built)), "--out", str(out),
+                          "--split", "train", "--num-samples", str(N), "--no-check", "--quiet",
+                          "--mano-root", str(_mano_of(built))])
+        line = _one_error_line(capsys.readouterr().err)
+        assert rc == 1 and "sdf_train.h5" in line and "no space left" in line
+        assert not _temps(out) and not output_paths(out, "train", "obman")["store"].exists()
+        summary = json.loads(summary_path.read_text())  # written: it is small
+        assert summary["store_written"] is False and "no space left" in summary["output_error"]
+        assert summary["counts"]["skipped"] == 4  # the finished pairs were kept
+
+
+def test_f02_disk_full_during_score_writes_both_or_neither(scored, perfect_pred, gt_dir, tmp_path):
+    page = 4096  # tmpfs allocates whole pages
+    assert (scored / "per_sample.csv").stat().st_size <= page < (scored / "summary.json").stat().st_size
+    with _tmpfs(tmp_path / "fs") as fs:
+        _fill(fs, leave=2 * page)  # room for the CSV, not for the summary as well
+        with pytest.raises(OutputError, match=r"summary\.json: cannot write: no space left"):
+            score(perfect_pred, gt_dir, fs / "eval", conventions=CONV, metrics=METRICS,
+                  progress=False)
+        assert sorted(p.name for p in (fs / "eval").iterdir()) == []
+
+
+# -- 3, 4, 17: the listing of a split ----------------------------------------------------------
+def test_f03_hidden_meta_file_is_ignored(fault_root, mano_root, tmp_path):
+    root = _linked_copy(fault_root, tmp_path / "root")
+    (root / "train" / "meta" / "._00000000.pkl").write_bytes(b"\x00\x05\x16\x07AppleDouble")
+    summary = build_sdf_samples("obman", root, "train", tmp_path / "out", mano_root=mano_root, **KW)
+    assert summary["counts"]["ok"] == 4 and summary["counts"]["total"] == 4
+    assert summary["listing_failures"] == {}
+
+
+def test_f04_ids_with_one_integer_index_are_refused_before_any_work(fault_root, mano_root, tmp_path):
+    root = _linked_copy(fault_root, tmp_path / "root")
+    meta = root / "train" / "meta"
+    for name in ("23.pkl", "00000023.pkl"):
+        os.symlink(os.readlink(meta / "00000001.pkl"), meta / name)
+    ds = open_dataset("obman", root, "train", mano_root=mano_root)
+    assert "23" not in ds.ids() and "00000023" not in ds.ids() and len(ds.ids()) == 4
+    for sid in ("23", "00000023"):
+        assert str(meta) in ds.failures[sid] and "integer index 23" in ds.failures[sid]
+    info = export_ground_truth(ds, tmp_path / "gt", progress=False)
+    coco = json.loads((tmp_path / "gt" / "annotations.json").read_text())
+    image_ids = [im["id"] for im in coco["images"]]
+    assert len(image_ids) == len(set(image_ids)) == info["n_samples"] == 4
+
+
+def test_f17_path_like_ids_are_refused_per_id(fault_root, mano_root, gt_dir, perfect_pred, tmp_path):
+    split_file = tmp_path / "split.json"
+    split_file.write_text(json.dumps(["..", "../..", "00000001", "00000002"]))
+    ds = open_dataset("obman", fault_root, "train", mano_root=mano_root, split_file=split_file)
+    assert ds.ids() == ["00000001", "00000002"]
+    assert all(str(split_file) in ds.failures[i] for i in ("..", "../.."))
+    # the ground truth's ids.json
+    gt = _linked_copy(gt_dir, tmp_path / "gt")
+    ids = json.loads((gt / "ids.json").read_text())
+    _replace(gt / "ids.json", json.dumps(ids + ["../../etc/passwd"]).encode())
+    res = score(perfect_pred, gt, tmp_path / "eval", conventions=CONV, metrics=["surface"],
+                progress=False)
+    status = {r["id"]: r["status"] for r in res.rows}
+    assert str(gt / "ids.json") in status["../../etc/passwd"] and "cannot name a file" in status["../../etc/passwd"]
+    assert sum(s == "ok" or s.startswith("pred corners") for s in status.values()) == len(ids)
+
+
+# -- 5, 6, 7, 8, 9, 15: build-sdf-samples --------------------------------------------------------
+def test_f05_object_of_degenerate_faces_fails_at_the_mesh_check(fault_root, mano_root, tmp_path):
+    root = _linked_copy(fault_root, tmp_path / "root")
+    meta = restricted_load(root / "train" / "meta" / "00000000.pkl")
+    obj = root / str(meta["obj_path"])
+    v, f = read_obj(obj)
+    v = np.outer(v[:, 0], [1.0, 2.0, 3.0])  # every vertex on one line: no face has an area
+    _replace(obj, ("".join(f"v {float(a)!r} {float(b)!r} {float(c)!r}\n" for a, b, c in v)
+                   + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in f)).encode())
+    out = tmp_path / "out"
+    summary = build_sdf_samples("obman", root, "train", out, mano_root=mano_root, **KW)
+    error = summary["failures"]["00000000"]
+    assert str(obj) in error and "zero surface area" in error
+    assert not any(p.exists() for p in pair_paths(out, "00000000").values())
+    assert summary["counts"]["ok"] == 3
+
+
+def test_f06_resume_is_keyed_on_the_resolved_path(fault_root, mano_root, built, tmp_path, monkeypatch):
+    work = tmp_path / "work"
+    shutil.copytree(built, work / "out")
+    monkeypatch.chdir(work)
+    rel = build_sdf_samples("obman", fault_root, "train", "out", mano_root=mano_root, **KW)
+    monkeypatch.chdir(tmp_path)
+    spelled = build_sdf_samples("obman", fault_root, "train", "work/../work/out",
+                                mano_root=mano_root, **KW)
+    absolute = build_sdf_samples("obman", fault_root, "train", work / "out", mano_root=mano_root, **KW)
+    assert rel["counts"]["skipped"] == spelled["counts"]["skipped"] == absolute["counts"]["skipped"] == 4
+    moved = shutil.move(work / "out", tmp_path / "moved")  # a moved output directory resumes too
+    assert build_sdf_samples("obman", fault_root, "train", moved, mano_root=mano_root,
+                             **KW)["counts"]["skipped"] == 4
+
+
+def test_f07_malformed_markers_are_recomputed_with_a_warning(fault_root, mano_root, built, tmp_path, caplog):
+    out = Path(shutil.copytree(built, tmp_path / "out"))
+    state = output_paths(out, "train", "obman")["state"]
+    (state / "00000000.json").write_text("[]")
+    (state / "00000001.json").write_text('{"fingerprint": "abc"}')
+    store = output_paths(out, "train", "obman")["store"].read_bytes()
+    with caplog.at_level(logging.WARNING, logger="hoprep.runner"):
+        summary = build_sdf_samples("obman", fault_root, "train", out, mano_root=mano_root, **KW)
+    assert summary["counts"]["skipped"] == 2 and summary["counts"]["ok"] == 4
+    warned = " ".join(r.getMessage() for r in caplog.records)
+    assert str(state / "00000000.json") in warned and str(state / "00000001.json") in warned
+    assert output_paths(out, "train", "obman")["store"].read_bytes() == store  # deterministic
+
+
+def test_f08_rerun_without_success_leaves_consistent_outputs(fault_root, mano_root, built, tmp_path):
+    out = Path(shutil.copytree(built, tmp_path / "out"))
+    root = _linked_copy(fault_root, tmp_path / "root")
+    for meta in (root / "train" / "meta").glob("*.pkl"):
+        _replace(meta, b"not a pickle")
+    summary = build_sdf_samples("obman", root, "train", out, mano_root=mano_root, **KW)
+    assert summary["counts"]["ok"] == 0 and summary["counts"]["failed"] == 4
+    assert _ids(out) == [] and not output_paths(out, "train", "obman")["store"].exists()
+    assert summary["store_written"] is False
+
+
+def test_f09_stale_temp_files_are_removed_at_the_next_start(fault_root, mano_root, built, tmp_path):
+    out = Path(shutil.copytree(built, tmp_path / "out"))
+    store = output_paths(out, "train", "obman")["store"]
+    # a process killed with SIGKILL while it writes the store and a sample file
+    code = ("import os, sys\nfrom hoprep.io import atomic_path\n"
+            "for p in sys.argv[1:]:\n    t = atomic_path(p).__enter__(); t.write_bytes(b'x' * 1000)\n"
+            "os.kill(os.getpid(), 9)\n")
+    proc = subprocess.run([sys.executable, "-c", code, str(store), str(out / "sdf_hand" / "00000000.npz")],
+                          env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
+    assert proc.returncode == -9 and len(_temps(out)) == 2
+    foreign = out / f".sdf_train.{os.getpid()}-otherhost.abcdefgh.tmp.h5"  # another machine's
+    foreign.write_bytes(b"")
+    summary = build_sdf_samples("obman", fault_root, "train", out, mano_root=mano_root, **KW)
+    assert summary["counts"]["skipped"] == 4 and _temps(out) == [foreign]
+
+
+def test_f15_read_only_output_fails_before_the_first_pair(fault_root, mano_root, tmp_path):
+    with _tmpfs(tmp_path / "fs") as fs:
+        (fs / "out").mkdir()
+        subprocess.run(["mount", "-o", "remount,ro", str(fs)], check=True)
+        with pytest.raises(OutputError, match="cannot write: read-only file system") as exc:
+            build_sdf_samples("obman", fault_root, "train", fs / "out", mano_root=mano_root, **KW)
+        assert str(fs / "out") in str(exc.value)
+
+
+# -- 10, 11, 16, 18, 19: readers and scoring ------------------------------------------------------
+def test_f10_obj_with_a_latin1_comment_is_read(gt_dir, tmp_path):
+    sid = read_gt_index(gt_dir).ids[0]
+    src = (gt_dir / "mesh_obj" / f"{sid}.obj").read_bytes()
+    path = tmp_path / "latin1.obj"
+    path.write_bytes(b"# mod\xe8le export\xe9 par un outil\n" + src)
+    ref = load_mesh(gt_dir / "mesh_obj" / f"{sid}.obj")
+    mesh = load_mesh(path)
+    assert np.array_equal(mesh.vertices, ref.vertices) and np.array_equal(mesh.faces, ref.faces)
+    assert np.array_equal(read_obj(path)[0], ref.vertices)
+
+
+def test_f11_two_annotations_for_one_id_name_the_file_and_the_id(gt_dir, tmp_path):
+    gt = _linked_copy(gt_dir, tmp_path / "gt")
+    coco = json.loads((gt / "annotations.json").read_text())
+    twin = dict(coco["annotations"][0], obj_center_3d=[15.0, 0.0, 0.5])
+    coco["annotations"].append(twin)
+    _replace(gt / "annotations.json", json.dumps(coco).encode())
+    index = read_gt_index(gt)
+    sample = load_gt_sample(index, twin["file_name"])
+    assert sample.center is None
+    why = sample.problems["center"]
+    assert str(gt / "annotations.json") in why and repr(twin["file_name"]) in why and "2 annotations" in why
+    other = load_gt_sample(index, index.ids[1])
+    assert other.center is not None and "center" not in other.problems
+
+
+def test_f16_export_gt_refuses_a_millimetre_object(fault_root, mano_root, tmp_path):
+    root = _linked_copy(fault_root, tmp_path / "root")
+    meta = restricted_load(root / "train" / "meta" / "00000002.pkl")
+    obj = root / str(meta["obj_path"])
+    v, f = read_obj(obj)
+    _replace(obj, ("".join(f"v {float(a)!r} {float(b)!r} {float(c)!r}\n" for a, b, c in v * 1000)
+                   + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in f)).encode())
+    ds = open_dataset("obman", root, "train", mano_root=mano_root)
+    info = export_ground_truth(ds, tmp_path / "gt", progress=False)
+    failures = json.loads((tmp_path / "gt" / "failures.json").read_text())
+    assert "wrong units" in failures["00000002"] and info["n_samples"] == 3
+    assert "00000002" not in json.loads((tmp_path / "gt" / "ids.json").read_text())
+
+
+def test_f18_two_mesh_files_for_one_part_warn_in_the_status(perfect_pred, gt_dir, tmp_path):
+    pred = _linked_copy(perfect_pred, tmp_path / "pred")
+    sid = read_gt_index(gt_dir).ids[0]
+    v, f = read_obj(gt_dir / "mesh_hand" / f"{sid}.obj")
+    (pred / "sdf_mesh" / f"{sid}_hand.obj").write_bytes((gt_dir / "mesh_hand" / f"{sid}.obj").read_bytes())
+    sample = load_prediction(pred, sid)
+    assert sample.hand is not None and np.allclose(sample.hand.vertices, v, atol=1e-6)
+    assert sample.problems["hand_mesh"] == f"warning: used {sid}_hand.ply, ignored {sid}_hand.obj"
+
+
+def test_f19_zero_area_predicted_hand(perfect_pred, gt_dir, tmp_path):
+    pred = _linked_copy(perfect_pred, tmp_path / "pred")
+    sid = read_gt_index(gt_dir).ids[0]
+    v, f = read_obj(gt_dir / "mesh_hand" / f"{sid}.obj")
+    ply = pred / "sdf_mesh" / f"{sid}_hand.ply"
+    ply.unlink()
+    _write_ply(ply, np.outer(v[:, 0], [1.0, 1.0, 1.0]) + [0.0, 0.0, 0.5], f)
+    res = score(pred, gt_dir, tmp_path / "eval", conventions=CONV, metrics=METRICS, progress=False)
+    row = next(r for r in res.rows if r["id"] == sid)
+    assert "hand_mesh" in row["status"] and "zero surface area" in row["status"]
+    assert "obj_mesh" not in row["status"]  # the object is not blamed
+    assert np.isnan(row["contact_ratio_pct"]) and np.isnan(row["pen_depth_cm"])
+    assert np.isnan(row["cd_obj_cm2"])  # scale-translation: the object gets the hand's transform
+    assert all(np.isfinite(r["contact_ratio_pct"]) for r in res.rows if r["id"] != sid)
+
+
+# -- 13, 20: leaderboard and report ---------------------------------------------------------------
+def test_f13_run_name_is_escaped_in_md_and_csv(scored, tmp_path):
+    run = Path(shutil.copytree(scored, tmp_path / "run"))
+    summary = json.loads((run / "summary.json").read_text())
+    summary["run_name"] = "evil<script>alert(1)</script>\nsecond line|pipe"
+    (run / "summary.json").write_text(json.dumps(summary))
+    build_leaderboard([run], tmp_path / "lb", progress=False)
+    md = (tmp_path / "lb" / "leaderboard.md").read_text()
+    assert "<script>" not in md and "&lt;script&gt;" in md
+    row = next(line for line in md.splitlines() if "evil" in line)
+    assert "second line" in row and "pipe" in row and row.count(" | ") >= 3 and "\\|pipe" in row
+    csv_text = (tmp_path / "lb" / "leaderboard.csv").read_text()
+    assert len(csv_text.splitlines()) == 2  # header and one row: no newline inside a field
+    assert "evil<script>alert(1)</script> second line|pipe" in csv_text
+
+
+def test_f13_csv_field_is_not_a_spreadsheet_formula(scored, tmp_path):
+    run = Path(shutil.copytree(scored, tmp_path / "run"))
+    summary = json.loads((run / "summary.json").read_text())
+    summary["run_name"] = "=HYPERLINK(\"x\")"
+    (run / "summary.json").write_text(json.dumps(summary))
+    build_leaderboard([run], tmp_path / "lb", progress=False)
+    assert "'=HYPERLINK" in (tmp_path / "lb" / "leaderboard.csv").read_text()
+
+
+def test_f20_non_numeric_metric_names_the_file_and_the_key(scored, tmp_path):
+    run = Path(shutil.copytree(scored, tmp_path / "run"))
+    summary = json.loads((run / "summary.json").read_text())
+    summary["metrics"]["cd_hand_cm2"]["mean"] = "abc"
+    (run / "summary.json").write_text(json.dumps(summary))
+    with pytest.raises(InputError) as exc:
+        load_run(run)
+    assert str(run / "summary.json") in str(exc.value) and "metrics.cd_hand_cm2.mean" in str(exc.value)
+
+
+# -- 14 and the malicious pickles that were already refused ------------------------------------------
+class _Reduce:
+    """Pickles into ``fn(*args)``."""
+
+    def __init__(self, fn, *args):
+        self.fn, self.args = fn, args
+
+    def __reduce__(self):
+        return self.fn, self.args
+
+
+def _allocations():
+    core = getattr(np, "_core", None) or np.core
+    return [_Reduce(bytearray, 300_000_000), _Reduce(bytes, 300_000_000),
+            _Reduce(list, range(10 ** 9)), _Reduce(core.multiarray._reconstruct, np.ndarray,
+                                                   (10 ** 9,), b"b")]
+
+
+@pytest.mark.parametrize("case", range(4))
+@pytest.mark.parametrize("protocol", [2, 5])
+def test_f14_pickle_asking_for_uncarried_memory_is_refused(case, protocol):
+    data = pickle.dumps(_allocations()[case], protocol=protocol)
+    assert len(data) < 200
+    with pytest.raises(UnsafePickleError):  # protocol 2 names range as xrange: refused too
+        restricted_loads(data)
+
+
+def test_f14_newobj_of_a_large_array_is_refused():
+    # copyreg.__newobj__(ndarray, shape): protocol 2's way to call ndarray.__new__
+    data = (b"\x80\x02ccopyreg\n__newobj__\ncnumpy\nndarray\nJ\x00\xca\x9a;\x85\x86R.")
+    with pytest.raises(UnsafePickleError, match="memory the file does not carry"):
+        restricted_loads(data)
+
+
+@pytest.mark.parametrize("payload", [
+    _Reduce(os.system, "touch {marker}"),
+    _Reduce(subprocess.call, ["touch", "{marker}"]),
+    _Reduce(eval, "open({marker!r}, 'w')"),
+    _Reduce(__import__, "os"),
+], ids=["os.system", "subprocess.call", "eval", "__import__"])
+def test_malicious_meta_pickle_is_refused_per_pair(payload, fault_root, mano_root, tmp_path):
+    """Already survived: a code-running meta file fails its pair, never runs, the others build."""
+    marker = tmp_path / "ran"
+    args = tuple(a.format(marker=str(marker)) if isinstance(a, str) else
+                 [x.format(marker=str(marker)) for x in a] if isinstance(a, list) else a
+                 for a in payload.args)
+    root = _linked_copy(fault_root, tmp_path / "root")
+    meta = root / "train" / "meta" / "00000001.pkl"
+    _replace(meta, pickle.dumps({"verts_3d": _Reduce(payload.fn, *args)}, protocol=2))
+    summary = build_sdf_samples("obman", root, "train", tmp_path / "out", mano_root=mano_root, **KW)
+    assert summary["counts"]["ok"] == 3 and str(meta) in summary["failures"]["00000001"]
+    assert not marker.exists()
+
+
+# -- already survived: the atomic writers ---------------------------------------------------------
+def test_interrupted_atomic_write_keeps_the_old_file(tmp_path):
+    path = tmp_path / "x.json"
+    path.write_text("old")
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_path(path) as tmp:
+            tmp.write_text("half")
+            raise KeyboardInterrupt
+    assert path.read_text() == "old" and _temps(tmp_path) == []
+
+
+def _root_of(built: Path) -> Path:
+    return Path(json.loads(output_paths(built, "train", "obman")["summary"].read_text())["options"]["root"])
+
+
+def _mano_of(built: Path) -> Path:
+    return Path(json.loads(output_paths(built, "train", "obman")["summary"].read_text())["options"]["mano_root"])
