@@ -295,6 +295,25 @@ def test_f09_stale_temp_files_are_removed_at_the_next_start(fault_root, mano_roo
     assert summary["counts"]["skipped"] == 4 and _temps(out) == [foreign]
 
 
+def test_concurrent_runs_on_one_output_directory(fault_root, mano_root, built, tmp_path):
+    """Already survived: two shards run at once into one OUT (each removing stale temporaries
+    at its start, neither touching the other's), then a whole-split run skips every pair."""
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "cli.hoprep_main", "build-sdf-samples", "obman", str(fault_root),
+           "--out", str(out), "--split", "train", "--num-samples", str(N), "--no-check",
+           "--quiet", "--mano-root", str(mano_root)]
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    procs = [subprocess.Popen(cmd + ["--shard", f"{k}/2"], env=env) for k in (0, 1)]
+    assert [p.wait(timeout=120) for p in procs] == [0, 0]
+    summary = build_sdf_samples("obman", fault_root, "train", out, mano_root=mano_root, **KW)
+    assert summary["counts"]["skipped"] == 4 and not _temps(out)
+    for sid in _ids(built):
+        for key, path in pair_paths(out, sid).items():
+            assert path.read_bytes() == pair_paths(built, sid)[key].read_bytes(), (sid, key)
+    assert output_paths(out, "train", "obman")["store"].read_bytes() == \
+        output_paths(built, "train", "obman")["store"].read_bytes()
+
+
 def test_f15_read_only_output_fails_before_the_first_pair(fault_root, mano_root, tmp_path):
     with _tmpfs(tmp_path / "fs") as fs:
         (fs / "out").mkdir()
@@ -382,6 +401,8 @@ def test_f13_run_name_is_escaped_in_md_and_csv(scored, tmp_path):
     assert "<script>" not in md and "&lt;script&gt;" in md
     row = next(line for line in md.splitlines() if "evil" in line)
     assert "second line" in row and "pipe" in row and row.count(" | ") >= 3 and "\\|pipe" in row
+    page = (tmp_path / "lb" / "leaderboard.html").read_text()  # already survived: the page
+    assert "<script>alert" not in page and "&lt;script&gt;alert(1)&lt;/script&gt;" in page
     csv_text = (tmp_path / "lb" / "leaderboard.csv").read_text()
     assert len(csv_text.splitlines()) == 2  # header and one row: no newline inside a field
     assert "evil<script>alert(1)</script> second line|pipe" in csv_text
