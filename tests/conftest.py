@@ -22,10 +22,15 @@ def mano_root(tmp_path_factory):
 @pytest.fixture(scope="session")
 def synth_obman(tmp_path_factory, mano_root):
     """A small synthetic ObMan-layout root (train/val/test), 12 pairs in all."""
+    return obman_root(tmp_path_factory, mano_root, "obman", 12)
+
+
+def obman_root(tmp_path_factory, mano_root, name: str, num: int):
+    """Generate a synthetic ObMan-layout root of ``num`` pairs (seed 0) in a new directory."""
     from hoprep.synth.obman import generate
 
-    root = tmp_path_factory.mktemp("obman")
-    generate(root, num=12, seed=0, workers=1, mano_root=mano_root)
+    root = tmp_path_factory.mktemp(name)
+    generate(root, num=num, seed=0, workers=1, mano_root=mano_root)
     return root
 
 

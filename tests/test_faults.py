@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from conftest import obman_root
 
 from cli.hoprep_main import main as hoprep_main
 from hoeval.io import load_gt_sample, load_mesh, load_prediction, read_gt_index
@@ -47,11 +48,7 @@ METRICS = ["surface", "contact"]
 @pytest.fixture(scope="session")
 def fault_root(tmp_path_factory, mano_root):
     """A synthetic ObMan root; its train split holds 4 pairs."""
-    from hoprep.synth.obman import generate
-
-    root = tmp_path_factory.mktemp("fault_obman")
-    generate(root, num=6, seed=0, workers=1, mano_root=mano_root)
-    return root
+    return obman_root(tmp_path_factory, mano_root, "fault_obman", 6)
 
 
 @pytest.fixture(scope="session")
@@ -391,11 +388,18 @@ def test_f19_zero_area_predicted_hand(perfect_pred, gt_dir, tmp_path):
 
 
 # -- 13, 20: leaderboard and report ---------------------------------------------------------------
-def test_f13_run_name_is_escaped_in_md_and_csv(scored, tmp_path):
+def _edited_run(scored: Path, tmp_path: Path, edit) -> Path:
+    """A copy of the scored run whose summary.json went through ``edit(summary)``."""
     run = Path(shutil.copytree(scored, tmp_path / "run"))
     summary = json.loads((run / "summary.json").read_text())
-    summary["run_name"] = "evil<script>alert(1)</script>\nsecond line|pipe"
+    edit(summary)
     (run / "summary.json").write_text(json.dumps(summary))
+    return run
+
+
+def test_f13_run_name_is_escaped_in_md_and_csv(scored, tmp_path):
+    run = _edited_run(scored, tmp_path, lambda s: s.update(
+        run_name="evil<script>alert(1)</script>\nsecond line|pipe"))
     build_leaderboard([run], tmp_path / "lb", progress=False)
     md = (tmp_path / "lb" / "leaderboard.md").read_text()
     assert "<script>" not in md and "&lt;script&gt;" in md
@@ -409,19 +413,13 @@ def test_f13_run_name_is_escaped_in_md_and_csv(scored, tmp_path):
 
 
 def test_f13_csv_field_is_not_a_spreadsheet_formula(scored, tmp_path):
-    run = Path(shutil.copytree(scored, tmp_path / "run"))
-    summary = json.loads((run / "summary.json").read_text())
-    summary["run_name"] = "=HYPERLINK(\"x\")"
-    (run / "summary.json").write_text(json.dumps(summary))
+    run = _edited_run(scored, tmp_path, lambda s: s.update(run_name='=HYPERLINK("x")'))
     build_leaderboard([run], tmp_path / "lb", progress=False)
     assert "'=HYPERLINK" in (tmp_path / "lb" / "leaderboard.csv").read_text()
 
 
 def test_f20_non_numeric_metric_names_the_file_and_the_key(scored, tmp_path):
-    run = Path(shutil.copytree(scored, tmp_path / "run"))
-    summary = json.loads((run / "summary.json").read_text())
-    summary["metrics"]["cd_hand_cm2"]["mean"] = "abc"
-    (run / "summary.json").write_text(json.dumps(summary))
+    run = _edited_run(scored, tmp_path, lambda s: s["metrics"]["cd_hand_cm2"].update(mean="abc"))
     with pytest.raises(InputError) as exc:
         load_run(run)
     assert str(run / "summary.json") in str(exc.value) and "metrics.cd_hand_cm2.mean" in str(exc.value)
