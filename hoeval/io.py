@@ -477,11 +477,11 @@ def prediction_ids(pred_dir: str | Path) -> set[str]:
     mesh_dir = root / "sdf_mesh"
     if mesh_dir.is_dir():
         for path in mesh_dir.iterdir():
-            if path.suffix.lower() in MESH_SUFFIXES:
+            if path.suffix.lower() in MESH_SUFFIXES and not path.name.startswith("."):
                 for part in ("_hand", "_obj"):
                     if path.stem.endswith(part):
                         ids.add(path.stem[: -len(part)])
     for sub in ("hand_pose", "obj_pose"):
         if (root / sub).is_dir():
-            ids.update(p.stem for p in (root / sub).glob("*.json"))
+            ids.update(p.stem for p in (root / sub).glob("*.json") if not p.name.startswith("."))
     return ids

@@ -298,7 +298,11 @@ def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[
 
     def collect(out: Outcome) -> None:
         if markers is not None and out.status != "failed":
-            markers.save(task, out)
+            try:
+                markers.save(task, out)
+            except OutputError as exc:  # e.g. a full disk: the id is not done, the run goes on
+                out = Outcome(out.id, status="failed", error=f"{type(exc).__name__}: {exc}",
+                              timings=out.timings)
             if not keep_info:
                 out.info = {}
         results[out.id] = out

@@ -123,6 +123,7 @@ def _guarded_builtin(name: str) -> Any:
         return fn(*args, **kwargs)
 
     call.__name__ = call.__qualname__ = name
+    call.__wrapped__ = fn  # type: ignore[attr-defined]
     return call
 
 
@@ -144,10 +145,16 @@ def _reconstruct(subtype: Any, shape: Any, dtype: Any) -> Any:
 def _copyreg_reconstructor(cls: Any, base: Any, state: Any) -> Any:
     if isinstance(state, (int, range)) and not isinstance(state, bool):
         raise _refuse(f"for {getattr(cls, '__name__', cls)}({type(state).__name__})")
-    return copyreg._reconstructor(cls, base, state)
+    return copyreg._reconstructor(_unwrapped(cls), _unwrapped(base), state)
+
+
+def _unwrapped(cls: Any) -> Any:
+    """The builtin behind a :func:`_guarded_builtin` wrapper (a class argument of copyreg)."""
+    return getattr(cls, "__wrapped__", cls)
 
 
 def _copyreg_newobj(cls: Any, *args: Any) -> Any:
+    cls = _unwrapped(cls)
     if isinstance(cls, type) and issubclass(cls, np.ndarray) and not (args and _empty_size(args[0])):
         raise _refuse(f"for a {cls.__name__} of shape {args[0] if args else '()'!r}")
     if _sizes_in(args) and isinstance(cls, type) and issubclass(cls, (bytes, bytearray, list, set,

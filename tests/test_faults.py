@@ -167,6 +167,24 @@ def test_f01_disk_full_while_the_store_is_written(built, tmp_path, capsys):
         assert summary["counts"]["skipped"] == 4  # the finished pairs were kept
 
 
+def test_f01_disk_full_during_the_pairs(fault_root, mano_root, tmp_path, capsys):
+    with _tmpfs(tmp_path / "fs") as fs:
+        out = fs / "out"
+        rc = hoprep_main(["build-sdf-samples", "obman", str(fault_root), "--out", str(out),
+                          "--split", "train", "--num-samples", "20000", "--no-check", "--quiet",
+                          "--mano-root", str(mano_root)])
+        err = capsys.readouterr().err
+        assert rc == 1 and "no space left on device" in err and "Traceback" not in err
+        assert not _temps(out)
+        summary_path = output_paths(out, "train", "obman")["summary"]
+        if summary_path.exists():  # else the one line says it could not be written either
+            summary = json.loads(summary_path.read_text())
+            assert summary["counts"]["failed"] >= 1 and summary["store_written"] is False
+            assert all("no space left" in e for e in summary["failures"].values())
+        else:
+            assert "could not be written either" in _one_error_line(err)
+
+
 def test_f02_disk_full_during_score_writes_both_or_neither(scored, perfect_pred, gt_dir, tmp_path):
     page = 4096  # tmpfs allocates whole pages
     assert (scored / "per_sample.csv").stat().st_size <= page < (scored / "summary.json").stat().st_size
