@@ -336,6 +336,15 @@ def test_f15_read_only_output_fails_before_the_first_pair(fault_root, mano_root,
         with pytest.raises(OutputError, match="cannot write: read-only file system") as exc:
             build_sdf_samples("obman", fault_root, "train", fs / "out", mano_root=mano_root, **KW)
         assert str(fs / "out") in str(exc.value)
+        assert not (fs / "out" / ".hoprep_state").exists()  # not a pair was tried
+
+
+def test_f15_read_only_score_output_fails_before_the_first_sample(perfect_pred, gt_dir, tmp_path):
+    with _tmpfs(tmp_path / "fs") as fs:
+        subprocess.run(["mount", "-o", "remount,ro", str(fs)], check=True)
+        with pytest.raises(OutputError, match="read-only file system") as exc:
+            score(perfect_pred, gt_dir, fs / "eval", conventions=CONV, progress=False)
+        assert "run_tasks" not in {entry.name for entry in exc.traceback}  # raised before it
 
 
 # -- 10, 11, 16, 18, 19: readers and scoring ------------------------------------------------------
