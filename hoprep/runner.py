@@ -152,6 +152,8 @@ class _Markers:
     def __init__(self, state_dir: Path, fingerprint: str):
         self.dir = Path(state_dir)
         self.fingerprint = fingerprint
+        self._base: str | None = None
+        self._real_dirs: dict[str, str] = {}
 
     def path(self, id: str) -> Path:
         return self.dir / f"{id}.json"
@@ -188,8 +190,15 @@ class _Markers:
         relative or an absolute path, from another working directory, or after the output
         directory was moved, finds its markers valid.
         """
-        base = os.path.realpath(self.dir)
-        return {os.path.relpath(os.path.realpath(p), base): _size(p) for p in task.outputs(id)}
+        if self._base is None:
+            self._base = os.path.realpath(self.dir)
+        sizes = {}
+        for p in task.outputs(id):
+            parent, name = os.path.split(os.fspath(p))
+            if parent not in self._real_dirs:  # one realpath per directory, not per file
+                self._real_dirs[parent] = os.path.relpath(os.path.realpath(parent or "."), self._base)
+            sizes[os.path.join(self._real_dirs[parent], name)] = _size(p)
+        return sizes
 
     def load_all(self, task: Task, ids: list[str], keep_info: bool) -> dict[str, Outcome]:
         """The outcomes of the ids already done, by id."""
