@@ -9,15 +9,50 @@ from __future__ import annotations
 
 import re
 import zipfile
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from hoprep.errors import InputError
-from hoprep.geometry._arrays import as_mesh
+from hoprep.geometry._arrays import as_mesh, face_normals
 from hoprep.safe_pickle import restricted_load
+
+
+def list_stems(directory: str | Path, suffix: str) -> list[str]:
+    """Sorted stems of the files ``directory/*SUFFIX``, hidden files left out.
+
+    Names starting with a dot are not samples: macOS leaves ``._NAME`` AppleDouble files next
+    to every file copied from it, editors and sync tools leave others.
+    """
+    return sorted(p.stem for p in Path(directory).glob(f"*{suffix}")
+                  if not p.name.startswith(".") and p.is_file())
+
+
+def screen_ids(ids: Iterable[str], source: str | Path,
+               index_of: Callable[[str], int | None] = lambda _: None) -> tuple[list[str], dict[str, str]]:
+    """Split listed ids into usable ones and refusals ``{id: "<source>: <problem>"}``.
+
+    Refused, one by one: an id that cannot name a file (a path separator, ``..``, a leading
+    dot), and every id of a group that gives the same integer index (``23`` and ``00000023``:
+    the COCO annotations would hold image id 23 twice). ``source`` is the file or directory
+    the ids were listed from; the usable ids keep their order (and repeats).
+    """
+    from hoprep.runner import id_problem
+
+    ids = list(ids)
+    refused = {i: f"{source}: {p}" for i in ids if (p := id_problem(i)) is not None}
+    by_index: dict[int, list[str]] = {}
+    for i in dict.fromkeys(ids):  # an id listed twice is the same sample, not a collision
+        if i not in refused and (k := index_of(i)) is not None:
+            by_index.setdefault(k, []).append(i)
+    for k, group in by_index.items():
+        if len(group) > 1:
+            for i in group:
+                refused[i] = (f"{source}: ids {', '.join(map(repr, group))} all give the "
+                              f"integer index {k} (image ids must be distinct)")
+    return [i for i in ids if i not in refused], refused
 
 
 def require_file(path: str | Path) -> Path:
@@ -87,12 +122,39 @@ def get_array(data: dict, key: str, shape: tuple, path: str | Path, dtype=np.flo
     return arr
 
 
+# Below this share of its bounding box's squared extent, a mesh's area is rounding noise: a
+# collinear mesh stored in float32 has ~1e-5 of it; real hands and objects have ~1, a 1 mm
+# thin 10 cm blade 1e-2.
+_MIN_AREA_RATIO = 1e-4
+
+
 def check_mesh(vertices, faces, path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (V, 3) float64 and faces (F, 3) int64 after checking them; errors name ``path``."""
+    """Vertices (V, 3) float64 and faces (F, 3) int64 after checking them; errors name ``path``.
+
+    A mesh without surface (every face degenerate: collinear or repeated vertices) is refused
+    here, where the file is known, rather than failing later in sampling or distances.
+    """
     try:
-        return as_mesh(vertices, faces, name="mesh")
+        v, f = as_mesh(vertices, faces, name="mesh")
     except InputError as exc:
         raise InputError(path, exc.problem) from exc
+    if len(f) and not float(face_normals(v, f)[1].sum()) > _MIN_AREA_RATIO * float(np.ptp(v, axis=0).max()) ** 2:
+        raise InputError(path, "mesh has zero surface area (every face is degenerate, up to rounding)")
+    return v, f
+
+
+def units_problem(record, max_extent_m: float) -> str | None:
+    """Why ``record``'s meshes are not in metres (a mesh wider than ``max_extent_m``), or None.
+
+    The check ``build-sdf-samples`` applies to every pair (``hoprep.pipeline.checking``), for
+    the writers that do not run the full mesh check (``export-gt``).
+    """
+    for mesh, verts in (("hand", record.hand_verts), ("object", record.obj_verts)):
+        extent = float(np.ptp(np.asarray(verts, dtype=np.float64), axis=0).max()) if len(verts) else 0.0
+        if extent > max_extent_m:
+            return (f"{record.id}: {mesh} mesh is {extent:.1f} m wide: wrong units? (millimetres "
+                    "instead of metres; meshes must be in metres)")
+    return None
 
 
 def read_obj(path: str | Path) -> tuple[np.ndarray, np.ndarray]:

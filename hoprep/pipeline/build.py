@@ -34,12 +34,12 @@ import numpy as np
 
 from hoprep import crop, lmdb_store
 from hoprep.datasets import open_dataset
-from hoprep.errors import HoprepError
-from hoprep.io import atomic_path, write_json_atomic
+from hoprep.errors import HoprepError, OutputError
+from hoprep.io import atomic_path, remove_stale_temps, write_json_atomic
 from hoprep.layout import link_dataset, split_ids
 from hoprep.pipeline.config import BuildOptions, CheckOptions, SamplingOptions, output_paths
 from hoprep.pipeline.task import PairTask
-from hoprep.runner import RunSummary, read_marker, run_tasks
+from hoprep.runner import RunSummary, finish_run, read_marker, run_tasks
 from hoprep.store import build_store, pair_paths
 
 # The per-pair sign methods (``SignedDistance.method``) are counted in ``sign_methods``.
@@ -107,23 +107,33 @@ def _write_run_files(opts: BuildOptions, summary: RunSummary, paths: dict[str, P
                      listing_failures: dict[str, str], whole: bool = True) -> dict[str, Any]:
     """Store, annotations, split files, LMDB and summary, from the outcomes (sorted ids)."""
     ok_ids = [o.id for o in summary.by_status("ok")]
-    sign_methods, ann_ids = _write_annotations(paths["annotations"], paths["state"], ok_ids)
-    metadata = {**opts.metadata(), "distance_method": DISTANCE_METHOD,
-                "sign_methods": sign_methods, "num_pairs": len(ok_ids)}
-    if ok_ids:
-        build_store(paths["sdf_root"], ok_ids, paths["store"], metadata)
-    write_json_atomic(paths["ids"], ok_ids)
+    sign_methods: dict[str, dict[str, int]] = {}
+    ann_ids: list = []
+    metadata = {**opts.metadata(), "distance_method": DISTANCE_METHOD, "num_pairs": len(ok_ids)}
     outputs = {k: str(p) for k, p in paths.items() if k not in ("state", "splits")}
-    if whole:
-        outputs.update(_write_gsdf_files(opts, paths, ok_ids, ann_ids))
+    error = None
+    try:
+        sign_methods, ann_ids = _write_annotations(paths["annotations"], paths["state"], ok_ids)
+        metadata["sign_methods"] = sign_methods
+        remove_stale_temps(paths["store"].parent)
+        if ok_ids:
+            build_store(paths["sdf_root"], ok_ids, paths["store"], metadata)
+        else:  # a store of an earlier run must not stand next to this run's empty id list
+            paths["store"].unlink(missing_ok=True)
+        write_json_atomic(paths["ids"], ok_ids)
+        if whole:
+            outputs.update(_write_gsdf_files(opts, paths, ok_ids, ann_ids))
+    except OutputError as exc:  # e.g. the disk filled: say so in the summary, then fail
+        error = exc
+    metadata["sign_methods"] = sign_methods
     result = {"tool": "hoprep build-sdf-samples", **summary.to_json(),
               "rejected_details": _rejection_details(opts, summary, paths["state"]),
               "listing_failures": dict(sorted(listing_failures.items())),
               "metadata": metadata,
               "options": dataclasses.asdict(opts),
               "outputs": outputs,
-              "store_written": bool(ok_ids)}
-    write_json_atomic(paths["summary"], result, indent=1)
+              "store_written": bool(ok_ids) and error is None}
+    finish_run(paths["summary"], result, error)
     return result
 
 

@@ -28,7 +28,7 @@ from hoprep.pipeline import checking, stages
 from hoprep.pipeline.config import BuildOptions, output_paths
 from hoprep.runner import Outcome, stage
 from hoprep.seeding import rng_for
-from hoprep.store import (SAMPLE_KEYS, pair_paths, read_norm_file, read_sample_file, write_norm_file,
+from hoprep.store import (SAMPLE_KEYS, check_samples, pair_paths, read_norm_file, read_sample_file, write_norm_file,
                           write_sample_file)
 
 # The dataset adapter of each worker process, opened on first use (adapters cache metas,
@@ -96,6 +96,7 @@ class PairTask:
     def _write_pair(self, id: str, samples, pair: stages.NormalisedPair) -> None:
         """The three npz files; in a shared folder (DexYCB) through :func:`claim_shared`."""
         paths = pair_paths(self.paths()["sdf_root"], id)
+        check_samples(samples.obj, paths["obj"])  # before any file: all or nothing per pair
         layout = self.opts.layout()
         writes = {
             "hand": (lambda: write_sample_file(paths["hand"], samples.hand),
