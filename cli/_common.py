@@ -72,3 +72,16 @@ def run_cli(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> int:
         msg = str(exc) or type(exc).__name__
         print(f"{parser.prog} {args.command}: error: {msg}", file=sys.stderr)
         return 1
+
+
+def batch_exit_code(n_failed: int) -> int:
+    """The exit code of a batch command (``synth``, ``build-sdf-samples``, ``export-gt``,
+    ``score``), the one policy of docs/conventions.md.
+
+    0 when every item the command was asked for produced its output (a scored sample whose
+    inputs are incomplete is an output: its row says why); 1 when any item failed (it is listed
+    in the run's failures record, the others are written). Errors that stop the whole run
+    (a missing directory, nothing to process) are exit 1 with one line, from :func:`run_cli`;
+    usage errors are 2 (argparse).
+    """
+    return 1 if n_failed else 0

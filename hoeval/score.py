@@ -26,14 +26,21 @@ from hoeval import __version__
 from hoeval.io import (GtIndex, Sample, load_gt_sample, load_prediction, prediction_ids,
                        read_gt_index)
 from hoeval.metrics import Conventions, metric_specs, select
+from hoeval.metrics.conventions import DEFAULT_PROTOCOL, for_protocol
 from hoeval.metrics.aggregate import summarize
 from hoeval.metrics.nn import one_thread
 from hoeval.metrics.sample import SampleContext
 from hoeval.metrics.surface import FSCORE_CURVE_MM
+from hoprep.errors import HoprepError
 from hoprep.io import write_json_atomic, write_text_atomic
 from hoprep.runner import Outcome, run_tasks, stage
 
-__all__ = ["score_sample", "ScoreTask", "ScoreResult", "score", "format_table"]
+__all__ = ["score_sample", "ScoreTask", "ScoreResult", "score", "format_table", "status_line",
+           "not_predicted"]
+
+# The prediction items of hoeval.io.load_prediction, and which of them each family reads.
+PRED_ITEMS = ("hand_mesh", "obj_mesh", "joints", "center", "corners")
+_FAMILY_INPUTS = {"hand_joints": ("joints",), "contact": ("hand_mesh", "obj_mesh")}
 
 # Metrics whose benchmark tables report the median (docs/metrics.md): they also get the
 # bootstrap interval of the median.
@@ -106,6 +113,7 @@ class ScoreTask:
         values, status = score_sample(id, gt, pred, self.conventions, select(self.family_names),
                                       timings, curves)
         info = {"values": values, "status": status,
+                "pred_missing": [i for i in PRED_ITEMS if pred.problems.get(i) == "missing"],
                 "fscore_curve": {part: c.tolist() for part, c in curves.items()}}
         # The process's CPU seconds for the sample (all its threads): below the wall time
         # when the cores are shared with other work.
@@ -126,16 +134,46 @@ class ScoreResult:
     summary_path: Path | None = None
 
 
-def _rows(outcomes, names: list[str]) -> list[dict]:
+def not_predicted(outcomes) -> list[str]:
+    """The prediction items that no sample of the run has (the method does not predict them).
+
+    A method without ``corners`` in any ``obj_pose`` file, or without a ``hand_pose/``
+    directory, is not wrong on every sample: those items are "not predicted" for the whole
+    run. An item that some samples have and others lack stays a problem of those others.
+    """
+    done = [o for o in outcomes if o.status != "failed"]
+    if not done:
+        return []
+    return [i for i in PRED_ITEMS if all(i in o.info.get("pred_missing", ()) for o in done)]
+
+
+def _without_not_predicted(status: str, items: list[str]) -> str:
+    """``status`` less the "pred ITEM: missing" reasons of not-predicted items."""
+    drop = {f"pred {i}: missing" for i in items}
+    kept = [r for r in status.split("; ") if r not in drop]
+    return "; ".join(kept) if kept else "ok"
+
+
+def _rows(outcomes, names: list[str], absent: list[str] = ()) -> list[dict]:
     rows = []
     for out in outcomes:
         if out.status == "failed":  # a bug or an unexpected exception: record, go on
             values, status = {}, f"error: {out.error}"
         else:
-            values, status = out.info["values"], out.info["status"]
+            values = out.info["values"]
+            status = _without_not_predicted(out.info["status"], list(absent))
         rows.append({"id": out.id, **{n: values.get(n, math.nan) for n in names},
                      "status": status})
     return rows
+
+
+def _metric_inputs(family: str, metric: str) -> tuple[str, ...]:
+    """The prediction items a metric reads."""
+    if family in _FAMILY_INPUTS:
+        return _FAMILY_INPUTS[family]
+    if family == "object_pose":
+        return ("corners",) if "corners" in metric else ("center",)
+    return ("hand_mesh",) if "hand" in metric else ("obj_mesh",)
 
 
 def _curve_summary(outcomes) -> dict:
@@ -162,7 +200,7 @@ def _csv_text(rows: list[dict], names: list[str]) -> str:
 
 
 def _summary(index: GtIndex, pred_dir: Path, rows: list[dict], families, conv: Conventions,
-             unknown: list[str], run) -> dict:
+             unknown: list[str], run, absent: list[str] = ()) -> dict:
     specs = metric_specs()
     metrics = {}
     for fam in families:
@@ -174,7 +212,9 @@ def _summary(index: GtIndex, pred_dir: Path, rows: list[dict], families, conv: C
                 rec["mean_missing_as_no_contact"] = (
                     float(np.nan_to_num(values, nan=0.0).mean()) if len(values) else None)
             metrics[spec.name] = {**rec, "unit": specs[spec.name].unit,
-                                  "higher_is_better": spec.higher_is_better}
+                                  "higher_is_better": spec.higher_is_better,
+                                  "not_predicted": any(i in absent for i in
+                                                       _metric_inputs(fam.name, spec.name))}
     failures = {r["id"]: r["status"] for r in rows if r["status"] != "ok"}
     n_not_ok = len(failures)
     failures.update({i: "id not in the ground truth (prediction ignored)" for i in unknown})
@@ -182,13 +222,16 @@ def _summary(index: GtIndex, pred_dir: Path, rows: list[dict], families, conv: C
     return {
         "tool": "hoeval", "version": __version__, "run_name": pred_dir.name,
         "pred_dir": str(pred_dir), "gt_dir": str(index.root), "dataset": index.dataset,
-        "split": index.split, "n_gt": len(index.ids), "conventions": conv.as_dict(),
+        "split": index.split, "n_gt": len(index.ids),
+        "protocol": conv.protocol,
+        "conventions": {**conv.as_dict(), "overridden": conv.overridden()},
         "families": [{"name": f.name, "metrics": list(f.metric_names),
                       "conventions": {c: getattr(conv, c) for c in f.conventions}}
                      for f in families],
         "metrics": metrics,
         "status_counts": {"ok": len(rows) - n_not_ok, "incomplete": n_not_ok - n_error,
                           "error": n_error, "unknown_ids": len(unknown)},
+        "not_predicted": list(absent),
         "unknown_ids": unknown, "failures": failures,
         "wall_s": run.wall_s, "workers": run.workers,
         "stage_s": run.timings,
@@ -208,8 +251,9 @@ def score(pred_dir: str | Path, gt_dir: str | Path, out_dir: str | Path | None =
     out_dir : path or None
         Output directory (default ``pred_dir/eval``).
     conventions : Conventions or None
-        Defaults: scale-translation alignment, wrist-relative joints, camera-frame center,
-        0.5 cm voxels, 30,000 points, seed 0.
+        Default: the ``gsdf`` protocol (:func:`hoeval.metrics.conventions.for_protocol`):
+        gSDF's ICP and contact chain, wrist-relative joints, camera-frame center, 0.5 cm
+        voxels, 30,000 points, seed 0.
     metrics : iterable of str or None
         Metric or family names to compute (None: all).
     workers : int
@@ -221,16 +265,21 @@ def score(pred_dir: str | Path, gt_dir: str | Path, out_dir: str | Path | None =
     -------
     ScoreResult
     """
-    conv = conventions or Conventions()
+    conv = conventions or for_protocol(DEFAULT_PROTOCOL)
     pred_dir, out = Path(pred_dir), Path(out_dir) if out_dir is not None else None
     index = read_gt_index(gt_dir)
     families = select(metrics)
-    unknown = sorted(prediction_ids(pred_dir) - set(index.ids))
+    predicted = _prediction_ids_or_raise(pred_dir)
+    unknown = sorted(predicted - set(index.ids))
+    if len(unknown) == len(predicted):
+        raise HoprepError(f"{pred_dir}: none of its {len(predicted)} prediction ids is in the "
+                          f"ground truth {index.root}")
     task = ScoreTask(index, pred_dir, conv, tuple(f.name for f in families))
     run = run_tasks(task, list(index.ids), workers=workers, progress=progress, desc="samples")
     names = [m for f in families for m in f.metric_names]
-    rows = _rows(run.outcomes, names)
-    summary = _summary(index, pred_dir, rows, families, conv, unknown, run)
+    absent = not_predicted(run.outcomes)
+    rows = _rows(run.outcomes, names, absent)
+    summary = _summary(index, pred_dir, rows, families, conv, unknown, run, absent)
     curve = _curve_summary(run.outcomes)
     if curve:
         summary["fscore_curve"] = curve
@@ -239,6 +288,17 @@ def score(pred_dir: str | Path, gt_dir: str | Path, out_dir: str | Path | None =
     write_text_atomic(csv_path, _csv_text(rows, names))
     write_json_atomic(summary_path, summary, indent=1)
     return ScoreResult(rows, summary, csv_path, summary_path)
+
+
+def _prediction_ids_or_raise(pred_dir: Path) -> set[str]:
+    """The ids with a prediction file; a missing or empty directory is an error."""
+    if not pred_dir.is_dir():
+        raise HoprepError(f"{pred_dir}: prediction directory does not exist")
+    ids = prediction_ids(pred_dir)
+    if not ids:
+        raise HoprepError(f"{pred_dir}: no prediction file (sdf_mesh/ID_hand.ply, "
+                          "sdf_mesh/ID_obj.ply, hand_pose/ID.json, obj_pose/ID.json)")
+    return ids
 
 
 def _fmt(value) -> str:
@@ -251,12 +311,40 @@ def format_table(summary: dict) -> str:
               f"{'missing':>7}")
     lines = [header, "-" * len(header)]
     for name, rec in summary["metrics"].items():
+        if rec.get("not_predicted"):
+            lines.append(f"{name:<20} {'(not predicted)':>41} {rec['count']:>6} {'-':>7}")
+            continue
         ci = f"[{_fmt(rec['ci95'][0])}, {_fmt(rec['ci95'][1])}]"
         lines.append(f"{name:<20} {_fmt(rec['mean']):>9} {_fmt(rec['median']):>9} {ci:>21} "
                      f"{rec['count']:>6} {rec['missing']:>7}")
-    conv = summary["conventions"]
-    lines.append(f"align={conv['align']} joints={conv['joints']} center={conv['center']} "
-                 f"voxel={conv['voxel_size_m'] * 100:g} cm points={conv['n_points']} "
-                 f"seed={conv['seed']}; {summary['n_gt']} GT samples, "
-                 f"{len(summary['failures'])} with problems")
+    lines += [_conventions_line(summary), status_line(summary)]
     return "\n".join(lines)
+
+
+def _conventions_line(summary: dict) -> str:
+    conv = summary["conventions"]
+    over = conv.get("overridden") or []
+    return (f"protocol={conv.get('protocol', 'exact')}"
+            f"{' (overridden: ' + ', '.join(over) + ')' if over else ''} "
+            f"align={conv['align']} joints={conv['joints']} center={conv['center']} "
+            f"voxel={conv['voxel_size_m'] * 100:g} cm points={conv['n_points']} "
+            f"seed={conv['seed']}")
+
+
+def status_line(summary: dict) -> str:
+    """One line of what the run scored: GT samples by status, then what lies outside them.
+
+    Examples
+    --------
+    >>> status_line({"n_gt": 8, "status_counts": {"ok": 8, "incomplete": 0, "error": 0,
+    ...              "unknown_ids": 0}, "not_predicted": ["corners"]})
+    '8 GT samples: 8 scored completely, 0 incomplete, 0 errors; not predicted: corners'
+    """
+    c = summary["status_counts"]
+    line = (f"{summary['n_gt']} GT samples: {c['ok']} scored completely, {c['incomplete']} "
+            f"incomplete, {c['error']} errors")
+    if summary.get("not_predicted"):
+        line += f"; not predicted: {', '.join(summary['not_predicted'])}"
+    if c.get("unknown_ids"):
+        line += f"; {c['unknown_ids']} predictions without ground truth (ignored)"
+    return line

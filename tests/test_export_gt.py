@@ -66,7 +66,7 @@ def test_dexycb_export_with_a_damaged_sample(synth_dexycb, mano_root, tmp_path, 
     out = tmp_path / "gt"
     rc = main(["export-gt", "dexycb", str(root), "--split", "val", "--out", str(out),
                "--mano-root", str(mano_root), "--no-progress"])
-    assert rc == 0
+    assert rc == 1  # one sample failed (docs/conventions.md, exit codes)
     err = capsys.readouterr().err
     assert err.count("skipped") == 1 and str(labels) in err
     failures = _json(out / "failures.json")

@@ -50,7 +50,12 @@ def test_bad_inputs_are_reported_per_sample(broken, tmp_path):
     res = score(pred, gt, tmp_path / "out", CONV, progress=False)
     rows = read_rows(res.csv_path)
     assert set(rows) == set(IDS)                       # one row per GT id, none dropped
-    assert rows["ok"]["status"] == "pred corners: missing"
+    # No sample has corners: "not predicted" for the run, not a problem of each sample.
+    assert rows["ok"]["status"] == "ok" and res.summary["not_predicted"] == ["corners"]
+    assert res.summary["metrics"]["e_obj_corners_cm"]["not_predicted"]
+    assert not res.summary["metrics"]["e_obj_center_cm"]["not_predicted"]
+    # A sample lacking a file that other samples have stays incomplete.
+    assert "pred joints: missing" in rows["nan_verts"]["status"]
     assert float(rows["ok"]["cd_hand_cm2"]) < 0.05
     status = {i: rows[i]["status"] for i in IDS}
     assert "nan_verts_hand.obj" in status["nan_verts"] and "NaN" in status["nan_verts"]

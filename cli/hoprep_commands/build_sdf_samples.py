@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from cli._common import batch_exit_code
 from hoprep.errors import HoprepError
 from hoprep.runner import parse_shard
 
@@ -89,4 +90,4 @@ def run(args: argparse.Namespace) -> int:
         print(f"  rejected ({reason}): {n}")
     for sid, err in list(summary["failures"].items())[:10]:
         print(f"  failed {sid}: {err}")
-    return 0 if c["failed"] == 0 and not summary["listing_failures"] else 1
+    return batch_exit_code(c["failed"] + len(summary["listing_failures"]))

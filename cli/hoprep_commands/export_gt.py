@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from cli._common import batch_exit_code
+
 NAME = "export-gt"
 HELP = "write a dataset split's ground-truth meshes and annotations (the layout hoeval reads)"
 
@@ -49,4 +51,4 @@ def run(args: argparse.Namespace) -> int:
     skipped = ", ".join(f"{k} {v}" for k, v in info["skipped"].items()) or "none"
     print(f"{info['n_samples']} samples written to {args.out} "
           f"({info['n_failures']} failures, see failures.json; left out by selection: {skipped})")
-    return 0
+    return batch_exit_code(info["n_failures"])

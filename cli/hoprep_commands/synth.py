@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from cli._common import batch_exit_code
+
 NAME = "synth"
 HELP = "write a synthetic hand-object dataset in the exact ObMan or DexYCB layout"
 DESCRIPTION = (
@@ -73,4 +75,4 @@ def run(args: argparse.Namespace) -> int:
         print(f"  failed {key}: {err}")
     if args.preview:
         print(f"preview: {args.out}/preview.png")
-    return 1 if info["failures"] else 0
+    return batch_exit_code(len(info["failures"]))

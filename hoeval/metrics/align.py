@@ -8,8 +8,14 @@ points ``G``:
 2. match every point of ``s P + t`` to its nearest point of ``G`` and every point of ``G`` to
    its nearest point of ``s P + t`` (both directions);
 3. solve the 4-parameter linear least-squares problem over all those pairs in closed form;
-4. stop when the RMS pair distance improves by less than ``tol_m`` or after ``max_iter``
-   iterations; the best transform seen is returned.
+4. stop when the RMS pair distance improves by less than ``tol_m``, or (``stop_rms_m > 0``)
+   is below ``stop_rms_m``, or after ``max_iter`` iterations; the best transform seen is
+   returned, or (``keep="last"``) the one the loop ends with.
+
+gSDF's ``common/utils/solver.py`` (``icp_ts.run_icp_f``, called with ``max_iter=100``) is this
+loop with ``stop_rms_m = 0.001`` and ``keep="last"``: its error check comes before the fit of
+each iteration, so a prediction whose RMS is below 1 mm at the initialisation keeps the
+initialisation, and after the 100th fit the loop ends without measuring it.
 
 The trees are built once on the untransformed point sets (see :mod:`hoeval.metrics.nn`), and
 each iteration's exact searches start from the previous iteration's matches.
@@ -184,7 +190,8 @@ def _fit_sums(src, dst, idx_sd, idx_ds):
 
 
 def scale_translation_icp(src: PointTree, dst: PointTree, max_iter: int = 100,
-                          tol_m: float = 1e-5) -> Similarity:
+                          tol_m: float = 1e-5, stop_rms_m: float = 0.0,
+                          keep: str = "best") -> Similarity:
     """Align ``src`` onto ``dst`` by a scale and a translation (ICP, both-way matches).
 
     Parameters
@@ -197,11 +204,16 @@ def scale_translation_icp(src: PointTree, dst: PointTree, max_iter: int = 100,
         Iteration cap (100 in the reference procedure).
     tol_m : float
         Stop when the RMS pair distance improves by less than this, metres.
+    stop_rms_m : float
+        Stop when the RMS pair distance is below this, metres (0: never).
+    keep : str
+        ``best``: the transform of lowest RMS seen; ``last``: the one the loop ends with
+        (after ``max_iter`` fits, the last fit, whose matches are then computed once more).
 
     Returns
     -------
     Similarity
-        The transform with the lowest RMS seen, its RMS and the iteration count.
+        The kept transform, its RMS and the iteration count.
     """
     scale, shift = initial_scale_translation(src.points, dst.points)
     best_scale, best_shift, best_rms, best_t = scale, shift, np.inf, None
@@ -217,13 +229,23 @@ def scale_translation_icp(src: PointTree, dst: PointTree, max_iter: int = 100,
         if rms < best_rms or best_t is None:
             best_scale, best_shift, best_rms = scale, shift, rms
             best_t = (sq_sd, f_sd, sq_ds, f_ds)
-        if prev - rms < tol_m:
+        if keep == "last":
+            best_scale, best_shift, best_rms = scale, shift, rms
+            best_t = (sq_sd, f_sd, sq_ds, f_ds)
+        if prev - rms < tol_m or rms < stop_rms_m:
             break
         prev = rms
         new_scale, new_shift = fit_matched(src.tree_points, dst.tree_points, f_sd, f_ds)
         if not new_scale > 0:
             break
         scale, shift = new_scale, new_shift
+    else:
+        if keep == "last":  # the loop ran out after a fit it did not measure
+            sq_sd, f_sd = dst.query_moved_tree_order(src, scale, shift, f_sd)
+            sq_ds, f_ds = src.query_tree_order(dst, scale, shift, f_ds)
+            best_scale, best_shift = scale, shift
+            best_rms = float(np.sqrt((sq_sd.sum() + sq_ds.sum()) / n_pairs))
+            best_t = (sq_sd, f_sd, sq_ds, f_ds)
     sq_sd, f_sd, sq_ds, f_ds = best_t
     sq_pg, idx_pg = dst.in_input_order(src, sq_sd, f_sd)
     sq_gp, idx_gp = src.in_input_order(dst, sq_ds, f_ds)

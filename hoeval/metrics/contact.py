@@ -13,8 +13,15 @@ Inside is decided by the ``inside_test`` convention: by default the generalised 
 from inside tests first; otherwise the sign of the mesh's
 :class:`~hoprep.geometry.sdf.MeshDistance` (:func:`contact_measures`).
 
-Both are computed on the predicted meshes as predicted (no alignment: a scale would change the
-depth and the volume). Metres inside; cm, cm^3 and % at the reporting edge.
+Under ``contact_frame="raw"`` (``--protocol exact``) they are computed on the predicted meshes
+as predicted; under ``"aligned"`` (``--protocol gsdf``) on the meshes moved by the hand's
+alignment, as gSDF's ``recon.py`` writes them for ``eval_contact.py``. The winding number is
+invariant under ``x -> s x + t`` (``s > 0``), so the aligned measures are the raw meshes' inside
+tests at the aligned grid mapped back, with the depth times ``s``. gSDF's other steps are
+conventions too: ``volume_gate`` (zero volume when no hand vertex is inside the object),
+``inside_test="libigl"`` (libigl's default signed distance ``(1 - 2w) d``) and
+``grid_dtype="float32"`` (its grid accumulated in float32). Metres inside; cm, cm^3 and % at
+the reporting edge.
 """
 
 from __future__ import annotations
@@ -33,6 +40,8 @@ __all__ = ["inside_mesh", "min_signed_distance", "penetration_depth_m",
            "aabb_intersection_grid", "intersection_volume_m3", "contact_measures",
            "winding_contact_measures", "farthest_surface_distance", "evaluate_contact"]
 
+# The inside_test convention of libigl's default signed distance (gSDF's eval_contact.py).
+LIBIGL = "libigl"
 # Above this many query points an inside test uses the winding number (see inside_mesh).
 WINDING_BATCH = 20_000
 
@@ -66,7 +75,7 @@ def penetration_depth_m(min_sd: float) -> float:
 
 
 def aabb_intersection_grid(verts_a: np.ndarray, verts_b: np.ndarray,
-                           voxel_size_m: float) -> np.ndarray:
+                           voxel_size_m: float, dtype: str = "float64") -> np.ndarray:
     """Grid points over the intersection of two bounding boxes, padded by one voxel.
 
     Parameters
@@ -75,6 +84,11 @@ def aabb_intersection_grid(verts_a: np.ndarray, verts_b: np.ndarray,
         Vertices of the two meshes, metres.
     voxel_size_m : float
         Grid spacing ``h``, metres.
+    dtype : str
+        ``float64``: the exact multiples above. ``float32``: gSDF's ``uniform_box_sampling``:
+        ``int(((hi + h) - (lo - h)) / h) + 1`` points per axis, each coordinate the previous
+        one plus ``h`` in float32 from ``float32(lo - h)``; (0, 3) unless the boxes overlap
+        with a positive extent on every axis.
 
     Returns
     -------
@@ -95,12 +109,22 @@ def aabb_intersection_grid(verts_a: np.ndarray, verts_b: np.ndarray,
     if np.any(lo > hi):
         return np.zeros((0, 3))
     h = voxel_size_m
-    # The small epsilon keeps a grid line that lands on the padded bound by float rounding.
-    counts = np.floor((hi - lo + 2 * h) / h + 1e-9).astype(int) + 1
+    if dtype == "float32":
+        if not np.all(hi > lo):
+            return np.zeros((0, 3))
+        counts = np.array([int(((hi[k] + h) - (lo[k] - h)) / h) + 1 for k in range(3)])
+    else:
+        # The small epsilon keeps a grid line that lands on the padded bound by rounding.
+        counts = np.floor((hi - lo + 2 * h) / h + 1e-9).astype(int) + 1
     if np.prod(counts.astype(np.float64)) > 5e7:
         raise ValueError(f"intersection grid of {counts.tolist()} points at {h} m is too "
                          "large; use a larger voxel size")
-    axes = [lo[k] - h + h * np.arange(counts[k]) for k in range(3)]
+    if dtype == "float32":
+        axes = [np.add.accumulate(np.concatenate([[lo[k] - h], np.full(counts[k] - 1, h)])
+                                  .astype(np.float32), dtype=np.float32).astype(np.float64)
+                for k in range(3)]
+    else:
+        axes = [lo[k] - h + h * np.arange(counts[k]) for k in range(3)]
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
 
 
@@ -159,7 +183,8 @@ def contact_measures(hand: MeshDistance, obj: MeshDistance,
 def winding_contact_measures(hand_vertices: np.ndarray, obj_vertices: np.ndarray,
                              hand_inside: WindingInside, obj_inside: WindingInside,
                              obj_depth: Callable[[np.ndarray], float],
-                             voxel_size_m: float) -> tuple[bool, float, float]:
+                             voxel_size_m: float, frame=None, gate: bool = False,
+                             grid_dtype: str = "float64") -> tuple[bool, float, float]:
     """``(touching, penetration_depth_m, intersection_volume_m3)`` by inside tests first.
 
     The same numbers as :func:`contact_measures` when both meshes' sign is the winding
@@ -180,17 +205,49 @@ def winding_contact_measures(hand_vertices: np.ndarray, obj_vertices: np.ndarray
     obj_depth : callable
         (N, 3) points -> their largest unsigned distance to the object mesh, metres.
     voxel_size_m : float
-        Grid spacing of the intersection volume, metres.
+        Grid spacing of the intersection volume, metres (in the measured frame).
+    frame : Similarity or None
+        Measure the pair moved by ``x -> frame.scale * x + frame.shift`` (None: as given):
+        the grid is laid over the moved meshes and mapped back for the inside tests (which
+        the move does not change), and the depth is ``frame.scale`` times the one found.
+    gate : bool
+        Zero volume when no hand vertex is inside the object (gSDF's ``eval_contact.py``).
+    grid_dtype : str
+        The grid's arithmetic (:func:`aabb_intersection_grid`).
     """
-    grid = aabb_intersection_grid(hand_vertices, obj_vertices, voxel_size_m)
+    scale, shift = (1.0, np.zeros(3)) if frame is None else (frame.scale, frame.shift)
+    moved = frame is not None and (scale != 1.0 or np.any(shift != 0))
+    if moved:
+        grid = aabb_intersection_grid(hand_vertices * scale + shift, obj_vertices * scale + shift,
+                                      voxel_size_m, grid_dtype)
+        grid = (grid - shift) / scale
+    else:
+        grid = aabb_intersection_grid(hand_vertices, obj_vertices, voxel_size_m, grid_dtype)
     in_hand = grid[hand_inside(grid)] if len(grid) else grid
     n = len(hand_vertices)
     in_obj = obj_inside(np.concatenate([hand_vertices, in_hand]))
     volume = int(np.count_nonzero(in_obj[n:])) * voxel_size_m ** 3
     entering = hand_vertices[in_obj[:n]]
     if len(entering) == 0:
-        return False, 0.0, volume
-    return True, float(obj_depth(entering)), volume
+        return False, 0.0, 0.0 if gate else volume
+    return True, scale * float(obj_depth(entering)), volume
+
+
+def weighted_surface_distance(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
+                              weights: np.ndarray, upper: np.ndarray) -> float:
+    """``max_i weights[i] * dist(points[i], mesh)``, metres: libigl's ``|min (1 - 2w) d|``.
+
+    With every weight 1 (a closed mesh, winding number 1) this is
+    :func:`farthest_surface_distance`; otherwise each point's distance is computed.
+    """
+    w = np.asarray(weights, dtype=np.float64)
+    if np.all(w == 1.0):
+        return farthest_surface_distance(vertices, faces, points, upper)
+    bound = np.asarray(upper, dtype=np.float64) * (1.0 + _BOUND_SLACK[0]) + _BOUND_SLACK[1]
+    dist = _nearest_distances(np.ascontiguousarray(vertices, dtype=np.float64),
+                              np.ascontiguousarray(faces, dtype=np.int64),
+                              np.ascontiguousarray(points, dtype=np.float64), bound)
+    return float(np.max(w * dist))
 
 
 def farthest_surface_distance(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
@@ -319,22 +376,23 @@ def _faces_within(v, f, pts, bound, max_pairs, max_checks):
                       "hand touches or enters the object (100 or 0 per sample)"),
            MetricSpec("pen_depth_cm", "cm", False, "penetration depth |min signed distance|"),
            MetricSpec("intersect_vol_cm3", "cm^3", False, "hand-object intersection volume")],
-          ("voxel_size_m", "inside_test"))
+          ("voxel_size_m", "inside_test", "contact_frame", "volume_gate", "grid_dtype"))
 def evaluate_contact(sample) -> dict:
     """Contact metrics of the predicted pair (sample: a SampleContext); %, cm, cm^3."""
     names = ("contact_ratio_pct", "pen_depth_cm", "intersect_vol_cm3")
 
     def compute():
-        if sample.conv.inside_test == WINDING_NUMBER:
+        conv = sample.conv
+        if conv.inside_test in (WINDING_NUMBER, LIBIGL):
             obj = sample.mesh("pred", "obj")
             touching, depth, volume = winding_contact_measures(
                 sample.mesh("pred", "hand").vertices, obj.vertices,
-                lambda p: sample.inside("pred", "hand", p),
-                lambda p: sample.inside("pred", "obj", p),
-                lambda p: farthest_surface_distance(
-                    obj.vertices, obj.faces, p, sample.surface_distance_bound("pred", "obj", p)),
-                sample.conv.voxel_size_m)
+                *_inside_and_depth(sample, obj), conv.voxel_size_m, sample.contact_frame(),
+                conv.volume_gate, conv.grid_dtype)
         else:
+            if conv.contact_frame != "raw" or conv.volume_gate or conv.grid_dtype != "float64":
+                raise ValueError(f"inside_test {conv.inside_test!r} measures raw meshes only "
+                                 "(contact_frame raw, no volume gate, float64 grid)")
             min_sd, volume = contact_measures(
                 sample.mesh_distance("pred", "hand"), sample.mesh_distance("pred", "obj"),
                 sample.conv.voxel_size_m)
@@ -343,3 +401,18 @@ def evaluate_contact(sample) -> dict:
                 "pen_depth_cm": 100.0 * depth,
                 "intersect_vol_cm3": 1e6 * volume}
     return sample.guard(names, compute)
+
+
+def _inside_and_depth(sample, obj):
+    """The hand and object inside tests and the depth function of the convention."""
+    if sample.conv.inside_test == WINDING_NUMBER:
+        return (lambda p: sample.inside("pred", "hand", p),
+                lambda p: sample.inside("pred", "obj", p),
+                lambda p: farthest_surface_distance(
+                    obj.vertices, obj.faces, p, sample.surface_distance_bound("pred", "obj", p)))
+    # libigl's default signed distance (1 - 2w) d: inside where w > 0.5, depth (2w - 1) d.
+    return (lambda p: sample.winding("pred", "hand", p) > 0.5,
+            lambda p: sample.winding("pred", "obj", p) > 0.5,
+            lambda p: weighted_surface_distance(
+                obj.vertices, obj.faces, p, 2.0 * sample.winding("pred", "obj", p) - 1.0,
+                sample.surface_distance_bound("pred", "obj", p)))

@@ -6,16 +6,41 @@ rows computed the same way (docs/hoeval-score.md lists what each field does).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields, replace
 
 from hoprep.errors import HoprepError
 
-__all__ = ["Conventions", "ALIGN_CHOICES", "JOINT_CHOICES", "CENTER_CHOICES"]
+__all__ = ["Conventions", "ALIGN_CHOICES", "JOINT_CHOICES", "CENTER_CHOICES", "PROTOCOLS",
+           "DEFAULT_PROTOCOL", "for_protocol"]
 
 ALIGN_CHOICES = ("scale-translation", "none", "scale-translation-per-part")
 JOINT_CHOICES = ("wrist-relative", "absolute")
 CENTER_CHOICES = ("camera", "wrist-relative")
-INSIDE_CHOICES = ("auto", "winding-number", "pseudonormal")
+INSIDE_CHOICES = ("auto", "winding-number", "pseudonormal", "libigl")
+ICP_KEEP_CHOICES = ("best", "last")
+CONTACT_FRAME_CHOICES = ("raw", "aligned")
+GRID_DTYPE_CHOICES = ("float64", "float32")
+IOU_INSIDE_CHOICES = ("winding-number", "parity")
+
+#: What each protocol sets (docs/hoeval-score.md has the step-by-step table). ``exact`` is
+#: the geometrically exact procedure (the dataclass defaults); ``gsdf`` reproduces gSDF's
+#: released chain (``recon.py``'s ICP and written meshes, ``tools/eval.py``,
+#: ``tools/eval_contact.py``); ``halo`` the Occupancy Networks ``im2mesh/eval.py`` settings of
+#: the HALO set (100,000 points, no alignment, ray-parity inside test for the IoU).
+_EXACT = {"align": "scale-translation", "joints": "wrist-relative", "center": "camera",
+          "voxel_size_m": 0.005, "n_points": 30_000, "inside_test": "winding-number",
+          "icp_max_iter": 100, "icp_tol_m": 1e-5, "icp_stop_rms_m": 0.0, "icp_keep": "best",
+          "contact_frame": "raw", "volume_gate": False, "grid_dtype": "float64",
+          "iou_points": 20_000, "iou_inside": "winding-number"}
+PROTOCOLS: dict[str, dict] = {
+    "exact": _EXACT,
+    "gsdf": {**_EXACT, "icp_stop_rms_m": 1e-3, "icp_keep": "last", "contact_frame": "aligned",
+             "volume_gate": True, "inside_test": "libigl", "grid_dtype": "float32"},
+    "halo": {**_EXACT, "align": "none", "n_points": 100_000, "iou_points": 100_000,
+             "iou_inside": "parity"},
+}
+#: The protocol of ``hoeval score`` when none is named: the published rows' (gSDF's).
+DEFAULT_PROTOCOL = "gsdf"
 
 
 @dataclass(frozen=True)
@@ -43,12 +68,35 @@ class Conventions:
         docs/metrics.md; exact on closed meshes, :mod:`hoeval.metrics.inside`), or the sign
         of :class:`hoprep.geometry.sdf.MeshDistance`: ``auto`` (pseudo-normal on closed
         oriented meshes, winding number on others) or ``pseudonormal`` (closed meshes only).
+        ``libigl``: libigl's default signed distance ``(1 - 2w) d`` (gSDF's
+        ``igl.signed_distance``): inside where ``w > 0.5`` (``w = -1`` is outside), the
+        depth of a vertex is ``(2w - 1) d``.
     icp_max_iter, icp_tol_m : int, float
         ICP stopping rule: at most this many iterations, or an RMS improvement below
         ``icp_tol_m`` metres.
+    icp_stop_rms_m : float
+        Also stop as soon as the RMS pair distance is below this, metres (gSDF: 0.001, so a
+        prediction within 1 mm keeps the initialisation); 0: no such rule.
+    icp_keep : str
+        ``best`` (the transform of lowest RMS seen) or ``last`` (the transform the loop
+        ends with, gSDF's).
+    contact_frame : str
+        ``raw`` (contact on the predicted meshes as loaded) or ``aligned`` (on the meshes
+        moved by the hand's alignment, as gSDF's ``recon.py`` writes them).
+    volume_gate : bool
+        Zero intersection volume when no hand vertex is inside the object (gSDF).
+    grid_dtype : str
+        ``float32``: the intersection grid's coordinates accumulated in float32 as gSDF's
+        ``uniform_box_sampling`` does; ``float64``: exact multiples of the spacing.
     iou_points : int
-        Uniform samples in the union bounding box for the volumetric IoU (20,000: standard
-        error of the IoU below 0.4%).
+        Uniform samples in the union bounding box for the volumetric IoU (20,000;
+        seed-to-seed spread in docs/hoeval-score.md).
+    iou_inside : str
+        Inside test of the IoU: ``winding-number`` (``|w| >= 0.5``) or ``parity`` (an odd
+        crossing count, Occupancy Networks' ``check_mesh_contains``).
+    protocol : str
+        The preset these settings started from (``exact``, ``gsdf``, ``halo``); fields that
+        differ from it are listed by :meth:`overridden`.
     pck_max_m : float
         Upper end of the PCK curve whose area is ``auc_pck_0_5cm`` (0.05 m).
     """
@@ -64,6 +112,13 @@ class Conventions:
     icp_tol_m: float = 1e-5
     iou_points: int = 20_000
     pck_max_m: float = 0.05
+    icp_stop_rms_m: float = 0.0
+    icp_keep: str = "best"
+    contact_frame: str = "raw"
+    volume_gate: bool = False
+    grid_dtype: str = "float64"
+    iou_inside: str = "winding-number"
+    protocol: str = "exact"
 
     def __post_init__(self):
         for field, value, choices in (("align", self.align, ALIGN_CHOICES),
@@ -76,10 +131,47 @@ class Conventions:
         for field in ("n_points", "iou_points", "icp_max_iter"):
             if int(getattr(self, field)) < 1:
                 raise HoprepError(f"{field} must be >= 1, got {getattr(self, field)}")
-        if self.inside_test not in INSIDE_CHOICES:
-            raise HoprepError(f"inside_test must be one of {', '.join(INSIDE_CHOICES)}; "
-                              f"got {self.inside_test!r}")
+        for field, value, choices in (("inside_test", self.inside_test, INSIDE_CHOICES),
+                                      ("icp_keep", self.icp_keep, ICP_KEEP_CHOICES),
+                                      ("contact_frame", self.contact_frame,
+                                       CONTACT_FRAME_CHOICES),
+                                      ("grid_dtype", self.grid_dtype, GRID_DTYPE_CHOICES),
+                                      ("iou_inside", self.iou_inside, IOU_INSIDE_CHOICES),
+                                      ("protocol", self.protocol, tuple(PROTOCOLS))):
+            if value not in choices:
+                raise HoprepError(f"{field} must be one of {', '.join(choices)}; got {value!r}")
+        if not self.icp_stop_rms_m >= 0:
+            raise HoprepError(f"icp_stop_rms_m must be >= 0 m, got {self.icp_stop_rms_m}")
+
+    def overridden(self) -> list[str]:
+        """The fields whose value differs from the protocol's preset, in field order."""
+        preset = PROTOCOLS[self.protocol]
+        return [f.name for f in fields(self)
+                if f.name in preset and getattr(self, f.name) != preset[f.name]]
 
     def as_dict(self) -> dict:
-        """The record written to ``summary.json``."""
+        """Every field (``summary.json`` adds the :meth:`overridden` names)."""
         return asdict(self)
+
+
+def for_protocol(protocol: str = DEFAULT_PROTOCOL, **overrides) -> Conventions:
+    """The conventions of a protocol, with some fields set otherwise.
+
+    Parameters
+    ----------
+    protocol : str
+        ``gsdf`` (default), ``exact`` or ``halo`` (:data:`PROTOCOLS`).
+    **overrides
+        Conventions fields; a value of None keeps the protocol's (so a CLI flag that was not
+        given changes nothing).
+
+    Examples
+    --------
+    >>> c = for_protocol("gsdf", n_points=5000, align=None)
+    >>> c.protocol, c.icp_stop_rms_m, c.overridden()
+    ('gsdf', 0.001, ['n_points'])
+    """
+    if protocol not in PROTOCOLS:
+        raise HoprepError(f"protocol must be one of {', '.join(PROTOCOLS)}; got {protocol!r}")
+    given = {k: v for k, v in overrides.items() if v is not None}
+    return replace(Conventions(), **{**PROTOCOLS[protocol], "protocol": protocol, **given})

@@ -26,7 +26,7 @@ from hoeval.metrics.volume import IouSamples, iou_samples
 from hoprep.errors import HoprepError
 from hoprep.geometry._arrays import face_normals
 from hoprep.geometry.sampling import sample_surface
-from hoprep.geometry.sdf import MeshDistance
+from hoprep.geometry.sdf import MeshDistance, winding_number
 from hoprep.seeding import rng_for
 
 __all__ = ["Unavailable", "Surface", "SampleContext", "sample_points"]
@@ -147,8 +147,36 @@ class SampleContext:
                 why = f"{part} not scored: {self.conv.align} alignment needs the {exc.reason}"
                 raise Unavailable(why, from_input=source == part, shared=True) from exc
             return scale_translation_icp(pred.tree, gt.tree, self.conv.icp_max_iter,
-                                         self.conv.icp_tol_m)
+                                         self.conv.icp_tol_m, self.conv.icp_stop_rms_m,
+                                         self.conv.icp_keep)
         return self._cached(("alignment", source), make)
+
+    def contact_frame(self) -> Similarity:
+        """The transform the contact family measures the predicted pair in.
+
+        Identity under ``contact_frame="raw"`` or ``align="none"``; else the hand's alignment,
+        applied to both meshes (gSDF's ``recon.py`` writes the hand and the object moved by
+        the hand's ICP transform, and ``eval_contact.py`` reads those).
+        """
+        if self.conv.contact_frame == "raw" or self.conv.align == "none":
+            return Similarity.identity()
+        try:
+            return self.alignment("hand")
+        except Unavailable as exc:
+            raise Unavailable(f"contact not scored in the aligned frame: {exc.reason}",
+                              from_input=exc.from_input, shared=True) from exc
+
+    def winding(self, who: str, part: str, points: np.ndarray) -> np.ndarray:
+        """(N,) float64 generalised winding numbers of ``points`` on a mesh.
+
+        Exact integers on a closed mesh (:class:`~hoeval.metrics.inside.InsideTest`), libigl's
+        fast winding number on an open one.
+        """
+        test = self.inside_test(who, part)
+        if test.exact:
+            return test.winding_number(points).astype(np.float64)
+        mesh = self.mesh(who, part)
+        return np.asarray(winding_number(mesh.vertices, mesh.faces, points), dtype=np.float64)
 
     def distances(self, part: str) -> NNDistances:
         """Both-way nearest neighbours between GT and aligned predicted surface of ``part``."""
@@ -199,6 +227,20 @@ class SampleContext:
         result = test(np.concatenate([points, extra]))
         self._cache[("inside", who, part)] = (extra, result[len(points):])
         return result[:len(points)]
+
+    def iou_inside(self, who: str, part: str, points: np.ndarray) -> np.ndarray:
+        """(N,) bool: the IoU's inside test of the ``iou_inside`` convention.
+
+        ``winding-number``: :meth:`inside`. ``parity``: an odd number of surface crossings
+        along a ray (Occupancy Networks' ``check_mesh_contains``), which on a closed mesh is
+        an odd winding number (each crossing adds +-1, so the count and the signed sum have
+        the same parity): a region a self-overlapping hand covers twice is outside. On an
+        open mesh the crossing count depends on the ray; :meth:`inside` is used there.
+        """
+        test = self.inside_test(who, part)
+        if self.conv.iou_inside == "parity" and test.exact:
+            return test.winding_number(points) % 2 != 0
+        return self.inside(who, part, points)
 
     def _iou_queries(self, who: str, part: str) -> np.ndarray | None:
         """The predicted mesh's IoU queries, when the IoU family will ask for them."""

@@ -149,7 +149,7 @@ def iou_samples(pred_vertices: np.ndarray, gt_vertices: np.ndarray, scale: float
 @register("iou",
           [MetricSpec("iou_hand", "1", True, "hand volumetric IoU"),
            MetricSpec("iou_obj", "1", True, "object volumetric IoU")],
-          ("align", "iou_points", "seed"))
+          ("align", "iou_points", "iou_inside", "seed"))
 def evaluate_iou(sample) -> dict:
     """Volumetric IoU of hand and object after the alignment (sample: a SampleContext).
 
@@ -161,7 +161,7 @@ def evaluate_iou(sample) -> dict:
         def compute(part=part):
             s = sample.iou_samples(part)
             return {f"iou_{part}": iou_from_inside(
-                s.in_box_pred, sample.inside("pred", part, s.pred_query),
-                s.in_box_gt, sample.inside("gt", part, s.gt_query))}
+                s.in_box_pred, sample.iou_inside("pred", part, s.pred_query),
+                s.in_box_gt, sample.iou_inside("gt", part, s.gt_query))}
         out.update(sample.guard([f"iou_{part}"], compute))
     return out

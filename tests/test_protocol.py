@@ -1,0 +1,172 @@
+"""``--protocol gsdf`` against ``--protocol exact``: one analytic case per step that differs.
+
+gSDF's released chain (its ``recon.py`` ICP and written meshes, ``tools/eval_contact.py``)
+differs from the exact procedure in four steps; each test below has an answer known in closed
+form under both protocols.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from hoeval.io import Mesh, Sample
+from hoeval.metrics import Conventions, select
+from hoeval.metrics.align import Similarity, initial_scale_translation, scale_translation_icp
+from hoeval.metrics.contact import (aabb_intersection_grid, farthest_surface_distance,
+                                    winding_contact_measures)
+from hoeval.metrics.conventions import for_protocol
+from hoeval.metrics.inside import InsideTest
+from hoeval.metrics.nn import PointTree
+from hoeval.score import score_sample
+from hoprep.errors import HoprepError
+
+
+def _box(lo, hi, subdivisions: int = 0) -> Mesh:
+    """A closed, outward box mesh from ``lo`` to ``hi`` (metres)."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    box = trimesh.creation.box(extents=hi - lo)
+    for _ in range(subdivisions):
+        box = box.subdivide()
+    return Mesh(np.asarray(box.vertices) + (lo + hi) / 2, np.asarray(box.faces, dtype=np.int64))
+
+
+def _sample(hand: Mesh, obj: Mesh) -> Sample:
+    return Sample(hand=hand, obj=obj)
+
+
+def _contact(gt: Sample, pred: Sample, conv: Conventions) -> dict:
+    values, _ = score_sample("s", gt, pred, conv, select(["contact"]))
+    return values
+
+
+# -- 1. ICP stop rule: RMS below 1 mm keeps the initialisation ------------------------------
+def test_prediction_within_1mm_keeps_the_initialisation_under_gsdf():
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(6000, 3))
+    gt = 0.05 * d / np.linalg.norm(d, axis=1, keepdims=True)
+    # The same points, half of them pushed 0.8 mm outwards: RMS about 0.4 mm after the
+    # centroid-and-radius initialisation, and an ICP that still moves.
+    pred = gt * (1 + 0.016 * (gt[:, 0] > 0))[:, None] * 1.02 + [0.003, 0, 0]
+    src, dst = PointTree(pred), PointTree(gt)
+    conv = for_protocol("gsdf")
+    init_scale, init_shift = initial_scale_translation(pred, gt)
+    kept = scale_translation_icp(src, dst, conv.icp_max_iter, conv.icp_tol_m,
+                                 conv.icp_stop_rms_m, conv.icp_keep)
+    assert kept.rms_m < 1e-3 and kept.iterations == 1
+    assert kept.scale == init_scale and np.array_equal(kept.shift, init_shift)
+    exact = for_protocol("exact")
+    moved = scale_translation_icp(src, dst, exact.icp_max_iter, exact.icp_tol_m,
+                                  exact.icp_stop_rms_m, exact.icp_keep)
+    assert moved.iterations > 1 and moved.scale != init_scale and moved.rms_m < kept.rms_m
+
+
+# -- 2. Contact on the aligned meshes -------------------------------------------------------
+HAND = _box([0.0, 0.0, 0.5], [0.04, 0.04, 0.54], subdivisions=3)   # 4 cm cube, 50 cm away
+OBJ = _box([0.03, 0.01, 0.51], [0.08, 0.03, 0.53], subdivisions=3)  # enters the hand by 1 cm
+# The hand vertex deepest in the object: x = 4 cm, 1 cm inside OBJ's x = 3 cm face; the
+# y and z faces are at least 1 cm away from the hand's vertices within OBJ's extent.
+GT_DEPTH_CM = 1.0
+
+
+def _scaled(mesh: Mesh, s: float, c: np.ndarray) -> Mesh:
+    return Mesh((mesh.vertices - c) * s + c, mesh.faces)
+
+
+def test_depth_in_the_aligned_frame_is_exact_for_the_inverse_similarity():
+    s, c = 0.7, HAND.vertices.mean(axis=0)
+    hand, obj = _scaled(HAND, s, c), _scaled(OBJ, s, c)
+    tests = InsideTest(hand.vertices, hand.faces), InsideTest(obj.vertices, obj.faces)
+
+    def depth(p):
+        upper = np.linalg.norm(p[:, None] - obj.vertices[None], axis=2).min(axis=1)
+        return farthest_surface_distance(obj.vertices, obj.faces, p, upper)
+    back = Similarity(1.0 / s, c - c / s)
+    _, raw, _ = winding_contact_measures(hand.vertices, obj.vertices, *tests, depth, 0.005)
+    _, aligned, _ = winding_contact_measures(hand.vertices, obj.vertices, *tests, depth, 0.005,
+                                             frame=back)
+    assert raw == pytest.approx(s * GT_DEPTH_CM / 100, rel=1e-12)
+    assert aligned == pytest.approx(GT_DEPTH_CM / 100, rel=1e-12)
+
+
+def test_scaled_prediction_gets_gt_depth_under_gsdf_and_s_times_it_under_exact():
+    s, c = 0.7, HAND.vertices.mean(axis=0)
+    gt = _sample(HAND, OBJ)
+    pred = _sample(_scaled(HAND, s, c), _scaled(OBJ, s, c))
+    gsdf = _contact(gt, pred, for_protocol("gsdf", n_points=20_000))
+    exact = _contact(gt, pred, for_protocol("exact", n_points=20_000))
+    assert exact["pen_depth_cm"] == pytest.approx(s * GT_DEPTH_CM, rel=1e-9)
+    # The ICP recovers 1/s from independent samples of the two surfaces: to a fraction of
+    # the point spacing (about 0.6 mm), far from the factor s = 0.7.
+    assert gsdf["pen_depth_cm"] == pytest.approx(GT_DEPTH_CM, rel=0.01)
+    assert gsdf["contact_ratio_pct"] == exact["contact_ratio_pct"] == 100.0
+
+
+# -- 3. Volume gate -------------------------------------------------------------------------
+def test_non_contact_pair_with_overlapping_voxels_has_zero_volume_under_gsdf():
+    hand = _box([0.0, 0.0, 0.5], [0.04, 0.04, 0.54])            # 8 vertices only
+    obj = _box([0.01, 0.01, 0.53], [0.03, 0.03, 0.56])          # pokes 1 cm into its top face
+    assert not InsideTest(obj.vertices, obj.faces)(hand.vertices).any()   # no vertex inside
+    gt = pred = _sample(hand, obj)
+    exact = _contact(gt, pred, for_protocol("exact", align="none"))
+    gsdf = _contact(gt, pred, for_protocol("gsdf", align="none"))
+    assert exact["contact_ratio_pct"] == gsdf["contact_ratio_pct"] == 0.0
+    # Grid points 0.5 cm apart inside both meshes exist (the 2 x 2 x 1 cm overlap).
+    assert exact["intersect_vol_cm3"] > 0
+    assert gsdf["intersect_vol_cm3"] == 0.0
+
+
+# -- 4. Sign of a point of winding number -1 -------------------------------------------------
+def test_winding_number_minus_one_is_outside_under_gsdf_and_inside_under_exact():
+    outer = _box([-0.05, -0.05, 0.45], [0.05, 0.05, 0.55], subdivisions=2)
+    inverted = Mesh(outer.vertices, outer.faces[:, ::-1].copy())   # faces turned inwards
+    hand = _box([-0.01, -0.01, 0.49], [0.01, 0.01, 0.51], subdivisions=1)
+    assert set(InsideTest(inverted.vertices, inverted.faces).winding_number(
+        hand.vertices).tolist()) == {-1}
+    gt = pred = _sample(hand, inverted)
+    exact = _contact(gt, pred, for_protocol("exact", align="none"))
+    gsdf = _contact(gt, pred, for_protocol("gsdf", align="none"))
+    # exact: |w| >= 0.5, the hand is inside the object, 4 cm from its nearest face.
+    assert exact["contact_ratio_pct"] == 100.0
+    assert exact["pen_depth_cm"] == pytest.approx(5.0 - 1.0, rel=1e-12)
+    # gsdf: libigl's (1 - 2w) d = 3 d > 0: outside, no contact, no volume (the gate).
+    assert gsdf["contact_ratio_pct"] == 0.0 and gsdf["pen_depth_cm"] == 0.0
+    assert gsdf["intersect_vol_cm3"] == 0.0
+
+
+def test_libigl_depth_weights_a_doubly_covered_vertex_by_three():
+    # Two coincident copies of the object: w = 2 inside, libigl's (1 - 2w) d = -3 d.
+    v, f = OBJ.vertices, OBJ.faces
+    twice = Mesh(np.concatenate([v, v]), np.concatenate([f, f + len(v)]))
+    gt = pred = _sample(HAND, twice)
+    exact = _contact(gt, pred, for_protocol("exact", align="none"))
+    gsdf = _contact(gt, pred, for_protocol("gsdf", align="none"))
+    assert exact["pen_depth_cm"] == pytest.approx(GT_DEPTH_CM, rel=1e-12)
+    assert gsdf["pen_depth_cm"] == pytest.approx(3 * GT_DEPTH_CM, rel=1e-12)
+
+
+# -- protocol records -------------------------------------------------------------------------
+def test_protocol_presets_and_overrides():
+    conv = for_protocol("gsdf", n_points=5000, voxel_size_m=None)
+    assert conv.protocol == "gsdf" and conv.overridden() == ["n_points"]
+    assert conv.icp_stop_rms_m == 1e-3 and conv.contact_frame == "aligned" and conv.volume_gate
+    assert for_protocol("exact") == Conventions()
+    halo = for_protocol("halo")
+    assert (halo.align, halo.n_points, halo.iou_points, halo.iou_inside) == (
+        "none", 100_000, 100_000, "parity")
+    with pytest.raises(HoprepError, match="protocol must be one of"):
+        for_protocol("paper")
+
+
+def test_float32_grid_is_gsdf_accumulation():
+    a = np.array([[0.0, 0.0, 0.5], [0.04, 0.04, 0.54]])
+    b = a + 0.013
+    g32 = aabb_intersection_grid(a, b, 0.005, "float32")
+    g64 = aabb_intersection_grid(a, b, 0.005)
+    assert g32.shape == g64.shape
+    x = np.float32(0.013 - 0.005)
+    for _ in range(3):
+        x = np.float32(x + np.float32(0.005))
+    assert np.float64(x) in g32[:, 0]
+    assert np.abs(g32 - g64).max() < 1e-6
