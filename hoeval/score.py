@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -223,7 +224,7 @@ def _summary(index: GtIndex, pred_dir: Path, rows: list[dict], families, conv: C
         "tool": "hoeval", "version": __version__, "run_name": pred_dir.name,
         "pred_dir": str(pred_dir), "gt_dir": str(index.root), "dataset": index.dataset,
         "split": index.split, "n_gt": len(index.ids),
-        "protocol": conv.protocol,
+        "protocol": conv.protocol, "gt_provenance": gt_provenance(index.root),
         "conventions": {**conv.as_dict(), "overridden": conv.overridden()},
         "families": [{"name": f.name, "metrics": list(f.metric_names),
                       "conventions": {c: getattr(conv, c) for c in f.conventions}}
@@ -288,6 +289,19 @@ def score(pred_dir: str | Path, gt_dir: str | Path, out_dir: str | Path | None =
     write_text_atomic(csv_path, _csv_text(rows, names))
     write_json_atomic(summary_path, summary, indent=1)
     return ScoreResult(rows, summary, csv_path, summary_path)
+
+
+def gt_provenance(gt_dir: Path) -> dict:
+    """What ``gt_info.json`` says the ground truth is made of (``synthetic``, ``hand_model``).
+
+    None for a key the export does not record (exports of older versions).
+    """
+    try:
+        info = json.loads((Path(gt_dir) / "gt_info.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        info = {}
+    info = info if isinstance(info, dict) else {}
+    return {"synthetic": info.get("synthetic"), "hand_model": info.get("hand_model")}
 
 
 def _prediction_ids_or_raise(pred_dir: Path) -> set[str]:

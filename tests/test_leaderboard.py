@@ -42,7 +42,7 @@ def write_gt(root: Path, ids, radius_m: float = 0.04) -> Path:
 
 def write_scored_run(root: Path, name: str, ids, values: dict, gt_dir: Path | None = None,
                      conventions: dict | None = None, fscore_curve: dict | None = None,
-                     pred_scale: float = 1.05) -> Path:
+                     pred_scale: float = 1.05, extra: dict | None = None) -> Path:
     """A scored run: per_sample.csv with ``values`` (metric -> (N,) array, NaN = missing),
     summary.json with their mean/median/count, and predicted meshes when ``gt_dir`` is given."""
     run = root / name
@@ -60,7 +60,7 @@ def write_scored_run(root: Path, name: str, ids, values: dict, gt_dir: Path | No
     summary = {"tool": "hoeval", "version": "0.1.0", "run_name": name, "pred_dir": str(pred),
                "gt_dir": str(gt_dir or root / "no_gt"), "dataset": "obman", "split": "test",
                "n_gt": len(ids), "conventions": {**CONVENTIONS, **(conventions or {})},
-               "metrics": metrics, "failures": {}}
+               "metrics": metrics, "failures": {}, **(extra or {})}
     if fscore_curve is not None:
         summary["fscore_curve"] = fscore_curve
     (run / "summary.json").write_text(json.dumps(summary))
@@ -275,3 +275,48 @@ def test_run_without_per_sample_csv_still_listed(tmp_path):
     assert record["figures"]["galleries"]["runB"]["reason"].startswith("no per-sample")
     with pytest.raises(InputError, match="n_boot"):
         build_leaderboard([a], tmp_path / "lb2", n_boot=10)
+
+
+def test_runs_not_comparable_to_published_rows_are_marked_everywhere(tmp_path):
+    rng = np.random.default_rng(3)
+    ids = [f"{i:08d}" for i in range(8)]
+    values = {"cd_hand_cm2": rng.gamma(2.0, 0.1, 8), "e_hand_cm": rng.gamma(3.0, 0.4, 8)}
+    real = {"gt_provenance": {"synthetic": False, "hand_model": "mano"}}
+    same = write_scored_run(tmp_path, "same", ids, values, conventions={"protocol": "gsdf"},
+                            extra=real)
+    exact = write_scored_run(tmp_path, "exact", ids, values, conventions={"protocol": "exact"},
+                             extra=real)
+    synth = write_scored_run(tmp_path, "synth", ids, values, conventions={"protocol": "gsdf"},
+                             extra={"gt_provenance": {"synthetic": True,
+                                                      "hand_model": "stand-in"}})
+    out = tmp_path / "lb"
+    record = build_leaderboard([same, exact, synth], out, published="obman", n_boot=200,
+                               gallery_k=0, progress=False)
+    by_name = {r["name"]: r for r in record["rows"]}
+    assert by_name["same"]["comparable"] and by_name["same"]["not_comparable"] == []
+    assert not by_name["exact"]["comparable"]
+    assert by_name["exact"]["not_comparable"] == ["protocol exact (published rows: gsdf)"]
+    assert by_name["gSDF"]["conventions"]["protocol"] == "gsdf"
+    assert any("synthetic ground truth" in w for w in by_name["synth"]["not_comparable"])
+    assert any("stand-in hand model" in w for w in by_name["synth"]["not_comparable"])
+    md = (out / "leaderboard.md").read_text()
+    assert md.count("run, NOT COMPARABLE to the published rows") == 2
+    assert "**Scored on synthetic ground truth" in md.split("| Method")[0]   # above the table
+    rows = {r["method"]: r for r in csv.DictReader(io.StringIO((out / "leaderboard.csv").read_text()))}
+    assert rows["same"]["comparable"] == "yes" and rows["exact"]["comparable"] == "no"
+    assert "protocol exact" in rows["exact"]["not_comparable"]
+    page = (out / "leaderboard.html").read_text()
+    assert page.count('class="badge nc"') == 2 + 5        # two runs, five published rows
+    assert page.index('id="data-caveat"') < page.index('id="leaderboard"')
+    assert "<td class='name'>protocol</td><td>gsdf</td>" in page   # the conventions table
+    assert "Paired bootstrap" in page
+
+
+def test_single_run_page_has_no_paired_bootstrap_section(tmp_path):
+    ids = [f"{i:08d}" for i in range(5)]
+    run = write_scored_run(tmp_path, "one", ids, {"cd_hand_cm2": np.linspace(0.1, 0.2, 5)},
+                           conventions={"protocol": "gsdf"})
+    build_leaderboard([run], tmp_path / "lb", n_boot=200, gallery_k=0, progress=False)
+    page = (tmp_path / "lb" / "leaderboard.html").read_text()
+    assert "Paired bootstrap" not in page and "paired bootstrap" not in page
+    assert 'class="badge nc"' not in page   # no published rows: nothing to compare against

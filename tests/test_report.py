@@ -72,6 +72,9 @@ def test_build_report_single_run(tmp_path):
     assert (a / "report_distributions.png").exists() and (a / "report_gallery_runA.png").exists()
     assert record["significance"]["comparisons"] == [] and len(record["rows"]) == 6
     assert json.loads((a / "report.json").read_text())["kind"] == "report"
+    # One run: no paired comparison is announced; the caption says what the picture shows.
+    assert "paired bootstrap" not in page.lower()
+    assert "prediction above, ground truth below" in page
 
 
 def _gt_export(root, ids):

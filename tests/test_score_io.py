@@ -114,6 +114,45 @@ def test_cli(broken, tmp_path, capsys):
                                        "auc_pck_0_5cm"}
     assert summary["conventions"]["voxel_size_m"] == pytest.approx(0.01)
     assert hoeval_main(["score", str(pred), "--gt", str(tmp_path / "missing")]) == 1
+    # The summary states the protocol (gsdf by default) and every overridden convention.
+    assert summary["protocol"] == "gsdf" and summary["conventions"]["protocol"] == "gsdf"
+    assert summary["conventions"]["overridden"] == ["voxel_size_m", "n_points", "iou_points"]
+    assert "protocol=gsdf (overridden: voxel_size_m, n_points, iou_points)" in text
+    # GT samples and predictions without GT are counted apart.
+    assert ("7 GT samples: 1 scored completely, 6 incomplete, 0 errors; not predicted: corners; "
+            "1 predictions without ground truth (ignored)") in text
+
+
+def test_cli_protocol_exact_and_flag_override(broken, tmp_path):
+    gt, pred = broken
+    out = tmp_path / "exact"
+    assert hoeval_main(["score", str(pred), "--gt", str(gt), "--out", str(out), "--protocol",
+                        "exact", "--points", "1500", "--metrics", "contact", "--inside-test",
+                        "libigl", "--no-progress"]) == 0
+    conv = json.loads((out / "summary.json").read_text())["conventions"]
+    assert conv["protocol"] == "exact" and conv["contact_frame"] == "raw"
+    assert conv["inside_test"] == "libigl" and conv["overridden"] == ["n_points", "inside_test"]
+
+
+@pytest.mark.parametrize("make", ["missing", "empty", "no_files", "other_ids"])
+def test_unusable_prediction_dir_is_one_line_exit_1(broken, tmp_path, capsys, make):
+    gt, _ = broken
+    pred = tmp_path / "pred"
+    if make != "missing":
+        pred.mkdir()
+    if make == "no_files":
+        (pred / "sdf_mesh").mkdir()
+        (pred / "sdf_mesh" / "notes.txt").write_text("nothing here")
+    if make == "other_ids":
+        (pred / "hand_pose").mkdir()
+        (pred / "hand_pose" / "zzz.json").write_text(json.dumps({"joints": [[0, 0, 0]] * 21}))
+    code = hoeval_main(["score", str(pred), "--gt", str(gt), "--out", str(tmp_path / "o"),
+                        "--no-progress"])
+    captured = capsys.readouterr()
+    assert code == 1 and captured.out == ""
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("hoeval score: error: ") and str(pred) in lines[0]
+    assert not (tmp_path / "o").exists()
 
 
 def test_plain_obj_reader_equals_trimesh(tmp_path):

@@ -55,7 +55,8 @@ def _analyse(runs: list[ScoredRun], published: str | None, baseline: ScoredRun |
     figures = {"distributions": distribution_figure(runs), "fscore_curve": fscore_curve_figure(runs),
                "galleries": galleries}
     return {"rows": rows, "reference": reference, "comparisons": comparisons, "figures": figures,
-            "baseline": ref_run.name, "published": published, "n_boot": n_boot, "seed": seed}
+            "baseline": ref_run.name, "published": published, "n_boot": n_boot, "seed": seed,
+            "n_runs": len(runs)}
 
 
 def _write_pngs(out_dir: Path, figures: dict[str, Any], prefix: str) -> dict[str, Any]:
@@ -87,8 +88,9 @@ def _record(kind: str, res: dict[str, Any], files: dict[str, Any]) -> dict[str, 
 
 
 def _meta(res: dict[str, Any]) -> str:
-    return (f"hoeval {__version__}; paired bootstrap vs {res['baseline']}: {res['n_boot']} resamples, "
-            f"seed {res['seed']}, 95% percentile intervals"
+    boot = (f"; paired bootstrap vs {res['baseline']}: {res['n_boot']} resamples, "
+            f"seed {res['seed']}, 95% percentile intervals" if res["n_runs"] >= 2 else "")
+    return (f"hoeval {__version__}{boot}"
             + (f"; published rows: {res['published']}" if res["published"] else ""))
 
 

@@ -90,7 +90,7 @@ def sample_meshes(run: ScoredRun, sample_id: str) -> dict[str, dict[str, Any]]:
 
 
 def gallery_figure(run: ScoredRun, k: int = 3, size: int = 192) -> tuple[bytes | None, dict[str, Any]]:
-    """Render the best and worst samples of ``run``; one row per sample, prediction | GT.
+    """Render the best and worst samples of ``run``: one column per sample, prediction above GT.
 
     Returns
     -------

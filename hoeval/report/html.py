@@ -12,7 +12,7 @@ from typing import Any, Sequence
 
 from hoeval.report.columns import Column
 from hoeval.report.table import Row
-from hoeval.report.writers import cell_text
+from hoeval.report.writers import NOT_COMPARABLE, cell_text, data_caveats
 
 __all__ = ["render_page", "data_uri"]
 
@@ -28,7 +28,8 @@ tr.published td{background:#f6f6f0;color:#444} tr.published td.name{font-style:i
 table td.best{font-weight:700;background:#dff3df}
 th span.unit{font-weight:400;font-size:11px;color:#445} tr.warn td.name::before{content:'\\26A0  ';color:#c60}
 span.badge{font-size:11px;border-radius:3px;padding:1px 4px;margin-left:6px;background:#ddd;font-style:normal}
-span.badge.pub{background:#e7dcc0} td.better{color:#17702a;font-weight:600} td.worse{color:#b3261e;font-weight:600}
+span.badge.pub{background:#e7dcc0} span.badge.nc{background:#f4c7c3;color:#7a1010;font-weight:600}
+p.caveat{background:#fff3cd;border:1px solid #e0c36a;padding:6px 10px;font-size:14px} td.better{color:#17702a;font-weight:600} td.worse{color:#b3261e;font-weight:600}
 ul.warnings{font-size:13px;color:#8a4b00} img{max-width:100%;border:1px solid #eee}
 figure{margin:10px 0} figcaption{font-size:12px;color:#556}
 """
@@ -49,6 +50,7 @@ def data_uri(png: bytes) -> str:
 
 def _table(rows: Sequence[Row], columns: Sequence[Column]) -> str:
     arrow = {True: "↑", False: "↓"}
+    caveats = data_caveats(rows)
     head = "".join(f'<th title="{escape(c.header)}">{escape(c.label)}<br><span class="unit">'
                    f'[{escape(c.display_unit)}] {arrow[c.higher_is_better]}</span></th>' for c in columns)
     out = ['<table id="leaderboard"><thead><tr><th class="name">Method</th><th>n</th>',
@@ -57,6 +59,12 @@ def _table(rows: Sequence[Row], columns: Sequence[Column]) -> str:
         classes = [row.kind] + (["warn"] if row.warnings else [])
         badge = (f'<span class="badge pub" title="{escape(row.source)}">published</span>'
                  if row.kind == "published" else '<span class="badge">run</span>')
+        if row.not_comparable:
+            badge += (f'<span class="badge nc" title="{escape("; ".join(row.not_comparable))}">'
+                      "not comparable</span>")
+        elif row.kind == "published" and caveats:
+            badge += (f'<span class="badge nc" title="{escape("; ".join(caveats))}">'
+                      "other data than the runs</span>")
         tip = escape("; ".join(row.warnings) or row.source)
         out.append(f'<tr class="{" ".join(classes)}" data-name="{escape(row.name)}" data-kind="{row.kind}">'
                    f'<td class="name" title="{tip}">{escape(row.name)}{badge}</td>'
@@ -77,7 +85,9 @@ def _warnings(rows: Sequence[Row]) -> str:
         for w in row.warnings:
             groups.setdefault(w, []).append(row.name)
     items = [f"<li>{escape(w)}: <b>{escape(', '.join(names))}</b></li>" for w, names in groups.items()]
-    notes = [f"<li><b>{escape(r.name)}</b>: {escape(r.note)}</li>" for r in rows if r.note]
+    notes = [f"<li><b>{escape(r.name)}</b>: {escape(NOT_COMPARABLE)}: "
+             f"{escape('; '.join(r.not_comparable))}</li>" for r in rows if r.not_comparable]
+    notes += [f"<li><b>{escape(r.name)}</b>: {escape(r.note)}</li>" for r in rows if r.note]
     sources = dict.fromkeys((r.source, r.source_note) for r in rows if r.kind == "published")
     notes += [f"<li>{escape(src)}: {escape(note)}</li>" for src, note in sources if note]
     html = ""
@@ -143,15 +153,22 @@ def render_page(title: str, rows: Sequence[Row], columns: Sequence[Column], refe
     meta : str
         One line under the title (tool version, bootstrap settings).
     """
+    caveats = data_caveats(rows)
+    banner = (f'<p class="caveat" id="data-caveat">Scored on {escape("; ".join(caveats))}: these '
+              "numbers measure the pipeline, not a method on the real benchmark, and are not "
+              "comparable to published rows.</p>" if caveats else "")
+    n_runs = sum(r.kind == "run" for r in rows)
+    significance = (["<h2>Paired bootstrap: differences beyond sampling noise</h2>",
+                     _significance(comparisons, columns)] if n_runs >= 2 else [])
     parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{escape(title)}</title>",
-             f"<style>{_CSS}</style></head><body><h1>{escape(title)}</h1><p class='meta'>{escape(meta)}</p>",
+             f"<style>{_CSS}</style></head><body><h1>{escape(title)}</h1>{banner}"
+             f"<p class='meta'>{escape(meta)}</p>",
              "<h2>Leaderboard</h2><p class='note'>Arrows give the better direction; CD is the median "
              "over samples, every other column the mean; bold green = best of the column; (n=...) = "
              "computed on fewer samples than the row's n. Published rows are copied from their paper, "
              "not re-computed.</p>", _table(rows, columns), _warnings(rows),
-             "<h2>Reference conventions</h2>", _conventions(reference),
-             "<h2>Paired bootstrap: differences beyond sampling noise</h2>",
-             _significance(comparisons, columns), "<h2>Per-sample distributions</h2>",
+             "<h2>Reference conventions</h2>", _conventions(reference), *significance,
+             "<h2>Per-sample distributions</h2>",
              _figure(figures.get("distributions"), "distributions", "Box plots per metric and run; "
                      "n = samples with a value.", "No run has per-sample values (per_sample.csv)."),
              "<h2>F-score curves</h2>",
@@ -160,7 +177,7 @@ def render_page(title: str, rows: Sequence[Row], columns: Sequence[Column], refe
              "<h2>Best and worst samples</h2>"]
     for name, png, info in figures.get("galleries", []):
         parts.append(_figure(png, f"gallery {name}", f"{name}: ranked by {info.get('metric')}; "
-                             "left prediction, right ground truth (camera view, orthographic).",
+                             "prediction above, ground truth below (camera view, orthographic).",
                              f"{name}: gallery skipped ({info.get('reason')})."))
     parts.append(f"<script>{_SCRIPT}</script></body></html>")
     return "".join(parts)

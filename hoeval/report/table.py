@@ -17,10 +17,12 @@ from hoeval.published import PublishedRow
 from hoeval.report.columns import STANDARD_COLUMNS, Column
 from hoeval.report.runs import ScoredRun
 
-__all__ = ["Cell", "Row", "CONVENTION_KEYS", "run_row", "published_row", "build_table"]
+__all__ = ["Cell", "Row", "CONVENTION_KEYS", "run_row", "published_row", "build_table",
+           "gt_caveats", "not_comparable_reasons"]
 
 # Conventions that change a number (metrics.md); "n_samples" and "dataset" are compared too.
-CONVENTION_KEYS = ("align", "joints", "center", "voxel_size_m", "n_points", "seed", "inside_test")
+CONVENTION_KEYS = ("protocol", "align", "joints", "center", "voxel_size_m", "n_points", "seed",
+                   "inside_test")
 COMPARED_KEYS = ("dataset",) + CONVENTION_KEYS + ("n_samples",)
 
 
@@ -59,6 +61,13 @@ class Row:
         Free text (published rows: what the paper says about the row).
     source_note : str
         What is known about the conventions of the row's source (published tables).
+    caveats : list of str
+        What the run's ground truth is, when it is not the real dataset (synthetic data, the
+        stand-in hand model), from the ``gt_provenance`` of its summary.
+    not_comparable : list of str
+        Why a run's numbers cannot be set against the published rows of the table (another
+        protocol, another dataset, synthetic or stand-in ground truth); empty: comparable,
+        or no published row.
     """
 
     name: str
@@ -71,6 +80,8 @@ class Row:
     best: set[str] = field(default_factory=set)
     note: str = ""
     source_note: str = ""
+    caveats: list[str] = field(default_factory=list)
+    not_comparable: list[str] = field(default_factory=list)
 
 
 def run_row(run: ScoredRun, columns: Sequence[Column] = STANDARD_COLUMNS) -> Row:
@@ -94,7 +105,38 @@ def run_row(run: ScoredRun, columns: Sequence[Column] = STANDARD_COLUMNS) -> Row
     else:
         n_bad = len(run.summary.get("failures", {}) or {})
         note = f"{n_bad} sample(s) with problems (failures in summary.json)" if n_bad else ""
-    return Row(run.name, "run", str(run.run_dir), run.n_gt, cells, conv, note=note)
+    conv["protocol"] = run.conventions.get("protocol", "exact" if run.conventions else None)
+    return Row(run.name, "run", str(run.run_dir), run.n_gt, cells, conv, note=note,
+               caveats=gt_caveats(run.summary))
+
+
+def gt_caveats(summary: dict[str, Any]) -> list[str]:
+    """What a run's ground truth is when not the real dataset (``gt_provenance``)."""
+    prov = summary.get("gt_provenance")
+    prov = prov if isinstance(prov, dict) else {}
+    out = []
+    if prov.get("synthetic"):
+        out.append("synthetic ground truth (hoprep synth)")
+    if prov.get("hand_model") == "stand-in":
+        out.append("ground-truth hands made with the stand-in hand model, not MANO")
+    return out
+
+
+def not_comparable_reasons(row: Row, published: Sequence[Row]) -> list[str]:
+    """Why a run row cannot be set against the published rows (empty: it can, or none)."""
+    if row.kind != "run" or not published:
+        return []
+    out = []
+    protocols = sorted({str(p.conventions.get("protocol")) for p in published
+                        if p.conventions.get("protocol") is not None})
+    mine = row.conventions.get("protocol")
+    if protocols and mine not in protocols:
+        out.append(f"protocol {mine or 'unknown'} (published rows: {', '.join(protocols)})")
+    datasets = sorted({str(p.conventions.get("dataset")) for p in published})
+    if row.conventions.get("dataset") not in datasets:
+        out.append(f"dataset {row.conventions.get('dataset') or 'unknown'} (published rows: "
+                   f"{', '.join(datasets)})")
+    return out + row.caveats
 
 
 def published_row(pub: PublishedRow, columns: Sequence[Column] = STANDARD_COLUMNS) -> Row:
@@ -140,8 +182,10 @@ def build_table(runs: Sequence[ScoredRun], published: Sequence[PublishedRow] = (
         reference = dict(run_rows[[r is baseline for r in runs].index(True)].conventions)
     else:
         reference = reference_conventions([r.conventions for r in run_rows])
+    pub = [r for r in rows if r.kind == "published"]
     for row in rows:
         row.warnings[:0] = convention_warnings(row.conventions, reference)
+        row.not_comparable = not_comparable_reasons(row, pub)
     mark_best(rows, columns)
     return rows, reference
 

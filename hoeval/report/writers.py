@@ -13,7 +13,8 @@ from typing import Any, Sequence
 from hoeval.report.columns import Column, format_value
 from hoeval.report.table import Row
 
-__all__ = ["row_record", "columns_record", "to_markdown", "to_csv", "cell_text"]
+__all__ = ["row_record", "columns_record", "to_markdown", "to_csv", "cell_text", "data_caveats",
+           "NOT_COMPARABLE"]
 
 
 def columns_record(columns: Sequence[Column]) -> list[dict[str, Any]]:
@@ -29,7 +30,8 @@ def row_record(row: Row) -> dict[str, Any]:
             "values": {m: {"value": c.value, "count": c.count, "stat": c.stat,
                            "best": m in row.best} for m, c in row.cells.items()},
             "conventions": row.conventions, "warnings": list(row.warnings), "note": row.note,
-            "source_note": row.source_note}
+            "source_note": row.source_note, "comparable": not row.not_comparable,
+            "not_comparable": list(row.not_comparable), "gt_caveats": list(row.caveats)}
 
 
 def cell_text(row: Row, col: Column) -> str:
@@ -42,8 +44,18 @@ def cell_text(row: Row, col: Column) -> str:
     return text
 
 
+NOT_COMPARABLE = "NOT COMPARABLE to the published rows"
+
+
 def _kind_label(row: Row) -> str:
-    return f"published, {row.source}" if row.kind == "published" else "run"
+    if row.kind == "published":
+        return f"published, {row.source}"
+    return f"run, {NOT_COMPARABLE}" if row.not_comparable else "run"
+
+
+def data_caveats(rows: Sequence[Row]) -> list[str]:
+    """The ground-truth caveats of the run rows, each once, in row order."""
+    return list(dict.fromkeys(c for r in rows if r.kind == "run" for c in r.caveats))
 
 
 def to_markdown(rows: Sequence[Row], columns: Sequence[Column], title: str = "Leaderboard") -> str:
@@ -52,7 +64,12 @@ def to_markdown(rows: Sequence[Row], columns: Sequence[Column], title: str = "Le
     lines = [f"# {title}", "",
              "Arrows give the better direction; CD is the median over samples, all else the mean. "
              "**Bold**: best of the column. Published rows are copied from the paper, not re-computed.",
-             "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+             ""]
+    caveats = data_caveats(rows)
+    if caveats:
+        lines += [f"**Scored on {'; '.join(caveats)}: these numbers measure the pipeline, "
+                  "not a method on the real benchmark.**", ""]
+    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     # One number per distinct warning: published rows share most of theirs.
     numbers = {w: k + 1 for k, w in enumerate(dict.fromkeys(w for r in rows for w in r.warnings))}
     for row in rows:
@@ -67,6 +84,10 @@ def to_markdown(rows: Sequence[Row], columns: Sequence[Column], title: str = "Le
     if numbers:
         lines += ["", "Warnings (conventions that differ from the reference, other caveats):", ""]
         lines += [f"{k}. {w}" for w, k in numbers.items()]
+    apart = [r for r in rows if r.not_comparable]
+    if apart:
+        lines += ["", "Not comparable to the published rows:", ""]
+        lines += [f"- {_md(r.name)}: {_md('; '.join(r.not_comparable))}" for r in apart]
     notes = [f"- {r.name}: {r.note}" for r in rows if r.note]
     notes += [f"- {src}: {note}" for src, note in
               dict.fromkeys((r.source, r.source_note) for r in rows if r.source_note)]
@@ -84,7 +105,8 @@ def to_csv(rows: Sequence[Row], columns: Sequence[Column]) -> str:
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(["method", "kind", "source", "n_samples"] + [c.header for c in columns]
-                    + [f"{c.label} count" for c in columns] + ["best", "warnings", "note"])
+                    + [f"{c.label} count" for c in columns]
+                    + ["best", "warnings", "note", "comparable", "not_comparable"])
     for row in rows:
         values = ["" if row.cells[c.metric].value is None else repr(row.cells[c.metric].value)
                   for c in columns]
@@ -93,5 +115,7 @@ def to_csv(rows: Sequence[Row], columns: Sequence[Column]) -> str:
         best = ";".join(c.label for c in columns if c.metric in row.best)
         writer.writerow([row.name, row.kind, row.source,
                          "" if row.n_samples is None else row.n_samples]
-                        + values + counts + [best, "; ".join(row.warnings), row.note])
+                        + values + counts + [best, "; ".join(row.warnings), row.note,
+                                             "no" if row.not_comparable else "yes",
+                                             "; ".join(row.not_comparable)])
     return buf.getvalue()

@@ -108,6 +108,22 @@ def export_ground_truth(dataset: Dataset, out_dir: str | Path, progress: bool = 
     info = {"dataset": dataset.name, "split": dataset.split, "annotations": "annotations.json",
             "ids": "ids.json", "failures": "failures.json", "version": hoprep.__version__,
             "n_samples": len(ids), "n_failures": len(dataset.failures),
-            "skipped": dict(sorted(dataset.skipped.items())), "options": dataset.options}
+            "skipped": dict(sorted(dataset.skipped.items())), "options": dataset.options,
+            # What the GT is made of (hoeval's report says so next to published rows).
+            "synthetic": (dataset.root / "synth_info.json").is_file(),
+            "hand_model": _hand_model(dataset.options)}
     write_json_atomic(out / "gt_info.json", info, indent=1)
     return info
+
+
+def _hand_model(options: dict) -> str | None:
+    """``stand-in`` when the hands come from the license-free stand-in, ``mano`` otherwise."""
+    if "mano_root" not in options:
+        return None
+    if options["mano_root"] is None:
+        return "stand-in"
+    from hoprep.mano import resolve_mano_root
+    from hoprep.mano.standin import standin_pickle_bytes
+    right = resolve_mano_root(options["mano_root"]) / "MANO_RIGHT.pkl"
+    same = right.is_file() and right.read_bytes() == standin_pickle_bytes("right")
+    return "stand-in" if same else "mano"
