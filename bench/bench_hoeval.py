@@ -7,17 +7,19 @@ perturbed: other pose, a 5% scale and a shift for the hand, a changed SDF for th
 
 Side by side in one run, on the same in-memory meshes:
 
-- ``toolkit``: :func:`hoeval.score.score_sample` (every family, default conventions);
+- ``toolkit``: :func:`hoeval.score.score_sample` (every family, the conventions of each
+  ``--protocols`` entry: ``exact`` and ``gsdf`` by default, side by side);
 - ``baseline``: bench/hoeval_baseline.py, the straightforward published procedure (trimesh
   sampling, cKDTree workers=1, tree rebuilt per ICP iteration, igl.signed_distance on the
   hand vertices and the full grid, igl.fast_winding_number on all IoU samples). Both draw their surface samples from the same seeded streams, so their numbers
-  agree to float rounding; the table prints the largest difference.
+  agree to float rounding under ``exact``; the table prints the largest difference (under
+  ``gsdf`` the contact metrics differ by design: they are measured on the aligned meshes).
 
 Then a throughput run of ``hoeval.score.score`` (files on disk, 2 workers) over
 ``--throughput-samples`` scenes (objects of ~20k and ~100k triangles alternating) gives the
 estimate for the 6,285 ObMan test samples.
 
-    python bench/bench_hoeval.py --samples 3 --throughput-samples 50
+    python bench/bench_hoeval.py --samples 3 --throughput-samples 50 --protocols exact,gsdf
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from hoeval_baseline import baseline_sample  # noqa: E402
 
 from hoeval.io import Mesh, Sample  # noqa: E402
-from hoeval.metrics import Conventions  # noqa: E402
+from hoeval.metrics.conventions import for_protocol  # noqa: E402
 from hoeval.metrics.nn import one_thread  # noqa: E402
 from hoeval.metrics.sample import SampleContext  # noqa: E402
 from hoeval.score import score, score_sample  # noqa: E402
@@ -181,8 +183,18 @@ def main(argv=None) -> int:
     ap.add_argument("--profile", action="store_true",
                     help="then score the same files again in this process under cProfile and "
                          "print the 15 functions with the most own time")
+    ap.add_argument("--protocols", default="exact,gsdf",
+                    help="comma-separated hoeval score protocols, timed one after the other "
+                         "(default exact,gsdf)")
     args = ap.parse_args(argv)
-    conv = Conventions(n_points=args.points, seed=args.seed)
+    for protocol in args.protocols.split(","):
+        print(f"--protocol {protocol}")
+        run_protocol(args, for_protocol(protocol, n_points=args.points, seed=args.seed))
+    return 0
+
+
+def run_protocol(args, conv) -> None:
+    """The per-sample table and the throughput run under one protocol's conventions."""
     layer = ManoLayer(load_mano(resolve_mano_root(None), side="right"), use_pca=True,
                       ncomps=45, flat_hand_mean=True)
     print(f"{'case':<16} {'obj tris':>8} {'toolkit ms':>10} {'baseline ms':>11} {'ratio':>6}"
@@ -227,7 +239,6 @@ def main(argv=None) -> int:
           f"{6285 * per_cpu / args.workers / 60:.0f} min on {args.workers} cores nothing else "
           "uses" + (f"; the workers' CPU time, start-up included: {cpu / len(all_scenes):.2f} s "
                     "per sample" if args.workers > 1 else ""))
-    return 0
 
 
 def _children_cpu_s() -> float:

@@ -33,7 +33,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_hoeval import GRID_FOR_TRIANGLES, scene, write_gt_index, write_layout  # noqa: E402
 
 from hoeval.io import read_gt_index  # noqa: E402
-from hoeval.metrics import Conventions, select  # noqa: E402
+from hoeval.metrics import select  # noqa: E402
+from hoeval.metrics.conventions import PROTOCOLS, for_protocol  # noqa: E402
 from hoeval.score import ScoreTask  # noqa: E402
 from hoprep.mano import ManoLayer, load_mano, resolve_mano_root  # noqa: E402
 
@@ -70,6 +71,9 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=6285, help="sample ids scored (default 6285)")
     ap.add_argument("--workers", type=int, default=2, help="hoeval score --workers (default 2)")
     ap.add_argument("--seed", type=int, default=0, help="scene seed (default 0)")
+    ap.add_argument("--protocol", choices=tuple(PROTOCOLS), default="exact",
+                    help="hoeval score --protocol (default exact, the procedure of the earlier "
+                         "figures in docs/benchmarks.md)")
     args = ap.parse_args(argv)
     layer = ManoLayer(load_mano(resolve_mano_root(None), side="right"), use_pca=True,
                       ncomps=45, flat_hand_mean=True)
@@ -85,13 +89,13 @@ def main(argv=None) -> int:
         print(f"{args.distinct} distinct scenes written, {args.samples} ids linked "
               f"({time.perf_counter() - t0:.0f} s)")
         # What a worker receives as its task: the GT index of every sample.
-        task = ScoreTask(read_gt_index(gt_dir), pred_dir, Conventions(),
+        task = ScoreTask(read_gt_index(gt_dir), pred_dir, for_protocol(args.protocol),
                          tuple(f.name for f in select(None)))
         print(f"the scoring task pickles to {len(pickle.dumps(task)) / 1e6:.1f} MB "
               f"({len(pickle.dumps(task)) / args.samples:.0f} bytes per sample)")
         cmd = [sys.executable, "-m", "cli.hoeval_main", "score", str(pred_dir), "--gt",
                str(gt_dir), "--out", str(root / "eval"), "--workers", str(args.workers),
-               "--no-progress"]
+               "--no-progress", "--protocol", args.protocol]
         c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         done = subprocess.run(cmd, capture_output=True, text=True,
@@ -104,7 +108,8 @@ def main(argv=None) -> int:
         summary = json.loads((root / "eval" / "summary.json").read_text())
         rows = (root / "eval" / "per_sample.csv").read_text().count("\n") - 1
         user, system = c1.ru_utime - c0.ru_utime, c1.ru_stime - c0.ru_stime
-        print(f"hoeval score, {args.samples} samples, --workers {args.workers}: wall "
+        print(f"hoeval score --protocol {args.protocol}, {args.samples} samples, --workers "
+              f"{args.workers}: wall "
               f"{wall:.0f} s = {wall / 60:.1f} min ({1e3 * wall / args.samples:.0f} ms per "
               f"sample); CPU of the command and its workers: user {user:.0f} s, system "
               f"{system:.0f} s; {rows} CSV rows, status counts "
