@@ -170,3 +170,11 @@ def test_float32_grid_is_gsdf_accumulation():
         x = np.float32(x + np.float32(0.005))
     assert np.float64(x) in g32[:, 0]
     assert np.abs(g32 - g64).max() < 1e-6
+
+
+@pytest.mark.parametrize("module", ["hoeval.metrics.conventions", "hoeval.score"])
+def test_docstring_examples(module):
+    import doctest
+    import importlib
+    result = doctest.testmod(importlib.import_module(module), extraglobs={"np": np})
+    assert result.failed == 0 and result.attempted > 0

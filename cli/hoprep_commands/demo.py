@@ -28,6 +28,10 @@ def run(args: argparse.Namespace) -> int:
 
     res = run_demo(args.out, num=args.num, seed=args.seed, workers=args.workers,
                    weights=args.weights, mano_root=args.mano_root, progress=not args.no_progress)
-    print(f"report: {res['report']}\npreview of the synthetic data: {res['preview']}")
     print("seconds per stage: " + ", ".join(f"{k} {v}" for k, v in res["stage_seconds"].items()))
+    print(f"report: {res['report']}\npreview of the synthetic data: {res['preview']}")
+    failed = len(res["predict_failures"] or {})
+    print("demo finished: every stage ran"
+          + (f"; {failed} test samples not reconstructed (see pred/failures.json)" if failed else "")
+          + "; open the report above")
     return 0
