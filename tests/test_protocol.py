@@ -178,3 +178,35 @@ def test_docstring_examples(module):
     import importlib
     result = doctest.testmod(importlib.import_module(module), extraglobs={"np": np})
     assert result.failed == 0 and result.attempted > 0
+
+
+def test_icp_keep_last_after_the_iteration_cap_is_the_last_fit():
+    rng = np.random.default_rng(1)
+    d = rng.normal(size=(3000, 3))
+    gt = 0.05 * d / np.linalg.norm(d, axis=1, keepdims=True)
+    pred = gt * (1 + 0.3 * (gt[:, 0] > 0))[:, None] * 1.2 + [0.01, 0, 0]   # far: RMS > 1 mm
+    src, dst = PointTree(pred), PointTree(gt)
+    init = initial_scale_translation(pred, gt)
+    one = scale_translation_icp(src, dst, 1, 1e-5, 1e-3, "last")
+    # One fit ran and was kept, although the loop never measured it; its RMS is measured.
+    assert one.iterations == 1 and one.scale != init[0]
+    moved = pred * one.scale + one.shift
+    sq_gp = PointTree(moved).query(gt)[0]
+    sq_pg = dst.query(moved)[0]
+    assert one.rms_m == pytest.approx(np.sqrt((sq_gp.sum() + sq_pg.sum()) / 6000), rel=1e-12)
+
+
+def test_gsdf_scores_equal_with_one_or_two_workers(tmp_path):
+    from test_score import gt_joints, hand_mesh, obj_mesh, write_gt, write_pred
+    from hoeval.score import score
+    ids = ["a", "b", "c"]
+    gt = write_gt(tmp_path / "gt", ids)
+    for k, i in enumerate(ids):
+        v, f = hand_mesh(2)
+        write_pred(tmp_path / "pred", i, ((v - v.mean(0)) * (0.8 + 0.1 * k) + v.mean(0), f),
+                   obj_mesh(2), gt_joints(k))
+    conv = for_protocol("gsdf", n_points=3000, iou_points=3000)
+    one = score(tmp_path / "pred", gt, tmp_path / "w1", conv, workers=1, progress=False)
+    two = score(tmp_path / "pred", gt, tmp_path / "w2", conv, workers=2, progress=False)
+    assert one.csv_path.read_text() == two.csv_path.read_text()
+    assert one.summary["protocol"] == "gsdf"

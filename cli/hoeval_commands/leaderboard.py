@@ -34,5 +34,8 @@ def run(args: argparse.Namespace) -> int:
                                baseline=args.baseline, n_boot=args.n_boot, seed=args.seed,
                                gallery_k=args.gallery, progress=not args.no_progress)
     n_warn = sum(1 for r in record["rows"] if r["warnings"])
-    print(f"{len(record['rows'])} rows ({n_warn} with warnings) -> {args.out}/leaderboard.html")
+    n_apart = sum(1 for r in record["rows"] if not r["comparable"])
+    apart = f", {n_apart} not comparable to the published rows" if n_apart else ""
+    print(f"{len(record['rows'])} rows ({n_warn} with warnings{apart}) -> "
+          f"{args.out}/leaderboard.html")
     return 0

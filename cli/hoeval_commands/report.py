@@ -22,7 +22,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from hoeval.report import build_report
 
-    build_report(args.run_dir, published=args.published, gallery_k=args.gallery,
-                 progress=not args.no_progress)
+    record = build_report(args.run_dir, published=args.published, gallery_k=args.gallery,
+                          progress=not args.no_progress)
+    apart = [r for r in record["rows"] if not r["comparable"]]
+    if apart:
+        print("not comparable to the published rows: " + "; ".join(apart[0]["not_comparable"]))
     print(f"-> {args.run_dir}/report.html")
     return 0
