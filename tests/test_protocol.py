@@ -21,6 +21,7 @@ from hoeval.metrics.inside import InsideTest
 from hoeval.metrics.nn import PointTree
 from hoeval.score import score_sample
 from hoprep.errors import HoprepError
+from hoprep.geometry.sdf import MeshDistance, winding_number
 
 
 def _box(lo, hi, subdivisions: int = 0) -> Mesh:
@@ -210,3 +211,26 @@ def test_gsdf_scores_equal_with_one_or_two_workers(tmp_path):
     two = score(tmp_path / "pred", gt, tmp_path / "w2", conv, workers=2, progress=False)
     assert one.csv_path.read_text() == two.csv_path.read_text()
     assert one.summary["protocol"] == "gsdf"
+
+
+def test_gsdf_on_open_meshes_shares_the_iou_queries_without_changing_numbers():
+    # An open object (a tenth of its faces removed) and an open hand: libigl's fast winding
+    # number. Contact first (sharing the IoU queries) or the IoU alone: the same IoU.
+    hand = _box([0.0, 0.0, 0.5], [0.04, 0.04, 0.54], subdivisions=3)
+    obj = _box([0.03, 0.01, 0.51], [0.08, 0.03, 0.53], subdivisions=3)
+    open_obj = Mesh(obj.vertices, obj.faces[: int(0.9 * len(obj.faces))])
+    open_hand = Mesh(hand.vertices, hand.faces[: len(hand.faces) - 20])
+    gt, pred = _sample(hand, obj), _sample(open_hand, open_obj)
+    conv = for_protocol("gsdf", n_points=3000, iou_points=3000)
+    both, _ = score_sample("s", gt, pred, conv, select(["contact", "iou"]))
+    alone, _ = score_sample("s", gt, pred, conv, select(["iou"]))
+    assert InsideTest(open_obj.vertices, open_obj.faces).exact is False
+    assert both["iou_hand"] == alone["iou_hand"] and both["iou_obj"] == alone["iou_obj"]
+    assert both["contact_ratio_pct"] == 100.0 and both["pen_depth_cm"] > 0
+    # libigl's depth on the open object: max over the hand vertices with w > 0.5 of (2w - 1) d.
+    raw, _ = score_sample("s", gt, pred, for_protocol("gsdf", align="none"), select(["contact"]))
+    w = winding_number(open_obj.vertices, open_obj.faces, open_hand.vertices)
+    d = MeshDistance(open_obj.vertices, open_obj.faces).closest(open_hand.vertices)[0]
+    inside = w > 0.5
+    assert raw["pen_depth_cm"] == pytest.approx(100 * np.max((2 * w[inside] - 1) * d[inside]),
+                                                rel=1e-9)

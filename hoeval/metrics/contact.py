@@ -411,8 +411,21 @@ def _inside_and_depth(sample, obj):
                 lambda p: farthest_surface_distance(
                     obj.vertices, obj.faces, p, sample.surface_distance_bound("pred", "obj", p)))
     # libigl's default signed distance (1 - 2w) d: inside where w > 0.5, depth (2w - 1) d.
-    return (lambda p: sample.winding("pred", "hand", p) > 0.5,
-            lambda p: sample.winding("pred", "obj", p) > 0.5,
-            lambda p: weighted_surface_distance(
-                obj.vertices, obj.faces, p, 2.0 * sample.winding("pred", "obj", p) - 1.0,
-                sample.surface_distance_bound("pred", "obj", p)))
+    # winding_contact_measures asks the object about the hand's vertices first, in one call
+    # with the grid points, and then for the depth of those of them inside: their winding
+    # numbers are that call's (kept here, not computed twice).
+    n_hand = len(sample.mesh("pred", "hand").vertices)
+    seen = {}
+
+    def obj_inside(p):
+        seen["w"] = sample.winding("pred", "obj", p)
+        return seen["w"] > 0.5
+
+    def depth(p):
+        w = seen["w"][:n_hand]
+        weights = 2.0 * w[w > 0.5] - 1.0
+        if len(weights) != len(p):
+            weights = 2.0 * sample.winding("pred", "obj", p) - 1.0
+        return weighted_surface_distance(obj.vertices, obj.faces, p, weights,
+                                         sample.surface_distance_bound("pred", "obj", p))
+    return lambda p: sample.winding("pred", "hand", p) > 0.5, obj_inside, depth

@@ -170,13 +170,21 @@ class SampleContext:
         """(N,) float64 generalised winding numbers of ``points`` on a mesh.
 
         Exact integers on a closed mesh (:class:`~hoeval.metrics.inside.InsideTest`), libigl's
-        fast winding number on an open one.
+        fast winding number on an open one (whose first call on a predicted mesh also
+        evaluates the IoU's queries, as :meth:`inside` does; the same numbers).
         """
         test = self.inside_test(who, part)
         if test.exact:
             return test.winding_number(points).astype(np.float64)
         mesh = self.mesh(who, part)
-        return np.asarray(winding_number(mesh.vertices, mesh.faces, points), dtype=np.float64)
+        # As in inside(): the first call on an open predicted mesh also answers the IoU's
+        # queries (libigl rebuilds its tree at every call), kept for the IoU family.
+        extra = self._iou_queries(who, part) if ("inside", who, part) not in self._cache else None
+        queries = points if extra is None or extra is points else np.concatenate([points, extra])
+        w = np.asarray(winding_number(mesh.vertices, mesh.faces, queries), dtype=np.float64)
+        if queries is not points:
+            self._cache[("inside", who, part)] = (extra, np.abs(w[len(points):]) >= 0.5)
+        return w[:len(points)]
 
     def distances(self, part: str) -> NNDistances:
         """Both-way nearest neighbours between GT and aligned predicted surface of ``part``."""
