@@ -38,7 +38,8 @@ from hoprep.geometry._triangle import TriangleTable
 
 __all__ = ["inside_mesh", "min_signed_distance", "penetration_depth_m",
            "aabb_intersection_grid", "intersection_volume_m3", "contact_measures",
-           "winding_contact_measures", "farthest_surface_distance", "evaluate_contact"]
+           "winding_contact_measures", "farthest_surface_distance", "weighted_surface_distance",
+           "evaluate_contact", "LIBIGL"]
 
 # The inside_test convention of libigl's default signed distance (gSDF's eval_contact.py).
 LIBIGL = "libigl"

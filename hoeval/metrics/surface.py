@@ -221,7 +221,8 @@ FSCORE_THRESHOLDS_MM = {"hand": (1, 5), "obj": (5, 10)}
 # The report's F-score curve: 40 thresholds, 0.5 to 20 mm (exact multiples of 0.5, so the
 # table's thresholds are on it and give the same values).
 FSCORE_CURVE_MM = tuple(0.5 * k for k in range(1, 41))
-_SURFACE_CONVENTIONS = ("align", "n_points", "seed", "icp_max_iter", "icp_tol_m")
+_SURFACE_CONVENTIONS = ("align", "n_points", "seed", "icp_max_iter", "icp_tol_m",
+                        "icp_stop_rms_m", "icp_keep")
 
 
 def _surface_specs():
