@@ -300,7 +300,9 @@ def test_runs_not_comparable_to_published_rows_are_marked_everywhere(tmp_path):
     assert any("synthetic ground truth" in w for w in by_name["synth"]["not_comparable"])
     assert any("stand-in hand model" in w for w in by_name["synth"]["not_comparable"])
     md = (out / "leaderboard.md").read_text()
-    assert md.count("run, NOT COMPARABLE to the published rows") == 2
+    assert md.count("NOT COMPARABLE to the published rows") == 2
+    assert "| run, protocol exact, NOT COMPARABLE to the published rows |" in md
+    assert "| run, protocol gsdf |" in md and "protocol gsdf |" in md.split("| same |")[0]
     assert "**Scored on synthetic ground truth" in md.split("| Method")[0]   # above the table
     rows = {r["method"]: r for r in csv.DictReader(io.StringIO((out / "leaderboard.csv").read_text()))}
     assert rows["same"]["comparable"] == "yes" and rows["exact"]["comparable"] == "no"

@@ -48,9 +48,11 @@ NOT_COMPARABLE = "NOT COMPARABLE to the published rows"
 
 
 def _kind_label(row: Row) -> str:
-    if row.kind == "published":
-        return f"published, {row.source}"
-    return f"run, {NOT_COMPARABLE}" if row.not_comparable else "run"
+    protocol = row.conventions.get("protocol")
+    label = f"published, {row.source}" if row.kind == "published" else "run"
+    if protocol is not None:
+        label += f", protocol {protocol}"
+    return f"{label}, {NOT_COMPARABLE}" if row.not_comparable else label
 
 
 def data_caveats(rows: Sequence[Row]) -> list[str]:
