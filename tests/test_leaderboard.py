@@ -306,6 +306,7 @@ def test_runs_not_comparable_to_published_rows_are_marked_everywhere(tmp_path):
     assert "**Scored on synthetic ground truth" in md.split("| Method")[0]   # above the table
     rows = {r["method"]: r for r in csv.DictReader(io.StringIO((out / "leaderboard.csv").read_text()))}
     assert rows["same"]["comparable"] == "yes" and rows["exact"]["comparable"] == "no"
+    assert rows["exact"]["protocol"] == "exact" and rows["gSDF"]["protocol"] == "gsdf"
     assert "protocol exact" in rows["exact"]["not_comparable"]
     page = (out / "leaderboard.html").read_text()
     assert page.count('class="badge nc"') == 2 + 5        # two runs, five published rows

@@ -108,7 +108,7 @@ def to_csv(rows: Sequence[Row], columns: Sequence[Column]) -> str:
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(["method", "kind", "source", "n_samples"] + [c.header for c in columns]
                     + [f"{c.label} count" for c in columns]
-                    + ["best", "warnings", "note", "comparable", "not_comparable"])
+                    + ["best", "warnings", "note", "protocol", "comparable", "not_comparable"])
     for row in rows:
         values = ["" if row.cells[c.metric].value is None else repr(row.cells[c.metric].value)
                   for c in columns]
@@ -118,6 +118,7 @@ def to_csv(rows: Sequence[Row], columns: Sequence[Column]) -> str:
         writer.writerow([row.name, row.kind, row.source,
                          "" if row.n_samples is None else row.n_samples]
                         + values + counts + [best, "; ".join(row.warnings), row.note,
+                                             row.conventions.get("protocol") or "",
                                              "no" if row.not_comparable else "yes",
                                              "; ".join(row.not_comparable)])
     return buf.getvalue()
