@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from cli._common import batch_exit_code
 from cli.hoprep_commands._data_options import add_dataset_arguments, adapter_options
 from hoprep.errors import HoprepError
 from hoprep.runner import parse_shard
@@ -81,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     lmdb_error = summary["outputs"].get("lmdb_error")
     if lmdb_error:
         print(f"  LMDB stores not written: {lmdb_error}")
-    return 0 if c["failed"] == 0 and not summary["listing_failures"] and not lmdb_error else 1
+    return batch_exit_code(c["failed"] + len(summary["listing_failures"]) + bool(lmdb_error))
 
 
 def rejection_lines(summary: dict) -> list[str]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from cli._common import batch_exit_code
 from cli.hoprep_commands._data_options import add_dataset_arguments, adapter_options
 
 NAME = "export-gt"
@@ -35,4 +36,4 @@ def run(args: argparse.Namespace) -> int:
     print(f"{info['n_samples']} samples written to {args.out} "
           f"({info['n_failures']} failures, see hoprep/{args.dataset}_{info['stage']}/gt_failures.json; "
           f"left out by selection: {skipped})")
-    return 0
+    return batch_exit_code(info["n_failures"])

@@ -134,7 +134,10 @@ def export_ground_truth(dataset: Dataset, out_dir: str | Path, progress: bool = 
             "mesh_hand": rel(layout.mesh_dir("mesh_hand")), "mesh_obj": rel(layout.mesh_dir("mesh_obj")),
             "split_file": rel(split_file), "failures": "gt_failures.json",
             "version": hoprep.__version__, "n_samples": len(ids), "n_failures": len(dataset.failures),
-            "skipped": dict(sorted(dataset.skipped.items())), "options": dataset.options}
+            "skipped": dict(sorted(dataset.skipped.items())), "options": dataset.options,
+            # What the GT is made of (hoeval's report says so next to published rows).
+            "synthetic": (dataset.root / "synth_info.json").is_file(),
+            "hand_model": _hand_model(dataset.options)}
     write_json_atomic(extras / "gt_info.json", info, indent=1)
     link_dataset(layout, dataset.root)  # gSDF's test loader reads the images through these
     return info
@@ -146,3 +149,16 @@ def _write_mesh(layout: Layout, id: str, path: Path, data: bytes) -> None:
                      lambda: write_bytes_atomic(path, data))
     else:
         write_bytes_atomic(path, data)
+
+
+def _hand_model(options: dict) -> str | None:
+    """``stand-in`` when the hands come from the license-free stand-in, ``mano`` otherwise."""
+    if "mano_root" not in options:
+        return None
+    if options["mano_root"] is None:
+        return "stand-in"
+    from hoprep.mano import resolve_mano_root
+    from hoprep.mano.standin import standin_pickle_bytes
+    right = resolve_mano_root(options["mano_root"]) / "MANO_RIGHT.pkl"
+    same = right.is_file() and right.read_bytes() == standin_pickle_bytes("right")
+    return "stand-in" if same else "mano"
