@@ -3,7 +3,7 @@
 For a MANO-topology hand (the license-free stand-in, 778 vertices, 1552 closed faces) and
 objects of about 1k, 5k and 20k triangles (a torus of long thin triangles and a bumpy
 icosphere of well-shaped ones, see object_mesh), each placed against the hand, the pair is
-normalised and 40,000 points are drawn as in sdf_sampling.md section 2 (20,000 per mesh);
+normalised and 40,000 points are drawn as in docs/sample-format.md#sampling-recipe (20,000 per mesh);
 every mesh is then queried with all 40,000 points, as the pipeline does (self and other).
 
 Columns (best of --repeat rounds, milliseconds; each round runs every method once):
@@ -25,7 +25,7 @@ shared machine). "cpu o/f" and "cpu i/o": the same medians in CPU time of all th
 unsigned | and the number of sign flips against igl's exact winding number (inside where
 |w| >= 0.5).
 
-A second table times the double-sided-triangle test (sdf_sampling.md section 7, 100 views)
+A second table times the double-sided-triangle test (docs/sample-format.md section 7, 100 views)
 at several resolutions, to choose its default. A last line times fcpw's bare query (with
 its numpy conversion and the reading of the distances) on the hand's 40,000 points as two
 halves in two threads against one thread doing both.

@@ -1,6 +1,6 @@
 """The straightforward implementation of the published evaluation, for bench_hoeval.py.
 
-What the reference scripts do, on today's stack (docs/metrics.md, anchors.md):
+What the reference scripts do, on today's stack (docs/metric-definitions.md, docs/published-results.md#what-the-reference-implementations-do):
 
 - trimesh surface sampling (``trimesh.sample.sample_surface``), 30,000 points per mesh;
 - scipy ``cKDTree`` with ``workers=1`` (no threads);

@@ -43,7 +43,7 @@ __all__ = ["score_sample", "ScoreTask", "ScoreResult", "score", "format_table", 
 PRED_ITEMS = ("hand_mesh", "obj_mesh", "joints", "center", "corners")
 _FAMILY_INPUTS = {"hand_joints": ("joints",), "contact": ("hand_mesh", "obj_mesh")}
 
-# Metrics whose benchmark tables report the median (docs/metrics.md): they also get the
+# Metrics whose benchmark tables report the median (docs/metric-definitions.md#chamfer-distance): they also get the
 # bootstrap interval of the median.
 MEDIAN_HEADLINE = ("cd_hand_cm2", "cd_obj_cm2")
 
@@ -209,7 +209,7 @@ def _summary(index: GtIndex, pred_dir: Path, rows: list[dict], families, conv: C
             values = np.array([r[spec.name] for r in rows], dtype=np.float64)
             rec = summarize(values, conv.seed, spec.name, median_ci=spec.name in MEDIAN_HEADLINE)
             if spec.name == "contact_ratio_pct":
-                # docs/metrics.md: samples missing a mesh count as "no contact".
+                # docs/metric-definitions.md#contact-and-intersection: samples missing a mesh count as "no contact".
                 rec["mean_missing_as_no_contact"] = (
                     float(np.nan_to_num(values, nan=0.0).mean()) if len(values) else None)
             metrics[spec.name] = {**rec, "unit": specs[spec.name].unit,

@@ -62,7 +62,7 @@ class GsdfConfig:
     sdf_latent: int = 64                # visual latent fed to the decoders
     decoder_dims: list = field(default_factory=lambda: [128, 128, 128, 128])
     decoder_dropout: float = 0.0
-    num_classes: int = 6                # hand parts (datasets.md 3.7 column 0); 0: no part classification
+    num_classes: int = 6                # hand parts (docs/sample-format.md#reference-part-table column 0); 0: no part classification
     hand_feature: str = "kine"          # none | wrist | kine
     obj_feature: str = "kine"           # none | center | center_joints | kine
     local_features: bool = True         # geometry-aligned (pixel-aligned) visual features

@@ -1,6 +1,6 @@
 """Reading a ``build-sdf-samples`` output (or a ground-truth export) for gSDF.
 
-A data directory holds the COCO-style annotations (sdf_sampling.md section 6), the images and,
+A data directory holds the COCO-style annotations (docs/sample-format.md#annotations), the images and,
 for training, the HDF5 sample store (``hoprep.store``). One item is an image crop (with its
 intrinsics), the hand joints, the object centre and, for training, points with their hand and
 object signed distances in the network frame (:mod:`hogsdf.samples`).

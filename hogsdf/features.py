@@ -1,7 +1,7 @@
 """Point features of gSDF: kinematic (Eq. 2-5) and visual (global and geometry-aligned local).
 
 All point coordinates here are in the *network frame*: camera-frame metres relative to the
-wrist, times ``recon_scale / 2`` (datasets.md 3.6). Joint positions and the object centre
+wrist, times ``recon_scale / 2`` (docs/sample-format.md#how-loaders-read-them). Joint positions and the object centre
 are given in that frame too; rotations are frame-independent.
 
 Hand feature (51 = 3 + 16 x 3): the point and its coordinates ``R_j^T (x - t_j)`` in each of

@@ -1,6 +1,6 @@
 """The gSDF rules for turning one pair's stored samples into training points (numpy).
 
-datasets.md 3.6: build 5 columns, always ``[x, y, z, hand_sdf, obj_sdf]`` (hand file:
+docs/sample-format.md#how-loaders-read-them: build 5 columns, always ``[x, y, z, hand_sdf, obj_sdf]`` (hand file:
 ``[pos | pos_other]``; object file: ``[xyz, pos_other, sdf]``); drop NaNs; keep rows with
 ``|hand_sdf| < 2`` and ``|obj_sdf| < 2``; draw half of each file's share from ``pos`` and half
 from ``neg``, with replacement; label = column 0 of ``lab_*`` (hand file) or ``lab_*_other``

@@ -1,6 +1,6 @@
 """gSDF's image crop for DexYCB: bounding box, affine crop warp, intrinsics after the crop.
 
-Conventions (datasets.md sections 2.7 and 2.8): pixel coordinates (u, v) with u to the right
+Conventions (docs/datasets-format.md#dexycb-in-gsdf, #crop-and-camera): pixel coordinates (u, v) with u to the right
 and v down; a box is ``[x0, y0, w, h]`` in pixels; intrinsics are 3x3
 ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``; cameras are OpenCV (x right, y down, z forward).
 

@@ -1,6 +1,6 @@
 """SDF sample files: the per-pair npz contract and the consolidated HDF5 store.
 
-Per-pair files (sdf_sampling.md section 5), all in the pair's normalised frame:
+Per-pair files (docs/sample-format.md#sample-files), all in the pair's normalised frame:
 
 ``sdf_hand/ID.npz``, ``sdf_obj/ID.npz``
     ``pos`` float32 (P, 4) [x, y, z, sdf_self] with sdf_self > 0, ``neg`` float32 (N, 4) with

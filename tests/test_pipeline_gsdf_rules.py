@@ -1,6 +1,6 @@
 """A loader written to the gSDF training code's reading rules, used to check our outputs load.
 
-Rules (sdf_sampling.md section 5, datasets.md section 3.6): build 5 columns, always
+Rules (docs/sample-format.md#sample-files, docs/sample-format.md#how-loaders-read-them): build 5 columns, always
 [x, y, z, hand_sdf, obj_sdf] (hand file: [pos | pos_other]; object file: [xyz, pos_other, sdf]);
 drop rows with NaN; keep rows with |col3| < 2 and |col4| < 2; draw half of the requested
 points from pos and half from neg, with replacement; the label is column 0 of ``lab_*`` (hand

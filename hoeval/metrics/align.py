@@ -1,6 +1,6 @@
 """Scale-translation ICP: one isotropic scale and a 3-D translation, no rotation.
 
-The alignment of the gSDF paper text, Grasping Field and AlignSDF (docs/metrics.md): the
+The alignment of the gSDF paper text, Grasping Field and AlignSDF (docs/metric-definitions.md#alignment): the
 predicted hand's sampled points ``P`` are mapped by ``x -> s * x + t`` onto the GT hand's
 points ``G``:
 

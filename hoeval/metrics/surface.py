@@ -6,7 +6,7 @@ point set G and a predicted point set P (both sampled uniformly by area, metres)
 - ``sq_gp`` (NG,): squared distance of each GT point to its nearest predicted point, m^2;
 - ``sq_pg`` (NP,): the reverse.
 
-Conventions (docs/metrics.md): Chamfer is the SUM of the two directional means of SQUARED
+Conventions (docs/metric-definitions.md#chamfer-distance): Chamfer is the SUM of the two directional means of SQUARED
 distances, in cm^2 (gSDF / AlignSDF / Grasping Field); the F-score uses a strict ``<``;
 Chamfer-L1 is the mean of the two directional means of unsquared distances, in mm (HALO /
 occupancy networks); normal consistency is the mean absolute cosine, both directions averaged.

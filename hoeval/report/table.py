@@ -1,6 +1,6 @@
 """The leaderboard table: one row per scored run or published result, best values, warnings.
 
-A comparison is only fair when every row used the same evaluation conventions (metrics.md),
+A comparison is only fair when every row used the same evaluation conventions (docs/metric-definitions.md#conventions-that-change-a-number),
 so each row is checked against a reference: the baseline run when one is given, else, key by
 key, the value most runs share. A row that differs (alignment, voxel size, joint convention,
 sample count, seed, ...) carries a warning naming what differs.
@@ -20,7 +20,7 @@ from hoeval.report.runs import ScoredRun
 __all__ = ["Cell", "Row", "CONVENTION_KEYS", "run_row", "published_row", "build_table",
            "gt_caveats", "not_comparable_reasons"]
 
-# Conventions that change a number (metrics.md); "n_samples" and "dataset" are compared too.
+# Conventions that change a number (docs/metric-definitions.md#conventions-that-change-a-number); "n_samples" and "dataset" are compared too.
 CONVENTION_KEYS = ("protocol", "align", "joints", "center", "voxel_size_m", "n_points", "seed",
                    "inside_test")
 COMPARED_KEYS = ("dataset",) + CONVENTION_KEYS + ("n_samples",)

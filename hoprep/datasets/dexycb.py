@@ -3,7 +3,7 @@
 Sample selection follows the DexYCB toolkit (splits s0-s3, flat index order subject ->
 sequence -> camera -> frame) and gSDF's ``cocoify_dexycb`` (right hands only, every 5th frame,
 at test time only frames whose object is within 5 mm of the hand); the record conventions are
-gSDF's (datasets.md 2.6-2.7). Works on the real layout and on ``hoprep synth dexycb``.
+gSDF's (docs/datasets-format.md#dexycb-splits, #dexycb-in-gsdf). Works on the real layout and on ``hoprep synth dexycb``.
 """
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ _SPLIT_RULES = {
 
 def split_rule(setup: str, split: str) -> SplitRule:
     """The toolkit's rule for ``setup`` (s0 seen, s1 unseen subjects, s2 unseen cameras,
-    s3 unseen objects) and ``split`` (train / val / test); datasets.md 2.6."""
+    s3 unseen objects) and ``split`` (train / val / test); docs/datasets-format.md#dexycb-splits."""
     if (setup, split) not in _SPLIT_RULES:
         raise HoprepError(f"unknown DexYCB setup/split {setup!r}/{split!r}; setups s0-s3, "
                           "splits train/val/test")
@@ -78,7 +78,7 @@ def split_rule(setup: str, split: str) -> SplitRule:
 
 
 def sample_id(subject: str, sequence: str, serial: str, frame: int) -> str:
-    """gSDF's file_name, e.g. ``1_20200709_141841_932122060861_50`` (datasets.md 2.7)."""
+    """gSDF's file_name, e.g. ``1_20200709_141841_932122060861_50`` (docs/datasets-format.md#dexycb-in-gsdf)."""
     return f"{subject_number(subject)}_{sequence}_{serial}_{frame}"
 
 

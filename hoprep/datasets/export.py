@@ -2,7 +2,7 @@
 
 In gSDF's layout (:mod:`hoprep.layout`): the test meshes (camera frame, metres) at
 ``data/STAGE/mesh_hand/ID.obj`` and ``mesh_obj/ID.obj`` (DexYCB: ``data/mesh_data/...``),
-the COCO-style annotations ``DATASET_STAGE.json`` (sdf_sampling.md section 6) and gSDF's split
+the COCO-style annotations ``DATASET_STAGE.json`` (docs/sample-format.md#annotations) and gSDF's split
 file ``splits/STAGE_TAG.json``; our index in ``hoprep/DATASET_STAGE/``: ``gt_info.json``
 (paths relative to it), ``gt_ids.json`` and ``gt_failures.json``; and the links to the
 dataset's images where gSDF's test loader reads them (:func:`hoprep.layout.link_dataset`).
@@ -38,7 +38,7 @@ def record_bbox(record: Record) -> np.ndarray:
 
     ObMan: the whole 256 x 256 image. DexYCB (and any dataset whose images are cropped around
     the pair): the box around the 21 joints and the 8 projected object corners, 10 px margin,
-    then gSDF's ``process_bbox`` (square, x1.25), datasets.md 2.7.
+    then gSDF's ``process_bbox`` (square, x1.25), docs/datasets-format.md#dexycb-in-gsdf.
     """
     if record.dataset == "obman":
         height, width = record.image_size

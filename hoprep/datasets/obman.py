@@ -1,6 +1,6 @@
 """ObMan adapter: ``<root>/<split>/meta/<id>.pkl`` + ShapeNet meshes -> :class:`Record`.
 
-Conventions follow gSDF's ``cocoify_obman`` (datasets.md 1.5-1.6): the Blender frame is flipped
+Conventions follow gSDF's ``cocoify_obman`` (docs/datasets-format.md#obman-objects, #obman-in-gsdf): the Blender frame is flipped
 to the camera frame, the object's affine transform keeps only the rotation of its polar
 decomposition, the rest-frame corners are those of the (scaled, not centred) model in ObMan's
 corner order, and the wrist rotation comes from a rigid Procrustes fit of the canonical MANO
@@ -38,7 +38,7 @@ from hoprep.datasets.transforms import (
 from hoprep.errors import InputError
 from hoprep.mano.provenance import PROVENANCE_KEY
 
-#: ObMan's renderer camera: 60 mm lens, 32 mm sensor, 256 x 256 pixels (datasets.md 1.3).
+#: ObMan's renderer camera: 60 mm lens, 32 mm sensor, 256 x 256 pixels (docs/datasets-format.md#obman-camera).
 OBMAN_K = np.array([[480.0, 0.0, 128.0], [0.0, 480.0, 128.0], [0.0, 0.0, 1.0]])
 
 # meta keys copied into Record.extra when present (scalars and strings only).
@@ -176,7 +176,7 @@ class ObManDataset(Dataset):
         ``[3:]`` = ``pca_pose @ hands_components`` (flat hand mean); ``[:3]`` = the rotation
         of the rigid Procrustes fit of the canonical hand (zero global rotation, wrist at the
         origin) onto ``hand_verts``. The translation is then the mean residual of the hand
-        posed with that rotation by the uncentred layer (datasets.md 1.6).
+        posed with that rotation by the uncentred layer (docs/datasets-format.md#obman-in-gsdf).
         """
         canon_layer = _hands.mano_layer(self.mano_root, side, use_pca=True, flat_hand_mean=True,
                                         center_idx=0)

@@ -1,7 +1,7 @@
 """The hand-object record every dataset adapter yields.
 
 One :class:`Record` per sample, in one convention whatever the dataset: camera/OpenCV frame
-(x right, y down, z forward), metres, float64 arrays, the 21-joint order of datasets.md 4.3.
+(x right, y down, z forward), metres, float64 arrays, the 21-joint order of docs/datasets-format.md#joint-orders.
 docs/readers.md lists the per-dataset source of each field.
 """
 

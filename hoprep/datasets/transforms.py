@@ -1,7 +1,7 @@
 """Small rigid-geometry helpers shared by the dataset adapters.
 
 Plain functions over numpy arrays, float64, metres. They encode the conventions gSDF's
-preprocessing uses (datasets.md 1.5-1.6, 2.7): ObMan's Blender-to-camera flip, the polar
+preprocessing uses (docs/datasets-format.md#obman-objects, #obman-in-gsdf, #dexycb-in-gsdf): ObMan's Blender-to-camera flip, the polar
 decomposition of ObMan's affine object transform, the two bounding-box corner orders, and the
 rotation-only Procrustes that recovers ObMan's camera-frame wrist rotation.
 """

@@ -1,4 +1,4 @@
-"""Mesh checks and cleaning, and the double-sided-triangle test of sdf_sampling.md section 7.
+"""Mesh checks and cleaning, and the double-sided-triangle test of docs/sample-format.md#double-sided-triangle-test.
 
 :func:`check_mesh` reports topology (boundary and non-manifold edges, holes, watertightness,
 winding consistency); :func:`clean_mesh` merges duplicate vertices, drops degenerate and
@@ -156,7 +156,7 @@ def _count_loops(boundary_edges: np.ndarray, n_vert: int) -> int:
 
 @dataclass(frozen=True)
 class DoubleSidedReport:
-    """Result of :func:`double_sided_test` (sdf_sampling.md section 7).
+    """Result of :func:`double_sided_test` (docs/sample-format.md#double-sided-triangle-test).
 
     Attributes
     ----------

@@ -1,4 +1,4 @@
-"""Normalisation of a hand-object pair to the unit cube (sdf_sampling.md section 1).
+"""Normalisation of a hand-object pair to the unit cube (docs/sample-format.md#normalisation).
 
 ``center`` is the centre of the axis-aligned bounding box of all hand and object vertices,
 ``radius`` the largest distance from it to a vertex times ``buffer`` (1.03); then

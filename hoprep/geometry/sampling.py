@@ -1,7 +1,7 @@
 """Random points on and around triangle meshes.
 
 :func:`sample_surface` draws points uniformly by area (hoeval uses it with 30,000 points per
-mesh); :func:`sdf_sample_points` draws the SDF training points of sdf_sampling.md section 2.
+mesh); :func:`sdf_sample_points` draws the SDF training points of docs/sample-format.md#sampling-recipe.
 Both take a ``numpy.random.Generator`` (see :func:`hoprep.seeding.rng_for`), so results are
 reproducible for a given seed and key.
 """
@@ -114,7 +114,7 @@ def _points_in_faces(verts, tris, face_index, uv):
 def sdf_sample_points(vertices, faces, rng: np.random.Generator, n_total: int = 20000,
                       var1: float = 0.005, var2: float = 0.0005, n_uniform: int | None = None,
                       bound: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """SDF training points for one mesh, in normalised units (sdf_sampling.md section 2).
+    """SDF training points for one mesh, in normalised units (docs/sample-format.md#sampling-recipe).
 
     ``(n_total - n_uniform) / 2`` points are drawn on the surface by area; each is perturbed
     twice with isotropic Gaussian noise, once of variance ``var1`` and once of ``var2``

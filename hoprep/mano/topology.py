@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 # MANO's 16 joints: 0 wrist; 1-3 index; 4-6 middle; 7-9 little; 10-12 ring; 13-15 thumb.
-# Coarse part codes of sdf_sampling.md section 4: 0 palm, 1 thumb, 2 index, 3 middle, 4 ring,
+# Coarse part codes of docs/sample-format.md#part-labels: 0 palm, 1 thumb, 2 index, 3 middle, 4 ring,
 # 5 little. MANO finger (index, middle, little, ring, thumb) -> coarse code:
 _MANO_FINGER_TO_COARSE = np.array([2, 3, 5, 4, 1])
 PALM_CONTACT = 6

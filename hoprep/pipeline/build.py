@@ -4,7 +4,7 @@ The files go into gSDF's own dataset tree (:mod:`hoprep.layout`, docs/build-sdf-
 for ObMan's train split (DexYCB: ``train`` with setup s0, stage ``train_s0``):
 
 ``data/STAGE/{sdf_hand,sdf_obj,norm}/ID.npz`` (DexYCB: ``data/sdf_data/...``)
-    per pair (sdf_sampling.md section 5), in the pair's normalised frame;
+    per pair (docs/sample-format.md#sample-files), in the pair's normalised frame;
 ``DATASET_STAGE.json``
     COCO-style annotations (the readers' ``build_annotation`` plus ``sdf_scale``,
     ``sdf_offset`` and, for DexYCB, the crop cameras);

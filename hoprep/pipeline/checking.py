@@ -7,7 +7,7 @@ Wraps :mod:`hoprep.geometry.checks` with the pipeline's policy:
 * so does an implausible scene (:func:`check_plausible`: an object smaller than 1 cm or larger
   than 60 cm, a hand more than 25 cm from it), which is what a wrong assumption about the
   input's conventions (ObMan's object scale, a wrong MANO model) looks like;
-* a pair that fails the double-sided-triangle test (sdf_sampling.md section 7) is *rejected*
+* a pair that fails the double-sided-triangle test (docs/sample-format.md#double-sided-triangle-test) is *rejected*
   (:class:`PairRejected`, with the two ratios), as the reference rejects it;
 * what cleaning had to repair is returned as warnings (``--strict`` turns them into failures).
 """

@@ -19,7 +19,7 @@ from hoprep.layout import Layout
 
 @dataclass(frozen=True)
 class SamplingOptions:
-    """The sampling recipe (sdf_sampling.md section 2); defaults are the reference's.
+    """The sampling recipe (docs/sample-format.md#sampling-recipe); defaults are the reference's.
 
     Attributes
     ----------
@@ -45,7 +45,7 @@ class SamplingOptions:
 
 @dataclass(frozen=True)
 class CheckOptions:
-    """The double-sided-triangle test (sdf_sampling.md section 7); thresholds as the reference."""
+    """The double-sided-triangle test (docs/sample-format.md#double-sided-triangle-test); thresholds as the reference."""
 
     run: bool = True
     max_wrong_observation_ratio: float = 0.02

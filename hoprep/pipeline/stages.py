@@ -42,7 +42,7 @@ class NormalisedPair:
 
 def normalise_pair(hand_verts: np.ndarray, hand_faces: np.ndarray, obj_verts: np.ndarray,
                    obj_faces: np.ndarray, buffer: float = 1.03) -> NormalisedPair:
-    """Normalise both meshes with the pair's one transform (sdf_sampling.md section 1).
+    """Normalise both meshes with the pair's one transform (docs/sample-format.md#normalisation).
 
     The saved float32 offset and scale are the ones applied, so loaders that invert with the
     saved values recover the sampled points exactly.

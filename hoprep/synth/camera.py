@@ -11,7 +11,7 @@ import numpy as np
 __all__ = ["OBMAN_K", "OBMAN_SIZE", "CAM_EXTR", "intrinsics", "pixel_rays", "look_at"]
 
 OBMAN_SIZE = 256
-# ObMan: 60 mm lens, 32 mm sensor, 256 px (datasets.md 1.3).
+# ObMan: 60 mm lens, 32 mm sensor, 256 px (docs/datasets-format.md#obman-camera).
 OBMAN_K = np.array([[480.0, 0.0, 128.0], [0.0, 480.0, 128.0], [0.0, 0.0, 1.0]])
 # Blender camera frame (y up, looking down -z) <-> OpenCV camera frame; its own inverse.
 CAM_EXTR = np.diag([1.0, -1.0, -1.0])

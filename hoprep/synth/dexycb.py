@@ -1,4 +1,4 @@
-"""The synthetic benchmark in the exact DexYCB layout (datasets.md section 2).
+"""The synthetic benchmark in the exact DexYCB layout (docs/datasets-format.md#dexycb).
 
 ``generate(out_dir, ...)`` writes::
 

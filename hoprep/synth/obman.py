@@ -1,4 +1,4 @@
-"""The synthetic benchmark in the exact ObMan layout (datasets.md section 1).
+"""The synthetic benchmark in the exact ObMan layout (docs/datasets-format.md#obman).
 
 ``generate(out_dir, num, ...)`` writes::
 
@@ -50,7 +50,7 @@ __all__ = ["SPLITS", "split_counts", "frame_index", "frame_position", "pair_ids"
 
 SPLITS = ("train", "val", "test")
 SPLIT_SHARES = {"train": 0.7, "val": 0.1, "test": 0.2}
-SEGM_PALM, SEGM_FINGERS, SEGM_OBJECT = 22, 24, 100   # ObMan pass indices (datasets.md 1.4)
+SEGM_PALM, SEGM_FINGERS, SEGM_OBJECT = 22, 24, 100   # ObMan pass indices (docs/datasets-format.md#obman-segmentation-and-depth)
 MAX_EXTENT_M = 0.20   # largest object side after the per-pair rescaling
 SKIPPED_RESIDUE = 3   # frame indices i with i % 7 == 3 are skipped (ObMan-like id gaps)
 
@@ -218,7 +218,7 @@ def render_pair(rng: np.random.Generator, hand: tuple, obj: tuple, hand_coarse: 
     for prefix, hits in (("", full), ("hand_", hand_only), ("obj_", obj_only)):
         img, d_min, d_max = encode_depth(hits.depth)
         depth.append(img)
-        # ObMan stores the ranges under swapped names (datasets.md 1.4): *_min holds the max.
+        # ObMan stores the ranges under swapped names (docs/datasets-format.md#obman-segmentation-and-depth): *_min holds the max.
         meta[f"{prefix}depth_min"], meta[f"{prefix}depth_max"] = d_max, d_min
     n_obj = int((obj_only.mesh_id == 0).sum())
     meta["obj_visibility_ratio"] = float((full.mesh_id == 1).sum() / n_obj) if n_obj else 0.0

@@ -29,7 +29,7 @@ from hoprep.synth.primitives import primitive_mesh, primitive_sdf, primitive_vol
 __all__ = ["OBMAN_SHAPES", "sample_obman_object", "object_sdf", "object_mesh", "face_parts",
            "scale_description", "transform_description", "mug_handle_overlap_m3"]
 
-# Shape name -> the ShapeNet synset of datasets.md 1.5 it stands for (nearest ObMan class for
+# Shape name -> the ShapeNet synset of docs/datasets-format.md#obman-objects it stands for (nearest ObMan class for
 # the primitives that have no category of their own: sphere -> jar, torus -> bowl).
 OBMAN_SHAPES = {
     "box": "02992529",       # cellphone

@@ -18,7 +18,7 @@ from hoprep.synth.shapes import (bottle_parts, make_description, mug_parts, obje
 
 __all__ = ["YCB_CLASSES", "ycb_description", "ycb_mesh", "vertex_normals", "spherical_uv"]
 
-# DexYCB class ids 1..21 (datasets.md 2.5); index 0 is class 1.
+# DexYCB class ids 1..21 (docs/datasets-format.md#dexycb-classes); index 0 is class 1.
 YCB_CLASSES = (
     "002_master_chef_can", "003_cracker_box", "004_sugar_box", "005_tomato_soup_can",
     "006_mustard_bottle", "007_tuna_fish_can", "008_pudding_box", "009_gelatin_box",
