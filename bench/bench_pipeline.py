@@ -25,7 +25,7 @@ import json, sys
 import numpy as np, trimesh
 from hoprep.datasets import open_dataset
 from hoprep.pipeline import checking, stages
-from hoprep.pipeline.config import CheckOptions, SamplingOptions
+from hoprep.pipeline.config import SamplingOptions
 from hoprep.seeding import rng_for
 root, mano, sid, n = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
 rec = open_dataset("obman", root, "train", mano_root=mano).read(sid)
@@ -33,7 +33,7 @@ obj = trimesh.Trimesh(rec.obj_verts, rec.obj_faces, process=False)
 while len(obj.faces) < 20000:
     obj = obj.subdivide()
 rec.obj_verts, rec.obj_faces = np.asarray(obj.vertices), np.asarray(obj.faces, dtype=np.int64)
-checked = checking.check_pair(rec, CheckOptions())
+checked = checking.check_pair(rec)
 pair = stages.normalise_pair(checked.hand_verts, checked.hand_faces, checked.obj_verts, checked.obj_faces)
 opts = SamplingOptions(num_samples=n)
 hp, hs = stages.sample_points(pair.hand_verts, pair.hand_faces, rng_for(0, "h"), opts)

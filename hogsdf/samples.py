@@ -69,12 +69,6 @@ def draw(tables: dict, num: int, rng: np.random.Generator, clamp: float = 0.05) 
     return np.vstack(out_rows), np.concatenate(out_lab)
 
 
-def unpack(arrays: dict, hand: bool, num: int, rng: np.random.Generator,
-           clamp: float = 0.05, where: str = "") -> tuple[np.ndarray, np.ndarray]:
-    """:func:`filter_rows` then :func:`draw`: ``num`` rows of one mesh by the gSDF rules."""
-    return draw(filter_rows(arrays, hand, where), num, rng, clamp)
-
-
 def to_network(rows: np.ndarray, offset: np.ndarray, scale: np.ndarray, wrist: np.ndarray,
                recon_scale: float, rot: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Normalised rows (N, 5) -> network-frame points (N, 3) and distances (N, 2).

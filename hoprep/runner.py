@@ -23,7 +23,6 @@ number of workers or on completion order.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import dataclasses
 import json
 import logging
@@ -385,25 +384,6 @@ _INSTALLED: list = []  # the task of this worker process (set by the pool's init
 
 def _install_task(task: Task) -> None:
     _INSTALLED[:] = [task]
-    keep_freed_memory()
-
-
-def keep_freed_memory() -> bool:
-    """Let glibc's malloc keep freed memory for the next allocations of this process.
-
-    A pool worker allocates and frees arrays of megabytes for every id; by default glibc
-    maps each large one afresh and returns it on free, so every id pays the page faults
-    of zeroed pages again (system time; ``bench/bench_hoeval.py`` prints the workers').
-    Called in the pool's worker processes only; True when the C library took the settings
-    (False elsewhere than glibc).
-    """
-    try:
-        mallopt = ctypes.CDLL(None).mallopt
-    except (OSError, AttributeError):  # not glibc (macOS, musl): nothing to tune
-        return False
-    m_trim_threshold, m_top_pad, m_mmap_threshold = -1, -2, -3
-    return bool(mallopt(m_mmap_threshold, 32 << 20) and mallopt(m_trim_threshold, 1 << 30)
-                and mallopt(m_top_pad, 64 << 20))
 
 
 def _run_installed(id: str) -> Outcome:

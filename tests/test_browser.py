@@ -14,7 +14,7 @@ import subprocess
 import pytest
 
 from hoeval.report import build_leaderboard
-from test_leaderboard import two_runs
+from conftest import two_runs
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (run .ci/browser.sh)")

@@ -20,6 +20,7 @@ from hoprep.store import SampleStoreWriter, split_samples  # noqa: E402
 from hogsdf import data as gdata  # noqa: E402
 from hogsdf.config import get_config  # noqa: E402
 from hogsdf.kinematics import TorchMano  # noqa: E402
+from hogsdf.reconstruct import WEIGHTS_DIR  # noqa: E402
 
 S, F_PX, BALL_M, OBJ_R_M = 64, 110.0, 0.012, 0.03
 IDS = ["00000001", "00000002", "00000003"]
@@ -200,13 +201,32 @@ def test_train_resume_predict_through_the_cli(data_dir, mano_root, tmp_path):
     pred = tmp_path / "pred"
     assert main(["gsdf", "predict", "--weights", str(run / "model.pt"), "--data", str(data_dir),
                  "--out", str(pred), "--resolution", "10", "--mano-root", str(mano_root)]) == 0
-    failures = json.loads((pred / "failures.json").read_text())
+    # Four steps do not make a surface yet (test_predict_through_the_cli_reconstructs_every_pair
+    # checks the meshes); the poses are written for every pair all the same.
     for id in IDS:
         joints = np.array(json.loads((pred / "hand_pose" / f"{id}.json").read_text())["joints"])
         assert joints.shape == (21, 3) and np.isfinite(joints).all()
         assert len(json.loads((pred / "obj_pose" / f"{id}.json").read_text())["center"]) == 3
+
+
+@pytest.mark.skipif(not (WEIGHTS_DIR / "tiny.pt").is_file(), reason="no bundled weights in this checkout")
+def test_predict_through_the_cli_reconstructs_every_pair(data_dir, mano_root, tmp_path):
+    """The bundled model gives both surfaces of every pair, as closed meshes in the camera frame."""
+    import trimesh
+
+    from cli.hoeval_main import main
+
+    pred = tmp_path / "pred"
+    assert main(["gsdf", "predict", "--weights", "bundled", "--data", str(data_dir), "--out", str(pred),
+                 "--resolution", "16", "--mano-root", str(mano_root)]) == 0
+    assert json.loads((pred / "failures.json").read_text()) == {}
+    for id in IDS:
+        joints = np.array(json.loads((pred / "hand_pose" / f"{id}.json").read_text())["joints"])
         for part in ("hand", "obj"):
-            assert (pred / "sdf_mesh" / f"{id}_{part}.ply").is_file() or f"no {part} surface" in failures[id]
+            mesh = trimesh.load(pred / "sdf_mesh" / f"{id}_{part}.ply", process=False)
+            assert len(mesh.faces) > 0 and np.isfinite(mesh.vertices).all()
+            # inside the reconstruction cube: [-1, 1]^3 in the network frame, (x - wrist) * 6.5 / 2
+            assert np.abs(mesh.vertices - joints[0]).max() <= 2 / 6.5 + 1e-6
 
 
 def test_weights_resolution(tmp_path):

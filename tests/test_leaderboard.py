@@ -10,95 +10,17 @@ import csv
 import html
 import io
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
-import trimesh
 
 from hoeval.published import load_published, published_datasets
 from hoeval.report import build_leaderboard, compare_runs, load_run, paired_bootstrap
-from hoeval.report.columns import STANDARD_COLUMNS, column_for
+from hoeval.report.columns import STANDARD_COLUMNS
 from hoeval.report.plots import fscore_curves
 from hoeval.report.table import build_table
 from hoprep.errors import InputError
-
-CONVENTIONS = {"align": "scale-translation", "joints": "wrist-relative", "center": "camera",
-               "voxel_size_m": 0.005, "n_points": 30000, "seed": 0, "inside_test": "winding-number"}
-
-
-def write_gt(root: Path, ids, radius_m: float = 0.04) -> Path:
-    """GT layout: a sphere 'hand' and a box 'object' per id, camera frame, metres."""
-    for i, sid in enumerate(ids):
-        hand = trimesh.creation.icosphere(2, radius=radius_m)
-        hand.apply_translation([0.01 * i, 0.0, 0.5])
-        obj = trimesh.creation.box([0.05, 0.04, 0.05])
-        obj.apply_translation([0.01 * i + 0.06, 0.01, 0.52])
-        for part, mesh in (("hand", hand), ("obj", obj)):
-            (root / f"mesh_{part}").mkdir(parents=True, exist_ok=True)
-            mesh.export(root / f"mesh_{part}" / f"{sid}.obj")
-    return root
-
-
-def write_scored_run(root: Path, name: str, ids, values: dict, gt_dir: Path | None = None,
-                     conventions: dict | None = None, fscore_curve: dict | None = None,
-                     pred_scale: float = 1.05, extra: dict | None = None) -> Path:
-    """A scored run: per_sample.csv with ``values`` (metric -> (N,) array, NaN = missing),
-    summary.json with their mean/median/count, and predicted meshes when ``gt_dir`` is given."""
-    run = root / name
-    pred = root / f"{name}_pred"
-    run.mkdir(parents=True)
-    metrics = {}
-    for metric, vals in values.items():
-        vals = np.asarray(vals, dtype=float)
-        ok = vals[np.isfinite(vals)]
-        col = column_for(metric)
-        metrics[metric] = {"mean": float(ok.mean()), "median": float(np.median(ok)),
-                           "ci95": [float(ok.min()), float(ok.max())], "count": int(len(ok)),
-                           "missing": int(len(vals) - len(ok)), "unit": col.unit,
-                           "higher_is_better": col.higher_is_better}
-    summary = {"tool": "hoeval", "version": "0.1.0", "run_name": name, "pred_dir": str(pred),
-               "gt_dir": str(gt_dir or root / "no_gt"), "dataset": "obman", "split": "test",
-               "n_gt": len(ids), "conventions": {**CONVENTIONS, **(conventions or {})},
-               "metrics": metrics, "failures": {}, **(extra or {})}
-    if fscore_curve is not None:
-        summary["fscore_curve"] = fscore_curve
-    (run / "summary.json").write_text(json.dumps(summary))
-    with open(run / "per_sample.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["id"] + list(values) + ["status"])
-        for i, sid in enumerate(ids):
-            w.writerow([sid] + ["" if np.isnan(values[m][i]) else repr(float(values[m][i]))
-                                for m in values] + ["ok"])
-    if gt_dir is not None:
-        (pred / "sdf_mesh").mkdir(parents=True)
-        for sid in ids:
-            for part in ("hand", "obj"):
-                mesh = trimesh.load(gt_dir / f"mesh_{part}" / f"{sid}.obj", process=False)
-                mesh.apply_scale(pred_scale)
-                mesh.export(pred / "sdf_mesh" / f"{sid}_{part}.ply")
-    return run
-
-
-def two_runs(tmp_path, n: int = 40, meshes: bool = False, curve: bool = False):
-    """Run A and run B on the same ids; B is worse on CD_h by 0.05 cm^2 on every sample."""
-    rng = np.random.default_rng(1)
-    ids = [f"{i:08d}" for i in range(n)]
-    base = {"cd_hand_cm2": rng.gamma(2.0, 0.1, n), "fs_hand_5mm": rng.uniform(0.6, 0.9, n),
-            "e_hand_cm": rng.gamma(3.0, 0.4, n), "cd_obj_cm2": rng.gamma(2.0, 1.0, n)}
-    worse = {k: v.copy() for k, v in base.items()}
-    worse["cd_hand_cm2"] += 0.05
-    worse["fs_hand_5mm"] -= 0.02
-    worse["cd_obj_cm2"][3] = np.nan  # one missing object in B
-    gt = write_gt(tmp_path / "gt", ids) if meshes else None
-    thr = [0.5, 1, 2, 5, 10, 20]
-    curve_a = {"hand": {"thresholds_mm": thr, "mean": [0.1, 0.3, 0.6, 0.9, 0.97, 0.99]}} if curve else None
-    curve_b = {"hand": {"thresholds_mm": thr, "mean": [0.05, 0.2, 0.5, 0.85, 0.95, 0.99]}} if curve else None
-    a = write_scored_run(tmp_path, "runA", ids, base, gt, fscore_curve=curve_a, pred_scale=1.02)
-    b = write_scored_run(tmp_path, "runB", ids[::-1], {k: v[::-1] for k, v in worse.items()}, gt,
-                         fscore_curve=curve_b, pred_scale=1.15)
-    return a, b, base, worse
-
+from conftest import two_runs, write_scored_run
 
 # --- reading ------------------------------------------------------------------------------
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import igl
-from test_pipeline_gsdf_rules import load_norm_gsdf, to_camera, unpack_gsdf
+from conftest import load_norm_gsdf, to_camera, unpack_gsdf
 
 import hoprep
 from cli.hoprep_main import main as hoprep_main
@@ -118,10 +118,34 @@ def test_workers_and_resume_give_identical_files(synth_obman, mano_root, obman_r
             assert path.read_bytes() == pairs(ref, sid)[key].read_bytes(), (sid, key)
     store = output_paths(tmp_path, "train", "obman")["store"]
     assert store.read_bytes() == output_paths(ref, "train", "obman")["store"].read_bytes()
-    # a restart with the same options skips every pair and rebuilds identical run files
+    # a restart with the same options skips every pair and keeps the run files as they are
+    before = run_file_stats(tmp_path)
     s3 = build_sdf_samples("obman", synth_obman, "train", tmp_path, workers=1, **kw)
     assert s3["counts"]["skipped"] == s2["counts"]["total"] - s2["counts"]["failed"]
+    assert s3["run_files_kept"] and not s2["run_files_kept"]
+    assert run_file_stats(tmp_path) == before  # same inodes and times: nothing rewritten
+    assert {k: s3[k] for k in ("outputs", "metadata", "fingerprint")} == \
+        {k: s2[k] for k in ("outputs", "metadata", "fingerprint")}
     assert store.read_bytes() == output_paths(ref, "train", "obman")["store"].read_bytes()
+    # a run file that no longer holds the run's ids is written again, from the npz files
+    lmdb_dir = Path(s3["outputs"]["lmdb_sdf_hand"])
+    lmdb_bytes = (lmdb_dir / "data.mdb").read_bytes()
+    ids_path = output_paths(tmp_path, "train", "obman")["ids"]
+    ids_path.write_text(json.dumps(ids[:-1]))
+    s4 = build_sdf_samples("obman", synth_obman, "train", tmp_path, workers=1, **kw)
+    assert not s4["run_files_kept"] and json.loads(ids_path.read_text()) == ids
+    assert (lmdb_dir / "data.mdb").read_bytes() == lmdb_bytes
+    assert store.read_bytes() == output_paths(ref, "train", "obman")["store"].read_bytes()
+    assert run_file_stats(tmp_path) != before
+
+
+def run_file_stats(out) -> dict[str, tuple[int, int]]:
+    """(inode, mtime in ns) of every run-level file of the ObMan train build under ``out``."""
+    paths = output_paths(out, "train", "obman")
+    files = [paths[k] for k in ("store", "ids", "annotations")]
+    files += sorted((out / "splits").glob("*.json")) + sorted(Path(out).glob("data/train/*.lmdb/*"))
+    assert len(files) > 5
+    return {str(f): (f.stat().st_ino, f.stat().st_mtime_ns) for f in files}
 
 
 def test_killed_run_resumes_to_identical_files(synth_obman, mano_root, obman_run, tmp_path):

@@ -34,9 +34,9 @@ def test_broken_meshes_fail_with_a_clear_error(record):
     }
     for match, bad in cases.items():
         with pytest.raises(InputError, match=match) as info:
-            checking.check_pair(bad, COARSE)
+            checking.check_pair(bad)
         assert record.id in str(info.value)
-    checked = checking.check_pair(record, COARSE)
+    checked = checking.check_pair(record)
     assert checked.warnings == [] and checked.report["hand"]["watertight"]
 
 
@@ -46,28 +46,28 @@ def test_object_of_implausible_size_fails_naming_the_other_convention(record):
     centre = record.obj_verts.mean(axis=0)
     unit = dataclasses.replace(record, obj_verts=centre + (record.obj_verts - centre) / scale)
     with pytest.raises(InputError, match="outside the 1-60 cm") as info:
-        checking.check_pair(unit, COARSE)
+        checking.check_pair(unit)
     msg = str(info.value)
     assert record.id in msg and "obman_train" in msg and msg.endswith(", plausible")
     tiny = dataclasses.replace(record, obj_verts=centre + (record.obj_verts - centre) * 0.02)
     with pytest.raises(InputError, match="not plausible either"):
-        checking.check_pair(tiny, COARSE)
+        checking.check_pair(tiny)
     other = dataclasses.replace(unit, dataset="dexycb")
     with pytest.raises(InputError, match="wrong object transform or units"):
-        checking.check_pair(other, COARSE)
+        checking.check_pair(other)
 
 
 def test_hand_far_from_the_object_fails(record):
     far = dataclasses.replace(record, hand_verts=record.hand_verts + [0.0, 0.0, 0.4])
     with pytest.raises(InputError, match=r"the hand is \d+\.\d cm from the object"):
-        checking.check_pair(far, COARSE)
+        checking.check_pair(far)
     near = dataclasses.replace(record, hand_verts=record.hand_verts + [0.0, 0.0, 0.1])
-    checking.check_pair(near, COARSE)
+    checking.check_pair(near)
 
 
 def test_object_with_holes_gets_a_warning_with_the_count(record):
     open_faces = record.obj_faces[2:]   # two faces gone: one or two holes
-    checked = checking.check_pair(dataclasses.replace(record, obj_faces=open_faces), COARSE)
+    checked = checking.check_pair(dataclasses.replace(record, obj_faces=open_faces))
     boundary = checked.report["obj"]["boundary_edges"]
     assert boundary > 0
     assert [w for w in checked.warnings if f"has holes: {boundary} boundary edges" in w]
@@ -77,7 +77,7 @@ def test_cleaning_repairs_become_warnings(record):
     v = np.vstack([record.obj_verts, [[0, 0, 0.5], [0, 0, 0.6], [0, 0, 0.7]]])  # collinear
     n = len(record.obj_verts)
     f = np.vstack([record.obj_faces, [[n, n + 1, n + 2]]])
-    checked = checking.check_pair(dataclasses.replace(record, obj_verts=v, obj_faces=f), COARSE)
+    checked = checking.check_pair(dataclasses.replace(record, obj_verts=v, obj_faces=f))
     assert any("degenerate" in w for w in checked.warnings)
     assert len(checked.obj_faces) == len(record.obj_faces)  # the zero-area face is gone
     assert checked.report["obj"]["degenerate_faces"] == 1

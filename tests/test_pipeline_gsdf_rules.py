@@ -1,4 +1,5 @@
-"""A loader written to the gSDF training code's reading rules, used to check our outputs load.
+"""The loader written to the gSDF training code's reading rules (``conftest.unpack_gsdf``),
+checked on handmade files; test_pipeline.py and test_store.py use it to check our outputs load.
 
 Rules (docs/sample-format.md#sample-files, docs/sample-format.md#how-loaders-read-them): build 5 columns, always
 [x, y, z, hand_sdf, obj_sdf] (hand file: [pos | pos_other]; object file: [xyz, pos_other, sdf]);
@@ -7,61 +8,16 @@ points from pos and half from neg, with replacement; the label is column 0 of ``
 file) or ``lab_*_other`` (object file), and -1 where |col3| > clamp. Then normalised -> camera
 with ``xyz = xyz / scale - offset`` and ``sdf = sdf / scale``.
 
-This is test code: it reads the npz files independently of ``hoprep.store`` so that a bug in the
-writer is not mirrored by the reader.
+The loader reads the npz files independently of ``hoprep.store`` so that a bug in the writer is
+not mirrored by the reader.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-FILTER_DIST = 2.0
-
-
-def unpack_gsdf(path: str | Path, hand: bool, num_points: int, rng: np.random.Generator,
-                clamp: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
-    """Return ``(samples (num_points, 5) float32, labels (num_points,) int)`` like gSDF does.
-
-    Raises ``ValueError`` when pos or neg is empty after filtering (gSDF would crash there).
-    """
-    with np.load(path, allow_pickle=False) as z:
-        data = {k: z[k] for k in z.files}
-    halves = []
-    for half in ("pos", "neg"):
-        xyz, self_sdf = data[half][:, :3], data[half][:, 3:4]
-        other = data[f"{half}_other"]
-        if hand:
-            table, lab = np.hstack([xyz, self_sdf, other]), data[f"lab_{half}"][:, 0].copy()
-        else:
-            table, lab = np.hstack([xyz, other, self_sdf]), data[f"lab_{half}_other"][:, 0].copy()
-        keep = ~np.isnan(table[:, 3])
-        table, lab = table[keep], lab[keep]
-        keep = (np.abs(table[:, 3]) < FILTER_DIST) & (np.abs(table[:, 4]) < FILTER_DIST)
-        table, lab = table[keep], lab[keep]
-        if len(table) == 0:
-            raise ValueError(f"{path}: no usable {half} rows")
-        pick = rng.integers(0, len(table), num_points // 2)
-        table, lab = table[pick], lab[pick]
-        lab[np.abs(table[:, 3]) > clamp] = -1
-        halves.append((table, lab))
-    return (np.vstack([h[0] for h in halves]).astype(np.float32),
-            np.concatenate([h[1] for h in halves]))
-
-
-def load_norm_gsdf(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    with np.load(path, allow_pickle=False) as z:
-        return z["offset"], z["scale"]
-
-
-def to_camera(samples: np.ndarray, offset: np.ndarray, scale: np.ndarray) -> np.ndarray:
-    """Normalised (n, 5) samples -> camera frame, metres (xyz and both distances)."""
-    out = samples.astype(np.float64).copy()
-    out[:, :3] = out[:, :3] / scale - offset
-    out[:, 3:5] = out[:, 3:5] / scale
-    return out
+from conftest import to_camera, unpack_gsdf
 
 
 def _write(path, pos, neg, pos_other, neg_other, lab_pos, lab_neg, zeros_other=True):

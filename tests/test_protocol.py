@@ -198,7 +198,7 @@ def test_icp_keep_last_after_the_iteration_cap_is_the_last_fit():
 
 
 def test_gsdf_scores_equal_with_one_or_two_workers(tmp_path):
-    from test_score import gt_joints, hand_mesh, obj_mesh, write_gt, write_pred
+    from conftest import gt_joints, hand_mesh, obj_mesh, write_gt, write_pred
     from hoeval.score import score
     ids = ["a", "b", "c"]
     gt = write_gt(tmp_path / "gt", ids)

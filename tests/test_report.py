@@ -12,7 +12,7 @@ import trimesh
 from hoeval.report import build_leaderboard, build_report, load_run
 from hoeval.report.gallery import gallery_figure, sample_meshes, select_samples
 from hoeval.report.render import HAND_RGB, View, fit_view, render
-from test_leaderboard import two_runs, write_gt
+from conftest import two_runs, write_sphere_box_gt
 
 
 def test_render_sphere_silhouette_area_and_shading():
@@ -79,7 +79,7 @@ def test_build_report_single_run(tmp_path):
 
 def _gt_export(root, ids):
     """A hoprep export-gt layout: spheres as hands, boxes as objects, with annotations."""
-    write_gt(root, ids)
+    write_sphere_box_gt(root, ids)
     anns = []
     for i, sid in enumerate(ids):
         joints = np.array([0.01 * i, 0.0, 0.5]) + np.linspace(0, 0.04, 63).reshape(21, 3)

@@ -7,10 +7,8 @@ known in closed form.
 
 from __future__ import annotations
 
-import csv
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,74 +19,8 @@ from hoeval.metrics.surface import FSCORE_CURVE_MM, fscore, fscore_curve
 from hoeval.report.plots import fscore_curves
 from hoeval.report.runs import load_run
 from hoeval.score import score
-from hoprep.meshio import write_obj
-from hoprep.io import write_json_atomic
-
-HAND_CENTER = np.array([0.0, 0.0, 0.5])
-OBJ_CENTER = np.array([0.0, 0.045, 0.5])
-OBJ_RADIUS = 0.03
-
-
-# -- helpers: the GT export layout and the prediction layout ---------------------------------
-def hand_mesh(subdivisions: int = 3):
-    """An ellipsoid of semi-axes 5 x 2 x 1.5 cm at HAND_CENTER (stand-in hand, metres)."""
-    ico = trimesh.creation.icosphere(subdivisions=subdivisions)
-    return np.asarray(ico.vertices) * [0.05, 0.02, 0.015] + HAND_CENTER, np.asarray(ico.faces)
-
-
-def obj_mesh(subdivisions: int = 3):
-    ico = trimesh.creation.icosphere(subdivisions=subdivisions, radius=OBJ_RADIUS)
-    return np.asarray(ico.vertices) + OBJ_CENTER, np.asarray(ico.faces)
-
-
-def gt_joints(seed: int) -> np.ndarray:
-    return HAND_CENTER + np.random.default_rng(seed).uniform(-0.04, 0.04, size=(21, 3))
-
-
-def box_corners(center, half) -> np.ndarray:
-    signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1], indexing="ij")).reshape(3, -1).T
-    return np.asarray(center) + signs * half
-
-
-def write_gt(root: Path, ids: list[str]) -> Path:
-    """A GT export of ``ids``, every sample the same analytic hand and object."""
-    annotations = []
-    for k, i in enumerate(ids):
-        write_obj(root / "mesh_hand" / f"{i}.obj", *hand_mesh())
-        write_obj(root / "mesh_obj" / f"{i}.obj", *obj_mesh())
-        annotations.append({"id": k, "image_id": k, "file_name": i,
-                            "hand_joints_3d": gt_joints(k).tolist(),
-                            "obj_center_3d": OBJ_CENTER.tolist(),
-                            "obj_corners_3d": box_corners(OBJ_CENTER, OBJ_RADIUS).tolist()})
-    write_json_atomic(root / "annotations.json", {"images": [], "annotations": annotations})
-    write_json_atomic(root / "ids.json", sorted(ids))
-    write_json_atomic(root / "gt_info.json", {"dataset": "obman", "split": "test",
-                                              "annotations": "annotations.json",
-                                              "ids": "ids.json", "version": "test"})
-    return root
-
-
-def write_pred(root: Path, id: str, hand=None, obj=None, joints=None, center=None,
-               corners=None, suffix: str = ".ply") -> None:
-    """Write whichever prediction items are given, in the gSDF layout."""
-    for part, mesh in (("hand", hand), ("obj", obj)):
-        if mesh is not None:
-            path = root / "sdf_mesh" / f"{id}_{part}{suffix}"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            trimesh.Trimesh(*mesh, process=False).export(path)
-    if joints is not None:
-        write_json_atomic(root / "hand_pose" / f"{id}.json", {"joints": np.asarray(joints)})
-    if center is not None:
-        pose = {"center": np.asarray(center)}
-        if corners is not None:
-            pose["corners"] = np.asarray(corners)
-        write_json_atomic(root / "obj_pose" / f"{id}.json", pose)
-
-
-def read_rows(path: Path) -> dict[str, dict]:
-    with open(path, newline="") as fh:
-        return {r["id"]: r for r in csv.DictReader(fh)}
-
+from conftest import (OBJ_CENTER, OBJ_RADIUS, box_corners, gt_joints, hand_mesh, obj_mesh, read_rows,
+                      write_gt, write_pred)
 
 def sampling_floor_cm2(mesh, n: int) -> float:
     """Chamfer between two independent n-point samplings of one surface of area A.

@@ -13,8 +13,8 @@ from hoeval.io import load_mesh, load_prediction, read_gt_index
 from hoeval.metrics import Conventions
 from hoeval.score import score
 from hoprep.errors import InputError
-from test_score import (OBJ_CENTER, gt_joints, hand_mesh, obj_mesh, read_rows, write_gt,
-                        write_pred)
+from conftest import (OBJ_CENTER, gt_joints, hand_mesh, obj_mesh, read_rows, write_gt,
+                      write_pred)
 
 IDS = ["ok", "nan_verts", "mm_units", "empty", "garbage", "bad_joints", "bad_center"]
 CONV = Conventions(n_points=2000, iou_points=2000)

@@ -6,7 +6,7 @@ import pickle
 
 import numpy as np
 import pytest
-from test_pipeline_gsdf_rules import unpack_gsdf
+from conftest import unpack_gsdf
 
 from hoprep.errors import InputError
 from hoprep.store import (SAMPLE_KEYS, SampleStore, SampleStoreWriter, build_store, pair_paths,

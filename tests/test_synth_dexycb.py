@@ -112,7 +112,7 @@ def test_extrinsics_and_pose_npz_agree_with_labels(synth_dexycb, sequences):
 
 
 def test_segmentation_matches_a_rerender(synth_dexycb, sequences, mano_root):
-    models = {}
+    models, hidden = {}, 0
     for s, i, d, meta in sequences[:4]:
         faces = load_mano(mano_root, meta["mano_sides"][0]).faces_closed
         serial = meta["serials"][0]
@@ -137,8 +137,12 @@ def test_segmentation_matches_a_rerender(synth_dexycb, sequences, mano_root):
             # some of them, never add any).
             assert np.mean(written <= rendered) > 0.999
             covered = rendered & ~written
-            assert np.all(seg[covered] != 0) or covered.sum() < 20
+            # Object pixels of the re-render missing from the mask show what covers them (the
+            # hand or another object), never the background.
+            assert np.all(seg[covered] != 0)
+            hidden += int(covered.sum())
         del faces
+    assert hidden > 0, "the hand must cover object pixels somewhere for the test to bite"
 
 
 def test_joints_land_on_the_hand_mask(synth_dexycb, sequences):

@@ -28,19 +28,19 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 
 from hoprep import crop, lmdb_store
 from hoprep.datasets import open_dataset
 from hoprep.errors import HoprepError, OutputError
-from hoprep.io import atomic_path, remove_stale_temps, write_json_atomic
+from hoprep.io import atomic_path, json_text, remove_stale_temps, write_json_atomic
 from hoprep.layout import link_dataset, split_ids
 from hoprep.pipeline.config import BuildOptions, CheckOptions, SamplingOptions, output_paths
 from hoprep.pipeline.task import PairTask
 from hoprep.runner import RunSummary, finish_run, read_marker, run_tasks
-from hoprep.store import build_store, pair_paths
+from hoprep.store import FORMAT_VERSION, SampleStore, build_store, pair_paths
 
 # The per-pair sign methods (``SignedDistance.method``) are counted in ``sign_methods``.
 DISTANCE_METHOD = ("exact point-to-triangle distance (hoprep.geometry.sdf: fcpw BVH picks the "
@@ -105,24 +105,32 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
 
 def _write_run_files(opts: BuildOptions, summary: RunSummary, paths: dict[str, Path],
                      listing_failures: dict[str, str], whole: bool = True) -> dict[str, Any]:
-    """Store, annotations, split files, LMDB and summary, from the outcomes (sorted ids)."""
+    """Annotations, store, id list, split file, LMDB and summary, from the outcomes (sorted ids).
+
+    On a resume with nothing to do, run-level files that already hold exactly what this run
+    would write are kept (:func:`_kept_outputs`): the npz files are not read again.
+    """
     ok_ids = [o.id for o in summary.by_status("ok")]
     sign_methods: dict[str, dict[str, int]] = {}
-    ann_ids: list = []
     metadata = {**opts.metadata(), "distance_method": DISTANCE_METHOD, "num_pairs": len(ok_ids)}
     outputs = {k: str(p) for k, p in paths.items() if k not in ("state", "splits")}
-    error = None
+    error, kept = None, None
     try:
-        sign_methods, ann_ids = _write_annotations(paths["annotations"], paths["state"], ok_ids)
-        metadata["sign_methods"] = sign_methods
-        remove_stale_temps(paths["store"].parent)
-        if ok_ids:
-            build_store(paths["sdf_root"], ok_ids, paths["store"], metadata)
-        else:  # a store of an earlier run must not stand next to this run's empty id list
-            paths["store"].unlink(missing_ok=True)
-        write_json_atomic(paths["ids"], ok_ids)
-        if whole:
-            outputs.update(_write_gsdf_files(opts, paths, ok_ids, ann_ids))
+        kept = _kept_outputs(opts, summary, paths, ok_ids, metadata, whole)
+        if kept is not None:
+            sign_methods, extra = kept
+            outputs.update(extra)
+        else:
+            sign_methods, ann_ids = _write_annotations(paths["annotations"], paths["state"], ok_ids)
+            metadata["sign_methods"] = sign_methods
+            remove_stale_temps(paths["store"].parent)
+            if ok_ids:
+                build_store(paths["sdf_root"], ok_ids, paths["store"], metadata)
+            else:  # a store of an earlier run must not stand next to this run's empty id list
+                paths["store"].unlink(missing_ok=True)
+            write_json_atomic(paths["ids"], ok_ids)
+            if whole:
+                outputs.update(_write_gsdf_files(opts, paths, ok_ids, ann_ids))
     except OutputError as exc:  # e.g. the disk filled: say so in the summary, then fail
         error = exc
     metadata["sign_methods"] = sign_methods
@@ -131,10 +139,76 @@ def _write_run_files(opts: BuildOptions, summary: RunSummary, paths: dict[str, P
               "listing_failures": dict(sorted(listing_failures.items())),
               "metadata": metadata,
               "options": dataclasses.asdict(opts),
+              "fingerprint": opts.fingerprint(),
               "outputs": outputs,
-              "store_written": bool(ok_ids) and error is None}
+              "store_written": bool(ok_ids) and error is None,
+              "run_files_kept": kept is not None and error is None}
     finish_run(paths["summary"], result, error)
     return result
+
+
+def _kept_outputs(opts: BuildOptions, summary: RunSummary, paths: dict[str, Path], ok_ids: list[str],
+                  metadata: dict[str, Any], whole: bool) -> tuple[dict, dict[str, str]] | None:
+    """The sign-method counts and gSDF outputs of the previous run when its files can stay, else None.
+
+    Only when every pair was skipped (a resume with nothing to do): the run-level files then
+    depend only on the completion markers, which the previous run read too. They stay when its
+    summary records the same options, fingerprint and metadata and no output error, and the
+    files on disk hold exactly this run's ids: ``ids.json``, the HDF5 store's ids and metadata,
+    the annotation ids and, for a whole split, the split file and the LMDB stores' keys.
+    """
+    if not ok_ids or not all(o.skipped for o in summary.outcomes):
+        return None
+    try:
+        prev = json.loads(paths["summary"].read_text(encoding="utf-8"))
+        sign_methods, ann_ids = _marker_annotations(paths["state"], ok_ids)
+        want = _as_json({**metadata, "sign_methods": sign_methods})
+        if (prev.get("fingerprint") != opts.fingerprint() or "output_error" in prev
+                or prev.get("options") != _as_json(dataclasses.asdict(opts))
+                or prev.get("metadata") != want or not prev.get("store_written")
+                or _read_json(paths["ids"]) != ok_ids
+                or [a["id"] for a in _read_json(paths["annotations"])["annotations"]] != ann_ids):
+            return None
+        with SampleStore(paths["store"]) as store:
+            if store.ids != ok_ids or _as_json(store.metadata) != _as_json({"format_version": FORMAT_VERSION, **want}):
+                return None
+        extra = {k: v for k, v in prev["outputs"].items() if k not in paths}
+        if whole and not _gsdf_files_hold(opts, extra, ok_ids, ann_ids):
+            return None
+    except (OSError, ValueError, TypeError, KeyError, HoprepError):
+        return None  # anything missing or unreadable: write the files again
+    if whole:
+        link_dataset(opts.layout(), opts.root)
+    return sign_methods, extra
+
+
+def _gsdf_files_hold(opts: BuildOptions, recorded: dict[str, str], ok_ids: list[str],
+                     ann_ids: list[int]) -> bool:
+    """Whether the split file and the LMDB stores ``recorded`` by the previous run are this run's."""
+    layout = opts.layout()
+    split_file = layout.split_file(len(ann_ids))
+    if recorded.get("split_file") != str(split_file) or _read_json(split_file) != split_ids(ann_ids):
+        return False
+    stores = {k: Path(v) for k, v in recorded.items() if k.startswith("lmdb_") and k != "lmdb_error"}
+    if opts.lmdb and layout.writes_lmdb:
+        if "lmdb_error" in recorded or {"lmdb_sdf_hand", "lmdb_sdf_obj"} - set(stores):
+            return False
+    elif stores:
+        return False
+    for name, path in stores.items():
+        meta = _read_json(path / "meta_info.json")
+        if not (path / "data.mdb").is_file() or ("keys" in meta and meta["keys"] != sorted(ok_ids)):
+            return False
+    return True
+
+
+def _as_json(obj: Any) -> Any:
+    """``obj`` as it reads back from a JSON file (tuples become lists, numpy values plain)."""
+    return json.loads(json_text(obj))
+
+
+def _read_json(path: Path) -> Any:
+    return json.loads(Path(path).read_text(encoding="utf-8"))
 
 
 def _write_gsdf_files(opts: BuildOptions, paths: dict[str, Path], ok_ids: list[str],
@@ -226,12 +300,28 @@ def _write_annotations(path: Path, state_dir: Path,
     images, ann_ids = [], []
     with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as f:
         f.write('{"annotations": [')
-        for k, sid in enumerate(ids):
-            info = read_marker(state_dir, sid).info
+        for k, info in enumerate(_marker_infos(state_dir, ids, counts, ann_ids)):
             f.write(("" if k == 0 else ", ") + json.dumps(info["annotation"]))
             images.append(info["image"])
-            ann_ids.append(int(info["annotation"]["id"]))
-            for mesh, method in info["sign_methods"].items():
-                counts[mesh][method] = counts[mesh].get(method, 0) + 1
         f.write('], "images": ' + json.dumps(images) + "}")
     return counts, ann_ids
+
+
+def _marker_annotations(state_dir: Path, ids: list[str]) -> tuple[dict[str, dict[str, int]], list[int]]:
+    """What :func:`_write_annotations` returns, without writing the file."""
+    counts: dict[str, dict[str, int]] = {"hand": {}, "obj": {}}
+    ann_ids: list[int] = []
+    for _ in _marker_infos(state_dir, ids, counts, ann_ids):
+        pass
+    return counts, ann_ids
+
+
+def _marker_infos(state_dir: Path, ids: list[str], counts: dict[str, dict[str, int]],
+                  ann_ids: list[int]) -> Iterator[dict[str, Any]]:
+    """The marker info of each id in turn; counts its sign methods and collects its annotation id."""
+    for sid in ids:
+        info = read_marker(state_dir, sid).info
+        ann_ids.append(int(info["annotation"]["id"]))
+        for mesh, method in info["sign_methods"].items():
+            counts[mesh][method] = counts[mesh].get(method, 0) + 1
+        yield info

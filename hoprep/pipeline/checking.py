@@ -57,7 +57,7 @@ MAX_HAND_OBJECT_GAP_M = 0.25
 DOUBLE_SIDED = "double_sided_triangles"
 
 
-def check_pair(record: Record, opts: CheckOptions) -> CheckedPair:
+def check_pair(record: Record) -> CheckedPair:
     """Check both meshes of ``record`` and clean the object; raise or reject as documented.
 
     The hand keeps its MANO topology (778 vertices, 1552 faces: the part labels are per face),

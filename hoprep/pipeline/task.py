@@ -118,7 +118,7 @@ class PairTask:
         with stage(timings, "read"):
             record = self.dataset().read(id)
         with stage(timings, "check"):
-            checked = checking.check_pair(record, opts.checks)
+            checked = checking.check_pair(record)
         if checked.warnings and opts.strict:
             raise HoprepError(f"{id}: warnings are errors with --strict: {'; '.join(checked.warnings)}")
         with stage(timings, "normalise"):
