@@ -246,7 +246,7 @@ class SampleStoreWriter:
         self._scales: list[np.ndarray] = []
         self._rows = {(m, h): [0] for m in MESHES for h in ("pos", "neg")}
         for key, value in {"format_version": FORMAT_VERSION, **(metadata or {})}.items():
-            self._f.attrs[key] = value if isinstance(value, (int, float, str)) else json.dumps(value)
+            self._f.attrs[key] = _attr_encode(value)
         for mesh in MESHES:
             for key, (dtype, cols, _) in _SPEC.items():
                 self._f.create_dataset(f"{mesh}/{key}", shape=(0, cols), maxshape=(None, cols),
@@ -338,6 +338,16 @@ def build_store(out: str | Path, ids: Iterable[str], path: str | Path,
             p = pair_paths(out, id)
             w.add(id, read_sample_file(p["hand"]), read_sample_file(p["obj"]), *read_norm_file(p["norm"]))
     return Path(path)
+
+
+def _attr_encode(v: Any) -> Any:
+    """A metadata value as the writer stores it: numbers and strings as they are, else JSON."""
+    return v if isinstance(v, (int, float, str)) else json.dumps(v)
+
+
+def stored_metadata(metadata: Mapping[str, Any]) -> dict[str, Any]:
+    """What :attr:`SampleStore.metadata` reads back from a store written with ``metadata``."""
+    return {k: _attr_value(_attr_encode(v)) for k, v in {"format_version": FORMAT_VERSION, **metadata}.items()}
 
 
 def _attr_value(v: Any) -> Any:

@@ -40,7 +40,7 @@ from hoprep.layout import link_dataset, split_ids
 from hoprep.pipeline.config import BuildOptions, CheckOptions, SamplingOptions, output_paths
 from hoprep.pipeline.task import PairTask
 from hoprep.runner import RunSummary, finish_run, read_marker, run_tasks
-from hoprep.store import FORMAT_VERSION, SampleStore, build_store, pair_paths
+from hoprep.store import SampleStore, build_store, pair_paths, stored_metadata
 
 # The per-pair sign methods (``SignedDistance.method``) are counted in ``sign_methods``.
 DISTANCE_METHOD = ("exact point-to-triangle distance (hoprep.geometry.sdf: fcpw BVH picks the "
@@ -170,7 +170,7 @@ def _kept_outputs(opts: BuildOptions, summary: RunSummary, paths: dict[str, Path
                 or [a["id"] for a in _read_json(paths["annotations"])["annotations"]] != ann_ids):
             return None
         with SampleStore(paths["store"]) as store:
-            if store.ids != ok_ids or _as_json(store.metadata) != _as_json({"format_version": FORMAT_VERSION, **want}):
+            if store.ids != ok_ids or _as_json(store.metadata) != _as_json(stored_metadata(want)):
                 return None
         extra = {k: v for k, v in prev["outputs"].items() if k not in paths}
         if whole and not _gsdf_files_hold(opts, extra, ok_ids, ann_ids):
