@@ -8,8 +8,10 @@ Helpers (plain functions, ``from conftest import ...``): the analytic GT export 
 layouts of the score tests, scored runs with known values for the report tests, and an
 independent reader of the sample files written to the gSDF training code's rules.
 
-Tests marked ``slow`` build or train in a fixture (tens of seconds on a cold cache); they run by
-default, ``pytest -m "not slow"`` leaves them out.
+Slow tests are marked ``slow``: those that use a fixture of :data:`SLOW_FIXTURES` (here) and
+test_gsdf_validation.py (its fixture generates a dataset, reconstructs and scores it). Each of
+those fixtures takes tens of seconds on a cold numba cache; the tests run by default, and
+``pytest -m "not slow"`` leaves them out.
 """
 
 from __future__ import annotations
@@ -24,6 +26,17 @@ import trimesh
 
 from hoprep.io import write_json_atomic
 from hoprep.meshio import write_obj
+
+
+#: Shared fixtures that take tens of seconds to set up (the DexYCB generator: 20-37 s cold).
+SLOW_FIXTURES = frozenset({"synth_dexycb"})
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark ``slow`` every test that needs one of :data:`SLOW_FIXTURES`."""
+    for item in items:
+        if SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture(scope="session")

@@ -28,7 +28,8 @@ SEED = 11          # the bundled weights were trained on seed 0
 NUM = 24           # 70 / 10 / 20 %: 16 train pairs (baseline statistics), 5 test pairs
 METRICS = ["cd_hand_cm2", "fs_hand_5mm", "cd_obj_cm2"]
 
-pytestmark = pytest.mark.skipif(not (WEIGHTS_DIR / "tiny.pt").is_file(), reason="no bundled weights")
+pytestmark = [pytest.mark.slow,  # the fixture generates, reconstructs and scores (20-60 s cold)
+              pytest.mark.skipif(not (WEIGHTS_DIR / "tiny.pt").is_file(), reason="no bundled weights")]
 
 
 @pytest.fixture(scope="module")

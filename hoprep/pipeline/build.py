@@ -147,70 +147,6 @@ def _write_run_files(opts: BuildOptions, summary: RunSummary, paths: dict[str, P
     return result
 
 
-def _kept_outputs(opts: BuildOptions, summary: RunSummary, paths: dict[str, Path], ok_ids: list[str],
-                  metadata: dict[str, Any], whole: bool) -> tuple[dict, dict[str, str]] | None:
-    """The sign-method counts and gSDF outputs of the previous run when its files can stay, else None.
-
-    Only when every pair was skipped (a resume with nothing to do): the run-level files then
-    depend only on the completion markers, which the previous run read too. They stay when its
-    summary records the same options, fingerprint and metadata and no output error, and the
-    files on disk hold exactly this run's ids: ``ids.json``, the HDF5 store's ids and metadata,
-    the annotation ids and, for a whole split, the split file and the LMDB stores' keys.
-    """
-    if not ok_ids or not all(o.skipped for o in summary.outcomes):
-        return None
-    try:
-        prev = json.loads(paths["summary"].read_text(encoding="utf-8"))
-        sign_methods, ann_ids = _marker_annotations(paths["state"], ok_ids)
-        want = _as_json({**metadata, "sign_methods": sign_methods})
-        if (prev.get("fingerprint") != opts.fingerprint() or "output_error" in prev
-                or prev.get("options") != _as_json(dataclasses.asdict(opts))
-                or prev.get("metadata") != want or not prev.get("store_written")
-                or _read_json(paths["ids"]) != ok_ids
-                or [a["id"] for a in _read_json(paths["annotations"])["annotations"]] != ann_ids):
-            return None
-        with SampleStore(paths["store"]) as store:
-            if store.ids != ok_ids or _as_json(store.metadata) != _as_json(stored_metadata(want)):
-                return None
-        extra = {k: v for k, v in prev["outputs"].items() if k not in paths}
-        if whole and not _gsdf_files_hold(opts, extra, ok_ids, ann_ids):
-            return None
-    except (OSError, ValueError, TypeError, KeyError, HoprepError):
-        return None  # anything missing or unreadable: write the files again
-    if whole:
-        link_dataset(opts.layout(), opts.root)
-    return sign_methods, extra
-
-
-def _gsdf_files_hold(opts: BuildOptions, recorded: dict[str, str], ok_ids: list[str],
-                     ann_ids: list[int]) -> bool:
-    """Whether the split file and the LMDB stores ``recorded`` by the previous run are this run's."""
-    layout = opts.layout()
-    split_file = layout.split_file(len(ann_ids))
-    if recorded.get("split_file") != str(split_file) or _read_json(split_file) != split_ids(ann_ids):
-        return False
-    stores = {k: Path(v) for k, v in recorded.items() if k.startswith("lmdb_") and k != "lmdb_error"}
-    if opts.lmdb and layout.writes_lmdb:
-        if "lmdb_error" in recorded or {"lmdb_sdf_hand", "lmdb_sdf_obj"} - set(stores):
-            return False
-    elif stores:
-        return False
-    for name, path in stores.items():
-        meta = _read_json(path / "meta_info.json")
-        if not (path / "data.mdb").is_file() or ("keys" in meta and meta["keys"] != sorted(ok_ids)):
-            return False
-    return True
-
-
-def _as_json(obj: Any) -> Any:
-    """``obj`` as it reads back from a JSON file (tuples become lists, numpy values plain)."""
-    return json.loads(json_text(obj))
-
-
-def _read_json(path: Path) -> Any:
-    return json.loads(Path(path).read_text(encoding="utf-8"))
-
-
 def _write_gsdf_files(opts: BuildOptions, paths: dict[str, Path], ok_ids: list[str],
                       ann_ids: list[int]) -> dict[str, str]:
     """gSDF's split file, the links to the dataset's images and the LMDB stores."""
@@ -325,3 +261,67 @@ def _marker_infos(state_dir: Path, ids: list[str], counts: dict[str, dict[str, i
         for mesh, method in info["sign_methods"].items():
             counts[mesh][method] = counts[mesh].get(method, 0) + 1
         yield info
+
+
+def _kept_outputs(opts: BuildOptions, summary: RunSummary, paths: dict[str, Path], ok_ids: list[str],
+                  metadata: dict[str, Any], whole: bool) -> tuple[dict, dict[str, str]] | None:
+    """The sign-method counts and gSDF outputs of the previous run when its files can stay, else None.
+
+    Only when every pair was skipped (a resume with nothing to do): the run-level files then
+    depend only on the completion markers, which the previous run read too. They stay when its
+    summary records the same options, fingerprint and metadata and no output error, and the
+    files on disk hold exactly this run's ids: ``ids.json``, the HDF5 store's ids and metadata,
+    the annotation ids and, for a whole split, the split file and the LMDB stores' keys.
+    """
+    if not ok_ids or not all(o.skipped for o in summary.outcomes):
+        return None
+    try:
+        prev = json.loads(paths["summary"].read_text(encoding="utf-8"))
+        sign_methods, ann_ids = _marker_annotations(paths["state"], ok_ids)
+        want = _as_json({**metadata, "sign_methods": sign_methods})
+        if (prev.get("fingerprint") != opts.fingerprint() or "output_error" in prev
+                or prev.get("options") != _as_json(dataclasses.asdict(opts))
+                or prev.get("metadata") != want or not prev.get("store_written")
+                or _read_json(paths["ids"]) != ok_ids
+                or [a["id"] for a in _read_json(paths["annotations"])["annotations"]] != ann_ids):
+            return None
+        with SampleStore(paths["store"]) as store:
+            if store.ids != ok_ids or _as_json(store.metadata) != _as_json(stored_metadata(want)):
+                return None
+        extra = {k: v for k, v in prev["outputs"].items() if k not in paths}
+        if whole and not _gsdf_files_hold(opts, extra, ok_ids, ann_ids):
+            return None
+    except (OSError, ValueError, TypeError, KeyError, HoprepError):
+        return None  # anything missing or unreadable: write the files again
+    if whole:
+        link_dataset(opts.layout(), opts.root)
+    return sign_methods, extra
+
+
+def _gsdf_files_hold(opts: BuildOptions, recorded: dict[str, str], ok_ids: list[str],
+                     ann_ids: list[int]) -> bool:
+    """Whether the split file and the LMDB stores ``recorded`` by the previous run are this run's."""
+    layout = opts.layout()
+    split_file = layout.split_file(len(ann_ids))
+    if recorded.get("split_file") != str(split_file) or _read_json(split_file) != split_ids(ann_ids):
+        return False
+    stores = {k: Path(v) for k, v in recorded.items() if k.startswith("lmdb_") and k != "lmdb_error"}
+    if opts.lmdb and layout.writes_lmdb:
+        if "lmdb_error" in recorded or {"lmdb_sdf_hand", "lmdb_sdf_obj"} - set(stores):
+            return False
+    elif stores:
+        return False
+    for name, path in stores.items():
+        meta = _read_json(path / "meta_info.json")
+        if not (path / "data.mdb").is_file() or ("keys" in meta and meta["keys"] != sorted(ok_ids)):
+            return False
+    return True
+
+
+def _as_json(obj: Any) -> Any:
+    """``obj`` as it reads back from a JSON file (tuples become lists, numpy values plain)."""
+    return json.loads(json_text(obj))
+
+
+def _read_json(path: Path) -> Any:
+    return json.loads(Path(path).read_text(encoding="utf-8"))
