@@ -311,7 +311,7 @@ def _gsdf_files_hold(opts: BuildOptions, recorded: dict[str, str], ok_ids: list[
             return False
     elif stores:
         return False
-    for name, path in stores.items():
+    for path in stores.values():
         meta = _read_json(path / "meta_info.json")
         if not (path / "data.mdb").is_file() or ("keys" in meta and meta["keys"] != sorted(ok_ids)):
             return False
