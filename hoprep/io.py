@@ -138,14 +138,23 @@ def remove_stale_temps(directory: str | Path) -> list[Path]:
         entries = list(os.scandir(directory))
     except (FileNotFoundError, NotADirectoryError):
         return removed
-    host = _host()
     for entry in entries:
         m = _TEMP_NAME.match(entry.name)
-        if m and m.group(2) == host and not _alive(int(m.group(1))) and entry.is_file():
+        if m and is_stale(m.group(1), m.group(2)) and entry.is_file():
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(entry.path)
                 removed.append(Path(entry.path))
     return removed
+
+
+def owner_tag() -> str:
+    """``PID-HOST`` of this process, as the names of its temporaries carry it."""
+    return f"{os.getpid()}-{_host()}"
+
+
+def is_stale(pid: str | int, host: str) -> bool:
+    """Whether a temporary of process ``pid`` on ``host`` is stale: this host's, and the process is gone."""
+    return host == _host() and not _alive(int(pid))
 
 
 def _alive(pid: int) -> bool:

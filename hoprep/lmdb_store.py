@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
@@ -33,11 +34,14 @@ import lmdb
 import numpy as np
 
 from hoprep.errors import HoprepError, InputError
+from hoprep.io import is_stale, owner_tag
 from hoprep.store import read_sample_file
 
 #: Columns per SDF row (gSDF's ``meta_info['dim']``).
 SDF_DIM = 6
 _COMMIT_EVERY = 100
+#: A store being written: ``.NAME.lmdb.tmpPID-HOST`` (:func:`remove_stale`).
+_TEMP_STORE = re.compile(r"^\..+\.lmdb\.tmp(\d+)-([A-Za-z0-9-]*)$")
 
 
 def pack_sdf(arrays: dict[str, np.ndarray], is_hand: bool, rows: int) -> tuple[np.ndarray, int, int]:
@@ -80,7 +84,7 @@ def write_lmdb(path: str | Path, records: Iterable[tuple[str, bytes]], meta: dic
     the data is ample: values are stored in overflow pages with little overhead).
     """
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp = path.with_name(f".{path.name}.tmp{owner_tag()}")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     try:
@@ -109,11 +113,29 @@ def _swap_in(tmp: Path, path: Path) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
-def remove_stale(folder: Path) -> None:
-    """Remove temporary stores a killed run left in ``folder``."""
+def remove_store(path: Path) -> None:
+    """Remove the store at ``path``, if any (renamed away first: never left half-deleted)."""
+    if path.is_dir():
+        old = path.with_name(f".{path.name}.old{os.getpid()}")
+        os.rename(path, old)
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def remove_stale(folder: Path) -> list[Path]:
+    """Remove the temporary stores that dead processes of this host left in ``folder``.
+
+    A temporary store is named ``.NAME.lmdb.tmpPID-HOST``; one of a process that still runs
+    (another run writing into the same folder) or of another host is kept, as
+    :func:`hoprep.io.remove_stale_temps` does for files. Returns the removed folders.
+    """
+    removed = []
     if folder.is_dir():
         for p in folder.glob(".*.lmdb.tmp*"):
-            shutil.rmtree(p, ignore_errors=True)
+            m = _TEMP_STORE.match(p.name)
+            if m and is_stale(m.group(1), m.group(2)):
+                shutil.rmtree(p, ignore_errors=True)
+                removed.append(p)
+    return removed
 
 
 def write_sdf_lmdb(path: str | Path, name: str, files: dict[str, Path], is_hand: bool,

@@ -25,7 +25,7 @@ import trimesh
 from conftest import obman_root
 
 from cli.hoprep_main import main as hoprep_main
-from hoeval.io import load_gt_sample, load_mesh, load_prediction, read_gt_index
+from hoeval.io import find_gt_info, load_gt_sample, load_mesh, load_prediction, read_gt_index
 from hoeval.metrics import Conventions
 from hoeval.report import build_leaderboard, load_run
 from hoeval.score import score
@@ -34,6 +34,7 @@ from hoprep.datasets.export import export_ground_truth
 from hoprep.datasets.files import read_obj
 from hoprep.errors import InputError, OutputError, UnsafePickleError
 from hoprep.io import atomic_path
+from hoprep.layout import Layout
 from hoprep.pipeline import CheckOptions, build_sdf_samples, output_paths
 from hoprep.safe_pickle import restricted_load, restricted_loads
 from hoprep.store import pair_paths
@@ -75,7 +76,7 @@ def perfect_pred(gt_dir, tmp_path_factory):
     index = read_gt_index(gt_dir)
     for sid in index.ids:
         for part in ("hand", "obj"):
-            v, f = read_obj(gt_dir / f"mesh_{part}" / f"{sid}.obj")
+            v, f = read_obj(_gt_mesh(gt_dir, part, sid))
             _write_ply(pred / "sdf_mesh" / f"{sid}_{part}.ply", v, f)
         ann = index.annotations[sid]
         _write_json(pred / "hand_pose" / f"{sid}.json", {"joints": ann["hand_joints_3d"]})
@@ -117,6 +118,21 @@ def _temps(root: Path) -> list[Path]:
 
 def _ids(out: Path) -> list[str]:
     return json.loads(output_paths(out, "train", "obman")["ids"].read_text())
+
+
+def _pairs(out: Path, sid: str) -> dict[str, Path]:
+    """The per-pair files of ``sid`` in the build under ``out`` (gSDF's ``data/train/``)."""
+    return pair_paths(output_paths(out, "train", "obman")["sdf_root"], sid)
+
+
+def _gt_file(gt: Path, key: str) -> Path:
+    """The file (or folder) the GT index of ``gt`` names under ``key`` (``ids``, ``failures``, ...)."""
+    info = find_gt_info(gt)
+    return info.parent / json.loads(info.read_text())[key]
+
+
+def _gt_mesh(gt: Path, part: str, sid: str) -> Path:
+    return read_gt_index(gt).mesh_dir(f"mesh_{part}") / f"{sid}.obj"
 
 
 @contextlib.contextmanager
@@ -215,7 +231,7 @@ def test_f04_ids_with_one_integer_index_are_refused_before_any_work(fault_root, 
     for sid in ("23", "00000023"):
         assert str(meta) in ds.failures[sid] and "integer index 23" in ds.failures[sid]
     info = export_ground_truth(ds, tmp_path / "gt", progress=False)
-    coco = json.loads((tmp_path / "gt" / "annotations.json").read_text())
+    coco = json.loads(_gt_file(tmp_path / "gt", "annotations").read_text())
     image_ids = [im["id"] for im in coco["images"]]
     assert len(image_ids) == len(set(image_ids)) == info["n_samples"] == 4
 
@@ -228,12 +244,13 @@ def test_f17_path_like_ids_are_refused_per_id(fault_root, mano_root, gt_dir, per
     assert all(str(split_file) in ds.failures[i] for i in ("..", "../.."))
     # the ground truth's ids.json
     gt = _linked_copy(gt_dir, tmp_path / "gt")
-    ids = json.loads((gt / "ids.json").read_text())
-    _replace(gt / "ids.json", json.dumps(ids + ["../../etc/passwd"]).encode())
+    ids_path = _gt_file(gt, "ids")
+    ids = json.loads(ids_path.read_text())
+    _replace(ids_path, json.dumps(ids + ["../../etc/passwd"]).encode())
     res = score(perfect_pred, gt, tmp_path / "eval", conventions=CONV, metrics=["surface"],
                 progress=False)
     status = {r["id"]: r["status"] for r in res.rows}
-    assert str(gt / "ids.json") in status["../../etc/passwd"] and "cannot name a file" in status["../../etc/passwd"]
+    assert str(ids_path) in status["../../etc/passwd"] and "cannot name a file" in status["../../etc/passwd"]
     assert sum(s == "ok" or s.startswith("pred corners") for s in status.values()) == len(ids)
 
 
@@ -250,8 +267,8 @@ def test_f05_object_of_degenerate_faces_fails_at_the_mesh_check(fault_root, mano
     summary = build_sdf_samples("obman", root, "train", out, mano_root=mano_root, **KW)
     error = summary["failures"]["00000000"]
     assert str(obj) in error and "zero surface area" in error
-    assert not any(p.exists() for p in pair_paths(out, "00000000").values())
-    assert summary["counts"]["ok"] == 3
+    assert not any(p.exists() for p in _pairs(out, "00000000").values())
+    assert summary["counts"]["ok"] == 3 and all(p.is_file() for p in _pairs(out, "00000001").values())
 
 
 def test_f06_resume_is_keyed_on_the_resolved_path(fault_root, mano_root, built, tmp_path, monkeypatch):
@@ -290,24 +307,35 @@ def test_f08_rerun_without_success_leaves_consistent_outputs(fault_root, mano_ro
         _replace(meta, b"not a pickle")
     summary = build_sdf_samples("obman", root, "train", out, mano_root=mano_root, **KW)
     assert summary["counts"]["ok"] == 0 and summary["counts"]["failed"] == 4
-    assert _ids(out) == [] and not output_paths(out, "train", "obman")["store"].exists()
+    paths = output_paths(out, "train", "obman")
+    assert _ids(out) == [] and not paths["store"].exists()
+    assert json.loads(paths["annotations"].read_text())["annotations"] == []
+    layout = Layout.of(out, "obman", "train")  # gSDF's LMDB stores go with the store
+    assert not any(layout.lmdb(name).exists() for name in ("rgb", "segm", "sdf_hand", "sdf_obj"))
     assert summary["store_written"] is False
 
 
 def test_f09_stale_temp_files_are_removed_at_the_next_start(fault_root, mano_root, built, tmp_path):
     out = Path(shutil.copytree(built, tmp_path / "out"))
-    store = output_paths(out, "train", "obman")["store"]
-    # a process killed with SIGKILL while it writes the store and a sample file
-    code = ("import os, sys\nfrom hoprep.io import atomic_path\n"
-            "for p in sys.argv[1:]:\n    t = atomic_path(p).__enter__(); t.write_bytes(b'x' * 1000)\n"
-            "os.kill(os.getpid(), 9)\n")
-    proc = subprocess.run([sys.executable, "-c", code, str(store), str(out / "sdf_hand" / "00000000.npz")],
+    paths, layout = output_paths(out, "train", "obman"), Layout.of(out, "obman", "train")
+    # a process killed with SIGKILL while it writes every kind of file (the store, summary,
+    # annotations, split file, a sample file) and then an LMDB store
+    files = [paths["store"], paths["summary"], paths["annotations"], layout.split_file(4),
+             _pairs(out, "00000000")["hand"]]
+    code = ("import os, sys\nfrom hoprep.io import atomic_path\nfrom hoprep.lmdb_store import write_lmdb\n"
+            "for p in sys.argv[2:]:\n    t = atomic_path(p).__enter__(); t.write_bytes(b'x' * 1000)\n"
+            "def records():\n    yield 'a', b'x'\n    os.kill(os.getpid(), 9)\n"
+            "write_lmdb(sys.argv[1], records(), {}, 1 << 20)\n")
+    proc = subprocess.run([sys.executable, "-c", code, str(layout.lmdb("sdf_hand"))] + [str(p) for p in files],
                           env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
-    assert proc.returncode == -9 and len(_temps(out)) == 2
-    foreign = out / f".sdf_train.{os.getpid()}-otherhost.abcdefgh.tmp.h5"  # another machine's
-    foreign.write_bytes(b"")
+    assert proc.returncode == -9 and len(_temps(out)) == len(files) + 1
+    # another machine's (a shared file system): kept
+    foreign = [paths["store"].with_name(f".sdf_train.{os.getpid()}-otherhost.abcdefgh.tmp.h5"),
+               layout.lmdb("sdf_obj").with_name(f".sdf_obj.lmdb.tmp{os.getpid()}-otherhost")]
+    foreign[0].write_bytes(b"")
+    foreign[1].mkdir()
     summary = build_sdf_samples("obman", fault_root, "train", out, mano_root=mano_root, **KW)
-    assert summary["counts"]["skipped"] == 4 and _temps(out) == [foreign]
+    assert summary["counts"]["skipped"] == 4 and sorted(_temps(out)) == sorted(foreign)
 
 
 def test_concurrent_runs_on_one_output_directory(fault_root, mano_root, built, tmp_path):
@@ -323,8 +351,8 @@ def test_concurrent_runs_on_one_output_directory(fault_root, mano_root, built, t
     summary = build_sdf_samples("obman", fault_root, "train", out, mano_root=mano_root, **KW)
     assert summary["counts"]["skipped"] == 4 and not _temps(out)
     for sid in _ids(built):
-        for key, path in pair_paths(out, sid).items():
-            assert path.read_bytes() == pair_paths(built, sid)[key].read_bytes(), (sid, key)
+        for key, path in _pairs(out, sid).items():
+            assert path.read_bytes() == _pairs(built, sid)[key].read_bytes(), (sid, key)
     assert output_paths(out, "train", "obman")["store"].read_bytes() == \
         output_paths(built, "train", "obman")["store"].read_bytes()
 
@@ -336,7 +364,7 @@ def test_f15_read_only_output_fails_before_the_first_pair(fault_root, mano_root,
         with pytest.raises(OutputError, match="cannot write: read-only file system") as exc:
             build_sdf_samples("obman", fault_root, "train", fs / "out", mano_root=mano_root, **KW)
         assert str(fs / "out") in str(exc.value)
-        assert not (fs / "out" / ".hoprep_state").exists()  # not a pair was tried
+        assert not output_paths(fs / "out", "train", "obman")["state"].exists()  # not a pair was tried
 
 
 def test_f15_read_only_score_output_fails_before_the_first_sample(perfect_pred, gt_dir, tmp_path):
@@ -350,10 +378,10 @@ def test_f15_read_only_score_output_fails_before_the_first_sample(perfect_pred, 
 # -- 10, 11, 16, 18, 19: readers and scoring ------------------------------------------------------
 def test_f10_obj_with_a_latin1_comment_is_read(gt_dir, tmp_path):
     sid = read_gt_index(gt_dir).ids[0]
-    src = (gt_dir / "mesh_obj" / f"{sid}.obj").read_bytes()
+    src = _gt_mesh(gt_dir, "obj", sid).read_bytes()
     path = tmp_path / "latin1.obj"
     path.write_bytes(b"# mod\xe8le export\xe9 par un outil\n" + src)
-    ref = load_mesh(gt_dir / "mesh_obj" / f"{sid}.obj")
+    ref = load_mesh(_gt_mesh(gt_dir, "obj", sid))
     mesh = load_mesh(path)
     assert np.array_equal(mesh.vertices, ref.vertices) and np.array_equal(mesh.faces, ref.faces)
     assert np.array_equal(read_obj(path)[0], ref.vertices)
@@ -361,15 +389,16 @@ def test_f10_obj_with_a_latin1_comment_is_read(gt_dir, tmp_path):
 
 def test_f11_two_annotations_for_one_id_name_the_file_and_the_id(gt_dir, tmp_path):
     gt = _linked_copy(gt_dir, tmp_path / "gt")
-    coco = json.loads((gt / "annotations.json").read_text())
+    ann_path = _gt_file(gt, "annotations")
+    coco = json.loads(ann_path.read_text())
     twin = dict(coco["annotations"][0], obj_center_3d=[15.0, 0.0, 0.5])
     coco["annotations"].append(twin)
-    _replace(gt / "annotations.json", json.dumps(coco).encode())
+    _replace(ann_path, json.dumps(coco).encode())
     index = read_gt_index(gt)
     sample = load_gt_sample(index, twin["file_name"])
     assert sample.center is None
     why = sample.problems["center"]
-    assert str(gt / "annotations.json") in why and repr(twin["file_name"]) in why and "2 annotations" in why
+    assert str(ann_path) in why and repr(twin["file_name"]) in why and "2 annotations" in why
     other = load_gt_sample(index, index.ids[1])
     assert other.center is not None and "center" not in other.problems
 
@@ -383,16 +412,17 @@ def test_f16_export_gt_refuses_a_millimetre_object(fault_root, mano_root, tmp_pa
                    + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in f)).encode())
     ds = open_dataset("obman", root, "train", mano_root=mano_root)
     info = export_ground_truth(ds, tmp_path / "gt", progress=False)
-    failures = json.loads((tmp_path / "gt" / "failures.json").read_text())
+    failures = json.loads(_gt_file(tmp_path / "gt", "failures").read_text())
     assert "wrong units" in failures["00000002"] and info["n_samples"] == 3
-    assert "00000002" not in json.loads((tmp_path / "gt" / "ids.json").read_text())
+    assert "00000002" not in json.loads(_gt_file(tmp_path / "gt", "ids").read_text())
+    assert not _gt_mesh(tmp_path / "gt", "obj", "00000002").exists()
 
 
 def test_f18_two_mesh_files_for_one_part_warn_in_the_status(perfect_pred, gt_dir, tmp_path):
     pred = _linked_copy(perfect_pred, tmp_path / "pred")
     sid = read_gt_index(gt_dir).ids[0]
-    v, f = read_obj(gt_dir / "mesh_hand" / f"{sid}.obj")
-    (pred / "sdf_mesh" / f"{sid}_hand.obj").write_bytes((gt_dir / "mesh_hand" / f"{sid}.obj").read_bytes())
+    v, f = read_obj(_gt_mesh(gt_dir, "hand", sid))
+    (pred / "sdf_mesh" / f"{sid}_hand.obj").write_bytes(_gt_mesh(gt_dir, "hand", sid).read_bytes())
     sample = load_prediction(pred, sid)
     assert sample.hand is not None and np.allclose(sample.hand.vertices, v, atol=1e-6)
     assert sample.problems["hand_mesh"] == f"warning: used {sid}_hand.ply, ignored {sid}_hand.obj"
@@ -401,7 +431,7 @@ def test_f18_two_mesh_files_for_one_part_warn_in_the_status(perfect_pred, gt_dir
 def test_f19_zero_area_predicted_hand(perfect_pred, gt_dir, tmp_path):
     pred = _linked_copy(perfect_pred, tmp_path / "pred")
     sid = read_gt_index(gt_dir).ids[0]
-    v, f = read_obj(gt_dir / "mesh_hand" / f"{sid}.obj")
+    v, f = read_obj(_gt_mesh(gt_dir, "hand", sid))
     ply = pred / "sdf_mesh" / f"{sid}_hand.ply"
     ply.unlink()
     _write_ply(ply, np.outer(v[:, 0], [1.0, 1.0, 1.0]) + [0.0, 0.0, 0.5], f)

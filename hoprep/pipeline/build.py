@@ -93,6 +93,7 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
     paths = output_paths(out, split, dataset, dict(opts.dataset_options))
     ds = open_dataset(dataset, root, split, **opts.adapter_options())
     ids = ds.ids()
+    _remove_stale(opts, paths)
     summary = run_tasks(PairTask(opts), ids, workers=workers, shard=shard, scheduler=scheduler,
                         state_dir=paths["state"], fingerprint=opts.fingerprint(), progress=progress,
                         desc=f"sdf {dataset} {split}", keep_info=False)
@@ -101,6 +102,18 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
         paths = {k: (p.with_name(p.stem + suffix + p.suffix) if k in ("store", "annotations", "ids", "summary")
                      else p) for k, p in paths.items()}
     return _write_run_files(opts, summary, paths, dict(ds.failures), whole=shard is None)
+
+
+def _remove_stale(opts: BuildOptions, paths: dict[str, Path]) -> None:
+    """At the start: drop the temporaries killed runs left next to the run-level files.
+
+    Those of the annotations (``OUT``), the split files, the extras (store, id list, summary)
+    and the LMDB stores; the runner does the markers' and the pairs' folders
+    (:func:`hoprep.runner.prepare_outputs`). A running process's temporaries are kept.
+    """
+    for d in dict.fromkeys((paths["annotations"].parent, paths["splits"], paths["store"].parent)):
+        remove_stale_temps(d)
+    lmdb_store.remove_stale(opts.layout().lmdb("rgb").parent)
 
 
 def _write_run_files(opts: BuildOptions, summary: RunSummary, paths: dict[str, Path],
@@ -115,7 +128,6 @@ def _write_run_files(opts: BuildOptions, summary: RunSummary, paths: dict[str, P
     try:
         sign_methods, ann_ids = _write_annotations(paths["annotations"], paths["state"], ok_ids)
         metadata["sign_methods"] = sign_methods
-        remove_stale_temps(paths["store"].parent)
         if ok_ids:
             build_store(paths["sdf_root"], ok_ids, paths["store"], metadata)
         else:  # a store of an earlier run must not stand next to this run's empty id list
@@ -152,6 +164,9 @@ def _write_gsdf_files(opts: BuildOptions, paths: dict[str, Path], ok_ids: list[s
             written.update(_write_lmdb(opts, paths, ok_ids))
         except HoprepError as exc:  # the other run files stand; the summary says why
             written["lmdb_error"] = str(exc)
+    elif opts.lmdb and layout.writes_lmdb:  # as the store: an earlier run's must not stand here
+        for name in ("rgb", "sdf_hand", "sdf_obj") + (() if layout.shared else ("segm",)):
+            lmdb_store.remove_store(layout.lmdb(name))
     return written
 
 
