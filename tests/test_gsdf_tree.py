@@ -223,9 +223,11 @@ def test_dexycb_setups_share_sdf_data_without_overwriting(synth_dexycb, mano_roo
             ours = cv2.imread(str(out / "hoprep" / "dexycb_train_s0" / "rgb" / f"{name}.jpg"))
             assert np.abs(got.astype(float) - ours).mean() < 3  # our JPEG crop shows the same
     env.close()
-    # test split: no LMDB (gSDF's names carry no split), meshes where gSDF's evaluation reads them
+    # test split: no LMDB (gSDF's names carry no split), meshes where gSDF's evaluation reads them;
+    # s1's stores went with its rerun in which no pair succeeded, as its HDF5 store
     assert sorted(p.name for p in (out / "data").glob("*.lmdb")) == sorted(
-        f"{k}_{s}.lmdb" for k in ("rgb", "sdf_hand", "sdf_obj") for s in ("s0", "s1"))
+        f"{k}_s0.lmdb" for k in ("rgb", "sdf_hand", "sdf_obj"))
+    assert not (out / "hoprep" / "dexycb_train_s1" / "sdf_train.h5").exists()
     gt = _json(out / "hoprep" / "dexycb_test_s0" / "gt_ids.json")
     assert gt and all((out / "data" / "mesh_data" / "mesh_obj" / f"{i}.obj").is_file() for i in gt)
     assert (out / "dexycb_test_s0.json").is_file()
