@@ -326,7 +326,7 @@ def test_f09_stale_temp_files_are_removed_at_the_next_start(fault_root, mano_roo
             "for p in sys.argv[2:]:\n    t = atomic_path(p).__enter__(); t.write_bytes(b'x' * 1000)\n"
             "def records():\n    yield 'a', b'x'\n    os.kill(os.getpid(), 9)\n"
             "write_lmdb(sys.argv[1], records(), {}, 1 << 20)\n")
-    proc = subprocess.run([sys.executable, "-c", code, str(layout.lmdb("sdf_hand"))] + [str(p) for p in files],
+    proc = subprocess.run([sys.executable, "-c", code, str(layout.lmdb("sdf_hand")), *map(str, files)],
                           env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
     assert proc.returncode == -9 and len(_temps(out)) == len(files) + 1
     # another machine's (a shared file system): kept
