@@ -42,10 +42,10 @@ from hoeval_baseline import baseline_sample  # noqa: E402
 
 from hoeval.io import Mesh, Sample  # noqa: E402
 from hoeval.metrics.conventions import for_protocol  # noqa: E402
-from hoeval.metrics.nn import one_thread  # noqa: E402
+from hoprep.geometry.nn import one_thread  # noqa: E402
 from hoeval.metrics.sample import SampleContext  # noqa: E402
 from hoeval.score import score, score_sample  # noqa: E402
-from hoprep.meshio import write_obj  # noqa: E402
+from hoprep.geometry.meshio import write_obj  # noqa: E402
 from hoprep.io import write_json_atomic  # noqa: E402
 from hoprep.mano import ManoLayer, load_mano, resolve_mano_root  # noqa: E402
 from hoprep.seeding import rng_for  # noqa: E402

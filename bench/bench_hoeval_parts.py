@@ -8,7 +8,7 @@ same thing, in the same run, and the two results are compared:
 - surface sampling: ``hoprep.geometry.sampling.sample_surface`` vs trimesh's sampler (the same
   draws from the same generator);
 - bounding box: ``_arrays.bounds`` vs ``min(axis=0)`` / ``max(axis=0)``;
-- closedness: ``hoeval.metrics.inside.is_closed`` vs counting directed edges with ``np.unique``;
+- closedness: ``hoprep.geometry.inside.is_closed`` vs counting directed edges with ``np.unique``;
 - inside test of 20,000 points in the box: ``InsideTest`` (build + query) vs libigl's fast
   winding number;
 - penetration depth (the largest distance to the mesh) of 150 points in a 1 cm ball 1.5 cm
@@ -47,14 +47,14 @@ from bench_hoeval import object_mesh  # noqa: E402
 from hoeval.io import _read_plain_obj, _read_plain_ply  # noqa: E402
 from hoeval.metrics.align import fit_matched  # noqa: E402
 from hoeval.metrics.contact import farthest_surface_distance  # noqa: E402
-from hoeval.metrics.nn import PointTree  # noqa: E402
+from hoprep.geometry.nn import PointTree  # noqa: E402
 from hoeval.metrics.surface import (FSCORE_CURVE_MM, NNDistances, fscore, fscore_curve,  # noqa: E402
                                     normal_consistency)
-from hoeval.metrics.inside import InsideTest, is_closed  # noqa: E402
-from hoprep.geometry._arrays import bounds, face_normals  # noqa: E402
+from hoprep.geometry.inside import InsideTest, is_closed  # noqa: E402
+from hoprep.geometry import bounds, face_normals  # noqa: E402
 from hoprep.geometry.sampling import sample_surface  # noqa: E402
 from hoprep.geometry.sdf import MeshDistance  # noqa: E402
-from hoprep.meshio import write_obj  # noqa: E402
+from hoprep.geometry.meshio import write_obj  # noqa: E402
 
 
 def best_ms(fn, repeat: int):

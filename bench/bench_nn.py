@@ -5,7 +5,7 @@ On the scenes of bench/bench_hoeval.py (MANO-topology hands, a marching-cubes ob
 scale-translation ICP on the hand (both-way matches each iteration, the closed-form fit of
 :mod:`hoeval.metrics.align`) and then the object's both-way match at the hand's transform:
 
-- ``block tree, warm``: the toolkit (:class:`hoeval.metrics.nn.PointTree`): queries answered
+- ``block tree, warm``: the toolkit (:class:`hoprep.geometry.nn.PointTree`): queries answered
   a leaf at a time, each ICP iteration starting from the previous iteration's matches;
 - ``block tree, cold``: the same tree without the warm start;
 - ``pykdtree``: pykdtree's KDTree (leaf size 16, one OpenMP thread), the toolkit's previous
@@ -35,7 +35,7 @@ from bench_hoeval import scene  # noqa: E402
 
 from hoeval.metrics import Conventions, _kdtree  # noqa: E402
 from hoeval.metrics.align import fit_scale_translation, initial_scale_translation  # noqa: E402
-from hoeval.metrics.nn import PointTree, one_thread  # noqa: E402
+from hoprep.geometry.nn import PointTree, one_thread  # noqa: E402
 from hoeval.metrics.sample import SampleContext  # noqa: E402
 from hoprep.mano import ManoLayer, load_mano, resolve_mano_root  # noqa: E402
 

@@ -29,7 +29,7 @@ import trimesh
 
 from hoprep.datasets.files import check_mesh, get_array, read_obj, require_file
 from hoprep.errors import InputError
-from hoprep.geometry._arrays import bounds
+from hoprep.geometry import bounds
 
 __all__ = ["Mesh", "Sample", "GtIndex", "find_gt_info", "read_gt_index", "load_mesh", "load_gt_sample",
            "load_prediction", "prediction_ids", "MESH_SUFFIXES", "MAX_EXTENT_M"]

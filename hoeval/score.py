@@ -29,10 +29,10 @@ from hoeval.io import (GtIndex, Sample, load_gt_sample, load_prediction, predict
 from hoeval.metrics import Conventions, metric_specs, select
 from hoeval.metrics.conventions import DEFAULT_PROTOCOL, for_protocol
 from hoeval.metrics.aggregate import summarize
-from hoeval.metrics.nn import one_thread
 from hoeval.metrics.sample import SampleContext
 from hoeval.metrics.surface import FSCORE_CURVE_MM
 from hoprep.errors import HoprepError
+from hoprep.geometry.nn import one_thread
 from hoprep.io import check_writable, json_text, write_files_atomic
 from hoprep.runner import Outcome, run_tasks, stage
 

@@ -18,7 +18,7 @@ from hoprep.datasets.files import (
     load_pickle_dict,
     read_obj,
 )
-from hoprep.meshio import write_obj
+from hoprep.geometry.meshio import write_obj
 from hoprep.datasets.transforms import (
     CAM_FLIP,
     apply_transform,

@@ -58,7 +58,7 @@ def test_zero_area_faces_are_never_chosen_and_bad_input_is_rejected():
 
 
 def test_sample_surface_makes_trimesh_draws_and_face_normals_are_np_cross():
-    from hoprep.geometry._arrays import face_normals
+    from hoprep.geometry import face_normals
     mesh = trimesh.creation.icosphere(3)
     v = mesh.vertices * [0.05, 0.03, 0.02] + [0.0, 0.1, 0.5]
     f = np.r_[mesh.faces, [[0, 0, 1]], [[2, 3, 3]]]            # two degenerate faces
@@ -148,7 +148,7 @@ def test_normalization_rejects_bad_input():
 
 
 def test_bounds_equal_numpy_column_min_and_max():
-    from hoprep.geometry._arrays import bounds
+    from hoprep.geometry import bounds
     rng = np.random.default_rng(4)
     for pts in (rng.normal(size=(1000, 3)), rng.normal(size=(1, 3)), rng.normal(size=(7, 2)),
                 np.ones((5, 3))):

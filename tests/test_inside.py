@@ -1,10 +1,10 @@
-"""The exact winding-number inside test of hoeval (hoeval.metrics.inside) on analytic shapes."""
+"""The exact winding-number inside test of hoeval (hoprep.geometry.inside) on analytic shapes."""
 
 import igl
 import numpy as np
 import trimesh
 
-from hoeval.metrics.inside import InsideTest, is_closed
+from hoprep.geometry.inside import InsideTest, is_closed
 from hoprep.geometry.sdf import contains
 
 

@@ -18,7 +18,7 @@ from hoeval.metrics.contact import (aabb_intersection_grid, contact_measures, in
                                     intersection_volume_m3, min_signed_distance,
                                     penetration_depth_m)
 from hoeval.metrics.joints import joint_errors_m, pck_auc, procrustes_errors_m
-from hoeval.metrics.nn import PointTree
+from hoprep.geometry.nn import PointTree
 from hoeval.metrics.objpose import center_error_m, corner_error_m
 from hoeval.metrics.surface import (chamfer_cm2, chamfer_l1_mm, fscore, nn_distances,
                                     normal_consistency)
@@ -211,7 +211,7 @@ def test_overlapping_spheres_contact():
 
 def test_winding_contact_measures_equal_the_signed_distance_definition():
     from hoeval.metrics.contact import farthest_surface_distance, winding_contact_measures
-    from hoeval.metrics.inside import InsideTest
+    from hoprep.geometry.inside import InsideTest
     r, h = 0.02, 0.002
     va, fa = _sphere_mesh(r, [0.0, 0.0, 0.0], 3)
     for d, open_obj in ((0.03, False), (0.03, True), (0.05, False)):
@@ -234,7 +234,7 @@ def test_winding_contact_measures_equal_the_signed_distance_definition():
 
 def _all_face_distances(v, f, pts):
     """(N, F) exact distance of every point to every face (the brute-force reference)."""
-    from hoprep.geometry._triangle import TriangleTable
+    from hoprep.geometry import TriangleTable
     table = TriangleTable(v, f)
     n = len(pts)
     faces = np.tile(np.arange(len(f)), n)

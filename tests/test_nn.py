@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from hoeval.metrics import _kdtree
-from hoeval.metrics.nn import PointTree
+from hoprep.geometry import _kdtree
+from hoprep.geometry.nn import PointTree
 
 
 def brute_force(points: np.ndarray, queries: np.ndarray) -> np.ndarray:

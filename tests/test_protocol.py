@@ -17,8 +17,8 @@ from hoeval.metrics.align import Similarity, initial_scale_translation, scale_tr
 from hoeval.metrics.contact import (aabb_intersection_grid, farthest_surface_distance,
                                     winding_contact_measures)
 from hoeval.metrics.conventions import for_protocol
-from hoeval.metrics.inside import InsideTest
-from hoeval.metrics.nn import PointTree
+from hoprep.geometry.inside import InsideTest
+from hoprep.geometry.nn import PointTree
 from hoeval.score import score_sample
 from hoprep.errors import HoprepError
 from hoprep.geometry.sdf import MeshDistance, winding_number

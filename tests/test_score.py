@@ -21,7 +21,7 @@ from hoeval.metrics.surface import FSCORE_CURVE_MM, fscore, fscore_curve
 from hoeval.report.plots import fscore_curves
 from hoeval.report.runs import load_run
 from hoeval.score import score
-from hoprep.meshio import write_obj
+from hoprep.geometry.meshio import write_obj
 from hoprep.io import write_json_atomic
 
 HAND_CENTER = np.array([0.0, 0.0, 0.5])

@@ -159,7 +159,7 @@ def test_plain_obj_reader_equals_trimesh(tmp_path):
     import trimesh
 
     from hoeval.io import _read_plain_obj
-    from hoprep.meshio import write_obj
+    from hoprep.geometry.meshio import write_obj
     verts, faces = obj_mesh(2)
     write_obj(tmp_path / "plain.obj", verts, faces)            # what export-gt writes
     plain = _read_plain_obj(tmp_path / "plain.obj")

@@ -17,7 +17,7 @@ loop with ``stop_rms_m = 0.001`` and ``keep="last"``: its error check comes befo
 each iteration, so a prediction whose RMS is below 1 mm at the initialisation keeps the
 initialisation, and after the 100th fit the loop ends without measuring it.
 
-The trees are built once on the untransformed point sets (see :mod:`hoeval.metrics.nn`), and
+The trees are built once on the untransformed point sets (see :mod:`hoprep.geometry.nn`), and
 each iteration's exact searches start from the previous iteration's matches.
 """
 
@@ -28,8 +28,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from hoeval.metrics.nn import PointTree
 from hoeval.metrics.surface import NNDistances
+from hoprep.geometry.nn import PointTree
 
 __all__ = ["Similarity", "initial_scale_translation", "fit_scale_translation", "fit_matched",
            "scale_translation_icp"]

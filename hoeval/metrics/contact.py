@@ -9,7 +9,7 @@
 
 Inside is decided by the ``inside_test`` convention: by default the generalised winding number
 ``|w| >= 0.5`` (non-watertight predictions are handled; exact on closed meshes,
-:mod:`hoeval.metrics.inside`), and :func:`winding_contact_measures` computes the three numbers
+:mod:`hoprep.geometry.inside`), and :func:`winding_contact_measures` computes the three numbers
 from inside tests first; otherwise the sign of the mesh's
 :class:`~hoprep.geometry.sdf.MeshDistance` (:func:`contact_measures`).
 
@@ -32,9 +32,7 @@ import numba
 import numpy as np
 
 from hoeval.metrics.registry import MetricSpec, register
-from hoprep.geometry.sdf import WINDING_NUMBER, MeshDistance
-from hoprep.geometry._arrays import bounds
-from hoprep.geometry._triangle import TriangleTable
+from hoprep.geometry import WINDING_NUMBER, MeshDistance, TriangleTable, bounds
 
 __all__ = ["inside_mesh", "min_signed_distance", "penetration_depth_m",
            "aabb_intersection_grid", "intersection_volume_m3", "contact_measures",

@@ -65,7 +65,7 @@ class Conventions:
     inside_test : str
         How the contact and volume metrics decide "inside": ``winding-number`` (default:
         generalised winding number ``|w| >= 0.5``, robust for non-watertight predictions,
-        docs/metric-definitions.md#inside-tests; exact on closed meshes, :mod:`hoeval.metrics.inside`), or the sign
+        docs/metric-definitions.md#inside-tests; exact on closed meshes, :mod:`hoprep.geometry.inside`), or the sign
         of :class:`hoprep.geometry.sdf.MeshDistance`: ``auto`` (pseudo-normal on closed
         oriented meshes, winding number on others) or ``pseudonormal`` (closed meshes only).
         ``libigl``: libigl's default signed distance ``(1 - 2w) d`` (gSDF's

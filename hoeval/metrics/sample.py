@@ -19,12 +19,12 @@ import numpy as np
 from hoeval.io import Mesh, Sample
 from hoeval.metrics.align import Similarity, scale_translation_icp
 from hoeval.metrics.conventions import Conventions
-from hoeval.metrics.inside import InsideTest
-from hoeval.metrics.nn import PointTree
 from hoeval.metrics.surface import NNDistances, nn_distances
 from hoeval.metrics.volume import IouSamples, iou_samples
 from hoprep.errors import HoprepError
-from hoprep.geometry._arrays import face_normals
+from hoprep.geometry import face_normals
+from hoprep.geometry.inside import InsideTest
+from hoprep.geometry.nn import PointTree
 from hoprep.geometry.sampling import sample_surface
 from hoprep.geometry.sdf import MeshDistance, winding_number
 from hoprep.seeding import rng_for
@@ -179,7 +179,7 @@ class SampleContext:
     def winding(self, who: str, part: str, points: np.ndarray) -> np.ndarray:
         """(N,) float64 generalised winding numbers of ``points`` on a mesh.
 
-        Exact integers on a closed mesh (:class:`~hoeval.metrics.inside.InsideTest`), libigl's
+        Exact integers on a closed mesh (:class:`~hoprep.geometry.inside.InsideTest`), libigl's
         fast winding number on an open one (whose first call on a predicted mesh also
         evaluates the IoU's queries, as :meth:`inside` does; the same numbers).
         """
@@ -226,7 +226,7 @@ class SampleContext:
     def inside(self, who: str, part: str, points: np.ndarray) -> np.ndarray:
         """(N,) bool: generalised winding number ``|w| >= 0.5`` of ``points`` on a mesh.
 
-        On a closed mesh the exact winding number of :class:`hoeval.metrics.inside.InsideTest`
+        On a closed mesh the exact winding number of :class:`hoprep.geometry.inside.InsideTest`
         (built once per mesh). On an open one libigl's fast winding number, which rebuilds
         its tree at every call (about 50 ms on a 20k-face mesh, 150 ms on 100k); a
         predicted mesh is tested by two families (contact and IoU), so the first call on an

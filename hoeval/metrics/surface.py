@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from hoeval.metrics.nn import PointTree
 from hoeval.metrics.registry import MetricSpec, register
+from hoprep.geometry.nn import PointTree
 
 __all__ = ["NNDistances", "nn_distances", "chamfer_cm2", "fscore", "fscore_curve",
            "chamfer_l1_mm", "normal_consistency", "evaluate_surface", "evaluate_surface_halo",

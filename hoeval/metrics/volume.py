@@ -3,7 +3,7 @@
 Points are drawn uniformly in the union of the two solids' bounding boxes; each is tested
 against both meshes with the generalised winding number (``|w| >= 0.5``: robust for open
 predictions and for GT meshes that are not watertight, as ShapeNet's often are; exact on
-closed meshes, :mod:`hoeval.metrics.inside`);
+closed meshes, :mod:`hoprep.geometry.inside`);
 ``IoU = |inside both| / |inside either|``.
 The draw is seeded per sample, so the estimate is reproducible; its standard error is about
 ``sqrt(IoU (1 - IoU) / n_union)``.
@@ -16,7 +16,7 @@ from typing import Callable
 
 import numba
 import numpy as np
-from hoprep.geometry._arrays import bounds
+from hoprep.geometry import bounds
 
 from hoeval.metrics.registry import MetricSpec, register
 

@@ -14,7 +14,7 @@ from typing import Sequence
 import numpy as np
 
 from hoprep.errors import InputError
-from hoprep.geometry._arrays import face_normals
+from hoprep.geometry import face_normals
 from hoprep.geometry.raycast import RayScene
 
 __all__ = ["View", "fit_view", "render", "HAND_RGB", "OBJ_RGB"]

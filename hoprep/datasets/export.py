@@ -24,7 +24,7 @@ import hoprep
 from hoprep import crop
 from hoprep.datasets.base import Dataset
 from hoprep.datasets.files import units_problem
-from hoprep.meshio import obj_bytes
+from hoprep.geometry.meshio import obj_bytes
 from hoprep.datasets.record import Record
 from hoprep.io import write_bytes_atomic, write_json_atomic
 from hoprep.layout import Layout, claim_shared, link_dataset, split_ids

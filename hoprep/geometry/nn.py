@@ -8,7 +8,7 @@ translation without rebuilding it, because for ``s > 0``
 (distances are scaled by ``s``, the ordering is unchanged).
 
 Queries are exact. When the queries are themselves a :class:`PointTree`'s points (every
-Chamfer match is), they are answered a leaf at a time (:mod:`hoeval.metrics._kdtree`), and
+Chamfer match is), they are answered a leaf at a time (:mod:`hoprep.geometry._kdtree`), and
 a previous match can be passed as a warm start (``init``): the ICP's next iteration moves
 every point a little, so last iteration's partner bounds the search tightly.
 """
@@ -19,7 +19,7 @@ from contextlib import nullcontext
 
 import numpy as np
 
-from hoeval.metrics import _kdtree
+from hoprep.geometry import _kdtree
 
 try:  # optional: without it, OpenMP libraries run on their default thread count
     from threadpoolctl import ThreadpoolController
