@@ -44,7 +44,7 @@ import trimesh
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_hoeval import object_mesh  # noqa: E402
 
-from hoeval.io import _read_plain_obj, _read_plain_ply  # noqa: E402
+from hoprep.geometry.meshio import _read_plain_obj, _read_plain_ply  # noqa: E402
 from hoeval.metrics.align import fit_matched  # noqa: E402
 from hoeval.metrics.contact import farthest_surface_distance  # noqa: E402
 from hoprep.geometry.nn import PointTree  # noqa: E402

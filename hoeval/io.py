@@ -19,17 +19,15 @@ those into per-item problems so that one bad file never stops a run.
 from __future__ import annotations
 
 import json
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numba
 import numpy as np
-import trimesh
 
-from hoprep.datasets.files import check_mesh, get_array, read_obj, require_file
+from hoprep.datasets.files import get_array
 from hoprep.errors import InputError
-from hoprep.geometry import bounds
+from hoprep.geometry import bounds, read_mesh
+from hoprep.io import require_file
 
 __all__ = ["Mesh", "Sample", "GtIndex", "find_gt_info", "read_gt_index", "load_mesh", "load_gt_sample",
            "load_prediction", "prediction_ids", "MESH_SUFFIXES", "MAX_EXTENT_M"]
@@ -176,230 +174,11 @@ def _annotations_by_id(annotations: list, path: Path) -> tuple[dict, dict]:
     return by_id, conflicts
 
 
-def _read_plain_obj(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
-    """Vertices and faces of an OBJ holding only ``v x y z`` then ``f a b c`` lines, else None.
-
-    That is what ``hoprep export-gt`` writes (hoprep.datasets.files.write_obj). A compiled
-    pass checks the layout line by line (a tag, exactly three fields of number characters,
-    every ``v`` line before the first ``f`` line), and a second one converts the numbers
-    (:func:`_parse_plain_obj`); a number it cannot convert exactly sends the file to numpy's
-    conversion, one call per section. About 4x faster than splitting the file into Python
-    tokens, which was 2.5x faster than trimesh's per-line regular expressions on a 100k-face
-    object, and the same numbers (correctly rounded decimal-to-double conversion, as
-    ``float()``). Anything else (normals,
-    texture coordinates, ``a/b/c`` faces, quads, comments, blank lines, negative indices,
-    CRLF line ends) returns None and goes to trimesh.
-    """
-    with open(path, "rb") as fh:
-        data = fh.read()
-    raw = np.frombuffer(data, dtype=np.uint8)
-    n_v, n_f, split = _plain_obj_layout(raw)
-    if n_v <= 0 or n_f <= 0:
-        return None
-    verts, faces, exact = _parse_plain_obj(raw, n_v, n_f)
-    if exact:
-        return (verts, faces) if faces.min() >= 0 else None
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # numpy warns (does not raise) on an unparsable field
-        try:
-            verts = np.fromstring(data[:split].replace(b"v", b" "), dtype=np.float64, sep=" ")
-            faces = np.fromstring(data[split:].replace(b"f", b" "), dtype=np.int64, sep=" ")
-        except (ValueError, DeprecationWarning):
-            return None
-    if len(verts) != 3 * n_v or len(faces) != 3 * n_f:
-        return None
-    faces = faces.reshape(-1, 3) - 1
-    return (verts.reshape(-1, 3), faces) if faces.min() >= 0 else None
-
-
-@numba.njit(cache=True)
-def _plain_obj_layout(data: np.ndarray) -> tuple[int, int, int]:
-    """``(vertex lines, face lines, byte offset of the first face line)``, or -1s.
-
-    Accepted: lines ``v F F F`` (F: characters of a decimal number) and then ``f I I I`` (I:
-    digits), fields separated by spaces, every line ended by a newline.
-    """
-    n, i = data.shape[0], 0
-    n_v = n_f = 0
-    split = -1
-    while i < n:
-        tag = data[i]
-        if tag == 118:                               # "v"
-            if n_f:
-                return -1, -1, -1                    # a vertex after the first face
-            n_v += 1
-        elif tag == 102:                             # "f"
-            if not n_f:
-                split = i
-            n_f += 1
-        else:
-            return -1, -1, -1
-        i += 1
-        fields = 0
-        while i < n and data[i] != 10:               # up to the newline
-            if data[i] != 32:
-                return -1, -1, -1
-            while i < n and data[i] == 32:
-                i += 1
-            if i >= n or data[i] == 10:
-                break                                # trailing spaces
-            fields += 1
-            while i < n and data[i] != 32 and data[i] != 10:
-                c = data[i]
-                digit = 48 <= c <= 57
-                if not (digit or (tag == 118 and (c == 46 or c == 43 or c == 45 or c == 101
-                                                  or c == 69))):      # . + - e E
-                    return -1, -1, -1
-                i += 1
-        if fields != 3 or i >= n:                    # three fields, and a newline
-            return -1, -1, -1
-        i += 1
-    return n_v, n_f, split
-
-
-# Powers of ten exactly representable in float64 (5**22 < 2**53).
-_EXACT_POW10 = np.array([float(10 ** k) for k in range(23)])
-
-
-@numba.njit(cache=True)
-def _parse_plain_obj(data: np.ndarray, n_v: int, n_f: int):
-    """Convert the fields of a file :func:`_plain_obj_layout` accepted: ``(verts, faces, exact)``.
-
-    A decimal ``[sign] digits [. digits] [(e|E) [sign] digits]`` with at most 15 significant
-    digits and a power of ten within 10**±22 is ``m * 10**k`` or ``m / 10**-k`` with both
-    operands exact doubles, so the one IEEE operation rounds correctly (Clinger's fast
-    path): the double ``float()`` would give. Any other field (more digits, a larger
-    exponent, a malformed number) returns ``exact = False``.
-    """
-    verts = np.empty((n_v, 3))
-    faces = np.empty((n_f, 3), dtype=np.int64)
-    n, i = data.shape[0], 0
-    for row in range(n_v + n_f):
-        i += 1                                       # the tag
-        for col in range(3):
-            while data[i] == 32:
-                i += 1
-            if row < n_v:
-                negative = data[i] == 45
-                if data[i] == 45 or data[i] == 43:
-                    i += 1
-                mantissa, digits, scale, seen_digit, seen_point = 0, 0, 0, False, False
-                while i < n and (48 <= data[i] <= 57 or data[i] == 46):
-                    if data[i] == 46:
-                        if seen_point:
-                            return verts, faces, False
-                        seen_point = True
-                    else:
-                        seen_digit = True
-                        if mantissa or data[i] != 48:
-                            digits += 1
-                            if digits > 15:
-                                return verts, faces, False
-                            mantissa = mantissa * 10 + (data[i] - 48)
-                        if seen_point:
-                            scale -= 1
-                    i += 1
-                if not seen_digit:
-                    return verts, faces, False
-                if i < n and (data[i] == 101 or data[i] == 69):
-                    i += 1
-                    exp_negative = data[i] == 45
-                    if data[i] == 45 or data[i] == 43:
-                        i += 1
-                    exponent, exp_digits = 0, 0
-                    while i < n and 48 <= data[i] <= 57:
-                        exponent = min(exponent * 10 + (data[i] - 48), 10000)
-                        exp_digits += 1
-                        i += 1
-                    if exp_digits == 0:
-                        return verts, faces, False
-                    scale += -exponent if exp_negative else exponent
-                if i < n and data[i] != 32 and data[i] != 10:
-                    return verts, faces, False       # e.g. a sign inside the number
-                if mantissa == 0:
-                    value = 0.0
-                elif scale >= 0:
-                    if scale > 22:
-                        return verts, faces, False
-                    value = float(mantissa) * _EXACT_POW10[scale]
-                else:
-                    if scale < -22:
-                        return verts, faces, False
-                    value = float(mantissa) / _EXACT_POW10[-scale]
-                verts[row, col] = -value if negative else value
-            else:
-                index = 0
-                while i < n and 48 <= data[i] <= 57:
-                    index = min(index * 10 + (data[i] - 48), 1 << 40)
-                    i += 1
-                faces[row - n_v, col] = index - 1
-        while data[i] != 10:                          # trailing spaces
-            i += 1
-        i += 1
-    return verts, faces, True
-
-
-_PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2",
-              "int16": "i2", "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4",
-              "uint": "u4", "uint32": "u4", "float": "f4", "float32": "f4", "double": "f8",
-              "float64": "f8"}
-
-
-def _read_plain_ply(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
-    """Vertices and faces of a binary PLY of triangles (what trimesh and gSDF write), else None.
-
-    Accepted: ``format binary_little_endian`` or ``binary_big_endian``, an ``element vertex``
-    of scalar properties including x, y and z, then an ``element face`` with the single
-    property ``list <count> <index> vertex_indices`` (or ``vertex_index``), every count 3,
-    and nothing after the faces. The arrays are read in place by numpy (about 10x faster
-    than trimesh's loader, which also hashes them). Anything else (ASCII, quads, more
-    elements, texture coordinates) returns None and goes to trimesh.
-    """
-    with open(path, "rb") as fh:
-        data = fh.read()
-    end = data.find(b"end_header\n")
-    if not data.startswith(b"ply\n") or end < 0:
-        return None
-    lines = data[:end].decode("ascii", "replace").split("\n")[1:]
-    order, elements = None, []
-    for line in lines:
-        words = line.split()
-        if not words or words[0] in ("comment", "obj_info"):
-            continue
-        if words[0] == "format" and len(words) == 3:
-            order = {"binary_little_endian": "<", "binary_big_endian": ">"}.get(words[1])
-        elif words[0] == "element" and len(words) == 3 and words[2].isdigit():
-            elements.append((words[1], int(words[2]), []))
-        elif words[0] == "property" and elements:
-            elements[-1][2].append(words[1:])
-        else:
-            return None
-    if order is None or [e[0] for e in elements] != ["vertex", "face"]:
-        return None
-    (_, n_v, v_props), (_, n_f, f_props) = elements
-    try:
-        v_dtype = np.dtype([(name, order + _PLY_TYPES[kind]) for kind, name in v_props])
-        (kind, count_t, index_t, name), = f_props
-        if kind != "list" or name not in ("vertex_indices", "vertex_index"):
-            return None
-        f_dtype = np.dtype([("n", order + _PLY_TYPES[count_t]),
-                            ("i", order + _PLY_TYPES[index_t], 3)])
-    except (KeyError, TypeError, ValueError):  # unknown type, a list vertex property, ...
-        return None
-    body = end + len(b"end_header\n")
-    if not {"x", "y", "z"} <= set(v_dtype.names) or n_v == 0 or n_f == 0 \
-            or len(data) != body + n_v * v_dtype.itemsize + n_f * f_dtype.itemsize:
-        return None
-    vertex = np.frombuffer(data, v_dtype, n_v, body)
-    face = np.frombuffer(data, f_dtype, n_f, body + n_v * v_dtype.itemsize)
-    if not np.all(face["n"] == 3):
-        return None
-    verts = np.stack([vertex["x"], vertex["y"], vertex["z"]], axis=1).astype(np.float64)
-    return verts, face["i"].astype(np.int64)
-
-
 def load_mesh(path: str | Path, max_extent_m: float = MAX_EXTENT_M) -> Mesh:
     """Load a triangle mesh (``.ply``, ``.obj``, ``.glb``; a scene is merged into one mesh).
+
+    Read by :func:`hoprep.geometry.read_mesh` (the file's vertices, not merged, not
+    reordered), then checked for units.
 
     Raises
     ------
@@ -407,27 +186,7 @@ def load_mesh(path: str | Path, max_extent_m: float = MAX_EXTENT_M) -> Mesh:
         Missing, unreadable or empty file, non-finite vertices, bad faces, or a bounding box
         larger than ``max_extent_m`` (a mesh in millimetres).
     """
-    path = require_file(path)
-    try:
-        plain = {".obj": _read_plain_obj, ".ply": _read_plain_ply}.get(
-            path.suffix.lower(), lambda _: None)(path)
-        if plain is not None:
-            verts, faces = plain
-        elif path.suffix.lower() == ".obj":
-            # hoprep's OBJ reader: the file's v/f records in order, any text encoding (trimesh
-            # guesses the encoding of a non-UTF-8 file with an optional package)
-            verts, faces = read_obj(path)
-        else:
-            # process=False / maintain_order: the file's vertices, not merged, not reordered.
-            tm = trimesh.load(path, force="mesh", process=False, maintain_order=True)
-            verts, faces = np.asarray(tm.vertices), np.asarray(tm.faces)
-    except InputError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - trimesh raises many types on bad files
-        raise InputError(path, f"not a readable mesh ({type(exc).__name__}: {exc})") from exc
-    if len(verts) == 0 or len(faces) == 0:
-        raise InputError(path, "mesh is empty (no vertices or no faces)")
-    verts, faces = check_mesh(verts, faces, path)
+    verts, faces = read_mesh(path)
     lo, hi = bounds(verts)
     extent = float(np.max(hi - lo))
     if extent > max_extent_m:

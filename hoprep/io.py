@@ -1,5 +1,8 @@
 """Atomic file output: write to a temporary file in the same directory, then rename.
 
+(And the one check that an input file exists, :func:`require_file`, whose error every
+reader of the toolkit raises.)
+
 A run that is killed half-way never leaves a half-written file behind, and a file that
 already exists is only replaced once its successor is complete. A file that cannot be written
 (no space left, read-only file system) raises :class:`hoprep.errors.OutputError` naming it, and
@@ -22,7 +25,7 @@ from typing import Any, Iterator, Mapping
 
 import numpy as np
 
-from hoprep.errors import OutputError
+from hoprep.errors import InputError, OutputError
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -110,6 +113,14 @@ def write_files_atomic(contents: Mapping[str | Path, bytes | str]) -> None:
         raise
     for tmp, path in temps:
         os.replace(tmp, path)
+
+
+def require_file(path: str | Path) -> Path:
+    """Return ``path`` as a Path, or raise ``InputError(path, "file not found")``."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "file not found")
+    return path
 
 
 def check_writable(directory: str | Path) -> Path:

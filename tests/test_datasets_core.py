@@ -16,9 +16,8 @@ from hoprep.datasets.files import (
     get_array,
     load_npz,
     load_pickle_dict,
-    read_obj,
 )
-from hoprep.geometry.meshio import write_obj
+from hoprep.geometry.meshio import read_obj, write_obj
 from hoprep.datasets.transforms import (
     CAM_FLIP,
     apply_transform,

@@ -14,7 +14,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from hoprep.datasets import open_dataset
-from hoprep.datasets.files import read_obj
+from hoprep.geometry.meshio import read_obj
 from hoprep.datasets.record import record_arrays
 from hoprep.datasets.transforms import apply_transform, box_corners
 from hoprep.errors import InputError

@@ -13,7 +13,7 @@ from cli.hoprep_main import main
 from hoprep.crop import project
 from hoprep.datasets import open_dataset
 from hoprep.datasets.export import build_annotation
-from hoprep.datasets.files import read_obj
+from hoprep.geometry.meshio import read_obj
 
 ANN_KEYS = {"id", "image_id", "file_name", "bbox", "fx", "fy", "cx", "cy", "hand_joints_3d",
             "hand_joints_2d", "hand_poses", "hand_shapes", "hand_trans", "hand_side",

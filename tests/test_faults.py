@@ -31,7 +31,7 @@ from hoeval.report import build_leaderboard, load_run
 from hoeval.score import score
 from hoprep.datasets import open_dataset
 from hoprep.datasets.export import export_ground_truth
-from hoprep.datasets.files import read_obj
+from hoprep.geometry.meshio import read_obj
 from hoprep.errors import InputError, OutputError, UnsafePickleError
 from hoprep.io import atomic_path
 from hoprep.pipeline import CheckOptions, build_sdf_samples, output_paths

@@ -158,7 +158,7 @@ def test_unusable_prediction_dir_is_one_line_exit_1(broken, tmp_path, capsys, ma
 def test_plain_obj_reader_equals_trimesh(tmp_path):
     import trimesh
 
-    from hoeval.io import _read_plain_obj
+    from hoprep.geometry.meshio import _read_plain_obj
     from hoprep.geometry.meshio import write_obj
     verts, faces = obj_mesh(2)
     write_obj(tmp_path / "plain.obj", verts, faces)            # what export-gt writes
@@ -197,7 +197,7 @@ def test_plain_obj_reader_equals_trimesh(tmp_path):
 def test_binary_ply_reader_equals_trimesh(tmp_path):
     import trimesh
 
-    from hoeval.io import _read_plain_ply
+    from hoprep.geometry.meshio import _read_plain_ply
     verts, faces = obj_mesh(2)
     tm = trimesh.Trimesh(verts, faces, process=False)
     cases = {"float": trimesh.exchange.ply.export_ply(tm),                 # what gSDF writes
@@ -243,7 +243,7 @@ def test_binary_ply_reader_equals_trimesh(tmp_path):
 
 
 def test_plain_obj_numbers_convert_like_float(tmp_path):
-    from hoeval.io import _parse_plain_obj, _plain_obj_layout, _read_plain_obj
+    from hoprep.geometry.meshio import _parse_plain_obj, _plain_obj_layout, _read_plain_obj
     rng = np.random.default_rng(6)
     fields = []
     for _ in range(3000):

@@ -16,7 +16,7 @@ import numpy as np
 
 from hoprep.datasets import _hands
 from hoprep.datasets.base import Dataset, SampleSkipped, read_split_file, register
-from hoprep.datasets.files import check_image, get_array, load_npz, load_yaml, read_obj
+from hoprep.datasets.files import check_image, get_array, load_npz, load_yaml
 from hoprep.datasets.record import Record
 from hoprep.datasets.transforms import (
     apply_transform,
@@ -26,6 +26,7 @@ from hoprep.datasets.transforms import (
     polar_rotation,
 )
 from hoprep.errors import HoprepError, InputError
+from hoprep.geometry.meshio import read_obj
 
 SUBJECTS = ("20200709-subject-01", "20200813-subject-02", "20200820-subject-03",
             "20200903-subject-04", "20200908-subject-05", "20200918-subject-06",

@@ -7,7 +7,6 @@ of one-line message (``<path>: <problem>``) and the batch can skip the sample.
 
 from __future__ import annotations
 
-import re
 import zipfile
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -16,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from hoprep.errors import InputError
-from hoprep.geometry._arrays import as_mesh, face_normals
+from hoprep.io import require_file
 from hoprep.safe_pickle import restricted_load
 
 
@@ -53,14 +52,6 @@ def screen_ids(ids: Iterable[str], source: str | Path,
                 refused[i] = (f"{source}: ids {', '.join(map(repr, group))} all give the "
                               f"integer index {k} (image ids must be distinct)")
     return [i for i in ids if i not in refused], refused
-
-
-def require_file(path: str | Path) -> Path:
-    """Return ``path`` as a Path, or raise ``InputError(path, "file not found")``."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "file not found")
-    return path
 
 
 def load_pickle_dict(path: str | Path) -> dict:
@@ -122,27 +113,6 @@ def get_array(data: dict, key: str, shape: tuple, path: str | Path, dtype=np.flo
     return arr
 
 
-# Below this share of its bounding box's squared extent, a mesh's area is rounding noise: a
-# collinear mesh stored in float32 has ~1e-5 of it; real hands and objects have ~1, a 1 mm
-# thin 10 cm blade 1e-2.
-_MIN_AREA_RATIO = 1e-4
-
-
-def check_mesh(vertices, faces, path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices (V, 3) float64 and faces (F, 3) int64 after checking them; errors name ``path``.
-
-    A mesh without surface (every face degenerate: collinear or repeated vertices) is refused
-    here, where the file is known, rather than failing later in sampling or distances.
-    """
-    try:
-        v, f = as_mesh(vertices, faces, name="mesh")
-    except InputError as exc:
-        raise InputError(path, exc.problem) from exc
-    if len(f) and not float(face_normals(v, f)[1].sum()) > _MIN_AREA_RATIO * float(np.ptp(v, axis=0).max()) ** 2:
-        raise InputError(path, "mesh has zero surface area (every face is degenerate, up to rounding)")
-    return v, f
-
-
 def units_problem(record, max_extent_m: float) -> str | None:
     """Why ``record``'s meshes are not in metres (a mesh wider than ``max_extent_m``), or None.
 
@@ -155,82 +125,6 @@ def units_problem(record, max_extent_m: float) -> str | None:
             return (f"{record.id}: {mesh} mesh is {extent:.1f} m wide: wrong units? (millimetres "
                     "instead of metres; meshes must be in metres)")
     return None
-
-
-def read_obj(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """Read the geometry of a Wavefront OBJ file, keeping the file's vertex order.
-
-    Only ``v`` and ``f`` records are used (texture coordinates, normals, groups and materials
-    are ignored); polygons are fan-triangulated and negative (relative) indices resolved.
-    A dedicated reader rather than ``trimesh.load`` because trimesh may split or reorder
-    vertices at texture seams, and the readers must return the file's vertices exactly.
-
-    Returns
-    -------
-    vertices : (V, 3) float64
-    faces : (F, 3) int64, 0-based
-
-    Raises
-    ------
-    InputError
-        Missing or unreadable file, malformed record, no faces, non-finite vertices, or
-        faces indexing missing vertices.
-    """
-    path = require_file(path)
-    try:
-        text = path.read_text(encoding="utf-8", errors="replace")
-    except OSError as exc:
-        raise InputError(path, f"cannot read file ({exc})") from exc
-    lines = text.splitlines()
-    v_lines = [line[2:] for line in lines if line.startswith("v ")]
-    try:
-        v = np.array(" ".join(v_lines).split(), dtype=np.float64)
-        if v.size != 3 * len(v_lines):  # some records carry a w or colours: keep x y z
-            v = np.array([line.split()[:3] for line in v_lines], dtype=np.float64)
-        v = v.reshape(-1, 3)
-    except ValueError as exc:
-        raise InputError(path, "malformed vertex record (expected 3 coordinates)") from exc
-    faces = _triangles_fast(text, lines)
-    if faces is None:
-        faces = _faces_general(lines, path)
-    return check_mesh(v, faces, path)
-
-
-_TRIANGLE_RECORD = re.compile(r"^f +\S+ +\S+ +\S+ *$", re.MULTILINE)
-
-
-def _triangles_fast(text: str, lines: list[str]) -> np.ndarray | None:
-    """Faces of a file whose ``f`` records are all triangles with positive indices, parsed
-    with one regex and one conversion instead of a Python loop per line; None otherwise."""
-    f_lines = [line[2:] for line in lines if line.startswith("f ")]
-    if len(_TRIANGLE_RECORD.findall(text)) != len(f_lines):
-        return None
-    tokens = re.sub(r"/\S*", "", " ".join(f_lines)).split()
-    try:
-        idx = np.array(tokens, dtype=np.int64)
-    except ValueError:
-        return None
-    if idx.size != 3 * len(f_lines) or (idx.size and idx.min() < 1):
-        return None
-    return idx.reshape(-1, 3) - 1
-
-
-def _faces_general(lines: list[str], path: Path) -> np.ndarray:
-    """Faces of any OBJ: polygons fan-triangulated, negative indices resolved, line by line."""
-    faces: list[list[int]] = []
-    n_verts = 0
-    for lineno, line in enumerate(lines, start=1):
-        if line.startswith("v "):
-            n_verts += 1
-        elif line.startswith("f "):
-            try:
-                idx = [int(tok.split("/", 1)[0]) for tok in line.split()[1:]]
-            except ValueError as exc:
-                raise InputError(path, f"line {lineno}: malformed face record") from exc
-            # OBJ indices are 1-based; negative ones count back from the last vertex read.
-            idx = [i - 1 if i > 0 else n_verts + i for i in idx]
-            faces.extend([idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1))
-    return np.array(faces, dtype=np.int64).reshape(-1, 3)
 
 
 def check_image(path: str | Path) -> tuple[int, int]:

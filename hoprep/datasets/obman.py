@@ -19,11 +19,9 @@ from hoprep.datasets.base import Dataset, read_split_file, register
 from hoprep.datasets.files import (
     as_str,
     check_image,
-    check_mesh,
     get_array,
     list_stems,
     load_pickle_dict,
-    read_obj,
 )
 from hoprep.datasets.record import Record
 from hoprep.datasets.transforms import (
@@ -36,6 +34,7 @@ from hoprep.datasets.transforms import (
     rotation_to_axis_angle,
 )
 from hoprep.errors import InputError
+from hoprep.geometry.meshio import check_arrays, read_obj
 from hoprep.mano.provenance import PROVENANCE_KEY
 
 #: ObMan's renderer camera: 60 mm lens, 32 mm sensor, 256 x 256 pixels (docs/datasets-format.md#obman-camera).
@@ -229,7 +228,7 @@ class ObManDataset(Dataset):
         if cache.is_file():
             data = load_pickle_dict(cache)
             verts = get_array(data, "vertices", (-1, 3), cache)
-            mesh = check_mesh(verts, get_array(data, "faces", (-1, 3), cache, dtype=np.int64), cache)
+            mesh = check_arrays(verts, get_array(data, "faces", (-1, 3), cache, dtype=np.int64), cache)
         else:
             mesh = read_obj(obj_path)
         self._meshes[obj_path] = mesh

@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from hoprep.datasets.files import check_mesh
 from hoprep.errors import InputError
+from hoprep.geometry.meshio import check_arrays
 
 HAND_SIDES = ("right", "left")
 
@@ -115,8 +115,8 @@ class Record:
             raise InputError(path, f"hand_trans has shape {self.hand_trans.shape}, expected (3,)")
         if self.hand_side not in HAND_SIDES:
             raise InputError(path, f"hand side {self.hand_side!r} is not one of {HAND_SIDES}")
-        check_mesh(self.hand_verts, self.hand_faces, path)
-        check_mesh(self.obj_verts, self.obj_faces, path)
+        check_arrays(self.hand_verts, self.hand_faces, path)
+        check_arrays(self.obj_verts, self.obj_faces, path)
         for name in ("joints_3d", "joints_2d", "hand_pose", "hand_shape", "obj_transform", "cam_K"):
             if not np.isfinite(getattr(self, name)).all():
                 raise InputError(path, f"{name} contains NaN or infinite values")

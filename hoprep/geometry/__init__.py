@@ -10,8 +10,8 @@ that uses a mesh check.
 
 Modules:
 
-- :mod:`hoprep.geometry.meshio`: :func:`read_mesh`, :func:`read_obj`, :func:`read_ply`
-  (one reader for every OBJ and PLY file of the toolkit), :func:`obj_bytes`,
+- :mod:`hoprep.geometry.meshio`: :func:`read_mesh`, :func:`read_obj` (one reader for every
+  OBJ and PLY file of the toolkit), :func:`obj_bytes`,
   :func:`write_obj`, :func:`check_arrays` (the checks every reader applies).
 - :mod:`hoprep.geometry.raycast`: :class:`RayScene`, first hits against one or several meshes
   (Embree, float32 inside, float64 ray parameter out).
@@ -41,7 +41,8 @@ import importlib
 _WHERE = {
     **dict.fromkeys(["as_mesh", "as_points", "bounds", "face_normals"], "_arrays"),
     "TriangleTable": "_triangle",
-    **dict.fromkeys(["obj_bytes", "write_obj"], "meshio"),
+    **dict.fromkeys(["check_arrays", "obj_bytes", "read_mesh", "read_obj", "write_obj"],
+                   "meshio"),
     **dict.fromkeys(["RayHits", "RayScene"], "raycast"),
     **dict.fromkeys(["HYBRID", "PSEUDONORMAL", "WINDING_NUMBER",
                      "MeshDistance", "SignedDistance", "contains", "signed_distance",
