@@ -83,7 +83,7 @@ def score_sample(id: str, gt: Sample, pred: Sample, conventions: Conventions,
         that failed on available inputs.
     """
     families = families if families is not None else select(None)
-    ctx = SampleContext(id, gt, pred, conventions, [f.name for f in families])
+    ctx = SampleContext(id, gt, pred, conventions)
     values: dict[str, float] = {}
     with one_thread():
         for family in families:

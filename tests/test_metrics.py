@@ -10,7 +10,7 @@ import trimesh
 
 import doctest
 
-from hoeval.metrics import aggregate, align, contact, joints, nn, objpose, surface, volume
+from hoeval.metrics import aggregate, align, contact, joints, objpose, surface, volume
 from hoeval.metrics import metric_specs, select
 from hoeval.metrics.aggregate import summarize
 from hoeval.metrics.align import scale_translation_icp
@@ -18,12 +18,13 @@ from hoeval.metrics.contact import (aabb_intersection_grid, contact_measures, in
                                     intersection_volume_m3, min_signed_distance,
                                     penetration_depth_m)
 from hoeval.metrics.joints import joint_errors_m, pck_auc, procrustes_errors_m
-from hoprep.geometry.nn import PointTree
 from hoeval.metrics.objpose import center_error_m, corner_error_m
 from hoeval.metrics.surface import (chamfer_cm2, chamfer_l1_mm, fscore, nn_distances,
                                     normal_consistency)
 from hoeval.metrics.volume import volumetric_iou
 from hoprep.errors import HoprepError
+from hoprep.geometry import nn
+from hoprep.geometry.nn import PointTree
 from hoprep.geometry.sdf import MeshDistance
 
 

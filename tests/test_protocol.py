@@ -213,9 +213,10 @@ def test_gsdf_scores_equal_with_one_or_two_workers(tmp_path):
     assert one.summary["protocol"] == "gsdf"
 
 
-def test_gsdf_on_open_meshes_shares_the_iou_queries_without_changing_numbers():
+def test_gsdf_on_open_meshes_contact_and_iou_together_give_the_numbers_alone():
     # An open object (a tenth of its faces removed) and an open hand: libigl's fast winding
-    # number. Contact first (sharing the IoU queries) or the IoU alone: the same IoU.
+    # number, built once per mesh and asked by both families. Contact and IoU together or the
+    # IoU alone: the same IoU.
     hand = _box([0.0, 0.0, 0.5], [0.04, 0.04, 0.54], subdivisions=3)
     obj = _box([0.03, 0.01, 0.51], [0.08, 0.03, 0.53], subdivisions=3)
     open_obj = Mesh(obj.vertices, obj.faces[: int(0.9 * len(obj.faces))])

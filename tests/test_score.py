@@ -273,7 +273,7 @@ def test_shared_winding_queries_give_the_same_numbers():
     from hoeval.metrics import select
     from hoeval.metrics.sample import SampleContext
     from hoeval.score import score_sample
-    from hoprep.geometry.sdf import contains
+    from hoprep.geometry.sdf import contains, winding_number
     gt, pred = Sample(), Sample()
     gt.hand, gt.obj = Mesh(*hand_mesh()), Mesh(*obj_mesh())
     s, t = 1.05, np.array([0.002, 0.001, -0.003])
@@ -293,8 +293,8 @@ def test_shared_winding_queries_give_the_same_numbers():
     for pts in (probe, queries):
         assert np.array_equal(ctx.inside("pred", "obj", pts),
                               contains(pred.obj.vertices, pred.obj.faces, pts))
-    # An open predicted object: libigl's test, whose first call also evaluates and keeps the
-    # IoU's set; contact and IoU together give the numbers they give alone.
+    # An open predicted object: libigl's fast winding number, its hierarchy built once per
+    # mesh; contact and IoU together give the numbers they give alone.
     pred.obj = Mesh(pred.obj.vertices, pred.obj.faces[4:])
     together, _ = score_sample("x", gt, pred, CONV)
     alone = {**score_sample("x", gt, pred, CONV, select(["contact"]))[0],
@@ -305,6 +305,9 @@ def test_shared_winding_queries_give_the_same_numbers():
     queries = ctx.iou_samples("obj").pred_query
     assert np.array_equal(ctx.inside("pred", "obj", probe),
                           contains(pred.obj.vertices, pred.obj.faces, probe))
-    kept = ctx.inside("pred", "obj", queries)
-    assert kept is ctx.inside("pred", "obj", queries)
-    assert np.array_equal(kept, contains(pred.obj.vertices, pred.obj.faces, queries))
+    fast = ctx.inside_test("pred", "obj")._fast
+    assert np.array_equal(ctx.inside("pred", "obj", queries),
+                          contains(pred.obj.vertices, pred.obj.faces, queries))
+    assert fast is not None and ctx.inside_test("pred", "obj")._fast is fast  # built once
+    assert np.array_equal(ctx.winding("pred", "obj", queries),
+                          winding_number(pred.obj.vertices, pred.obj.faces, queries))

@@ -26,7 +26,7 @@ from hoprep.geometry import face_normals
 from hoprep.geometry.inside import InsideTest
 from hoprep.geometry.nn import PointTree
 from hoprep.geometry.sampling import sample_surface
-from hoprep.geometry.sdf import MeshDistance, winding_number
+from hoprep.geometry.sdf import MeshDistance
 from hoprep.seeding import rng_for
 
 __all__ = ["Unavailable", "Surface", "SampleContext", "sample_points"]
@@ -79,18 +79,13 @@ class SampleContext:
     id : str
     gt, pred : hoeval.io.Sample
     conventions : Conventions
-    families : iterable of str or None
-        Names of the families that will run (None: all); a step shared with a family that
-        will not run is not prepared for it.
     """
 
-    def __init__(self, id: str, gt: Sample, pred: Sample, conventions: Conventions,
-                 families: Iterable[str] | None = None):
+    def __init__(self, id: str, gt: Sample, pred: Sample, conventions: Conventions):
         self.id = id
         self.gt = gt
         self.pred = pred
         self.conv = conventions
-        self._with_iou = families is None or "iou" in families
         self.reasons: list[str] = []
         #: Per-part curves left by families for the summary (``{"hand": (K,) array}``).
         self.curves: dict[str, np.ndarray] = {}
@@ -179,22 +174,10 @@ class SampleContext:
     def winding(self, who: str, part: str, points: np.ndarray) -> np.ndarray:
         """(N,) float64 generalised winding numbers of ``points`` on a mesh.
 
-        Exact integers on a closed mesh (:class:`~hoprep.geometry.inside.InsideTest`), libigl's
-        fast winding number on an open one (whose first call on a predicted mesh also
-        evaluates the IoU's queries, as :meth:`inside` does; the same numbers).
+        Exact integers on a closed mesh, libigl's fast winding number (its hierarchy built
+        once per mesh) on an open one: :meth:`hoprep.geometry.inside.InsideTest.winding`.
         """
-        test = self.inside_test(who, part)
-        if test.exact:
-            return test.winding_number(points).astype(np.float64)
-        mesh = self.mesh(who, part)
-        # As in inside(): the first call on an open predicted mesh also answers the IoU's
-        # queries (libigl rebuilds its tree at every call), kept for the IoU family.
-        extra = self._iou_queries(who, part) if ("inside", who, part) not in self._cache else None
-        queries = points if extra is None or extra is points else np.concatenate([points, extra])
-        w = np.asarray(winding_number(mesh.vertices, mesh.faces, queries), dtype=np.float64)
-        if queries is not points:
-            self._cache[("inside", who, part)] = (extra, np.abs(w[len(points):]) >= 0.5)
-        return w[:len(points)]
+        return self.inside_test(who, part).winding(points)
 
     def distances(self, part: str) -> NNDistances:
         """Both-way nearest neighbours between GT and aligned predicted surface of ``part``."""
@@ -226,25 +209,10 @@ class SampleContext:
     def inside(self, who: str, part: str, points: np.ndarray) -> np.ndarray:
         """(N,) bool: generalised winding number ``|w| >= 0.5`` of ``points`` on a mesh.
 
-        On a closed mesh the exact winding number of :class:`hoprep.geometry.inside.InsideTest`
-        (built once per mesh). On an open one libigl's fast winding number, which rebuilds
-        its tree at every call (about 50 ms on a 20k-face mesh, 150 ms on 100k); a
-        predicted mesh is tested by two families (contact and IoU), so the first call on an
-        open predicted mesh also evaluates that mesh's IoU samples and keeps them for the IoU
-        family. The numbers are the same as from separate calls.
+        The mesh's :class:`hoprep.geometry.inside.InsideTest`, built once per mesh: the exact
+        winding number on a closed mesh, libigl's fast winding number on an open one.
         """
-        test = self.inside_test(who, part)
-        if test.exact:
-            return test(points)
-        kept = self._cache.get(("inside", who, part))
-        if kept is not None and kept[0] is points:
-            return kept[1]
-        extra = self._iou_queries(who, part) if kept is None else None
-        if extra is None or extra is points:
-            return test(points)
-        result = test(np.concatenate([points, extra]))
-        self._cache[("inside", who, part)] = (extra, result[len(points):])
-        return result[:len(points)]
+        return self.inside_test(who, part)(points)
 
     def iou_inside(self, who: str, part: str, points: np.ndarray) -> np.ndarray:
         """(N,) bool: the IoU's inside test of the ``iou_inside`` convention.
@@ -259,15 +227,6 @@ class SampleContext:
         if self.conv.iou_inside == "parity" and test.exact:
             return test.winding_number(points) % 2 != 0
         return self.inside(who, part, points)
-
-    def _iou_queries(self, who: str, part: str) -> np.ndarray | None:
-        """The predicted mesh's IoU queries, when the IoU family will ask for them."""
-        if who != "pred" or not self._with_iou:
-            return None
-        try:
-            return self.iou_samples(part).pred_query
-        except (Unavailable, ValueError, HoprepError):
-            return None  # the IoU family meets (and reports) the same problem itself
 
     def surface_distance_bound(self, who: str, part: str, points: np.ndarray) -> np.ndarray:
         """(N,) upper bounds of the points' distances to a mesh's surface, metres.

@@ -18,13 +18,15 @@ Points exactly on the surface (``w = 1/2`` in theory) count as inside when the s
 at or above them along z.
 
 Meshes that are not closed (open predictions, ShapeNet objects with holes) go to libigl's
-fast winding number (:func:`hoprep.geometry.sdf.contains`), which approximates ``w`` away
-from 0 and 1 too. On closed meshes the two agree except within libigl's approximation error
-of the surface (docs/hoeval-score.md).
+fast winding number (:class:`hoprep.geometry.sdf.FastWindingNumber`, its hierarchy built
+once per mesh, on the first query), which approximates ``w`` away from 0 and 1 too. On
+closed meshes the two agree except within libigl's approximation error of the surface
+(docs/hoeval-score.md).
 
 Speed (docs/benchmarks.md, ``bench/bench_hoeval.py``): on a 100k-face marching-cubes mesh
-and 20,000 points, building and querying take a few milliseconds where libigl's fast
-winding number (whose Python binding rebuilds its tree at every call) takes about 100.
+and 20,000 points, building and querying take a few milliseconds where libigl's one-shot
+fast winding number (``igl.fast_winding_number``, which rebuilds its tree at every call)
+takes about 100.
 """
 
 from __future__ import annotations
@@ -32,8 +34,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from hoprep.geometry.sdf import contains as fast_winding_contains
-from hoprep.geometry._arrays import bounds
+from hoprep.geometry._arrays import as_mesh, as_points, bounds
+from hoprep.geometry.sdf import FastWindingNumber, _inside
 
 __all__ = ["InsideTest", "is_closed"]
 
@@ -224,7 +226,8 @@ class InsideTest:
     ----------
     exact : bool
         True for a closed mesh (:func:`is_closed`): the winding number is the exact signed
-        crossing count. False: libigl's fast winding number at each call.
+        crossing count. False: libigl's fast winding number (:class:`FastWindingNumber`,
+        built on the first call and kept).
 
     Examples
     --------
@@ -239,6 +242,7 @@ class InsideTest:
         self.vertices = np.ascontiguousarray(vertices, dtype=np.float64)
         self.faces = np.ascontiguousarray(faces, dtype=np.int64)
         self.exact = is_closed(self.vertices, self.faces)
+        self._fast = None  # the open mesh's FastWindingNumber, built on the first query
         if self.exact:
             self._grid = self._make_grid()
 
@@ -272,6 +276,18 @@ class InsideTest:
         pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         return _crossings(self.vertices, self.faces, *self._grid, pts)
 
+    def winding(self, points: np.ndarray) -> np.ndarray:
+        """(N,) float64 generalised winding numbers: exact integers on a closed mesh, libigl's
+        fast winding number on an open one."""
+        pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        if self.exact:
+            return self.winding_number(pts).astype(np.float64)
+        if len(pts) == 0:
+            return np.zeros(0)
+        if self._fast is None:
+            self._fast = FastWindingNumber(*as_mesh(self.vertices, self.faces))
+        return self._fast(as_points(pts))
+
     def __call__(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: inside (``|w| >= 0.5``)."""
         pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
@@ -279,4 +295,4 @@ class InsideTest:
             return np.zeros(0, dtype=bool)
         if self.exact:
             return self.winding_number(pts) != 0
-        return fast_winding_contains(self.vertices, self.faces, pts)
+        return _inside(self.winding(pts))

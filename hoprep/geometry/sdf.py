@@ -34,8 +34,8 @@ from hoprep.geometry._arrays import as_mesh, as_points, bounds
 from hoprep.geometry._fcpw import primitive_indices
 from hoprep.geometry._triangle import TriangleTable
 
-__all__ = ["HYBRID", "PSEUDONORMAL", "WINDING_NUMBER", "MeshDistance", "SignedDistance",
-           "contains", "signed_distance", "winding_number"]
+__all__ = ["HYBRID", "PSEUDONORMAL", "WINDING_NUMBER", "FastWindingNumber", "MeshDistance",
+           "SignedDistance", "contains", "signed_distance", "winding_number"]
 
 PSEUDONORMAL = "pseudonormal"
 WINDING_NUMBER = "winding-number"
@@ -244,7 +244,7 @@ class MeshDistance:
         if len(pts) == 0:
             return np.zeros(0)
         if self._winding is None:
-            self._winding = _FastWinding(self.vertices, self.faces)
+            self._winding = FastWindingNumber(self.vertices, self.faces)
         return self._winding(pts)
 
     def contains(self, points) -> np.ndarray:
@@ -264,12 +264,22 @@ class MeshDistance:
         return side > 0
 
 
-class _FastWinding:
+class FastWindingNumber:
     """libigl's fast winding number with its hierarchy built once for many queries.
 
-    Same values as ``igl.fast_winding_number(vertices, faces, points)``, which rebuilds the
-    hierarchy on every call (1.4 ms on the 1552-face hand, 25 ms at 20k faces); libigl
-    builds without ``FastWindingNumberBVH`` fall back to that call.
+    The one cached winding-number structure of the toolkit (:class:`MeshDistance` and
+    :class:`hoprep.geometry.inside.InsideTest` hold one). Same values as
+    ``igl.fast_winding_number(vertices, faces, points)``, bit for bit and whatever the batch
+    of points, which rebuilds the hierarchy on every call (1.4 ms on the 1552-face hand, 25 ms
+    at 20k faces); libigl builds without ``FastWindingNumberBVH`` fall back to that call.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float64, C-contiguous
+    faces : (F, 3) int64, C-contiguous
+        As :func:`hoprep.geometry.as_mesh` returns them.
+
+    Call it with (N, 3) float64 points: (N,) float64 winding numbers, ~1 inside, ~0 outside.
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
