@@ -6,7 +6,8 @@ objects; the stage needs one ``primitive_index`` per query point. Two ways to re
 - ``attribute``: one ``primitive_index`` attribute per result (``np.fromiter``), the
   binding's documented interface;
 - ``ctypes``: the indices read from the result vector's memory at a probed offset
-  (``hoprep.geometry._fcpw``, where that module exists).
+  (``hoprep.geometry._fcpw``, removed after this measurement, docs/benchmarks.md: at
+  commit ae1c923 the script compares both).
 
 Generates a synthetic ObMan-layout split (the MANO stand-in), prepares each pair as the
 pipeline does (checks, normalisation, 20,000 surface and near-surface points per mesh) and

@@ -7,7 +7,6 @@ import pytest
 import trimesh
 
 from hoprep.errors import InputError
-from hoprep.geometry import _fcpw
 from hoprep.geometry._triangle import EDGE, FACE, VERTEX, closest_point_on_triangles
 from hoprep.geometry.sdf import (
     HYBRID,
@@ -273,18 +272,6 @@ def test_closest_point_on_random_and_degenerate_triangles():
         assert (np.linalg.norm(closest[on] - e, axis=1) > 0).all()
     assert {FACE, *VERTEX, *EDGE} <= set(region[300:].tolist())
     assert not (region[:300] == FACE).any()  # no interior to a zero-area triangle
-
-
-def test_fcpw_results_read_from_memory_match_their_attributes(monkeypatch):
-    v, f = _blob(subdiv=3)
-    pts = _near_surface(v, f, 9000, np.random.default_rng(13), 0.01)
-    md = MeshDistance(v, f)
-    assert _fcpw._hit_layout() is not None  # the fast path is in use with this fcpw
-    fast = md.signed_distance(pts)
-    monkeypatch.setattr(_fcpw, "_LAYOUT", [None])  # force the attribute path
-    slow = md.signed_distance(pts)
-    np.testing.assert_array_equal(fast.face, slow.face)
-    np.testing.assert_array_equal(fast.distance, slow.distance)
 
 
 def test_cached_winding_number_matches_the_one_shot_call():

@@ -5,7 +5,8 @@ Method (chosen by measurement, see docs/geometry.md):
 1. closest triangle: fcpw's vectorised BVH query (float32, on coordinates centred on the
    mesh so that float32 spacing stays small), on the points sorted along a Morton curve,
    in one thread (fcpw's binding holds the GIL: threads gain nothing), the triangle
-   indices read straight from fcpw's result vector (:mod:`hoprep.geometry._fcpw`);
+   indices read from the ``primitive_index`` of each result (the binding has no array
+   output; about 2% of the ``distance`` stage, docs/benchmarks.md);
 2. closest point and distance: recomputed exactly in float64 on that triangle;
 3. sign: for a closed, edge-manifold, consistently oriented mesh, the angle-weighted
    pseudo-normal of the closest feature (face, edge or vertex; Baerentzen & Aanaes 2005),
@@ -23,6 +24,7 @@ can state it. Note trimesh's ``signed_distance`` is positive inside; this module
 from __future__ import annotations
 
 from dataclasses import dataclass
+from operator import attrgetter
 
 import fcpw
 import igl
@@ -31,7 +33,6 @@ import numpy as np
 from hoprep.errors import InputError
 from hoprep.geometry import _topology
 from hoprep.geometry._arrays import as_mesh, as_points, bounds
-from hoprep.geometry._fcpw import primitive_indices
 from hoprep.geometry._triangle import TriangleTable
 
 __all__ = ["HYBRID", "PSEUDONORMAL", "WINDING_NUMBER", "FastWindingNumber", "MeshDistance",
@@ -235,7 +236,7 @@ class MeshDistance:
                         casting="same_kind")
             # query.T is the (M, 3) Fortran-ordered float32 array fcpw expects, not a copy
             self._scene.find_closest_points(query.T, radius[:len(chunk)], hits)
-            face[chunk] = primitive_indices(hits, len(chunk), len(self.faces))
+            face[chunk] = _primitive_indices(hits, len(chunk))
         return face
 
     def winding_number(self, points) -> np.ndarray:
@@ -262,6 +263,15 @@ class MeshDistance:
         side += offset[1] * normal[1]
         side += offset[2] * normal[2]
         return side > 0
+
+
+_PRIMITIVE = attrgetter("primitive_index")
+
+
+def _primitive_indices(hits, n: int) -> np.ndarray:
+    """(n,) int64 ``primitive_index`` of fcpw's ``n`` query results (one attribute each:
+    fcpw 1.2, its latest release, has no array output)."""
+    return np.fromiter(map(_PRIMITIVE, hits), np.int64, n)
 
 
 class FastWindingNumber:
