@@ -131,9 +131,11 @@ def main(argv: list[str] | None = None) -> int:
             same = None
 
     n = len(pairs)
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     print(f"distance stage of build-sdf-samples, {n} synthetic ObMan pairs, "
           f"{args.num_samples} points per mesh (4 queries of {args.num_samples} points per pair); "
-          f"ms per pair, {args.repeat} interleaved rounds")
+          f"ms per pair, {args.repeat} interleaved rounds; load average at the end (1, 5, 15 min) "
+          f"{load} on {os.cpu_count()} cores")
     print(f"{'reader':>10} {'stage best':>10} {'stage med':>10} {'read med':>9} {'read share':>10}")
     for name, rows in times.items():
         stage = [s * 1e3 / n for s, _ in rows]
@@ -146,8 +148,6 @@ def main(argv: list[str] | None = None) -> int:
             / min(s for s, _ in times["attribute"])
         print(f"saving of ctypes over attribute: best {best:.1%}, median of rounds "
               f"{statistics.median(ratios):.1%} (same triangles: {same})")
-    print(f"load average at the end (1, 5, 15 min): {', '.join(f'{x:.1f}' for x in os.getloadavg())} "
-          f"on {os.cpu_count()} cores")
     return 0
 
 

@@ -68,10 +68,7 @@ def read_obj(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
 def read_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """Read a triangle mesh (``.ply``, ``.obj``, ``.glb``; a scene is merged into one mesh).
 
-    Returns
-    -------
-    vertices : (V, 3) float64
-    faces : (F, 3) int64, 0-based
+    Returns ``(vertices, faces)`` as :func:`read_obj` does, the file's vertices in its order.
 
     Raises
     ------
