@@ -22,7 +22,7 @@ same thing, in the same run, and the two results are compared:
   normals and ``np.einsum``;
 - the ICP's fit over 2 x 30,000 matches: ``align.fit_matched`` vs gathering the pairs and
   ``np.mean`` / ``np.einsum``;
-- reading the mesh: ``hoeval.io`` (plain OBJ, binary PLY) vs ``trimesh.load``.
+- reading the mesh: ``hoprep.geometry.meshio`` (plain OBJ, binary PLY) vs ``trimesh.load``.
 
 The best of ``--repeat`` runs is printed (the machine is shared).
 

@@ -33,10 +33,11 @@ from scipy.spatial import cKDTree
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_hoeval import scene  # noqa: E402
 
-from hoeval.metrics import Conventions, _kdtree  # noqa: E402
+from hoeval.metrics import Conventions  # noqa: E402
 from hoeval.metrics.align import fit_scale_translation, initial_scale_translation  # noqa: E402
-from hoprep.geometry.nn import PointTree, one_thread  # noqa: E402
 from hoeval.metrics.sample import SampleContext  # noqa: E402
+from hoprep.geometry import _kdtree  # noqa: E402  (the kernel benchmarked)
+from hoprep.geometry.nn import PointTree, one_thread  # noqa: E402
 from hoprep.mano import ManoLayer, load_mano, resolve_mano_root  # noqa: E402
 
 try:
