@@ -1,12 +1,28 @@
-"""Whole-pipeline throughput of ``build-sdf-samples`` on 1 and 2 workers, and memory per pair.
+"""Whole-pipeline throughput of ``build-sdf-samples``: the previous per-pair path against the
+per-object path, on 1 and 2 workers, projected to ObMan's 141,550 training pairs.
 
-Generates a synthetic ObMan-layout split, runs ``hoprep.pipeline.build_sdf_samples`` with 1
-worker (the baseline) and then with 2, each into a fresh output directory, and prints pairs/s
-and the scaling efficiency ``(rate_2 / rate_1) / 2`` side by side. It then runs the per-pair
-stages once on a pair whose object is subdivided to >= 20,000 triangles in a fresh process and
-reports that process's peak resident memory (the bound a worker needs).
+Generates a synthetic ObMan-layout split whose objects come from a small pool (several pairs
+per object, as ObMan reuses its ShapeNet models), then three object variants of the same
+pairs:
 
-    python bench/bench_pipeline.py --pairs 16 --num-samples 20000
+``synthetic``  the benchmark's own objects (2-7k triangles);
+``16k``        the same models subdivided to >= 16,000 triangles (real YCB/ShapeNet sizes);
+``16k-seams``  the subdivided models with vertices split along a seam (copies at equal
+               positions, as OBJ files split them at UV seams) and a few triangles removed
+               (small holes, as in real scans).
+
+Each variant runs the pairs with ``PairTask(per_object=False)`` (the previous release's
+per-pair path: every pair cleans, ray-casts and indexes its object and ray-casts its hand at
+full resolution) and with the per-object path (``hoprep.pipeline.object_cache``), each into a
+fresh output directory, on 1 and 2 worker processes, alternating so that both see the same
+machine load. It prints per-stage mean seconds, seconds per pair, the speed-up per pair, the
+scaling efficiency (seconds per pair on 1 worker over that on 2: the rate of 2 workers over
+twice the rate of 1, worker start-up left out), the projected hours for 141,550 pairs on 2 workers
+(with ObMan's ~52 pairs per object instead of this run's), checks that both
+paths wrote the same samples (points, signed distances, signs, labels; decisions), and ends
+with the peak resident memory of a worker process and the cache's disk use.
+
+    python bench/bench_pipeline.py --pairs 30 --objects 2 --num-samples 20000
 """
 
 from __future__ import annotations
@@ -14,86 +30,231 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
+OBMAN_PAIRS = 141_550
+OBMAN_PAIRS_PER_OBJECT = 141_550 / 2_722
+
 _MEMORY_PROBE = r"""
 import json, sys
-import numpy as np, trimesh
-from hoprep.datasets import open_dataset
-from hoprep.pipeline import checking, stages
-from hoprep.pipeline.config import CheckOptions, SamplingOptions
-from hoprep.seeding import rng_for
-root, mano, sid, n = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
-rec = open_dataset("obman", root, "train", mano_root=mano).read(sid)
-obj = trimesh.Trimesh(rec.obj_verts, rec.obj_faces, process=False)
-while len(obj.faces) < 20000:
-    obj = obj.subdivide()
-rec.obj_verts, rec.obj_faces = np.asarray(obj.vertices), np.asarray(obj.faces, dtype=np.int64)
-checked = checking.check_pair(rec, CheckOptions())
-pair = stages.normalise_pair(checked.hand_verts, checked.hand_faces, checked.obj_verts, checked.obj_faces)
-opts = SamplingOptions(num_samples=n)
-hp, hs = stages.sample_points(pair.hand_verts, pair.hand_faces, rng_for(0, "h"), opts)
-op, _ = stages.sample_points(pair.obj_verts, pair.obj_faces, rng_for(0, "o"), opts)
-stages.pair_samples(pair, hp, hs, op, stages.hand_part_labels(mano, "right"))
+from hoprep.pipeline.config import BuildOptions, SamplingOptions
+from hoprep.pipeline.task import PairTask
+root, mano, out, n = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+task = PairTask(BuildOptions("obman", root, "train", out, mano_root=mano,
+                             sampling=SamplingOptions(num_samples=n)))
+for sid in sys.argv[5:]:
+    task(sid)
 # VmHWM (peak resident set of this process image): ru_maxrss would carry the parent's
 # peak across exec.
 hwm = next(l for l in open("/proc/self/status") if l.startswith("VmHWM"))
-print(json.dumps({"obj_faces": len(rec.obj_faces), "peak_rss_mb": int(hwm.split()[1]) / 1024}))
+print(json.dumps({"peak_rss_mb": int(hwm.split()[1]) / 1024}))
 """
 
 
-def _run(root: Path, mano: Path, out: Path, workers: int, n: int) -> tuple[float, dict]:
-    from hoprep.pipeline import build_sdf_samples
+def _subdivide(verts: np.ndarray, faces: np.ndarray, min_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
 
+    mesh = trimesh.Trimesh(verts, faces, process=False)
+    while len(mesh.faces) < min_faces:
+        mesh = mesh.subdivide()
+    return np.asarray(mesh.vertices), np.asarray(mesh.faces, dtype=np.int64)
+
+
+def _seams_and_holes(verts: np.ndarray, faces: np.ndarray, rng: np.random.Generator
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Split the vertices of the faces on one side of x = centre (copies at equal positions)
+    and remove three faces at random (three small holes)."""
+    faces_x = verts[faces].mean(axis=1)[:, 0]
+    side = faces_x > np.median(faces_x)
+    used = np.unique(faces[side])
+    copy = np.full(len(verts), -1)
+    copy[used] = len(verts) + np.arange(len(used))
+    faces = faces.copy()
+    faces[side] = copy[faces[side]]
+    verts = np.concatenate([verts, verts[used]])
+    drop = rng.choice(len(faces), 3, replace=False)
+    return verts, np.delete(faces, drop, axis=0)
+
+
+def _make_variant(src: Path, dst: Path, variant: str, min_faces: int) -> int:
+    """Copy the dataset, rewriting every object model for ``variant``; returns faces of one."""
+    from hoprep.datasets.files import read_obj
+    from hoprep.meshio import write_obj
+
+    shutil.copytree(src, dst)
+    n_faces = 0
+    for k, obj in enumerate(sorted(dst.glob("ShapeNetCore.v2/*/*/models/model_normalized.obj"))):
+        v, f = read_obj(obj)
+        v, f = _subdivide(v, f, min_faces)
+        if variant == "16k-seams":
+            v, f = _seams_and_holes(v, f, np.random.default_rng(k))
+        obj.with_suffix(".pkl").unlink(missing_ok=True)
+        write_obj(obj, v, f)
+        n_faces = max(n_faces, len(f))
+    return n_faces
+
+
+def _run(root: Path, mano: Path, out: Path, workers: int, n: int, per_object: bool):
+    from hoprep.datasets import open_dataset
+    from hoprep.pipeline import task as task_module
+    from hoprep.pipeline.config import BuildOptions, SamplingOptions
+    from hoprep.runner import run_tasks
+
+    task_module._DATASETS.clear()   # a fresh start in this process too (1 worker runs here)
+    task_module._OBJECTS.clear()
+    opts = BuildOptions("obman", str(root), "train", str(out), mano_root=str(mano),
+                        sampling=SamplingOptions(num_samples=n))
+    ids = open_dataset("obman", root, "train", mano_root=mano).ids()
     t0 = time.perf_counter()
-    summary = build_sdf_samples("obman", root, "train", out, workers=workers, num_samples=n,
-                                mano_root=mano, progress=False)
-    return time.perf_counter() - t0, summary
+    summary = run_tasks(task_module.PairTask(opts, per_object=per_object), ids, workers=workers,
+                        state_dir=out / ".state", fingerprint=opts.fingerprint(), progress=False)
+    wall = time.perf_counter() - t0
+    return wall, summary
+
+
+def _compare(out_a: Path, out_b: Path, ids: list[str]) -> dict[str, float]:
+    """Largest distance difference and counts of differing points, signs and labels."""
+    from hoprep.store import pair_paths
+
+    worst, points, signs, labels, files = 0.0, 0, 0, 0, 0
+    for sid in ids:
+        pa, pb = pair_paths(out_a, sid), pair_paths(out_b, sid)
+        if not pa["hand"].is_file() or not pb["hand"].is_file():
+            files += pa["hand"].is_file() != pb["hand"].is_file()
+            continue
+        for mesh in ("hand", "obj", "norm"):
+            za, zb = np.load(pa[mesh]), np.load(pb[mesh])
+            for key in za.files:
+                a, b = za[key], zb[key]
+                if a.shape != b.shape:
+                    points += 1
+                elif key in ("pos", "neg"):
+                    points += int((a[:, :3] != b[:, :3]).any(axis=1).sum())
+                    worst = max(worst, float(np.abs(a[:, 3] - b[:, 3]).max(initial=0)))
+                elif key.endswith("_other") and not key.startswith("lab"):
+                    worst = max(worst, float(np.abs(a - b).max(initial=0)))
+                    signs += int((np.sign(a) != np.sign(b)).sum())
+                elif key.startswith("lab"):
+                    labels += int((a != b).any(axis=1).sum())
+                else:
+                    points += int((a != b).sum())
+    return {"max_abs_sdf": worst, "points": points, "signs": signs, "labels": labels,
+            "files": files}
+
+
+def _stage_means(summary) -> dict[str, float]:
+    n = max(summary.counts["total"], 1)
+    return {k: v["sum"] / n for k, v in summary.timings.items()}
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--pairs", type=int, default=16, help="synthetic pairs generated (default 16)")
+    parser.add_argument("--pairs", type=int, default=30, help="synthetic pairs generated (default 30; 70%% train)")
+    parser.add_argument("--objects", type=int, default=2, help="object pool (default 2: ~10 pairs per object)")
     parser.add_argument("--num-samples", type=int, default=20000, help="points per mesh (default 20000)")
+    parser.add_argument("--min-faces", type=int, default=16000, help="triangles of the subdivided objects")
+    parser.add_argument("--variants", default="synthetic,16k,16k-seams")
     args = parser.parse_args(argv)
 
     from hoprep.mano.standin import write_standin
+    from hoprep.pipeline.object_cache import disk_usage
     from hoprep.synth.obman import generate
 
+    rows, checks, faces = [], {}, {}
     with tempfile.TemporaryDirectory(prefix="bench_pipeline_") as tmp:
         tmp = Path(tmp)
         write_standin(tmp / "mano")
-        generate(tmp / "obman", num=args.pairs, seed=0, workers=1, mano_root=tmp / "mano")
-        rows = []
-        for workers in (1, 2):
-            wall, summary = _run(tmp / "obman", tmp / "mano", tmp / f"out{workers}", workers,
-                                 args.num_samples)
-            ok = summary["counts"]["ok"]
-            rows.append((workers, summary["counts"]["total"], ok, wall, ok / wall,
-                         summary["timings_s"]))
-        sid = json.loads((tmp / "out1" / "splits" / "train.json").read_text())[0]
-        probe = subprocess.run([sys.executable, "-c", _MEMORY_PROBE, str(tmp / "obman"), str(tmp / "mano"),
-                                sid, str(args.num_samples)], capture_output=True, text=True, check=True)
+        generate(tmp / "synthetic", num=args.pairs, seed=0, workers=1, mano_root=tmp / "mano",
+                 num_objects=args.objects, progress=False)
+        faces["synthetic"] = 0
+        for variant in args.variants.split(","):
+            root = tmp / variant
+            if variant != "synthetic":
+                faces[variant] = _make_variant(tmp / "synthetic", root, variant, args.min_faces)
+            for workers in (1, 2):
+                outs = {}
+                for per_object in (False, True):
+                    out = tmp / f"out-{variant}-{workers}-{int(per_object)}"
+                    wall, summary = _run(root, tmp / "mano", out, workers, args.num_samples, per_object)
+                    outs[per_object] = (out, summary)
+                    rows.append({"variant": variant, "workers": workers, "per_object": per_object,
+                                 "total": summary.counts["total"], "ok": summary.counts["ok"],
+                                 "rejected": summary.counts.get("rejected", 0), "wall": wall,
+                                 "stages": _stage_means(summary),
+                                 "builds": summary.timings.get("object_build", {}).get("count", 0)})
+                ids = sorted(o.id for o in outs[False][1].outcomes)
+                same_status = all(a.status == b.status and a.warnings == b.warnings for a, b in
+                                  zip(sorted(outs[False][1].outcomes, key=lambda o: o.id),
+                                      sorted(outs[True][1].outcomes, key=lambda o: o.id)))
+                checks[(variant, workers)] = {**_compare(outs[False][0], outs[True][0], ids),
+                                              "same_decisions": same_status}
+        usage = disk_usage(tmp / f"out-{variant}-1-1")
+        probe_ids = sorted(p.stem for p in (tmp / "synthetic/train/meta").glob("*.pkl"))[:6]
+        probe = subprocess.run([sys.executable, "-c", _MEMORY_PROBE, str(tmp / variant), str(tmp / "mano"),
+                                str(tmp / "probe"), str(args.num_samples), *probe_ids],
+                               capture_output=True, text=True, check=True)
         memory = json.loads(probe.stdout.strip().splitlines()[-1])
 
-    base = rows[0][4]
-    print(f"build-sdf-samples, synthetic ObMan train split, {args.num_samples} points per mesh")
-    print(f"{'workers':>7} {'pairs':>5} {'ok':>4} {'wall_s':>8} {'pairs/s':>8} {'speedup':>8} {'efficiency':>10}")
-    for workers, total, ok, wall, rate, _ in rows:
-        print(f"{workers:>7} {total:>5} {ok:>4} {wall:>8.2f} {rate:>8.2f} {rate / base:>7.2f}x "
-              f"{rate / base / workers:>9.0%}")
-    stages = rows[0][5]
-    print("per-pair stage means, 1 worker (s): " + ", ".join(
-        f"{k} {v['mean']:.3f}" for k, v in stages.items()))
-    print(f"peak RSS of one process running a pair with a {memory['obj_faces']}-triangle object: "
-          f"{memory['peak_rss_mb']:.0f} MB")
-    print(f"load average at the end (1, 5, 15 min): {', '.join(f'{x:.1f}' for x in os.getloadavg())} "
-          f"on {os.cpu_count()} cores")
+    _print(rows, checks, faces, args, memory, usage, variant)
     return 0
+
+
+def _busy(r) -> float:
+    """Seconds of work per pair inside the workers (the stages; object_* are inside check)."""
+    return sum(v for k, v in r["stages"].items() if not k.startswith("object_"))
+
+
+def _obman(r) -> float:
+    """Per-pair seconds with this run's object builds spread over ObMan's pairs per object."""
+    st = r["stages"]
+    build = st.get("object_build", 0.0) * r["total"]
+    return _busy(r) - build / r["total"] + (build / r["builds"] / OBMAN_PAIRS_PER_OBJECT
+                                            if r["builds"] else 0.0)
+
+
+def _print(rows, checks, faces, args, memory, usage, last_variant) -> None:
+    print(f"build-sdf-samples, synthetic ObMan train split ({rows[0]['total']} pairs, "
+          f"{args.objects} objects), {args.num_samples} points per mesh")
+    print("previous = PairTask(per_object=False), the per-pair path; per-object = the default")
+    print("wall_s: the whole run, worker start-up included; s/pair: work per pair in a worker "
+          "(its stages); speedup per pair vs previous, same variant and workers; scaling = "
+          "s/pair on 1 worker / s/pair on 2; obman_s: s/pair with the object builds spread "
+          "over 52 pairs per object; h@141.5k: ObMan's 141,550 pairs on 2 workers at obman_s")
+    print(f"{'variant':>10} {'tris':>6} {'w':>2} {'path':>10} {'pairs':>5} {'ok':>3} {'rej':>3} "
+          f"{'wall_s':>7} {'s/pair':>6} {'speedup':>7} {'scaling':>7} {'obman_s':>7} "
+          f"{'speedup':>7} {'h@141.5k':>8}")
+    by = {(r["variant"], r["workers"], r["per_object"]): r for r in rows}
+    for r in rows:
+        base = by[(r["variant"], r["workers"], False)]
+        one = by[(r["variant"], 1, r["per_object"])]
+        hours = OBMAN_PAIRS * _obman(r) / 2 / 3600 if r["workers"] == 2 else float("nan")
+        print(f"{r['variant']:>10} {faces[r['variant']] or '2-7k':>6} {r['workers']:>2} "
+              f"{'per-object' if r['per_object'] else 'previous':>10} {r['total']:>5} {r['ok']:>3} "
+              f"{r['rejected']:>3} {r['wall']:>7.2f} {_busy(r):>6.3f} "
+              f"{_busy(base) / _busy(r):>6.2f}x {_busy(one) / _busy(r):>6.0%} {_obman(r):>7.3f} "
+              f"{_obman(base) / _obman(r):>6.2f}x {hours:>8.1f}")
+    print("\nper-pair stage means (s; object_build/object_load are inside check):")
+    for r in rows:
+        print(f"  {r['variant']:>10} w={r['workers']} {'per-object' if r['per_object'] else 'previous':>10}: "
+              + ", ".join(f"{k} {v:.3f}" for k, v in r["stages"].items())
+              + f" ({r['builds']} object builds)")
+    print("\nsamples, per-object vs previous (same pairs):")
+    for (variant, workers), c in checks.items():
+        print(f"  {variant:>10} w={workers}: max |sdf diff| {c['max_abs_sdf']:.1e} (normalised), "
+              f"points differing {c['points']}, signs {c['signs']}, labels {c['labels']}, "
+              f"files {c['files']}, same decisions and warnings: {c['same_decisions']}")
+    print(f"\npeak RSS of a worker process running 6 pairs ({last_variant}): {memory['peak_rss_mb']:.0f} MB")
+    print(f"object cache on disk ({last_variant}, 1 worker): {usage['entries']} entries, "
+          f"{usage['bytes'] / 1e6:.2f} MB (bound {usage['max_bytes'] / 2 ** 30:.0f} GiB)")
+    print(f"load average at the end (1, 5, 15 min): {', '.join(f'{x:.1f}' for x in os.getloadavg())} "
+          f"on {os.cpu_count()} cores (shared: absolute times are noisy, same-run ratios hold)")
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ ray casting orthographic views (no OpenGL).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import pymeshlab
@@ -186,6 +187,26 @@ def sphere_views(n: int, radius: float = 1.1) -> np.ndarray:
     return radius * np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
 
 
+#: Views with at most this many rays in all are made once per process (24 MB at 100 x 100^2).
+_CACHED_RAYS = 1_000_000
+
+
+def _views(n_views: int, resolution: int, radius: float):
+    """The rays of every view: the same for every mesh, so made once per process when small."""
+    if n_views * resolution ** 2 <= _CACHED_RAYS:
+        return _cached_views(n_views, resolution, radius)
+    return (_view_rays(eye, resolution) for eye in sphere_views(n_views, radius))
+
+
+@lru_cache(maxsize=4)
+def _cached_views(n_views: int, resolution: int, radius: float
+                  ) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    views = tuple(_view_rays(eye, resolution) for eye in sphere_views(n_views, radius))
+    for origins, _ in views:
+        origins.setflags(write=False)
+    return views
+
+
 def _view_rays(eye: np.ndarray, resolution: int) -> tuple[np.ndarray, np.ndarray]:
     """Orthographic rays of one view covering [-1, 1]^2, looking from ``eye`` at the origin."""
     forward = -eye / np.linalg.norm(eye)
@@ -242,9 +263,8 @@ def double_sided_test(vertices, faces, n_views: int = 100, resolution: int = 100
     scene = RayScene([(verts, tris)])
     front = np.zeros(len(tris), np.int64)
     back = np.zeros(len(tris), np.int64)
-    for eye in tqdm(sphere_views(n_views, radius), desc="double-sided test",
-                    disable=not progress, unit="view"):
-        origins, directions = _view_rays(eye, resolution)
+    for origins, directions in tqdm(_views(n_views, resolution, float(radius)), total=n_views,
+                                    desc="double-sided test", disable=not progress, unit="view"):
         hits = scene.first_hit(origins, directions)
         side = scene.facing(hits, directions)
         front += np.bincount(hits.tri_id[side > 0], minlength=len(tris))

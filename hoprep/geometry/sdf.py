@@ -91,6 +91,10 @@ class MeshDistance:
         query for the faces found only. The same distances either way, but for the last
         bit where a point is equally near two faces and the other BVH picks the other one
         (``hoeval`` uses it for the hand vertices inside an object).
+    suspect : (F,) bool or None
+        The faces near which the winding number decides the sign of a closed mesh, as
+        :attr:`suspect` gave them for this mesh before (a cache: finding them is most of the
+        build, pymeshlab's self-intersection search); None (default) finds them.
 
     Examples
     --------
@@ -102,7 +106,8 @@ class MeshDistance:
     ([-0.5, 2.0], 'pseudonormal')
     """
 
-    def __init__(self, vertices, faces, sign_method: str = "auto", few_queries: bool = False):
+    def __init__(self, vertices, faces, sign_method: str = "auto", few_queries: bool = False,
+                 suspect: np.ndarray | None = None):
         if sign_method not in _SIGN_METHODS:
             raise InputError(None, f"sign_method must be one of {_SIGN_METHODS}, got {sign_method!r}")
         self.vertices, self.faces = as_mesh(vertices, faces)
@@ -120,7 +125,7 @@ class MeshDistance:
                 raise InputError(None, "the pseudo-normal sign needs a closed, consistently "
                                  "oriented mesh; use sign_method='winding-number' or 'auto'")
             if self.closed:
-                self._prepare_pseudonormals(welded_vertices, twins)
+                self._prepare_pseudonormals(welded_vertices, twins, suspect)
         # fcpw works in float32: centre the coordinates so that their spacing stays small.
         lo, hi = bounds(self.vertices)
         self._center = 0.5 * (lo + hi)
@@ -134,7 +139,8 @@ class MeshDistance:
         #: None with ``few_queries``: each query tabulates the faces it found.
         self._triangles = None if few_queries else TriangleTable(self.vertices, self.faces)
 
-    def _prepare_pseudonormals(self, welded_vertices: np.ndarray, twins: np.ndarray) -> None:
+    def _prepare_pseudonormals(self, welded_vertices: np.ndarray, twins: np.ndarray,
+                               suspect: np.ndarray | None) -> None:
         face_n, edge_n, vertex_n = _topology.pseudo_normals(welded_vertices, self._welded,
                                                             twins)
         # One row per (face, region code): the pseudo-normal of that feature of that face,
@@ -147,10 +153,19 @@ class MeshDistance:
         self._flip = -1.0 if _topology.signed_volume(self.vertices, self.faces) < 0 else 1.0
         self._feature_normals = np.ascontiguousarray(
             self._flip * feature_n.reshape(-1, 3).T)  # (3, 7F)
-        suspect = _topology.suspect_faces(self.vertices, self.faces, self._welded, self._flip)
+        if suspect is None:
+            suspect = _topology.suspect_faces(self.vertices, self.faces, self._welded, self._flip)
+        elif np.shape(suspect) != (len(self.faces),):
+            raise InputError(None, f"suspect must be ({len(self.faces)},) bool, got {np.shape(suspect)}")
+        suspect = np.asarray(suspect, dtype=bool)
         #: Faces (bool (F,)) near which the winding number decides the sign instead.
         self._suspect = suspect if suspect.any() else None
         self.sign_method = PSEUDONORMAL if self._suspect is None else HYBRID
+
+    @property
+    def suspect(self) -> np.ndarray | None:
+        """(F,) bool: faces whose sign the winding number decides; None where none or not closed."""
+        return self._suspect
 
     def closest(self, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Unsigned closest-point query.

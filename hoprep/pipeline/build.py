@@ -32,6 +32,7 @@ from typing import Any
 from hoprep.datasets import open_dataset
 from hoprep.io import atomic_path, write_json_atomic
 from hoprep.pipeline.config import BuildOptions, CheckOptions, SamplingOptions, output_paths
+from hoprep.pipeline.object_cache import disk_usage
 from hoprep.pipeline.task import PairTask
 from hoprep.runner import RunSummary, read_marker, run_tasks
 from hoprep.store import build_store
@@ -110,7 +111,7 @@ def _write_run_files(opts: BuildOptions, summary: RunSummary, paths: dict[str, P
               "metadata": metadata,
               "options": dataclasses.asdict(opts),
               "outputs": {k: str(p) for k, p in paths.items() if k != "state"},
-              "store_written": bool(ok_ids)}
+              "store_written": bool(ok_ids), "object_cache": disk_usage(opts.out)}
     write_json_atomic(paths["summary"], result, indent=1)
     return result
 

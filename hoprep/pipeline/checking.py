@@ -50,13 +50,14 @@ MAX_EXTENT_M = 3.0
 DOUBLE_SIDED = "double_sided_triangles"
 
 
-def check_pair(record: Record, opts: CheckOptions) -> CheckedPair:
+def check_pair(record: Record, opts: CheckOptions, clean=checks.clean_mesh) -> CheckedPair:
     """Check both meshes of ``record`` and clean the object; raise or reject as documented.
 
     The hand keeps its MANO topology (778 vertices, 1552 faces: the part labels are per face),
     so it is checked, not cleaned. The object is cleaned with
     :func:`hoprep.geometry.checks.clean_mesh`; removed degenerate or duplicate faces and
-    flipped faces become warnings.
+    flipped faces become warnings. ``clean`` replaces ``clean_mesh`` (same signature and
+    results; the per-object cache's :meth:`~hoprep.pipeline.object_cache.ObjectHandle.clean`).
 
     Raises
     ------
@@ -72,7 +73,7 @@ def check_pair(record: Record, opts: CheckOptions) -> CheckedPair:
         warnings.append(f"hand mesh is not watertight ({hand_report.boundary_edges} boundary, "
                         f"{hand_report.non_manifold_edges} non-manifold edges)")
     try:
-        obj_v, obj_f, obj_report = checks.clean_mesh(obj_v, obj_f)
+        obj_v, obj_f, obj_report = clean(obj_v, obj_f)
     except InputError as exc:
         raise InputError(None, f"{record.id}: object mesh: {exc.problem}") from None
     for name in ("degenerate_faces", "duplicate_faces", "flipped_faces"):
@@ -84,19 +85,24 @@ def check_pair(record: Record, opts: CheckOptions) -> CheckedPair:
 
 
 def double_sided(hand_verts_n: np.ndarray, hand_faces: np.ndarray, obj_verts_n: np.ndarray,
-                 obj_faces: np.ndarray, opts: CheckOptions, report: dict[str, Any]) -> None:
+                 obj_faces: np.ndarray, opts: CheckOptions, report: dict[str, Any],
+                 tests: dict[str, Any] | None = None) -> None:
     """The double-sided-triangle test on both normalised meshes; raise :class:`PairRejected`.
 
-    Both meshes are tested in the pair's normalised frame, as the reference renders them.
-    The ratios of both go into ``report`` (and so into the run summary) either way.
+    By default both meshes are tested in the pair's normalised frame, as the reference
+    renders them. ``tests`` may give, per mesh (``"hand"``, ``"obj"``), another test with
+    the signature of :func:`~hoprep.geometry.checks.double_sided_test` (the per-object
+    cache's result of the object, the staged test of the closed hand). The ratios of both
+    go into ``report`` (and so into the run summary) either way.
     """
     if not opts.run:
         return
+    tests = tests or {}
     for mesh, v, f in (("hand", hand_verts_n, hand_faces), ("obj", obj_verts_n, obj_faces)):
-        res = checks.double_sided_test(v, f, n_views=opts.num_views, resolution=opts.resolution,
-                                       max_back_pixel_ratio=opts.max_wrong_observation_ratio,
-                                       max_back_face_ratio=opts.max_bad_triangle_ratio,
-                                       normalize=False)
+        test = tests.get(mesh, checks.double_sided_test)
+        res = test(v, f, n_views=opts.num_views, resolution=opts.resolution,
+                   max_back_pixel_ratio=opts.max_wrong_observation_ratio,
+                   max_back_face_ratio=opts.max_bad_triangle_ratio, normalize=False)
         report[f"double_sided_{mesh}"] = dataclasses.asdict(res)
         if not res.passed:
             raise PairRejected(DOUBLE_SIDED, f"{mesh} mesh: {res.back_pixel_ratio:.3f} of the "

@@ -72,7 +72,7 @@ class PairSamples:
 
 
 def pair_samples(pair: NormalisedPair, hand_points: np.ndarray, hand_source: np.ndarray,
-                 obj_points: np.ndarray, hand_labels: np.ndarray) -> PairSamples:
+                 obj_points: np.ndarray, hand_labels: np.ndarray, obj_distance=None) -> PairSamples:
     """Exact signed distances of both point sets to both meshes, and the hand-part labels.
 
     Parameters
@@ -85,6 +85,9 @@ def pair_samples(pair: NormalisedPair, hand_points: np.ndarray, hand_source: np.
         Points sampled around the object.
     hand_labels : (F_hand, 4) int
         Part labels per hand face (``hoprep.mano.face_part_labels``).
+    obj_distance : MeshDistance-like or None
+        The object's distance structure in the pair's normalised frame, built once per
+        object (``ObjectHandle.distance``); None builds one on ``pair.obj_verts``.
 
     Returns
     -------
@@ -97,7 +100,7 @@ def pair_samples(pair: NormalisedPair, hand_points: np.ndarray, hand_source: np.
         raise InputError(None, f"{len(hand_labels)} hand-part label rows for "
                                f"{len(pair.hand_faces)} hand faces")
     hand_md = MeshDistance(pair.hand_verts, pair.hand_faces)
-    obj_md = MeshDistance(pair.obj_verts, pair.obj_faces)
+    obj_md = obj_distance or MeshDistance(pair.obj_verts, pair.obj_faces)
     h_self = hand_md.signed_distance(hand_points)
     h_other = obj_md.signed_distance(hand_points)
     o_self = obj_md.signed_distance(obj_points)

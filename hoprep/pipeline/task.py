@@ -7,6 +7,7 @@ DexYCB). Every file is written atomically; the runner writes the completion mark
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -18,9 +19,11 @@ from hoprep.datasets import SampleSkipped, open_dataset
 from hoprep.datasets.export import build_annotation, build_image
 from hoprep.datasets.record import Record
 from hoprep.errors import HoprepError, InputError
+from hoprep.geometry.double_sided import staged_double_sided_test
 from hoprep.io import write_bytes_atomic
 from hoprep.pipeline import checking, stages
 from hoprep.pipeline.config import BuildOptions, output_paths
+from hoprep.pipeline.object_cache import ObjectCache, cache_dir
 from hoprep.runner import Outcome, stage
 from hoprep.seeding import rng_for
 from hoprep.store import pair_paths, write_norm_file, write_sample_file
@@ -28,13 +31,21 @@ from hoprep.store import pair_paths, write_norm_file, write_sample_file
 # The dataset adapter of each worker process, opened on first use (adapters cache metas,
 # calibrations and object meshes, so one per process is both faster and bounded).
 _DATASETS: dict[tuple, Any] = {}
+# The per-object cache front of each worker process (hoprep.pipeline.object_cache).
+_OBJECTS: dict[tuple, ObjectCache] = {}
 
 
 class PairTask:
-    """Build the SDF samples of one pair; picklable (holds only the options)."""
+    """Build the SDF samples of one pair; picklable (holds only the options).
 
-    def __init__(self, opts: BuildOptions):
+    ``per_object=False`` runs the per-pair path of earlier releases (every pair cleans,
+    tests and indexes its object, and ray-casts its hand at full resolution); the samples
+    are the same (bench/bench_pipeline.py compares both).
+    """
+
+    def __init__(self, opts: BuildOptions, per_object: bool = True):
         self.opts = opts
+        self.per_object = per_object
 
     def dataset(self):
         o = self.opts
@@ -43,6 +54,15 @@ class PairTask:
             _DATASETS.clear()
             _DATASETS[key] = open_dataset(o.dataset, o.root, o.split, **o.adapter_options())
         return _DATASETS[key]
+
+    def objects(self) -> ObjectCache:
+        """This process's front of the per-object cache under ``out``."""
+        o = self.opts
+        key = (o.out, o.checks)
+        if key not in _OBJECTS:
+            _OBJECTS.clear()
+            _OBJECTS[key] = ObjectCache(cache_dir(o.out), o.checks)
+        return _OBJECTS[key]
 
     def outputs(self, id: str) -> list[Path]:
         paths = list(pair_paths(self.opts.out, id).values())
@@ -56,7 +76,7 @@ class PairTask:
     def __call__(self, id: str) -> Outcome:
         opts, timings = self.opts, {}
         try:
-            record, checked, pair = self._prepare(id, timings)
+            record, checked, pair, obj = self._prepare(id, timings)
         except (SampleSkipped, checking.PairRejected) as exc:
             report = getattr(exc, "report", {})
             return Outcome(id, status="rejected", reason=exc.reason, timings=timings,
@@ -70,7 +90,8 @@ class PairTask:
                 opts.sampling)
         with stage(timings, "distance"):
             labels = stages.hand_part_labels(opts.mano_root, record.hand_side)
-            samples = stages.pair_samples(pair, hand_pts, hand_src, obj_pts, labels)
+            obj_distance = None if obj is None else obj.distance(pair.obj_verts, pair.obj_faces)
+            samples = stages.pair_samples(pair, hand_pts, hand_src, obj_pts, labels, obj_distance)
         with stage(timings, "write"):
             paths = pair_paths(opts.out, id)
             write_sample_file(paths["hand"], samples.hand)
@@ -90,8 +111,16 @@ class PairTask:
         opts = self.opts
         with stage(timings, "read"):
             record = self.dataset().read(id)
+        obj, tests = None, None
         with stage(timings, "check"):
-            checked = checking.check_pair(record, opts.checks)
+            if self.per_object:
+                obj = self.objects().handle(record, timings)
+                checked = checking.check_pair(record, opts.checks, clean=obj.clean)
+                hand = checked.report["hand"]
+                tests = {"obj": obj.double_sided, "hand": partial(
+                    staged_double_sided_test, closed=hand["watertight"] and hand["winding_consistent"])}
+            else:
+                checked = checking.check_pair(record, opts.checks)
         if checked.warnings and opts.strict:
             raise HoprepError(f"{id}: warnings are errors with --strict: {'; '.join(checked.warnings)}")
         with stage(timings, "normalise"):
@@ -99,8 +128,8 @@ class PairTask:
                                          checked.obj_faces, opts.sampling.radius_buffer)
         with stage(timings, "double_sided"):
             checking.double_sided(pair.hand_verts, pair.hand_faces, pair.obj_verts, pair.obj_faces,
-                                  opts.checks, checked.report)
-        return record, checked, pair
+                                  opts.checks, checked.report, tests)
+        return record, checked, pair, obj
 
     def _annotation(self, record: Record, pair: stages.NormalisedPair) -> dict[str, Any]:
         """The readers' annotation plus the SDF normalisation and, for DexYCB, the crop cameras."""

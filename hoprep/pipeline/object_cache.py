@@ -1,0 +1,340 @@
+"""Per-object work of ``build-sdf-samples``, done once per distinct object model.
+
+ObMan shows each of its ~2,700 object models in ~50 pairs, DexYCB each of its 21 YCB models
+in thousands. What depends only on the model is computed once and kept:
+
+* the cleaning of :func:`hoprep.geometry.checks.clean_mesh` (which vertices and faces stay,
+  which faces are flipped, the report that becomes the pair's warnings), run on the first
+  pair that shows the model; later pairs keep the same rows of *their own* camera-frame
+  vertices, so their normalisation and sample points are exactly the per-pair path's;
+* the double-sided-triangle test, run on the cleaned model in its own frame
+  (:func:`hoprep.geometry.similarity.model_frame`: the pose taken out, the model centred
+  and scaled into the unit ball) from the fixed view
+  directions, so that the decision no longer depends on the pair (docs/geometry.md has its
+  agreement with the per-pair test);
+* the faces whose distance sign needs the winding number (pymeshlab's self-intersection
+  search, most of a :class:`~hoprep.geometry.sdf.MeshDistance` build). Each pair still
+  builds its distance structure on its own normalised vertices with these faces given, so
+  distances and signs are bit for bit the per-pair path's. (A structure reused across pairs,
+  with the points mapped into the model frame, would not be: one model's model-frame
+  vertices differ between ObMan pairs by ~3e-8, ObMan's affine being float32, enough to
+  change the sign of a point that close to the surface.)
+
+Models are recognised by content: the key is the SHA-256 of the faces and the vertex count
+(with the check options and the toolkit version); an entry is used only when its stored
+model-frame vertices match the pair's within :data:`MATCH_TOL` (up to :data:`_SLOTS` models
+with equal faces share a key). Entries live in memory (the last used, per process) and on
+disk under ``OUT/.hoprep_object_cache/v1/`` (``KEY.SLOT.npz``, written atomically: any number
+of workers or Dask processes may write the same entry at once, the last rename wins and the
+copies are equal; an unreadable or evicted entry is a miss). So a resumed run, and every
+worker, reuses what an earlier one built. Disk use is bounded (:data:`DEFAULT_MAX_BYTES`,
+least recently used entries removed first) and reported (:func:`disk_usage`) in the run
+summary; the per-pair timings ``object_build`` and ``object_load`` count the misses and the
+disk hits.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import hoprep
+from hoprep.errors import InputError
+from hoprep.geometry import checks
+from hoprep.geometry.checks import DoubleSidedReport, MeshReport
+from hoprep.geometry.sdf import MeshDistance
+from hoprep.geometry.similarity import model_frame
+from hoprep.io import write_npz_atomic
+from hoprep.pipeline.config import CheckOptions
+
+__all__ = ["CACHE_DIR", "DEFAULT_MAX_BYTES", "ObjectCache", "ObjectHandle", "cache_dir",
+           "disk_usage"]
+
+#: Directory under OUT (hidden: no dataset, split or layout name can collide with it).
+CACHE_DIR = ".hoprep_object_cache"
+_FORMAT = "v1"
+#: Disk bound of the cache (4 GiB; an entry is ~0.3 MB per 16k triangles: ObMan's 2,700 models
+#: at that size take ~0.9 GB).
+DEFAULT_MAX_BYTES = 4 * 1024 ** 3
+#: Largest model-frame vertex difference (unit-ball units) for which an entry is the model's.
+MATCH_TOL = 1e-6
+#: Entries (models) with equal faces kept under one key.
+_SLOTS = 4
+
+
+def cache_dir(out: str | Path) -> Path:
+    """The cache directory of the run writing to ``out``."""
+    return Path(out) / CACHE_DIR / _FORMAT
+
+
+def disk_usage(out: str | Path, max_bytes: int = DEFAULT_MAX_BYTES) -> dict[str, int]:
+    """``{"entries", "bytes", "max_bytes"}`` of the cache under ``out`` (for the run summary)."""
+    files = _entry_files(cache_dir(out))
+    return {"entries": len(files), "bytes": int(sum(size for _, size, _ in files)),
+            "max_bytes": int(max_bytes)}
+
+
+@dataclass
+class _Entry:
+    """What is known of one model: kept rows, report, double-sided ratios, sign faces."""
+
+    model: np.ndarray               # (V, 3) float32, model-frame vertices (the match test)
+    vertex_map: np.ndarray          # (V',) int64, rows of the input vertices that stay
+    faces: np.ndarray               # (F', 3) int64, cleaned, in kept-row indices
+    report: dict[str, Any]          # MeshReport fields
+    double_sided: dict[str, Any] | None
+    suspect: np.ndarray | None      # (F',) bool or None
+
+    def matches(self, model_vertices: np.ndarray) -> bool:
+        return self.model.shape == model_vertices.shape and \
+            bool(np.abs(self.model - model_vertices).max() <= MATCH_TOL)
+
+
+class ObjectCache:
+    """The per-process front of the cache: a few entries in memory, the rest on disk.
+
+    Parameters
+    ----------
+    directory : path or None
+        Where entries are stored (:func:`cache_dir`); None keeps them in memory only.
+    checks : CheckOptions
+        The double-sided test's options (part of the key).
+    max_bytes : int
+        Disk bound (:data:`DEFAULT_MAX_BYTES`).
+    memory_entries : int
+        Entries kept in memory (default 64; a 50k-triangle model takes ~1.5 MB).
+    """
+
+    def __init__(self, directory: str | Path | None, checks: CheckOptions,
+                 max_bytes: int = DEFAULT_MAX_BYTES, memory_entries: int = 64):
+        self.directory = None if directory is None else Path(directory)
+        self.checks = checks
+        self.max_bytes = int(max_bytes)
+        self.memory_entries = int(memory_entries)
+        self._memory: OrderedDict[tuple[str, int], _Entry] = OrderedDict()
+        self._salt = json.dumps([_FORMAT, hoprep.__version__, dataclasses.asdict(checks)],
+                                sort_keys=True).encode()
+
+    def handle(self, record, timings: dict[str, float]) -> ObjectHandle:
+        """The object of ``record`` (its pose: ``record.obj_transform``); looked up lazily."""
+        return ObjectHandle(self, np.asarray(record.obj_transform, dtype=np.float64), timings)
+
+    def key(self, model_vertices: np.ndarray, faces: np.ndarray) -> str:
+        """Content key of a model's topology: its faces and vertex count.
+
+        The model-frame vertices of one model differ between pairs by rounding (ObMan's
+        float32 affine: ~3e-8 of the unit ball), so they are not hashed; up to
+        :data:`_SLOTS` models with equal faces share a key, and an entry is used only when
+        its vertices match the pair's within :data:`MATCH_TOL`.
+        """
+        h = hashlib.sha256(self._salt)
+        h.update(np.ascontiguousarray(faces, dtype=np.int64).tobytes())
+        h.update(np.int64(len(model_vertices)).tobytes())
+        return h.hexdigest()
+
+    def entry(self, vertices: np.ndarray, model_vertices: np.ndarray, faces: np.ndarray,
+              timings: dict[str, float]) -> _Entry | None:
+        """The model's entry: from memory, from disk, or built (None: not reusable).
+
+        ``vertices`` are the pair's (camera frame: a miss cleans them), ``model_vertices``
+        the same in the model frame (the match and the double-sided test).
+        """
+        key = self.key(model_vertices, faces)
+        for slot in range(_SLOTS):
+            entry = self._memory.get((key, slot))
+            if entry is not None and entry.matches(model_vertices):
+                self._memory.move_to_end((key, slot))
+                return entry
+        # object_load counts the disk hits; a miss's look-up time goes to object_build
+        t0, free = time.perf_counter(), None
+        for slot in range(_SLOTS):
+            entry = self._load(key, slot)
+            if entry is not None and entry.matches(model_vertices):
+                self._remember((key, slot), entry)
+                timings["object_load"] = timings.get("object_load", 0.0) + time.perf_counter() - t0
+                return entry
+            if entry is None and free is None:
+                free = slot
+        entry = self._build(vertices, model_vertices, faces)
+        if entry is not None:
+            if free is not None:
+                self._store(key, free, entry)
+            self._remember((key, -1 if free is None else free), entry)
+        timings["object_build"] = timings.get("object_build", 0.0) + time.perf_counter() - t0
+        return entry
+
+    def _remember(self, slot_key: tuple[str, int], entry: _Entry) -> None:
+        self._memory[slot_key] = entry
+        self._memory.move_to_end(slot_key)
+        while len(self._memory) > self.memory_entries:
+            self._memory.popitem(last=False)
+
+    def _build(self, vertices: np.ndarray, model_vertices: np.ndarray, faces: np.ndarray
+               ) -> _Entry | None:
+        """Clean, test and index the model; None when cleaning did not keep input rows.
+
+        The cleaning runs on the pair's own vertices, as the per-pair path does: whether a
+        face has exactly zero area can depend on the frame's rounding, so the first pair
+        that shows a model decides for all (the per-pair path decided per pose).
+        """
+        camera_v, clean_f, report = checks.clean_mesh(vertices, faces)
+        vertex_map = _row_map(vertices, camera_v)
+        if vertex_map is None:
+            return None
+        clean_v = model_vertices[vertex_map]
+        ds = None
+        o = self.checks
+        if o.run:
+            ds = dataclasses.asdict(checks.double_sided_test(
+                clean_v, clean_f, n_views=o.num_views, resolution=o.resolution,
+                max_back_pixel_ratio=o.max_wrong_observation_ratio,
+                max_back_face_ratio=o.max_bad_triangle_ratio, normalize=True))
+        suspect = MeshDistance(clean_v, clean_f).suspect
+        return _Entry(model_vertices.astype(np.float32), vertex_map, clean_f,
+                      dataclasses.asdict(report), ds, suspect)
+
+    def _path(self, key: str, slot: int) -> Path:
+        return self.directory / key[:2] / f"{key}.{slot}.npz"
+
+    def _load(self, key: str, slot: int) -> _Entry | None:
+        if self.directory is None:
+            return None
+        path = self._path(key, slot)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                meta = json.loads(str(z["meta"]))
+                faces = z["faces"].astype(np.int64)
+                entry = _Entry(z["model"], z["vertex_map"].astype(np.int64), faces,
+                               meta["report"], meta["double_sided"],
+                               _mask(z["suspect"], len(faces)) if meta["has_suspect"] else None)
+        except (OSError, ValueError, KeyError):
+            return None   # absent, evicted meanwhile, or unreadable: rebuilt and rewritten
+        _touch(path)
+        return entry
+
+    def _store(self, key: str, slot: int, entry: _Entry) -> None:
+        if self.directory is None:
+            return
+        meta = {"report": entry.report, "double_sided": entry.double_sided,
+                "has_suspect": entry.suspect is not None}
+        suspect = np.zeros(0, np.int32) if entry.suspect is None else \
+            np.flatnonzero(entry.suspect).astype(np.int32)
+        write_npz_atomic(self._path(key, slot), model=entry.model,
+                         vertex_map=entry.vertex_map.astype(np.int32),
+                         faces=entry.faces.astype(np.int32), suspect=suspect,
+                         meta=np.array(json.dumps(meta)))
+        _evict(self.directory, self.max_bytes)
+
+
+class ObjectHandle:
+    """One pair's object: its cleaning, double-sided result and sign faces, from its entry.
+
+    :meth:`clean` is given to :func:`hoprep.pipeline.checking.check_pair` in place of
+    :func:`~hoprep.geometry.checks.clean_mesh` (so the pair's checks stay the pipeline's);
+    it finds or builds the entry. :meth:`double_sided` and :meth:`distance` follow it.
+    A model the cache cannot reuse (cleaning moved vertices, no rigid pose) is cleaned and
+    tested per pair, as before.
+    """
+
+    def __init__(self, cache: ObjectCache, transform: np.ndarray, timings: dict[str, float]):
+        self.cache, self.transform, self.timings = cache, transform, timings
+        self.entry: _Entry | None = None
+
+    def clean(self, vertices: np.ndarray, faces: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, MeshReport]:
+        """``clean_mesh`` of the pair's object, from the entry: (vertices, faces, report)."""
+        verts, tris = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
+        try:
+            model = model_frame(verts, self.transform)
+        except InputError:   # no rigid pose or no extent: cleaned per pair, as before
+            return checks.clean_mesh(verts, tris)
+        self.entry = self.cache.entry(verts, model, tris, self.timings)
+        if self.entry is None:
+            return checks.clean_mesh(verts, tris)
+        return verts[self.entry.vertex_map], self.entry.faces.copy(), MeshReport(**self.entry.report)
+
+    def double_sided(self, vertices_n: np.ndarray, faces: np.ndarray, **options) -> DoubleSidedReport:
+        """The model's double-sided result (the pair's ``vertices_n`` are not needed)."""
+        if self.entry is None or self.entry.double_sided is None:
+            return checks.double_sided_test(vertices_n, faces, **options)
+        return DoubleSidedReport(**self.entry.double_sided)
+
+    def distance(self, vertices_n: np.ndarray, faces: np.ndarray) -> MeshDistance:
+        """The pair's distance structure on its own normalised object, with the model's sign faces.
+
+        Built on the pair's vertices, so distances and signs are exactly the per-pair ones;
+        the model's faces needing the winding-number sign skip the self-intersection search
+        (most of the build).
+        """
+        suspect = None if self.entry is None else self.entry.suspect
+        if self.entry is not None and suspect is None:
+            suspect = np.zeros(len(faces), bool)
+        return MeshDistance(vertices_n, faces, suspect=suspect)
+
+
+def _row_map(rows: np.ndarray, kept: np.ndarray) -> np.ndarray | None:
+    """(K,) int64 with ``rows[map] == kept`` exactly, or None if a kept row is not in ``rows``."""
+    if len(kept) == 0:
+        return np.zeros(0, np.int64)
+    void = np.dtype((np.void, rows.dtype.itemsize * 3))
+    keys = np.ascontiguousarray(rows).view(void).ravel()
+    order = np.argsort(keys, kind="stable")
+    wanted = np.ascontiguousarray(kept, dtype=rows.dtype).view(void).ravel()
+    pos = np.clip(np.searchsorted(keys[order], wanted), 0, len(order) - 1)
+    found = order[pos]
+    if not (rows[found] == kept).all():
+        return None
+    return found.astype(np.int64)
+
+
+def _mask(indices: np.ndarray, n: int) -> np.ndarray:
+    mask = np.zeros(n, bool)
+    mask[indices] = True
+    return mask
+
+
+def _touch(path: Path) -> None:
+    try:
+        os.utime(path)
+    except OSError:
+        pass
+
+
+def _entry_files(directory: Path) -> list[tuple[float, int, Path]]:
+    """(mtime, size, path) of every finished entry (temporary files start with a dot)."""
+    out = []
+    if not directory.is_dir():
+        return out
+    for sub in directory.iterdir():
+        if not sub.is_dir():
+            continue
+        for p in sub.glob("[!.]*.npz"):
+            try:
+                st = p.stat()
+            except FileNotFoundError:
+                continue
+            out.append((st.st_mtime, st.st_size, p))
+    return out
+
+
+def _evict(directory: Path, max_bytes: int) -> None:
+    """Remove the least recently used entries until the cache holds at most ``max_bytes``."""
+    files = _entry_files(directory)
+    total = sum(size for _, size, _ in files)
+    for _, size, path in sorted(files, key=lambda f: f[0]):
+        if total <= max_bytes:
+            break
+        try:
+            path.unlink()
+        except FileNotFoundError:
+            pass
+        total -= size

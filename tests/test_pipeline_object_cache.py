@@ -1,0 +1,186 @@
+"""The per-object cache of build-sdf-samples: hits and misses, atomic and concurrent writes,
+the disk bound, and samples equal to the per-pair path's."""
+
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pytest
+import trimesh
+
+from hoprep.datasets import open_dataset
+from hoprep.geometry import checks
+from hoprep.geometry.similarity import model_frame
+from hoprep.pipeline import build_sdf_samples, task as task_module
+from hoprep.pipeline.config import BuildOptions, CheckOptions, SamplingOptions
+from hoprep.pipeline.object_cache import ObjectCache, cache_dir, disk_usage
+from hoprep.pipeline.task import PairTask
+from hoprep.store import pair_paths
+
+CHECKS = CheckOptions(num_views=8, resolution=24)
+
+
+@pytest.fixture(scope="module")
+def reused(tmp_path_factory, mano_root):
+    """A synthetic ObMan root whose 7 train pairs share 2 object models."""
+    from hoprep.synth.obman import generate
+
+    root = tmp_path_factory.mktemp("obman_reused")
+    generate(root, num=10, seed=1, workers=1, mano_root=mano_root, num_objects=2, progress=False)
+    return root
+
+
+def _records(root, mano_root):
+    ds = open_dataset("obman", root, "train", mano_root=mano_root)
+    return [ds.read(i) for i in ds.ids()]
+
+
+def _pose(verts: np.ndarray, seed: int, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """The model moved by a random rotation, rescaled and translated; (vertices, transform)."""
+    rot = trimesh.transformations.random_rotation_matrix(np.random.default_rng(seed).random(3))
+    m = rot.copy()
+    m[:3, 3] = [0.1, -0.05, 0.6]
+    return (scale * verts) @ rot[:3, :3].T + m[:3, 3], m
+
+
+def test_model_frame_is_the_same_for_posed_and_rescaled_copies():
+    box = trimesh.creation.box(extents=(0.1, 0.05, 0.02))
+    v = np.asarray(box.vertices) + [0.01, 0.02, 0.0]
+    (a, ma), (b, mb) = _pose(v, 0, 1.0), _pose(v, 1, 1.7)
+    ya, yb = model_frame(a, ma), model_frame(b, mb)
+    assert np.abs(ya - yb).max() < 1e-12
+    assert np.isclose(np.linalg.norm(ya, axis=1).max(), 1 / 1.03)
+    with pytest.raises(Exception, match="rigid"):
+        model_frame(a, np.diag([2.0, 1, 1, 1]))
+
+
+def test_miss_then_memory_then_disk_hit_equal_to_clean_mesh(tmp_path):
+    sphere = trimesh.creation.icosphere(2)
+    v0, f = np.asarray(sphere.vertices) * 0.05, np.asarray(sphere.faces)
+    f = np.concatenate([f, f[:3]])  # duplicate faces: cleaning has something to report
+    d = cache_dir(tmp_path)
+    cache = ObjectCache(d, CHECKS)
+    results = []
+    for seed, (cache_now, expect) in enumerate([(cache, "object_build"), (cache, None),
+                                                (ObjectCache(d, CHECKS), "object_load")]):
+        v, m = _pose(v0, seed, 1.0 + 0.1 * seed)
+        timings: dict[str, float] = {}
+        handle = cache_now.handle(_Pose(m), timings)
+        got = handle.clean(v, f)
+        want = checks.clean_mesh(v, f)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+        assert got[2] == want[2] and got[2].duplicate_faces == 3
+        stages = {k for k in timings if k.startswith("object_")}
+        assert stages == ({expect} if expect == "object_build" else
+                          set() if expect is None else {"object_load"}), stages
+        results.append(handle.double_sided(None, None))
+    assert results[0] == results[1] == results[2] and results[0].passed
+    assert disk_usage(tmp_path)["entries"] == 1
+    assert not list(d.glob("*/.*"))   # no temporary file left behind
+
+
+def test_models_with_equal_faces_get_their_own_entries(tmp_path):
+    sphere = trimesh.creation.icosphere(2)
+    f = np.asarray(sphere.faces)
+    round_v = np.asarray(sphere.vertices) * 0.05
+    flat_v = round_v * [1.0, 1.0, 0.3]   # same faces, another shape
+    cache = ObjectCache(tmp_path, CHECKS)
+    for v in (round_v, flat_v, round_v, flat_v):
+        timings: dict[str, float] = {}
+        cache.handle(_Pose(np.eye(4)), timings).clean(v, f)
+    assert len(list(tmp_path.glob("*/*.npz"))) == 2
+    # from disk too, each finds its own
+    fresh = ObjectCache(tmp_path, CHECKS)
+    for v in (flat_v, round_v):
+        timings = {}
+        got = fresh.handle(_Pose(np.eye(4)), timings).clean(v, f)
+        assert "object_build" not in timings and np.array_equal(got[0], checks.clean_mesh(v, f)[0])
+
+
+def test_unreadable_entry_is_rebuilt_and_rewritten(tmp_path):
+    sphere = trimesh.creation.icosphere(1)
+    v, f = np.asarray(sphere.vertices) * 0.05, np.asarray(sphere.faces)
+    ObjectCache(tmp_path, CHECKS).handle(_Pose(np.eye(4)), {}).clean(v, f)
+    (path,) = tmp_path.glob("*/*.npz")
+    path.write_bytes(b"half a file")   # e.g. a copy interrupted by hand
+    timings: dict[str, float] = {}
+    got = ObjectCache(tmp_path, CHECKS).handle(_Pose(np.eye(4)), timings).clean(v, f)
+    assert "object_build" in timings and np.array_equal(got[1], checks.clean_mesh(v, f)[1])
+    assert len(list(tmp_path.glob("*/*.npz"))) == 1 and np.load(path)["faces"].shape == f.shape
+
+
+def _clean_in_process(args):
+    directory, seed = args
+    sphere = trimesh.creation.icosphere(3)
+    v, m = _pose(np.asarray(sphere.vertices) * 0.05, seed, 1.0)
+    out = ObjectCache(directory, CHECKS).handle(_Pose(m), {}).clean(v, np.asarray(sphere.faces))
+    return out[1], dataclasses.asdict(out[2])
+
+
+def test_concurrent_writers_of_one_entry(tmp_path):
+    with ProcessPoolExecutor(4, mp_context=multiprocessing.get_context("spawn")) as pool:
+        results = list(pool.map(_clean_in_process, [(tmp_path, s) for s in range(4)]))
+    assert all(np.array_equal(r[0], results[0][0]) and r[1] == results[0][1] for r in results)
+    files = list(tmp_path.glob("*/*"))
+    assert len(files) == 1 and files[0].suffix == ".npz"   # one entry, no temporary file
+    faces, _ = _clean_in_process((tmp_path, 9))
+    assert np.array_equal(faces, results[0][0])
+
+
+def test_disk_use_stays_under_the_bound(tmp_path):
+    cache = ObjectCache(cache_dir(tmp_path), CHECKS, max_bytes=30_000)
+    for k in range(6):
+        sphere = trimesh.creation.icosphere(2)
+        v = np.asarray(sphere.vertices) * (0.05 * (1 + 0.2 * k)) * [1, 1, 1 - 0.1 * k]
+        cache.handle(_Pose(np.eye(4)), {}).clean(v, np.asarray(sphere.faces))
+    usage = disk_usage(tmp_path, 30_000)
+    assert 0 < usage["bytes"] <= 30_000 and 0 < usage["entries"] < 6
+
+
+def test_samples_equal_with_and_without_the_cache(reused, mano_root, tmp_path):
+    ids = open_dataset("obman", reused, "train", mano_root=mano_root).ids()
+    sampling = SamplingOptions(num_samples=1500)
+    outs = {}
+    for name, per_object in (("previous", False), ("cold", True), ("warm", True)):
+        task_module._OBJECTS.clear()
+        out = tmp_path / ("cached" if name == "warm" else name)   # warm: the cold run's disk cache
+        opts = BuildOptions("obman", str(reused), "train", str(out), mano_root=str(mano_root),
+                            sampling=sampling, checks=CHECKS)
+        task = PairTask(opts, per_object=per_object)
+        outs[name] = (out, [task(i) for i in ids])
+        if name == "cold":
+            (tmp_path / "cold").rename(tmp_path / "cached")
+            outs[name] = (tmp_path / "cached", outs[name][1])
+    builds = sum("object_build" in o.timings for o in outs["cold"][1])
+    assert builds == 2 and not any("object_build" in o.timings for o in outs["warm"][1])
+    for name in ("cold", "warm"):
+        for a, b in zip(outs["previous"][1], outs[name][1]):
+            assert (a.status, a.reason, a.warnings) == (b.status, b.reason, b.warnings)
+            if a.status != "ok":
+                continue
+            assert a.info["checks"]["obj"] == b.info["checks"]["obj"]
+            for mesh in ("hand", "obj", "norm"):
+                za = np.load(pair_paths(outs["previous"][0], a.id)[mesh])
+                zb = np.load(pair_paths(outs[name][0], a.id)[mesh])
+                assert za.files == zb.files
+                for key in za.files:
+                    assert np.array_equal(za[key], zb[key]), (name, a.id, mesh, key)
+
+
+def test_run_summary_reports_the_cache(reused, mano_root, tmp_path):
+    summary = build_sdf_samples("obman", reused, "train", tmp_path, num_samples=500,
+                                mano_root=mano_root, checks=CHECKS, progress=False)
+    usage = summary["object_cache"]
+    assert usage["entries"] == 2 and usage["bytes"] > 0
+    assert usage == disk_usage(tmp_path) and cache_dir(tmp_path).is_dir()
+    assert summary["timings_s"]["object_build"]["count"] == 2
+
+
+@dataclasses.dataclass
+class _Pose:
+    """The one field of a Record the cache reads."""
+
+    obj_transform: np.ndarray
