@@ -14,8 +14,9 @@ pairs:
 Each variant runs the pairs with ``PairTask(per_object=False)`` (the previous release's
 per-pair path: every pair cleans, ray-casts and indexes its object and ray-casts its hand at
 full resolution) and with the per-object path (``hoprep.pipeline.object_cache``), each into a
-fresh output directory, on 1 and 2 worker processes, alternating so that both see the same
-machine load. It prints per-stage mean seconds, seconds per pair, the speed-up per pair, the
+fresh output directory: on 1 worker both in this process, pair by pair, alternating which
+goes first (so that both see the same machine load); on 2 worker processes one run after
+the other (``hoprep.runner.run_tasks``). It prints per-stage mean seconds, seconds per pair, the speed-up per pair, the
 scaling efficiency (seconds per pair on 1 worker over that on 2: the rate of 2 workers over
 twice the rate of 1, worker start-up left out), the projected hours for 141,550 pairs on 2 workers
 (with ObMan's ~52 pairs per object instead of this run's), checks that both
@@ -119,6 +120,44 @@ def _run(root: Path, mano: Path, out: Path, workers: int, n: int, per_object: bo
     return wall, summary
 
 
+class _Summary:
+    """What the table needs of a run: counts, per-stage sums and counts, outcomes."""
+
+    def __init__(self, outcomes):
+        self.outcomes = outcomes
+        self.counts = {"total": len(outcomes), "ok": sum(o.status == "ok" for o in outcomes),
+                       "rejected": sum(o.status == "rejected" for o in outcomes)}
+        self.timings: dict[str, dict[str, float]] = {}
+        for o in outcomes:
+            for k, t in o.timings.items():
+                st = self.timings.setdefault(k, {"sum": 0.0, "count": 0})
+                st["sum"] += t
+                st["count"] += 1
+
+
+def _run_interleaved(root: Path, mano: Path, outs: dict[bool, Path], n: int):
+    """Both paths in this process, pair by pair, alternating which goes first: machine load
+    drifts alike for both (the 1-worker rows). Returns {per_object: (wall, summary)}."""
+    from hoprep.datasets import open_dataset
+    from hoprep.pipeline import task as task_module
+    from hoprep.pipeline.config import BuildOptions, SamplingOptions
+
+    task_module._DATASETS.clear()
+    task_module._OBJECTS.clear()
+    tasks = {p: task_module.PairTask(BuildOptions("obman", str(root), "train", str(outs[p]),
+                                                  mano_root=str(mano),
+                                                  sampling=SamplingOptions(num_samples=n)),
+                                     per_object=p) for p in (False, True)}
+    ids = open_dataset("obman", root, "train", mano_root=mano).ids()
+    wall, outcomes = {False: 0.0, True: 0.0}, {False: [], True: []}
+    for k, sid in enumerate(ids):
+        for p in ((False, True) if k % 2 == 0 else (True, False)):
+            t0 = time.perf_counter()
+            outcomes[p].append(tasks[p](sid))
+            wall[p] += time.perf_counter() - t0
+    return {p: (wall[p], _Summary(outcomes[p])) for p in (False, True)}
+
+
 def _compare(out_a: Path, out_b: Path, ids: list[str]) -> dict[str, float]:
     """Largest distance difference and counts of differing points, signs and labels."""
     from hoprep.store import pair_paths
@@ -180,9 +219,15 @@ def main(argv: list[str] | None = None) -> int:
                 faces[variant] = _make_variant(tmp / "synthetic", root, variant, args.min_faces)
             for workers in (1, 2):
                 outs = {}
+                dirs = {p: tmp / f"out-{variant}-{workers}-{int(p)}" for p in (False, True)}
+                if workers == 1:
+                    runs = _run_interleaved(root, tmp / "mano", dirs, args.num_samples)
+                else:
+                    runs = {p: _run(root, tmp / "mano", dirs[p], workers, args.num_samples, p)
+                            for p in (False, True)}
                 for per_object in (False, True):
-                    out = tmp / f"out-{variant}-{workers}-{int(per_object)}"
-                    wall, summary = _run(root, tmp / "mano", out, workers, args.num_samples, per_object)
+                    out = dirs[per_object]
+                    wall, summary = runs[per_object]
                     outs[per_object] = (out, summary)
                     rows.append({"variant": variant, "workers": workers, "per_object": per_object,
                                  "total": summary.counts["total"], "ok": summary.counts["ok"],
@@ -208,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _busy(r) -> float:
     """Seconds of work per pair inside the workers (the stages; object_* are inside check)."""
-    return sum(v for k, v in r["stages"].items() if not k.startswith("object_"))
+    return sum(v for k, v in r["stages"].items() if not k.startswith("object_") and k != "total")
 
 
 def _obman(r) -> float:

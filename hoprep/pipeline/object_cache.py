@@ -51,7 +51,7 @@ import hoprep
 from hoprep.errors import InputError
 from hoprep.geometry import checks
 from hoprep.geometry.checks import DoubleSidedReport, MeshReport
-from hoprep.geometry.sdf import MeshDistance
+from hoprep.geometry.sdf import WINDING_NUMBER, MeshDistance
 from hoprep.geometry.similarity import model_frame
 from hoprep.io import write_npz_atomic
 from hoprep.pipeline.config import CheckOptions
@@ -93,6 +93,7 @@ class _Entry:
     report: dict[str, Any]          # MeshReport fields
     double_sided: dict[str, Any] | None
     suspect: np.ndarray | None      # (F',) bool or None
+    closed: bool = True             # False: the winding number signs every point
 
     def matches(self, model_vertices: np.ndarray) -> bool:
         return self.model.shape == model_vertices.shape and \
@@ -198,9 +199,9 @@ class ObjectCache:
                 clean_v, clean_f, n_views=o.num_views, resolution=o.resolution,
                 max_back_pixel_ratio=o.max_wrong_observation_ratio,
                 max_back_face_ratio=o.max_bad_triangle_ratio, normalize=True))
-        suspect = MeshDistance(clean_v, clean_f).suspect
+        distance = MeshDistance(clean_v, clean_f)
         return _Entry(model_vertices.astype(np.float32), vertex_map, clean_f,
-                      dataclasses.asdict(report), ds, suspect)
+                      dataclasses.asdict(report), ds, distance.suspect, bool(distance.closed))
 
     def _path(self, key: str, slot: int) -> Path:
         return self.directory / key[:2] / f"{key}.{slot}.npz"
@@ -215,7 +216,8 @@ class ObjectCache:
                 faces = z["faces"].astype(np.int64)
                 entry = _Entry(z["model"], z["vertex_map"].astype(np.int64), faces,
                                meta["report"], meta["double_sided"],
-                               _mask(z["suspect"], len(faces)) if meta["has_suspect"] else None)
+                               _mask(z["suspect"], len(faces)) if meta["has_suspect"] else None,
+                               meta["closed"])
         except (OSError, ValueError, KeyError):
             return None   # absent, evicted meanwhile, or unreadable: rebuilt and rewritten
         _touch(path)
@@ -225,7 +227,7 @@ class ObjectCache:
         if self.directory is None:
             return
         meta = {"report": entry.report, "double_sided": entry.double_sided,
-                "has_suspect": entry.suspect is not None}
+                "has_suspect": entry.suspect is not None, "closed": entry.closed}
         suspect = np.zeros(0, np.int32) if entry.suspect is None else \
             np.flatnonzero(entry.suspect).astype(np.int32)
         write_npz_atomic(self._path(key, slot), model=entry.model,
@@ -273,12 +275,15 @@ class ObjectHandle:
 
         Built on the pair's vertices, so distances and signs are exactly the per-pair ones;
         the model's faces needing the winding-number sign skip the self-intersection search
-        (most of the build).
+        (most of the build), and an open model skips the topology too.
         """
-        suspect = None if self.entry is None else self.entry.suspect
-        if self.entry is not None and suspect is None:
-            suspect = np.zeros(len(faces), bool)
-        return MeshDistance(vertices_n, faces, suspect=suspect)
+        if self.entry is None:
+            return MeshDistance(vertices_n, faces)
+        if not self.entry.closed:   # what "auto" finds for an open mesh, without the search
+            return MeshDistance(vertices_n, faces, sign_method=WINDING_NUMBER)
+        suspect = self.entry.suspect
+        return MeshDistance(vertices_n, faces, suspect=np.zeros(len(faces), bool) if suspect is None
+                            else suspect)
 
 
 def _row_map(rows: np.ndarray, kept: np.ndarray) -> np.ndarray | None:
