@@ -111,16 +111,8 @@ class PairTask:
         opts = self.opts
         with stage(timings, "read"):
             record = self.dataset().read(id)
-        obj, tests = None, None
         with stage(timings, "check"):
-            if self.per_object:
-                obj = self.objects().handle(record, timings)
-                checked = checking.check_pair(record, opts.checks, clean=obj.clean)
-                hand = checked.report["hand"]
-                tests = {"obj": obj.double_sided, "hand": partial(
-                    staged_double_sided_test, closed=hand["watertight"] and hand["winding_consistent"])}
-            else:
-                checked = checking.check_pair(record, opts.checks)
+            checked, obj, tests = self._check(record, timings)
         if checked.warnings and opts.strict:
             raise HoprepError(f"{id}: warnings are errors with --strict: {'; '.join(checked.warnings)}")
         with stage(timings, "normalise"):
@@ -130,6 +122,21 @@ class PairTask:
             checking.double_sided(pair.hand_verts, pair.hand_faces, pair.obj_verts, pair.obj_faces,
                                   opts.checks, checked.report, tests)
         return record, checked, pair, obj
+
+    def _check(self, record: Record, timings: dict[str, float]):
+        """``check_pair``; on the per-object path with the object's cleaning and double-sided
+        result from the cache and the staged test for a closed hand.
+
+        Returns ``(CheckedPair, ObjectHandle or None, double-sided tests or None)``.
+        """
+        if not self.per_object:
+            return checking.check_pair(record, self.opts.checks), None, None
+        obj = self.objects().handle(record, timings)
+        checked = checking.check_pair(record, self.opts.checks, clean=obj.clean)
+        hand = checked.report["hand"]
+        hand_test = partial(staged_double_sided_test,
+                            closed=hand["watertight"] and hand["winding_consistent"])
+        return checked, obj, {"obj": obj.double_sided, "hand": hand_test}
 
     def _annotation(self, record: Record, pair: stages.NormalisedPair) -> dict[str, Any]:
         """The readers' annotation plus the SDF normalisation and, for DexYCB, the crop cameras."""
