@@ -112,7 +112,7 @@ class ObjectCache:
     max_bytes : int
         Disk bound (:data:`DEFAULT_MAX_BYTES`).
     memory_entries : int
-        Entries kept in memory (default 64; a 50k-triangle model takes ~1.5 MB).
+        Entries kept in memory (default 64; a 55k-triangle model takes ~2 MB).
     """
 
     def __init__(self, directory: str | Path | None, checks: CheckOptions,
@@ -122,7 +122,10 @@ class ObjectCache:
         self.max_bytes = int(max_bytes)
         self.memory_entries = int(memory_entries)
         self._memory: OrderedDict[tuple[str, int], _Entry] = OrderedDict()
-        self._salt = json.dumps([_FORMAT, hoprep.__version__, dataclasses.asdict(checks)],
+        # the fields of the reports too: an entry written by other code is another key
+        self._salt = json.dumps([_FORMAT, hoprep.__version__, dataclasses.asdict(checks),
+                                 [f.name for f in dataclasses.fields(MeshReport)],
+                                 [f.name for f in dataclasses.fields(DoubleSidedReport)]],
                                 sort_keys=True).encode()
 
     def handle(self, record, timings: dict[str, float]) -> ObjectHandle:
