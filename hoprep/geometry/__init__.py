@@ -10,6 +10,10 @@ Modules (import them directly; this package imports nothing heavy on its own):
 - :mod:`hoprep.geometry.normalize`: :func:`normalization`, :func:`apply`, :func:`invert`.
 - :mod:`hoprep.geometry.checks`: :func:`check_mesh`, :func:`clean_mesh`,
   :func:`double_sided_test`.
+- :mod:`hoprep.geometry.double_sided`: :func:`staged_double_sided_test` (closed meshes: a
+  coarse pass decides where it cannot change the decision).
+- :mod:`hoprep.geometry.similarity`: :func:`model_frame` (an object in its own rest frame,
+  normalised on its own).
 
 Units are metres unless a function says it works in normalised units. docs/geometry.md
 states the conventions and the measured reasons behind each method choice.
