@@ -28,6 +28,10 @@ Modules:
   :func:`double_sided_test`.
 - array helpers: :func:`as_points`, :func:`as_mesh`, :func:`bounds`, :func:`face_normals`,
   and :class:`TriangleTable` (exact closest points on given triangles).
+- :mod:`hoprep.geometry.double_sided`: :func:`staged_double_sided_test` (closed meshes: a
+  coarse pass decides where it cannot change the decision).
+- :mod:`hoprep.geometry.similarity`: :func:`model_frame` (an object in its own rest frame,
+  normalised on its own).
 
 Units are metres unless a function says it works in normalised units. docs/geometry.md
 states the conventions and the measured reasons behind each method choice.

@@ -38,6 +38,7 @@ from hoprep.errors import HoprepError, OutputError
 from hoprep.io import atomic_path, remove_stale_temps, write_json_atomic
 from hoprep.layout import link_dataset, split_ids
 from hoprep.pipeline.config import BuildOptions, CheckOptions, SamplingOptions, output_paths
+from hoprep.pipeline.object_cache import disk_usage
 from hoprep.pipeline.task import PairTask
 from hoprep.runner import RunSummary, finish_run, read_marker, run_tasks
 from hoprep.store import build_store, pair_paths
@@ -144,7 +145,8 @@ def _write_run_files(opts: BuildOptions, summary: RunSummary, paths: dict[str, P
               "metadata": metadata,
               "options": dataclasses.asdict(opts),
               "outputs": outputs,
-              "store_written": bool(ok_ids) and error is None}
+              "store_written": bool(ok_ids) and error is None,
+              "object_cache": disk_usage(opts.out)}
     finish_run(paths["summary"], result, error)
     return result
 
