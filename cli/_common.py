@@ -1,14 +1,23 @@
-"""Shared CLI machinery: subcommand discovery and one-line error reporting.
+"""Shared CLI machinery: subcommand discovery, the common options and one-line error reporting.
 
 Each subcommand is a module in ``cli/hoprep_commands`` or ``cli/hoeval_commands`` that
 defines ``NAME`` (the subcommand), ``HELP`` (one line), ``add_arguments(parser)`` and
 ``run(args) -> int``. Adding a command means adding one file.
+
+The vocabulary shared by every command lives here too (docs/conventions.md#command-line):
+:func:`finish_parsers` gives every command and nested subcommand ``--no-progress`` and
+``--debug`` and the defaults formatter; :func:`add_mano_root`, :func:`add_workers`,
+:func:`add_seed` and :func:`add_out` declare the options that mean the same thing
+everywhere. Defaults come from the library: a dataclass field (:func:`field_default`) or a
+function's keyword default (:func:`param_default`), never a number restated here.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
+import inspect
 import pkgutil
 import sys
 import traceback
@@ -27,32 +36,116 @@ def discover(package: ModuleType) -> list[ModuleType]:
 
 
 class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
-    """Append "(default: X)" to option help, unless the help text already states its default."""
+    """Append "(default: X)" to option help, unless the help text already states its default;
+    a required option gets "(required)" instead (unless its help says so); positionals as is."""
 
     def _get_help_string(self, action):
         text = action.help or ""
+        if action.option_strings and action.required:
+            return text if "required" in text.lower() else f"{text} (required)"
         if "default" in text.lower():
             return text
         return super()._get_help_string(action)
 
 
+DEBUG_HELP = "print full tracebacks on errors"
+NO_PROGRESS_HELP = "hide the progress bars (default: shown)"
+
+
+def _options(parser: argparse.ArgumentParser) -> set[str]:
+    return {s for a in parser._actions for s in a.option_strings}
+
+
+def _subparsers(parser: argparse.ArgumentParser) -> list[argparse.ArgumentParser]:
+    return [p for a in parser._actions if isinstance(a, argparse._SubParsersAction)
+            for p in dict.fromkeys(a.choices.values())]
+
+
+def finish_parsers(parser: argparse.ArgumentParser) -> None:
+    """Give ``parser`` and every nested subcommand the defaults formatter, and every leaf
+    command ``--no-progress`` (``--quiet``: a hidden, deprecated alias) and ``--debug``.
+
+    ``--debug`` defaults to ``SUPPRESS`` so that ``hoprep --debug CMD`` is not reset by the
+    command's own flag.
+    """
+    parser.formatter_class = _DefaultsFormatter
+    children = _subparsers(parser)
+    for child in children:
+        finish_parsers(child)
+    if children:
+        return
+    names = _options(parser)
+    if "--debug" not in names:
+        parser.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=DEBUG_HELP)
+    if "--no-progress" not in names:
+        parser.add_argument("--no-progress", action="store_true", help=NO_PROGRESS_HELP)
+    if "--quiet" not in names:  # the older name of --no-progress (synth, build-sdf-samples)
+        parser.add_argument("--quiet", action="store_true", dest="no_progress", help=argparse.SUPPRESS)
+
+
+def field_default(options: type, name: str):
+    """The default of field ``name`` of the dataclass ``options`` (the library's value)."""
+    field = next(f for f in dataclasses.fields(options) if f.name == name)
+    if field.default is not dataclasses.MISSING:
+        return field.default
+    return field.default_factory()  # type: ignore[misc]
+
+
+def param_default(func, name: str):
+    """The default of keyword ``name`` of the library function ``func``."""
+    value = inspect.signature(func).parameters[name].default
+    if value is inspect.Parameter.empty:
+        raise TypeError(f"{func.__qualname__}: {name} has no default")
+    return value
+
+
+def add_mano_root(parser: argparse.ArgumentParser) -> None:
+    """``--mano-root``: resolved once, by :func:`hoprep.mano.resolve_mano_root`."""
+    parser.add_argument("--mano-root", default=None,
+                        help="directory with MANO_RIGHT.pkl / MANO_LEFT.pkl, or the official "
+                             "download holding them in models/ (default: the license-free stand-in)")
+
+
+def add_workers(parser: argparse.ArgumentParser, default: int, what: str = "worker processes; "
+                "1 runs in this process") -> None:
+    """``--workers``: processes (or loader processes) of the command's library function."""
+    parser.add_argument("--workers", type=int, default=default,
+                        help=f"{what} (default: {default})")
+
+
+def add_seed(parser: argparse.ArgumentParser, default: int, what: str = "random seed") -> None:
+    """``--seed``: the run's seed; every draw derives from it (docs/conventions.md)."""
+    parser.add_argument("--seed", type=int, default=default,
+                        help=f"{what} (default: {default})")
+
+
+def add_out(parser: argparse.ArgumentParser, what: str, **kwargs) -> None:
+    """``--out``: the directory the command writes (required unless ``default`` is given)."""
+    kwargs.setdefault("required", "default" not in kwargs)
+    parser.add_argument("--out", help=what, **kwargs)
+
+
 def build_parser(prog: str, description: str, package: ModuleType, version: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description=description)
     parser.add_argument("--version", action="version", version=f"%(prog)s {version}")
-    parser.add_argument("--debug", action="store_true", help="print full tracebacks on errors")
+    parser.add_argument("--debug", action="store_true", help=DEBUG_HELP)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", title="commands")
     for mod in discover(package):
-        p = sub.add_parser(
-            mod.NAME,
-            help=mod.HELP,
-            description=getattr(mod, "DESCRIPTION", mod.HELP),
-            formatter_class=_DefaultsFormatter,
-        )
-        p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
-                       help="print full tracebacks on errors")
+        p = sub.add_parser(mod.NAME, help=mod.HELP, description=getattr(mod, "DESCRIPTION", mod.HELP))
         mod.add_arguments(p)
+        finish_parsers(p)
         p.set_defaults(_run=mod.run)
     return parser
+
+
+def iter_parsers(parser: argparse.ArgumentParser, name: str | None = None):
+    """``(command line, parser)`` of ``parser`` and every nested subcommand, depth first."""
+    name = name or parser.prog
+    yield name, parser
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for sub_name, child in a.choices.items():
+                yield from iter_parsers(child, f"{name} {sub_name}")
 
 
 def run_cli(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> int:

@@ -74,7 +74,7 @@ def run_demo(out: str | Path, num: int = 40, seed: int = DEMO_SEED, workers: int
     test = open_dataset("obman", data, "test", mano_root=mano_root)
     _stage(times, "export-gt (test)", lambda: export_ground_truth(test, gt, progress=progress))
     failures = _stage(times, "gsdf predict (test)", lambda: predict(
-        weights, gt, pred, split="test", mano_root=mano_root, images=data))
+        weights, gt, pred, split="test", mano_root=mano_root, images=data, progress=progress))
     result = _stage(times, "score", lambda: score(pred, gt, pred / "eval", progress=progress))
     _stage(times, "report", lambda: build_report(pred / "eval", published="obman", progress=progress))
     print(format_table(result.summary))

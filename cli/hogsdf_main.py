@@ -10,48 +10,59 @@ from typing import Sequence
 
 import hoprep
 from cli import _common
-from hogsdf.config import CONFIGS
+from cli._common import add_mano_root, add_out, add_workers, field_default
+from hogsdf.config import CONFIGS, GsdfConfig
 
 CONFIG_NAMES = sorted(CONFIGS)
+#: The configuration of ``train`` / ``describe`` when none is named; the help texts of the
+#: options that override one of its fields show its value.
+DEFAULT_CONFIG = CONFIGS[field_default(GsdfConfig, "name")]()
 
 HELP = "train the bundled gSDF model or reconstruct meshes with it (needs torch: pip install .[model])"
 
 
+def _configured(what: str, field: str, show=None) -> str:
+    """Help text of an option that overrides a config field: its value in the default config."""
+    value = getattr(DEFAULT_CONFIG, field)
+    return f"{what} (default: the config's; {DEFAULT_CONFIG.name}: {show(value) if show else value})"
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="gsdf_command", metavar="ACTION", required=True)
-    # Plain formatter: every help text states its default itself.
-    fmt = argparse.HelpFormatter
-    t = sub.add_parser("train", help="train on a build-sdf-samples output", formatter_class=fmt)
+    t = sub.add_parser("train", help="train on a build-sdf-samples output")
     t.add_argument("--data", required=True, help="build-sdf-samples output directory (HDF5 store, "
-                   "annotations json, images); no default")
-    t.add_argument("--config", default="tiny", choices=CONFIG_NAMES,
+                   "annotations json, images)")
+    t.add_argument("--config", default=DEFAULT_CONFIG.name, choices=CONFIG_NAMES,
                    help="model/training configuration; paper-obman / paper-dexycb are the release's "
-                        "recipe, paper = paper-obman (default: tiny)")
-    t.add_argument("--out", required=True, help="run directory for checkpoints and logs; no default")
-    t.add_argument("--epochs", type=int, default=None, help="number of epochs (default: the config's)")
+                        f"recipe, paper = paper-obman (default: {DEFAULT_CONFIG.name})")
+    add_out(t, "run directory for checkpoints and logs")
+    t.add_argument("--epochs", type=int, default=None, help=_configured("number of epochs", "epochs"))
     t.add_argument("--pose-warmup", type=float, default=None,
-                   help="fraction of the epochs at the start that train the joint and centre heads "
-                        "only, no SDF losses (default: the config's; tiny 1/3)")
+                   help=_configured("fraction of the epochs at the start that train the joint and "
+                                    "centre heads only, no SDF losses", "pose_warmup"))
     t.add_argument("--rot-aug-deg", type=float, default=None,
-                   help="in-plane rotation augmentation range +-, degrees (default: the config's)")
+                   help=_configured("in-plane rotation augmentation range +-, degrees", "rot_aug_deg"))
     t.add_argument("--pose-map", default=None, choices=["s32", "s8"],
-                   help="backbone map feeding the joint and centre heads (default: the config's)")
-    t.add_argument("--lr", type=float, default=None, help="Adam learning rate (default: the config's)")
+                   help=_configured("backbone map feeding the joint and centre heads", "pose_map"))
+    t.add_argument("--lr", type=float, default=None, help=_configured("Adam learning rate", "lr"))
     t.add_argument("--hand-feature", default=None, choices=["none", "wrist", "kine"],
-                   help="hand kinematic feature (gSDF Table 1: point only, wrist frame, all 16 joint "
-                        "frames) (default: the config's: kine; wrist = the release's hkine6 in paper-*)")
+                   help=_configured("hand kinematic feature (gSDF Table 1: point only, wrist frame, "
+                                    "all 16 joint frames; wrist = the release's hkine6 in paper-*)",
+                                    "hand_feature"))
     t.add_argument("--obj-feature", default=None, choices=["none", "center", "center_joints", "kine"],
-                   help="object kinematic feature (gSDF Table 2) (default: the config's: kine; "
-                        "center = the release's okine6 in paper-*)")
+                   help=_configured("object kinematic feature (gSDF Table 2; center = the release's "
+                                    "okine6 in paper-*)", "obj_feature"))
     t.add_argument("--visual-features", default=None, choices=["global", "local"],
-                   help="visual features fed to the decoders (gSDF Table 3) (default: the config's, local)")
-    t.add_argument("--batch-size", type=int, default=None, help="pairs per batch (default: the config's)")
+                   help=_configured("visual features fed to the decoders (gSDF Table 3)",
+                                    "local_features", lambda local: "local" if local else "global"))
+    t.add_argument("--batch-size", type=int, default=None,
+                   help=_configured("pairs per batch", "batch_size"))
     t.add_argument("--recon-scale", type=float, default=None,
-                   help="network frame = (x - wrist) * recon_scale / 2, x in metres (default: the "
-                        "config's: 6.5; paper-obman 7.0, paper-dexycb 6.2)")
-    t.add_argument("--seed", type=int, default=None, help="run seed (default: the config's, 0)")
+                   help=_configured("network frame = (x - wrist) * recon_scale / 2, x in metres; "
+                                    "paper-obman 7.0, paper-dexycb 6.2", "recon_scale"))
+    t.add_argument("--seed", type=int, default=None, help=_configured("run seed", "seed"))
     t.add_argument("--max-steps", type=int, default=None, help="stop after this many steps (default: none)")
-    t.add_argument("--workers", type=int, default=0, help="data loader processes (default: 0, in-process)")
+    add_workers(t, 0, "data loader processes; 0 loads in this process")
     t.add_argument("--stage", default="joint", choices=["joint", "pose", "sdf"],
                    help="joint: everything together; pose: the pose network alone; sdf: the rest, with "
                         "the pose network of --pose-weights loaded and frozen (default: joint)")
@@ -64,39 +75,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="gSDF weights initialising every part they have, e.g. a single-frame model "
                         "for a paper-dexycb-video* run (default: none)")
     t.add_argument("--amp", action="store_true", help="float16 mixed precision with loss scaling, CUDA only (default: off)")
-    t.add_argument("--no-progress", action="store_true", help="hide the progress bar (default: shown)")
     _common_io(t, split="train")
     t.add_argument("--store", default=None, help="HDF5 sample store (default: found under --data by split)")
     t.add_argument("--resume", action="store_true", help="continue from OUT/checkpoints/last.pt (default: off)")
     t.add_argument("--cache-samples", action="store_true",
                    help="keep each pair's samples in memory after the first epoch, ~0.8 MB per pair "
                         "(default: off, read from the store every time)")
-    p = sub.add_parser("predict", help="reconstruct meshes and poses into a predictions directory",
-                       formatter_class=fmt)
+    p = sub.add_parser("predict", help="reconstruct meshes and poses into a predictions directory")
     p.add_argument("--weights", default="bundled", help="model.pt / last.pt path, or 'bundled' (default: bundled)")
-    p.add_argument("--data", required=True, help="directory with the split's annotations json and images; no default")
-    p.add_argument("--out", required=True, help="predictions directory (PRED_DIR); no default")
+    p.add_argument("--data", required=True, help="directory with the split's annotations json and images")
+    add_out(p, "predictions directory (PRED_DIR)")
     p.add_argument("--resolution", type=int, default=None,
-                   help="SDF grid points per axis over +-2/recon_scale m (default: the config's)")
+                   help=_configured("SDF grid points per axis over +-2/recon_scale m", "mesh_resolution"))
     p.add_argument("--limit", type=int, default=None, help="reconstruct only the first N ids (default: all)")
     _common_io(p, split="test")
-    d = sub.add_parser("describe", help="print a configuration's parameter count per part and per stage",
-                       formatter_class=fmt)
-    d.add_argument("--config", default="tiny", choices=CONFIG_NAMES, help="configuration (default: tiny)")
-    d.add_argument("--mano-root", default=None,
-                   help="directory with MANO_RIGHT.pkl (default: the license-free stand-in)")
-    b = sub.add_parser("baseline", help="write a template-hand / mean-sphere baseline from a prediction directory",
-                       formatter_class=fmt)
+    d = sub.add_parser("describe", help="print a configuration's parameter count per part and per stage")
+    d.add_argument("--config", default=DEFAULT_CONFIG.name, choices=CONFIG_NAMES,
+                   help=f"configuration (default: {DEFAULT_CONFIG.name})")
+    add_mano_root(d)
+    b = sub.add_parser("baseline", help="write a template-hand / mean-sphere baseline from a prediction directory")
     b.add_argument("--pred", required=True, help="gSDF prediction directory whose joints and centres are "
-                   "re-used; no default")
+                   "re-used")
     b.add_argument("--train-gt", required=True, help="export-gt of the training split (mean hand, mean "
-                   "object radius); no default")
+                   "object radius)")
     b.add_argument("--hand", default="ik", choices=["ik", "mean"],
                    help="ik: MANO template posed by IK at the predicted joints; mean: mean training hand "
                         "at the predicted wrist (default: ik)")
-    b.add_argument("--out", required=True, help="baseline prediction directory; no default")
-    b.add_argument("--mano-root", default=None,
-                   help="directory with MANO_RIGHT.pkl (default: the license-free stand-in)")
+    add_out(b, "baseline prediction directory")
+    add_mano_root(b)
 
 
 def _common_io(p: argparse.ArgumentParser, split: str) -> None:
@@ -108,8 +114,7 @@ def _common_io(p: argparse.ArgumentParser, split: str) -> None:
     p.add_argument("--device", default="cpu", choices=["cpu", "cuda"], help="torch device (default: cpu)")
     p.add_argument("--threads", type=int, default=None,
                    help="CPU threads for torch (default: torch's choice; 1 is fastest on a busy machine)")
-    p.add_argument("--mano-root", default=None,
-                   help="directory with MANO_RIGHT.pkl (default: the license-free stand-in)")
+    add_mano_root(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -152,7 +157,8 @@ def run(args: argparse.Namespace) -> int:
 
     failures = predict(args.weights, args.data, args.out, split=args.split, device=args.device,
                        annotations=args.annotations, resolution=args.resolution,
-                       mano_root=args.mano_root, limit=args.limit, images=args.images)
+                       mano_root=args.mano_root, limit=args.limit, images=args.images,
+                       progress=not args.no_progress)
     print(f"predictions: {args.out} ({len(failures)} failures, see failures.json)")
     return 0
 
@@ -162,13 +168,19 @@ def _run_named(args: argparse.Namespace) -> int:
     return run(args)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The ``hogsdf`` argument parser (also used to check the command lines of the docs)."""
     parser = argparse.ArgumentParser(prog="hogsdf", description=HELP)
     parser.add_argument("--version", action="version", version=f"%(prog)s {hoprep.__version__}")
-    parser.add_argument("--debug", action="store_true", help="print full tracebacks on errors")
+    parser.add_argument("--debug", action="store_true", help=_common.DEBUG_HELP)
     add_arguments(parser)
+    _common.finish_parsers(parser)
     parser.set_defaults(_run=_run_named)
-    return _common.run_cli(parser, argv)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return _common.run_cli(build_parser(), argv)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -27,6 +27,7 @@ import numba
 import numpy as np
 import trimesh
 
+from hoprep.constants import MAX_SCORED_EXTENT_M
 from hoprep.datasets.files import check_mesh, get_array, read_obj, require_file
 from hoprep.errors import InputError
 from hoprep.geometry._arrays import bounds
@@ -35,8 +36,9 @@ __all__ = ["Mesh", "Sample", "GtIndex", "find_gt_info", "read_gt_index", "load_m
            "load_prediction", "prediction_ids", "MESH_SUFFIXES", "MAX_EXTENT_M"]
 
 MESH_SUFFIXES = (".ply", ".obj", ".glb")
-# A hand or a hand-held object spans well under a metre; a larger box means millimetres.
-MAX_EXTENT_M = 1.0
+# A hand or a hand-held object spans well under a metre; a larger box means millimetres
+# (hoprep.constants.MAX_SCORED_EXTENT_M says why this differs from the pipeline's limit).
+MAX_EXTENT_M = MAX_SCORED_EXTENT_M
 # Joints and centers are camera-frame positions: beyond 10 m they are not metres.
 MAX_POSITION_M = 10.0
 

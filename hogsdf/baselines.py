@@ -84,13 +84,13 @@ def write_baseline(pred_dir: str | Path, out_dir: str | Path, train_gt_dir: str 
     train_gt_dir : ``hoprep export-gt`` of the training split (mean hand, mean object radius).
     hand : ``ik`` or ``mean`` (see the module docstring).
     """
-    from hoprep.mano import load_mano, resolve_mano_root
+    from hoprep.mano import mano_model
 
     if hand not in HAND_BASELINES:
         raise ValueError(f"hand baseline must be one of {HAND_BASELINES}, got {hand!r}")
     pred_dir, out_dir = Path(pred_dir), Path(out_dir)
     stats = training_shapes(train_gt_dir)
-    model = load_mano(resolve_mano_root(mano_root), side="right")
+    model = mano_model(mano_root, side="right")
     mano, faces = TorchMano(model), np.asarray(model.faces_closed)
     sphere = trimesh.creation.icosphere(subdivisions=3, radius=stats["obj_radius_m"])
     ids = sorted(p.stem for p in (pred_dir / "hand_pose").glob("*.json"))

@@ -172,8 +172,10 @@ def write_prediction(out: Path, id: str, pred: dict) -> list[str]:
 
 
 def predict(weights, data, out, split: str = "test", device: str = "cpu", annotations=None,
-            resolution: int | None = None, mano_root=None, limit: int | None = None, images=None) -> dict:
-    """Reconstruct every annotated sample of ``split`` into ``out``; return ``{id: failure}``."""
+            resolution: int | None = None, mano_root=None, limit: int | None = None, images=None,
+            progress: bool = True) -> dict:
+    """Reconstruct every annotated sample of ``split`` into ``out``; return ``{id: failure}``
+    (``progress``: show the progress bar)."""
     model = load_model(weights, device, mano_root)
     res = resolution or model.cfg.mesh_resolution
     ds = GsdfDataset(data, find_file(Path(data), split, "json", annotations), model.cfg, store=None,
@@ -181,7 +183,7 @@ def predict(weights, data, out, split: str = "test", device: str = "cpu", annota
     out = Path(out)
     failures = dict(ds.skipped)
     ids = ds.ids[:limit] if limit else ds.ids
-    for i, id in enumerate(tqdm(ids, desc="gsdf predict")):
+    for i, id in enumerate(tqdm(ids, desc="gsdf predict", disable=not progress)):
         try:
             problems = write_prediction(out, id, reconstruct_one(model, ds[i], res, device))
         except (InputError, ValueError, OSError) as exc:

@@ -48,9 +48,9 @@ def mano_fingerprint(mano: TorchMano) -> str:
 
 
 def build_model(cfg: GsdfConfig, mano_root=None) -> GSDFNet:
-    from hoprep.mano import load_mano, resolve_mano_root
+    from hoprep.mano import mano_model
 
-    return GSDFNet(cfg, TorchMano(load_mano(resolve_mano_root(mano_root), side="right")))
+    return GSDFNet(cfg, TorchMano(mano_model(mano_root, side="right")))
 
 
 def load_backbone_weights(model: GSDFNet, path: str | Path, parts=("pose_backbone", "shape_backbone")) -> list[str]:

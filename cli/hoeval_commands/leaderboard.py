@@ -4,27 +4,28 @@ from __future__ import annotations
 
 import argparse
 
+from cli._common import add_out, add_seed, param_default
+
 NAME = "leaderboard"
 HELP = "compare scored runs (+ published rows): Markdown, CSV, JSON and a self-contained HTML page"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from hoeval.report import build_leaderboard
+
     parser.add_argument("runs", nargs="+", metavar="RUN_DIR",
                         help="directories written by `hoeval score` (summary.json, per_sample.csv)")
-    parser.add_argument("--out", required=True, metavar="DIR",
-                        help="output directory for leaderboard.{md,csv,json,html} and PNGs (required)")
+    add_out(parser, "output directory for leaderboard.{md,csv,json,html} and PNGs", metavar="DIR")
     parser.add_argument("--published", choices=("obman", "dexycb"), default=None,
                         help="add the gSDF paper's published rows of this dataset (default: none)")
     parser.add_argument("--baseline", metavar="RUN_DIR", default=None,
                         help="run every other run is compared to and whose conventions are the "
                              "reference (default: the first run; conventions: the majority)")
-    parser.add_argument("--n-boot", type=int, default=2000,
-                        help="paired bootstrap resamples, count (default: 2000)")
-    parser.add_argument("--seed", type=int, default=0, help="bootstrap seed (default: 0)")
-    parser.add_argument("--gallery", type=int, default=3, metavar="K",
-                        help="best and worst samples rendered per run, count, 0 for none (default: 3)")
-    parser.add_argument("--no-progress", action="store_true",
-                        help="hide the progress bar (default: shown)")
+    parser.add_argument("--n-boot", type=int, default=param_default(build_leaderboard, "n_boot"),
+                        help="paired bootstrap resamples, count")
+    add_seed(parser, param_default(build_leaderboard, "seed"), "bootstrap seed")
+    parser.add_argument("--gallery", type=int, default=param_default(build_leaderboard, "gallery_k"),
+                        metavar="K", help="best and worst samples rendered per run, count, 0 for none")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -4,19 +4,21 @@ from __future__ import annotations
 
 import argparse
 
+from cli._common import param_default
+
 NAME = "report"
 HELP = "write RUN_DIR/report.html (table, distributions, F-score curve, gallery) for one scored run"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from hoeval.report import build_report
+
     parser.add_argument("run_dir", metavar="RUN_DIR",
                         help="directory written by `hoeval score` (summary.json, per_sample.csv)")
     parser.add_argument("--published", choices=("obman", "dexycb"), default=None,
                         help="add the gSDF paper's published rows of this dataset (default: none)")
-    parser.add_argument("--gallery", type=int, default=3, metavar="K",
-                        help="best and worst samples rendered, count, 0 for none (default: 3)")
-    parser.add_argument("--no-progress", action="store_true",
-                        help="hide the progress bar (default: shown)")
+    parser.add_argument("--gallery", type=int, default=param_default(build_report, "gallery_k"),
+                        metavar="K", help="best and worst samples rendered, count, 0 for none")
 
 
 def run(args: argparse.Namespace) -> int:

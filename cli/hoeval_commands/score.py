@@ -12,9 +12,24 @@ DESCRIPTION = (
     "per_sample.csv and summary.json and prints the summary table. See docs/hoeval-score.md.")
 
 
+def _by_protocol(field: str, show=str) -> str:
+    """"the protocol's: gsdf V, exact V, halo V", grouped by value, from ``PROTOCOLS``."""
+    from hoeval.metrics.conventions import DEFAULT_PROTOCOL, PROTOCOLS
+
+    groups: dict[str, list[str]] = {}
+    for name in (DEFAULT_PROTOCOL, *(n for n in PROTOCOLS if n != DEFAULT_PROTOCOL)):
+        groups.setdefault(show(PROTOCOLS[name][field]), []).append(name)
+    if len(groups) == 1:
+        return f"(default: {next(iter(groups))})"
+    return "(default: the protocol's; " + ", ".join(
+        f"{' and '.join(names)}: {value}" for value, names in groups.items()) + ")"
+
+
 def add_arguments(parser) -> None:
+    from cli._common import add_out, add_seed, add_workers, field_default, param_default
     from hoeval.metrics.conventions import (ALIGN_CHOICES, CENTER_CHOICES, DEFAULT_PROTOCOL,
-                                            INSIDE_CHOICES, JOINT_CHOICES, PROTOCOLS)
+                                            INSIDE_CHOICES, JOINT_CHOICES, PROTOCOLS, Conventions)
+    from hoeval.score import score
 
     parser.add_argument("pred_dir", type=Path, help="prediction directory (gSDF layout)")
     parser.add_argument("--protocol", choices=tuple(PROTOCOLS), default=DEFAULT_PROTOCOL,
@@ -23,36 +38,30 @@ def add_arguments(parser) -> None:
                              "(Occupancy Networks' settings); the flags below override single "
                              f"steps (default: {DEFAULT_PROTOCOL})")
     parser.add_argument("--gt", type=Path, required=True,
-                        help="ground-truth export directory (`hoprep export-gt`; required)")
-    parser.add_argument("--out", type=Path, default=None,
-                        help="output directory (default: PRED_DIR/eval)")
+                        help="ground-truth export directory (`hoprep export-gt`)")
+    add_out(parser, "output directory (default: PRED_DIR/eval)", type=Path, default=None)
     parser.add_argument("--align", choices=ALIGN_CHOICES, default=None,
-                        help="alignment before Chamfer/F-score/IoU (default: the protocol's; "
-                             "gsdf and exact: scale-translation, the hand's ICP transform also "
-                             "applied to the object; halo: none)")
+                        help="alignment before Chamfer/F-score/IoU; scale-translation: the hand's "
+                             "ICP transform, also applied to the object " + _by_protocol("align"))
     parser.add_argument("--joints", choices=JOINT_CHOICES, default=None,
-                        help="hand joint error convention (default: wrist-relative)")
+                        help="hand joint error convention " + _by_protocol("joints"))
     parser.add_argument("--center", choices=CENTER_CHOICES, default=None,
-                        help="object center/corner error frame (default: camera)")
+                        help="object center/corner error frame " + _by_protocol("center"))
     parser.add_argument("--voxel", type=float, default=None,
-                        help="intersection-volume grid spacing, cm (default: 0.5)")
+                        help="intersection-volume grid spacing, cm "
+                             + _by_protocol("voxel_size_m", lambda m: f"{m * 100:g}"))
     parser.add_argument("--points", type=int, default=None,
-                        help="surface samples per mesh, count (default: the protocol's; 30000, "
-                             "halo: 100000)")
+                        help="surface samples per mesh, count " + _by_protocol("n_points"))
     parser.add_argument("--iou-points", type=int, default=None,
                         help="uniform samples in the union box for the volumetric IoU, count "
-                             "(default: the protocol's; 20000, halo: 100000)")
+                             + _by_protocol("iou_points"))
     parser.add_argument("--inside-test", choices=INSIDE_CHOICES, default=None,
-                        help="inside test of the contact metrics (default: the protocol's; "
-                             "gsdf: libigl, exact and halo: winding-number)")
-    parser.add_argument("--seed", type=int, default=0,
-                        help="global seed; each sample's draws derive from (seed, id) (default: 0)")
-    parser.add_argument("--workers", type=int, default=1,
-                        help="processes, count; results do not depend on it (default: 1)")
+                        help="inside test of the contact metrics " + _by_protocol("inside_test"))
+    add_seed(parser, field_default(Conventions, "seed"),
+             "global seed; each sample's draws derive from (seed, id)")
+    add_workers(parser, param_default(score, "workers"), "processes, count; results do not depend on it")
     parser.add_argument("--metrics", default=None,
                         help="comma-separated metric or family names (default: all)")
-    parser.add_argument("--no-progress", action="store_true",
-                        help="hide the progress bar (default: shown)")
 
 
 def run(args) -> int:

@@ -10,6 +10,8 @@ from __future__ import annotations
 import argparse
 import json
 
+from cli._common import add_mano_root
+
 #: Adapter keyword -> the datasets it applies to (for the error of a misplaced option).
 _ONLY = {"shapenet_root": "obman", "setup": "dexycb", "frame_step": "dexycb",
          "contact_filter": "dexycb"}
@@ -27,10 +29,8 @@ def _option(text: str) -> tuple[str, object]:
 
 def add_dataset_arguments(parser: argparse.ArgumentParser) -> None:
     """Add ``--mano-root``, ``--shapenet-root``, ``--split-file``, ``--setup`` and the rest."""
-    s = argparse.SUPPRESS
-    parser.add_argument("--mano-root", default=None,
-                        help="directory with MANO_RIGHT.pkl / MANO_LEFT.pkl "
-                             "(default: the license-free stand-in)")
+    s = argparse.SUPPRESS  # not given: the option does not reach the adapter (module docstring)
+    add_mano_root(parser)
     parser.add_argument("--shapenet-root", default=s, metavar="DIR",
                         help="ObMan only: ShapeNetCore.v2 directory (default: ROOT/ShapeNetCore.v2 "
                              "if it exists, else each meta's obj_path)")

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import argparse
 
-from cli._common import batch_exit_code
+from cli._common import add_out, add_seed, add_workers, batch_exit_code, field_default, param_default
 from cli.hoprep_commands._data_options import add_dataset_arguments, adapter_options
 from hoprep.errors import HoprepError
-from hoprep.runner import parse_shard
+from hoprep.pipeline.config import BuildOptions, CheckOptions, SamplingOptions
+from hoprep.runner import parse_shard, run_tasks
 
 NAME = "build-sdf-samples"
 HELP = "sample points and exact signed distances for every hand-object pair of a split"
@@ -30,22 +31,20 @@ def _shard(text: str) -> tuple[int, int]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", metavar="DATASET", help="dataset name: obman or dexycb")
     parser.add_argument("root", metavar="ROOT", help="dataset root directory")
-    parser.add_argument("--out", required=True, default=argparse.SUPPRESS,
-                        help="output directory, created if missing (required)")
+    add_out(parser, "output directory, created if missing")
     parser.add_argument("--split", default="train", help="split to process (default: train)")
-    parser.add_argument("--workers", type=int, default=1,
-                        help="worker processes; 1 runs in this process (default: 1)")
+    add_workers(parser, param_default(run_tasks, "workers"))
     parser.add_argument("--shard", type=_shard, default=None, metavar="K/N",
                         help="process only shard K of N (0 <= K < N) of the sorted ids "
                              "(default: all ids)")
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
                         help="Dask distributed scheduler address, e.g. tcp://host:8786 "
                              "(default: none, local processes)")
-    parser.add_argument("--seed", type=int, default=0, help="sampling seed (default: 0)")
+    add_seed(parser, field_default(BuildOptions, "seed"), "sampling seed")
     parser.add_argument("--strict", action="store_true",
                         help="treat mesh warnings as failures (default: off)")
-    parser.add_argument("--num-samples", type=int, default=20000,
-                        help="points per mesh, hand and object each (default: 20000)")
+    parser.add_argument("--num-samples", type=int, default=field_default(SamplingOptions, "num_samples"),
+                        help="points per mesh, hand and object each (default: %(default)s)")
     add_dataset_arguments(parser)
     parser.add_argument("--no-images", action="store_true",
                         help="do not write the 256x256 DexYCB crops rgb/ID.jpg (default: write them)")
@@ -54,16 +53,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "DexYCB: train split only)")
     parser.add_argument("--no-check", action="store_true",
                         help="skip the double-sided-triangle test (default: run it)")
-    parser.add_argument("--check-views", type=int, default=100,
-                        help="views of the double-sided-triangle test (default: 100, the reference's)")
-    parser.add_argument("--check-resolution", type=int, default=100,
-                        help="rays per side of each view of that test (default: 100; the "
+    parser.add_argument("--check-views", type=int, default=field_default(CheckOptions, "num_views"),
+                        help="views of the double-sided-triangle test (default: %(default)s, the "
+                             "reference's)")
+    parser.add_argument("--check-resolution", type=int,
+                        default=field_default(CheckOptions, "resolution"),
+                        help="rays per side of each view of that test (default: %(default)s; the "
                              "reference rendered 400)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar (default: shown)")
 
 
 def run(args: argparse.Namespace) -> int:
-    from hoprep.pipeline import CheckOptions, build_sdf_samples
+    from hoprep.pipeline.build import build_sdf_samples
 
     summary = build_sdf_samples(
         args.dataset, args.root, args.split, args.out, workers=args.workers, shard=args.shard,
@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
         num_samples=args.num_samples, mano_root=args.mano_root, images=not args.no_images,
         lmdb=not args.no_lmdb, dataset_options=adapter_options(args, with_mano=False),
         checks=CheckOptions(run=not args.no_check, num_views=args.check_views,
-                            resolution=args.check_resolution), progress=not args.quiet)
+                            resolution=args.check_resolution), progress=not args.no_progress)
     c = summary["counts"]
     print(f"{c['ok']} pairs written, {c['rejected']} rejected, {c['failed']} failed "
           f"({c['skipped']} already done); summary: {summary['outputs']['summary']}")

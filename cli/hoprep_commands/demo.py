@@ -4,23 +4,23 @@ from __future__ import annotations
 
 import argparse
 
+from cli._common import add_mano_root, add_out, add_seed, add_workers, param_default
+
 NAME = "demo"
 HELP = "synthesise, build SDF samples, reconstruct with the bundled gSDF model, score, report"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from cli.demo import DEMO_SEED
+    from cli.demo import run_demo
 
-    parser.add_argument("--out", required=True, default=argparse.SUPPRESS,
-                        help="output directory (data/, samples/, gt/, pred/, pred/eval/report.html)")
-    parser.add_argument("--num", type=int, default=40, help="synthetic hand-object pairs in all")
-    parser.add_argument("--seed", type=int, default=DEMO_SEED,
-                        help="seed of the synthetic data and of the sampling")
-    parser.add_argument("--workers", type=int, default=1, help="processes for synthesis and sampling")
-    parser.add_argument("--weights", default="bundled", help="'bundled' or a gSDF weights file")
-    parser.add_argument("--mano-root", default=None,
-                        help="directory with MANO_RIGHT.pkl/MANO_LEFT.pkl (default: the stand-in)")
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    add_out(parser, "output directory (data/, samples/, gt/, pred/, pred/eval/report.html)")
+    parser.add_argument("--num", type=int, default=param_default(run_demo, "num"),
+                        help="synthetic hand-object pairs in all")
+    add_seed(parser, param_default(run_demo, "seed"), "seed of the synthetic data and of the sampling")
+    add_workers(parser, param_default(run_demo, "workers"), "processes for synthesis and sampling")
+    parser.add_argument("--weights", default=param_default(run_demo, "weights"),
+                        help="'bundled' or a gSDF weights file")
+    add_mano_root(parser)
 
 
 def run(args: argparse.Namespace) -> int:

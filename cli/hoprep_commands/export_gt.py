@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from cli._common import batch_exit_code
+from cli._common import add_out, batch_exit_code
 from cli.hoprep_commands._data_options import add_dataset_arguments, adapter_options
 
 NAME = "export-gt"
@@ -20,10 +20,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", metavar="DATASET", help="dataset name: obman or dexycb")
     parser.add_argument("root", metavar="ROOT", help="dataset root directory (real or `hoprep synth` output)")
     parser.add_argument("--split", default="test", help="split to export")
-    parser.add_argument("--out", required=True, default=argparse.SUPPRESS,
-                        help="output directory (gSDF's dataset tree); created if missing")
+    add_out(parser, "output directory (gSDF's dataset tree); created if missing")
     add_dataset_arguments(parser)
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
 def run(args: argparse.Namespace) -> int:

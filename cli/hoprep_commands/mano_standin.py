@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import argparse
 
+from cli._common import add_out
+
 NAME = "mano-standin"
 HELP = "write the license-free stand-in MANO_RIGHT.pkl / MANO_LEFT.pkl (usable as --mano-root)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", required=True, default=argparse.SUPPRESS,
-                        help="directory to write MANO_RIGHT.pkl and MANO_LEFT.pkl into (created if missing)")
+    add_out(parser, "directory to write MANO_RIGHT.pkl and MANO_LEFT.pkl into (created if missing)")
 
 
 def run(args: argparse.Namespace) -> int:

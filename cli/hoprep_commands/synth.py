@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from cli._common import batch_exit_code
+from cli._common import (add_mano_root, add_out, add_seed, add_workers, batch_exit_code,
+                         field_default, param_default)
 
 NAME = "synth"
 HELP = "write a synthetic hand-object dataset in the exact ObMan or DexYCB layout"
@@ -15,42 +16,43 @@ DESCRIPTION = (
     "DexYCB. The same seed writes byte-identical files. See docs/synth.md.")
 
 
-def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", required=True, help="output dataset root (created if missing)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
-    p.add_argument("--workers", type=int, default=1,
-                   help="worker processes; 1 runs in this process (default: 1)")
-    p.add_argument("--mano-root", default=None,
-                   help="directory with MANO_RIGHT.pkl / MANO_LEFT.pkl "
-                        "(default: the license-free stand-in)")
+def _common(p: argparse.ArgumentParser, generate) -> None:
+    from hoprep.synth.grasp import GraspOptions
+
+    add_out(p, "output dataset root (created if missing)")
+    add_seed(p, param_default(generate, "seed"))
+    add_workers(p, param_default(generate, "workers"))
+    add_mano_root(p)
     p.add_argument("--preview", action="store_true",
                    help="also write OUT/preview.png: images with masks and 2-D joints "
                         "(default: off)")
     p.add_argument("--depth", action="store_true",
                    help="also write depth images (default: off)")
-    p.add_argument("--share-penetrating", type=float, default=0.15,
-                   help="share of grasps that interpenetrate by 0.5-2 mm (default: 0.15)")
-    p.add_argument("--share-separated", type=float, default=0.15,
-                   help="share of grasps with a 2-10 mm gap, not touching (default: 0.15)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar (default: shown)")
+    p.add_argument("--share-penetrating", type=float,
+                   default=field_default(GraspOptions, "share_penetrating"),
+                   help="share of grasps that interpenetrate by 0.5-2 mm (default: %(default)s)")
+    p.add_argument("--share-separated", type=float,
+                   default=field_default(GraspOptions, "share_separated"),
+                   help="share of grasps with a 2-10 mm gap, not touching (default: %(default)s)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from hoprep.synth import dexycb, obman
+
     sub = parser.add_subparsers(dest="layout", metavar="LAYOUT", required=True)
     ob = sub.add_parser("obman", help="ObMan layout: {train,val,test}/{rgb,segm,meta}")
     ob.add_argument("--num", type=int, required=True,
-                    help="total pairs, split 70/10/20 %% into train/val/test (no default)")
+                    help="total pairs, split 70/10/20 %% into train/val/test")
     ob.add_argument("--num-objects", type=int, default=None,
                     help="size of the object pool the pairs draw from (default: min(num, 200))")
-    _common(ob)
+    _common(ob, obman.generate)
     dx = sub.add_parser("dexycb", help="DexYCB layout: subjects/sequences/serials, calibration, models")
-    dx.add_argument("--num-subjects", type=int, default=3, help="subjects, 1-10 (default: 3)")
-    dx.add_argument("--num-sequences", type=int, default=5,
-                    help="sequences (videos) per subject (default: 5)")
-    dx.add_argument("--num-serials", type=int, default=2, help="cameras, 1-8 (default: 2)")
-    dx.add_argument("--num-frames", type=int, default=10,
-                    help="frames per sequence, >= 2 (default: 10)")
-    _common(dx)
+    for name, text in (("num_subjects", "subjects, 1-10"),
+                       ("num_sequences", "sequences (videos) per subject"),
+                       ("num_serials", "cameras, 1-8"), ("num_frames", "frames per sequence, >= 2")):
+        dx.add_argument(f"--{name.replace('_', '-')}", type=int,
+                        default=param_default(dexycb.generate, name), help=text)
+    _common(dx, dexycb.generate)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -59,9 +61,10 @@ def run(args: argparse.Namespace) -> int:
     opts = GraspOptions(share_penetrating=args.share_penetrating,
                         share_separated=args.share_separated)
     common = dict(seed=args.seed, workers=args.workers, mano_root=args.mano_root,
-                  preview=args.preview, depth=args.depth, options=opts, progress=not args.quiet)
+                  preview=args.preview, depth=args.depth, options=opts, progress=not args.no_progress)
     if args.layout == "obman":
         from hoprep.synth import obman
+
         info = obman.generate(args.out, args.num, num_objects=args.num_objects, **common)
         counts = ", ".join(f"{k} {v}" for k, v in info["splits"].items())
         print(f"{info['written']} ObMan-layout pairs written to {args.out} ({counts})")

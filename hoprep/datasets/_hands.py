@@ -1,4 +1,8 @@
-"""MANO models and layers for the adapters, loaded once per (root, side) and reused."""
+"""MANO models and layers for the adapters, loaded once per (root, side) and reused.
+
+Models come from :func:`hoprep.mano.mano_model` (``load_mano``'s cache is the only MANO
+model cache); the layers built on them are cached here.
+"""
 
 from __future__ import annotations
 
@@ -6,25 +10,18 @@ from functools import lru_cache
 from pathlib import Path
 
 
-@lru_cache(maxsize=8)
-def _model(root: str, side: str):
-    from hoprep.mano import load_mano
-
-    return load_mano(Path(root), side=side)
-
-
 def mano_model(mano_root: str | Path | None, side: str):
     """The MANO model of ``side`` from ``mano_root`` (``None``: the license-free stand-in)."""
-    from hoprep.mano import resolve_mano_root
+    from hoprep.mano import mano_model as model
 
-    return _model(str(resolve_mano_root(mano_root)), side)
+    return model(mano_root, side)
 
 
 @lru_cache(maxsize=32)
 def _layer(root: str, side: str, use_pca: bool, flat_hand_mean: bool, center_idx: int | None):
-    from hoprep.mano import ManoLayer
+    from hoprep.mano import ManoLayer, load_mano
 
-    return ManoLayer(_model(root, side), use_pca=use_pca, ncomps=45,
+    return ManoLayer(load_mano(Path(root), side=side), use_pca=use_pca, ncomps=45,
                      flat_hand_mean=flat_hand_mean, center_idx=center_idx)
 
 

@@ -22,6 +22,7 @@ from tqdm import tqdm
 
 import hoprep
 from hoprep import crop
+from hoprep.constants import MAX_DATASET_EXTENT_M
 from hoprep.datasets.base import Dataset
 from hoprep.datasets.files import units_problem
 from hoprep.meshio import obj_bytes
@@ -105,10 +106,8 @@ def export_ground_truth(dataset: Dataset, out_dir: str | Path, progress: bool = 
     # The bar counts written samples out of the candidates (failures and skips never tick).
     bar = tqdm(dataset.iter_records(on_error=report), total=dataset.num_candidates(),
                desc=f"export {dataset.name} {dataset.split}", unit="sample", disable=not progress)
-    from hoprep.pipeline.checking import MAX_EXTENT_M  # here: the pipeline imports this module
-
     for record in bar:
-        if (problem := units_problem(record, MAX_EXTENT_M)) is not None:
+        if (problem := units_problem(record, MAX_DATASET_EXTENT_M)) is not None:
             dataset.failures[record.id] = problem  # the same units check as build-sdf-samples
             report(record.id, problem)
             continue

@@ -15,13 +15,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from hoprep.constants import RADIUS_BUFFER
 from hoprep.errors import InputError
 from hoprep.geometry._arrays import as_points
 
 __all__ = ["apply", "distance_to_metres", "invert", "normalization"]
 
 
-def normalization(hand_vertices, obj_vertices, buffer: float = 1.03
+def normalization(hand_vertices, obj_vertices, buffer: float = RADIUS_BUFFER
                   ) -> tuple[np.ndarray, np.ndarray]:
     """Offset and scale that map a hand-object pair into the unit ball.
 

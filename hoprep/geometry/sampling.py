@@ -11,10 +11,21 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from hoprep.constants import NEAR_SURFACE_RATIO, NUM_SAMPLES, VARIANCE_1, VARIANCE_2
 from hoprep.errors import InputError
 from hoprep.geometry._arrays import as_mesh, face_normals
 
-__all__ = ["sample_surface", "sdf_sample_points"]
+__all__ = ["near_surface_count", "sample_surface", "sdf_sample_points"]
+
+
+def near_surface_count(n_total: int, ratio: float = NEAR_SURFACE_RATIO) -> int:
+    """Points drawn near the surface of ``n_total``: ``ratio * n_total`` rounded to the nearest
+    integer (Python's ``round``), then down to an even count (two copies of the same points).
+
+    The one rounding rule of the recipe (``build-sdf-samples`` has always written these
+    counts): 20,000 -> 18,800, 4,000 -> 3,760, 101 -> 94.
+    """
+    return 2 * (int(round(n_total * ratio)) // 2)
 
 
 def sample_surface(vertices, faces, n: int, rng: np.random.Generator,
@@ -111,8 +122,8 @@ def _points_in_faces(verts, tris, face_index, uv):
     return points
 
 
-def sdf_sample_points(vertices, faces, rng: np.random.Generator, n_total: int = 20000,
-                      var1: float = 0.005, var2: float = 0.0005, n_uniform: int | None = None,
+def sdf_sample_points(vertices, faces, rng: np.random.Generator, n_total: int = NUM_SAMPLES,
+                      var1: float = VARIANCE_1, var2: float = VARIANCE_2, n_uniform: int | None = None,
                       bound: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """SDF training points for one mesh, in normalised units (docs/sample-format.md#sampling-recipe).
 
@@ -133,8 +144,9 @@ def sdf_sample_points(vertices, faces, rng: np.random.Generator, n_total: int = 
         Noise variances of the two perturbed copies (defaults 0.005 and 0.0005, in squared
         normalised units).
     n_uniform : int or None
-        Number of uniform points; ``None`` (default) keeps 47/50 of ``n_total`` near the
-        surface (rounded down to an even count) and puts the rest in the cube.
+        Number of uniform points; ``None`` (default) keeps :func:`near_surface_count` of
+        ``n_total`` (47/50, rounded, then down to an even count) near the surface and puts the
+        rest in the cube.
     bound : float
         Half-size of the cube of uniform points (default 1.0, normalised units).
 
@@ -149,7 +161,7 @@ def sdf_sample_points(vertices, faces, rng: np.random.Generator, n_total: int = 
     if int(n_total) != n_total or n_total < 0:
         raise InputError(None, f"n_total must be a non-negative integer, got {n_total!r}")
     if n_uniform is None:
-        n_uniform = n_total - 2 * ((n_total * 47 // 50) // 2)
+        n_uniform = n_total - near_surface_count(n_total)
     if int(n_uniform) != n_uniform or not 0 <= n_uniform <= n_total \
             or (n_total - n_uniform) % 2:
         raise InputError(None, f"n_uniform must be in [0, n_total] with n_total - n_uniform "

@@ -257,3 +257,12 @@ def resolve_mano_root(path: str | os.PathLike | None) -> Path:
         if any((candidate / n).is_file() for n in names):
             return candidate
     raise InputError(root, "MANO root holds neither MANO_RIGHT.pkl nor MANO_LEFT.pkl")
+
+
+def mano_model(mano_root: str | os.PathLike | None = None, side: str = "right") -> ManoModel:
+    """The MANO model of ``side`` for a ``--mano-root`` value (None: the license-free stand-in).
+
+    The one way from a MANO root to a model: :func:`resolve_mano_root` then :func:`load_mano`,
+    whose cache (keyed by the file's path and stamp) is the only MANO cache.
+    """
+    return load_mano(resolve_mano_root(mano_root), side=side)

@@ -52,7 +52,7 @@ DISTANCE_METHOD = ("exact point-to-triangle distance (hoprep.geometry.sdf: fcpw 
 def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Path, *,
                       workers: int = 1, shard: tuple[int, int] | None = None,
                       scheduler: str | None = None, seed: int = 0, strict: bool = False,
-                      num_samples: int = 20000, mano_root: str | Path | None = None,
+                      num_samples: int = SamplingOptions.num_samples, mano_root: str | Path | None = None,
                       images: bool = True, lmdb: bool = True, sampling: SamplingOptions | None = None,
                       checks: CheckOptions | None = None, dataset_options: dict[str, Any] | None = None,
                       progress: bool = True) -> dict[str, Any]:
@@ -72,7 +72,8 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
     strict : bool
         Mesh warnings (e.g. cleaned degenerate faces) fail the pair instead.
     num_samples : int
-        Points per mesh (20,000); ignored when ``sampling`` is given.
+        Points per mesh (:class:`SamplingOptions`' default, 20,000); ignored when ``sampling``
+        is given.
     mano_root : path or None
         MANO directory; None uses the stand-in.
     images : bool

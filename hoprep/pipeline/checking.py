@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from hoprep.constants import MAX_DATASET_EXTENT_M
 from hoprep.datasets.record import Record
 from hoprep.errors import HoprepError, InputError
 from hoprep.geometry import checks
@@ -47,9 +48,9 @@ class CheckedPair:
     report: dict[str, Any] = field(default_factory=dict)
 
 
-#: A mesh wider than this (metres) is taken to be in millimetres (a hand is ~0.2 m, the
-#: largest YCB / ShapeNet grasp objects well under 1 m).
-MAX_EXTENT_M = 3.0
+#: A mesh wider than this (metres) is taken to be in millimetres (one definition, with the
+#: reason for its value: :data:`hoprep.constants.MAX_DATASET_EXTENT_M`).
+MAX_EXTENT_M = MAX_DATASET_EXTENT_M
 #: Plausible hand-held object: bounding-box diagonal in the camera frame (metres).
 OBJ_DIAGONAL_RANGE_M = (0.01, 0.60)
 #: Largest plausible distance from the hand to the object's bounding box (metres).

@@ -14,19 +14,22 @@ from pathlib import Path
 from typing import Any
 
 import hoprep
+from hoprep.constants import NEAR_SURFACE_RATIO, NUM_SAMPLES, RADIUS_BUFFER, VARIANCE_1, VARIANCE_2
 from hoprep.layout import Layout
 
 
 @dataclass(frozen=True)
 class SamplingOptions:
-    """The sampling recipe (docs/sample-format.md#sampling-recipe); defaults are the reference's.
+    """The sampling recipe (docs/sample-format.md#sampling-recipe); defaults are the reference's,
+    defined once in :mod:`hoprep.constants` (the CLI reads them from here).
 
     Attributes
     ----------
     num_samples : int
         Points per mesh (hand and object each), 20,000 by default.
     near_surface_ratio : float
-        Share of ``num_samples`` drawn near the surface (47/50); the rest is uniform in the cube.
+        Share of ``num_samples`` drawn near the surface (47/50; the count is
+        :func:`hoprep.geometry.sampling.near_surface_count`); the rest is uniform in the cube.
     variance_1, variance_2 : float
         Variances of the two isotropic Gaussian perturbations (normalised units^2).
     cube_half_size : float
@@ -35,12 +38,12 @@ class SamplingOptions:
         Normalisation radius factor (1.03).
     """
 
-    num_samples: int = 20000
-    near_surface_ratio: float = 47 / 50
-    variance_1: float = 0.005
-    variance_2: float = 0.0005
+    num_samples: int = NUM_SAMPLES
+    near_surface_ratio: float = NEAR_SURFACE_RATIO
+    variance_1: float = VARIANCE_1
+    variance_2: float = VARIANCE_2
     cube_half_size: float = 1.0
-    radius_buffer: float = 1.03
+    radius_buffer: float = RADIUS_BUFFER
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,8 @@ import numpy as np
 
 from hoprep.errors import InputError
 from hoprep.geometry import normalize
-from hoprep.geometry.sampling import sdf_sample_points
+from hoprep.constants import RADIUS_BUFFER
+from hoprep.geometry.sampling import near_surface_count, sdf_sample_points
 from hoprep.geometry.sdf import MeshDistance
 from hoprep.pipeline.config import SamplingOptions
 from hoprep.store import split_samples
@@ -41,7 +42,7 @@ class NormalisedPair:
 
 
 def normalise_pair(hand_verts: np.ndarray, hand_faces: np.ndarray, obj_verts: np.ndarray,
-                   obj_faces: np.ndarray, buffer: float = 1.03) -> NormalisedPair:
+                   obj_faces: np.ndarray, buffer: float = RADIUS_BUFFER) -> NormalisedPair:
     """Normalise both meshes with the pair's one transform (docs/sample-format.md#normalisation).
 
     The saved float32 offset and scale are the ones applied, so loaders that invert with the
@@ -56,7 +57,7 @@ def normalise_pair(hand_verts: np.ndarray, hand_faces: np.ndarray, obj_verts: np
 def sample_points(verts: np.ndarray, faces: np.ndarray, rng: np.random.Generator,
                   opts: SamplingOptions) -> tuple[np.ndarray, np.ndarray]:
     """The SDF points of one normalised mesh: ``(points (n, 3), source_face (n,), -1 = uniform)``."""
-    near = 2 * ((int(round(opts.num_samples * opts.near_surface_ratio))) // 2)
+    near = near_surface_count(opts.num_samples, opts.near_surface_ratio)
     return sdf_sample_points(verts, faces, rng, n_total=opts.num_samples, var1=opts.variance_1,
                              var2=opts.variance_2, n_uniform=opts.num_samples - near,
                              bound=opts.cube_half_size)
@@ -113,6 +114,6 @@ def pair_samples(pair: NormalisedPair, hand_points: np.ndarray, hand_source: np.
 @lru_cache(maxsize=4)
 def hand_part_labels(mano_root: str | None, side: str) -> np.ndarray:
     """``face_part_labels`` of the MANO model (cached per process): (1552, 4) int32."""
-    from hoprep.mano import face_part_labels, load_mano, resolve_mano_root
+    from hoprep.mano import face_part_labels, mano_model
 
-    return face_part_labels(load_mano(resolve_mano_root(mano_root), side=side))
+    return face_part_labels(mano_model(mano_root, side=side))

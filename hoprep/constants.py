@@ -1,0 +1,31 @@
+"""Numbers that several modules share, each defined once (lengths in metres).
+
+The sampling recipe of ``build-sdf-samples`` (docs/sample-format.md#sampling-recipe) is read
+by :func:`hoprep.geometry.sampling.sdf_sample_points`, :class:`hoprep.pipeline.config.SamplingOptions`
+and the CLI; the "wrong units" limits by the pipeline's mesh checks, ``export-gt`` and hoeval's
+mesh reader. This module imports nothing, so any layer may read it.
+"""
+
+#: Points per mesh (hand and object each) of one pair's SDF samples.
+NUM_SAMPLES = 20_000
+#: Share of the points drawn near the surface (two perturbed copies of the same surface
+#: points); the rest is uniform in the cube. The count is
+#: :func:`hoprep.geometry.sampling.near_surface_count` (9,400 + 9,400 + 1,200 of 20,000).
+NEAR_SURFACE_RATIO = 47 / 50
+#: Variances (not standard deviations) of the two Gaussian perturbations, normalised units^2.
+VARIANCE_1 = 0.005
+VARIANCE_2 = 0.0005
+#: Factor on the normalisation radius: the pair ends a little inside the unit ball.
+RADIUS_BUFFER = 1.03
+
+#: "Wrong units" limit of the dataset meshes that ``build-sdf-samples`` and ``export-gt``
+#: read: a mesh wider than this is taken to be in millimetres (a failure naming the units).
+#: Loose on purpose: a metric but implausible object (wider than
+#: ``hoprep.pipeline.checking.OBJ_DIAGONAL_RANGE_M``) is a *rejection* with its numbers, so
+#: this limit only has to catch a factor of 1000 (a hand is ~0.2 m, 200 in millimetres).
+MAX_DATASET_EXTENT_M = 3.0
+#: "Wrong units" limit of the meshes ``hoeval`` scores (predictions and the exported ground
+#: truth): no plausibility check follows, so it is the tight bound on a hand with a held
+#: object (well under 1 m; gSDF's reconstruction grid spans about 0.6 m). A box larger than
+#: this fails the sample's mesh with "wrong units?".
+MAX_SCORED_EXTENT_M = 1.0
