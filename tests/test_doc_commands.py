@@ -1,9 +1,9 @@
-"""Every ``hoprep ...`` / ``hoeval ...`` command line in README.md and docs/*.md parses.
+"""Every ``hoprep ...`` / ``hoeval ...`` / ``hogsdf ...`` command line in README.md and docs/*.md parses.
 
 The lines are parsed with the real argument parsers (``cli.hoprep_main.build_parser``,
-``cli.hoeval_main.build_parser``), so a renamed or removed option breaks this test, not a
+``cli.hoeval_main.build_parser``, ``cli.hogsdf_main.build_parser``), so a renamed or removed option breaks this test, not a
 reader's first command. Checked: every line of a fenced code block that starts with
-``hoprep`` or ``hoeval`` (``\\`` continuations joined, ``&&`` / ``;`` chains split, ``#``
+``hoprep``, ``hoeval`` or ``hogsdf`` (``\\`` continuations joined, ``&&`` / ``;`` chains split, ``#``
 comments dropped) and every inline code span that starts so and passes an option (``--``);
 an inline span may leave out required arguments (prose names the options it talks about),
 but every option it names must exist and take the value it shows.
@@ -22,15 +22,16 @@ from pathlib import Path
 
 import pytest
 
-from cli import hoeval_main, hoprep_main
+from cli import hoeval_main, hogsdf_main, hoprep_main
 
 REPO = Path(__file__).resolve().parents[1]
 DOCS = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
-PARSERS = {"hoprep": hoprep_main.build_parser, "hoeval": hoeval_main.build_parser}
+PARSERS = {"hoprep": hoprep_main.build_parser, "hoeval": hoeval_main.build_parser,
+           "hogsdf": hogsdf_main.build_parser}
 # placeholders standing for numbers in synopses
 NUMBERS = {"N": "1", "S": "0", "W": "1", "K/N": "0/2", "M": "1", "K": "1"}
 _FENCE = re.compile(r"^\s*(```|~~~)")
-_INLINE = re.compile(r"`((?:hoprep|hoeval) [^`]*)`", re.S)
+_INLINE = re.compile(r"`((?:hoprep|hoeval|hogsdf) [^`]*)`", re.S)
 
 
 def _fenced(text: str) -> list[tuple[int, str]]:
@@ -44,8 +45,8 @@ def _fenced(text: str) -> list[tuple[int, str]]:
         stripped = line.strip()
         if stripped.startswith("$ "):
             stripped = stripped[2:]
-        if not buf and not stripped.startswith(("hoprep ", "hoeval ")) and "&& hoprep" not in stripped \
-                and "&& hoeval" not in stripped:
+        if not buf and not stripped.startswith(("hoprep ", "hoeval ", "hogsdf ")) \
+                and not any(f"&& {p} " in stripped for p in PARSERS):
             continue
         if not buf:
             start = n
@@ -66,7 +67,7 @@ def _inline(text: str) -> list[tuple[int, str]]:
 
 
 def _commands(line: str) -> list[list[str]]:
-    """The hoprep / hoeval invocations of one shell line, as argument lists."""
+    """The hoprep / hoeval / hogsdf invocations of one shell line, as argument lists."""
     line = line.replace("\\|", "|")
     line = re.sub(r"\[([^\[\]]*)\]", r"\1", re.sub(r"\[([^\[\]]*)\]", r"\1", line))  # optional parts
     try:
