@@ -1,12 +1,13 @@
 """Every ``hoprep ...`` / ``hoeval ...`` / ``hogsdf ...`` command line in README.md and docs/*.md parses.
 
 The lines are parsed with the real argument parsers (``cli.hoprep_main.build_parser``,
-``cli.hoeval_main.build_parser``, ``cli.hogsdf_main.build_parser``), so a renamed or removed option breaks this test, not a
-reader's first command. Checked: every line of a fenced code block that starts with
-``hoprep``, ``hoeval`` or ``hogsdf`` (``\\`` continuations joined, ``&&`` / ``;`` chains split, ``#``
-comments dropped) and every inline code span that starts so and passes an option (``--``);
-an inline span may leave out required arguments (prose names the options it talks about),
-but every option it names must exist and take the value it shows.
+``cli.hoeval_main.build_parser``, ``cli.hogsdf_main.build_parser``), so a renamed or removed
+option breaks this test, not a reader's first command. Checked: every line of a fenced code
+block that starts with ``hoprep``, ``hoeval`` or ``hogsdf`` (``\\`` continuations joined,
+``&&`` / ``;`` chains split, ``#`` comments dropped) and every inline code span that starts
+so and passes an option (``--``); an inline span may leave out required arguments (prose
+names the options it talks about), but every option it names must exist and take the value
+it shows.
 Usage synopses are read as the simplest call they describe: ``[...]`` optional parts kept,
 the first of ``a|b`` alternatives, ``...`` dropped, numeric placeholders (``N``, ``K/N``)
 given a number.
