@@ -22,27 +22,6 @@ CONTACT_FRAME_CHOICES = ("raw", "aligned")
 GRID_DTYPE_CHOICES = ("float64", "float32")
 IOU_INSIDE_CHOICES = ("winding-number", "parity")
 
-#: What each protocol sets (docs/hoeval-score.md has the step-by-step table). ``exact`` is
-#: the geometrically exact procedure (the dataclass defaults); ``gsdf`` reproduces gSDF's
-#: released chain (``recon.py``'s ICP and written meshes, ``tools/eval.py``,
-#: ``tools/eval_contact.py``); ``halo`` the Occupancy Networks ``im2mesh/eval.py`` settings of
-#: the HALO set (100,000 points, no alignment, ray-parity inside test for the IoU).
-_EXACT = {"align": "scale-translation", "joints": "wrist-relative", "center": "camera",
-          "voxel_size_m": 0.005, "n_points": 30_000, "inside_test": "winding-number",
-          "icp_max_iter": 100, "icp_tol_m": 1e-5, "icp_stop_rms_m": 0.0, "icp_keep": "best",
-          "contact_frame": "raw", "volume_gate": False, "grid_dtype": "float64",
-          "iou_points": 20_000, "iou_inside": "winding-number"}
-PROTOCOLS: dict[str, dict] = {
-    "exact": _EXACT,
-    "gsdf": {**_EXACT, "icp_stop_rms_m": 1e-3, "icp_keep": "last", "contact_frame": "aligned",
-             "volume_gate": True, "inside_test": "libigl", "grid_dtype": "float32"},
-    "halo": {**_EXACT, "align": "none", "n_points": 100_000, "iou_points": 100_000,
-             "iou_inside": "parity"},
-}
-#: The protocol of ``hoeval score`` when none is named: the published rows' (gSDF's).
-DEFAULT_PROTOCOL = "gsdf"
-
-
 @dataclass(frozen=True)
 class Conventions:
     """Settings of a score run (lengths in metres).
@@ -152,6 +131,26 @@ class Conventions:
     def as_dict(self) -> dict:
         """Every field (``summary.json`` adds the :meth:`overridden` names)."""
         return asdict(self)
+
+
+#: Fields that belong to a run, not to a protocol (a preset leaves them at their value).
+_RUN_FIELDS = ("seed", "pck_max_m", "protocol")
+#: What each protocol sets (docs/hoeval-score.md has the step-by-step table). ``exact`` is
+#: the geometrically exact procedure: the dataclass defaults, read from the class so that
+#: each value is written once; ``gsdf`` reproduces gSDF's released chain (``recon.py``'s ICP
+#: and written meshes, ``tools/eval.py``, ``tools/eval_contact.py``); ``halo`` the Occupancy
+#: Networks ``im2mesh/eval.py`` settings of the HALO set (100,000 points, no alignment,
+#: ray-parity inside test for the IoU).
+_EXACT = {f.name: f.default for f in fields(Conventions) if f.name not in _RUN_FIELDS}
+PROTOCOLS: dict[str, dict] = {
+    "exact": _EXACT,
+    "gsdf": {**_EXACT, "icp_stop_rms_m": 1e-3, "icp_keep": "last", "contact_frame": "aligned",
+             "volume_gate": True, "inside_test": "libigl", "grid_dtype": "float32"},
+    "halo": {**_EXACT, "align": "none", "n_points": 100_000, "iou_points": 100_000,
+             "iou_inside": "parity"},
+}
+#: The protocol of ``hoeval score`` when none is named: the published rows' (gSDF's).
+DEFAULT_PROTOCOL = "gsdf"
 
 
 def for_protocol(protocol: str = DEFAULT_PROTOCOL, **overrides) -> Conventions:
