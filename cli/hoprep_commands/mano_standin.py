@@ -11,7 +11,7 @@ HELP = "write the license-free stand-in MANO_RIGHT.pkl / MANO_LEFT.pkl (usable a
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_out(parser, "directory to write MANO_RIGHT.pkl and MANO_LEFT.pkl into (created if missing)")
+    add_out(parser, "directory to write MANO_RIGHT.pkl and MANO_LEFT.pkl into, created if missing")
 
 
 def run(args: argparse.Namespace) -> int:

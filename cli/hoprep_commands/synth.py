@@ -19,7 +19,7 @@ DESCRIPTION = (
 def _common(p: argparse.ArgumentParser, generate) -> None:
     from hoprep.synth.grasp import GraspOptions
 
-    add_out(p, "output dataset root (created if missing)")
+    add_out(p, "output dataset root, created if missing")
     add_seed(p, param_default(generate, "seed"))
     add_workers(p, param_default(generate, "workers"))
     add_mano_root(p)
