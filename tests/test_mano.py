@@ -211,3 +211,22 @@ def test_face_part_labels(right):
     for code, tip in zip([1, 2, 3, 4, 5], right.tip_vertex_ids):
         around = (right.faces == tip).any(axis=1)
         assert set(labels[:1538][around, 1]) == {3 * (code - 1) + 1}
+
+
+def test_one_resolution_and_one_cache(mano_root, tmp_path):
+    """``mano_model`` is the one path from a --mano-root value to a model; the adapters' helper
+    and the pipeline get the very object ``load_mano`` cached, and an edited file is re-read."""
+    import shutil
+
+    from hoprep.datasets._hands import mano_model as adapter_model
+    from hoprep.mano import mano_model
+
+    model = mano_model(mano_root, "right")
+    assert model is load_mano(mano_root, "right") is adapter_model(mano_root, "right")
+    official = tmp_path / "download" / "models"     # the official download's layout
+    official.mkdir(parents=True)
+    shutil.copy(mano_root / "MANO_RIGHT.pkl", official / "MANO_RIGHT.pkl")
+    copy = mano_model(tmp_path / "download", "right")
+    assert copy is not model and np.array_equal(copy.v_template, model.v_template)
+    (official / "MANO_RIGHT.pkl").write_bytes((official / "MANO_RIGHT.pkl").read_bytes() + b"\n")
+    assert mano_model(official, "right") is not copy   # a changed file is read again
