@@ -27,6 +27,7 @@ file when another (split, setup) has recorded it with other content (:func:`clai
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
@@ -144,6 +145,40 @@ class Layout:
 def split_ids(annotation_ids: list[int]) -> list[str]:
     """gSDF's split file content: the annotation ids, 8-digit zero-padded, sorted (read with int())."""
     return [str(int(i)).rjust(8, "0") for i in sorted(annotation_ids)]
+
+
+def write_split_file(layout: "Layout", annotation_ids: list[int]) -> Path:
+    """Write gSDF's split file of ``layout``'s stage and drop the one an earlier run wrote.
+
+    The file name carries the count (``train_28.json``), so a rerun that ends with another
+    number of pairs would leave the earlier file next to the new one, listing ids that the
+    stage's annotation file may no longer hold. The last split file written for the stage
+    (by ``build-sdf-samples`` or ``export-gt``, which write the same stage's annotation
+    file) is recorded in ``hoprep/KEY/split_file.json`` with its hash; that file is removed
+    when the new one has another name and it still holds what was written. Any other file
+    in ``splits/`` (one a user put there) is never touched.
+    """
+    from hoprep.io import json_text, write_json_atomic, write_text_atomic
+
+    path = layout.split_file(len(annotation_ids))
+    text = json_text(split_ids(annotation_ids), indent=2)
+    record = layout.extras / "split_file.json"
+    try:
+        before = json.loads(record.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        before = None
+    write_text_atomic(path, text)
+    if isinstance(before, dict) and before.get("name") not in (None, path.name):
+        old = path.parent / Path(str(before["name"])).name
+        try:
+            same = hashlib.sha256(old.read_bytes()).hexdigest() == before.get("sha256")
+        except OSError:
+            same = False
+        if same:
+            old.unlink(missing_ok=True)
+    write_json_atomic(record, {"name": path.name,
+                               "sha256": hashlib.sha256(text.encode("utf-8")).hexdigest()})
+    return path
 
 
 def link_dir(link: Path, target: Path, replace: bool = True) -> None:

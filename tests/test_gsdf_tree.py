@@ -245,3 +245,18 @@ def test_lmdb_write_is_atomic(tmp_path):
         write_lmdb(path, broken(), {"name": "new"}, map_size=1 << 20)
     assert _json(path / "meta_info.json") == {"name": "old"}  # the previous store, whole
     assert [p.name for p in tmp_path.iterdir()] == ["sdf_hand.lmdb"]  # no half store left
+
+
+def test_a_rerun_with_another_count_replaces_its_split_file(tmp_path):
+    from hoprep.layout import Layout, write_split_file
+
+    layout = Layout.of(tmp_path, "obman", "train")
+    first = write_split_file(layout, [3, 1, 2])
+    assert first.name == "train_3.json" and _json(first) == ["00000001", "00000002", "00000003"]
+    mine = tmp_path / "splits" / "train_87k.json"   # a file the user put there: never touched
+    mine.write_text('["00000007"]')
+    second = write_split_file(layout, [1, 2])
+    assert second.name == "train_2.json" and not first.exists() and mine.is_file()
+    second.write_text('["00000001"]')                # edited since: kept
+    third = write_split_file(layout, [1, 2, 3, 4])
+    assert third.name == "train_4.json" and second.is_file() and mine.is_file()

@@ -28,7 +28,7 @@ from hoprep.datasets.files import units_problem
 from hoprep.geometry.meshio import obj_bytes
 from hoprep.datasets.record import Record
 from hoprep.io import write_bytes_atomic, write_json_atomic
-from hoprep.layout import Layout, claim_shared, link_dataset, split_ids
+from hoprep.layout import Layout, claim_shared, link_dataset, write_split_file
 
 #: gSDF's integer hand side (its ObMan loader sets ``hand_side = 1`` for the right hand).
 HAND_SIDE_CODE = {"right": 1, "left": 0}
@@ -118,8 +118,7 @@ def export_ground_truth(dataset: Dataset, out_dir: str | Path, progress: bool = 
         annotations.append(build_annotation(record))
         ids.append(record.id)
     write_json_atomic(layout.annotations, {"images": images, "annotations": annotations})
-    split_file = layout.split_file(len(annotations))
-    write_json_atomic(split_file, split_ids([a["id"] for a in annotations]), indent=2)
+    split_file = write_split_file(layout, [a["id"] for a in annotations])
     extras = layout.extras
     write_json_atomic(extras / "gt_ids.json", sorted(ids))
     write_json_atomic(extras / "gt_failures.json", dict(sorted(dataset.failures.items())), indent=1)

@@ -36,7 +36,7 @@ from hoprep import crop, lmdb_store
 from hoprep.datasets import open_dataset
 from hoprep.errors import HoprepError, OutputError
 from hoprep.io import atomic_path, remove_stale_temps, write_json_atomic
-from hoprep.layout import link_dataset, split_ids
+from hoprep.layout import link_dataset, write_split_file
 from hoprep.pipeline.config import BuildOptions, CheckOptions, SamplingOptions, output_paths
 from hoprep.pipeline.object_cache import disk_usage
 from hoprep.pipeline.task import PairTask
@@ -156,8 +156,7 @@ def _write_gsdf_files(opts: BuildOptions, paths: dict[str, Path], ok_ids: list[s
                       ann_ids: list[int]) -> dict[str, str]:
     """gSDF's split file, the links to the dataset's images and the LMDB stores."""
     layout = opts.layout()
-    split_file = layout.split_file(len(ann_ids))
-    write_json_atomic(split_file, split_ids(ann_ids), indent=2)
+    split_file = write_split_file(layout, ann_ids)
     written = {"split_file": str(split_file)}
     links = link_dataset(layout, opts.root)
     if links:
