@@ -29,10 +29,10 @@ from hoeval.io import (GtIndex, Sample, load_gt_sample, load_prediction, predict
 from hoeval.metrics import Conventions, metric_specs, select
 from hoeval.metrics.conventions import DEFAULT_PROTOCOL, for_protocol
 from hoeval.metrics.aggregate import summarize
-from hoeval.metrics.nn import one_thread
 from hoeval.metrics.sample import SampleContext
 from hoeval.metrics.surface import FSCORE_CURVE_MM
 from hoprep.errors import HoprepError
+from hoprep.geometry.nn import one_thread
 from hoprep.io import check_writable, json_text, write_files_atomic
 from hoprep.runner import Outcome, run_tasks, stage
 
@@ -83,7 +83,7 @@ def score_sample(id: str, gt: Sample, pred: Sample, conventions: Conventions,
         that failed on available inputs.
     """
     families = families if families is not None else select(None)
-    ctx = SampleContext(id, gt, pred, conventions, [f.name for f in families])
+    ctx = SampleContext(id, gt, pred, conventions)
     values: dict[str, float] = {}
     with one_thread():
         for family in families:

@@ -1,5 +1,8 @@
 """Atomic file output: write to a temporary file in the same directory, then rename.
 
+(And the one check that an input file exists, :func:`require_file`, whose error every
+reader of the toolkit raises.)
+
 A run that is killed half-way never leaves a half-written file behind, and a file that
 already exists is only replaced once its successor is complete. A file that cannot be written
 (no space left, read-only file system) raises :class:`hoprep.errors.OutputError` naming it, and
@@ -22,7 +25,7 @@ from typing import Any, Iterator, Mapping
 
 import numpy as np
 
-from hoprep.errors import OutputError
+from hoprep.errors import InputError, OutputError
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -112,6 +115,14 @@ def write_files_atomic(contents: Mapping[str | Path, bytes | str]) -> None:
         os.replace(tmp, path)
 
 
+def require_file(path: str | Path) -> Path:
+    """Return ``path`` as a Path, or raise ``InputError(path, "file not found")``."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "file not found")
+    return path
+
+
 def check_writable(directory: str | Path) -> Path:
     """Create ``directory`` if needed and check that a file can be created in it.
 
@@ -138,14 +149,23 @@ def remove_stale_temps(directory: str | Path) -> list[Path]:
         entries = list(os.scandir(directory))
     except (FileNotFoundError, NotADirectoryError):
         return removed
-    host = _host()
     for entry in entries:
         m = _TEMP_NAME.match(entry.name)
-        if m and m.group(2) == host and not _alive(int(m.group(1))) and entry.is_file():
+        if m and is_stale(m.group(1), m.group(2)) and entry.is_file():
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(entry.path)
                 removed.append(Path(entry.path))
     return removed
+
+
+def owner_tag() -> str:
+    """``PID-HOST`` of this process, as the names of its temporaries carry it."""
+    return f"{os.getpid()}-{_host()}"
+
+
+def is_stale(pid: str | int, host: str) -> bool:
+    """Whether a temporary of process ``pid`` on ``host`` is stale: this host's, and the process is gone."""
+    return host == _host() and not _alive(int(pid))
 
 
 def _alive(pid: int) -> bool:

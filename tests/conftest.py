@@ -25,7 +25,7 @@ import pytest
 import trimesh
 
 from hoprep.io import write_json_atomic
-from hoprep.meshio import write_obj
+from hoprep.geometry.meshio import write_obj
 
 
 #: Shared fixtures that take tens of seconds to set up (the DexYCB generator: 20-37 s cold).

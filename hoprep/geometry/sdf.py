@@ -5,7 +5,8 @@ Method (chosen by measurement, see docs/geometry.md):
 1. closest triangle: fcpw's vectorised BVH query (float32, on coordinates centred on the
    mesh so that float32 spacing stays small), on the points sorted along a Morton curve,
    in one thread (fcpw's binding holds the GIL: threads gain nothing), the triangle
-   indices read straight from fcpw's result vector (:mod:`hoprep.geometry._fcpw`);
+   indices read from the ``primitive_index`` of each result (the binding has no array
+   output; about 2% of the ``distance`` stage, docs/benchmarks.md);
 2. closest point and distance: recomputed exactly in float64 on that triangle;
 3. sign: for a closed, edge-manifold, consistently oriented mesh, the angle-weighted
    pseudo-normal of the closest feature (face, edge or vertex; Baerentzen & Aanaes 2005),
@@ -23,6 +24,7 @@ can state it. Note trimesh's ``signed_distance`` is positive inside; this module
 from __future__ import annotations
 
 from dataclasses import dataclass
+from operator import attrgetter
 
 import fcpw
 import igl
@@ -31,11 +33,10 @@ import numpy as np
 from hoprep.errors import InputError
 from hoprep.geometry import _topology
 from hoprep.geometry._arrays import as_mesh, as_points, bounds
-from hoprep.geometry._fcpw import primitive_indices
 from hoprep.geometry._triangle import TriangleTable
 
-__all__ = ["HYBRID", "PSEUDONORMAL", "WINDING_NUMBER", "MeshDistance", "SignedDistance",
-           "contains", "signed_distance", "winding_number"]
+__all__ = ["HYBRID", "PSEUDONORMAL", "WINDING_NUMBER", "FastWindingNumber", "MeshDistance",
+           "SignedDistance", "contains", "signed_distance", "winding_number"]
 
 PSEUDONORMAL = "pseudonormal"
 WINDING_NUMBER = "winding-number"
@@ -91,6 +92,10 @@ class MeshDistance:
         query for the faces found only. The same distances either way, but for the last
         bit where a point is equally near two faces and the other BVH picks the other one
         (``hoeval`` uses it for the hand vertices inside an object).
+    suspect : (F,) bool or None
+        The faces near which the winding number decides the sign of a closed mesh, as
+        :attr:`suspect` gave them for this mesh before (a cache: finding them is most of the
+        build, pymeshlab's self-intersection search); None (default) finds them.
 
     Examples
     --------
@@ -102,7 +107,8 @@ class MeshDistance:
     ([-0.5, 2.0], 'pseudonormal')
     """
 
-    def __init__(self, vertices, faces, sign_method: str = "auto", few_queries: bool = False):
+    def __init__(self, vertices, faces, sign_method: str = "auto", few_queries: bool = False,
+                 suspect: np.ndarray | None = None):
         if sign_method not in _SIGN_METHODS:
             raise InputError(None, f"sign_method must be one of {_SIGN_METHODS}, got {sign_method!r}")
         self.vertices, self.faces = as_mesh(vertices, faces)
@@ -120,7 +126,7 @@ class MeshDistance:
                 raise InputError(None, "the pseudo-normal sign needs a closed, consistently "
                                  "oriented mesh; use sign_method='winding-number' or 'auto'")
             if self.closed:
-                self._prepare_pseudonormals(welded_vertices, twins)
+                self._prepare_pseudonormals(welded_vertices, twins, suspect)
         # fcpw works in float32: centre the coordinates so that their spacing stays small.
         lo, hi = bounds(self.vertices)
         self._center = 0.5 * (lo + hi)
@@ -134,7 +140,8 @@ class MeshDistance:
         #: None with ``few_queries``: each query tabulates the faces it found.
         self._triangles = None if few_queries else TriangleTable(self.vertices, self.faces)
 
-    def _prepare_pseudonormals(self, welded_vertices: np.ndarray, twins: np.ndarray) -> None:
+    def _prepare_pseudonormals(self, welded_vertices: np.ndarray, twins: np.ndarray,
+                               suspect: np.ndarray | None) -> None:
         face_n, edge_n, vertex_n = _topology.pseudo_normals(welded_vertices, self._welded,
                                                             twins)
         # One row per (face, region code): the pseudo-normal of that feature of that face,
@@ -147,10 +154,19 @@ class MeshDistance:
         self._flip = -1.0 if _topology.signed_volume(self.vertices, self.faces) < 0 else 1.0
         self._feature_normals = np.ascontiguousarray(
             self._flip * feature_n.reshape(-1, 3).T)  # (3, 7F)
-        suspect = _topology.suspect_faces(self.vertices, self.faces, self._welded, self._flip)
+        if suspect is None:
+            suspect = _topology.suspect_faces(self.vertices, self.faces, self._welded, self._flip)
+        elif np.shape(suspect) != (len(self.faces),):
+            raise InputError(None, f"suspect must be ({len(self.faces)},) bool, got {np.shape(suspect)}")
+        suspect = np.asarray(suspect, dtype=bool)
         #: Faces (bool (F,)) near which the winding number decides the sign instead.
         self._suspect = suspect if suspect.any() else None
         self.sign_method = PSEUDONORMAL if self._suspect is None else HYBRID
+
+    @property
+    def suspect(self) -> np.ndarray | None:
+        """(F,) bool: faces whose sign the winding number decides; None where none or not closed."""
+        return self._suspect
 
     def closest(self, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Unsigned closest-point query.
@@ -235,7 +251,7 @@ class MeshDistance:
                         casting="same_kind")
             # query.T is the (M, 3) Fortran-ordered float32 array fcpw expects, not a copy
             self._scene.find_closest_points(query.T, radius[:len(chunk)], hits)
-            face[chunk] = primitive_indices(hits, len(chunk), len(self.faces))
+            face[chunk] = _primitive_indices(hits, len(chunk))
         return face
 
     def winding_number(self, points) -> np.ndarray:
@@ -244,7 +260,7 @@ class MeshDistance:
         if len(pts) == 0:
             return np.zeros(0)
         if self._winding is None:
-            self._winding = _FastWinding(self.vertices, self.faces)
+            self._winding = FastWindingNumber(self.vertices, self.faces)
         return self._winding(pts)
 
     def contains(self, points) -> np.ndarray:
@@ -264,12 +280,31 @@ class MeshDistance:
         return side > 0
 
 
-class _FastWinding:
+_PRIMITIVE = attrgetter("primitive_index")
+
+
+def _primitive_indices(hits, n: int) -> np.ndarray:
+    """(n,) int64 ``primitive_index`` of fcpw's ``n`` query results (one attribute each:
+    fcpw 1.2, its latest release, has no array output)."""
+    return np.fromiter(map(_PRIMITIVE, hits), np.int64, n)
+
+
+class FastWindingNumber:
     """libigl's fast winding number with its hierarchy built once for many queries.
 
-    Same values as ``igl.fast_winding_number(vertices, faces, points)``, which rebuilds the
-    hierarchy on every call (1.4 ms on the 1552-face hand, 25 ms at 20k faces); libigl
-    builds without ``FastWindingNumberBVH`` fall back to that call.
+    The one cached winding-number structure of the toolkit (:class:`MeshDistance` and
+    :class:`hoprep.geometry.inside.InsideTest` hold one). Same values as
+    ``igl.fast_winding_number(vertices, faces, points)``, bit for bit and whatever the batch
+    of points, which rebuilds the hierarchy on every call (1.4 ms on the 1552-face hand, 25 ms
+    at 20k faces); libigl builds without ``FastWindingNumberBVH`` fall back to that call.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float64, C-contiguous
+    faces : (F, 3) int64, C-contiguous
+        As :func:`hoprep.geometry.as_mesh` returns them.
+
+    Call it with (N, 3) float64 points: (N,) float64 winding numbers, ~1 inside, ~0 outside.
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):

@@ -36,8 +36,9 @@ from hoprep import crop, lmdb_store
 from hoprep.datasets import open_dataset
 from hoprep.errors import HoprepError, OutputError
 from hoprep.io import atomic_path, json_text, remove_stale_temps, write_json_atomic
-from hoprep.layout import link_dataset, split_ids
+from hoprep.layout import link_dataset, split_ids, write_split_file
 from hoprep.pipeline.config import BuildOptions, CheckOptions, SamplingOptions, output_paths
+from hoprep.pipeline.object_cache import disk_usage
 from hoprep.pipeline.task import PairTask
 from hoprep.runner import RunSummary, finish_run, read_marker, run_tasks
 from hoprep.store import SampleStore, build_store, pair_paths, stored_metadata
@@ -52,7 +53,7 @@ DISTANCE_METHOD = ("exact point-to-triangle distance (hoprep.geometry.sdf: fcpw 
 def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Path, *,
                       workers: int = 1, shard: tuple[int, int] | None = None,
                       scheduler: str | None = None, seed: int = 0, strict: bool = False,
-                      num_samples: int = 20000, mano_root: str | Path | None = None,
+                      num_samples: int = SamplingOptions.num_samples, mano_root: str | Path | None = None,
                       images: bool = True, lmdb: bool = True, sampling: SamplingOptions | None = None,
                       checks: CheckOptions | None = None, dataset_options: dict[str, Any] | None = None,
                       progress: bool = True) -> dict[str, Any]:
@@ -72,7 +73,8 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
     strict : bool
         Mesh warnings (e.g. cleaned degenerate faces) fail the pair instead.
     num_samples : int
-        Points per mesh (20,000); ignored when ``sampling`` is given.
+        Points per mesh (:class:`SamplingOptions`' default, 20,000); ignored when ``sampling``
+        is given.
     mano_root : path or None
         MANO directory; None uses the stand-in.
     images : bool
@@ -93,6 +95,7 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
     paths = output_paths(out, split, dataset, dict(opts.dataset_options))
     ds = open_dataset(dataset, root, split, **opts.adapter_options())
     ids = ds.ids()
+    _remove_stale(opts, paths)
     summary = run_tasks(PairTask(opts), ids, workers=workers, shard=shard, scheduler=scheduler,
                         state_dir=paths["state"], fingerprint=opts.fingerprint(), progress=progress,
                         desc=f"sdf {dataset} {split}", keep_info=False)
@@ -101,6 +104,18 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
         paths = {k: (p.with_name(p.stem + suffix + p.suffix) if k in ("store", "annotations", "ids", "summary")
                      else p) for k, p in paths.items()}
     return _write_run_files(opts, summary, paths, dict(ds.failures), whole=shard is None)
+
+
+def _remove_stale(opts: BuildOptions, paths: dict[str, Path]) -> None:
+    """At the start: drop the temporaries killed runs left next to the run-level files.
+
+    Those of the annotations (``OUT``), the split files, the extras (store, id list, summary)
+    and the LMDB stores; the runner does the markers' and the pairs' folders
+    (:func:`hoprep.runner.prepare_outputs`). A running process's temporaries are kept.
+    """
+    for d in dict.fromkeys((paths["annotations"].parent, paths["splits"], paths["store"].parent)):
+        remove_stale_temps(d)
+    lmdb_store.remove_stale(opts.layout().lmdb("rgb").parent)
 
 
 def _write_run_files(opts: BuildOptions, summary: RunSummary, paths: dict[str, Path],
@@ -123,7 +138,6 @@ def _write_run_files(opts: BuildOptions, summary: RunSummary, paths: dict[str, P
         else:
             sign_methods, ann_ids = _write_annotations(paths["annotations"], paths["state"], ok_ids)
             metadata["sign_methods"] = sign_methods
-            remove_stale_temps(paths["store"].parent)
             if ok_ids:
                 build_store(paths["sdf_root"], ok_ids, paths["store"], metadata)
             else:  # a store of an earlier run must not stand next to this run's empty id list
@@ -142,7 +156,8 @@ def _write_run_files(opts: BuildOptions, summary: RunSummary, paths: dict[str, P
               "fingerprint": opts.fingerprint(),
               "outputs": outputs,
               "store_written": bool(ok_ids) and error is None,
-              "run_files_kept": kept is not None and error is None}
+              "run_files_kept": kept is not None and error is None,
+              "object_cache": disk_usage(opts.out)}
     finish_run(paths["summary"], result, error)
     return result
 
@@ -151,8 +166,7 @@ def _write_gsdf_files(opts: BuildOptions, paths: dict[str, Path], ok_ids: list[s
                       ann_ids: list[int]) -> dict[str, str]:
     """gSDF's split file, the links to the dataset's images and the LMDB stores."""
     layout = opts.layout()
-    split_file = layout.split_file(len(ann_ids))
-    write_json_atomic(split_file, split_ids(ann_ids), indent=2)
+    split_file = write_split_file(layout, ann_ids)
     written = {"split_file": str(split_file)}
     links = link_dataset(layout, opts.root)
     if links:
@@ -162,6 +176,9 @@ def _write_gsdf_files(opts: BuildOptions, paths: dict[str, Path], ok_ids: list[s
             written.update(_write_lmdb(opts, paths, ok_ids))
         except HoprepError as exc:  # the other run files stand; the summary says why
             written["lmdb_error"] = str(exc)
+    elif opts.lmdb and layout.writes_lmdb:  # as the store: an earlier run's must not stand here
+        for name in ("rgb", "sdf_hand", "sdf_obj") + (() if layout.shared else ("segm",)):
+            lmdb_store.remove_store(layout.lmdb(name))
     return written
 
 

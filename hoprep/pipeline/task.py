@@ -11,6 +11,7 @@ is left untouched, and one another run recorded with other samples is never over
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -22,10 +23,12 @@ from hoprep.datasets import SampleSkipped, open_dataset
 from hoprep.datasets.export import build_annotation, build_image
 from hoprep.datasets.record import Record
 from hoprep.errors import HoprepError, InputError
+from hoprep.geometry.double_sided import staged_double_sided_test
 from hoprep.io import write_bytes_atomic
 from hoprep.layout import claim_shared
 from hoprep.pipeline import checking, stages
 from hoprep.pipeline.config import BuildOptions, output_paths
+from hoprep.pipeline.object_cache import ObjectCache, cache_dir
 from hoprep.runner import Outcome, stage
 from hoprep.seeding import rng_for
 from hoprep.store import (SAMPLE_KEYS, check_samples, pair_paths, read_norm_file, read_sample_file, write_norm_file,
@@ -34,13 +37,21 @@ from hoprep.store import (SAMPLE_KEYS, check_samples, pair_paths, read_norm_file
 # The dataset adapter of each worker process, opened on first use (adapters cache metas,
 # calibrations and object meshes, so one per process is both faster and bounded).
 _DATASETS: dict[tuple, Any] = {}
+# The per-object cache front of each worker process (hoprep.pipeline.object_cache).
+_OBJECTS: dict[tuple, ObjectCache] = {}
 
 
 class PairTask:
-    """Build the SDF samples of one pair; picklable (holds only the options)."""
+    """Build the SDF samples of one pair; picklable (holds only the options).
 
-    def __init__(self, opts: BuildOptions):
+    ``per_object=False`` runs the per-pair path of earlier releases (every pair cleans,
+    tests and indexes its object, and ray-casts its hand at full resolution); the samples
+    are the same (bench/bench_pipeline.py compares both).
+    """
+
+    def __init__(self, opts: BuildOptions, per_object: bool = True):
         self.opts = opts
+        self.per_object = per_object
 
     def dataset(self):
         o = self.opts
@@ -54,6 +65,15 @@ class PairTask:
         o = self.opts
         return output_paths(o.out, o.split, o.dataset, dict(o.dataset_options))
 
+    def objects(self) -> ObjectCache:
+        """This process's front of the per-object cache under ``out``."""
+        o = self.opts
+        key = (o.out, o.checks)
+        if key not in _OBJECTS:
+            _OBJECTS.clear()
+            _OBJECTS[key] = ObjectCache(cache_dir(o.out), o.checks)
+        return _OBJECTS[key]
+
     def outputs(self, id: str) -> list[Path]:
         paths = list(pair_paths(self.paths()["sdf_root"], id).values())
         if self._writes_image():
@@ -66,7 +86,7 @@ class PairTask:
     def __call__(self, id: str) -> Outcome:
         opts, timings = self.opts, {}
         try:
-            record, checked, pair = self._prepare(id, timings)
+            record, checked, pair, obj = self._prepare(id, timings)
         except (SampleSkipped, checking.PairRejected) as exc:
             report = getattr(exc, "report", {})
             return Outcome(id, status="rejected", reason=exc.reason, timings=timings,
@@ -80,7 +100,8 @@ class PairTask:
                 opts.sampling)
         with stage(timings, "distance"):
             labels = stages.hand_part_labels(opts.mano_root, record.hand_side)
-            samples = stages.pair_samples(pair, hand_pts, hand_src, obj_pts, labels)
+            obj_distance = None if obj is None else obj.distance(pair.obj_verts, pair.obj_faces)
+            samples = stages.pair_samples(pair, hand_pts, hand_src, obj_pts, labels, obj_distance)
         with stage(timings, "write"):
             self._write_pair(id, samples, pair)
             annotation = self._annotation(record, pair)
@@ -118,7 +139,7 @@ class PairTask:
         with stage(timings, "read"):
             record = self.dataset().read(id)
         with stage(timings, "check"):
-            checked = checking.check_pair(record)
+            checked, obj, tests = self._check(record, timings)
         if checked.warnings and opts.strict:
             raise HoprepError(f"{id}: warnings are errors with --strict: {'; '.join(checked.warnings)}")
         with stage(timings, "normalise"):
@@ -126,8 +147,23 @@ class PairTask:
                                          checked.obj_faces, opts.sampling.radius_buffer)
         with stage(timings, "double_sided"):
             checking.double_sided(pair.hand_verts, pair.hand_faces, pair.obj_verts, pair.obj_faces,
-                                  opts.checks, checked.report)
-        return record, checked, pair
+                                  opts.checks, checked.report, tests)
+        return record, checked, pair, obj
+
+    def _check(self, record: Record, timings: dict[str, float]):
+        """``check_pair``; on the per-object path with the object's cleaning and double-sided
+        result from the cache and the staged test for a closed hand.
+
+        Returns ``(CheckedPair, ObjectHandle or None, double-sided tests or None)``.
+        """
+        if not self.per_object:
+            return checking.check_pair(record), None, None
+        obj = self.objects().handle(record, timings)
+        checked = checking.check_pair(record, clean=obj.clean)
+        hand = checked.report["hand"]
+        hand_test = partial(staged_double_sided_test,
+                            closed=hand["watertight"] and hand["winding_consistent"])
+        return checked, obj, {"obj": obj.double_sided, "hand": hand_test}
 
     def _annotation(self, record: Record, pair: stages.NormalisedPair) -> dict[str, Any]:
         """The readers' annotation plus the SDF normalisation and, for DexYCB, the crop cameras."""
