@@ -365,3 +365,33 @@ def test_few_queries_build_gives_the_same_distances(sign_method):
     np.testing.assert_allclose(light.closest_point, full.closest_point, rtol=0, atol=1e-15)
     np.testing.assert_allclose(np.abs(light.distance), brute_force_distance(v, f, pts),
                                rtol=0, atol=1e-8)
+
+
+def test_cached_welding_is_reused_only_when_it_welds_the_vertices_exactly():
+    # seam-split sphere (one vertex copy per face corner), posed by a similarity transform:
+    # a structure built with the first pose's welding gives bit-identical answers
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    split_v = sphere.vertices[sphere.faces.reshape(-1)]
+    split_f = np.arange(len(split_v)).reshape(-1, 3)
+    first = MeshDistance(split_v, split_f)
+    assert first.closed and len(first.topology.representative) == len(sphere.vertices)
+    rot = trimesh.transformations.rotation_matrix(0.7, [1, 2, 3])[:3, :3]
+    posed = split_v @ rot.T * 0.37 + [0.1, -0.2, 0.05]
+    pts = np.random.default_rng(3).normal(size=(2000, 3)) * 0.4
+    fresh = MeshDistance(posed, split_f)
+    cached = MeshDistance(posed, split_f, topology=first.topology)
+    assert cached.topology is first.topology
+    a, b = fresh.signed_distance(pts), cached.signed_distance(pts)
+    assert np.array_equal(a.distance, b.distance) and np.array_equal(a.face, b.face)
+    # one seam copy moved apart: the welding no longer holds, so it is recomputed (and the
+    # mesh, now open there, takes the winding-number sign as a fresh build does)
+    torn = posed.copy()
+    torn[0] += 1e-3
+    rebuilt = MeshDistance(torn, split_f, topology=first.topology)
+    assert rebuilt.topology is not first.topology
+    assert rebuilt.closed is MeshDistance(torn, split_f).closed is False
+    # two vertices brought together: the cached welding would miss the merge
+    merged_v = sphere.vertices.copy()
+    merged_v[1] = merged_v[0]
+    base = MeshDistance(sphere.vertices, sphere.faces)
+    assert MeshDistance(merged_v, sphere.faces, topology=base.topology).topology is not base.topology

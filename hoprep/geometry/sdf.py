@@ -36,7 +36,7 @@ from hoprep.geometry._arrays import as_mesh, as_points, bounds
 from hoprep.geometry._triangle import TriangleTable
 
 __all__ = ["HYBRID", "PSEUDONORMAL", "WINDING_NUMBER", "FastWindingNumber", "MeshDistance",
-           "SignedDistance", "contains", "signed_distance", "winding_number"]
+           "SignedDistance", "Welding", "contains", "signed_distance", "winding_number"]
 
 PSEUDONORMAL = "pseudonormal"
 WINDING_NUMBER = "winding-number"
@@ -96,6 +96,12 @@ class MeshDistance:
         The faces near which the winding number decides the sign of a closed mesh, as
         :attr:`suspect` gave them for this mesh before (a cache: finding them is most of the
         build, pymeshlab's self-intersection search); None (default) finds them.
+    topology : Welding or None
+        The welding and edge twins of a mesh with the same faces, as :attr:`topology` gave
+        them before (a cache for many poses of one model). Used only if it welds *these*
+        vertices exactly as :func:`numpy.unique` would (every vertex equal to its
+        representative, the representatives distinct), else recomputed: the results are
+        bit for bit those of a build without it.
 
     Examples
     --------
@@ -108,19 +114,21 @@ class MeshDistance:
     """
 
     def __init__(self, vertices, faces, sign_method: str = "auto", few_queries: bool = False,
-                 suspect: np.ndarray | None = None):
+                 suspect: np.ndarray | None = None, topology: Welding | None = None):
         if sign_method not in _SIGN_METHODS:
             raise InputError(None, f"sign_method must be one of {_SIGN_METHODS}, got {sign_method!r}")
         self.vertices, self.faces = as_mesh(vertices, faces)
         self._suspect = None
+        self._topology = None
         self._winding = None  # built on the first winding-number query
         #: True when the welded mesh is closed, edge-manifold and consistently oriented;
         #: None when not examined (a forced winding-number sign does not need the topology).
         self.closed = None
         self.sign_method = WINDING_NUMBER
         if sign_method != WINDING_NUMBER:
-            welded_vertices, self._welded = _topology.weld_by_position(self.vertices, self.faces)
-            twins = _topology.edge_twins(self._welded)
+            self._topology = _welding(self.vertices, self.faces, topology)
+            welded_vertices = self.vertices[self._topology.representative]
+            self._welded, twins = self._topology.faces, self._topology.twins
             self.closed = twins is not None
             if sign_method == PSEUDONORMAL and not self.closed:
                 raise InputError(None, "the pseudo-normal sign needs a closed, consistently "
@@ -162,6 +170,11 @@ class MeshDistance:
         #: Faces (bool (F,)) near which the winding number decides the sign instead.
         self._suspect = suspect if suspect.any() else None
         self.sign_method = PSEUDONORMAL if self._suspect is None else HYBRID
+
+    @property
+    def topology(self) -> Welding | None:
+        """The mesh's :class:`Welding` (None with a forced winding-number sign)."""
+        return self._topology
 
     @property
     def suspect(self) -> np.ndarray | None:
@@ -278,6 +291,60 @@ class MeshDistance:
         side += offset[1] * normal[1]
         side += offset[2] * normal[2]
         return side > 0
+
+
+@dataclass(frozen=True)
+class Welding:
+    """Vertices at equal positions merged, and the edge twins of the welded faces.
+
+    Attributes
+    ----------
+    representative : (U,) int64
+        One input vertex per welded vertex (its first occurrence).
+    inverse : (V,) int64
+        The welded vertex of each input vertex.
+    faces : (F, 3) int64
+        The welded faces.
+    twins : (3F,) int64 or None
+        :func:`hoprep.geometry._topology.edge_twins` of the welded faces (None: not closed).
+    """
+
+    representative: np.ndarray
+    inverse: np.ndarray
+    faces: np.ndarray
+    twins: np.ndarray | None
+
+    def welds(self, vertices: np.ndarray, faces: np.ndarray) -> bool:
+        """Whether ``numpy.unique`` would merge exactly these ``vertices`` ((V, 3) float64),
+        and ``faces`` are the ones welded here. O(V log V), a few times cheaper than welding."""
+        if len(vertices) != len(self.inverse) or not len(vertices) or \
+                not np.array_equal(self.inverse[faces], self.faces):
+            return False
+        rep = vertices[self.representative]
+        if not np.array_equal(rep[self.inverse].view(np.uint64), vertices.view(np.uint64)):
+            return False   # a vertex moved apart from its representative (bit for bit)
+        return _distinct_rows(rep)
+
+
+def _distinct_rows(rows: np.ndarray) -> bool:
+    """Whether no two rows of ``rows`` (U, 3) are equal: one sort of a scalar key of each row
+    (equal rows have equal keys), the rows themselves sorted only if two keys collide."""
+    key = np.sort(rows @ np.array([1.0, np.pi, np.e]))
+    if not (key[1:] == key[:-1]).any():
+        return True
+    order = np.lexsort(rows.T[::-1])
+    return not (rows[order[1:]] == rows[order[:-1]]).all(axis=1).any()
+
+
+def _welding(vertices: np.ndarray, faces: np.ndarray, cached: Welding | None) -> Welding:
+    """``cached`` if it welds ``vertices`` exactly, else the welding of these vertices."""
+    if cached is not None and cached.faces.shape == faces.shape and cached.welds(vertices, faces):
+        return cached
+    _, representative, inverse = np.unique(vertices, axis=0, return_index=True,
+                                           return_inverse=True)
+    inverse = inverse.reshape(-1)
+    welded = inverse[faces]
+    return Welding(representative, inverse, welded, _topology.edge_twins(welded))
 
 
 _PRIMITIVE = attrgetter("primitive_index")

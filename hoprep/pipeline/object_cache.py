@@ -51,7 +51,7 @@ import hoprep
 from hoprep.errors import InputError
 from hoprep.geometry import checks
 from hoprep.geometry.checks import DoubleSidedReport, MeshReport
-from hoprep.geometry.sdf import WINDING_NUMBER, MeshDistance
+from hoprep.geometry.sdf import WINDING_NUMBER, MeshDistance, Welding
 from hoprep.geometry.similarity import model_frame
 from hoprep.io import write_npz_atomic
 from hoprep.pipeline.config import CheckOptions
@@ -94,6 +94,7 @@ class _Entry:
     double_sided: dict[str, Any] | None
     suspect: np.ndarray | None      # (F',) bool or None
     closed: bool = True             # False: the winding number signs every point
+    topology: Welding | None = None  # welding and edge twins (memory only, set by a pair)
 
     def matches(self, model_vertices: np.ndarray) -> bool:
         return self.model.shape == model_vertices.shape and \
@@ -278,15 +279,19 @@ class ObjectHandle:
 
         Built on the pair's vertices, so distances and signs are exactly the per-pair ones;
         the model's faces needing the winding-number sign skip the self-intersection search
-        (most of the build), and an open model skips the topology too.
+        (most of the build), the welding and edge twins of the model's previous pair are
+        reused when they weld this pair's vertices exactly (checked: a sort of the welded
+        vertices instead of welding all), and an open model skips the topology too.
         """
         if self.entry is None:
             return MeshDistance(vertices_n, faces)
         if not self.entry.closed:   # what "auto" finds for an open mesh, without the search
             return MeshDistance(vertices_n, faces, sign_method=WINDING_NUMBER)
         suspect = self.entry.suspect
-        return MeshDistance(vertices_n, faces, suspect=np.zeros(len(faces), bool) if suspect is None
-                            else suspect)
+        distance = MeshDistance(vertices_n, faces, topology=self.entry.topology,
+                                suspect=np.zeros(len(faces), bool) if suspect is None else suspect)
+        self.entry.topology = distance.topology
+        return distance
 
 
 def _row_map(rows: np.ndarray, kept: np.ndarray) -> np.ndarray | None:
