@@ -395,3 +395,25 @@ def test_cached_welding_is_reused_only_when_it_welds_the_vertices_exactly():
     merged_v[1] = merged_v[0]
     base = MeshDistance(sphere.vertices, sphere.faces)
     assert MeshDistance(merged_v, sphere.faces, topology=base.topology).topology is not base.topology
+
+
+def test_winding_guess_decides_only_away_from_the_threshold():
+    # an open sphere (a few faces removed): every point takes the winding-number sign
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    faces = np.delete(sphere.faces, [0, 1, 2, 40], axis=0)
+    pts = np.random.default_rng(4).normal(size=(3000, 3)) * 0.7
+    own = MeshDistance(sphere.vertices, faces)
+    assert own.sign_method == WINDING_NUMBER
+    expected = own.signed_distance(pts).distance
+    # the same model in another pose, its hierarchy queried with the points mapped there
+    rot = trimesh.transformations.rotation_matrix(1.1, [0, 1, 1])[:3, :3]
+    other = MeshDistance(sphere.vertices @ rot.T * 2.0, faces)
+    guessed = MeshDistance(sphere.vertices, faces, winding_guess=lambda p: other.winding_number(p @ rot.T * 2.0))
+    assert np.array_equal(guessed.signed_distance(pts).distance, expected)
+    assert guessed._winding is None   # no point near the threshold: the own hierarchy never built
+    # a guess at the threshold everywhere defers to the mesh's own winding number ...
+    unsure = MeshDistance(sphere.vertices, faces, winding_guess=lambda p: np.full(len(p), 0.5 + 0.2))
+    assert np.array_equal(unsure.signed_distance(pts).distance, expected)
+    # ... and a confident one is taken as it is (so the margin is what keeps answers equal)
+    wrong = MeshDistance(sphere.vertices, faces, winding_guess=lambda p: np.ones(len(p)))
+    assert (wrong.signed_distance(pts).distance <= 0).all()

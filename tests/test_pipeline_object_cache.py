@@ -188,3 +188,27 @@ class _Pose:
     """The one field of a Record the cache reads."""
 
     obj_transform: np.ndarray
+
+
+def test_open_model_signs_from_the_model_frame_winding_number_equal_the_pair_ones():
+    # a model with holes, shown in two poses: the second pair's signs come from the model's
+    # hierarchy (mapped points) and equal those of a structure built on the pair alone
+    from hoprep.geometry import normalize
+    from hoprep.geometry.sdf import MeshDistance
+    from hoprep.pipeline.object_cache import ObjectHandle
+
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.04)
+    faces = np.delete(sphere.faces, [0, 5, 90], axis=0)
+    cache = ObjectCache(None, CHECKS)
+    pts = np.random.default_rng(5).normal(size=(2000, 3)) * 0.5
+    for seed, scale in ((0, 1.0), (1, 1.3)):
+        verts, m = _pose(sphere.vertices, seed, scale)
+        handle = ObjectHandle(cache, m, {})
+        v, f, _ = handle.clean(verts, faces)
+        offset, s = normalize.normalization(v, v)
+        vn = normalize.apply(v, offset, s)
+        md = handle.distance(vn, f, offset, s)
+        assert md._winding_guess is not None
+        expected = MeshDistance(vn, f).signed_distance(pts).distance
+        assert np.array_equal(md.signed_distance(pts).distance, expected)
+    assert handle.entry.winding is not None

@@ -36,7 +36,7 @@ from hoprep.geometry._arrays import as_mesh, as_points, bounds
 from hoprep.geometry._triangle import TriangleTable
 
 __all__ = ["HYBRID", "PSEUDONORMAL", "WINDING_NUMBER", "FastWindingNumber", "MeshDistance",
-           "SignedDistance", "Welding", "contains", "signed_distance", "winding_number"]
+           "SignedDistance", "WINDING_MARGIN", "Welding", "contains", "signed_distance", "winding_number"]
 
 PSEUDONORMAL = "pseudonormal"
 WINDING_NUMBER = "winding-number"
@@ -46,6 +46,9 @@ _SIGN_METHODS = ("auto", PSEUDONORMAL, WINDING_NUMBER)
 # allocator to recycle: with 16,384 or more, each 40,000-point query took ~1,200-2,100
 # fresh pages from the kernel (minor page faults), 3-7 ms of system time on the bench.
 _CHUNK_POINTS = 8192
+#: Distance of a guessed winding number from the inside threshold (0.5) below which
+#: :meth:`MeshDistance.contains` asks the mesh's own winding number instead.
+WINDING_MARGIN = 0.25
 
 
 @dataclass(frozen=True)
@@ -102,6 +105,14 @@ class MeshDistance:
         vertices exactly as :func:`numpy.unique` would (every vertex equal to its
         representative, the representatives distinct), else recomputed: the results are
         bit for bit those of a build without it.
+    winding_guess : callable or None
+        A winding number of *another* copy of this mesh ((N, 3) points in this mesh's frame
+        -> (N,) float64; one model's hierarchy reused across its poses, the points mapped into
+        its frame). The inside test takes its answer where it is at least
+        :data:`WINDING_MARGIN` from the threshold, and this mesh's own winding number (built
+        on the first such point) elsewhere: the same answers as without it, as long as the
+        two approximations differ by less than the margin (they differ by ~1e-6 on the
+        benchmark's meshes, docs/benchmarks.md).
 
     Examples
     --------
@@ -114,13 +125,15 @@ class MeshDistance:
     """
 
     def __init__(self, vertices, faces, sign_method: str = "auto", few_queries: bool = False,
-                 suspect: np.ndarray | None = None, topology: Welding | None = None):
+                 suspect: np.ndarray | None = None, topology: Welding | None = None,
+                 winding_guess=None):
         if sign_method not in _SIGN_METHODS:
             raise InputError(None, f"sign_method must be one of {_SIGN_METHODS}, got {sign_method!r}")
         self.vertices, self.faces = as_mesh(vertices, faces)
         self._suspect = None
         self._topology = None
         self._winding = None  # built on the first winding-number query
+        self._winding_guess = winding_guess
         #: True when the welded mesh is closed, edge-manifold and consistently oriented;
         #: None when not examined (a forced winding-number sign does not need the topology).
         self.closed = None
@@ -280,9 +293,21 @@ class MeshDistance:
         """Inside test (N,) bool by the winding number, ``|w| >= 0.5``.
 
         Robust for open and non-manifold meshes; ``|w|`` makes it independent of a global
-        orientation flip. Points on the surface may fall either way.
+        orientation flip. Points on the surface may fall either way. With a
+        ``winding_guess``, the mesh's own winding number is evaluated only where the guess is
+        within :data:`WINDING_MARGIN` of the threshold.
         """
-        return _inside(self.winding_number(points))
+        if self._winding_guess is None:
+            return _inside(self.winding_number(points))
+        pts = as_points(points)
+        if len(pts) == 0:
+            return np.zeros(0, bool)
+        guess = np.abs(self._winding_guess(pts))
+        inside = guess >= 0.5
+        near = np.flatnonzero(np.abs(guess - 0.5) < WINDING_MARGIN)
+        if len(near):
+            inside[near] = _inside(self.winding_number(pts[near]))
+        return inside
 
     def _pseudonormal_outside(self, offset, face, region) -> np.ndarray:
         """True where ``offset`` (point minus closest point, (3, N)) leaves the surface."""

@@ -15,7 +15,7 @@ import numpy as np
 from hoprep.errors import InputError
 from hoprep.geometry._arrays import as_points
 
-__all__ = ["model_frame"]
+__all__ = ["model_frame", "model_frame_map"]
 
 
 def model_frame(vertices, transform, buffer: float = 1.03) -> np.ndarray:
@@ -43,6 +43,15 @@ def model_frame(vertices, transform, buffer: float = 1.03) -> np.ndarray:
     InputError
         ``transform`` is not rigid, or the vertices have no extent.
     """
+    return model_frame_map(vertices, transform, buffer)[0]
+
+
+def model_frame_map(vertices, transform, buffer: float = 1.03):
+    """:func:`model_frame` and its map: ``(model vertices, rot, t, center, radius)``.
+
+    A point ``p`` of the camera frame is ``((p - t) @ rot - center) / radius`` in the model
+    frame (same parameters and errors as :func:`model_frame`).
+    """
     verts = as_points(vertices)
     m = np.asarray(transform, dtype=np.float64)
     if m.shape != (4, 4) or len(verts) == 0:
@@ -55,4 +64,4 @@ def model_frame(vertices, transform, buffer: float = 1.03) -> np.ndarray:
     radius = float(np.linalg.norm(rest - center, axis=1).max()) * buffer
     if not radius > 0:
         raise InputError(None, "all object vertices coincide: no extent for a model frame")
-    return (rest - center) / radius
+    return (rest - center) / radius, rot, t, center, radius

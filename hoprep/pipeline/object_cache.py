@@ -51,8 +51,8 @@ import hoprep
 from hoprep.errors import InputError
 from hoprep.geometry import checks
 from hoprep.geometry.checks import DoubleSidedReport, MeshReport
-from hoprep.geometry.sdf import WINDING_NUMBER, MeshDistance, Welding
-from hoprep.geometry.similarity import model_frame
+from hoprep.geometry.sdf import WINDING_NUMBER, FastWindingNumber, MeshDistance, Welding
+from hoprep.geometry.similarity import model_frame_map
 from hoprep.io import write_npz_atomic
 from hoprep.pipeline.config import CheckOptions
 
@@ -95,6 +95,15 @@ class _Entry:
     suspect: np.ndarray | None      # (F',) bool or None
     closed: bool = True             # False: the winding number signs every point
     topology: Welding | None = None  # welding and edge twins (memory only, set by a pair)
+    winding: FastWindingNumber | None = None  # model-frame winding number (memory only)
+
+    def winding_number(self) -> FastWindingNumber:
+        """The cleaned model's winding-number hierarchy in the model frame (built once)."""
+        if self.winding is None:
+            self.winding = FastWindingNumber(
+                np.ascontiguousarray(self.model[self.vertex_map], dtype=np.float64),
+                np.ascontiguousarray(self.faces, dtype=np.int64))
+        return self.winding
 
     def matches(self, model_vertices: np.ndarray) -> bool:
         return self.model.shape == model_vertices.shape and \
@@ -254,13 +263,14 @@ class ObjectHandle:
     def __init__(self, cache: ObjectCache, transform: np.ndarray, timings: dict[str, float]):
         self.cache, self.transform, self.timings = cache, transform, timings
         self.entry: _Entry | None = None
+        self.frame = None   # (rot, t, center, radius): camera frame -> model frame
 
     def clean(self, vertices: np.ndarray, faces: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray, MeshReport]:
         """``clean_mesh`` of the pair's object, from the entry: (vertices, faces, report)."""
         verts, tris = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
         try:
-            model = model_frame(verts, self.transform)
+            model, *self.frame = model_frame_map(verts, self.transform)
         except InputError:   # no rigid pose or no extent: cleaned per pair, as before
             return checks.clean_mesh(verts, tris)
         self.entry = self.cache.entry(verts, model, tris, self.timings)
@@ -274,24 +284,43 @@ class ObjectHandle:
             return checks.double_sided_test(vertices_n, faces, **options)
         return DoubleSidedReport(**self.entry.double_sided)
 
-    def distance(self, vertices_n: np.ndarray, faces: np.ndarray) -> MeshDistance:
+    def distance(self, vertices_n: np.ndarray, faces: np.ndarray, offset=None, scale=None
+                 ) -> MeshDistance:
         """The pair's distance structure on its own normalised object, with the model's sign faces.
 
         Built on the pair's vertices, so distances and signs are exactly the per-pair ones;
         the model's faces needing the winding-number sign skip the self-intersection search
         (most of the build), the welding and edge twins of the model's previous pair are
         reused when they weld this pair's vertices exactly (checked: a sort of the welded
-        vertices instead of welding all), and an open model skips the topology too.
+        vertices instead of welding all), and an open model skips the topology too. Given
+        the pair's normalisation (``offset``, ``scale``: ``x_n = (x + offset) * scale``),
+        the winding-number sign starts from the model's own hierarchy in the model frame
+        (``winding_guess`` of :class:`~hoprep.geometry.sdf.MeshDistance`: the pair's
+        hierarchy is built only for points near the threshold).
         """
         if self.entry is None:
             return MeshDistance(vertices_n, faces)
+        guess = self._winding_guess(offset, scale)
         if not self.entry.closed:   # what "auto" finds for an open mesh, without the search
-            return MeshDistance(vertices_n, faces, sign_method=WINDING_NUMBER)
+            return MeshDistance(vertices_n, faces, sign_method=WINDING_NUMBER, winding_guess=guess)
         suspect = self.entry.suspect
-        distance = MeshDistance(vertices_n, faces, topology=self.entry.topology,
+        distance = MeshDistance(vertices_n, faces, topology=self.entry.topology, winding_guess=guess,
                                 suspect=np.zeros(len(faces), bool) if suspect is None else suspect)
         self.entry.topology = distance.topology
         return distance
+
+    def _winding_guess(self, offset, scale):
+        """Normalised points -> the model's winding number at them (None: no pose known)."""
+        if offset is None or scale is None or self.frame is None:
+            return None
+        entry, (rot, t, center, radius) = self.entry, self.frame
+        offset = np.asarray(offset, np.float64).reshape(3)
+        scale = float(np.asarray(scale, np.float64).reshape(-1)[0])
+
+        def guess(points: np.ndarray) -> np.ndarray:
+            model = ((points / scale - offset - t) @ rot - center) / radius
+            return entry.winding_number()(np.ascontiguousarray(model))
+        return guess
 
 
 def _row_map(rows: np.ndarray, kept: np.ndarray) -> np.ndarray | None:

@@ -100,7 +100,8 @@ class PairTask:
                 opts.sampling)
         with stage(timings, "distance"):
             labels = stages.hand_part_labels(opts.mano_root, record.hand_side)
-            obj_distance = None if obj is None else obj.distance(pair.obj_verts, pair.obj_faces)
+            obj_distance = None if obj is None else obj.distance(
+                pair.obj_verts, pair.obj_faces, pair.offset, pair.scale)
             samples = stages.pair_samples(pair, hand_pts, hand_src, obj_pts, labels, obj_distance)
         with stage(timings, "write"):
             self._write_pair(id, samples, pair)
