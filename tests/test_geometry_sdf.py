@@ -408,7 +408,8 @@ def test_winding_guess_decides_only_away_from_the_threshold():
     # the same model in another pose, its hierarchy queried with the points mapped there
     rot = trimesh.transformations.rotation_matrix(1.1, [0, 1, 1])[:3, :3]
     other = MeshDistance(sphere.vertices @ rot.T * 2.0, faces)
-    guessed = MeshDistance(sphere.vertices, faces, winding_guess=lambda p: other.winding_number(p @ rot.T * 2.0))
+    guessed = MeshDistance(sphere.vertices, faces,
+                           winding_guess=lambda p: other.winding_number(p @ rot.T * 2.0))
     assert np.array_equal(guessed.signed_distance(pts).distance, expected)
     assert guessed._winding is None   # no point near the threshold: the own hierarchy never built
     # a guess at the threshold everywhere defers to the mesh's own winding number ...

@@ -19,6 +19,12 @@ in thousands. What depends only on the model is computed once and kept:
   with the points mapped into the model frame, would not be: one model's model-frame
   vertices differ between ObMan pairs by ~3e-8, ObMan's affine being float32, enough to
   change the sign of a point that close to the surface.)
+* in memory only (per worker): the welding and edge twins of the model's last pair, reused
+  by the next one when they weld its vertices exactly (:class:`~hoprep.geometry.sdf.Welding`),
+  and the model's winding-number hierarchy in the model frame, which gives the
+  winding-number sign at the pair's points mapped into that frame wherever it is clear of
+  the threshold (``winding_guess`` of :class:`~hoprep.geometry.sdf.MeshDistance`; the pair's
+  own hierarchy decides the rest). Both leave the samples bit for bit the per-pair path's.
 
 Models are recognised by content: the key is the SHA-256 of the faces and the vertex count
 (with the check options and the toolkit version); an entry is used only when its stored
