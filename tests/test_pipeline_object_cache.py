@@ -212,3 +212,21 @@ def test_open_model_signs_from_the_model_frame_winding_number_equal_the_pair_one
         expected = MeshDistance(vn, f).signed_distance(pts).distance
         assert np.array_equal(md.signed_distance(pts).distance, expected)
     assert handle.entry.winding is not None
+
+
+def test_only_the_warm_entries_keep_their_welding_and_hierarchy():
+    from hoprep.geometry.sdf import MeshDistance
+    from hoprep.pipeline.object_cache import WARM_ENTRIES, _Entry
+
+    box = trimesh.creation.box()
+    md = MeshDistance(box.vertices, box.faces)
+    cache = ObjectCache(None, CHECKS)
+    entries = []
+    for k in range(WARM_ENTRIES + 3):
+        e = _Entry(box.vertices.astype(np.float32), np.arange(len(box.vertices)),
+                   np.asarray(box.faces), {}, None, None, topology=md.topology)
+        e.winding_number()
+        cache._remember((f"key{k}", 0), e)
+        entries.append(e)
+    warm = [e.topology is not None and e.winding is not None for e in entries]
+    assert warm == [False] * 3 + [True] * WARM_ENTRIES

@@ -75,6 +75,9 @@ DEFAULT_MAX_BYTES = 4 * 1024 ** 3
 MATCH_TOL = 1e-6
 #: Entries (models) with equal faces kept under one key.
 _SLOTS = 4
+#: Most recently used entries that keep their welding and winding-number hierarchy (~14 MB
+#: per 55k-triangle model); older ones in memory drop them (rebuilt on their next pair).
+WARM_ENTRIES = 8
 
 
 def cache_dir(out: str | Path) -> Path:
@@ -173,6 +176,7 @@ class ObjectCache:
             entry = self._memory.get((key, slot))
             if entry is not None and entry.matches(model_vertices):
                 self._memory.move_to_end((key, slot))
+                self._cool()
                 return entry
         # object_load counts the disk hits; a miss's look-up time goes to object_build
         t0, free = time.perf_counter(), None
@@ -197,6 +201,12 @@ class ObjectCache:
         self._memory.move_to_end(slot_key)
         while len(self._memory) > self.memory_entries:
             self._memory.popitem(last=False)
+        self._cool()
+
+    def _cool(self) -> None:
+        """Drop the welding and hierarchy of the entries older than the :data:`WARM_ENTRIES`."""
+        for cold in list(self._memory.values())[:-WARM_ENTRIES]:
+            cold.topology = cold.winding = None
 
     def _build(self, vertices: np.ndarray, model_vertices: np.ndarray, faces: np.ndarray
                ) -> _Entry | None:
