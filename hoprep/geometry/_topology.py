@@ -11,14 +11,17 @@ from scipy.sparse.csgraph import connected_components
 from hoprep.geometry._arrays import face_normals
 
 
-def weld_by_position(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Merge vertices at exactly the same position: ``(unique vertices (U, 3), faces (F, 3))``.
+def weld_by_position(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Merge vertices at exactly the same position: ``(representative (U,), inverse (V,))``.
 
     Meshes read from OBJ/PLY often split vertices along UV or normal seams; for topology
-    (is the surface closed?) such copies are the same vertex. Face order is kept.
+    (is the surface closed?) such copies are the same vertex. ``vertices[representative]``
+    are the welded vertices (the first of each group, in :func:`numpy.unique`'s order),
+    ``inverse[faces]`` the welded faces (face order kept).
     """
-    unique, inverse = np.unique(vertices, axis=0, return_inverse=True)
-    return unique, inverse.reshape(-1)[faces]
+    _, representative, inverse = np.unique(vertices, axis=0, return_index=True,
+                                           return_inverse=True)
+    return representative, inverse.reshape(-1)
 
 
 def directed_edges(faces: np.ndarray) -> np.ndarray:

@@ -365,9 +365,7 @@ def _welding(vertices: np.ndarray, faces: np.ndarray, cached: Welding | None) ->
     """``cached`` if it welds ``vertices`` exactly, else the welding of these vertices."""
     if cached is not None and cached.faces.shape == faces.shape and cached.welds(vertices, faces):
         return cached
-    _, representative, inverse = np.unique(vertices, axis=0, return_index=True,
-                                           return_inverse=True)
-    inverse = inverse.reshape(-1)
+    representative, inverse = _topology.weld_by_position(vertices)
     welded = inverse[faces]
     return Welding(representative, inverse, welded, _topology.edge_twins(welded))
 
