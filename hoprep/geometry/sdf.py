@@ -36,7 +36,8 @@ from hoprep.geometry._arrays import as_mesh, as_points, bounds
 from hoprep.geometry._triangle import TriangleTable
 
 __all__ = ["HYBRID", "PSEUDONORMAL", "WINDING_NUMBER", "FastWindingNumber", "MeshDistance",
-           "SignedDistance", "WINDING_MARGIN", "Welding", "contains", "signed_distance", "winding_number"]
+           "SignedDistance", "WINDING_MARGIN", "Welding", "contains", "signed_distance",
+           "winding_number"]
 
 PSEUDONORMAL = "pseudonormal"
 WINDING_NUMBER = "winding-number"
@@ -111,8 +112,8 @@ class MeshDistance:
         its frame). The inside test takes its answer where it is at least
         :data:`WINDING_MARGIN` from the threshold, and this mesh's own winding number (built
         on the first such point) elsewhere: the same answers as without it, as long as the
-        two approximations differ by less than the margin (they differ by ~1e-6 on the
-        benchmark's meshes, docs/benchmarks.md).
+        two approximations differ by less than the margin (by at most 0.009 on the
+        pipeline benchmark's meshes, docs/benchmarks.md).
 
     Examples
     --------
