@@ -365,3 +365,56 @@ def test_few_queries_build_gives_the_same_distances(sign_method):
     np.testing.assert_allclose(light.closest_point, full.closest_point, rtol=0, atol=1e-15)
     np.testing.assert_allclose(np.abs(light.distance), brute_force_distance(v, f, pts),
                                rtol=0, atol=1e-8)
+
+
+def test_cached_welding_is_reused_only_when_it_welds_the_vertices_exactly():
+    # seam-split sphere (one vertex copy per face corner), posed by a similarity transform:
+    # a structure built with the first pose's welding gives bit-identical answers
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    split_v = sphere.vertices[sphere.faces.reshape(-1)]
+    split_f = np.arange(len(split_v)).reshape(-1, 3)
+    first = MeshDistance(split_v, split_f)
+    assert first.closed and len(first.topology.representative) == len(sphere.vertices)
+    rot = trimesh.transformations.rotation_matrix(0.7, [1, 2, 3])[:3, :3]
+    posed = split_v @ rot.T * 0.37 + [0.1, -0.2, 0.05]
+    pts = np.random.default_rng(3).normal(size=(2000, 3)) * 0.4
+    fresh = MeshDistance(posed, split_f)
+    cached = MeshDistance(posed, split_f, topology=first.topology)
+    assert cached.topology is first.topology
+    a, b = fresh.signed_distance(pts), cached.signed_distance(pts)
+    assert np.array_equal(a.distance, b.distance) and np.array_equal(a.face, b.face)
+    # one seam copy moved apart: the welding no longer holds, so it is recomputed (and the
+    # mesh, now open there, takes the winding-number sign as a fresh build does)
+    torn = posed.copy()
+    torn[0] += 1e-3
+    rebuilt = MeshDistance(torn, split_f, topology=first.topology)
+    assert rebuilt.topology is not first.topology
+    assert rebuilt.closed is MeshDistance(torn, split_f).closed is False
+    # two vertices brought together: the cached welding would miss the merge
+    merged_v = sphere.vertices.copy()
+    merged_v[1] = merged_v[0]
+    base = MeshDistance(sphere.vertices, sphere.faces)
+    assert MeshDistance(merged_v, sphere.faces, topology=base.topology).topology is not base.topology
+
+
+def test_winding_guess_decides_only_away_from_the_threshold():
+    # an open sphere (a few faces removed): every point takes the winding-number sign
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    faces = np.delete(sphere.faces, [0, 1, 2, 40], axis=0)
+    pts = np.random.default_rng(4).normal(size=(3000, 3)) * 0.7
+    own = MeshDistance(sphere.vertices, faces)
+    assert own.sign_method == WINDING_NUMBER
+    expected = own.signed_distance(pts).distance
+    # the same model in another pose, its hierarchy queried with the points mapped there
+    rot = trimesh.transformations.rotation_matrix(1.1, [0, 1, 1])[:3, :3]
+    other = MeshDistance(sphere.vertices @ rot.T * 2.0, faces)
+    guessed = MeshDistance(sphere.vertices, faces,
+                           winding_guess=lambda p: other.winding_number(p @ rot.T * 2.0))
+    assert np.array_equal(guessed.signed_distance(pts).distance, expected)
+    assert guessed._winding is None   # no point near the threshold: the own hierarchy never built
+    # a guess at the threshold everywhere defers to the mesh's own winding number ...
+    unsure = MeshDistance(sphere.vertices, faces, winding_guess=lambda p: np.full(len(p), 0.5 + 0.2))
+    assert np.array_equal(unsure.signed_distance(pts).distance, expected)
+    # ... and a confident one is taken as it is (so the margin is what keeps answers equal)
+    wrong = MeshDistance(sphere.vertices, faces, winding_guess=lambda p: np.ones(len(p)))
+    assert (wrong.signed_distance(pts).distance <= 0).all()

@@ -188,3 +188,45 @@ class _Pose:
     """The one field of a Record the cache reads."""
 
     obj_transform: np.ndarray
+
+
+def test_open_model_signs_from_the_model_frame_winding_number_equal_the_pair_ones():
+    # a model with holes, shown in two poses: the second pair's signs come from the model's
+    # hierarchy (mapped points) and equal those of a structure built on the pair alone
+    from hoprep.geometry import normalize
+    from hoprep.geometry.sdf import MeshDistance
+    from hoprep.pipeline.object_cache import ObjectHandle
+
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.04)
+    faces = np.delete(sphere.faces, [0, 5, 90], axis=0)
+    cache = ObjectCache(None, CHECKS)
+    pts = np.random.default_rng(5).normal(size=(2000, 3)) * 0.5
+    for seed, scale in ((0, 1.0), (1, 1.3)):
+        verts, m = _pose(sphere.vertices, seed, scale)
+        handle = ObjectHandle(cache, m, {})
+        v, f, _ = handle.clean(verts, faces)
+        offset, s = normalize.normalization(v, v)
+        vn = normalize.apply(v, offset, s)
+        md = handle.distance(vn, f, offset, s)
+        assert md._winding_guess is not None
+        expected = MeshDistance(vn, f).signed_distance(pts).distance
+        assert np.array_equal(md.signed_distance(pts).distance, expected)
+    assert handle.entry.winding is not None
+
+
+def test_only_the_warm_entries_keep_their_welding_and_hierarchy():
+    from hoprep.geometry.sdf import MeshDistance
+    from hoprep.pipeline.object_cache import WARM_ENTRIES, _Entry
+
+    box = trimesh.creation.box()
+    md = MeshDistance(box.vertices, box.faces)
+    cache = ObjectCache(None, CHECKS)
+    entries = []
+    for k in range(WARM_ENTRIES + 3):
+        e = _Entry(box.vertices.astype(np.float32), np.arange(len(box.vertices)),
+                   np.asarray(box.faces), {}, None, None, topology=md.topology)
+        e.winding_number()
+        cache._remember((f"key{k}", 0), e)
+        entries.append(e)
+    warm = [e.topology is not None and e.winding is not None for e in entries]
+    assert warm == [False] * 3 + [True] * WARM_ENTRIES
