@@ -33,7 +33,7 @@ from hoeval.metrics.sample import SampleContext
 from hoeval.metrics.surface import FSCORE_CURVE_MM
 from hoprep.errors import HoprepError
 from hoprep.geometry.nn import one_thread
-from hoprep.io import check_writable, json_text, write_files_atomic
+from hoprep.io import check_writable, json_text, remove_stale_temps, write_files_atomic
 from hoprep.runner import Outcome, run_tasks, stage
 
 __all__ = ["score_sample", "ScoreTask", "ScoreResult", "score", "format_table", "status_line",
@@ -276,7 +276,9 @@ def score(pred_dir: str | Path, gt_dir: str | Path, out_dir: str | Path | None =
         raise HoprepError(f"{pred_dir}: none of its {len(predicted)} prediction ids is in the "
                           f"ground truth {index.root}")
     task = ScoreTask(index, pred_dir, conv, tuple(f.name for f in families))
-    check_writable(out if out is not None else pred_dir / "eval")  # fail before the first sample
+    out = out if out is not None else pred_dir / "eval"
+    check_writable(out)  # fail before the first sample
+    remove_stale_temps(out)  # a killed score's (only a dead process's of this host)
     run = run_tasks(task, list(index.ids), workers=workers, progress=progress, desc="samples",
                     id_source=index.ids_path)
     names = [m for f in families for m in f.metric_names]
@@ -286,7 +288,6 @@ def score(pred_dir: str | Path, gt_dir: str | Path, out_dir: str | Path | None =
     curve = _curve_summary(run.outcomes)
     if curve:
         summary["fscore_curve"] = curve
-    out = out if out is not None else pred_dir / "eval"
     csv_path, summary_path = out / "per_sample.csv", out / "summary.json"
     write_outputs(csv_path, _csv_text(rows, names), summary_path, summary)
     return ScoreResult(rows, summary, csv_path, summary_path)

@@ -23,6 +23,7 @@ complete, so a killed run leaves either the previous store or none, never half o
 from __future__ import annotations
 
 import json
+import logging
 import os
 import re
 import shutil
@@ -40,8 +41,13 @@ from hoprep.store import read_sample_file
 #: Columns per SDF row (gSDF's ``meta_info['dim']``).
 SDF_DIM = 6
 _COMMIT_EVERY = 100
-#: A store being written: ``.NAME.lmdb.tmpPID-HOST`` (:func:`remove_stale`).
-_TEMP_STORE = re.compile(r"^\..+\.lmdb\.tmp(\d+)-([A-Za-z0-9-]*)$")
+#: A store being written, ``.NAME.lmdb.tmpPID-HOST``, or one being replaced or removed,
+#: ``.NAME.lmdb.oldPID-HOST`` (:func:`remove_stale`). Real stores never start with a dot.
+_TEMP_STORE = re.compile(r"^\..+\.lmdb\.(?:tmp|old)(\d+)-([A-Za-z0-9-]*)$")
+#: The same of older versions, which named no host: kept (:func:`remove_stale`).
+_HOSTLESS_STORE = re.compile(r"^\..+\.lmdb\.(?:tmp|old)\d+$")
+
+log = logging.getLogger(__name__)
 
 
 def pack_sdf(arrays: dict[str, np.ndarray], is_hand: bool, rows: int) -> tuple[np.ndarray, int, int]:
@@ -105,8 +111,14 @@ def write_lmdb(path: str | Path, records: Iterable[tuple[str, bytes]], meta: dic
 
 
 def _swap_in(tmp: Path, path: Path) -> None:
-    """Rename the finished ``tmp`` folder to ``path``, replacing an older store."""
-    old = path.with_name(f".{path.name}.old{os.getpid()}")
+    """Rename the finished ``tmp`` folder to ``path``, replacing an older store.
+
+    A kill between the two renames leaves the older store in ``.NAME.lmdb.oldPID-HOST`` (and
+    the new one in its temporary folder): the next run removes both (:func:`remove_stale`)
+    and writes the store again.
+    """
+    old = path.with_name(f".{path.name}.old{owner_tag()}")
+    shutil.rmtree(old, ignore_errors=True)  # ours only: a dead process's of the same pid
     if path.exists():
         os.rename(path, old)
     os.rename(tmp, path)
@@ -116,7 +128,8 @@ def _swap_in(tmp: Path, path: Path) -> None:
 def remove_store(path: Path) -> None:
     """Remove the store at ``path``, if any (renamed away first: never left half-deleted)."""
     if path.is_dir():
-        old = path.with_name(f".{path.name}.old{os.getpid()}")
+        old = path.with_name(f".{path.name}.old{owner_tag()}")
+        shutil.rmtree(old, ignore_errors=True)
         os.rename(path, old)
         shutil.rmtree(old, ignore_errors=True)
 
@@ -124,17 +137,24 @@ def remove_store(path: Path) -> None:
 def remove_stale(folder: Path) -> list[Path]:
     """Remove the temporary stores that dead processes of this host left in ``folder``.
 
-    A temporary store is named ``.NAME.lmdb.tmpPID-HOST``; one of a process that still runs
-    (another run writing into the same folder) or of another host is kept, as
-    :func:`hoprep.io.remove_stale_temps` does for files. Returns the removed folders.
+    A temporary store is named ``.NAME.lmdb.tmpPID-HOST`` (being written) or
+    ``.NAME.lmdb.oldPID-HOST`` (the store it replaces, or one being removed); one of a process
+    that still runs (another run writing into the same folder) or of another host is kept, as
+    :func:`hoprep.io.remove_stale_temps` does for files. Those of older versions
+    (``.NAME.lmdb.tmpPID``, ``.NAME.lmdb.oldPID``) name no host, so whether their process
+    runs cannot be told on a shared file system: they are kept, with a warning naming them.
+    Returns the removed folders.
     """
     removed = []
     if folder.is_dir():
-        for p in folder.glob(".*.lmdb.tmp*"):
+        for p in sorted(folder.glob(".*.lmdb.*")):
             m = _TEMP_STORE.match(p.name)
-            if m and is_stale(m.group(1), m.group(2)):
+            if m and is_stale(m.group(1), m.group(2)) and p.is_dir():
                 shutil.rmtree(p, ignore_errors=True)
                 removed.append(p)
+            elif _HOSTLESS_STORE.match(p.name):
+                log.warning("%s: kept, a temporary LMDB store of an older hoprep that names no host; "
+                            "remove it by hand if no run writes it", p)
     return removed
 
 

@@ -19,6 +19,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import lmdb
 import numpy as np
 import pytest
 import trimesh
@@ -33,7 +34,7 @@ from hoprep.datasets import open_dataset
 from hoprep.datasets.export import export_ground_truth
 from hoprep.geometry.meshio import read_obj
 from hoprep.errors import InputError, OutputError, UnsafePickleError
-from hoprep.io import atomic_path
+from hoprep.io import atomic_path, owner_tag
 from hoprep.layout import Layout
 from hoprep.pipeline import CheckOptions, build_sdf_samples, output_paths
 from hoprep.safe_pickle import restricted_load, restricted_loads
@@ -336,6 +337,72 @@ def test_f09_stale_temp_files_are_removed_at_the_next_start(fault_root, mano_roo
     foreign[1].mkdir()
     summary = build_sdf_samples("obman", fault_root, "train", out, mano_root=mano_root, **KW)
     assert summary["counts"]["skipped"] == 4 and sorted(_temps(out)) == sorted(foreign)
+
+
+def _dead_pid() -> int:
+    """The id of a process that has exited (and been reaped)."""
+    proc = subprocess.Popen(["true"])
+    proc.wait()
+    return proc.pid
+
+
+def _planted_temps(directory: Path, stem: str, suffix: str) -> tuple[Path, list[Path]]:
+    """A stale temporary (dead pid, this host) and two kept ones (this pid; another host's)."""
+    host = owner_tag().split("-", 1)[1]
+    directory.mkdir(parents=True, exist_ok=True)
+    stale, *kept = (directory / f".{stem}.{tag}.abcdefgh.tmp{suffix}" for tag in
+                    (f"{_dead_pid()}-{host}", owner_tag(), f"{_dead_pid()}-otherhost"))
+    for p in (stale, *kept):
+        p.write_bytes(b"x")
+    return stale, kept
+
+
+def test_f09_export_gt_removes_stale_temps_at_the_start(fault_root, mano_root, gt_dir, tmp_path):
+    out = Path(shutil.copytree(gt_dir, tmp_path / "gt", symlinks=True))
+    layout = Layout.of(out, "obman", "train")
+    planted = [_planted_temps(d, stem, ".json") for d, stem in (
+        (out, "obman_train"), (layout.split_file(0).parent, "train_4"), (layout.extras, "gt_info"),
+        (layout.mesh_dir("mesh_hand"), "00000000"), (layout.mesh_dir("mesh_obj"), "00000000"))]
+    export_ground_truth(open_dataset("obman", fault_root, "train", mano_root=mano_root), out,
+                        progress=False)
+    assert not any(stale.exists() for stale, _ in planted)
+    assert sorted(_temps(out)) == sorted(p for _, kept in planted for p in kept)
+    assert layout.annotations.read_bytes() == Layout.of(gt_dir, "obman", "train").annotations.read_bytes()
+
+
+def test_f09_score_removes_stale_temps_at_the_start(perfect_pred, gt_dir, scored, tmp_path):
+    stale, kept = _planted_temps(tmp_path / "eval", "summary", ".json")
+    score(perfect_pred, gt_dir, tmp_path / "eval", conventions=CONV, metrics=METRICS, progress=False)
+    assert not stale.exists() and sorted(_temps(tmp_path / "eval")) == sorted(kept)
+    assert (tmp_path / "eval" / "per_sample.csv").read_bytes() == (scored / "per_sample.csv").read_bytes()
+
+
+def _lmdb_items(path: Path) -> list[tuple[bytes, bytes]]:
+    with contextlib.closing(lmdb.open(str(path), readonly=True, lock=False)) as env, env.begin() as txn:
+        return list(txn.cursor())
+
+
+def test_f09_kill_between_the_lmdb_renames_is_cleaned(fault_root, mano_root, built, tmp_path, caplog):
+    """A kill after the old store was renamed away, before the new one was renamed in: both
+    folders are removed at the next start and the store is written again; the hostless
+    temporaries of older versions are kept, with a warning."""
+    out = Path(shutil.copytree(built, tmp_path / "out", symlinks=True))
+    store = Layout.of(out, "obman", "train").lmdb("sdf_hand")
+    code = ("import os, sys\nfrom hoprep.lmdb_store import write_lmdb\nrename, n = os.rename, []\n"
+            "def killed_second(a, b):\n    n.append(1)\n    if len(n) == 2: os.kill(os.getpid(), 9)\n"
+            "    rename(a, b)\nos.rename = killed_second\nwrite_lmdb(sys.argv[1], [('a', b'x')], {}, 1 << 20)\n")
+    proc = subprocess.run([sys.executable, "-c", code, str(store)],
+                          env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
+    left = sorted(p.name.rsplit(".", 1)[1][:3] for p in store.parent.glob(f".{store.name}.*"))
+    assert proc.returncode == -9 and not store.exists() and left == ["old", "tmp"]
+    hostless = [store.with_name(f".sdf_obj.lmdb.{kind}{_dead_pid()}") for kind in ("tmp", "old")]
+    for p in hostless:
+        p.mkdir()
+    with caplog.at_level(logging.WARNING, logger="hoprep.lmdb_store"):
+        build_sdf_samples("obman", fault_root, "train", out, mano_root=mano_root, **KW)
+    assert sorted(p for p in store.parent.iterdir() if p.name.startswith(".")) == sorted(hostless)
+    assert all(f"{p}: kept" in caplog.text for p in hostless)
+    assert _lmdb_items(store) == _lmdb_items(Layout.of(built, "obman", "train").lmdb("sdf_hand"))
 
 
 def test_concurrent_runs_on_one_output_directory(fault_root, mano_root, built, tmp_path):

@@ -27,7 +27,7 @@ from hoprep.datasets.base import Dataset
 from hoprep.datasets.files import units_problem
 from hoprep.geometry.meshio import obj_bytes
 from hoprep.datasets.record import Record
-from hoprep.io import write_bytes_atomic, write_json_atomic
+from hoprep.io import remove_stale_temps, write_bytes_atomic, write_json_atomic
 from hoprep.layout import Layout, claim_shared, link_dataset, write_split_file
 
 #: gSDF's integer hand side (its ObMan loader sets ``hand_side = 1`` for the right hand).
@@ -98,6 +98,7 @@ def export_ground_truth(dataset: Dataset, out_dir: str | Path, progress: bool = 
         The ``gt_info.json`` content (with ``n_samples``, ``n_failures``, ``skipped``).
     """
     layout = Layout.of(out_dir, dataset.name, dataset.split, dataset.options)
+    _remove_stale(layout)
     images, annotations, ids = [], [], []
 
     def report(sid: str, message: str) -> None:
@@ -139,6 +140,17 @@ def export_ground_truth(dataset: Dataset, out_dir: str | Path, progress: bool = 
     write_json_atomic(extras / "gt_info.json", info, indent=1)
     link_dataset(layout, dataset.root)  # gSDF's test loader reads the images through these
     return info
+
+
+def _remove_stale(layout: Layout) -> None:
+    """At the start: drop the temporaries killed runs left in the folders the export writes.
+
+    Those of the annotations (``OUT``), the split files, the extras and the mesh folders
+    (:func:`hoprep.io.remove_stale_temps`: only a dead process's of this host).
+    """
+    for d in (layout.annotations.parent, layout.split_file(0).parent, layout.extras,
+              layout.mesh_dir("mesh_hand"), layout.mesh_dir("mesh_obj")):
+        remove_stale_temps(d)
 
 
 def _write_mesh(layout: Layout, id: str, path: Path, data: bytes) -> None:
