@@ -390,7 +390,8 @@ def test_f09_kill_between_the_lmdb_renames_is_cleaned(fault_root, mano_root, bui
     store = Layout.of(out, "obman", "train").lmdb("sdf_hand")
     code = ("import os, sys\nfrom hoprep.lmdb_store import write_lmdb\nrename, n = os.rename, []\n"
             "def killed_second(a, b):\n    n.append(1)\n    if len(n) == 2: os.kill(os.getpid(), 9)\n"
-            "    rename(a, b)\nos.rename = killed_second\nwrite_lmdb(sys.argv[1], [('a', b'x')], {}, 1 << 20)\n")
+            "    rename(a, b)\nos.rename = killed_second\n"
+            "write_lmdb(sys.argv[1], [('a', b'x')], {}, 1 << 20)\n")
     proc = subprocess.run([sys.executable, "-c", code, str(store)],
                           env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
     left = sorted(p.name.rsplit(".", 1)[1][:3] for p in store.parent.glob(f".{store.name}.*"))
