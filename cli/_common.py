@@ -125,13 +125,29 @@ def add_out(parser: argparse.ArgumentParser, what: str, **kwargs) -> None:
     parser.add_argument("--out", help=what, **kwargs)
 
 
-def build_parser(prog: str, description: str, package: ModuleType, version: str) -> argparse.ArgumentParser:
+def _chosen(argv: Sequence[str]) -> str:
+    """The subcommand named in ``argv``: its first word that is not an option ("" if none).
+
+    The top-level options (``--version``, ``--debug``) take no value, so this is exact.
+    """
+    return next((a for a in argv if not a.startswith("-")), "")
+
+
+def build_parser(prog: str, description: str, package: ModuleType, version: str,
+                 argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The command's parser. With ``argv``, only the subcommand it names gets its arguments:
+    their defaults come from the library (:func:`param_default`), whose imports would otherwise
+    all be paid at every start-up. Without ``argv``, every subcommand is complete (the docs'
+    command lines are checked against it)."""
+    chosen = None if argv is None else _chosen(argv)
     parser = argparse.ArgumentParser(prog=prog, description=description)
     parser.add_argument("--version", action="version", version=f"%(prog)s {version}")
     parser.add_argument("--debug", action="store_true", help=DEBUG_HELP)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", title="commands")
     for mod in discover(package):
         p = sub.add_parser(mod.NAME, help=mod.HELP, description=getattr(mod, "DESCRIPTION", mod.HELP))
+        if chosen is not None and mod.NAME != chosen:
+            continue
         mod.add_arguments(p)
         finish_parsers(p)
         p.set_defaults(_run=mod.run)

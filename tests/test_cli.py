@@ -40,6 +40,16 @@ def test_expected_subcommands_exist():
     assert {"score", "leaderboard", "report"} <= hoeval_names
 
 
+def test_start_up_builds_only_the_named_command():
+    """``hoeval --help`` does not import the libraries behind the commands' defaults."""
+    code = ("import sys\nfrom cli import hoeval_main\ntry:\n    hoeval_main.main(['--help'])\n"
+            "except SystemExit:\n    pass\n"
+            "print(sorted(m for m in ('hoeval.report', 'hoeval.metrics', 'hoeval.score') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines()[-1] == "[]"
+
+
 def test_error_is_one_line_without_traceback(tmp_path):
     missing = tmp_path / "no_such_dataset"
     res = _run("cli.hoprep_main", "export-gt", "obman", str(missing), "--out", str(tmp_path / "gt"))
