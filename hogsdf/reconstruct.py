@@ -73,9 +73,6 @@ def load_model(weights: str | Path, device: str = "cpu", mano_root=None):
 def grid_points(resolution: int, lo=-1.0, step: float | None = None) -> np.ndarray:
     """(R^3, 3) float32 network-frame grid, x slowest (C order): ``lo + i * step`` per axis
     (default: [-1, 1]^3, step 2 / (R - 1)); ``lo`` a scalar or one value per axis."""
-    if step is None and np.all(np.asarray(lo) == -1.0):
-        ax = np.linspace(-1.0, 1.0, resolution, dtype=np.float32)
-        return np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3)
     step = 2.0 / (resolution - 1) if step is None else step
     i = np.arange(resolution, dtype=np.float64) * step
     lo = np.broadcast_to(np.asarray(lo, np.float64), (3,))
