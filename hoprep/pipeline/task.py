@@ -75,9 +75,10 @@ class PairTask:
         return _OBJECTS[key]
 
     def outputs(self, id: str) -> list[Path]:
-        paths = list(pair_paths(self.paths()["sdf_root"], id).values())
+        dirs = self.paths()
+        paths = list(pair_paths(dirs["sdf_root"], id).values())
         if self._writes_image():
-            paths.append(self.paths()["rgb"] / f"{id}.jpg")
+            paths.append(dirs["rgb"] / f"{id}.jpg")
         return paths
 
     def _writes_image(self) -> bool:
