@@ -184,7 +184,6 @@ def _write_gsdf_files(opts: BuildOptions, paths: dict[str, Path], ok_ids: list[s
 
 def _write_lmdb(opts: BuildOptions, paths: dict[str, Path], ok_ids: list[str]) -> dict[str, str]:
     layout = opts.layout()
-    lmdb_store.remove_stale(layout.lmdb("rgb").parent)
     pairs = {sid: pair_paths(paths["sdf_root"], sid) for sid in ok_ids}
     rows = opts.sampling.num_samples
     written = {}
