@@ -277,9 +277,7 @@ class SampleStoreWriter:
             self._finish()
         except BaseException as exc:
             self.abort()
-            if self._sink.error is not None and isinstance(exc, (OSError, RuntimeError)):
-                # HDF5's own error for a failed write says less than the OSError behind it
-                raise output_error(self.path, self._sink.error) from self._sink.error
+            self._raise_write_error(exc)
             raise
         if self._sink.error is not None:
             self._ctx.__exit__(RuntimeError, RuntimeError("write failed"), None)
@@ -322,6 +320,10 @@ class SampleStoreWriter:
             self.close()
             return
         self.abort()
+        self._raise_write_error(exc)
+
+    def _raise_write_error(self, exc: BaseException) -> None:
+        """Raise the OutputError of a failed write when ``exc`` is HDF5's error for it."""
         if self._sink.error is not None and isinstance(exc, (OSError, RuntimeError)):
             # HDF5's own error for a failed write says less than the OSError behind it
             raise output_error(self.path, self._sink.error) from self._sink.error
