@@ -90,7 +90,7 @@ def write_lmdb(path: str | Path, records: Iterable[tuple[str, bytes]], meta: dic
     the data is ample: values are stored in overflow pages with little overhead).
     """
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{owner_tag()}")
+    tmp = _temp_store(path, "tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     try:
@@ -110,6 +110,11 @@ def write_lmdb(path: str | Path, records: Iterable[tuple[str, bytes]], meta: dic
     return path
 
 
+def _temp_store(path: Path, kind: str) -> Path:
+    """``.NAME.lmdb.tmpPID-HOST`` (``kind`` "tmp") or ``.NAME.lmdb.oldPID-HOST`` ("old") next to ``path``."""
+    return path.with_name(f".{path.name}.{kind}{owner_tag()}")
+
+
 def _swap_in(tmp: Path, path: Path) -> None:
     """Rename the finished ``tmp`` folder to ``path``, replacing an older store.
 
@@ -117,7 +122,7 @@ def _swap_in(tmp: Path, path: Path) -> None:
     the new one in its temporary folder): the next run removes both (:func:`remove_stale`)
     and writes the store again.
     """
-    old = path.with_name(f".{path.name}.old{owner_tag()}")
+    old = _temp_store(path, "old")
     shutil.rmtree(old, ignore_errors=True)  # ours only: a dead process's of the same pid
     if path.exists():
         os.rename(path, old)
@@ -128,7 +133,7 @@ def _swap_in(tmp: Path, path: Path) -> None:
 def remove_store(path: Path) -> None:
     """Remove the store at ``path``, if any (renamed away first: never left half-deleted)."""
     if path.is_dir():
-        old = path.with_name(f".{path.name}.old{owner_tag()}")
+        old = _temp_store(path, "old")
         shutil.rmtree(old, ignore_errors=True)
         os.rename(path, old)
         shutil.rmtree(old, ignore_errors=True)
