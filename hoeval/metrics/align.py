@@ -226,10 +226,7 @@ def scale_translation_icp(src: PointTree, dst: PointTree, max_iter: int = 100,
         sq_sd, f_sd = dst.query_moved_tree_order(src, scale, shift, f_sd)
         sq_ds, f_ds = src.query_tree_order(dst, scale, shift, f_ds)
         rms = float(np.sqrt((sq_sd.sum() + sq_ds.sum()) / n_pairs))
-        if rms < best_rms or best_t is None:
-            best_scale, best_shift, best_rms = scale, shift, rms
-            best_t = (sq_sd, f_sd, sq_ds, f_ds)
-        if keep == "last":
+        if keep == "last" or rms < best_rms or best_t is None:
             best_scale, best_shift, best_rms = scale, shift, rms
             best_t = (sq_sd, f_sd, sq_ds, f_ds)
         if prev - rms < tol_m or rms < stop_rms_m:

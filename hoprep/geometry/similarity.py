@@ -12,13 +12,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from hoprep.constants import RADIUS_BUFFER
 from hoprep.errors import InputError
 from hoprep.geometry._arrays import as_points
 
 __all__ = ["model_frame", "model_frame_map"]
 
 
-def model_frame(vertices, transform, buffer: float = 1.03) -> np.ndarray:
+def model_frame(vertices, transform, buffer: float = RADIUS_BUFFER) -> np.ndarray:
     """An object's vertices in its own rest frame, centred and scaled into the unit ball.
 
     Parameters
@@ -46,7 +47,7 @@ def model_frame(vertices, transform, buffer: float = 1.03) -> np.ndarray:
     return model_frame_map(vertices, transform, buffer)[0]
 
 
-def model_frame_map(vertices, transform, buffer: float = 1.03):
+def model_frame_map(vertices, transform, buffer: float = RADIUS_BUFFER):
     """:func:`model_frame` and its map: ``(model vertices, rot, t, center, radius)``.
 
     A point ``p`` of the camera frame is ``((p - t) @ rot - center) / radius`` in the model
