@@ -22,6 +22,7 @@ CONTACT_FRAME_CHOICES = ("raw", "aligned")
 GRID_DTYPE_CHOICES = ("float64", "float32")
 IOU_INSIDE_CHOICES = ("winding-number", "parity")
 
+
 @dataclass(frozen=True)
 class Conventions:
     """Settings of a score run (lengths in metres).
@@ -100,9 +101,12 @@ class Conventions:
     protocol: str = "exact"
 
     def __post_init__(self):
-        for field, value, choices in (("align", self.align, ALIGN_CHOICES),
-                                      ("joints", self.joints, JOINT_CHOICES),
-                                      ("center", self.center, CENTER_CHOICES)):
+        choices_of = {"align": ALIGN_CHOICES, "joints": JOINT_CHOICES, "center": CENTER_CHOICES,
+                      "inside_test": INSIDE_CHOICES, "icp_keep": ICP_KEEP_CHOICES,
+                      "contact_frame": CONTACT_FRAME_CHOICES, "grid_dtype": GRID_DTYPE_CHOICES,
+                      "iou_inside": IOU_INSIDE_CHOICES, "protocol": tuple(PROTOCOLS)}
+        for field, choices in choices_of.items():
+            value = getattr(self, field)
             if value not in choices:
                 raise HoprepError(f"{field} must be one of {', '.join(choices)}; got {value!r}")
         if not self.voxel_size_m > 0:
@@ -110,15 +114,6 @@ class Conventions:
         for field in ("n_points", "iou_points", "icp_max_iter"):
             if int(getattr(self, field)) < 1:
                 raise HoprepError(f"{field} must be >= 1, got {getattr(self, field)}")
-        for field, value, choices in (("inside_test", self.inside_test, INSIDE_CHOICES),
-                                      ("icp_keep", self.icp_keep, ICP_KEEP_CHOICES),
-                                      ("contact_frame", self.contact_frame,
-                                       CONTACT_FRAME_CHOICES),
-                                      ("grid_dtype", self.grid_dtype, GRID_DTYPE_CHOICES),
-                                      ("iou_inside", self.iou_inside, IOU_INSIDE_CHOICES),
-                                      ("protocol", self.protocol, tuple(PROTOCOLS))):
-            if value not in choices:
-                raise HoprepError(f"{field} must be one of {', '.join(choices)}; got {value!r}")
         if not self.icp_stop_rms_m >= 0:
             raise HoprepError(f"icp_stop_rms_m must be >= 0 m, got {self.icp_stop_rms_m}")
 
