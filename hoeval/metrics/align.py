@@ -219,16 +219,21 @@ def scale_translation_icp(src: PointTree, dst: PointTree, max_iter: int = 100,
     best_scale, best_shift, best_rms, best_t = scale, shift, np.inf, None
     prev = np.inf
     n_pairs = len(src.points) + len(dst.points)
+
+    def measure(scale, shift, f_sd, f_ds):
+        """The both-way matches at ``(scale, shift)`` and their RMS distance."""
+        sq_sd, f_sd = dst.query_moved_tree_order(src, scale, shift, f_sd)
+        sq_ds, f_ds = src.query_tree_order(dst, scale, shift, f_ds)
+        return float(np.sqrt((sq_sd.sum() + sq_ds.sum()) / n_pairs)), (sq_sd, f_sd, sq_ds, f_ds)
+
     # Everything in the trees' own orders: each iteration's matches warm-start the next
     # searches (same answer), and only the best iteration's are put back in input order.
     f_sd = f_ds = None
     for it in range(1, int(max_iter) + 1):
-        sq_sd, f_sd = dst.query_moved_tree_order(src, scale, shift, f_sd)
-        sq_ds, f_ds = src.query_tree_order(dst, scale, shift, f_ds)
-        rms = float(np.sqrt((sq_sd.sum() + sq_ds.sum()) / n_pairs))
+        rms, matches = measure(scale, shift, f_sd, f_ds)
+        _, f_sd, _, f_ds = matches
         if keep == "last" or rms < best_rms or best_t is None:
-            best_scale, best_shift, best_rms = scale, shift, rms
-            best_t = (sq_sd, f_sd, sq_ds, f_ds)
+            best_scale, best_shift, best_rms, best_t = scale, shift, rms, matches
         if prev - rms < tol_m or rms < stop_rms_m:
             break
         prev = rms
@@ -238,11 +243,8 @@ def scale_translation_icp(src: PointTree, dst: PointTree, max_iter: int = 100,
         scale, shift = new_scale, new_shift
     else:
         if keep == "last":  # the loop ran out after a fit it did not measure
-            sq_sd, f_sd = dst.query_moved_tree_order(src, scale, shift, f_sd)
-            sq_ds, f_ds = src.query_tree_order(dst, scale, shift, f_ds)
+            best_rms, best_t = measure(scale, shift, f_sd, f_ds)
             best_scale, best_shift = scale, shift
-            best_rms = float(np.sqrt((sq_sd.sum() + sq_ds.sum()) / n_pairs))
-            best_t = (sq_sd, f_sd, sq_ds, f_ds)
     sq_sd, f_sd, sq_ds, f_ds = best_t
     sq_pg, idx_pg = dst.in_input_order(src, sq_sd, f_sd)
     sq_gp, idx_gp = src.in_input_order(dst, sq_ds, f_ds)
