@@ -15,8 +15,10 @@ Each variant runs the pairs with ``PairTask(per_object=False)`` (the previous re
 per-pair path: every pair cleans, ray-casts and indexes its object and ray-casts its hand at
 full resolution) and with the per-object path (``hoprep.pipeline.object_cache``), each into a
 fresh output directory: on 1 worker both in this process, pair by pair, alternating which
-goes first (so that both see the same machine load); on 2 worker processes one run after
-the other (``hoprep.runner.run_tasks``). It prints per-stage mean seconds, seconds per pair, the speed-up per pair, the
+goes first (so that both see the same machine load), this process confined to one core (the
+per-core cost: fcpw and libigl would otherwise use a second core's threads); on 2 worker
+processes one run after the other (``hoprep.runner.run_tasks``, whose workers each get their
+share of the cores). It prints per-stage mean seconds, seconds per pair, the speed-up per pair, the
 scaling efficiency (seconds per pair on 1 worker over that on 2: the rate of 2 workers over
 twice the rate of 1, worker start-up left out), the projected hours for 141,550 pairs on 2 workers
 (with ObMan's ~52 pairs per object instead of this run's), checks that both
@@ -192,6 +194,45 @@ def _compare(out_a: Path, out_b: Path, ids: list[str]) -> dict[str, float]:
             "files": files}
 
 
+def _guess_accuracy(root: Path, mano: Path, n: int, exact_points: int = 2000) -> dict[str, float]:
+    """How far the model-frame winding-number guess (``object_cache.GUESS_ACCURACY``) and the
+    pair's own hierarchy (libigl's default accuracy) are from the exact winding number, on
+    every pair's sample points (exact: libigl's O(N F) sum, on ``exact_points`` of them)."""
+    import igl
+
+    from hoprep.datasets import open_dataset
+    from hoprep.geometry.sdf import FastWindingNumber
+    from hoprep.pipeline import checking, stages
+    from hoprep.pipeline.config import CheckOptions, SamplingOptions
+    from hoprep.pipeline.object_cache import ObjectCache
+    from hoprep.seeding import rng_for
+
+    ds = open_dataset("obman", root, "train", mano_root=mano)
+    cache = ObjectCache(None, CheckOptions())
+    worst = {"guess_exact": 0.0, "own_exact": 0.0, "guess_own": 0.0}
+    points = near = 0
+    for sid in ds.ids():
+        record = ds.read(sid)
+        obj = cache.handle(record, {})
+        checked = checking.check_pair(record, clean=obj.clean)
+        pair = stages.normalise_pair(checked.hand_verts, checked.hand_faces, checked.obj_verts,
+                                     checked.obj_faces)
+        opts = SamplingOptions(num_samples=n)
+        pts = np.concatenate([stages.sample_points(v, f, rng_for(0, f"sdf/obman/{sid}/{m}"), opts)[0]
+                              for m, v, f in (("hand", pair.hand_verts, pair.hand_faces),
+                                              ("obj", pair.obj_verts, pair.obj_faces))])
+        guess = np.abs(obj._winding_guess(pair.offset, pair.scale)(pts))
+        own = np.abs(FastWindingNumber(pair.obj_verts, pair.obj_faces)(pts))
+        pick = np.random.default_rng(0).choice(len(pts), exact_points, replace=False)
+        exact = np.abs(igl.winding_number(pair.obj_verts, pair.obj_faces, pts[pick]))
+        worst["guess_exact"] = max(worst["guess_exact"], float(np.abs(guess[pick] - exact).max()))
+        worst["own_exact"] = max(worst["own_exact"], float(np.abs(own[pick] - exact).max()))
+        worst["guess_own"] = max(worst["guess_own"], float(np.abs(guess - own).max()))
+        points += len(pts)
+        near += int((np.abs(guess - 0.5) < 0.25).sum())
+    return {**worst, "points": points, "near": near, "pairs": len(ds.ids())}
+
+
 def _stage_means(summary) -> dict[str, float]:
     n = max(summary.counts["total"], 1)
     return {k: v["sum"] / n for k, v in summary.timings.items()}
@@ -206,9 +247,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--variants", default="synthetic,16k,16k-seams")
     args = parser.parse_args(argv)
 
+    os.environ["IGL_NUM_THREADS"] = "1"   # before libigl's first use (read once)
     from hoprep.mano.standin import write_standin
     from hoprep.pipeline.object_cache import disk_usage
+    from hoprep.runner import confine_worker
     from hoprep.synth.obman import generate
+
+    allowed = sorted(os.sched_getaffinity(0))
 
     rows, checks, faces = [], {}, {}
     with tempfile.TemporaryDirectory(prefix="bench_pipeline_") as tmp:
@@ -225,7 +270,11 @@ def main(argv: list[str] | None = None) -> int:
                 outs = {}
                 dirs = {p: tmp / f"out-{variant}-{workers}-{int(p)}" for p in (False, True)}
                 if workers == 1:
-                    runs = _run_interleaved(root, tmp / "mano", dirs, args.num_samples)
+                    confine_worker({allowed[-1]})
+                    try:
+                        runs = _run_interleaved(root, tmp / "mano", dirs, args.num_samples)
+                    finally:
+                        os.sched_setaffinity(0, allowed)
                 else:
                     runs = {p: _run(root, tmp / "mano", dirs[p], workers, args.num_samples, p)
                             for p in (False, True)}
@@ -250,8 +299,19 @@ def main(argv: list[str] | None = None) -> int:
                                 str(tmp / "probe"), str(args.num_samples), *probe_ids],
                                capture_output=True, text=True, check=True)
         memory = json.loads(probe.stdout.strip().splitlines()[-1])
+        guess = _guess_accuracy(tmp / variant, tmp / "mano", args.num_samples) \
+            if variant == "16k-seams" else None
 
     _print(rows, checks, faces, args, memory, usage, variant)
+    if guess is not None:
+        from hoprep.pipeline.object_cache import GUESS_ACCURACY
+
+        print(f"winding-number sign of the open models ({variant}, {guess['pairs']} pairs, "
+              f"{guess['points']} points): max |guess - exact| {guess['guess_exact']:.4f} "
+              f"(model frame, accuracy {GUESS_ACCURACY}), max |own - exact| "
+              f"{guess['own_exact']:.4f} (pair's hierarchy, accuracy 2; exact on 2,000 points "
+              f"per pair), max |guess - own| {guess['guess_own']:.4f} (all points); "
+              f"{guess['near']} points within the 0.25 margin (the pair's own decides there)")
     return 0
 
 
@@ -272,12 +332,14 @@ def _print(rows, checks, faces, args, memory, usage, last_variant) -> None:
     print(f"build-sdf-samples, synthetic ObMan train split ({rows[0]['total']} pairs, "
           f"{args.objects} objects), {args.num_samples} points per mesh")
     print("previous = PairTask(per_object=False), the per-pair path; per-object = the default")
-    print("wall_s: the whole run, worker start-up included; s/pair: work per pair in a worker "
+    print("w=1: one worker confined to one core (both paths in turn, pair by pair); w=2: two "
+          "worker processes, one core each")
+    print("wall_s, pairs/s: the whole run, worker start-up included; s/pair: work per pair in a worker "
           "(its stages); speedup per pair vs previous, same variant and workers; scaling = "
           "s/pair on 1 worker / s/pair on 2; obman_s: s/pair with the object builds spread "
           "over 52 pairs per object; h@141.5k: ObMan's 141,550 pairs on 2 workers at obman_s")
     print(f"{'variant':>10} {'tris':>6} {'w':>2} {'path':>10} {'pairs':>5} {'ok':>3} {'rej':>3} "
-          f"{'wall_s':>7} {'s/pair':>6} {'speedup':>7} {'scaling':>7} {'obman_s':>7} "
+          f"{'wall_s':>7} {'pairs/s':>7} {'s/pair':>6} {'speedup':>7} {'scaling':>7} {'obman_s':>7} "
           f"{'speedup':>7} {'h@141.5k':>8}")
     by = {(r["variant"], r["workers"], r["per_object"]): r for r in rows}
     for r in rows:
@@ -286,7 +348,7 @@ def _print(rows, checks, faces, args, memory, usage, last_variant) -> None:
         hours = OBMAN_PAIRS * _obman(r) / 2 / 3600 if r["workers"] == 2 else float("nan")
         print(f"{r['variant']:>10} {faces[r['variant']] or '2-7k':>6} {r['workers']:>2} "
               f"{'per-object' if r['per_object'] else 'previous':>10} {r['total']:>5} {r['ok']:>3} "
-              f"{r['rejected']:>3} {r['wall']:>7.2f} {_busy(r):>6.3f} "
+              f"{r['rejected']:>3} {r['wall']:>7.2f} {r['total'] / r['wall']:>7.2f} {_busy(r):>6.3f} "
               f"{_busy(base) / _busy(r):>6.2f}x {_busy(one) / _busy(r):>6.0%} {_obman(r):>7.3f} "
               f"{_obman(base) / _obman(r):>6.2f}x {hours:>8.1f}")
     print("\nper-pair stage means (s; object_build/object_load are inside check):")

@@ -8,6 +8,18 @@ The runner knows nothing of geometry. A *task* is a picklable object with two me
     caught, recorded as a failure of that id, and the run goes on.
 ``task.outputs(id) -> list[Path]``
     the files the task writes for that id (empty for a rejected id is fine).
+``task.order(ids, progress) -> list[list[str]]`` (optional)
+    the ids still to do (the same ids) in groups, in the order to run them: a task whose ids
+    share expensive inputs (the object models of a dataset) groups them. A local pool sends
+    each group (split into :data:`MAX_GROUP` ids at most) to one worker, which runs it in
+    order, so that its in-memory caches hit and no two workers build the same input at once.
+    Results and files do not depend on the grouping or the order.
+
+Worker processes of a local pool are each confined to their share of the cores this
+process may use (:func:`confine_worker`): the native libraries of the geometry stages
+(fcpw's closest-point queries, libigl's winding numbers) start one thread per core of the
+machine in every process, so ``workers`` processes on as many cores would otherwise run
+``workers`` times as many threads as cores.
 
 Resume: after an id succeeds (or is rejected) the runner writes a completion marker
 ``state_dir/ID.json`` LAST and atomically; it holds the outcome, the sizes of the declared
@@ -87,6 +99,30 @@ class Task(Protocol):
     def __call__(self, id: str) -> Outcome: ...
 
     def outputs(self, id: str) -> list[Path]: ...
+
+
+def worker_cores(index: int, workers: int, cores: Sequence[int]) -> set[int]:
+    """The cores of worker ``index`` of ``workers``: an equal share of ``cores`` (at least one;
+    with more workers than cores, worker ``index`` shares core ``index % len(cores)``)."""
+    cores = sorted(cores)
+    if workers >= len(cores):
+        return {cores[index % len(cores)]}
+    per = len(cores) // workers
+    return set(cores[index * per:(index + 1) * per])
+
+
+def confine_worker(cores: set[int]) -> None:
+    """Confine this process's native threads to ``cores``.
+
+    fcpw starts one query thread per core of the machine whatever the process may use, but
+    they all run on the process's allowed cores (its affinity); libigl's ``parallel_for``
+    reads ``IGL_NUM_THREADS`` at its first use. Both are set here, before the first query.
+    A platform without ``sched_setaffinity`` (macOS) keeps the default.
+    """
+    os.environ["IGL_NUM_THREADS"] = str(len(cores))
+    if hasattr(os, "sched_setaffinity"):
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, cores)
 
 
 @contextlib.contextmanager
@@ -301,6 +337,7 @@ def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[
     if markers is not None:
         results.update(markers.load_all(task, [i for i in todo_all if i not in results], keep_info))
     todo = [i for i in todo_all if i not in results]
+    groups = _grouped(task, todo, progress)
     bar = tqdm(total=len(todo_all), initial=len(results), desc=desc, disable=not progress,
                dynamic_ncols=True)
 
@@ -318,15 +355,32 @@ def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[
 
     with bar:
         if scheduler is not None:
-            _run_dask(task, todo, scheduler, collect)
+            _run_dask(task, [i for g in groups for i in g], scheduler, collect)
         elif workers == 1 or len(todo) <= 1:
-            for i in todo:
+            for i in (i for g in groups for i in g):
                 collect(_run_one(task, i))
         else:
-            _run_pool(task, todo, workers, mp_context, collect)
+            _run_pool(task, groups, workers, mp_context, collect)
     ordered = [results[i] for i in todo_all]
     return RunSummary.from_outcomes(ordered, wall_s=time.perf_counter() - t0, workers=workers,
                                     shard=shard, scheduler=scheduler)
+
+
+#: Most ids a local pool sends to one worker at once (a longer group of ``task.order`` is
+#: split): what a dead worker's in-flight failures and the pool's load balance can lose.
+MAX_GROUP = 64
+
+
+def _grouped(task: Task, todo: list[str], progress: bool) -> list[list[str]]:
+    """``task.order(todo, progress)`` checked to hold the same ids, long groups split; one id
+    per group (in sorted order) for a task without ``order`` or when the check fails."""
+    if not hasattr(task, "order"):
+        return [[i] for i in todo]
+    groups = [list(g) for g in task.order(list(todo), progress)]
+    if sorted(i for g in groups for i in g) != todo:
+        log.warning("task.order() did not return the same ids; running them in sorted order")
+        return [[i] for i in todo]
+    return [g[k:k + MAX_GROUP] for g in groups for k in range(0, len(g), MAX_GROUP)]
 
 
 def id_problem(id: str) -> str | None:
@@ -371,10 +425,11 @@ def finish_run(summary_path: str | Path, summary: dict[str, Any], error: OutputE
         raise HoprepError(f"{error} (run summary: {summary_path})") from error
 
 
-def _run_pool(task: Task, ids: list[str], workers: int, mp_context: str,
+def _run_pool(task: Task, groups: list[list[str]], workers: int, mp_context: str,
               collect: Callable[[Outcome], None]) -> None:
-    """Run ``ids`` in a process pool; a dead worker fails its in-flight ids, then a new pool goes on."""
-    it = iter(ids)
+    """Run ``groups`` of ids in a process pool, each group in one worker; a dead worker fails
+    the ids in flight, then a new pool goes on."""
+    it = iter(groups)
     while _pool_pass(task, it, workers, mp_context, collect):
         pass
 
@@ -382,23 +437,32 @@ def _run_pool(task: Task, ids: list[str], workers: int, mp_context: str,
 _INSTALLED: list = []  # the task of this worker process (set by the pool's initializer)
 
 
-def _install_task(task: Task) -> None:
+def _install_task(task: Task, slots=None, workers: int = 1, cores: Sequence[int] = ()) -> None:
+    """The pool's initializer: keep the task and confine the worker to its cores (its index
+    taken from the shared counter ``slots``)."""
     _INSTALLED[:] = [task]
+    if slots is not None and cores:
+        with slots.get_lock():
+            index = slots.value
+            slots.value += 1
+        confine_worker(worker_cores(index, workers, cores))
 
 
-def _run_installed(id: str) -> Outcome:
-    return _run_one(_INSTALLED[0], id)
+def _run_installed(ids: list[str]) -> list[Outcome]:
+    return [_run_one(_INSTALLED[0], i) for i in ids]
 
 
-def _pool_pass(task: Task, it: Iterator[str], workers: int, mp_context: str,
+def _pool_pass(task: Task, it: Iterator[list[str]], workers: int, mp_context: str,
                collect: Callable[[Outcome], None]) -> bool:
-    """Drain ``it`` through one pool; True when the pool broke and ids may be left."""
+    """Drain ``it`` (groups of ids) through one pool; True when the pool broke and ids may be left."""
     # A bounded window of pending futures keeps memory flat for runs over 100k ids. The
     # task goes to each worker once, at its start: a task holding a whole dataset's index
     # (hoeval's GT annotations) would otherwise be pickled again for every id.
     window, pending = 4 * workers, {}
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context(mp_context),
-                             initializer=_install_task, initargs=(task,)) as pool:
+    context = get_context(mp_context)
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_install_task,
+                             initargs=(task, context.Value("i", 0), workers, cores)) as pool:
         while True:
             while len(pending) < window and (nxt := next(it, None)) is not None:
                 pending[pool.submit(_run_installed, nxt)] = nxt
@@ -407,15 +471,19 @@ def _pool_pass(task: Task, it: Iterator[str], workers: int, mp_context: str,
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             broken = False
             for fut in done:
-                id = pending.pop(fut)
+                ids = pending.pop(fut)
                 try:
-                    collect(fut.result())
+                    outcomes = fut.result()
                 except BrokenProcessPool as exc:  # the worker died (killed, out of memory, crash)
                     broken = True
-                    collect(Outcome(id, status="failed", error=f"worker process died: {exc}"))
+                    outcomes = [Outcome(i, status="failed", error=f"worker process died: {exc}")
+                                for i in ids]
+                for out in outcomes:
+                    collect(out)
             if broken:
-                for fut, id in pending.items():
-                    collect(Outcome(id, status="failed", error="worker process died (pool broken)"))
+                for fut, ids in pending.items():
+                    for i in ids:
+                        collect(Outcome(i, status="failed", error="worker process died (pool broken)"))
                 return True
 
 

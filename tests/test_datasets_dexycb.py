@@ -194,3 +194,21 @@ def _model_name(root, meta):
     from hoprep.datasets.dexycb import YCB_CLASSES
 
     return YCB_CLASSES[meta["ycb_ids"][meta["ycb_grasp_ind"]]]
+
+
+def test_pairs_of_a_sequence_and_camera_run_as_one_group(synth_dexycb, mano_root, tmp_path):
+    from hoprep.pipeline.config import BuildOptions
+    from hoprep.pipeline.task import PairTask
+
+    opts = BuildOptions("dexycb", str(synth_dexycb), "train", str(tmp_path), mano_root=str(mano_root),
+                        dataset_options=(("setup", "s0"),))
+    ds = open_dataset("dexycb", synth_dexycb, "train", setup="s0", mano_root=mano_root)
+    ids = ds.ids()
+    groups = PairTask(opts).order(ids)
+    assert sorted(i for g in groups for i in g) == sorted(ids)
+    records = {i: ds.read(i) for i in ids}
+    for group in groups:
+        # one camera of one sequence: one grasped object
+        assert len({(records[i].extra["sequence"], records[i].extra["serial"]) for i in group}) == 1
+        assert len({records[i].extra["ycb_id"] for i in group}) == 1
+    assert len(groups) == len({(r.extra["sequence"], r.extra["serial"]) for r in records.values()})

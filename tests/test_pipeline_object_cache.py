@@ -230,3 +230,43 @@ def test_only_the_warm_entries_keep_their_welding_and_hierarchy():
         entries.append(e)
     warm = [e.topology is not None and e.winding is not None for e in entries]
     assert warm == [False] * 3 + [True] * WARM_ENTRIES
+
+
+def test_run_order_groups_pairs_by_object_model(reused, mano_root, tmp_path):
+    opts = BuildOptions("obman", str(reused), "train", str(tmp_path), mano_root=str(mano_root))
+    ids = open_dataset("obman", reused, "train", mano_root=mano_root).ids()
+    models = {r.id: r.extra["obj_path"] for r in _records(reused, mano_root)}
+    assert len(set(models.values())) == 2
+    groups = PairTask(opts).order(ids)
+    # one group per model, in id order within it, every id once
+    assert len(groups) == 2 and sorted(i for g in groups for i in g) == sorted(ids)
+    for group in groups:
+        assert len({models[i] for i in group}) == 1 and group == sorted(group)
+    # the per-pair path runs ids one by one; a broken meta goes to a first group of its own
+    assert PairTask(opts, per_object=False).order(ids) == [[i] for i in ids]
+    (reused / "train" / "meta" / f"{ids[-1]}.pkl").rename(tmp_path / "moved.pkl")
+    try:
+        task_module._DATASETS.clear()
+        assert PairTask(opts).order(ids)[0] == [ids[-1]]
+    finally:
+        (tmp_path / "moved.pkl").rename(reused / "train" / "meta" / f"{ids[-1]}.pkl")
+
+
+def test_the_cache_folder_is_not_rescanned_on_every_write(tmp_path, monkeypatch):
+    from hoprep.pipeline import object_cache
+
+    scans = []
+    real = object_cache._evict
+    monkeypatch.setattr(object_cache, "_evict", lambda d, m: scans.append(1) or real(d, m))
+    cache = ObjectCache(cache_dir(tmp_path), CHECKS)
+    sphere = trimesh.creation.icosphere(1)
+    v = np.asarray(sphere.vertices) * 0.05
+    # the same sphere with its faces in another order: another key, so another entry
+    faces = [np.roll(np.asarray(sphere.faces), k, axis=0) for k in range(6)]
+    for f in faces[:5]:
+        cache.handle(_Pose(np.eye(4)), {}).clean(v, f)
+    assert disk_usage(tmp_path)["entries"] == 5 and len(scans) == 1   # one scan: the first write
+    # past the bound, the next write scans and evicts
+    cache.max_bytes = 1
+    cache.handle(_Pose(np.eye(4)), {}).clean(v, faces[5])
+    assert len(scans) == 2 and disk_usage(tmp_path)["entries"] == 0

@@ -10,7 +10,7 @@ import pytest
 
 from hoprep.errors import HoprepError
 from hoprep.io import write_npz_atomic
-from hoprep.runner import Outcome, parse_shard, run_tasks, select_shard, stage
+from hoprep.runner import Outcome, parse_shard, run_tasks, select_shard, stage, worker_cores
 
 IDS = [f"{i:03d}" for i in range(12)]
 
@@ -193,3 +193,95 @@ def test_pool_ships_the_task_once_per_worker(tmp_path):
     assert summ.counts["ok"] == 10 and summ.counts["failed"] == 1
     counts = [len(p.read_text()) for p in (tmp_path / "unpickled").iterdir()]
     assert 1 <= len(counts) <= 2 and all(c == 1 for c in counts)
+
+
+class AffinityTask(FileTask):
+    """Reports the cores and libigl thread count its worker process runs with."""
+
+    def __call__(self, id):
+        import os
+        cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        return Outcome(id, info={"pid": os.getpid(), "cores": cores,
+                                 "igl": os.environ.get("IGL_NUM_THREADS")})
+
+
+def test_worker_cores_share_the_cores_without_overlap():
+    assert [worker_cores(i, 2, [0, 1]) for i in range(2)] == [{0}, {1}]
+    assert [worker_cores(i, 2, [4, 5, 6, 7]) for i in range(2)] == [{4, 5}, {6, 7}]
+    # more workers than cores: round robin, one core each
+    assert [worker_cores(i, 3, [0, 1]) for i in range(3)] == [{0}, {1}, {0}]
+    # an odd core left over stays unused rather than shared
+    assert [worker_cores(i, 2, [0, 1, 2]) for i in range(2)] == [{0}, {1}]
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "sched_getaffinity"), reason="no CPU affinity here")
+def test_pool_workers_are_confined_to_their_share_of_the_cores(tmp_path):
+    import os
+    allowed = sorted(os.sched_getaffinity(0))
+    summ = run_tasks(AffinityTask(tmp_path), IDS[:8], workers=2, progress=False)
+    by_pid = {}
+    for o in summ.outcomes:
+        by_pid.setdefault(o.info["pid"], (tuple(o.info["cores"]), o.info["igl"]))
+    shares = [set(worker_cores(i, 2, allowed)) for i in range(2)]
+    for cores, igl in by_pid.values():
+        assert set(cores) in shares and igl == str(len(cores))
+    if len(by_pid) == 2 and len(allowed) >= 2:   # two workers started: disjoint cores
+        (a, _), (b, _) = by_pid.values()
+        assert not set(a) & set(b)
+    # the process running the pool keeps all its cores
+    assert sorted(os.sched_getaffinity(0)) == allowed
+
+
+class OrderedTask(FileTask):
+    """Runs its ids in reverse and records the order it saw them in (one worker)."""
+
+    def __init__(self, out, bad=False):
+        super().__init__(out)
+        self.seen, self.bad = [], bad
+
+    def order(self, ids, progress):
+        return [ids[::-1][:-1]] if self.bad else [ids[::-1][:5], ids[::-1][5:]]
+
+    def __call__(self, id):
+        self.seen.append(id)
+        return super().__call__(id)
+
+
+def test_task_order_sets_the_run_order_not_the_results(tmp_path):
+    task = OrderedTask(tmp_path / "a")
+    summ = run_tasks(task, IDS, workers=1, progress=False)
+    assert task.seen == IDS[::-1]
+    assert [o.id for o in summ.outcomes] == IDS   # reported in sorted-id order
+    assert _tree_bytes(tmp_path / "a") == _tree_bytes(run_tasks(FileTask(tmp_path / "b"), IDS, workers=1,
+                                                                progress=False) and tmp_path / "b")
+    # an order that loses an id is not followed: every id still runs
+    bad = OrderedTask(tmp_path / "c", bad=True)
+    assert run_tasks(bad, IDS, workers=1, progress=False).counts["total"] == len(IDS)
+    assert bad.seen == IDS
+
+
+class GroupedTask(FileTask):
+    """Groups its ids by their last digit's parity, and records each id's worker process."""
+
+    def order(self, ids, progress):
+        return [[i for i in ids if int(i) % 2 == 0], [i for i in ids if int(i) % 2]]
+
+    def __call__(self, id):
+        import os
+        out = super().__call__(id)
+        out.info["pid"] = os.getpid()
+        return out
+
+
+def test_a_group_runs_in_one_worker_and_long_groups_are_split(tmp_path, monkeypatch):
+    from hoprep import runner
+
+    ids = [f"{i:03d}" for i in range(0, 40, 2)] + ["001", "005", "009", "011"]   # no 3s, 7s
+    summ = run_tasks(GroupedTask(tmp_path), ids, workers=2, progress=False)
+    assert summ.counts["ok"] == len(ids)
+    pids = {o.id: o.info["pid"] for o in summ.outcomes}
+    for group in GroupedTask(tmp_path).order(sorted(ids), False):
+        assert len({pids[i] for i in group}) == 1
+    monkeypatch.setattr(runner, "MAX_GROUP", 3)
+    groups = runner._grouped(GroupedTask(tmp_path), sorted(ids), False)
+    assert max(map(len, groups)) == 3 and sorted(i for g in groups for i in g) == sorted(ids)

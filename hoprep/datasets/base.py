@@ -117,6 +117,15 @@ class Dataset:
         """The integer index (COCO image id) an id gives before reading, when it is known."""
         return None
 
+    #: Whether :meth:`object_key` needs a read per id (else the sorted ids already keep the
+    #: pairs of one object together, as DexYCB's, named by sequence, do).
+    object_key_reads = False
+
+    def object_key(self, sample_id: str) -> str | None:
+        """Which object model the pair of ``sample_id`` holds (a file path), or None when the
+        adapter does not tell; used only to group pairs in the run order."""
+        return None
+
     def _listing_source(self) -> Path:
         """The file or directory the ids are listed from (named when an id is refused)."""
         split_file = getattr(self, "split_file", None)

@@ -252,6 +252,11 @@ class DexYCBDataset(Dataset):
             raise SampleSkipped("far_object", f"{record.id}: object {dist * 1000:.1f} mm from the hand")
 
     # -- one sample -------------------------------------------------------------------------
+    def object_key(self, sample_id: str) -> str:
+        """The pair's sequence and camera (``SUBJECT_DATE_TIME_SERIAL``, the id less its
+        frame): one grasped object per sequence, known without a read."""
+        return sample_id.rsplit("_", 1)[0]
+
     def read(self, sample_id: str) -> Record:
         fr = self._index().get(sample_id)
         if fr is None:

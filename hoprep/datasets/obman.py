@@ -128,6 +128,14 @@ class ObManDataset(Dataset):
     def _listing_source(self) -> Path:
         return self.split_file if self.split_file is not None else self.split_dir / "meta"
 
+    object_key_reads = True
+
+    def object_key(self, sample_id: str) -> str:
+        """The ShapeNet model of the pair (its OBJ path), from its meta: ObMan lists the
+        ~50 grasps of each model under shuffled ids."""
+        meta_path = self.split_dir / "meta" / f"{sample_id}.pkl"
+        return str(self._object_path(load_pickle_dict(meta_path), meta_path))
+
     def read(self, sample_id: str) -> Record:
         meta_path = self.split_dir / "meta" / f"{sample_id}.pkl"
         if self.split_file is not None and not meta_path.is_file():

@@ -187,24 +187,37 @@ def sphere_views(n: int, radius: float = 1.1) -> np.ndarray:
     return radius * np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
 
 
-#: Views with at most this many rays in all are made once per process (24 MB at 100 x 100^2).
+#: Views with at most this many rays in all are made once per process (48 MB at 100 x 100^2).
 _CACHED_RAYS = 1_000_000
+#: Rays cast in one Embree call: whole views, as many as fit (the 100 views of the coarse
+#: 25 x 25 pass go in one call instead of 100, which was most of that pass's time).
+_BATCH_RAYS = 65_536
 
 
 def _views(n_views: int, resolution: int, radius: float):
-    """The rays of every view: the same for every mesh, so made once per process when small."""
+    """The rays of every view in batches of whole views (:data:`_BATCH_RAYS`): the same for
+    every mesh, so made once per process when small. Yields ``(origins, directions, views)``."""
     if n_views * resolution ** 2 <= _CACHED_RAYS:
         return _cached_views(n_views, resolution, radius)
-    return (_view_rays(eye, resolution) for eye in sphere_views(n_views, radius))
+    return _batches(sphere_views(n_views, radius), resolution)
+
+
+def _batches(eyes: np.ndarray, resolution: int):
+    per = max(1, _BATCH_RAYS // resolution ** 2)
+    for start in range(0, len(eyes), per):
+        rays = [_view_rays(eye, resolution) for eye in eyes[start:start + per]]
+        yield (np.concatenate([o for o, _ in rays]), np.concatenate([d for _, d in rays]),
+               len(rays))
 
 
 @lru_cache(maxsize=4)
 def _cached_views(n_views: int, resolution: int, radius: float
-                  ) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
-    views = tuple(_view_rays(eye, resolution) for eye in sphere_views(n_views, radius))
-    for origins, _ in views:
+                  ) -> tuple[tuple[np.ndarray, np.ndarray, int], ...]:
+    batches = tuple(_batches(sphere_views(n_views, radius), resolution))
+    for origins, directions, _ in batches:
         origins.setflags(write=False)
-    return views
+        directions.setflags(write=False)
+    return batches
 
 
 def _view_rays(eye: np.ndarray, resolution: int) -> tuple[np.ndarray, np.ndarray]:
@@ -263,12 +276,13 @@ def double_sided_test(vertices, faces, n_views: int = 100, resolution: int = 100
     scene = RayScene([(verts, tris)])
     front = np.zeros(len(tris), np.int64)
     back = np.zeros(len(tris), np.int64)
-    for origins, directions in tqdm(_views(n_views, resolution, float(radius)), total=n_views,
-                                    desc="double-sided test", disable=not progress, unit="view"):
-        hits = scene.first_hit(origins, directions)
-        side = scene.facing(hits, directions)
-        front += np.bincount(hits.tri_id[side > 0], minlength=len(tris))
-        back += np.bincount(hits.tri_id[side < 0], minlength=len(tris))
+    with tqdm(total=n_views, desc="double-sided test", disable=not progress, unit="view") as bar:
+        for origins, directions, views in _views(n_views, resolution, float(radius)):
+            hits = scene.first_hit(origins, directions, refine=False)
+            side = scene.facing(hits, directions)
+            front += np.bincount(hits.tri_id[side > 0], minlength=len(tris))
+            back += np.bincount(hits.tri_id[side < 0], minlength=len(tris))
+            bar.update(views)
     observed_pixels = front.sum() + back.sum()
     observed_faces = (front + back) > 0
     pixel_ratio = float(back.sum() / observed_pixels) if observed_pixels else 0.0

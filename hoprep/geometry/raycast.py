@@ -89,7 +89,7 @@ class RayScene:
         """Number of meshes in the scene."""
         return len(self._faces)
 
-    def first_hit(self, origins, directions) -> RayHits:
+    def first_hit(self, origins, directions, refine: bool = True) -> RayHits:
         """Return the first triangle hit by each ray.
 
         Parameters
@@ -98,6 +98,10 @@ class RayScene:
             Ray origins.
         directions : (N, 3) float
             Ray directions, non-zero (need not be unit length; ``t`` is in their units).
+        refine : bool
+            Recompute ``t`` in float64 on the hit triangle's plane (default). False keeps
+            Embree's float32 ``t`` (for callers that need only which triangle was hit, and
+            from which side: the same ``mesh_id`` and ``tri_id`` either way).
 
         Returns
         -------
@@ -120,8 +124,9 @@ class RayScene:
         tri_id[miss] = -1
         t = np.full(len(orig), np.inf)
         hit = ~miss
-        t[hit] = self._refine_t(orig[hit], dirs[hit], mesh_id[hit], tri_id[hit],
-                                np.asarray(out["tfar"], dtype=np.float64)[hit])
+        t32 = np.asarray(out["tfar"], dtype=np.float64)[hit]
+        t[hit] = self._refine_t(orig[hit], dirs[hit], mesh_id[hit], tri_id[hit], t32) \
+            if refine else t32
         return RayHits(mesh_id, tri_id, t)
 
     def _refine_t(self, orig, dirs, mesh_id, tri_id, t32):

@@ -34,7 +34,8 @@ disk under ``OUT/.hoprep_object_cache/v1/`` (``KEY.SLOT.npz``, written atomicall
 of workers or Dask processes may write the same entry at once, the last rename wins and the
 copies are equal; an unreadable or evicted entry is a miss). So a resumed run, and every
 worker, reuses what an earlier one built. Disk use is bounded (:data:`DEFAULT_MAX_BYTES`,
-least recently used entries removed first) and reported (:func:`disk_usage`) in the run
+least recently used entries removed first; a process rescans the folder on its first write,
+every :data:`_SCAN_EVERY` writes and when its own count passes the bound) and reported (:func:`disk_usage`) in the run
 summary; the per-pair timings ``object_build`` and ``object_load`` count the misses and the
 disk hits.
 """
@@ -78,6 +79,17 @@ _SLOTS = 4
 #: Most recently used entries that keep their welding and winding-number hierarchy (~14 MB
 #: per 55k-triangle model); older ones in memory drop them (rebuilt on their next pair).
 WARM_ENTRIES = 8
+#: A process rescans the cache folder (for the disk bound) after this many of its own writes;
+#: between scans it adds up its own writes. Other processes' writes since a scan can take the
+#: cache past the bound by at most this many entries per worker until the next scan.
+_SCAN_EVERY = 64
+#: ``accuracy`` of the model-frame winding number (:class:`~hoprep.geometry.sdf.FastWindingNumber`)
+#: used as the guess of the pair's sign: 1.5 instead of libigl's 2 halves its cost (0.060 ->
+#: 0.033 s for 40,000 points on a 55k-triangle model) and keeps it within 0.017 of the exact
+#: winding number on the pipeline benchmark's points (the pair's own, at 2, within 0.005):
+#: far inside the 0.25 margin (:data:`~hoprep.geometry.sdf.WINDING_MARGIN`) beyond which the
+#: pair's own hierarchy decides. At 1.0 the error reached 0.12.
+GUESS_ACCURACY = 1.5
 
 
 def cache_dir(out: str | Path) -> Path:
@@ -141,6 +153,8 @@ class ObjectCache:
         self.max_bytes = int(max_bytes)
         self.memory_entries = int(memory_entries)
         self._memory: OrderedDict[tuple[str, int], _Entry] = OrderedDict()
+        self._disk_bytes: int | None = None   # the cache's bytes at the last scan, plus own writes
+        self._writes = 0
         # the fields of the reports too: an entry written by other code is another key
         self._salt = json.dumps([_FORMAT, hoprep.__version__, dataclasses.asdict(checks),
                                  [f.name for f in dataclasses.fields(MeshReport)],
@@ -263,7 +277,23 @@ class ObjectCache:
                          vertex_map=entry.vertex_map.astype(np.int32),
                          faces=entry.faces.astype(np.int32), suspect=suspect,
                          meta=np.array(json.dumps(meta)))
-        _evict(self.directory, self.max_bytes)
+        self._account(self._path(key, slot))
+
+    def _account(self, written: Path) -> None:
+        """Keep the disk bound: a full scan (and eviction) on this process's first write, every
+        :data:`_SCAN_EVERY` writes after, and whenever this process's running total (the last
+        scan plus its own writes since) passes the bound. A scan per write made a run over
+        ObMan's ~2,700 models quadratic in stat calls."""
+        try:
+            size = written.stat().st_size
+        except OSError:
+            size = 0
+        self._writes += 1
+        if self._disk_bytes is not None and self._writes % _SCAN_EVERY \
+                and self._disk_bytes + size <= self.max_bytes:
+            self._disk_bytes += size
+            return
+        self._disk_bytes = _evict(self.directory, self.max_bytes)
 
 
 class ObjectHandle:
@@ -335,7 +365,7 @@ class ObjectHandle:
 
         def guess(points: np.ndarray) -> np.ndarray:
             model = ((points / scale - offset - t) @ rot - center) / radius
-            return entry.winding_number()(np.ascontiguousarray(model))
+            return entry.winding_number()(np.ascontiguousarray(model), GUESS_ACCURACY)
         return guess
 
 
@@ -384,8 +414,9 @@ def _entry_files(directory: Path) -> list[tuple[float, int, Path]]:
     return out
 
 
-def _evict(directory: Path, max_bytes: int) -> None:
-    """Remove the least recently used entries until the cache holds at most ``max_bytes``."""
+def _evict(directory: Path, max_bytes: int) -> int:
+    """Remove the least recently used entries until the cache holds at most ``max_bytes``;
+    returns the bytes left."""
     files = _entry_files(directory)
     total = sum(size for _, size, _ in files)
     for _, size, path in sorted(files, key=lambda f: f[0]):
@@ -396,3 +427,4 @@ def _evict(directory: Path, max_bytes: int) -> None:
         except FileNotFoundError:
             pass
         total -= size
+    return total

@@ -17,9 +17,11 @@ from typing import Any
 
 import cv2
 import numpy as np
+from tqdm.auto import tqdm
 
 from hoprep import crop
 from hoprep.datasets import SampleSkipped, open_dataset
+from hoprep.datasets.base import Dataset
 from hoprep.datasets.export import build_annotation, build_image
 from hoprep.datasets.record import Record
 from hoprep.errors import HoprepError, InputError
@@ -80,6 +82,35 @@ class PairTask:
         if self._writes_image():
             paths.append(dirs["rgb"] / f"{id}.jpg")
         return paths
+
+    def order(self, ids: list[str], progress: bool = False) -> list[list[str]]:
+        """The run order, in groups: the pairs of one object model, in id order, form a group
+        (:func:`hoprep.runner.run_tasks` runs a group in one worker).
+
+        A worker keeps the welding and winding-number hierarchy of its last
+        :data:`~hoprep.pipeline.object_cache.WARM_ENTRIES` models in memory, and a model missing
+        from the cache is built by the worker that meets it first; ObMan lists the grasps of a
+        model under shuffled ids, so without groups those would rarely be reused, and with
+        ungrouped sorted ids several workers would build one model at once. For ObMan this
+        reads every meta once (in this process, before the first pair); metas that cannot be
+        read form the first group (their pairs fail when they run, with the error). DexYCB's
+        sorted ids already keep a sequence's frames (one grasped object) together: one group
+        per sequence and camera.
+        """
+        dataset = self.dataset()
+        if not self.per_object or not ids or type(dataset).object_key is Dataset.object_key:
+            return [[i] for i in ids]   # the adapter does not tell objects apart
+        keys = {}
+        for i in tqdm(ids, desc="grouping pairs by object", unit="pair", dynamic_ncols=True,
+                      disable=not (progress and dataset.object_key_reads)):
+            try:
+                keys[i] = dataset.object_key(i) or ""
+            except HoprepError:
+                keys[i] = ""
+        groups: dict[str, list[str]] = {}
+        for i in sorted(ids, key=lambda i: (keys[i], i)):
+            groups.setdefault(keys[i], []).append(i)
+        return list(groups.values())
 
     def _writes_image(self) -> bool:
         return self.opts.images and self.opts.dataset == "dexycb"
