@@ -93,11 +93,15 @@ def pseudo_normals(vertices: np.ndarray, faces: np.ndarray, twins: np.ndarray
     face_n, _ = face_normals(vertices, faces)
     tri = vertices[faces]
     vertex_n = np.zeros_like(vertices)
+    # The edges leaving each corner, each computed once: the corner k of a face is between
+    # edge k (to corner k + 1) and edge k + 2 reversed (to corner k + 2). Negation is exact
+    # in floating point, so the angles are those of subtracting per corner, bit for bit.
+    edges = [tri[:, (k + 1) % 3] - tri[:, k] for k in range(3)]
+    lengths = [np.linalg.norm(e, axis=1) for e in edges]
     for k in range(3):
-        e1 = tri[:, (k + 1) % 3] - tri[:, k]
-        e2 = tri[:, (k + 2) % 3] - tri[:, k]
-        cos = np.einsum("ij,ij->i", e1, e2) / np.maximum(
-            np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1), 1e-300)
+        back = (k + 2) % 3
+        cos = -np.einsum("ij,ij->i", edges[k], edges[back]) / np.maximum(
+            lengths[k] * lengths[back], 1e-300)
         weighted = np.arccos(np.clip(cos, -1.0, 1.0))[:, None] * face_n
         for axis in range(3):  # bincount is an order of magnitude faster than add.at
             vertex_n[:, axis] += np.bincount(faces[:, k], weighted[:, axis], len(vertices))

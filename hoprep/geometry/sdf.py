@@ -166,16 +166,20 @@ class MeshDistance:
                                suspect: np.ndarray | None) -> None:
         face_n, edge_n, vertex_n = _topology.pseudo_normals(welded_vertices, self._welded,
                                                             twins)
-        # One row per (face, region code): the pseudo-normal of that feature of that face,
-        # so that the sign test is a single gather. Stacked in the order of the region codes
-        # of hoprep.geometry._triangle: FACE 0, VERTEX 1-3, EDGE 4-6.
-        feature_n = np.stack([face_n, *(vertex_n[self._welded[:, k]] for k in range(3)),
-                              *(edge_n[:, k] for k in range(3))], axis=1)
         # A closed mesh whose faces all point inwards: the enclosed region is still inside,
         # so the normals are turned to point outwards.
         self._flip = -1.0 if _topology.signed_volume(self.vertices, self.faces) < 0 else 1.0
-        self._feature_normals = np.ascontiguousarray(
-            self._flip * feature_n.reshape(-1, 3).T)  # (3, 7F)
+        # One column per (face, region code): the pseudo-normal of that feature of that face,
+        # so that the sign test is a single gather. In the order of the region codes of
+        # hoprep.geometry._triangle: FACE 0, VERTEX 1-3, EDGE 4-6; written in place, (3, F, 7).
+        feature_n = np.empty((3, len(face_n), 7))
+        feature_n[:, :, 0] = face_n.T
+        for k in range(3):
+            feature_n[:, :, 1 + k] = vertex_n[self._welded[:, k]].T
+            feature_n[:, :, 4 + k] = edge_n[:, k].T
+        if self._flip < 0:
+            np.negative(feature_n, out=feature_n)
+        self._feature_normals = feature_n.reshape(3, -1)  # (3, 7F)
         if suspect is None:
             suspect = _topology.suspect_faces(self.vertices, self.faces, self._welded, self._flip)
         elif np.shape(suspect) != (len(self.faces),):
