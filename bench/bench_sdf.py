@@ -28,7 +28,8 @@ unsigned | and the number of sign flips against igl's exact winding number (insi
 A second table times the double-sided-triangle test (docs/sample-format.md section 7, 100 views)
 at several resolutions, to choose its default. A last line times fcpw's bare query (with
 its numpy conversion and the reading of the distances) on the hand's 40,000 points as two
-halves in two threads against one thread doing both.
+halves in two threads against one thread doing both, and the CPU time over the wall time of
+one call on all of them (fcpw runs its own threads inside a call, one per allowed core).
 
 Run:  python bench/bench_sdf.py [--repeat 7]
 """
@@ -37,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import operator
+import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -210,6 +212,15 @@ def bench_threads(v, f, points, repeat) -> None:
                            "two threads": lambda: list(pool.map(fc, halves))}, repeat)
     print("\nfcpw query of the hand's points, median ms: "
           + ", ".join(f"{k} {np.median(t):.1f}" for k, t in runs.items()))
+    # fcpw's own threads inside one call: CPU time of the process over wall time
+    ratios = []
+    for _ in range(repeat):
+        w0, c0 = time.perf_counter(), time.process_time()
+        fc(points)
+        ratios.append((time.process_time() - c0) / (time.perf_counter() - w0))
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    print(f"one fcpw call on all of them: CPU time / wall time {np.median(ratios):.2f} (median), "
+          f"on the {cores} core(s) this process may use")
 
 
 def bench_double_sided(hand_v, hand_f) -> None:

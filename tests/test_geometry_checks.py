@@ -116,3 +116,33 @@ def test_double_sided_open_cylinder_reports_its_inside():
     # closing both ends hides the inner wall completely
     c = trimesh.creation.cylinder(0.6, 0.5, sections=48)
     assert double_sided_test(c.vertices, c.faces, n_views=60, resolution=48).back_pixel_ratio == 0
+
+
+@pytest.mark.parametrize("batch_rays, cached_rays", [(65_536, 1_000_000), (1_000, 1_000_000), (1_000, 0)])
+def test_double_sided_batches_count_as_one_view_at_a_time(monkeypatch, batch_rays, cached_rays):
+    """All views in few Embree calls (and the uncached path) give the ratios of a
+    view-by-view count with the refined first hits."""
+    from hoprep.geometry import checks
+    from hoprep.geometry.raycast import RayScene
+
+    monkeypatch.setattr(checks, "_BATCH_RAYS", batch_rays)
+    monkeypatch.setattr(checks, "_CACHED_RAYS", cached_rays)
+    checks._cached_views.cache_clear()
+    s = trimesh.creation.icosphere(3)
+    f = s.faces.copy()
+    f[::3] = f[::3, ::-1]                      # a third of the faces flipped
+    n_views, res = 30, 20
+    scene = RayScene([(s.vertices, f)])
+    front, back = np.zeros(len(f), int), np.zeros(len(f), int)
+    for eye in sphere_views(n_views, 1.1):
+        origins, directions = checks._view_rays(eye, res)
+        hits = scene.first_hit(origins, directions)
+        side = scene.facing(hits, directions)
+        front += np.bincount(hits.tri_id[side > 0], minlength=len(f))
+        back += np.bincount(hits.tri_id[side < 0], minlength=len(f))
+    seen = (front + back) > 0
+    r = double_sided_test(s.vertices, f, n_views=n_views, resolution=res, normalize=False)
+    checks._cached_views.cache_clear()
+    assert r.back_pixel_ratio == back.sum() / (front.sum() + back.sum())
+    assert r.back_face_ratio == (back[seen] > front[seen]).mean()
+    assert 0.2 < r.back_pixel_ratio < 0.5

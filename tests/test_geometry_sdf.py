@@ -418,3 +418,46 @@ def test_winding_guess_decides_only_away_from_the_threshold():
     # ... and a confident one is taken as it is (so the margin is what keeps answers equal)
     wrong = MeshDistance(sphere.vertices, faces, winding_guess=lambda p: np.ones(len(p)))
     assert (wrong.signed_distance(pts).distance <= 0).all()
+
+
+def test_pseudo_normals_equal_the_per_corner_formula_bit_for_bit():
+    from hoprep.geometry import _topology
+    from hoprep.geometry._arrays import face_normals
+
+    v, f = _blob()
+    w = _topology.weld_by_position(v)
+    faces = w[1][f]
+    twins = _topology.edge_twins(faces)
+    verts = v[w[0]]
+    face_n, edge_n, vertex_n = _topology.pseudo_normals(verts, faces, twins)
+    # the formula written out corner by corner
+    unit, _ = face_normals(verts, faces)
+    tri = verts[faces]
+    ref = np.zeros_like(verts)
+    for k in range(3):
+        e1 = tri[:, (k + 1) % 3] - tri[:, k]
+        e2 = tri[:, (k + 2) % 3] - tri[:, k]
+        cos = np.einsum("ij,ij->i", e1, e2) / np.maximum(
+            np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1), 1e-300)
+        weighted = np.arccos(np.clip(cos, -1.0, 1.0))[:, None] * unit
+        for axis in range(3):
+            ref[:, axis] += np.bincount(faces[:, k], weighted[:, axis], len(verts))
+    assert np.array_equal(vertex_n.view(np.uint64), ref.view(np.uint64))
+    assert np.array_equal(face_n, unit)
+    # the feature table of MeshDistance: face, the 3 vertices, the 3 edges of each face
+    md = MeshDistance(v, f)
+    table = md._feature_normals.reshape(3, len(f), 7)
+    assert np.array_equal(table[:, :, 0], face_n.T)
+    assert np.array_equal(table[:, :, 1 + 2], vertex_n[faces[:, 2]].T)
+    assert np.array_equal(table[:, :, 4 + 1], edge_n[:, 1].T)
+
+
+def test_large_winding_number_batches_keep_their_values_and_order():
+    from hoprep.geometry.sdf import FastWindingNumber
+
+    v, f = _blob()
+    pts = _points_around(v, 9000, np.random.default_rng(3))
+    fwn = FastWindingNumber(v, f)
+    np.testing.assert_array_equal(fwn(pts), winding_number(v, f, pts))
+    coarse = fwn(pts, accuracy=1.5)
+    assert np.abs(coarse - fwn(pts)).max() < 0.05

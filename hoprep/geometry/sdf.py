@@ -4,7 +4,8 @@ Method (chosen by measurement, see docs/geometry.md):
 
 1. closest triangle: fcpw's vectorised BVH query (float32, on coordinates centred on the
    mesh so that float32 spacing stays small), on the points sorted along a Morton curve,
-   in one thread (fcpw's binding holds the GIL: threads gain nothing), the triangle
+   from one Python thread (fcpw's binding holds the GIL: Python threads gain nothing; the
+   call itself runs fcpw's threads on the process's cores), the triangle
    indices read from the ``primitive_index`` of each result (the binding has no array
    output; about 2% of the ``distance`` stage, docs/benchmarks.md);
 2. closest point and distance: recomputed exactly in float64 on that triangle;
@@ -112,8 +113,9 @@ class MeshDistance:
         its frame). The inside test takes its answer where it is at least
         :data:`WINDING_MARGIN` from the threshold, and this mesh's own winding number (built
         on the first such point) elsewhere: the same answers as without it, as long as the
-        two approximations differ by less than the margin (by at most 0.009 on the
-        pipeline benchmark's meshes, docs/benchmarks.md).
+        two approximations differ by less than the margin (``build-sdf-samples`` evaluates
+        its guess a little coarser: the two differed by at most 0.036 on the pipeline
+        benchmark's open meshes, docs/benchmarks.md).
 
     Examples
     --------
@@ -266,8 +268,9 @@ class MeshDistance:
         """(N,) int64: the triangle fcpw finds closest (in float32) to each point (3, N).
 
         Queries in Morton order walk the BVH coherently: 15-45% faster than random order
-        (bench/bench_sdf.py). One thread: fcpw's Python binding holds the GIL during a query
-        (two threads' query calls never overlap; docs/benchmarks.md).
+        (bench/bench_sdf.py). One Python thread: fcpw's binding holds the GIL during a query
+        (two threads' query calls never overlap; docs/benchmarks.md); the query itself runs
+        on fcpw's own threads, one per core the process may use.
         """
         n = pts_t.shape[1]
         order = _morton_order(pts_t)

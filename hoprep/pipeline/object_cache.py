@@ -84,11 +84,12 @@ WARM_ENTRIES = 8
 #: cache past the bound by at most this many entries per worker until the next scan.
 _SCAN_EVERY = 64
 #: ``accuracy`` of the model-frame winding number (:class:`~hoprep.geometry.sdf.FastWindingNumber`)
-#: used as the guess of the pair's sign: 1.5 instead of libigl's 2 halves its cost (0.060 ->
-#: 0.033 s for 40,000 points on a 55k-triangle model) and keeps it within 0.017 of the exact
-#: winding number on the pipeline benchmark's points (the pair's own, at 2, within 0.005):
-#: far inside the 0.25 margin (:data:`~hoprep.geometry.sdf.WINDING_MARGIN`) beyond which the
-#: pair's own hierarchy decides. At 1.0 the error reached 0.12.
+#: used as the guess of the pair's sign: 1.5 instead of libigl's 2 about halves its cost and
+#: keeps it within 0.032 of the exact
+#: winding number on the pipeline benchmark's open models (the pair's own, at 2, within
+#: 0.0074; bench/bench_pipeline.py prints both): far inside the 0.25 margin
+#: (:data:`~hoprep.geometry.sdf.WINDING_MARGIN`) within which the pair's own hierarchy
+#: decides.
 GUESS_ACCURACY = 1.5
 
 
