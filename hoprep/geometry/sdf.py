@@ -183,7 +183,9 @@ class MeshDistance:
             np.negative(feature_n, out=feature_n)
         self._feature_normals = feature_n.reshape(3, -1)  # (3, 7F)
         if suspect is None:
-            suspect = _topology.suspect_faces(self.vertices, self.faces, self._welded, self._flip)
+            # its probes build the mesh's winding-number hierarchy, kept for the sign queries
+            suspect = _topology.suspect_faces(self.vertices, self.faces, self._welded, self._flip,
+                                              winding=self.winding_number)
         elif np.shape(suspect) != (len(self.faces),):
             raise InputError(None, f"suspect must be ({len(self.faces)},) bool, got {np.shape(suspect)}")
         suspect = np.asarray(suspect, dtype=bool)
