@@ -17,8 +17,8 @@ full resolution) and with the per-object path (``hoprep.pipeline.object_cache``)
 fresh output directory: on 1 worker both in this process, pair by pair, alternating which
 goes first (so that both see the same machine load), this process confined to one core (the
 per-core cost: fcpw and libigl would otherwise use a second core's threads); on 2 worker
-processes one run after the other (``hoprep.runner.run_tasks``, whose workers each get their
-share of the cores). It prints per-stage mean seconds, seconds per pair, the speed-up per pair, the
+processes (``hoprep.runner.run_tasks``, whose workers each get their share of the cores) four
+runs, previous, per-object, per-object, previous, each path's two averaged. It prints per-stage mean seconds, seconds per pair, the speed-up per pair, the
 scaling efficiency (seconds per pair on 1 worker over that on 2: the rate of 2 workers over
 twice the rate of 1, worker start-up left out), the projected hours for 141,550 pairs on 2 workers
 (with ObMan's ~52 pairs per object instead of this run's), checks that both
@@ -122,18 +122,34 @@ def _run(root: Path, mano: Path, out: Path, workers: int, n: int, per_object: bo
 
 
 class _Summary:
-    """What the table needs of a run: counts, per-stage sums and counts, outcomes."""
+    """What the table needs of a run: counts, per-stage sums and counts, outcomes. Given the
+    outcomes of several runs of the same ids, the sums and counts are their means per run."""
 
-    def __init__(self, outcomes):
-        self.outcomes = outcomes
-        self.counts = {"total": len(outcomes), "ok": sum(o.status == "ok" for o in outcomes),
-                       "rejected": sum(o.status == "rejected" for o in outcomes)}
+    def __init__(self, outcomes, runs: int = 1):
+        self.outcomes = outcomes[:len(outcomes) // runs]
+        self.counts = {"total": len(self.outcomes),
+                       "ok": sum(o.status == "ok" for o in self.outcomes),
+                       "rejected": sum(o.status == "rejected" for o in self.outcomes)}
         self.timings: dict[str, dict[str, float]] = {}
         for o in outcomes:
             for k, t in o.timings.items():
                 st = self.timings.setdefault(k, {"sum": 0.0, "count": 0})
-                st["sum"] += t
-                st["count"] += 1
+                st["sum"] += t / runs
+                st["count"] += 1 / runs
+
+
+def _run_abba(root: Path, mano: Path, dirs: dict[bool, Path], workers: int, n: int):
+    """The two paths on ``workers`` processes in the order previous, per-object, per-object,
+    previous (each run into a fresh directory; the first of each into ``dirs``): a drift of
+    the machine's load over the four runs weighs on both paths alike. Returns
+    {per_object: (mean wall, _Summary of both runs)}."""
+    walls, outcomes = {False: [], True: []}, {False: [], True: []}
+    for k, p in enumerate((False, True, True, False)):
+        out = dirs[p] if k < 2 else dirs[p].with_name(dirs[p].name + "-again")
+        wall, summary = _run(root, mano, out, workers, n, p)
+        walls[p].append(wall)
+        outcomes[p].extend(summary.outcomes)
+    return {p: (float(np.mean(walls[p])), _Summary(outcomes[p], runs=2)) for p in (False, True)}
 
 
 def _run_interleaved(root: Path, mano: Path, outs: dict[bool, Path], n: int):
@@ -276,8 +292,7 @@ def main(argv: list[str] | None = None) -> int:
                     finally:
                         os.sched_setaffinity(0, allowed)
                 else:
-                    runs = {p: _run(root, tmp / "mano", dirs[p], workers, args.num_samples, p)
-                            for p in (False, True)}
+                    runs = _run_abba(root, tmp / "mano", dirs, workers, args.num_samples)
                 for per_object in (False, True):
                     out = dirs[per_object]
                     wall, summary = runs[per_object]
@@ -333,7 +348,8 @@ def _print(rows, checks, faces, args, memory, usage, last_variant) -> None:
           f"{args.objects} objects), {args.num_samples} points per mesh")
     print("previous = PairTask(per_object=False), the per-pair path; per-object = the default")
     print("w=1: one worker confined to one core (both paths in turn, pair by pair); w=2: two "
-          "worker processes, one core each")
+          "worker processes, one core each (runs previous, per-object, per-object, previous; "
+          "means of each path's two)")
     print("wall_s, pairs/s: the whole run, worker start-up included; s/pair: work per pair in a worker "
           "(its stages); speedup per pair vs previous, same variant and workers; scaling = "
           "s/pair on 1 worker / s/pair on 2; obman_s: s/pair with the object builds spread "
@@ -355,7 +371,7 @@ def _print(rows, checks, faces, args, memory, usage, last_variant) -> None:
     for r in rows:
         print(f"  {r['variant']:>10} w={r['workers']} {'per-object' if r['per_object'] else 'previous':>10}: "
               + ", ".join(f"{k} {v:.3f}" for k, v in r["stages"].items())
-              + f" ({r['builds']} object builds)")
+              + f" ({r['builds']:g} object builds)")
     print("\nsamples, per-object vs previous (same pairs):")
     for (variant, workers), c in checks.items():
         print(f"  {variant:>10} w={workers}: max |sdf diff| {c['max_abs_sdf']:.1e} (normalised), "
