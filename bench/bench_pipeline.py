@@ -249,6 +249,50 @@ def _guess_accuracy(root: Path, mano: Path, n: int, exact_points: int = 2000) ->
     return {**worst, "points": points, "near": near, "pairs": len(ds.ids())}
 
 
+def _parts(root: Path, mano: Path, out: Path, n: int) -> dict[str, float]:
+    """Seconds per pair of the per-object path's parts, on its pairs after a first pass that
+    builds the objects (this process, on its current cores): fcpw's closest-triangle queries,
+    the distance structures' builds, the winding-number evaluations, and the whole pair."""
+    from hoprep.datasets import open_dataset
+    from hoprep.geometry import sdf
+    from hoprep.pipeline import task as task_module
+    from hoprep.pipeline.config import BuildOptions, SamplingOptions
+
+    spent = {"queries": 0.0, "builds": 0.0, "winding": 0.0}
+    timed = [(sdf.MeshDistance, "_closest_faces", "queries"), (sdf.MeshDistance, "__init__", "builds"),
+             (sdf.FastWindingNumber, "__init__", "winding"), (sdf.FastWindingNumber, "__call__", "winding")]
+    originals = [(cls, name, getattr(cls, name)) for cls, name, _ in timed]
+
+    def timer(fn, key):
+        def wrapped(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                spent[key] += time.perf_counter() - t0
+        return wrapped
+
+    task_module._DATASETS.clear()
+    task_module._OBJECTS.clear()
+    task = task_module.PairTask(BuildOptions("obman", str(root), "train", str(out), mano_root=str(mano),
+                                             sampling=SamplingOptions(num_samples=n)))
+    ids = open_dataset("obman", root, "train", mano_root=mano).ids()
+    for i in ids:
+        task(i)   # the objects built and in memory, as for the pairs after a model's first
+    for cls, name, key in timed:
+        setattr(cls, name, timer(getattr(cls, name), key))
+    try:
+        t0 = time.perf_counter()
+        for i in ids:
+            task(i)
+        total = time.perf_counter() - t0
+    finally:
+        for cls, name, fn in originals:
+            setattr(cls, name, fn)
+    # the winding numbers of the self-intersection probes run inside a build: counted there too
+    return {**{k: v / len(ids) for k, v in spent.items()}, "pair": total / len(ids)}
+
+
 def _stage_means(summary) -> dict[str, float]:
     n = max(summary.counts["total"], 1)
     return {k: v["sum"] / n for k, v in summary.timings.items()}
@@ -316,8 +360,18 @@ def main(argv: list[str] | None = None) -> int:
         memory = json.loads(probe.stdout.strip().splitlines()[-1])
         guess = _guess_accuracy(tmp / variant, tmp / "mano", args.num_samples) \
             if variant == "16k-seams" else None
+        confine_worker({allowed[-1]})
+        try:
+            parts = _parts(tmp / variant, tmp / "mano", tmp / "parts", args.num_samples)
+        finally:
+            os.sched_setaffinity(0, allowed)
 
     _print(rows, checks, faces, args, memory, usage, variant)
+    print(f"per-object path on one core, {variant}, objects already built, s per pair: "
+          f"{parts['pair']:.3f} in all, of which fcpw's closest-triangle queries "
+          f"{parts['queries']:.3f}, MeshDistance builds {parts['builds']:.3f} (hand and object), "
+          f"winding numbers {parts['winding']:.3f} (hierarchies and queries; those of the "
+          "hand's self-intersection probes also inside the builds)")
     if guess is not None:
         from hoprep.pipeline.object_cache import GUESS_ACCURACY
 
