@@ -18,6 +18,7 @@ import io
 import json
 import os
 import re
+import secrets
 import socket
 import tempfile
 from pathlib import Path
@@ -140,7 +141,8 @@ def check_writable(directory: str | Path) -> Path:
 def remove_stale_temps(directory: str | Path) -> list[Path]:
     """Remove the temporary files that dead processes of this host left in ``directory``.
 
-    Only files named like :func:`atomic_path`'s temporaries are considered, and only those of
+    Only files (or symbolic links: :func:`hoprep.layout.link_dir`'s) named like
+    :func:`atomic_path`'s temporaries are considered, and only those of
     a process id that no longer runs on this host: a run that is still writing (another shard,
     another machine on a shared file system) keeps its files. Returns the removed paths.
     """
@@ -151,11 +153,18 @@ def remove_stale_temps(directory: str | Path) -> list[Path]:
         return removed
     for entry in entries:
         m = _TEMP_NAME.match(entry.name)
-        if m and is_stale(m.group(1), m.group(2)) and entry.is_file():
+        if m and is_stale(m.group(1), m.group(2)) and (entry.is_symlink() or entry.is_file()):
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(entry.path)
                 removed.append(Path(entry.path))
     return removed
+
+
+def temp_name(path: str | Path) -> Path:
+    """A fresh temporary name next to ``path`` in the pattern :func:`remove_stale_temps`
+    recognises (``.STEM.PID-HOST.XXXXXXXX.tmp``), for temporaries that are not files."""
+    path = Path(path)
+    return path.with_name(f".{path.stem}.{owner_tag()}.{secrets.token_hex(4)}.tmp")
 
 
 def owner_tag() -> str:

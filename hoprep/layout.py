@@ -36,6 +36,7 @@ from pathlib import Path
 from typing import Callable
 
 from hoprep.errors import HoprepError
+from hoprep.io import remove_stale_temps, temp_name
 
 #: Dataset name -> the adapter option naming its setup (only DexYCB has setups).
 SETUP_DATASETS = ("dexycb",)
@@ -195,11 +196,14 @@ def link_dir(link: Path, target: Path, replace: bool = True) -> None:
     elif link.exists():
         return  # a real folder the user made; leave it
     link.parent.mkdir(parents=True, exist_ok=True)
-    tmp = link.with_name(f".{link.name}.tmp{os.getpid()}")
-    if tmp.is_symlink():
-        tmp.unlink()
+    remove_stale_temps(link.parent)   # a link a killed run made and did not rename yet
+    tmp = temp_name(link)
     os.symlink(target, tmp, target_is_directory=True)
-    os.replace(tmp, link)
+    try:
+        os.replace(tmp, link)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def link_dataset(layout: Layout, root: str | Path) -> list[str]:

@@ -621,3 +621,22 @@ def _root_of(built: Path) -> Path:
 
 def _mano_of(built: Path) -> Path:
     return Path(json.loads(output_paths(built, "train", "obman")["summary"].read_text())["options"]["mano_root"])
+
+
+def test_f09_link_dir_removes_a_killed_runs_temporary_link(tmp_path):
+    from hoprep.layout import link_dir
+
+    host = owner_tag().split("-", 1)[1]
+    target = tmp_path / "images"
+    target.mkdir()
+    parent = tmp_path / "data" / "train"
+    parent.mkdir(parents=True)
+    # what a run killed between making its temporary link and renaming it leaves behind
+    stale = parent / f".rgb.{_dead_pid()}-{host}.abcdefgh.tmp"
+    kept = parent / f".rgb.{_dead_pid()}-otherhost.abcdefgh.tmp"   # another host's: alive for all we know
+    for p in (stale, kept):
+        os.symlink(target, p, target_is_directory=True)
+    link_dir(parent / "rgb", target)
+    assert (parent / "rgb").is_symlink() and (parent / "rgb").resolve() == target.resolve()
+    assert not os.path.lexists(stale) and os.path.lexists(kept)
+    assert sorted(p.name for p in parent.iterdir()) == sorted(["rgb", kept.name])
