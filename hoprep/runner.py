@@ -17,9 +17,9 @@ The runner knows nothing of geometry. A *task* is a picklable object with two me
 
 Worker processes of a local pool are each confined to their share of the cores this
 process may use (:func:`confine_worker`): the native libraries of the geometry stages
-(fcpw's closest-point queries, libigl's winding numbers) start one thread per core of the
-machine in every process, so ``workers`` processes on as many cores would otherwise run
-``workers`` times as many threads as cores.
+(fcpw's closest-point queries, libigl's winding numbers) run threads of their own on every
+core a process may use, so ``workers`` processes on as many cores would otherwise run
+``workers`` times as many busy threads as cores.
 
 Resume: after an id succeeds (or is rejected) the runner writes a completion marker
 ``state_dir/ID.json`` LAST and atomically; it holds the outcome, the sizes of the declared
@@ -114,10 +114,11 @@ def worker_cores(index: int, workers: int, cores: Sequence[int]) -> set[int]:
 def confine_worker(cores: set[int]) -> None:
     """Confine this process's native threads to ``cores``.
 
-    fcpw starts one query thread per core of the machine whatever the process may use, but
-    they all run on the process's allowed cores (its affinity); libigl's ``parallel_for``
-    reads ``IGL_NUM_THREADS`` at its first use. Both are set here, before the first query.
-    A platform without ``sched_setaffinity`` (macOS) keeps the default.
+    fcpw's batch query runs threads of its own, and they run on the process's allowed cores
+    (its affinity: confined to one core, a query takes as much CPU time as wall time);
+    libigl's ``parallel_for`` reads ``IGL_NUM_THREADS`` at its first use. Both are set here,
+    before the first query. A platform without ``sched_setaffinity`` (macOS) keeps the
+    default.
     """
     os.environ["IGL_NUM_THREADS"] = str(len(cores))
     if hasattr(os, "sched_setaffinity"):

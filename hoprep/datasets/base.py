@@ -117,8 +117,8 @@ class Dataset:
         """The integer index (COCO image id) an id gives before reading, when it is known."""
         return None
 
-    #: Whether :meth:`object_key` needs a read per id (else the sorted ids already keep the
-    #: pairs of one object together, as DexYCB's, named by sequence, do).
+    #: Whether :meth:`object_key` reads a file per id (ObMan's metas; DexYCB's key is part of
+    #: the id): a run that groups its pairs then shows a progress bar over the reads.
     object_key_reads = False
 
     def object_key(self, sample_id: str) -> str | None:

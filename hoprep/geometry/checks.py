@@ -190,7 +190,7 @@ def sphere_views(n: int, radius: float = 1.1) -> np.ndarray:
 #: Views with at most this many rays in all are made once per process (48 MB at 100 x 100^2).
 _CACHED_RAYS = 1_000_000
 #: Rays cast in one Embree call: whole views, as many as fit (the 100 views of the coarse
-#: 25 x 25 pass go in one call instead of 100, which was most of that pass's time).
+#: 25 x 25 pass go in one call instead of 100).
 _BATCH_RAYS = 65_536
 
 

@@ -406,8 +406,8 @@ class FastWindingNumber:
 
     Call it with (N, 3) float64 points: (N,) float64 winding numbers, ~1 inside, ~0 outside.
     Batches of more than :data:`_COHERENT_POINTS` points are queried along a Morton curve
-    (neighbouring points walk the same branches of the hierarchy: 10-20% faster on the
-    pipeline's 40,000 points, the same values, each point's sum being independent).
+    (neighbouring points walk the same branches of the hierarchy; the values are the same,
+    each point's sum being independent of the others).
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
