@@ -12,7 +12,8 @@ The runner knows nothing of geometry. A *task* is a picklable object with two me
     the ids still to do (the same ids) in groups, in the order to run them: a task whose ids
     share expensive inputs (the object models of a dataset) groups them. A local pool sends
     each group (split into :data:`MAX_GROUP` ids at most) to one worker, which runs it in
-    order, so that its in-memory caches hit and no two workers build the same input at once.
+    order, so that its in-memory caches hit and no two workers build the same input at once;
+    a Dask cluster gets one task per group.
     Results and files do not depend on the grouping or the order.
 
 Worker processes of a local pool are each confined to their share of the cores this
@@ -356,7 +357,7 @@ def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[
 
     with bar:
         if scheduler is not None:
-            _run_dask(task, [i for g in groups for i in g], scheduler, collect)
+            _run_dask(task, groups, scheduler, collect)
         elif workers == 1 or len(todo) <= 1:
             for i in (i for g in groups for i in g):
                 collect(_run_one(task, i))
@@ -450,7 +451,7 @@ def _install_task(task: Task, slots=None, workers: int = 1, cores: Sequence[int]
 
 
 def _run_installed(ids: list[str]) -> list[Outcome]:
-    return [_run_one(_INSTALLED[0], i) for i in ids]
+    return _run_group(_INSTALLED[0], ids)
 
 
 def _pool_pass(task: Task, it: Iterator[list[str]], workers: int, mp_context: str,
@@ -488,19 +489,26 @@ def _pool_pass(task: Task, it: Iterator[list[str]], workers: int, mp_context: st
                 return True
 
 
-def _run_dask(task: Task, ids: list[str], scheduler: str, collect: Callable[[Outcome], None]) -> None:
+def _run_group(task: Task, ids: list[str]) -> list[Outcome]:
+    """One group of ids, in order, in one (Dask) worker."""
+    return [_run_one(task, i) for i in ids]
+
+
+def _run_dask(task: Task, groups: list[list[str]], scheduler: str,
+              collect: Callable[[Outcome], None]) -> None:
     try:
         from dask.distributed import Client, as_completed
     except ImportError as exc:  # pragma: no cover - dask is an optional extra
         raise HoprepError("--scheduler needs dask[distributed] (pip install 'hoprep[distributed]')") from exc
     with Client(scheduler) as client:
-        if not ids:
+        if not groups:
             return
-        # Ship the task once to every worker instead of once per id.
+        # Ship the task once to every worker instead of once per id; a group runs in one worker.
         task_f = client.scatter(task, broadcast=True, hash=False)
-        futures = client.map(_run_one, [task_f] * len(ids), ids, pure=False)
+        futures = client.map(_run_group, [task_f] * len(groups), groups, pure=False)
         for fut in as_completed(futures):
-            collect(fut.result())
+            for out in fut.result():
+                collect(out)
             fut.release()
 
 

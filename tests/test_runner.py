@@ -285,3 +285,24 @@ def test_a_group_runs_in_one_worker_and_long_groups_are_split(tmp_path, monkeypa
     monkeypatch.setattr(runner, "MAX_GROUP", 3)
     groups = runner._grouped(GroupedTask(tmp_path), sorted(ids), False)
     assert max(map(len, groups)) == 3 and sorted(i for g in groups for i in g) == sorted(ids)
+
+
+def test_dask_runs_a_group_as_one_task(tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    import threading
+
+    class ThreadGrouped(GroupedTask):
+        def __call__(self, id):
+            out = FileTask.__call__(self, id)
+            out.info["thread"] = threading.get_ident()
+            return out
+
+    ids = [f"{i:03d}" for i in range(0, 40, 2)] + ["001", "005", "009", "011"]
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
+                                  dashboard_address=None) as cluster:
+        summ = run_tasks(ThreadGrouped(tmp_path), ids, scheduler=cluster.scheduler_address,
+                         progress=False)
+    assert summ.counts["ok"] == len(ids)
+    threads = {o.id: o.info["thread"] for o in summ.outcomes}
+    for group in ThreadGrouped(tmp_path).order(sorted(ids), False):
+        assert len({threads[i] for i in group}) == 1   # one task: one worker thread
