@@ -18,12 +18,15 @@ fresh output directory: on 1 worker both in this process, pair by pair, alternat
 goes first (so that both see the same machine load), this process confined to one core (the
 per-core cost: fcpw and libigl would otherwise use a second core's threads); on 2 worker
 processes (``hoprep.runner.run_tasks``, whose workers each get their share of the cores) four
-runs, previous, per-object, per-object, previous, each path's two averaged. It prints per-stage mean seconds, seconds per pair, the speed-up per pair, the
+runs, previous, per-object, per-object, previous, each path's two averaged. It prints
+per-stage mean seconds, pairs per second, seconds per pair, the speed-up per pair, the
 scaling efficiency (seconds per pair on 1 worker over that on 2: the rate of 2 workers over
-twice the rate of 1, worker start-up left out), the projected hours for 141,550 pairs on 2 workers
-(with ObMan's ~52 pairs per object instead of this run's), checks that both
-paths wrote the same samples (points, signed distances, signs, labels; decisions), and ends
-with the peak resident memory of a worker process and the cache's disk use.
+twice the rate of 1, worker start-up left out), the projected hours for 141,550 pairs on 2
+workers (with ObMan's ~52 pairs per object instead of this run's), checks that both paths
+wrote the same samples (points, signed distances, signs, labels; decisions), the peak
+resident memory of a worker process, the cache's disk use, where the per-object pair's time
+goes on one core (closest-triangle queries, distance-structure builds, winding numbers), and
+how far the winding-number guess of the open models is from the exact winding number.
 
     python bench/bench_pipeline.py --pairs 30 --objects 2 --num-samples 20000
 """
