@@ -144,3 +144,17 @@ def test_batch_goes_on_and_strict_fails_warnings(synth_obman, mano_root, tmp_pat
     assert "has holes" in strict["failures"][shard[2]]
     summary = json.loads((tmp_path / "strict" / "hoprep" / "obman_train" / "run_summary.shard0of3.json").read_text())
     assert summary["counts"]["failed"] == 3 and summary["options"]["strict"] is True
+
+
+def test_the_hand_report_follows_its_faces(record):
+    from hoprep.geometry.checks import check_mesh
+
+    closed = checking.check_pair(record)
+    assert closed.report["hand"] == dataclasses.asdict(check_mesh(record.hand_verts, record.hand_faces))
+    assert closed.report["hand"]["watertight"] and not any("hand" in w for w in closed.warnings)
+    # another topology (a face removed), same process: its own report and the warning
+    opened = checking.check_pair(dataclasses.replace(record, hand_faces=record.hand_faces[1:]))
+    assert opened.report["hand"]["boundary_edges"] == 3 and not opened.report["hand"]["watertight"]
+    assert any("hand mesh is not watertight (3 boundary" in w for w in opened.warnings)
+    # and the first one again
+    assert checking.check_pair(record).report["hand"] == closed.report["hand"]

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -77,7 +78,7 @@ def check_pair(record: Record, clean=checks.clean_mesh) -> CheckedPair:
     obj_v, obj_f = _sane(record, "obj", record.obj_verts, record.obj_faces)
     check_plausible(record, hand_v, obj_v)
     warnings: list[str] = []
-    hand_report = checks.check_mesh(hand_v, hand_f)
+    hand_report = _hand_report(hand_f.tobytes(), len(hand_v))
     if not hand_report.watertight:
         warnings.append(f"hand mesh is not watertight ({hand_report.boundary_edges} boundary, "
                         f"{hand_report.non_manifold_edges} non-manifold edges)")
@@ -95,6 +96,15 @@ def check_pair(record: Record, clean=checks.clean_mesh) -> CheckedPair:
                         "comes from the generalised winding number)")
     report = {"hand": dataclasses.asdict(hand_report), "obj": dataclasses.asdict(obj_report)}
     return CheckedPair(hand_v, hand_f, obj_v, obj_f, warnings, report)
+
+
+@lru_cache(maxsize=8)
+def _hand_report(faces: bytes, n_vertices: int) -> checks.MeshReport:
+    """``check_mesh`` of the hand, once per process for its faces: the report depends only on
+    the faces and the vertex count (vertices are not welded), and every MANO hand of a side
+    has the same ones."""
+    tris = np.frombuffer(faces, dtype=np.int64).reshape(-1, 3)
+    return checks.check_mesh(np.zeros((n_vertices, 3)), tris)
 
 
 def check_plausible(record: Record, hand_verts: np.ndarray, obj_verts: np.ndarray) -> None:
