@@ -34,6 +34,7 @@ how far the winding-number guess of the open models is from the exact winding nu
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import shutil
@@ -106,22 +107,42 @@ def _make_variant(src: Path, dst: Path, variant: str, min_faces: int) -> int:
     return n_faces
 
 
-def _run(root: Path, mano: Path, out: Path, workers: int, n: int, per_object: bool):
+def _fresh_task(root: Path, mano: Path, out: Path, n: int, per_object: bool = True):
+    """``(PairTask, ids)`` of the split under ``root``, this process's adapter and object
+    caches cleared first (each run starts cold, as a new worker would)."""
     from hoprep.datasets import open_dataset
     from hoprep.pipeline import task as task_module
     from hoprep.pipeline.config import BuildOptions, SamplingOptions
-    from hoprep.runner import run_tasks
 
-    task_module._DATASETS.clear()   # a fresh start in this process too (1 worker runs here)
+    task_module._DATASETS.clear()
     task_module._OBJECTS.clear()
     opts = BuildOptions("obman", str(root), "train", str(out), mano_root=str(mano),
                         sampling=SamplingOptions(num_samples=n))
-    ids = open_dataset("obman", root, "train", mano_root=mano).ids()
+    return task_module.PairTask(opts, per_object=per_object), \
+        open_dataset("obman", root, "train", mano_root=mano).ids()
+
+
+@contextlib.contextmanager
+def _one_core():
+    """This process confined to one core (its last allowed one) for the ``with`` body."""
+    from hoprep.runner import confine_worker
+
+    allowed = sorted(os.sched_getaffinity(0))
+    confine_worker({allowed[-1]})
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, allowed)
+
+
+def _run(root: Path, mano: Path, out: Path, workers: int, n: int, per_object: bool):
+    from hoprep.runner import run_tasks
+
+    task, ids = _fresh_task(root, mano, out, n, per_object)
     t0 = time.perf_counter()
-    summary = run_tasks(task_module.PairTask(opts, per_object=per_object), ids, workers=workers,
-                        state_dir=out / ".state", fingerprint=opts.fingerprint(), progress=False)
-    wall = time.perf_counter() - t0
-    return wall, summary
+    summary = run_tasks(task, ids, workers=workers, state_dir=out / ".state",
+                        fingerprint=task.opts.fingerprint(), progress=False)
+    return time.perf_counter() - t0, summary
 
 
 class _Summary:
@@ -158,17 +179,9 @@ def _run_abba(root: Path, mano: Path, dirs: dict[bool, Path], workers: int, n: i
 def _run_interleaved(root: Path, mano: Path, outs: dict[bool, Path], n: int):
     """Both paths in this process, pair by pair, alternating which goes first: machine load
     drifts alike for both (the 1-worker rows). Returns {per_object: (wall, summary)}."""
-    from hoprep.datasets import open_dataset
-    from hoprep.pipeline import task as task_module
-    from hoprep.pipeline.config import BuildOptions, SamplingOptions
-
-    task_module._DATASETS.clear()
-    task_module._OBJECTS.clear()
-    tasks = {p: task_module.PairTask(BuildOptions("obman", str(root), "train", str(outs[p]),
-                                                  mano_root=str(mano),
-                                                  sampling=SamplingOptions(num_samples=n)),
-                                     per_object=p) for p in (False, True)}
-    ids = open_dataset("obman", root, "train", mano_root=mano).ids()
+    tasks = {}
+    for p in (False, True):
+        tasks[p], ids = _fresh_task(root, mano, outs[p], n, p)
     wall, outcomes = {False: 0.0, True: 0.0}, {False: [], True: []}
     for k, sid in enumerate(ids):
         for p in ((False, True) if k % 2 == 0 else (True, False)):
@@ -256,10 +269,7 @@ def _parts(root: Path, mano: Path, out: Path, n: int) -> dict[str, float]:
     """Seconds per pair of the per-object path's parts, on its pairs after a first pass that
     builds the objects (this process, on its current cores): fcpw's closest-triangle queries,
     the distance structures' builds, the winding-number evaluations, and the whole pair."""
-    from hoprep.datasets import open_dataset
     from hoprep.geometry import sdf
-    from hoprep.pipeline import task as task_module
-    from hoprep.pipeline.config import BuildOptions, SamplingOptions
 
     spent = {"queries": 0.0, "builds": 0.0, "winding": 0.0}
     timed = [(sdf.MeshDistance, "_closest_faces", "queries"), (sdf.MeshDistance, "__init__", "builds"),
@@ -275,11 +285,7 @@ def _parts(root: Path, mano: Path, out: Path, n: int) -> dict[str, float]:
                 spent[key] += time.perf_counter() - t0
         return wrapped
 
-    task_module._DATASETS.clear()
-    task_module._OBJECTS.clear()
-    task = task_module.PairTask(BuildOptions("obman", str(root), "train", str(out), mano_root=str(mano),
-                                             sampling=SamplingOptions(num_samples=n)))
-    ids = open_dataset("obman", root, "train", mano_root=mano).ids()
+    task, ids = _fresh_task(root, mano, out, n)
     for i in ids:
         task(i)   # the objects built and in memory, as for the pairs after a model's first
     for cls, name, key in timed:
@@ -313,10 +319,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ["IGL_NUM_THREADS"] = "1"   # before libigl's first use (read once)
     from hoprep.mano.standin import write_standin
     from hoprep.pipeline.object_cache import disk_usage
-    from hoprep.runner import confine_worker
     from hoprep.synth.obman import generate
-
-    allowed = sorted(os.sched_getaffinity(0))
 
     rows, checks, faces = [], {}, {}
     with tempfile.TemporaryDirectory(prefix="bench_pipeline_") as tmp:
@@ -333,11 +336,8 @@ def main(argv: list[str] | None = None) -> int:
                 outs = {}
                 dirs = {p: tmp / f"out-{variant}-{workers}-{int(p)}" for p in (False, True)}
                 if workers == 1:
-                    confine_worker({allowed[-1]})
-                    try:
+                    with _one_core():
                         runs = _run_interleaved(root, tmp / "mano", dirs, args.num_samples)
-                    finally:
-                        os.sched_setaffinity(0, allowed)
                 else:
                     runs = _run_abba(root, tmp / "mano", dirs, workers, args.num_samples)
                 for per_object in (False, True):
@@ -363,11 +363,8 @@ def main(argv: list[str] | None = None) -> int:
         memory = json.loads(probe.stdout.strip().splitlines()[-1])
         guess = _guess_accuracy(tmp / variant, tmp / "mano", args.num_samples) \
             if variant == "16k-seams" else None
-        confine_worker({allowed[-1]})
-        try:
+        with _one_core():
             parts = _parts(tmp / variant, tmp / "mano", tmp / "parts", args.num_samples)
-        finally:
-            os.sched_setaffinity(0, allowed)
 
     _print(rows, checks, faces, args, memory, usage, variant)
     print(f"per-object path on one core, {variant}, objects already built, s per pair: "

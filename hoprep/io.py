@@ -54,7 +54,7 @@ def _new_temp(path: Path) -> Path:
     """Create an empty temporary file next to ``path`` (same suffix); errors name the directory."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.{os.getpid()}-{_host()}.",
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.{owner_tag()}.",
                                    suffix=f".tmp{path.suffix}", dir=path.parent)
         os.close(fd)
         # mkstemp creates files readable by the owner only; outputs are meant to be shared

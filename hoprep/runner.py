@@ -439,11 +439,11 @@ def _run_pool(task: Task, groups: list[list[str]], workers: int, mp_context: str
 _INSTALLED: list = []  # the task of this worker process (set by the pool's initializer)
 
 
-def _install_task(task: Task, slots=None, workers: int = 1, cores: Sequence[int] = ()) -> None:
+def _install_task(task: Task, slots, workers: int, cores: Sequence[int]) -> None:
     """The pool's initializer: keep the task and confine the worker to its cores (its index
-    taken from the shared counter ``slots``)."""
+    taken from the shared counter ``slots``; no cores: a platform without CPU affinity)."""
     _INSTALLED[:] = [task]
-    if slots is not None and cores:
+    if cores:
         with slots.get_lock():
             index = slots.value
             slots.value += 1

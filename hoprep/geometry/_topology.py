@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import igl
 import numpy as np
 import pymeshlab
 from scipy.sparse import coo_matrix
@@ -111,7 +110,7 @@ def pseudo_normals(vertices: np.ndarray, faces: np.ndarray, twins: np.ndarray
 
 
 def suspect_faces(vertices: np.ndarray, faces: np.ndarray, welded: np.ndarray,
-                  flip: float, winding=None) -> np.ndarray:
+                  flip: float, winding) -> np.ndarray:
     """(F,) bool: faces near which the pseudo-normal sign of a closed mesh may be wrong.
 
     The pseudo-normal tells on which side of the *closest sheet* a point lies. That is the
@@ -119,8 +118,8 @@ def suspect_faces(vertices: np.ndarray, faces: np.ndarray, welded: np.ndarray,
     Self-intersecting meshes (posed MANO hands often are) and nested or overlapping shells
     have such buried sheets. Flagged: faces that cross another face (pymeshlab), faces
     buried whole (non-zero winding number just outside their centroid), and their one-ring.
-    ``winding`` evaluates the mesh's winding number at (N, 3) points (a caller's cached
-    hierarchy, the values of ``igl.fast_winding_number``, which is the default).
+    ``winding`` evaluates the mesh's winding number at (N, 3) points (the caller's cached
+    hierarchy, e.g. :meth:`MeshDistance.winding_number`, which its sign queries reuse).
     """
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=vertices, face_matrix=faces))
@@ -135,8 +134,7 @@ def suspect_faces(vertices: np.ndarray, faces: np.ndarray, welded: np.ndarray,
         unit, _ = face_normals(vertices, faces)
         step = 1e-6 * np.linalg.norm(vertices.max(axis=0) - vertices.min(axis=0))
         probe = vertices[faces].mean(axis=1) + (flip * step) * unit
-        w = igl.fast_winding_number(vertices, faces, probe) if winding is None else winding(probe)
-        suspect |= np.abs(w) >= 0.5
+        suspect |= np.abs(winding(probe)) >= 0.5
     if suspect.any():
         near = np.zeros(n_vert, bool)
         near[welded[suspect].reshape(-1)] = True
