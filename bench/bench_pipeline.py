@@ -23,7 +23,9 @@ per-stage mean seconds, pairs per second, seconds per pair, the speed-up per pai
 scaling efficiency (seconds per pair on 1 worker over that on 2: the rate of 2 workers over
 twice the rate of 1, worker start-up left out), the projected hours for 141,550 pairs on 2
 workers (with ObMan's ~52 pairs per object instead of this run's), checks that both paths
-wrote the same samples (points, signed distances, signs, labels; decisions), the peak
+wrote the same samples (points, signs, labels, decisions; signed distances within 1e-7 plus
+the files' float32 step: the per-object path's object distances are exact in float64, the
+previous path's fcpw picks in float32), the peak
 resident memory of a worker process, the cache's disk use, where the per-object pair's time
 goes on one core (closest-triangle queries, distance-structure builds, winding numbers), and
 how far the winding-number guess of the open models is from the exact winding number.
@@ -192,13 +194,24 @@ def _run_interleaved(root: Path, mano: Path, outs: dict[bool, Path], n: int):
 
 
 def _compare(out_a: Path, out_b: Path, ids: list[str]) -> dict[str, float]:
-    """Largest distance difference and counts of differing points, signs and labels."""
+    """Largest distance difference (absolute, and beyond one float32 step of the stored
+    value: the files are float32, the computed float64 distances may differ by 1e-7), the
+    count of distances more than 1e-7 plus one step apart, and counts of differing points,
+    signs and labels."""
     from hoprep.pipeline.config import output_paths
     from hoprep.store import pair_paths
 
     root_a = output_paths(out_a, "train", "obman")["sdf_root"]
     root_b = output_paths(out_b, "train", "obman")["sdf_root"]
-    worst, points, signs, labels, files = 0.0, 0, 0, 0, 0
+    worst, beyond, over, points, signs, labels, files = 0.0, 0.0, 0, 0, 0, 0, 0
+
+    def distances(a, b):
+        nonlocal worst, beyond, over
+        diff = np.abs(a.astype(np.float64) - b)
+        if diff.size:
+            past = diff - np.spacing(np.abs(a))
+            worst, beyond = max(worst, float(diff.max())), max(beyond, float(past.max()))
+            over += int((past > 1e-7).sum())
     for sid in ids:
         pa, pb = pair_paths(root_a, sid), pair_paths(root_b, sid)
         if not pa["hand"].is_file() and not pb["hand"].is_file():
@@ -214,16 +227,17 @@ def _compare(out_a: Path, out_b: Path, ids: list[str]) -> dict[str, float]:
                     points += 1
                 elif key in ("pos", "neg"):
                     points += int((a[:, :3] != b[:, :3]).any(axis=1).sum())
-                    worst = max(worst, float(np.abs(a[:, 3] - b[:, 3]).max(initial=0)))
+                    distances(a[:, 3], b[:, 3])
+                    signs += int((np.sign(a[:, 3]) != np.sign(b[:, 3])).sum())
                 elif key.endswith("_other") and not key.startswith("lab"):
-                    worst = max(worst, float(np.abs(a - b).max(initial=0)))
+                    distances(a, b)
                     signs += int((np.sign(a) != np.sign(b)).sum())
                 elif key.startswith("lab"):
                     labels += int((a != b).any(axis=1).sum())
                 else:
                     points += int((a != b).sum())
-    return {"max_abs_sdf": worst, "points": points, "signs": signs, "labels": labels,
-            "files": files}
+    return {"max_abs_sdf": worst, "beyond_step": beyond, "over": over, "points": points,
+            "signs": signs, "labels": labels, "files": files}
 
 
 def _guess_accuracy(root: Path, mano: Path, n: int, exact_points: int = 2000) -> dict[str, float]:
@@ -267,12 +281,13 @@ def _guess_accuracy(root: Path, mano: Path, n: int, exact_points: int = 2000) ->
 
 def _parts(root: Path, mano: Path, out: Path, n: int) -> dict[str, float]:
     """Seconds per pair of the per-object path's parts, on its pairs after a first pass that
-    builds the objects (this process, on its current cores): fcpw's closest-triangle queries,
+    builds the objects (this process, on its current cores): the closest-triangle queries (fcpw, the model's tree),
     the distance structures' builds, the winding-number evaluations, and the whole pair."""
-    from hoprep.geometry import sdf
+    from hoprep.geometry import _bvh, sdf
 
     spent = {"queries": 0.0, "builds": 0.0, "winding": 0.0}
     timed = [(sdf.MeshDistance, "_closest_faces", "queries"), (sdf.MeshDistance, "__init__", "builds"),
+             (_bvh.TriangleTree, "closest_faces", "queries"), (_bvh.TriangleTree, "__init__", "builds"),
              (sdf.FastWindingNumber, "__init__", "winding"), (sdf.FastWindingNumber, "__call__", "winding")]
     originals = [(cls, name, getattr(cls, name)) for cls, name, _ in timed]
 
@@ -368,8 +383,9 @@ def main(argv: list[str] | None = None) -> int:
 
     _print(rows, checks, faces, args, memory, usage, variant)
     print(f"per-object path on one core, {variant}, objects already built, s per pair: "
-          f"{parts['pair']:.3f} in all, of which fcpw's closest-triangle queries "
-          f"{parts['queries']:.3f}, MeshDistance builds {parts['builds']:.3f} (hand and object), "
+          f"{parts['pair']:.3f} in all, of which closest-triangle queries "
+          f"{parts['queries']:.3f} (fcpw on the hand, the model's tree on the object), builds "
+          f"{parts['builds']:.3f} (MeshDistance of hand and object, the object's moved tree), "
           f"winding numbers {parts['winding']:.3f} (hierarchies and queries; those of the "
           "hand's self-intersection probes also inside the builds)")
     if guess is not None:
@@ -428,9 +444,11 @@ def _print(rows, checks, faces, args, memory, usage, last_variant) -> None:
               + f" ({r['builds']:g} object builds)")
     print("\nsamples, per-object vs previous (same pairs):")
     for (variant, workers), c in checks.items():
-        print(f"  {variant:>10} w={workers}: max |sdf diff| {c['max_abs_sdf']:.1e} (normalised), "
-              f"points differing {c['points']}, signs {c['signs']}, labels {c['labels']}, "
-              f"files {c['files']}, same decisions and warnings: {c['same_decisions']}")
+        print(f"  {variant:>10} w={workers}: max |sdf diff| {c['max_abs_sdf']:.1e} (normalised; "
+              f"beyond the value's float32 step {max(c['beyond_step'], 0):.1e}), over 1e-7 + one "
+              f"step {c['over']}, points differing {c['points']}, signs {c['signs']}, labels "
+              f"{c['labels']}, files {c['files']}, same decisions and warnings: "
+              f"{c['same_decisions']}")
     print(f"\npeak RSS of a worker process running 6 pairs ({last_variant}): {memory['peak_rss_mb']:.0f} MB")
     print(f"object cache on disk ({last_variant}, 1 worker): {usage['entries']} entries, "
           f"{usage['bytes'] / 1e6:.2f} MB (bound {usage['max_bytes'] / 2 ** 30:.0f} GiB)")

@@ -17,6 +17,12 @@ Columns (best of --repeat rounds, milliseconds; each round runs every method onc
              hand intersects itself a little, so it takes the hybrid sign)
   ours_wn    the same with the winding-number sign (the path for non-watertight meshes)
   igl_sd     igl.signed_distance, default sign type
+  tree       hoprep's exact closest-triangle tree (hoprep.geometry.TriangleTree: float64,
+             oriented node boxes, one thread), its bare query; t_build its construction
+  ours_tree  MeshDistance.signed_distance with that tree (closest_triangles=): how
+             build-sdf-samples queries an object model
+  fcpw_err   max over the points of fcpw's pick's float64 distance minus the exact one
+             (the tree's): how far fcpw's float32 choice of triangle strays
 Checks: ours <= 1.3 x floor and igl_sd >= 4 x ours, on the ratio of the best times
 ("ours/floor", "igl_sd/ours") and on the median over rounds of the ratio within a round
 ("med o/f", "med i/o": methods next to each other in a round see nearly the same load of a
@@ -50,8 +56,9 @@ import trimesh
 from hoprep.geometry.checks import double_sided_test
 from hoprep.geometry.normalize import apply, normalization
 from hoprep.geometry.sampling import sdf_sample_points
+from hoprep.geometry import TriangleTree
 from hoprep.geometry.sdf import WINDING_NUMBER, MeshDistance, _morton_order
-from hoprep.mano import ManoLayer, load_mano, resolve_mano_root
+from hoprep.mano import ManoLayer, face_part_labels, load_mano, resolve_mano_root
 from hoprep.seeding import rng_for
 
 try:  # optional third library, measured when installed
@@ -125,11 +132,15 @@ def timings(fns: dict, repeat: int) -> tuple[dict, dict]:
     return wall, cpu
 
 
-def bench_mesh(v, f, points, repeat):
+def bench_mesh(v, f, points, repeat, labels=None):
     t0 = time.perf_counter()
     ours = MeshDistance(v, f)
     build_ms = 1e3 * (time.perf_counter() - t0)
     ours_wn = MeshDistance(v, f, sign_method=WINDING_NUMBER)
+    t0 = time.perf_counter()
+    tree = TriangleTree(v, f)
+    tree_build_ms = 1e3 * (time.perf_counter() - t0)
+    ours_tree = MeshDistance(v, f, closest_triangles=tree)
     fc = FcpwUnsigned(v, f)
     z_sorted = points[_morton_order(np.ascontiguousarray(points.T))]
     unsigned = {"igl_pmsd": lambda: igl.point_mesh_squared_distance(points, v, f),
@@ -139,20 +150,31 @@ def bench_mesh(v, f, points, repeat):
     # fcpw (the floor so far on every mesh), ours and igl_sd run next to each other
     signed = {"ours": lambda: ours.signed_distance(points),
               "igl_sd": lambda: igl.signed_distance(points, v, f),
-              "fcpw_z": lambda: fc(z_sorted), "ours_wn": lambda: ours_wn.signed_distance(points)}
+              "fcpw_z": lambda: fc(z_sorted), "ours_wn": lambda: ours_wn.signed_distance(points),
+              "tree": lambda: tree.closest_faces(points),
+              "ours_tree": lambda: ours_tree.signed_distance(points)}
     runs, cpu = timings({**unsigned, **signed}, repeat)
     times = {k: float(t.min()) for k, t in runs.items()}
     floor_name = min(unsigned, key=times.get)
     paired = {"med ours/floor": float(np.median(runs["ours"] / runs[floor_name])),
               "med igl_sd/ours": float(np.median(runs["igl_sd"] / runs["ours"])),
               "cpu ours/floor": float(np.median(cpu["ours"] / cpu[floor_name])),
-              "cpu igl_sd/ours": float(np.median(cpu["igl_sd"] / cpu["ours"]))}
+              "cpu igl_sd/ours": float(np.median(cpu["igl_sd"] / cpu["ours"])),
+              "med ours_tree/floor": float(np.median(runs["ours_tree"] / runs[floor_name])),
+              "med igl_sd/ours_tree": float(np.median(runs["igl_sd"] / runs["ours_tree"]))}
     res = ours.signed_distance(points)
+    with_tree = ours_tree.signed_distance(points)
+    fcpw_err = float((np.abs(res.distance) - np.abs(with_tree.distance)).max())
+    # the hand's part labels of the faces each query picks: ties between faces of two parts
+    changed = -1 if labels is None else \
+        int((labels[res.face] != labels[with_tree.face]).any(axis=1).sum())
     # magnitude against igl's unsigned query; sign against its exact winding number (the
     # sign of igl.signed_distance's default type)
     unsigned_ref = np.sqrt(igl.point_mesh_squared_distance(points, v, f)[0])
     inside_ref = np.abs(igl.winding_number(v, f, points)) >= 0.5
-    return dict(build_ms=build_ms, floor_name=floor_name, floor=times[floor_name], **paired,
+    return dict(build_ms=build_ms, tree_build_ms=tree_build_ms, fcpw_err=fcpw_err, labels=changed,
+                tree_flips=int((np.sign(with_tree.distance) != np.sign(res.distance)).sum()),
+                floor_name=floor_name, floor=times[floor_name], **paired,
                 method=res.method, max_diff=np.abs(np.abs(res.distance) - unsigned_ref).max(),
                 sign_flips=int(((res.distance < 0) != inside_ref).sum()), **times)
 
@@ -163,6 +185,8 @@ def main() -> int:
                         "interleaved, best kept (default 7)")
     args = parser.parse_args()
     hand_v, hand_f = hand_mesh()
+    TriangleTree(hand_v, hand_f).closest_faces(hand_v[:4])   # numba's compiled code loaded
+    hand_labels = face_part_labels(load_mano(resolve_mano_root(None), side="right"))
     rows = []
     for shape, n_obj in [(s, n) for s in ("torus", "blob") for n in (1000, 5000, 20000)]:
         obj_v, obj_f = object_mesh(shape, n_obj, hand_v)
@@ -173,7 +197,8 @@ def main() -> int:
                                  sdf_sample_points(ov, obj_f, rng)[0]])
         if (shape, n_obj) == ("torus", 1000):
             hand_rows = (hv, hand_f, points)
-            rows.append(("hand", len(hand_f), bench_mesh(hv, hand_f, points, args.repeat)))
+            rows.append(("hand", len(hand_f), bench_mesh(hv, hand_f, points, args.repeat,
+                                                         labels=hand_labels)))
         rows.append((f"{shape}{n_obj // 1000}k", len(obj_f),
                      bench_mesh(ov, obj_f, points, args.repeat)))
     print(f"40,000 points per query (normalised units), best of {args.repeat} rounds, "
@@ -194,6 +219,24 @@ def main() -> int:
              r["med igl_sd/ours"], r["cpu ours/floor"], r["cpu igl_sd/ours"]]
         print(f"{name:<9}{n_faces:>7}" + "".join(f"{x:>12.2f}" for x in vals)
               + f"{r['max_diff']:>12.1e}{r['sign_flips']:>12d}")
+    print("\nthe exact closest-triangle tree (ms; ratios of the best times, med: medians of the "
+          "per-round ratios)")
+    tcols = ["t_build", "tree", "ours_tree", "tree/fcpw_z", "otree/floor", "igl/otree",
+             "med ot/f", "med i/ot"]
+    print(f"{'mesh':<9}{'faces':>7}" + "".join(f"{c:>12}" for c in tcols)
+          + f"{'fcpw_err':>12}{'flips':>7}{'labels':>8}")
+    ok_tree = True
+    for name, n_faces, r in rows:
+        ok_tree &= r["med ours_tree/floor"] <= 1.3 and r["med igl_sd/ours_tree"] >= 4
+        vals = [r["tree_build_ms"], r["tree"], r["ours_tree"], r["tree"] / r["fcpw_z"],
+                r["ours_tree"] / r["floor"], r["igl_sd"] / r["ours_tree"],
+                r["med ours_tree/floor"], r["med igl_sd/ours_tree"]]
+        print(f"{name:<9}{n_faces:>7}" + "".join(f"{x:>12.2f}" for x in vals)
+              + f"{r['fcpw_err']:>12.1e}{r['tree_flips']:>7d}"
+              + (f"{r['labels']:>8d}" if r["labels"] >= 0 else f"{'':>8}"))
+    print("targets with the tree (medians: ours_tree <= 1.3 x floor, igl_sd >= 4 x ours_tree) "
+          f"on every row: {'met' if ok_tree else 'NOT met'}; flips: signs differing from ours; "
+          "labels: hand points whose MANO part label (of the picked face) differs from ours")
     print(f"floor library per row: {', '.join(r['floor_name'] for _, _, r in rows)}; "
           f"sign method per row: {', '.join(r['method'] for _, _, r in rows)}")
     print("targets (ours <= 1.3 x floor, igl_sd >= 4 x ours) on every row: "

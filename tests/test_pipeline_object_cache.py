@@ -167,7 +167,21 @@ def test_samples_equal_with_and_without_the_cache(reused, mano_root, tmp_path):
                 zb = np.load(pair_paths(_sdf_root(outs[name][0]), a.id)[mesh])
                 assert za.files == zb.files
                 for key in za.files:
-                    assert np.array_equal(za[key], zb[key]), (name, a.id, mesh, key)
+                    _assert_same_samples(za[key], zb[key], key, (name, a.id, mesh, key))
+
+
+def _assert_same_samples(a, b, key, where):
+    """Same points, labels and signs; signed distances within 1e-7 before the files' float32
+    rounding (the per-object path's object distances are the exact float64 minimum, the
+    per-pair path's fcpw's float32 pick): within 1e-7 plus one float32 step in the files."""
+    if key in ("pos", "neg"):
+        assert np.array_equal(a[:, :3], b[:, :3]), where
+        a, b = a[:, 3], b[:, 3]
+    elif not key.endswith("_other") or key.startswith("lab"):
+        assert np.array_equal(a, b), where
+        return
+    assert np.array_equal(np.sign(a), np.sign(b)), where
+    assert (np.abs(a.astype(float) - b) <= 1e-7 + np.spacing(np.abs(a))).all(), where
 
 
 def _sdf_root(out):
@@ -210,8 +224,10 @@ def test_open_model_signs_from_the_model_frame_winding_number_equal_the_pair_one
         md = handle.distance(vn, f, offset, s)
         assert md._winding_guess is not None
         expected = MeshDistance(vn, f).signed_distance(pts).distance
-        assert np.array_equal(md.signed_distance(pts).distance, expected)
-    assert handle.entry.winding is not None
+        got = md.signed_distance(pts).distance
+        assert np.array_equal(np.sign(got), np.sign(expected))
+        assert np.abs(got - expected).max() < 1e-7   # exact closest triangle vs fcpw's pick
+    assert handle.entry.winding is not None and handle.entry.tree is not None
 
 
 def test_only_the_warm_entries_keep_their_welding_and_hierarchy():
@@ -226,10 +242,13 @@ def test_only_the_warm_entries_keep_their_welding_and_hierarchy():
         e = _Entry(box.vertices.astype(np.float32), np.arange(len(box.vertices)),
                    np.asarray(box.faces), {}, None, None, topology=md.topology)
         e.winding_number()
+        e.triangle_tree()
         cache._remember((f"key{k}", 0), e)
         entries.append(e)
-    warm = [e.topology is not None and e.winding is not None for e in entries]
+    warm = [e.topology is not None and e.winding is not None and e.tree is not None
+            for e in entries]
     assert warm == [False] * 3 + [True] * WARM_ENTRIES
+    assert all(e.topology is e.winding is e.tree is None for e in entries[:3])
 
 
 def test_run_order_groups_pairs_by_object_model(reused, mano_root, tmp_path):

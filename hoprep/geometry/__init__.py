@@ -3,7 +3,7 @@
 Everything another package needs from the geometry is importable from here by name
 (``from hoprep.geometry import MeshDistance, read_mesh``); the names listed in ``__all__``
 are the supported API, and modules whose name starts with an underscore (``_arrays``,
-``_triangle``, ``_topology``, ``_kdtree``) are implementation details that only this package
+``_triangle``, ``_topology``, ``_kdtree``, ``_bvh``) are implementation details that only this package
 imports. A name is loaded on first use (PEP 562), so importing this package loads no
 compiled library: ``hoprep.geometry.checks`` (pymeshlab, Embree) is only loaded by code
 that uses a mesh check.
@@ -28,6 +28,8 @@ Modules:
   :func:`double_sided_test`.
 - array helpers: :func:`as_points`, :func:`as_mesh`, :func:`bounds`, :func:`face_normals`,
   and :class:`TriangleTable` (exact closest points on given triangles).
+- :class:`TriangleTree`, :class:`TreeShape` (module ``_bvh``): exact float64 closest
+  triangles, a hierarchy that moved copies of a mesh reuse.
 - :mod:`hoprep.geometry.double_sided`: :func:`staged_double_sided_test` (closed meshes: a
   coarse pass decides where it cannot change the decision).
 - :mod:`hoprep.geometry.similarity`: :func:`model_frame` (an object in its own rest frame,
@@ -45,6 +47,7 @@ import importlib
 _WHERE = {
     **dict.fromkeys(["as_mesh", "as_points", "bounds", "face_normals"], "_arrays"),
     "TriangleTable": "_triangle",
+    **dict.fromkeys(["TreeShape", "TriangleTree"], "_bvh"),
     **dict.fromkeys(["check_arrays", "obj_bytes", "read_mesh", "read_obj", "write_obj"],
                    "meshio"),
     **dict.fromkeys(["RayHits", "RayScene"], "raycast"),

@@ -8,6 +8,8 @@ Method (chosen by measurement, see docs/geometry.md):
    call itself runs fcpw's threads on the process's cores), the triangle
    indices read from the ``primitive_index`` of each result (the binding has no array
    output; about 2% of the ``distance`` stage, docs/benchmarks.md);
+   (or, given a :class:`hoprep.geometry.TriangleTree` as ``closest_triangles``, that
+   tree's exact float64 closest triangle: ``build-sdf-samples`` does so for object models);
 2. closest point and distance: recomputed exactly in float64 on that triangle;
 3. sign: for a closed, edge-manifold, consistently oriented mesh, the angle-weighted
    pseudo-normal of the closest feature (face, edge or vertex; Baerentzen & Aanaes 2005),
@@ -116,6 +118,13 @@ class MeshDistance:
         two approximations differ by less than the margin (``build-sdf-samples`` evaluates
         its guess a little coarser: the two differed by at most 0.036 on the pipeline
         benchmark's open meshes, docs/benchmarks.md).
+    closest_triangles : TriangleTree or None
+        An exact closest-triangle tree of *these* vertices and faces
+        (:class:`hoprep.geometry.TriangleTree`, e.g. ``moved`` from another pose of the
+        same model, as ``build-sdf-samples`` does for an object model's pairs): the queries
+        use it instead of fcpw, and no fcpw hierarchy is built. Its closest triangle is the
+        float64 least distance, where fcpw's float32 pick can take a triangle up to ~1e-7
+        farther (docs/geometry.md).
 
     Examples
     --------
@@ -129,7 +138,7 @@ class MeshDistance:
 
     def __init__(self, vertices, faces, sign_method: str = "auto", few_queries: bool = False,
                  suspect: np.ndarray | None = None, topology: Welding | None = None,
-                 winding_guess=None):
+                 winding_guess=None, closest_triangles=None):
         if sign_method not in _SIGN_METHODS:
             raise InputError(None, f"sign_method must be one of {_SIGN_METHODS}, got {sign_method!r}")
         self.vertices, self.faces = as_mesh(vertices, faces)
@@ -151,7 +160,19 @@ class MeshDistance:
                                  "oriented mesh; use sign_method='winding-number' or 'auto'")
             if self.closed:
                 self._prepare_pseudonormals(welded_vertices, twins, suspect)
-        # fcpw works in float32: centre the coordinates so that their spacing stays small.
+        self._tree = closest_triangles
+        if closest_triangles is None:
+            self._build_scene(few_queries)
+        elif closest_triangles.n_faces != len(self.faces):
+            raise InputError(None, f"closest_triangles has {closest_triangles.n_faces} faces, "
+                                   f"the mesh {len(self.faces)}")
+        #: None with ``few_queries``: each query tabulates the faces it found.
+        self._triangles = None if few_queries and closest_triangles is None \
+            else TriangleTable(self.vertices, self.faces)
+
+    def _build_scene(self, few_queries: bool) -> None:
+        """fcpw's hierarchy of the mesh (float32, on coordinates centred on the mesh so that
+        their spacing stays small)."""
         lo, hi = bounds(self.vertices)
         self._center = 0.5 * (lo + hi)
         self._scene = fcpw.scene_3D()
@@ -161,8 +182,6 @@ class MeshDistance:
         self._scene.set_object_triangles(np.asfortranarray(self.faces, dtype=np.int32), 0)
         self._scene.build(fcpw.aggregate_type.bvh_longest_axis_center if few_queries
                           else fcpw.aggregate_type.bvh_surface_area, True)
-        #: None with ``few_queries``: each query tabulates the faces it found.
-        self._triangles = None if few_queries else TriangleTable(self.vertices, self.faces)
 
     def _prepare_pseudonormals(self, welded_vertices: np.ndarray, twins: np.ndarray,
                                suspect: np.ndarray | None) -> None:
@@ -250,7 +269,7 @@ class MeshDistance:
         if n == 0:
             return np.zeros(0), np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, bool)
         pts_t = np.ascontiguousarray(pts.T)
-        face = self._closest_faces(pts_t)
+        face = self._closest_faces(pts_t) if self._tree is None else self._tree.closest_faces(pts)
         distance, closest_t, outside = np.empty(n), np.empty((3, n)), np.empty(n, bool)
         # The exact float64 step, in the points' own order (its small per-face tables need
         # no coherence) and after all fcpw queries (which would evict its arrays from cache).

@@ -44,8 +44,10 @@ from hoprep.runner import RunSummary, finish_run, read_marker, run_tasks
 from hoprep.store import SampleStore, build_store, pair_paths, stored_metadata
 
 # The per-pair sign methods (``SignedDistance.method``) are counted in ``sign_methods``.
-DISTANCE_METHOD = ("exact point-to-triangle distance (hoprep.geometry.sdf: fcpw BVH picks the "
-                   "triangle, float64 on it); sign: angle-weighted pseudo-normal for closed "
+DISTANCE_METHOD = ("exact point-to-triangle distance (hoprep.geometry.sdf: the triangle picked "
+                   "by fcpw's BVH in float32 for the hand, by hoprep's exact float64 tree for "
+                   "object models reused across pairs; float64 on it); sign: angle-weighted "
+                   "pseudo-normal for closed "
                    "oriented meshes (winding number near self-intersections), generalised "
                    "winding number otherwise; every point kept")
 

@@ -15,16 +15,23 @@ in thousands. What depends only on the model is computed once and kept:
 * the faces whose distance sign needs the winding number (pymeshlab's self-intersection
   search, most of a :class:`~hoprep.geometry.sdf.MeshDistance` build). Each pair still
   builds its distance structure on its own normalised vertices with these faces given, so
-  distances and signs are bit for bit the per-pair path's. (A structure reused across pairs,
-  with the points mapped into the model frame, would not be: one model's model-frame
-  vertices differ between ObMan pairs by ~3e-8, ObMan's affine being float32, enough to
-  change the sign of a point that close to the surface.)
+  its signs are the per-pair path's. (A structure reused across pairs, with the points
+  mapped into the model frame, would not be: one model's model-frame vertices differ
+  between ObMan pairs by ~3e-8, ObMan's affine being float32, enough to change the sign of
+  a point that close to the surface.)
 * in memory only (per worker): the welding and edge twins of the model's last pair, reused
   by the next one when they weld its vertices exactly (:class:`~hoprep.geometry.sdf.Welding`),
   and the model's winding-number hierarchy in the model frame, which gives the
   winding-number sign at the pair's points mapped into that frame wherever it is clear of
   the threshold (``winding_guess`` of :class:`~hoprep.geometry.sdf.MeshDistance`; the pair's
   own hierarchy decides the rest). Both leave the samples bit for bit the per-pair path's.
+* in memory only: the shape of the model's closest-triangle tree
+  (:class:`~hoprep.geometry.TreeShape`: hierarchy and node axes, in the model frame).
+  Each pair's object queries use the tree on its own normalised vertices
+  (:meth:`~hoprep.geometry.TriangleTree.on`, the axes turned by the pose: bounds
+  recomputed from the pair's vertices, nothing mapped between frames), which gives the
+  exact float64 closest triangle where the per-pair path's fcpw picks in float32: object
+  distances within ~1e-7 of the per-pair path's (never larger), the same signs and labels.
 
 Models are recognised by content: the key is the SHA-256 of the faces and the vertex count
 (with the check options and the toolkit version); an entry is used only when its stored
@@ -57,6 +64,7 @@ import numpy as np
 import hoprep
 from hoprep.errors import InputError
 from hoprep.geometry import checks
+from hoprep.geometry import TreeShape, TriangleTree
 from hoprep.geometry.checks import DoubleSidedReport, MeshReport
 from hoprep.geometry.sdf import WINDING_NUMBER, FastWindingNumber, MeshDistance, Welding
 from hoprep.geometry.similarity import model_frame_map
@@ -76,8 +84,9 @@ DEFAULT_MAX_BYTES = 4 * 1024 ** 3
 MATCH_TOL = 1e-6
 #: Entries (models) with equal faces kept under one key.
 _SLOTS = 4
-#: Most recently used entries that keep their welding and winding-number hierarchy (~14 MB
-#: per 55k-triangle model); older ones in memory drop them (rebuilt on their next pair).
+#: Most recently used entries that keep their welding, winding-number hierarchy and
+#: closest-triangle tree shape (~18 MB per 55k-triangle model); older ones in memory drop
+#: them (rebuilt on their next pair).
 WARM_ENTRIES = 8
 #: A process rescans the cache folder (for the disk bound) after this many of its own writes;
 #: between scans it adds up its own writes. Other processes' writes since a scan can take the
@@ -118,6 +127,7 @@ class _Entry:
     closed: bool = True             # False: the winding number signs every point
     topology: Welding | None = None  # welding and edge twins (memory only, set by a pair)
     winding: FastWindingNumber | None = None  # model-frame winding number (memory only)
+    tree: TreeShape | None = None   # model-frame closest-triangle tree's shape (memory only)
 
     def winding_number(self) -> FastWindingNumber:
         """The cleaned model's winding-number hierarchy in the model frame (built once)."""
@@ -126,6 +136,13 @@ class _Entry:
                 np.ascontiguousarray(self.model[self.vertex_map], dtype=np.float64),
                 np.ascontiguousarray(self.faces, dtype=np.int64))
         return self.winding
+
+    def triangle_tree(self) -> TreeShape:
+        """The shape of the cleaned model's closest-triangle tree in the model frame (built
+        once): its pairs' trees are :meth:`~hoprep.geometry.TriangleTree.on` it."""
+        if self.tree is None:
+            self.tree = TreeShape.of(self.model[self.vertex_map], self.faces)
+        return self.tree
 
     def matches(self, model_vertices: np.ndarray) -> bool:
         return self.model.shape == model_vertices.shape and \
@@ -219,9 +236,9 @@ class ObjectCache:
         self._cool()
 
     def _cool(self) -> None:
-        """Drop the welding and hierarchy of the entries older than the :data:`WARM_ENTRIES`."""
+        """Drop the welding and hierarchies of the entries older than the :data:`WARM_ENTRIES`."""
         for cold in list(self._memory.values())[:-WARM_ENTRIES]:
-            cold.topology = cold.winding = None
+            cold.topology = cold.winding = cold.tree = None
 
     def _build(self, vertices: np.ndarray, model_vertices: np.ndarray, faces: np.ndarray
                ) -> _Entry | None:
@@ -343,16 +360,22 @@ class ObjectHandle:
         the pair's normalisation (``offset``, ``scale``: ``x_n = (x + offset) * scale``),
         the winding-number sign starts from the model's own hierarchy in the model frame
         (``winding_guess`` of :class:`~hoprep.geometry.sdf.MeshDistance`: the pair's
-        hierarchy is built only for points near the threshold).
+        hierarchy is built only for points near the threshold). The closest triangles come
+        from the model's tree moved onto the pair's vertices (``closest_triangles``: exact
+        in float64, where the per-pair path's fcpw picks in float32; docs/geometry.md).
         """
         if self.entry is None:
             return MeshDistance(vertices_n, faces)
         guess = self._winding_guess(offset, scale)
+        # the pose's rotation turns model-frame directions into the pair's (scale > 0)
+        tree = TriangleTree.on(self.entry.triangle_tree(), vertices_n, self.frame[0])
         if not self.entry.closed:   # what "auto" finds for an open mesh, without the search
-            return MeshDistance(vertices_n, faces, sign_method=WINDING_NUMBER, winding_guess=guess)
+            return MeshDistance(vertices_n, faces, sign_method=WINDING_NUMBER, winding_guess=guess,
+                                closest_triangles=tree)
         suspect = self.entry.suspect
         distance = MeshDistance(vertices_n, faces, topology=self.entry.topology, winding_guess=guess,
-                                suspect=np.zeros(len(faces), bool) if suspect is None else suspect)
+                                suspect=np.zeros(len(faces), bool) if suspect is None else suspect,
+                                closest_triangles=tree)
         self.entry.topology = distance.topology
         return distance
 

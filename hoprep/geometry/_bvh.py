@@ -1,0 +1,461 @@
+"""Exact closest triangles in float64: a bounding-volume hierarchy of oriented boxes that a
+moved copy of the mesh reuses.
+
+A closest-point query walks the nodes whose bound is nearer than the best triangle found so
+far. With axis-aligned boxes (fcpw, libigl, Embree), a point far from a smooth surface meets
+many near-tied leaves: a leaf's box is as far from the point as the nearest corner of the
+box, up to a leaf's size closer than its triangles. Here every node is also bounded by a box
+along its own axes, the first one the mean normal of its triangles: for the thin, nearly flat
+groups of triangles that make up a surface that box is a thin slab, whose distance is within
+the curvature of the surface of the triangles' own. The lower bound of a node is the larger
+of its two box distances. On the pipeline benchmark's objects it cut the nodes a query
+visits 3-4x and the triangles it tests 4-8x against the axis-aligned boxes alone
+(bench/bench_sdf.py).
+
+The topology (which triangles each node holds) and the node axes depend only on the mesh's
+shape. A copy of the mesh moved by a similarity transform (an object model in another pair)
+reuses both: :func:`fit` recomputes every bound from the copy's own vertices, along the axes
+turned by the transform's rotation and made orthonormal again, so the bounds are those of
+the copy's triangles, and the tree costs one pass over the triangles per level instead of a
+build.
+
+Exactness: each point's closest triangle is the one with the least float64 squared distance
+(the formulation of :mod:`hoprep.geometry._triangle`: the face interior by Cramer's rule,
+else the nearest of the three clamped edges), ties to the lowest face index. Node bounds are
+widened by :data:`_SLACK` of the mesh's extent, far more than their rounding, so that no
+node holding a nearer triangle is skipped.
+
+Points are answered in Morton order (one coherent walk after another), each starting from
+the previous point's triangle as its first bound.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+__all__ = ["TreeShape", "TriangleTree", "axes", "build", "fit", "query", "turn"]
+
+#: Triangles per leaf.
+_LEAF = 4
+#: Node bounds are widened by this fraction of the mesh's largest coordinate (plus 1).
+_SLACK = 1e-12
+# Deepest stack a query can need: the tree's depth is at most ~log2(F / _LEAF) + 1 with
+# median splits; 128 levels is far beyond any mesh that fits in memory.
+_STACK = 128
+
+
+@numba.njit(cache=True)
+def build(tri: np.ndarray):
+    """The hierarchy of ``tri`` ((F, 3, 3) float64: the corners of each triangle), F >= 1.
+
+    Nodes split their triangles at the median of their centroids along the longest side of
+    the centroids' box. Node 0 is the root; the children of an inner node ``i`` are
+    ``left[i]`` and ``left[i] + 1``; a leaf (``left == -1``) holds the triangles
+    ``order[start:start + count]``, and every node's triangles are one contiguous run of
+    ``order``: ``order[first[i]:last[i]]``.
+
+    Returns
+    -------
+    left, first, last : (N,) int64
+    order : (F,) int64
+    """
+    n_tri = tri.shape[0]
+    centroid = np.empty((n_tri, 3))
+    for t in range(n_tri):
+        for k in range(3):
+            lo = min(tri[t, 0, k], min(tri[t, 1, k], tri[t, 2, k]))
+            hi = max(tri[t, 0, k], max(tri[t, 1, k], tri[t, 2, k]))
+            centroid[t, k] = 0.5 * (lo + hi)
+    order = np.arange(n_tri)
+    cap = 2 * n_tri
+    left = np.full(cap, -1, np.int64)
+    first = np.zeros(cap, np.int64)
+    last = np.zeros(cap, np.int64)
+    stack = np.empty(_STACK, np.int64)
+    stack[0] = 0
+    sp, n_nodes = 1, 1
+    last[0] = n_tri
+    while sp > 0:
+        sp -= 1
+        node = stack[sp]
+        b, e = first[node], last[node]
+        if e - b <= _LEAF:
+            continue
+        lo = np.full(3, np.inf)
+        hi = np.full(3, -np.inf)
+        for j in range(b, e):
+            for k in range(3):
+                c = centroid[order[j], k]
+                lo[k] = min(lo[k], c)
+                hi[k] = max(hi[k], c)
+        axis = 0
+        for k in (1, 2):
+            if hi[k] - lo[k] > hi[axis] - lo[axis]:
+                axis = k
+        run = order[b:e]
+        keys = np.empty(e - b)
+        for j in range(e - b):
+            keys[j] = centroid[run[j], axis]
+        order[b:e] = run[np.argsort(keys, kind="mergesort")]
+        mid = b + (e - b) // 2
+        child = n_nodes
+        n_nodes += 2
+        left[node] = child
+        first[child], last[child] = b, mid
+        first[child + 1], last[child + 1] = mid, e
+        stack[sp] = child
+        stack[sp + 1] = child + 1
+        sp += 2
+    return left[:n_nodes].copy(), first[:n_nodes].copy(), last[:n_nodes].copy(), order
+
+
+@numba.njit(cache=True)
+def axes(tri_ordered: np.ndarray, first: np.ndarray, last: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) orthonormal axes of each node (rows): the first along the area-weighted
+    mean normal of its triangles (x where they cancel out), the other two across it.
+
+    ``tri_ordered`` is ``tri[order]`` (the triangles in tree order)."""
+    n_nodes = first.shape[0]
+    n_tri = tri_ordered.shape[0]
+    # prefix sums of the (unnormalised) face normals along the tree order: a node's sum is
+    # one difference
+    acc = np.zeros((n_tri + 1, 3))
+    for j in range(n_tri):
+        a = tri_ordered[j, 0]
+        u = tri_ordered[j, 1] - a
+        v = tri_ordered[j, 2] - a
+        acc[j + 1, 0] = acc[j, 0] + u[1] * v[2] - u[2] * v[1]
+        acc[j + 1, 1] = acc[j, 1] + u[2] * v[0] - u[0] * v[2]
+        acc[j + 1, 2] = acc[j, 2] + u[0] * v[1] - u[1] * v[0]
+    out = np.empty((n_nodes, 3, 3))
+    for i in range(n_nodes):
+        n = acc[last[i]] - acc[first[i]]
+        _frame(n[0], n[1], n[2], out[i])
+    return out
+
+
+@numba.njit(cache=True)
+def _frame(nx, ny, nz, out):
+    """Rows of ``out`` (3, 3): a right-handed orthonormal frame whose first axis is along
+    (nx, ny, nz) (x if that is zero or not finite)."""
+    length = np.sqrt(nx * nx + ny * ny + nz * nz)
+    if not (length > 0.0 and length < np.inf):
+        nx, ny, nz, length = 1.0, 0.0, 0.0, 1.0
+    nx, ny, nz = nx / length, ny / length, nz / length
+    # the second axis across the first, from the coordinate axis least along it
+    if abs(nx) <= abs(ny) and abs(nx) <= abs(nz):
+        ux, uy, uz = 0.0, -nz, ny
+    elif abs(ny) <= abs(nz):
+        ux, uy, uz = nz, 0.0, -nx
+    else:
+        ux, uy, uz = -ny, nx, 0.0
+    length = np.sqrt(ux * ux + uy * uy + uz * uz)
+    ux, uy, uz = ux / length, uy / length, uz / length
+    out[0, 0], out[0, 1], out[0, 2] = nx, ny, nz
+    out[1, 0], out[1, 1], out[1, 2] = ux, uy, uz
+    out[2, 0], out[2, 1], out[2, 2] = ny * uz - nz * uy, nz * ux - nx * uz, nx * uy - ny * ux
+
+
+@numba.njit(cache=True)
+def turn(node_axes: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """The node axes of a copy of the mesh turned by ``rotation`` ((3, 3): new = rotation @
+    old), made orthonormal again (Gram-Schmidt in float64: a float32 pose is orthonormal only
+    to ~1e-7, and a bound along an axis longer than 1 would overstate the distance)."""
+    n_nodes = node_axes.shape[0]
+    out = np.empty((n_nodes, 3, 3))
+    for i in range(n_nodes):
+        r = np.empty((3, 3))
+        for k in range(3):
+            for c in range(3):
+                r[k, c] = rotation[c, 0] * node_axes[i, k, 0] + rotation[c, 1] * node_axes[i, k, 1] \
+                    + rotation[c, 2] * node_axes[i, k, 2]
+        _frame(r[0, 0], r[0, 1], r[0, 2], out[i])
+        # keep the turned second axis (the first's frame would pick another): project it
+        # off the first and normalise, the third is their cross product
+        ax = out[i, 0]
+        dot = r[1, 0] * ax[0] + r[1, 1] * ax[1] + r[1, 2] * ax[2]
+        ux, uy, uz = r[1, 0] - dot * ax[0], r[1, 1] - dot * ax[1], r[1, 2] - dot * ax[2]
+        length = np.sqrt(ux * ux + uy * uy + uz * uz)
+        if length > 0.5:
+            ux, uy, uz = ux / length, uy / length, uz / length
+            out[i, 1, 0], out[i, 1, 1], out[i, 1, 2] = ux, uy, uz
+            out[i, 2, 0] = ax[1] * uz - ax[2] * uy
+            out[i, 2, 1] = ax[2] * ux - ax[0] * uz
+            out[i, 2, 2] = ax[0] * uy - ax[1] * ux
+    return out
+
+
+@numba.njit(cache=True)
+def fit(tri_ordered: np.ndarray, node_axes: np.ndarray, left: np.ndarray, first: np.ndarray,
+        last: np.ndarray):
+    """Bounds of every node on these triangles (tree order): ``(box (N, 6), slab (N, 6))``,
+    the axis-aligned box ``lo x, lo y, lo z, hi x, hi y, hi z`` and the extents along the
+    node's axes, in the same layout; both widened by :data:`_SLACK`."""
+    n_nodes = first.shape[0]
+    n_tri = tri_ordered.shape[0]
+    scale = 1.0
+    for j in range(n_tri):
+        for c in range(3):
+            for k in range(3):
+                scale = max(scale, abs(tri_ordered[j, c, k]))
+    slack = _SLACK * scale
+    box = np.empty((n_nodes, 6))
+    slab = np.empty((n_nodes, 6))
+    for i in range(n_nodes - 1, -1, -1):
+        child = left[i]
+        if child < 0:
+            for k in range(3):
+                box[i, k], box[i, 3 + k] = np.inf, -np.inf
+            for j in range(first[i], last[i]):
+                for c in range(3):
+                    for k in range(3):
+                        box[i, k] = min(box[i, k], tri_ordered[j, c, k])
+                        box[i, 3 + k] = max(box[i, 3 + k], tri_ordered[j, c, k])
+        else:   # children come after their parent: already done
+            for k in range(3):
+                box[i, k] = min(box[child, k], box[child + 1, k])
+                box[i, 3 + k] = max(box[child, 3 + k], box[child + 1, 3 + k])
+        r = node_axes[i]
+        for k in range(3):
+            lo, hi = np.inf, -np.inf
+            for j in range(first[i], last[i]):
+                for c in range(3):
+                    s = r[k, 0] * tri_ordered[j, c, 0] + r[k, 1] * tri_ordered[j, c, 1] \
+                        + r[k, 2] * tri_ordered[j, c, 2]
+                    lo, hi = min(lo, s), max(hi, s)
+            slab[i, k], slab[i, 3 + k] = lo - slack, hi + slack
+    for i in range(n_nodes):
+        for k in range(3):
+            box[i, k] -= slack
+            box[i, 3 + k] += slack
+    return box, slab
+
+
+@numba.njit(inline="always")
+def _tri_d2(px, py, pz, tri, j):
+    """Squared distance from (px, py, pz) to triangle ``tri[j]`` (float64; degenerate
+    triangles need no special case)."""
+    ax, ay, az = tri[j, 0, 0], tri[j, 0, 1], tri[j, 0, 2]
+    bx, by, bz = tri[j, 1, 0] - ax, tri[j, 1, 1] - ay, tri[j, 1, 2] - az
+    cx, cy, cz = tri[j, 2, 0] - ax, tri[j, 2, 1] - ay, tri[j, 2, 2] - az
+    wx, wy, wz = px - ax, py - ay, pz - az
+    d00 = bx * bx + by * by + bz * bz
+    d01 = bx * cx + by * cy + bz * cz
+    d11 = cx * cx + cy * cy + cz * cz
+    d20 = wx * bx + wy * by + wz * bz
+    d21 = wx * cx + wy * cy + wz * cz
+    v = d11 * d20 - d01 * d21
+    w = d00 * d21 - d01 * d20
+    u = (d00 * d11 - d01 * d01) - v - w
+    if v > 0.0 and w > 0.0 and u > 0.0:   # the projection is inside: the plane's distance
+        nx, ny, nz = by * cz - bz * cy, bz * cx - bx * cz, bx * cy - by * cx
+        h = wx * nx + wy * ny + wz * nz
+        return h * h / (nx * nx + ny * ny + nz * nz)
+    best = _seg_d2(wx, wy, wz, bx, by, bz, d00, d20)
+    best = min(best, _seg_d2(wx, wy, wz, cx, cy, cz, d11, d21))
+    ex, ey, ez = cx - bx, cy - by, cz - bz
+    qx, qy, qz = wx - bx, wy - by, wz - bz
+    return min(best, _seg_d2(qx, qy, qz, ex, ey, ez, ex * ex + ey * ey + ez * ez,
+                             qx * ex + qy * ey + qz * ez))
+
+
+@numba.njit(inline="always")
+def _seg_d2(wx, wy, wz, ex, ey, ez, ee, we):
+    """Squared distance from offset w (point minus segment start) to the segment along e."""
+    t = 0.0
+    if ee > 0.0:
+        t = min(max(we / ee, 0.0), 1.0)
+    dx, dy, dz = wx - t * ex, wy - t * ey, wz - t * ez
+    return dx * dx + dy * dy + dz * dz
+
+
+@numba.njit(inline="always")
+def _bound(px, py, pz, box, slab, node_axes, i):
+    """Squared lower bound of the distance from the point to node ``i``'s triangles."""
+    d = 0.0
+    g = max(box[i, 0] - px, px - box[i, 3])
+    if g > 0.0:
+        d += g * g
+    g = max(box[i, 1] - py, py - box[i, 4])
+    if g > 0.0:
+        d += g * g
+    g = max(box[i, 2] - pz, pz - box[i, 5])
+    if g > 0.0:
+        d += g * g
+    e = 0.0
+    for k in range(3):
+        s = node_axes[i, k, 0] * px + node_axes[i, k, 1] * py + node_axes[i, k, 2] * pz
+        g = max(slab[i, k] - s, s - slab[i, 3 + k])
+        if g > 0.0:
+            e += g * g
+    return max(d, e)
+
+
+@numba.njit(cache=True)
+def query(points: np.ndarray, visit: np.ndarray, tri_ordered: np.ndarray, order: np.ndarray,
+          node_axes: np.ndarray, box: np.ndarray, slab: np.ndarray, left: np.ndarray,
+          first: np.ndarray, last: np.ndarray) -> np.ndarray:
+    """(N,) int64: the face (an index of ``order``'s values) closest to each point.
+
+    ``points`` (N, 3) float64, answered in the order ``visit`` (a permutation of N)."""
+    n = points.shape[0]
+    out = np.empty(n, np.int64)
+    stack = np.empty(_STACK, np.int64)
+    stack_d = np.empty(_STACK)
+    prev = 0
+    for q in range(n):
+        i = visit[q]
+        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+        best_j = prev
+        best = _tri_d2(px, py, pz, tri_ordered, prev)
+        if not best < np.inf:   # a triangle with a non-finite corner cannot be the start
+            best = np.inf
+        stack[0], stack_d[0] = 0, 0.0
+        sp = 1
+        while sp > 0:
+            sp -= 1
+            if stack_d[sp] > best:
+                continue
+            node = stack[sp]
+            child = left[node]
+            if child < 0:
+                for j in range(first[node], last[node]):
+                    d = _tri_d2(px, py, pz, tri_ordered, j)
+                    if d < best or (d == best and order[j] < order[best_j]):
+                        best, best_j = d, j
+                continue
+            d_a = _bound(px, py, pz, box, slab, node_axes, child)
+            d_b = _bound(px, py, pz, box, slab, node_axes, child + 1)
+            near, far, d_near, d_far = child, child + 1, d_a, d_b
+            if d_b < d_a:
+                near, far, d_near, d_far = child + 1, child, d_b, d_a
+            if d_far <= best:   # pushed first: popped after the nearer one
+                stack[sp], stack_d[sp] = far, d_far
+                sp += 1
+            if d_near <= best:
+                stack[sp], stack_d[sp] = near, d_near
+                sp += 1
+        out[i] = order[best_j]
+        prev = best_j
+    return out
+
+
+@dataclass(frozen=True)
+class TreeShape:
+    """What a :class:`TriangleTree` keeps of a mesh's shape: its faces, the hierarchy (which
+    triangles each node holds, :func:`build`) and the node axes (:func:`axes`). A moved
+    copy of the mesh (same faces) shares it: :meth:`TriangleTree.on`. ~3.5 MB at 55k faces."""
+
+    faces: np.ndarray   # (F, 3) int64
+    left: np.ndarray    # (N,) int64
+    first: np.ndarray   # (N,) int64
+    last: np.ndarray    # (N,) int64
+    order: np.ndarray   # (F,) int64
+    axes: np.ndarray    # (N, 3, 3) float64
+
+    @classmethod
+    def of(cls, vertices, faces) -> "TreeShape":
+        """The shape of the mesh ``vertices`` ((V, 3) float), ``faces`` ((F, 3) int, F >= 1)."""
+        vertices, faces = _mesh(vertices, faces)
+        tri = np.ascontiguousarray(vertices[faces])
+        left, first, last, order = build(tri)
+        return cls(faces, left, first, last, order, axes(np.ascontiguousarray(tri[order]), first, last))
+
+    def turned(self, rotation) -> "TreeShape":
+        """The shape of a copy turned by ``rotation`` ((3, 3): a direction ``d`` becomes
+        ``rotation @ d``): the node axes turned and made orthonormal (:func:`turn`)."""
+        rotation = np.asarray(rotation, dtype=np.float64)
+        if rotation.shape != (3, 3) or not np.isfinite(rotation).all():
+            raise ValueError(f"rotation must be a finite (3, 3) array, got shape {rotation.shape}")
+        return dataclasses.replace(self, axes=turn(self.axes, rotation))
+
+
+def _mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
+        raise ValueError(f"TriangleTree needs (F, 3) faces with F >= 1, got {faces.shape}")
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.min() < 0 or faces.max() >= len(vertices):
+        raise ValueError(f"TriangleTree needs (V, 3) vertices that the faces index, got "
+                         f"{vertices.shape} for face indices up to {faces.max()}")
+    return vertices, faces
+
+
+class TriangleTree:
+    """Exact closest-triangle queries on one triangle mesh, for many points.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float
+    faces : (F, 3) int, F >= 1
+        Indices into ``vertices``.
+
+    The hierarchy is built on these vertices; a copy of the mesh moved by a similarity
+    transform (same faces) reuses it for a fraction of a build: :meth:`moved`, or
+    :meth:`on` with a kept :attr:`shape`.
+
+    Examples
+    --------
+    >>> import trimesh
+    >>> box = trimesh.creation.box(extents=(2, 2, 2))
+    >>> tree = TriangleTree(box.vertices, box.faces)
+    >>> face = tree.closest_faces([[0.0, 0.0, 3.0]])
+    >>> bool(box.face_normals[face[0]][2] == 1.0)
+    True
+    """
+
+    def __init__(self, vertices, faces):
+        self._fit(TreeShape.of(vertices, faces), vertices)
+
+    @classmethod
+    def on(cls, shape: TreeShape, vertices, rotation=None) -> "TriangleTree":
+        """The tree of ``shape``'s faces on ``vertices``, a moved copy of its mesh.
+
+        Parameters
+        ----------
+        shape : TreeShape
+            Of the mesh before the move (:attr:`shape` of its tree, or :meth:`TreeShape.of`).
+        vertices : (V, 3) float
+            The copy's vertices (same faces).
+        rotation : (3, 3) float or None
+            The rotation of the move (a direction ``d`` of the mesh is ``rotation @ d`` in
+            the copy; None: not turned). It only orients the node boxes: the bounds are
+            recomputed from ``vertices``, so the answers are exact whatever it is, and as
+            fast as a new build's when it is the move's (any scale and translation).
+        """
+        tree = cls.__new__(cls)
+        tree._fit(shape if rotation is None else shape.turned(rotation), vertices)
+        return tree
+
+    def moved(self, vertices, rotation) -> "TriangleTree":
+        """:meth:`on` this tree's shape: the tree of the copy with ``vertices``."""
+        return TriangleTree.on(self.shape, vertices, rotation)
+
+    def _fit(self, shape: TreeShape, vertices) -> None:
+        vertices, _ = _mesh(vertices, shape.faces)
+        #: The faces, hierarchy and node axes (shared by moved copies).
+        self.shape = shape
+        self._triangles = np.ascontiguousarray(vertices[shape.faces[shape.order]])
+        self._box, self._slab = fit(self._triangles, shape.axes, shape.left, shape.first, shape.last)
+
+    @property
+    def n_faces(self) -> int:
+        return len(self.shape.faces)
+
+    def closest_faces(self, points) -> np.ndarray:
+        """(N,) int64: the index of the face nearest to each of ``points`` ((N, 3) float).
+
+        Exact in float64 (the least squared distance over all faces; ties to the lowest
+        index)."""
+        from hoprep.geometry.sdf import _morton_order   # one Morton order for the package
+
+        pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        if len(pts) == 0:
+            return np.zeros(0, np.int64)
+        sh = self.shape
+        return query(pts, _morton_order(np.ascontiguousarray(pts.T)), self._triangles,
+                     sh.order, sh.axes, self._box, self._slab, sh.left, sh.first, sh.last)

@@ -1,0 +1,119 @@
+"""The exact closest-triangle tree (hoprep.geometry._bvh): against brute force, on moved
+copies, in MeshDistance."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from hoprep.errors import InputError
+from hoprep.geometry import TriangleTree
+from hoprep.geometry._triangle import TriangleTable
+from hoprep.geometry.sdf import MeshDistance
+
+
+def _brute_d2(vertices, faces, points):
+    """(N, F) squared distances of every point to every face (the float64 step's formula)."""
+    table = TriangleTable(np.asarray(vertices, float), np.asarray(faces, np.int64))
+    out = np.empty((len(points), len(faces)))
+    for i, p in enumerate(np.asarray(points, float)):
+        offset = table.closest(np.repeat(p[:, None], len(faces), axis=1), np.arange(len(faces)))[2]
+        out[i] = (offset ** 2).sum(axis=0)
+    return out
+
+
+def _rotation(seed):
+    q, _ = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))
+    return q * np.sign(np.linalg.det(q))
+
+
+@pytest.fixture(scope="module")
+def blob():
+    """A bumpy closed surface (1,280 faces) and points near it, far from it and inside."""
+    sphere = trimesh.creation.icosphere(3)
+    v = np.asarray(sphere.vertices)
+    v = v * (1 + 0.2 * np.sin(3 * v[:, :1]) * np.cos(2 * v[:, 1:2]))
+    rng = np.random.default_rng(0)
+    near = v[rng.integers(len(v), size=300)] + rng.normal(0, 0.05, (300, 3))
+    far = rng.uniform(-4, 4, (200, 3))
+    return v, np.asarray(sphere.faces), np.concatenate([near, far, 0.3 * far[:50] / 4])
+
+
+def test_closest_faces_are_the_least_squared_distance(blob):
+    v, f, pts = blob
+    face = TriangleTree(v, f).closest_faces(pts)
+    d2 = _brute_d2(v, f, pts)
+    picked = d2[np.arange(len(pts)), face]
+    np.testing.assert_allclose(picked, d2.min(axis=1), rtol=1e-14, atol=1e-15)
+
+
+def test_triangle_soup_with_degenerate_and_far_apart_faces():
+    rng = np.random.default_rng(3)
+    v = rng.uniform(-1, 1, (90, 3))
+    v[10] = v[11]                      # a zero-length edge
+    v[20:23] = v[20] + [[0, 0, 0], [1e-3, 0, 0], [2e-3, 0, 0]]   # a zero-area sliver
+    f = rng.permutation(90).reshape(30, 3)
+    f[0] = (10, 11, 12)
+    f[1] = (20, 21, 22)
+    pts = rng.uniform(-2, 2, (400, 3))
+    face = TriangleTree(v, f).closest_faces(pts)
+    d2 = _brute_d2(v, f, pts)
+    np.testing.assert_allclose(d2[np.arange(len(pts)), face], d2.min(axis=1), rtol=1e-14, atol=1e-15)
+
+
+def test_ties_go_to_the_lowest_face_index():
+    # integer coordinates: every squared distance below is exact, so the ties are exact
+    box = trimesh.creation.box(extents=(2, 2, 2))
+    v, f = np.round(box.vertices), np.asarray(box.faces)
+    corner = np.array([2.0, 2.0, 2.0])             # nearest feature: vertex (1, 1, 1)
+    at_corner = np.flatnonzero((v[f] == 1).all(axis=2).any(axis=1))
+    assert len(at_corner) > 1
+    assert TriangleTree(v, f).closest_faces([corner])[0] == at_corner.min()
+
+
+def test_a_moved_copy_answers_as_its_own_tree(blob):
+    v, f, pts = blob
+    rot = _rotation(1)
+    moved_v, moved_p = 0.37 * v @ rot.T + [0.2, -1.0, 3.0], 0.37 * pts @ rot.T + [0.2, -1.0, 3.0]
+    tree = TriangleTree(v, f)
+    d2 = _brute_d2(moved_v, f, moved_p).min(axis=1)
+    for r in (rot, np.eye(3), _rotation(7)):   # the move's rotation, or any other: still exact
+        face = tree.moved(moved_v, r).closest_faces(moved_p)
+        picked = _brute_d2(moved_v, f, moved_p)[np.arange(len(pts)), face]
+        np.testing.assert_allclose(picked, d2, rtol=1e-14, atol=1e-15)
+
+
+def test_a_float32_pose_rotation_is_made_orthonormal(blob):
+    v, f, pts = blob
+    rot = _rotation(2).astype(np.float32) * np.float32(1 + 1e-3)   # not a rotation: axes 0.1% long
+    moved_v, moved_p = v @ rot.T.astype(float), pts @ rot.T.astype(float)
+    face = TriangleTree(v, f).moved(moved_v, rot).closest_faces(moved_p)
+    d2 = _brute_d2(moved_v, f, moved_p)
+    np.testing.assert_allclose(d2[np.arange(len(pts)), face], d2.min(axis=1), rtol=1e-14, atol=1e-15)
+
+
+def test_bad_input_is_refused():
+    with pytest.raises(ValueError, match="F >= 1"):
+        TriangleTree(np.zeros((3, 3)), np.zeros((0, 3), int))
+    tree = TriangleTree(np.eye(3), [[0, 1, 2]])
+    with pytest.raises(ValueError, match="rotation"):
+        tree.moved(np.eye(3), np.eye(2))
+    assert tree.closest_faces(np.zeros((0, 3))).shape == (0,)
+    box = trimesh.creation.box()
+    with pytest.raises(InputError, match="closest_triangles has 1 faces"):
+        MeshDistance(box.vertices, box.faces, closest_triangles=tree)
+
+
+def test_mesh_distance_with_the_tree_is_the_exact_box_distance():
+    box = trimesh.creation.box(extents=(2, 2, 2))
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(-3, 3, (2000, 3))
+    exact = np.linalg.norm(np.maximum(np.abs(pts) - 1, 0), axis=1)
+    inside = (np.abs(pts) < 1).all(axis=1)
+    exact[inside] = -(1 - np.abs(pts[inside])).min(axis=1)
+    with_tree = MeshDistance(box.vertices, box.faces,
+                             closest_triangles=TriangleTree(box.vertices, box.faces))
+    res = with_tree.signed_distance(pts)
+    np.testing.assert_allclose(res.distance, exact, atol=1e-14)
+    plain = MeshDistance(box.vertices, box.faces).signed_distance(pts)
+    assert np.abs(plain.distance - res.distance).max() < 1e-7
+    assert res.method == plain.method == "pseudonormal"
