@@ -117,3 +117,20 @@ def test_mesh_distance_with_the_tree_is_the_exact_box_distance():
     plain = MeshDistance(box.vertices, box.faces).signed_distance(pts)
     assert np.abs(plain.distance - res.distance).max() < 1e-7
     assert res.method == plain.method == "pseudonormal"
+
+
+def test_every_node_bound_holds_its_triangles():
+    # inner nodes above _EXACT_FIT triangles take their extents from their children's bounds
+    sphere = trimesh.creation.icosphere(5)                     # 20,480 faces: 10 levels
+    rot = _rotation(4)
+    v = np.asarray(sphere.vertices) * [1.0, 0.6, 0.3] @ rot.T
+    tree = TriangleTree(np.asarray(sphere.vertices), sphere.faces).moved(v, rot)
+    shape, tri = tree.shape, tree._triangles
+    big = 0
+    for i in range(len(shape.left)):
+        corners = tri[shape.first[i]:shape.last[i]].reshape(-1, 3)
+        assert (corners >= tree._box[i, :3]).all() and (corners <= tree._box[i, 3:]).all()
+        along = corners @ shape.axes[i].T
+        assert (along >= tree._slab[i, :3]).all() and (along <= tree._slab[i, 3:]).all(), i
+        big += shape.last[i] - shape.first[i] > 256
+    assert big > 10

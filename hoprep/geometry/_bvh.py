@@ -43,6 +43,9 @@ __all__ = ["TreeShape", "TriangleTree", "axes", "build", "fit", "query", "turn"]
 _LEAF = 4
 #: Node bounds are widened by this fraction of the mesh's largest coordinate (plus 1).
 _SLACK = 1e-12
+#: Nodes of at most this many triangles get their own extents from their triangles'
+#: corners; larger ones from their children's bounds (:func:`fit`).
+_EXACT_FIT = 256
 # Deepest stack a query can need: the tree's depth is at most ~log2(F / _LEAF) + 1 with
 # median splits; 128 levels is far beyond any mesh that fits in memory.
 _STACK = 128
@@ -194,7 +197,15 @@ def fit(tri_ordered: np.ndarray, node_axes: np.ndarray, left: np.ndarray, first:
         last: np.ndarray):
     """Bounds of every node on these triangles (tree order): ``(box (N, 6), slab (N, 6))``,
     the axis-aligned box ``lo x, lo y, lo z, hi x, hi y, hi z`` and the extents along the
-    node's axes, in the same layout; both widened by :data:`_SLACK`."""
+    node's axes, in the same layout; both widened by :data:`_SLACK`.
+
+    A node's box is its triangles' (a leaf's from their corners, an inner node's the union of
+    its children's). Its extents along its own axes come from its triangles' corners when it
+    holds at most :data:`_EXACT_FIT` triangles; a larger node takes the widest of its
+    children's ranges along each axis, each child's the tighter of what its box and its own
+    extents allow (a linear function's range over a box is one sum). Exact extents for every
+    node would cost a pass over all triangles per level of the tree, most of the fit, and the
+    queries did not measurably gain from the tighter bounds of the large nodes."""
     n_nodes = first.shape[0]
     n_tri = tri_ordered.shape[0]
     scale = 1.0
@@ -205,28 +216,58 @@ def fit(tri_ordered: np.ndarray, node_axes: np.ndarray, left: np.ndarray, first:
     slack = _SLACK * scale
     box = np.empty((n_nodes, 6))
     slab = np.empty((n_nodes, 6))
-    for i in range(n_nodes - 1, -1, -1):
+    for i in range(n_nodes - 1, -1, -1):   # children come after their parent
         child = left[i]
+        r = node_axes[i]
         if child < 0:
             for k in range(3):
                 box[i, k], box[i, 3 + k] = np.inf, -np.inf
+                slab[i, k], slab[i, 3 + k] = np.inf, -np.inf
             for j in range(first[i], last[i]):
                 for c in range(3):
+                    x, y, z = tri_ordered[j, c, 0], tri_ordered[j, c, 1], tri_ordered[j, c, 2]
+                    box[i, 0], box[i, 3] = min(box[i, 0], x), max(box[i, 3], x)
+                    box[i, 1], box[i, 4] = min(box[i, 1], y), max(box[i, 4], y)
+                    box[i, 2], box[i, 5] = min(box[i, 2], z), max(box[i, 5], z)
                     for k in range(3):
-                        box[i, k] = min(box[i, k], tri_ordered[j, c, k])
-                        box[i, 3 + k] = max(box[i, 3 + k], tri_ordered[j, c, k])
-        else:   # children come after their parent: already done
+                        s = r[k, 0] * x + r[k, 1] * y + r[k, 2] * z
+                        slab[i, k], slab[i, 3 + k] = min(slab[i, k], s), max(slab[i, 3 + k], s)
             for k in range(3):
-                box[i, k] = min(box[child, k], box[child + 1, k])
-                box[i, 3 + k] = max(box[child, 3 + k], box[child + 1, 3 + k])
-        r = node_axes[i]
+                slab[i, k] -= slack
+                slab[i, 3 + k] += slack
+            continue
+        for k in range(3):
+            box[i, k] = min(box[child, k], box[child + 1, k])
+            box[i, 3 + k] = max(box[child, 3 + k], box[child + 1, 3 + k])
+        if last[i] - first[i] <= _EXACT_FIT:
+            for k in range(3):
+                lo, hi = np.inf, -np.inf
+                for j in range(first[i], last[i]):
+                    for c in range(3):
+                        s = r[k, 0] * tri_ordered[j, c, 0] + r[k, 1] * tri_ordered[j, c, 1] \
+                            + r[k, 2] * tri_ordered[j, c, 2]
+                        lo, hi = min(lo, s), max(hi, s)
+                slab[i, k], slab[i, 3 + k] = lo - slack, hi + slack
+            continue
         for k in range(3):
             lo, hi = np.inf, -np.inf
-            for j in range(first[i], last[i]):
-                for c in range(3):
-                    s = r[k, 0] * tri_ordered[j, c, 0] + r[k, 1] * tri_ordered[j, c, 1] \
-                        + r[k, 2] * tri_ordered[j, c, 2]
-                    lo, hi = min(lo, s), max(hi, s)
+            for ch in (child, child + 1):
+                # the range of r[k] . x over the child's box (exact corners, no slack yet)
+                box_lo = box_hi = 0.0
+                for m in range(3):
+                    a, b = r[k, m] * box[ch, m], r[k, m] * box[ch, 3 + m]
+                    box_lo += min(a, b)
+                    box_hi += max(a, b)
+                # ... and over the child's own box (its extents along its axes)
+                own_lo = own_hi = 0.0
+                for m in range(3):
+                    w = r[k, 0] * node_axes[ch, m, 0] + r[k, 1] * node_axes[ch, m, 1] \
+                        + r[k, 2] * node_axes[ch, m, 2]
+                    a, b = w * slab[ch, m], w * slab[ch, 3 + m]
+                    own_lo += min(a, b)
+                    own_hi += max(a, b)
+                lo = min(lo, max(box_lo, own_lo))
+                hi = max(hi, min(box_hi, own_hi))
             slab[i, k], slab[i, 3 + k] = lo - slack, hi + slack
     for i in range(n_nodes):
         for k in range(3):
