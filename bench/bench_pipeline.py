@@ -118,6 +118,7 @@ def _fresh_task(root: Path, mano: Path, out: Path, n: int, per_object: bool = Tr
 
     task_module._DATASETS.clear()
     task_module._OBJECTS.clear()
+    task_module._WARM.clear()
     opts = BuildOptions("obman", str(root), "train", str(out), mano_root=str(mano),
                         sampling=SamplingOptions(num_samples=n))
     return task_module.PairTask(opts, per_object=per_object), \
@@ -184,6 +185,8 @@ def _run_interleaved(root: Path, mano: Path, outs: dict[bool, Path], n: int):
     tasks = {}
     for p in (False, True):
         tasks[p], ids = _fresh_task(root, mano, outs[p], n, p)
+    for task in tasks.values():
+        task.warm_up()   # as a one-worker run does before its first pair
     wall, outcomes = {False: 0.0, True: 0.0}, {False: [], True: []}
     for k, sid in enumerate(ids):
         for p in ((False, True) if k % 2 == 0 else (True, False)):

@@ -15,6 +15,12 @@ The runner knows nothing of geometry. A *task* is a picklable object with two me
     order, so that its in-memory caches hit and no two workers build the same input at once;
     a Dask cluster gets one task per group.
     Results and files do not depend on the grouping or the order.
+``task.warm_up()`` (optional)
+    loads what every process needs before its first id (models, compiled kernels), so that
+    no id's timings carry a process's start-up: each worker of a local pool calls it once at
+    its start, a local run once before its first id, a Dask worker before each group (the
+    task's to make a repeat cheap). An exception in it is ignored: the ids then meet the
+    same problem and each reports it as its own failure.
 
 Worker processes of a local pool are each confined to their share of the cores this
 process may use (:func:`confine_worker`): the native libraries of the geometry stages
@@ -165,6 +171,17 @@ def select_shard(ids: Iterable[str], shard: tuple[int, int] | None) -> list[str]
     _check_shard(shard)
     k, n = shard
     return ids[k::n]
+
+
+def _warm_up(task: Task) -> None:
+    """``task.warm_up()`` if the task has one (module docstring); its errors are the ids'."""
+    warm = getattr(task, "warm_up", None)
+    if warm is None:
+        return
+    try:
+        warm()
+    except Exception as exc:  # noqa: BLE001 - the ids report their own errors
+        log.debug("warm-up failed, left to the ids: %s: %s", type(exc).__name__, exc)
 
 
 def _run_one(task: Task, id: str) -> Outcome:
@@ -359,6 +376,8 @@ def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[
         if scheduler is not None:
             _run_dask(task, groups, scheduler, collect)
         elif workers == 1 or len(todo) <= 1:
+            if todo:
+                _warm_up(task)
             for i in (i for g in groups for i in g):
                 collect(_run_one(task, i))
         else:
@@ -440,14 +459,16 @@ _INSTALLED: list = []  # the task of this worker process (set by the pool's init
 
 
 def _install_task(task: Task, slots, workers: int, cores: Sequence[int]) -> None:
-    """The pool's initializer: keep the task and confine the worker to its cores (its index
-    taken from the shared counter ``slots``; no cores: a platform without CPU affinity)."""
+    """The pool's initializer: keep the task, confine the worker to its cores (its index
+    taken from the shared counter ``slots``; no cores: a platform without CPU affinity), then
+    the task's warm-up (on those cores)."""
     _INSTALLED[:] = [task]
     if cores:
         with slots.get_lock():
             index = slots.value
             slots.value += 1
         confine_worker(worker_cores(index, workers, cores))
+    _warm_up(task)
 
 
 def _run_installed(ids: list[str]) -> list[Outcome]:
@@ -494,6 +515,13 @@ def _run_group(task: Task, ids: list[str]) -> list[Outcome]:
     return [_run_one(task, i) for i in ids]
 
 
+def _run_warm_group(task: Task, ids: list[str]) -> list[Outcome]:
+    """One group in a Dask worker, after the task's warm-up (a repeat is the task's to make
+    cheap: a Dask worker runs many groups)."""
+    _warm_up(task)
+    return _run_group(task, ids)
+
+
 def _run_dask(task: Task, groups: list[list[str]], scheduler: str,
               collect: Callable[[Outcome], None]) -> None:
     try:
@@ -505,7 +533,7 @@ def _run_dask(task: Task, groups: list[list[str]], scheduler: str,
             return
         # Ship the task once to every worker instead of once per id; a group runs in one worker.
         task_f = client.scatter(task, broadcast=True, hash=False)
-        futures = client.map(_run_group, [task_f] * len(groups), groups, pure=False)
+        futures = client.map(_run_warm_group, [task_f] * len(groups), groups, pure=False)
         for fut in as_completed(futures):
             for out in fut.result():
                 collect(out)

@@ -289,3 +289,26 @@ def test_the_cache_folder_is_not_rescanned_on_every_write(tmp_path, monkeypatch)
     cache.max_bytes = 1
     cache.handle(_Pose(np.eye(4)), {}).clean(v, faces[5])
     assert len(scans) == 2 and disk_usage(tmp_path)["entries"] == 0
+
+
+def test_warm_up_loads_a_worker_once_and_changes_no_file(reused, mano_root, tmp_path):
+    ids = open_dataset("obman", reused, "train", mano_root=mano_root).ids()[:2]
+    outs = {}
+    for warm in (False, True):
+        task_module._DATASETS.clear()
+        task_module._WARM.clear()
+        opts = BuildOptions("obman", str(reused), "train", str(tmp_path / str(warm)),
+                            mano_root=str(mano_root), sampling=SamplingOptions(num_samples=500),
+                            checks=CHECKS)
+        task = PairTask(opts)
+        if warm:
+            task.warm_up()
+            assert opts in task_module._WARM and task_module._DATASETS   # adapter opened
+            task.warm_up()                                                # a no-op now
+        outs[warm] = [task(i) for i in ids]
+    for a, b in zip(outs[False], outs[True]):
+        assert a.status == b.status == "ok"
+        for mesh in ("hand", "obj", "norm"):
+            za = np.load(pair_paths(_sdf_root(tmp_path / "False"), a.id)[mesh])
+            zb = np.load(pair_paths(_sdf_root(tmp_path / "True"), a.id)[mesh])
+            assert all(np.array_equal(za[k], zb[k]) for k in za.files)

@@ -306,3 +306,44 @@ def test_dask_runs_a_group_as_one_task(tmp_path):
     threads = {o.id: o.info["thread"] for o in summ.outcomes}
     for group in ThreadGrouped(tmp_path).order(sorted(ids), False):
         assert len({threads[i] for i in group}) == 1   # one task: one worker thread
+
+
+_WARMED: list = []   # (pid) of each warm-up in this process
+
+
+class WarmTask(FileTask):
+    """Records its warm-ups; each id reports how many warm-ups its process had before it."""
+
+    def __init__(self, out, fail: bool = False):
+        super().__init__(out)
+        self.fail = fail
+
+    def warm_up(self):
+        import os
+        _WARMED.append(os.getpid())
+        if self.fail:
+            raise RuntimeError("no model here")
+
+    def __call__(self, id):
+        import os
+        out = FileTask.__call__(self, id)
+        out.info.update(pid=os.getpid(), warmed=_WARMED.count(os.getpid()))
+        return out
+
+
+def test_each_worker_warms_up_once_before_its_first_id(tmp_path):
+    _WARMED.clear()
+    ids = [i for i in IDS if not i.endswith(("3", "7"))]
+    serial = run_tasks(WarmTask(tmp_path / "one"), ids, progress=False)
+    assert _WARMED == [__import__("os").getpid()]   # once, before the first id, here
+    assert {o.info["warmed"] for o in serial.outcomes} == {1}
+    pool = run_tasks(WarmTask(tmp_path / "two"), ids, workers=2, progress=False)
+    assert {o.info["warmed"] for o in pool.outcomes} == {1}   # in each worker, before its ids
+    assert len({o.info["pid"] for o in pool.outcomes} - {__import__("os").getpid()}) >= 1
+    assert len(_WARMED) == 1                                  # not again in this process
+
+
+def test_a_failing_warm_up_is_left_to_the_ids(tmp_path):
+    summ = run_tasks(WarmTask(tmp_path, fail=True), IDS, workers=2, progress=False)
+    ref = run_tasks(FileTask(tmp_path / "ref"), IDS, progress=False)
+    assert summ.counts == ref.counts   # the ids ran: the warm-up's error stopped nothing

@@ -30,6 +30,8 @@ Modules:
   and :class:`TriangleTable` (exact closest points on given triangles).
 - :class:`TriangleTree`, :class:`TreeShape` (module ``_bvh``): exact float64 closest
   triangles, a hierarchy that moved copies of a mesh reuse.
+- :mod:`hoprep.geometry.warm`: :func:`load_kernels` (a worker's compiled kernels loaded
+  before its first pair).
 - :mod:`hoprep.geometry.double_sided`: :func:`staged_double_sided_test` (closed meshes: a
   coarse pass decides where it cannot change the decision).
 - :mod:`hoprep.geometry.similarity`: :func:`model_frame` (an object in its own rest frame,
@@ -48,6 +50,7 @@ _WHERE = {
     **dict.fromkeys(["as_mesh", "as_points", "bounds", "face_normals"], "_arrays"),
     "TriangleTable": "_triangle",
     **dict.fromkeys(["TreeShape", "TriangleTree"], "_bvh"),
+    "load_kernels": "warm",
     **dict.fromkeys(["check_arrays", "obj_bytes", "read_mesh", "read_obj", "write_obj"],
                    "meshio"),
     **dict.fromkeys(["RayHits", "RayScene"], "raycast"),

@@ -41,6 +41,8 @@ from hoprep.store import (SAMPLE_KEYS, check_samples, pair_paths, read_norm_file
 _DATASETS: dict[tuple, Any] = {}
 # The per-object cache front of each worker process (hoprep.pipeline.object_cache).
 _OBJECTS: dict[tuple, ObjectCache] = {}
+# The options of the tasks this process has warmed up (PairTask.warm_up).
+_WARM: set = set()
 
 
 class PairTask:
@@ -54,6 +56,22 @@ class PairTask:
     def __init__(self, opts: BuildOptions, per_object: bool = True):
         self.opts = opts
         self.per_object = per_object
+
+    def warm_up(self) -> None:
+        """What every worker loads before its first pair (:mod:`hoprep.runner` calls it once
+        per worker): the geometry's compiled kernels, the mesh-check libraries, the dataset
+        adapter and the right hand's part labels, so that a worker's first pair is timed as a
+        pair (its start-up went into that pair's ``read`` and ``distance``). Cheap when
+        repeated (a Dask worker calls it before each group)."""
+        if self.opts in _WARM:
+            return
+        from hoprep.geometry import checks  # noqa: F401 - pymeshlab and Embree, imported once
+        from hoprep.geometry.warm import load_kernels
+
+        load_kernels()
+        self.dataset()
+        stages.hand_part_labels(self.opts.mano_root, "right")
+        _WARM.add(self.opts)
 
     def dataset(self):
         o = self.opts
