@@ -243,6 +243,56 @@ def _compare(out_a: Path, out_b: Path, ids: list[str]) -> dict[str, float]:
             "signs": signs, "labels": labels, "files": files}
 
 
+def _exactness(root: Path, mano: Path, out_a: Path, out_b: Path, ids: list[str], n: int
+               ) -> dict[str, float]:
+    """For the distances the two paths wrote more than 1e-7 plus one float32 step apart: the
+    exact distance there (the least over all triangles of the float64 closest-point formula,
+    at the pair's float64 sample points, regenerated with the run's seeds) and how far each
+    path's stored value is from it: ``{"count", "previous", "per_object"}`` (max abs)."""
+    from hoprep.geometry._triangle import TriangleTable
+    from hoprep.pipeline import stages
+    from hoprep.pipeline.config import output_paths
+    from hoprep.seeding import rng_for
+    from hoprep.store import pair_paths
+
+    roots = [output_paths(o, "train", "obman")["sdf_root"] for o in (out_a, out_b)]
+    found = {"count": 0, "previous": 0.0, "per_object": 0.0}
+    task = None
+    for sid in ids:
+        files = [pair_paths(r, sid) for r in roots]
+        if not all(f["hand"].is_file() for f in files):
+            continue
+        far = []   # (mesh file, key, row)
+        for mesh in ("hand", "obj"):
+            za, zb = np.load(files[0][mesh]), np.load(files[1][mesh])
+            for key in ("pos", "neg", "pos_other", "neg_other"):
+                a, b = za[key][:, -1], zb[key][:, -1]
+                past = np.abs(a.astype(np.float64) - b) - np.spacing(np.abs(a))
+                far += [(mesh, key, int(r)) for r in np.flatnonzero(past > 1e-7)]
+        if not far:
+            continue
+        if task is None:
+            task, _ = _fresh_task(root, mano, out_a.with_name(out_a.name + "-exact"), n, True)
+        _, _, pair, _ = task._prepare(sid, {})
+        meshes = {"hand": (pair.hand_verts, pair.hand_faces), "obj": (pair.obj_verts, pair.obj_faces)}
+        for mesh, key, row in far:
+            opts = task.opts
+            pts, _ = stages.sample_points(*meshes[mesh], rng_for(opts.seed, f"sdf/{opts.dataset}/{sid}/{mesh}"),
+                                          opts.sampling)
+            stored = np.load(files[1][mesh])["pos" if key.startswith("pos") else "neg"][row, :3]
+            point = pts[np.flatnonzero((pts.astype(np.float32) == stored).all(axis=1))[0]]
+            other = {"hand": "obj", "obj": "hand"}[mesh] if key.endswith("_other") else mesh
+            v, f = meshes[other]
+            offset = TriangleTable(v, f).closest(np.repeat(point[:, None], len(f), axis=1),
+                                                 np.arange(len(f)))[2]
+            exact = float(np.sqrt((offset ** 2).sum(axis=0)).min())
+            found["count"] += 1
+            for name, z in (("previous", files[0]), ("per_object", files[1])):
+                value = abs(float(np.load(z[mesh])[key][row, -1]))
+                found[name] = max(found[name], abs(value - exact))
+    return found
+
+
 def _guess_accuracy(root: Path, mano: Path, n: int, exact_points: int = 2000) -> dict[str, float]:
     """How far the model-frame winding-number guess (``object_cache.GUESS_ACCURACY``) and the
     pair's own hierarchy (libigl's default accuracy) are from the exact winding number, on
@@ -373,6 +423,9 @@ def main(argv: list[str] | None = None) -> int:
                                       sorted(outs[True][1].outcomes, key=lambda o: o.id)))
                 checks[(variant, workers)] = {**_compare(outs[False][0], outs[True][0], ids),
                                               "same_decisions": same_status}
+                if workers == 1 and checks[(variant, workers)]["over"]:
+                    checks[(variant, workers)]["exact"] = _exactness(
+                        root, tmp / "mano", outs[False][0], outs[True][0], ids, args.num_samples)
         usage = disk_usage(tmp / f"out-{variant}-1-1")
         probe_ids = sorted(p.stem for p in (tmp / "synthetic/train/meta").glob("*.pkl"))[:6]
         probe = subprocess.run([sys.executable, "-c", _MEMORY_PROBE, str(tmp / variant), str(tmp / "mano"),
@@ -452,6 +505,11 @@ def _print(rows, checks, faces, args, memory, usage, last_variant) -> None:
               f"step {c['over']}, points differing {c['points']}, signs {c['signs']}, labels "
               f"{c['labels']}, files {c['files']}, same decisions and warnings: "
               f"{c['same_decisions']}")
+        if "exact" in c:
+            e = c["exact"]
+            print(f"  {'':>10}      the {e['count']} over: |stored - exact| up to {e['previous']:.1e} "
+                  f"(previous) and {e['per_object']:.1e} (per-object); exact = least float64 "
+                  "distance over all triangles at the float64 point")
     print(f"\npeak RSS of a worker process running 6 pairs ({last_variant}): {memory['peak_rss_mb']:.0f} MB")
     print(f"object cache on disk ({last_variant}, 1 worker): {usage['entries']} entries, "
           f"{usage['bytes'] / 1e6:.2f} MB (bound {usage['max_bytes'] / 2 ** 30:.0f} GiB)")
