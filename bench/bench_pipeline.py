@@ -275,10 +275,10 @@ def _exactness(root: Path, mano: Path, out_a: Path, out_b: Path, ids: list[str],
             task, _ = _fresh_task(root, mano, out_a.with_name(out_a.name + "-exact"), n, True)
         _, _, pair, _ = task._prepare(sid, {})
         meshes = {"hand": (pair.hand_verts, pair.hand_faces), "obj": (pair.obj_verts, pair.obj_faces)}
+        opts = task.opts
         for mesh, key, row in far:
-            opts = task.opts
-            pts, _ = stages.sample_points(*meshes[mesh], rng_for(opts.seed, f"sdf/{opts.dataset}/{sid}/{mesh}"),
-                                          opts.sampling)
+            rng = rng_for(opts.seed, f"sdf/{opts.dataset}/{sid}/{mesh}")   # the pair's own seed
+            pts, _ = stages.sample_points(*meshes[mesh], rng, opts.sampling)
             stored = np.load(files[1][mesh])["pos" if key.startswith("pos") else "neg"][row, :3]
             point = pts[np.flatnonzero((pts.astype(np.float32) == stored).all(axis=1))[0]]
             other = {"hand": "obj", "obj": "hand"}[mesh] if key.endswith("_other") else mesh

@@ -511,7 +511,7 @@ def _pool_pass(task: Task, it: Iterator[list[str]], workers: int, mp_context: st
 
 
 def _run_group(task: Task, ids: list[str]) -> list[Outcome]:
-    """One group of ids, in order, in one (Dask) worker."""
+    """One group of ids, in order, in one worker (of a local pool, or of Dask after the warm-up)."""
     return [_run_one(task, i) for i in ids]
 
 

@@ -227,7 +227,7 @@ def test_open_model_signs_from_the_model_frame_winding_number_equal_the_pair_one
         got = md.signed_distance(pts).distance
         assert np.array_equal(np.sign(got), np.sign(expected))
         assert np.abs(got - expected).max() < 1e-7   # exact closest triangle vs fcpw's pick
-    assert handle.entry.winding is not None and handle.entry.tree is not None
+    assert handle.entry.winding is not None and handle.entry.tree_shape is not None
 
 
 def test_only_the_warm_entries_keep_their_welding_and_hierarchy():
@@ -242,13 +242,13 @@ def test_only_the_warm_entries_keep_their_welding_and_hierarchy():
         e = _Entry(box.vertices.astype(np.float32), np.arange(len(box.vertices)),
                    np.asarray(box.faces), {}, None, None, topology=md.topology)
         e.winding_number()
-        e.triangle_tree()
+        e.triangle_tree_shape()
         cache._remember((f"key{k}", 0), e)
         entries.append(e)
-    warm = [e.topology is not None and e.winding is not None and e.tree is not None
+    warm = [e.topology is not None and e.winding is not None and e.tree_shape is not None
             for e in entries]
     assert warm == [False] * 3 + [True] * WARM_ENTRIES
-    assert all(e.topology is e.winding is e.tree is None for e in entries[:3])
+    assert all(e.topology is e.winding is e.tree_shape is None for e in entries[:3])
 
 
 def test_run_order_groups_pairs_by_object_model(reused, mano_root, tmp_path):

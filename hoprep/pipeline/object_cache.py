@@ -63,8 +63,7 @@ import numpy as np
 
 import hoprep
 from hoprep.errors import InputError
-from hoprep.geometry import checks
-from hoprep.geometry import TreeShape, TriangleTree
+from hoprep.geometry import TreeShape, TriangleTree, checks
 from hoprep.geometry.checks import DoubleSidedReport, MeshReport
 from hoprep.geometry.sdf import WINDING_NUMBER, FastWindingNumber, MeshDistance, Welding
 from hoprep.geometry.similarity import model_frame_map
@@ -127,7 +126,7 @@ class _Entry:
     closed: bool = True             # False: the winding number signs every point
     topology: Welding | None = None  # welding and edge twins (memory only, set by a pair)
     winding: FastWindingNumber | None = None  # model-frame winding number (memory only)
-    tree: TreeShape | None = None   # model-frame closest-triangle tree's shape (memory only)
+    tree_shape: TreeShape | None = None  # model-frame closest-triangle tree (memory only)
 
     def winding_number(self) -> FastWindingNumber:
         """The cleaned model's winding-number hierarchy in the model frame (built once)."""
@@ -137,12 +136,12 @@ class _Entry:
                 np.ascontiguousarray(self.faces, dtype=np.int64))
         return self.winding
 
-    def triangle_tree(self) -> TreeShape:
+    def triangle_tree_shape(self) -> TreeShape:
         """The shape of the cleaned model's closest-triangle tree in the model frame (built
         once): its pairs' trees are :meth:`~hoprep.geometry.TriangleTree.on` it."""
-        if self.tree is None:
-            self.tree = TreeShape.of(self.model[self.vertex_map], self.faces)
-        return self.tree
+        if self.tree_shape is None:
+            self.tree_shape = TreeShape.of(self.model[self.vertex_map], self.faces)
+        return self.tree_shape
 
     def matches(self, model_vertices: np.ndarray) -> bool:
         return self.model.shape == model_vertices.shape and \
@@ -238,7 +237,7 @@ class ObjectCache:
     def _cool(self) -> None:
         """Drop the welding and hierarchies of the entries older than the :data:`WARM_ENTRIES`."""
         for cold in list(self._memory.values())[:-WARM_ENTRIES]:
-            cold.topology = cold.winding = cold.tree = None
+            cold.topology = cold.winding = cold.tree_shape = None
 
     def _build(self, vertices: np.ndarray, model_vertices: np.ndarray, faces: np.ndarray
                ) -> _Entry | None:
@@ -368,7 +367,7 @@ class ObjectHandle:
             return MeshDistance(vertices_n, faces)
         guess = self._winding_guess(offset, scale)
         # the pose's rotation turns model-frame directions into the pair's (scale > 0)
-        tree = TriangleTree.on(self.entry.triangle_tree(), vertices_n, self.frame[0])
+        tree = TriangleTree.on(self.entry.triangle_tree_shape(), vertices_n, self.frame[0])
         if not self.entry.closed:   # what "auto" finds for an open mesh, without the search
             return MeshDistance(vertices_n, faces, sign_method=WINDING_NUMBER, winding_guess=guess,
                                 closest_triangles=tree)
