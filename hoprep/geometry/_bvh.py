@@ -8,16 +8,14 @@ box, up to a leaf's size closer than its triangles. Here every node is also boun
 along its own axes, the first one the mean normal of its triangles: for the thin, nearly flat
 groups of triangles that make up a surface that box is a thin slab, whose distance is within
 the curvature of the surface of the triangles' own. The lower bound of a node is the larger
-of its two box distances. On the pipeline benchmark's objects it cut the nodes a query
-visits 3-4x and the triangles it tests 4-8x against the axis-aligned boxes alone
-(bench/bench_sdf.py).
+of its two box distances. On one core this answers in 0.49-1.01x the time of fcpw's query
+on bench/bench_sdf.py's meshes, less the larger the mesh (docs/benchmarks.md).
 
 The topology (which triangles each node holds) and the node axes depend only on the mesh's
 shape. A copy of the mesh moved by a similarity transform (an object model in another pair)
 reuses both: :func:`fit` recomputes every bound from the copy's own vertices, along the axes
-turned by the transform's rotation and made orthonormal again, so the bounds are those of
-the copy's triangles, and the tree costs one pass over the triangles per level instead of a
-build.
+turned by the transform's rotation and made orthonormal again (:func:`turn`), so the bounds
+hold the copy's triangles, for a fraction of a build's cost.
 
 Exactness: each point's closest triangle is the one with the least float64 squared distance
 (the formulation of :mod:`hoprep.geometry._triangle`: the face interior by Cramer's rule,
@@ -57,9 +55,9 @@ def build(tri: np.ndarray):
 
     Nodes split their triangles at the median of their centroids along the longest side of
     the centroids' box. Node 0 is the root; the children of an inner node ``i`` are
-    ``left[i]`` and ``left[i] + 1``; a leaf (``left == -1``) holds the triangles
-    ``order[start:start + count]``, and every node's triangles are one contiguous run of
-    ``order``: ``order[first[i]:last[i]]``.
+    ``left[i]`` and ``left[i] + 1`` (``left == -1``: a leaf, of at most :data:`_LEAF`
+    triangles), and every node's triangles are one contiguous run of ``order``:
+    ``order[first[i]:last[i]]``.
 
     Returns
     -------
