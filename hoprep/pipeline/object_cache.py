@@ -31,8 +31,8 @@ in thousands. What depends only on the model is computed once and kept:
   (:meth:`~hoprep.geometry.TriangleTree.on`, the axes turned by the pose: bounds
   recomputed from the pair's vertices, nothing mapped between frames), which gives the
   exact float64 closest triangle where the per-pair path's fcpw picks in float32: object
-  distances never larger than the per-pair path's and within its pick error (~1e-7,
-  docs/benchmarks.md), the same signs and labels.
+  distances never larger than the per-pair path's (beyond float64 rounding) and within its
+  pick error (~1e-7, docs/benchmarks.md), the same signs and labels.
 
 Models are recognised by content: the key is the SHA-256 of the faces and the vertex count
 (with the check options and the toolkit version); an entry is used only when its stored
