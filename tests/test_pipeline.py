@@ -158,22 +158,45 @@ def test_killed_run_resumes_to_identical_files(synth_obman, mano_root, obman_run
     proc = subprocess.Popen(argv, cwd=Path(__file__).parents[1], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
-    while len(list(state.glob("*.json"))) < 2 and proc.poll() is None and time.monotonic() < deadline:
+    while len(_markers(state)) < 2 and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.01)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    done = len(list(state.glob("*.json")))
+    done = len(_markers(state))
     ids = json.loads(output_paths(ref, "train", "obman")["ids"].read_text())
     assert 2 <= done < len(ids), "the run must be killed part-way"
     assert not output_paths(tmp_path, "train", "obman")["store"].exists()
+    left = _marker_report(state)   # what the killed run left, for a failure's message
     summary = build_sdf_samples("obman", synth_obman, "train", tmp_path, num_samples=N,
                                 mano_root=mano_root, progress=False, checks=CHECKS)
-    assert summary["counts"]["skipped"] == done and summary["counts"]["ok"] == len(ids)
+    assert summary["counts"]["skipped"] == done and summary["counts"]["ok"] == len(ids), left
     for sid in ids:
         for key, path in pairs(tmp_path, sid).items():
             assert path.read_bytes() == pairs(ref, sid)[key].read_bytes(), (sid, key)
     assert output_paths(tmp_path, "train", "obman")["store"].read_bytes() == \
         output_paths(ref, "train", "obman")["store"].read_bytes()
+
+
+def _markers(state: Path) -> list[Path]:
+    """The completion markers under ``state``. Not ``glob("*.json")`` alone: a marker being
+    written is a temporary ``.ID.PID-HOST.XXXXXXXX.tmp.json`` (pathlib's glob matches names
+    that start with a dot), and a kill in that moment leaves one, which is no marker."""
+    return sorted(p for p in state.glob("*.json") if not p.name.startswith("."))
+
+
+def _marker_report(state: Path) -> list[str]:
+    """Each marker under ``state``: its id, status, fingerprint, and the recorded against the
+    current sizes of its outputs (where a resume that skips too few would differ)."""
+    lines = []
+    for marker in _markers(state):
+        rec = json.loads(marker.read_text())
+        sizes = {k: (v, _size_or_none(state / k)) for k, v in rec.get("outputs", {}).items()}
+        lines.append(f"{marker.name}: {rec['outcome'].get('status')} {rec.get('fingerprint')} {sizes}")
+    return lines
+
+
+def _size_or_none(path: Path):
+    return path.stat().st_size if path.exists() else None
 
 
 def test_dexycb_crops_and_cameras(synth_dexycb, mano_root, tmp_path):
