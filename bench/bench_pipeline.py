@@ -27,7 +27,8 @@ wrote the same samples (points, signs, labels, decisions; signed distances withi
 the files' float32 step: the per-object path's object distances are exact in float64, the
 previous path's fcpw picks in float32), the peak
 resident memory of a worker process, the cache's disk use, where the per-object pair's time
-goes on one core (closest-triangle queries, distance-structure builds, winding numbers), and
+goes on one core (closest-triangle queries, distance-structure builds, winding numbers), the
+memory of the largest model's closest-triangle tree (its shape, and one pair's tree), and
 how far the winding-number guess of the open models is from the exact winding number.
 
     python bench/bench_pipeline.py --pairs 30 --objects 2 --num-samples 20000
@@ -370,6 +371,22 @@ def _parts(root: Path, mano: Path, out: Path, n: int) -> dict[str, float]:
     return {**{k: v / len(ids) for k, v in spent.items()}, "pair": total / len(ids)}
 
 
+def _tree_memory() -> dict[str, float]:
+    """Memory (MB) of the largest model's tree shape in this process's object caches (as
+    :func:`_parts` left them), and of one pair's tree on it (its turned axes, corners, bounds)."""
+    from hoprep.geometry import TriangleTree
+    from hoprep.pipeline import task as task_module
+
+    entries = [e for cache in task_module._OBJECTS.values() for e in cache._memory.values()
+               if e.tree_shape is not None]
+    entry = max(entries, key=lambda e: len(e.faces))
+    shape = entry.tree_shape
+    tree = TriangleTree.on(shape, entry.model[entry.vertex_map], np.eye(3))
+    shape_bytes = sum(a.nbytes for a in (shape.left, shape.first, shape.last, shape.order, shape.axes))
+    pair_bytes = sum(a.nbytes for a in (tree.shape.axes, tree._triangles, tree._box, tree._slab))
+    return {"faces": len(entry.faces), "shape": shape_bytes / 1e6, "pair": pair_bytes / 1e6}
+
+
 def _stage_means(summary) -> dict[str, float]:
     n = max(summary.counts["total"], 1)
     return {k: v["sum"] / n for k, v in summary.timings.items()}
@@ -436,6 +453,7 @@ def main(argv: list[str] | None = None) -> int:
             if variant == "16k-seams" else None
         with _one_core():
             parts = _parts(tmp / variant, tmp / "mano", tmp / "parts", args.num_samples)
+            tree_mb = _tree_memory()
 
     _print(rows, checks, faces, args, memory, usage, variant)
     print(f"per-object path on one core, {variant}, objects already built, s per pair: "
@@ -444,6 +462,9 @@ def main(argv: list[str] | None = None) -> int:
           f"{parts['builds']:.3f} (MeshDistance of hand and object, the object's moved tree), "
           f"winding numbers {parts['winding']:.3f} (hierarchies and queries; those of the "
           "hand's self-intersection probes also inside the builds)")
+    print(f"closest-triangle tree of the largest model ({variant}, {tree_mb['faces']} faces): "
+          f"its shape, kept per warm model, {tree_mb['shape']:.1f} MB (the faces, which the "
+          f"entry holds anyway, left out); a pair's tree on it {tree_mb['pair']:.1f} MB more")
     if guess is not None:
         from hoprep.pipeline.object_cache import GUESS_ACCURACY
 

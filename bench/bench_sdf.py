@@ -57,7 +57,8 @@ from hoprep.geometry.checks import double_sided_test
 from hoprep.geometry.normalize import apply, normalization
 from hoprep.geometry.sampling import sdf_sample_points
 from hoprep.geometry import TriangleTree
-from hoprep.geometry.sdf import WINDING_NUMBER, MeshDistance, _morton_order
+from hoprep.geometry._arrays import morton_order
+from hoprep.geometry.sdf import WINDING_NUMBER, MeshDistance
 from hoprep.mano import ManoLayer, face_part_labels, load_mano, resolve_mano_root
 from hoprep.seeding import rng_for
 
@@ -142,7 +143,7 @@ def bench_mesh(v, f, points, repeat, labels=None):
     tree_build_ms = 1e3 * (time.perf_counter() - t0)
     ours_tree = MeshDistance(v, f, closest_triangles=tree)
     fc = FcpwUnsigned(v, f)
-    z_sorted = points[_morton_order(np.ascontiguousarray(points.T))]
+    z_sorted = points[morton_order(np.ascontiguousarray(points.T))]
     unsigned = {"igl_pmsd": lambda: igl.point_mesh_squared_distance(points, v, f),
                 "fcpw": lambda: fc(points)}
     if pcu is not None:

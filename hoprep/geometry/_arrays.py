@@ -1,4 +1,5 @@
-"""Input checks shared by the geometry modules (one place for the messages)."""
+"""Input checks shared by the geometry modules (one place for the messages), and the
+Morton order their queries share."""
 
 from __future__ import annotations
 
@@ -100,3 +101,25 @@ def _bounds(pts):
             elif x > hi[d]:
                 hi[d] = x
     return lo, hi
+
+
+def _spread_bits(bits: int) -> np.ndarray:
+    """Table of ``i`` with its bits spread three apart (bit b moved to bit 3 b)."""
+    i = np.arange(2 ** bits)
+    return sum(((i >> b) & 1) << (3 * b) for b in range(bits)).astype(np.uint16)
+
+
+# 5 bits per axis (32^3 cells, a 15-bit code): as coherent for the BVH as finer codes,
+# and a uint16 key sorts by radix sort.
+_MORTON_BITS = 5
+_SPREAD = _spread_bits(_MORTON_BITS)
+
+
+def morton_order(points_t: np.ndarray) -> np.ndarray:
+    """Permutation (N,) sorting points, given as (3, N) rows, along a Z-order curve."""
+    # reductions along contiguous rows: several times faster than along axis 0 of (N, 3)
+    lo = points_t.min(axis=1)
+    span = max(float((points_t.max(axis=1) - lo).max()), 1e-300)
+    cells = ((points_t - lo[:, None]) * ((2 ** _MORTON_BITS - 1) / span)).astype(np.intp)
+    code = _SPREAD[cells[0]] | (_SPREAD[cells[1]] << 1) | (_SPREAD[cells[2]] << 2)
+    return np.argsort(code, kind="stable")

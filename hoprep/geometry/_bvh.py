@@ -35,6 +35,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from hoprep.geometry._arrays import as_mesh, morton_order
+
 __all__ = ["TreeShape", "TriangleTree", "axes", "build", "fit", "query", "turn"]
 
 #: Triangles per leaf.
@@ -387,7 +389,8 @@ def query(points: np.ndarray, visit: np.ndarray, tri_ordered: np.ndarray, order:
 class TreeShape:
     """What a :class:`TriangleTree` keeps of a mesh's shape: its faces, the hierarchy (which
     triangles each node holds, :func:`build`) and the node axes (:func:`axes`). A moved
-    copy of the mesh (same faces) shares it: :meth:`TriangleTree.on`. ~3.5 MB at 55k faces."""
+    copy of the mesh (same faces) shares it: :meth:`TriangleTree.on`. 3.6 MB at 55k faces
+    without the faces (bench/bench_pipeline.py's tree line)."""
 
     faces: np.ndarray   # (F, 3) int64
     left: np.ndarray    # (N,) int64
@@ -414,14 +417,10 @@ class TreeShape:
 
 
 def _mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:
-        raise ValueError(f"TriangleTree needs (F, 3) faces with F >= 1, got {faces.shape}")
-    if vertices.ndim != 2 or vertices.shape[1] != 3 or faces.min() < 0 or faces.max() >= len(vertices):
-        raise ValueError(f"TriangleTree needs (V, 3) vertices that the faces index, got "
-                         f"{vertices.shape} for face indices up to {faces.max()}")
-    return vertices, faces
+    """:func:`~hoprep.geometry._arrays.as_mesh`'s checks, with an empty mesh a ValueError."""
+    if np.shape(faces)[:1] == (0,):
+        raise ValueError(f"TriangleTree needs (F, 3) faces with F >= 1, got {np.shape(faces)}")
+    return as_mesh(vertices, faces, "TriangleTree")
 
 
 class TriangleTree:
@@ -490,11 +489,9 @@ class TriangleTree:
 
         Exact in float64 (the least squared distance over all faces; ties to the lowest
         index)."""
-        from hoprep.geometry.sdf import _morton_order   # one Morton order for the package
-
         pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         if len(pts) == 0:
             return np.zeros(0, np.int64)
         sh = self.shape
-        return query(pts, _morton_order(np.ascontiguousarray(pts.T)), self._triangles,
+        return query(pts, morton_order(np.ascontiguousarray(pts.T)), self._triangles,
                      sh.order, sh.axes, self._box, self._slab, sh.left, sh.first, sh.last)

@@ -35,7 +35,7 @@ import numpy as np
 
 from hoprep.errors import InputError
 from hoprep.geometry import _topology
-from hoprep.geometry._arrays import as_mesh, as_points, bounds
+from hoprep.geometry._arrays import as_mesh, as_points, bounds, morton_order
 from hoprep.geometry._triangle import TriangleTable
 
 __all__ = ["HYBRID", "PSEUDONORMAL", "WINDING_NUMBER", "FastWindingNumber", "MeshDistance",
@@ -294,7 +294,7 @@ class MeshDistance:
         on fcpw's own threads, one per core the process may use.
         """
         n = pts_t.shape[1]
-        order = _morton_order(pts_t)
+        order = morton_order(pts_t)
         face = np.empty(n, np.int64)
         # one result list, resized by fcpw for every chunk
         hits = fcpw.interaction_3D_list()
@@ -444,7 +444,7 @@ class FastWindingNumber:
             return igl.fast_winding_number(*self._mesh, points)
         if len(points) <= _COHERENT_POINTS:
             return self._bvh.winding_number(points, accuracy)
-        order = _morton_order(np.ascontiguousarray(points.T))
+        order = morton_order(np.ascontiguousarray(points.T))
         out = np.empty(len(points))
         out[order] = self._bvh.winding_number(np.ascontiguousarray(points[order]), accuracy)
         return out
@@ -452,28 +452,6 @@ class FastWindingNumber:
 
 #: Winding-number batches larger than this are sorted along a Morton curve first.
 _COHERENT_POINTS = 4096
-
-
-def _spread_bits(bits: int) -> np.ndarray:
-    """Table of ``i`` with its bits spread three apart (bit b moved to bit 3 b)."""
-    i = np.arange(2 ** bits)
-    return sum(((i >> b) & 1) << (3 * b) for b in range(bits)).astype(np.uint16)
-
-
-# 5 bits per axis (32^3 cells, a 15-bit code): as coherent for the BVH as finer codes,
-# and a uint16 key sorts by radix sort.
-_MORTON_BITS = 5
-_SPREAD = _spread_bits(_MORTON_BITS)
-
-
-def _morton_order(points_t: np.ndarray) -> np.ndarray:
-    """Permutation (N,) sorting points, given as (3, N) rows, along a Z-order curve."""
-    # reductions along contiguous rows: several times faster than along axis 0 of (N, 3)
-    lo = points_t.min(axis=1)
-    span = max(float((points_t.max(axis=1) - lo).max()), 1e-300)
-    cells = ((points_t - lo[:, None]) * ((2 ** _MORTON_BITS - 1) / span)).astype(np.intp)
-    code = _SPREAD[cells[0]] | (_SPREAD[cells[1]] << 1) | (_SPREAD[cells[2]] << 2)
-    return np.argsort(code, kind="stable")
 
 
 def signed_distance(vertices, faces, points, sign_method: str = "auto") -> SignedDistance:

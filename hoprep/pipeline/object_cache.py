@@ -85,7 +85,8 @@ MATCH_TOL = 1e-6
 #: Entries (models) with equal faces kept under one key.
 _SLOTS = 4
 #: Most recently used entries that keep their welding, winding-number hierarchy and
-#: closest-triangle tree shape (~18 MB per 55k-triangle model); older ones in memory drop
+#: closest-triangle tree shape (~18 MB per 55k-triangle model, 3.6 MB of it the tree shape:
+#: bench/bench_pipeline.py's tree line); older ones in memory drop
 #: them (rebuilt on their next pair).
 WARM_ENTRIES = 8
 #: A process rescans the cache folder (for the disk bound) after this many of its own writes;
