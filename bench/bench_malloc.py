@@ -3,7 +3,7 @@
 The question is whether a pool worker gains from glibc keeping the arrays it frees (each
 sample allocates and frees arrays of megabytes; by default glibc maps each large one afresh
 and returns it on free, so every sample pays the page faults of zeroed pages again). The
-"keep" setting is the one the runner's removed ``mallopt`` call made: mmap threshold 32 MiB,
+"keep" setting: mmap threshold 32 MiB,
 trim threshold 1 GiB, top pad 64 MiB, here through glibc's environment variables, which the
 spawned workers read at start-up.
 

@@ -8,8 +8,8 @@ scale-translation ICP on the hand (both-way matches each iteration, the closed-f
 - ``block tree, warm``: the toolkit (:class:`hoprep.geometry.nn.PointTree`): queries answered
   a leaf at a time, each ICP iteration starting from the previous iteration's matches;
 - ``block tree, cold``: the same tree without the warm start;
-- ``pykdtree``: pykdtree's KDTree (leaf size 16, one OpenMP thread), the toolkit's previous
-  backend (skipped when pykdtree is not installed: ``pip install -e ".[bench]"``);
+- ``pykdtree``: pykdtree's KDTree (leaf size 16, one OpenMP thread), the
+  fastest library measured (skipped when pykdtree is not installed: ``pip install -e ".[bench]"``);
   every backend gets the points in a k-d tree's spatial order;
 - ``cKDTree``: scipy's cKDTree with ``workers=1``, the straightforward baseline.
 

@@ -1,4 +1,4 @@
-"""Whole-pipeline throughput of ``build-sdf-samples``: the previous per-pair path against the
+"""Whole-pipeline throughput of ``build-sdf-samples``: the per-pair path (baseline) against the
 per-object path, on 1 and 2 workers, projected to ObMan's 141,550 training pairs.
 
 Generates a synthetic ObMan-layout split whose objects come from a small pool (several pairs
@@ -11,9 +11,9 @@ pairs:
                positions, as OBJ files split them at UV seams) and a few triangles removed
                (small holes, as in real scans).
 
-Each variant runs the pairs with ``PairTask(per_object=False)`` (the previous release's
-per-pair path: every pair cleans, ray-casts and indexes its object and ray-casts its hand at
-full resolution) and with the per-object path (``hoprep.pipeline.object_cache``), each into a
+Each variant runs the pairs with ``PairTask(per_object=False)`` (the baseline,
+printed as ``previous``: every pair cleans, ray-casts and indexes its object and ray-casts its
+hand at full resolution) and with the per-object path (``hoprep.pipeline.object_cache``), each into a
 fresh output directory: on 1 worker both in this process, pair by pair, alternating which
 goes first (so that both see the same machine load), this process confined to one core (the
 per-core cost: fcpw and libigl would otherwise use a second core's threads); on 2 worker
@@ -25,7 +25,7 @@ twice the rate of 1, worker start-up left out), the projected hours for 141,550 
 workers (with ObMan's ~52 pairs per object instead of this run's), checks that both paths
 wrote the same samples (points, signs, labels, decisions; signed distances within 1e-7 plus
 the files' float32 step: the per-object path's object distances are exact in float64, the
-previous path's fcpw picks in float32), the peak
+per-pair path's fcpw picks in float32), the peak
 resident memory of a worker process, the cache's disk use, where the per-object pair's time
 goes on one core (closest-triangle queries, distance-structure builds, winding numbers), the
 memory of the largest model's closest-triangle tree (its shape, and one pair's tree), and

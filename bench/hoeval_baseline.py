@@ -8,10 +8,8 @@ What the reference scripts do, on today's stack (docs/metric-definitions.md, doc
 - libigl ``igl.signed_distance`` (its default sign) for the hand vertices and on the whole
   intersection-volume grid for both meshes;
 - libigl's fast winding number (``|w| >= 0.5``, the IoU convention) on all IoU samples, for
-  both meshes. (An earlier version asked ``igl.signed_distance`` with the winding-number
-  sign for this inside test: that also computes a closest point per sample, which an inside
-  test does not need, and made the baseline about 0.6 s per sample slower than a
-  straightforward one.)
+  both meshes (not ``igl.signed_distance`` with the winding-number sign, which also
+  computes a closest point per sample, which an inside test does not need).
 
 It reuses only the toolkit's pure formulas (Chamfer, F-score, joints, ...), so that the speed
 difference comes from the procedure, and so that given the same surface samples the two give

@@ -6,8 +6,9 @@ example). Each family module registers itself with :func:`register`, naming
 
 - the metrics it produces (column name, unit, direction),
 - the conventions it depends on (names of fields of :class:`hoeval.metrics.Conventions`),
-- ``evaluate(sample, conventions) -> dict[str, float]``, the adapter that pulls the arrays out
-  of a per-sample context and calls the family's pure functions.
+- ``evaluate(sample) -> dict[str, float]``, the adapter that pulls the arrays out of a
+  per-sample context (:class:`hoeval.metrics.sample.SampleContext`, its conventions in
+  ``sample.conv``) and calls the family's pure functions.
 
 A report can then list exactly what was computed and under which convention.
 """
@@ -62,7 +63,7 @@ _FAMILIES: dict[str, Family] = {}
 
 
 def register(name: str, metrics: Iterable[MetricSpec], conventions: Iterable[str]):
-    """Decorator registering ``evaluate(sample, conventions) -> dict`` as family ``name``."""
+    """Decorator registering ``evaluate(sample) -> dict`` as family ``name``."""
 
     def deco(evaluate: Callable) -> Callable:
         specs = tuple(metrics)

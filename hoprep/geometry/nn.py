@@ -36,8 +36,8 @@ def one_thread():
     """A context limiting the loaded OpenMP libraries to one thread (cheap when nested).
 
     ``hoeval score --workers N`` runs one sample per core, where threads inside a library
-    call would only oversubscribe the cores (measured for pykdtree's OpenMP queries, the
-    previous backend: 17-23 ms on one thread, 33 ms on two on the shared 2-core machine).
+    call would only oversubscribe the cores (an OpenMP library's queries on two threads are
+    slower than on one when every core already runs a sample).
     The toolkit's own kernels are single-threaded; the context stays for the libraries
     loaded beside them. The scorer holds one over a whole sample, so the calls inside it do
     not set it again.

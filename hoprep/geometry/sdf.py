@@ -7,7 +7,7 @@ Method (chosen by measurement, see docs/geometry.md):
    from one Python thread (fcpw's binding holds the GIL: Python threads gain nothing; the
    call itself runs fcpw's threads on the process's cores), the triangle
    indices read from the ``primitive_index`` of each result (the binding has no array
-   output; about 2% of the ``distance`` stage, docs/benchmarks.md);
+   output);
    (or, given a :class:`hoprep.geometry.TriangleTree` as ``closest_triangles``, that
    tree's exact float64 closest triangle: ``build-sdf-samples`` does so for object models);
 2. closest point and distance: recomputed exactly in float64 on that triangle;
@@ -288,8 +288,8 @@ class MeshDistance:
     def _closest_faces(self, pts_t: np.ndarray) -> np.ndarray:
         """(N,) int64: the triangle fcpw finds closest (in float32) to each point (3, N).
 
-        Queries in Morton order walk the BVH coherently: 15-45% faster than random order
-        (bench/bench_sdf.py). One Python thread: fcpw's binding holds the GIL during a query
+        Queries in Morton order walk the BVH coherently: faster than random order
+        (``fcpw_z`` against ``fcpw`` in bench/bench_sdf.py). One Python thread: fcpw's binding holds the GIL during a query
         (two threads' query calls never overlap; docs/benchmarks.md); the query itself runs
         on fcpw's own threads, one per core the process may use.
         """

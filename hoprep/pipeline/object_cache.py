@@ -10,7 +10,7 @@ in thousands. What depends only on the model is computed once and kept:
 * the double-sided-triangle test, run on the cleaned model in its own frame
   (:func:`hoprep.geometry.similarity.model_frame`: the pose taken out, the model centred
   and scaled into the unit ball) from the fixed view
-  directions, so that the decision no longer depends on the pair (docs/geometry.md has its
+  directions, so that the decision does not depend on the pair (docs/geometry.md has its
   agreement with the per-pair test);
 * the faces whose distance sign needs the winding number (pymeshlab's self-intersection
   search, most of a :class:`~hoprep.geometry.sdf.MeshDistance` build). Each pair still
