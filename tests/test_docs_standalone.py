@@ -1,6 +1,7 @@
 """The documentation stands alone: every docs page the code and the docs cite exists (with the
-cited heading), the published-results page agrees with the shipped data, and every declared
-dependency is used and explained in docs/architecture.md."""
+cited heading), the published-results page agrees with the shipped data, every declared
+dependency is used and explained in docs/architecture.md, and README.md and docs/*.md describe
+the product, not its history (no issue numbers, rounds, sessions or who did what)."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import pytest
 from hoeval.published import load_published
 
 ROOT = Path(__file__).resolve().parents[1]
-SOURCES = ("hoprep", "hoeval", "cli", "bench", "tests", "docs")
+SOURCES = ("hoprep", "hoeval", "hogsdf", "cli", "bench", "tests", "docs")
 
 # ``docs/<page>.md``, optionally with ``#anchor`` or ``#a, #b`` (one page, several headings)
 DOC_REF = re.compile(r"docs/([\w-]+)\.md((?:#[a-z0-9-]+)(?:, #[a-z0-9-]+)*)?")
@@ -132,4 +133,34 @@ def test_every_named_markdown_page_is_in_the_repository():
     bad = sorted({f"{path.relative_to(ROOT)}: {m.group(1)}" for path in _text_files()
                   for m in named.finditer(path.read_text(encoding="utf-8"))
                   if m.group(1) not in have})
+    assert not bad, "\n".join(bad)
+
+
+# Words of a lab notebook, not of a product's docs: issue numbers, benchmark "rounds", work
+# "sessions", who did what. "round trip" and "round-robin" are technical and allowed.
+HISTORY = re.compile(r"\b(?:rounds?\b(?![- ](?:trip|robin))|sessions?\b|the lead\b|engineers?\b"
+                     r"|issues? #?\d+|PR #?\d+)|(?<![\w&/])#\d+\b", re.I)
+
+
+def _product_pages() -> list[Path]:
+    return [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+
+
+def test_history_pattern_catches_notebook_wording():
+    for text in ("Second round: the tree", "measured in this session", "the lead reran it",
+                 "8 engineers", "issue #18", "issue 5", "fixed in #17", "after three rounds"):
+        assert HISTORY.search(text), text
+    for text in ("a JPEG round trip", "shards are round-robin", "rounded to a superellipse",
+                 "float32 rounding", "background grounds", "an issue with the mesh",
+                 "docs/geometry.md#method"):
+        assert not HISTORY.search(text), text
+
+
+def test_docs_describe_the_product_not_its_history():
+    bad = []
+    for page in _product_pages():
+        for n, line in enumerate(page.read_text(encoding="utf-8").splitlines(), 1):
+            m = HISTORY.search(line)
+            if m:
+                bad.append(f"{page.relative_to(ROOT)}:{n}: {m.group(0)!r} in {line.strip()[:100]}")
     assert not bad, "\n".join(bad)
