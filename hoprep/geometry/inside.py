@@ -23,10 +23,10 @@ once per mesh, on the first query), which approximates ``w`` away from 0 and 1 t
 closed meshes the two agree except within libigl's approximation error of the surface
 (docs/hoeval-score.md).
 
-Speed (docs/benchmarks.md, ``bench/bench_hoeval.py``): on a 100k-face marching-cubes mesh
-and 20,000 points, building and querying take a few milliseconds where libigl's one-shot
+Speed (docs/benchmarks.md, ``bench/bench_hoeval_parts.py``): on a 100k-face marching-cubes mesh
+and 20,000 points, building and querying take 10-11 ms where libigl's one-shot
 fast winding number (``igl.fast_winding_number``, which rebuilds its tree at every call)
-takes about 100.
+takes 74-80.
 """
 
 from __future__ import annotations

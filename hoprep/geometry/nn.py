@@ -77,7 +77,7 @@ class PointTree:
         The point set (metres), finite. N >= 1.
     leaf_size : int
         Points per leaf at most; a leaf is also the block of queries this set's points are
-        answered in when they query another tree (16 measured best, docs/benchmarks.md).
+        answered in when they query another tree (default 16).
 
     Examples
     --------
