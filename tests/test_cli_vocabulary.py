@@ -170,7 +170,7 @@ def test_formatter_required_and_positionals():
 
 def test_near_surface_count_is_todays_rule():
     """The counts build-sdf-samples has written (round, then even); 20,000 and 4,000 also
-    agree with the floor rule sdf_sample_points used to apply on its own."""
+    agree with a floor rule, which differs from it on small counts."""
     from hoprep.geometry.sampling import near_surface_count, sdf_sample_points
 
     assert near_surface_count(20000) == 18800 and near_surface_count(4000) == 3760

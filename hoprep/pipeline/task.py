@@ -48,7 +48,7 @@ _WARM: set = set()
 class PairTask:
     """Build the SDF samples of one pair; picklable (holds only the options).
 
-    ``per_object=False`` runs the per-pair path of earlier releases (every pair cleans,
+    ``per_object=False`` runs the per-pair path, the benchmark's baseline (every pair cleans,
     tests and indexes its object, and ray-casts its hand at full resolution): the same
     points, signs, labels and decisions; its object distances are fcpw's float32 pick, the
     per-object path's the exact float64 minimum, within 1e-7 (bench/bench_pipeline.py
