@@ -78,7 +78,7 @@ def test_build_report_single_run(tmp_path):
 
 
 def _gt_export(root, ids):
-    """A hoprep export-gt layout: spheres as hands, boxes as objects, with annotations."""
+    """The flat GT layout (also read by hoeval): spheres as hands, boxes as objects, with annotations."""
     write_sphere_box_gt(root, ids)
     anns = []
     for i, sid in enumerate(ids):
@@ -135,3 +135,44 @@ def test_leaderboard_over_real_score_runs(tmp_path):
     assert comp["metrics"]["cd_hand_cm2"]["verdict"] == "worse"
     assert comp["metrics"]["e_hand_cm"]["verdict"] == "worse"
     assert record["figures"]["galleries"][close["name"]]["file"] is not None
+
+
+def test_gallery_and_page_on_a_real_export_gt_tree(tmp_path_factory, synth_obman, mano_root):
+    """The gallery reads the GT meshes where ``hoprep export-gt`` put them (``data/test/...``)."""
+    from hoeval.io import read_gt_index
+    from hoeval.metrics import Conventions
+    from hoeval.score import score
+    from hoprep.datasets import open_dataset
+    from hoprep.datasets.export import export_ground_truth
+    from hoprep.geometry import read_obj
+
+    gt = tmp_path_factory.mktemp("gallery_gt")
+    export_ground_truth(open_dataset("obman", synth_obman, "test", mano_root=mano_root), gt,
+                        progress=False)
+    index = read_gt_index(gt)
+    assert index.mesh_dir("mesh_hand") != gt / "mesh_hand" and not (gt / "mesh_hand").exists()
+    pred = tmp_path_factory.mktemp("gallery_pred")
+    (pred / "sdf_mesh").mkdir()
+    for sid in index.ids:
+        for part in ("hand", "obj"):
+            v, f = read_obj(index.mesh_dir(f"mesh_{part}") / f"{sid}.obj")
+            trimesh.Trimesh(v * 1.0 + [0.002, 0, 0], f, process=False).export(
+                pred / "sdf_mesh" / f"{sid}_{part}.ply")
+    run_dir = pred / "eval"
+    score(pred, gt, run_dir, conventions=Conventions(n_points=2000), metrics=["surface"],
+          progress=False)
+    run = load_run(run_dir)
+    picks = select_samples(run, k=1)[1]
+    meshes = sample_meshes(run, picks[0]["id"])
+    assert all(meshes["gt"][p] is not None for p in ("hand", "obj"))
+    view = fit_view([m for d in meshes.values() for m in d.values()], size=48)
+    gt_image = render([meshes["gt"]["hand"], meshes["gt"]["obj"]], [HAND_RGB, HAND_RGB], view)
+    assert (gt_image != 255).any(axis=2).mean() > 0.05   # the ground-truth row is not blank
+    png, info = gallery_figure(run, k=1, size=48)
+    assert png is not None and all(s["missing"] == [] for s in info["samples"])
+    # A GT mesh that disappears is listed on the page, the rest is still drawn.
+    worst = info["samples"][-1]["id"]
+    (index.mesh_dir("mesh_obj") / f"{worst}.obj").unlink()
+    build_report(run_dir, n_boot=100, gallery_k=1, progress=False)
+    page = (run_dir / "report.html").read_text()
+    assert f"{worst}: gt obj" in page and "meshes not found or not readable" in page

@@ -16,10 +16,10 @@ from hoeval.report.columns import column_for
 from hoeval.report.plots import to_png
 from hoeval.report.render import HAND_RGB, OBJ_RGB, fit_view, render
 from hoeval.report.runs import ScoredRun
-from hoeval.io import load_mesh, load_prediction
+from hoeval.io import load_mesh, load_prediction, read_gt_index
 from hoprep.errors import InputError
 
-__all__ = ["RANK_METRICS", "select_samples", "sample_meshes", "gallery_figure"]
+__all__ = ["RANK_METRICS", "select_samples", "gt_mesh_dirs", "sample_meshes", "gallery_figure"]
 
 RANK_METRICS = ("cd_hand_cm2", "cd_obj_cm2")
 
@@ -66,11 +66,27 @@ def _resolve(run: ScoredRun, key: str) -> Path | None:
     return path if path.is_dir() else None
 
 
-def sample_meshes(run: ScoredRun, sample_id: str) -> dict[str, dict[str, Any]]:
+def gt_mesh_dirs(gt_dir: Path) -> dict[str, Path]:
+    """The folders of the GT hand and object meshes: ``{"hand": DIR, "obj": DIR}``.
+
+    Taken from the export's index (``hoprep export-gt`` writes them under ``data/...``), so
+    the gallery reads the meshes that ``hoeval score`` scored; where ``gt_dir`` holds no
+    readable index, the flat layout's ``gt_dir/mesh_hand`` and ``gt_dir/mesh_obj``.
+    """
+    try:
+        index = read_gt_index(gt_dir)
+    except InputError:
+        return {part: gt_dir / f"mesh_{part}" for part in ("hand", "obj")}
+    return {part: index.mesh_dir(f"mesh_{part}") for part in ("hand", "obj")}
+
+
+def sample_meshes(run: ScoredRun, sample_id: str,
+                  gt_dirs: dict[str, Path] | None = None) -> dict[str, dict[str, Any]]:
     """Predicted and GT meshes of one sample: ``{"pred"|"gt": {"hand"|"obj": (v, f) or None}}``.
 
-    Read with the loaders of ``hoeval score`` (:mod:`hoeval.io`); a missing or unreadable
-    mesh is None (the gallery shows the part as missing).
+    Read with the loaders of ``hoeval score`` (:mod:`hoeval.io`) from the run's ``pred_dir``
+    and the GT export's mesh folders (``gt_dirs``, default :func:`gt_mesh_dirs` of the run's
+    ``gt_dir``); a missing or unreadable mesh is None (the gallery lists the part as missing).
     """
     pred_dir, gt_dir = _resolve(run, "pred_dir"), _resolve(run, "gt_dir")
     out: dict[str, dict[str, Any]] = {"pred": {"hand": None, "obj": None},
@@ -78,9 +94,11 @@ def sample_meshes(run: ScoredRun, sample_id: str) -> dict[str, dict[str, Any]]:
     if pred_dir is not None:
         pred = load_prediction(pred_dir, sample_id)
         out["pred"] = {"hand": pred.hand, "obj": pred.obj}
-    for part in ("hand", "obj") if gt_dir is not None else ():
+    if gt_dirs is None and gt_dir is not None:
+        gt_dirs = gt_mesh_dirs(gt_dir)
+    for part, folder in (gt_dirs or {}).items():
         try:
-            out["gt"][part] = load_mesh(gt_dir / f"mesh_{part}" / f"{sample_id}.obj")
+            out["gt"][part] = load_mesh(folder / f"{sample_id}.obj")
         except InputError:
             pass  # shown as "gt <part>" in the missing list
     for side in out.values():
@@ -107,8 +125,10 @@ def gallery_figure(run: ScoredRun, k: int = 3, size: int = 192) -> tuple[bytes |
         info["reason"] = "no per-sample Chamfer distance to rank samples by"
         return None, info
     rendered = []
+    gt_dir = _resolve(run, "gt_dir")
+    gt_dirs = None if gt_dir is None else gt_mesh_dirs(gt_dir)
     for pick in picks:
-        meshes = sample_meshes(run, pick["id"])
+        meshes = sample_meshes(run, pick["id"], gt_dirs)
         missing = [f"{s} {p}" for s, d in meshes.items() for p, m in d.items() if m is None]
         info["samples"].append({**pick, "missing": missing})
         present = [m for d in meshes.values() for m in d.values() if m is not None]

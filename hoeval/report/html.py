@@ -135,6 +135,17 @@ def _figure(png: bytes | None, alt: str, caption: str, missing: str) -> str:
             f"<figcaption>{escape(caption)}</figcaption></figure>")
 
 
+def _missing_meshes(name: str, info: dict[str, Any]) -> str:
+    """The gallery's samples with a mesh that could not be read, one list item each."""
+    items = [f"<li>{escape(str(s.get('rank')))} {escape(str(s.get('id')))}: "
+             f"{escape(', '.join(s['missing']))}</li>"
+             for s in info.get("samples", []) if s.get("missing")]
+    if not items:
+        return ""
+    return (f"<p class='note'>{escape(name)}: meshes not found or not readable "
+            f"(drawn without them):</p><ul class='missing'>{''.join(items)}</ul>")
+
+
 def render_page(title: str, rows: Sequence[Row], columns: Sequence[Column], reference: dict[str, Any],
                 comparisons: Sequence[dict[str, Any]], figures: dict[str, Any], meta: str) -> str:
     """The whole page as one HTML string.
@@ -179,5 +190,6 @@ def render_page(title: str, rows: Sequence[Row], columns: Sequence[Column], refe
         parts.append(_figure(png, f"gallery {name}", f"{name}: ranked by {info.get('metric')}; "
                              "prediction above, ground truth below (camera view, orthographic).",
                              f"{name}: gallery skipped ({info.get('reason')})."))
+        parts.append(_missing_meshes(name, info))
     parts.append(f"<script>{_SCRIPT}</script></body></html>")
     return "".join(parts)
