@@ -117,7 +117,7 @@ def main(argv=None) -> int:
     ap.add_argument("--points", type=int, default=30_000, help="surface samples (default 30000)")
     ap.add_argument("--seed", type=int, default=0, help="seed (default 0)")
     args = ap.parse_args(argv)
-    conv = Conventions(n_points=args.points, seed=args.seed)
+    conv = Conventions(n_points=args.points, seed=args.seed, protocol="exact")
     layer = ManoLayer(load_mano(resolve_mano_root(None), side="right"), use_pca=True,
                       ncomps=45, flat_hand_mean=True)
     backends = {"block tree, warm": lambda s, d: Toolkit(s, d, True),

@@ -351,7 +351,7 @@ def format_table(summary: dict) -> str:
 def _conventions_line(summary: dict) -> str:
     conv = summary["conventions"]
     over = conv.get("overridden") or []
-    return (f"protocol={conv.get('protocol', 'exact')}"
+    return (f"protocol={conv.get('protocol', 'not recorded')}"
             f"{' (overridden: ' + ', '.join(over) + ')' if over else ''} "
             f"align={conv['align']} joints={conv['joints']} center={conv['center']} "
             f"voxel={conv['voxel_size_m'] * 100:g} cm points={conv['n_points']} "

@@ -42,7 +42,7 @@ from hoprep.store import pair_paths
 
 N = 300  # points per mesh: the recipe is the same, the suite stays fast
 KW = {"num_samples": N, "checks": CheckOptions(run=False), "progress": False}
-CONV = Conventions(n_points=2000)
+CONV = Conventions(n_points=2000, protocol="exact")
 METRICS = ["surface", "contact"]
 
 

@@ -45,7 +45,7 @@ def scores(tmp_path_factory):
     for hand in ("ik", "mean"):
         dirs[hand] = root / f"baseline_{hand}"
         write_baseline(pred, dirs[hand], root / "gt_train", hand=hand)
-    conv = Conventions(n_points=5000)
+    conv = Conventions(n_points=5000, protocol="exact")
     out = {name: score(d, root / "gt_test", conventions=conv, metrics=METRICS, progress=False).summary
            for name, d in dirs.items()}
     return {"failures": failures,

@@ -152,7 +152,7 @@ def test_protocol_presets_and_overrides():
     conv = for_protocol("gsdf", n_points=5000, voxel_size_m=None)
     assert conv.protocol == "gsdf" and conv.overridden() == ["n_points"]
     assert conv.icp_stop_rms_m == 1e-3 and conv.contact_frame == "aligned" and conv.volume_gate
-    assert for_protocol("exact") == Conventions()
+    assert for_protocol("exact") == Conventions(protocol="exact")
     halo = for_protocol("halo")
     assert (halo.align, halo.n_points, halo.iou_points, halo.iou_inside) == (
         "none", 100_000, 100_000, "parity")
@@ -235,3 +235,34 @@ def test_gsdf_on_open_meshes_contact_and_iou_together_give_the_numbers_alone():
     inside = w > 0.5
     assert raw["pen_depth_cm"] == pytest.approx(100 * np.max((2 * w[inside] - 1) * d[inside]),
                                                 rel=1e-9)
+
+
+def test_one_default_protocol_for_the_class_the_function_and_the_cli():
+    """``Conventions()``, ``for_protocol()``, ``score()`` and ``hoeval score`` share one default."""
+    import inspect
+
+    from cli.hoeval_main import build_parser
+    from hoeval.metrics.conventions import DEFAULT_PROTOCOL, PROTOCOLS
+    from hoeval.score import format_table, score
+
+    assert Conventions() == for_protocol() == for_protocol(DEFAULT_PROTOCOL)
+    assert Conventions().protocol == DEFAULT_PROTOCOL and Conventions().overridden() == []
+    # A field given to the class is an override of the default protocol, as with for_protocol.
+    assert Conventions(n_points=5000) == for_protocol(n_points=5000)
+    assert Conventions(n_points=5000).overridden() == ["n_points"]
+    assert Conventions(protocol="exact").inside_test == PROTOCOLS["exact"]["inside_test"]
+    # Every protocol sets every field but the run's own.
+    run_fields = {"seed", "pck_max_m", "protocol"}
+    names = set(Conventions().as_dict()) - run_fields
+    assert all(set(p) == names for p in PROTOCOLS.values())
+    args = build_parser().parse_args(["score", "pred", "--gt", "gt"])
+    assert args.protocol == DEFAULT_PROTOCOL
+    # score()'s docstring names the same default, and a summary without a recorded protocol
+    # is printed as such, not as one of the protocols.
+    assert f"``{DEFAULT_PROTOCOL}`` protocol" in inspect.getdoc(score)
+    conv = {**Conventions().as_dict(), "overridden": []}
+    del conv["protocol"]
+    table = format_table({"metrics": {}, "conventions": conv, "n_gt": 0,
+                          "status_counts": {"ok": 0, "incomplete": 0, "error": 0}})
+    assert "protocol=not recorded" in table
+

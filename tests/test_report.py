@@ -117,7 +117,7 @@ def test_leaderboard_over_real_score_runs(tmp_path):
     ids = [f"{i:04d}" for i in range(4)]
     gt = tmp_path / "gt"
     anns = _gt_export(gt, ids)
-    conv = Conventions(align="none", n_points=2000)
+    conv = Conventions(align="none", n_points=2000, protocol="exact")
     outs = []
     for name, scale, err in (("close", 1.02, 0.002), ("far", 1.25, 0.01)):
         pred = _prediction(tmp_path / name, gt, ids, anns, scale, err)

@@ -37,7 +37,7 @@ def similarity(mesh, scale, shift):
     return np.asarray(mesh[0]) * scale + shift, mesh[1]
 
 
-CONV = Conventions(n_points=4000, iou_points=4000, voxel_size_m=0.005)
+CONV = Conventions(n_points=4000, iou_points=4000, voxel_size_m=0.005, protocol="exact")
 
 
 # -- the perturbation run ---------------------------------------------------------------------
@@ -120,12 +120,12 @@ def test_align_none_on_a_shift(tmp_path):
     t = np.array([0.005, 0.0, 0.0])
     write_pred(tmp_path / "pred", "s", similarity(hand_mesh(), 1.0, t),
                similarity(obj_mesh(), 1.0, t))
-    conv = Conventions(align="none", n_points=20000)
+    conv = Conventions(align="none", n_points=20000, protocol="exact")
     res = score(tmp_path / "pred", gt, tmp_path / "out", conv, metrics=["surface"],
                 progress=False)
     row = res.rows[0]
     assert row["cd_obj_cm2"] == pytest.approx(2 * 0.5 ** 2 / 3, rel=0.1)
-    aligned = score(tmp_path / "pred", gt, tmp_path / "out2", Conventions(n_points=20000),
+    aligned = score(tmp_path / "pred", gt, tmp_path / "out2", Conventions(n_points=20000, protocol="exact"),
                     metrics=["surface"], progress=False).rows[0]
     assert aligned["cd_obj_cm2"] < 0.2 * row["cd_obj_cm2"]
 
@@ -146,7 +146,7 @@ def test_object_gets_the_hands_transform(tmp_path):
     write_pred(tmp_path / "pred", "o", hand_mesh(), similarity(obj_mesh(), 1.2, [0.0, 0.01, 0.0]))
     rows = {}
     for align in ("scale-translation", "scale-translation-per-part"):
-        conv = Conventions(align=align, n_points=4000)
+        conv = Conventions(align=align, n_points=4000, protocol="exact")
         rows[align] = score(tmp_path / "pred", gt, tmp_path / align, conv, metrics=["surface"],
                             progress=False).rows[0]
     floor_obj = sampling_floor_cm2(obj_mesh(), 4000)

@@ -17,7 +17,7 @@ from conftest import (OBJ_CENTER, gt_joints, hand_mesh, obj_mesh, read_rows, wri
                       write_pred)
 
 IDS = ["ok", "nan_verts", "mm_units", "empty", "garbage", "bad_joints", "bad_center"]
-CONV = Conventions(n_points=2000, iou_points=2000)
+CONV = Conventions(n_points=2000, iou_points=2000, protocol="exact")
 
 
 @pytest.fixture(scope="module")

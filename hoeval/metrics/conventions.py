@@ -6,7 +6,7 @@ rows computed the same way (docs/hoeval-score.md lists what each field does).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields
 
 from hoprep.errors import HoprepError
 
@@ -23,9 +23,41 @@ GRID_DTYPE_CHOICES = ("float64", "float32")
 IOU_INSIDE_CHOICES = ("winding-number", "parity")
 
 
+#: The protocol of ``Conventions()``, :func:`for_protocol`, :func:`hoeval.score.score` and
+#: ``hoeval score`` when none is named: gSDF's released chain, the published rows' protocol.
+DEFAULT_PROTOCOL = "gsdf"
+
+#: The geometrically exact procedure (docs/hoeval-score.md has the step-by-step table).
+_EXACT = {"align": "scale-translation", "joints": "wrist-relative", "center": "camera",
+          "voxel_size_m": 0.005, "n_points": 30_000, "inside_test": "winding-number",
+          "icp_max_iter": 100, "icp_tol_m": 1e-5, "iou_points": 20_000, "icp_stop_rms_m": 0.0,
+          "icp_keep": "best", "contact_frame": "raw", "volume_gate": False,
+          "grid_dtype": "float64", "iou_inside": "winding-number"}
+#: What each protocol sets: every field of :class:`Conventions` except the run's own (``seed``,
+#: ``pck_max_m``, ``protocol``). ``exact`` is the geometrically exact procedure; ``gsdf``
+#: reproduces gSDF's released chain (``recon.py``'s ICP and written meshes, ``tools/eval.py``,
+#: ``tools/eval_contact.py``); ``halo`` the Occupancy Networks ``im2mesh/eval.py`` settings of
+#: the HALO set (100,000 points, no alignment, ray-parity inside test for the IoU).
+PROTOCOLS: dict[str, dict] = {
+    "exact": _EXACT,
+    "gsdf": {**_EXACT, "icp_stop_rms_m": 1e-3, "icp_keep": "last", "contact_frame": "aligned",
+             "volume_gate": True, "inside_test": "libigl", "grid_dtype": "float32"},
+    "halo": {**_EXACT, "align": "none", "n_points": 100_000, "iou_points": 100_000,
+             "iou_inside": "parity"},
+}
+
+
 @dataclass(frozen=True)
 class Conventions:
     """Settings of a score run (lengths in metres).
+
+    A field left out (None) takes the value of ``protocol``'s preset (:data:`PROTOCOLS`), and
+    ``protocol`` defaults to :data:`DEFAULT_PROTOCOL`: ``Conventions()`` is the same record as
+    ``for_protocol()`` and as what :func:`hoeval.score.score` and ``hoeval score`` use when no
+    protocol is named. "(default)" below marks the ``exact`` preset's value.
+
+    >>> Conventions().protocol, Conventions().inside_test, Conventions(protocol="exact").inside_test
+    ('gsdf', 'libigl', 'winding-number')
 
     Attributes
     ----------
@@ -81,26 +113,31 @@ class Conventions:
         Upper end of the PCK curve whose area is ``auc_pck_0_5cm`` (0.05 m).
     """
 
-    align: str = "scale-translation"
-    joints: str = "wrist-relative"
-    center: str = "camera"
-    voxel_size_m: float = 0.005
-    n_points: int = 30_000
+    align: str = None
+    joints: str = None
+    center: str = None
+    voxel_size_m: float = None
+    n_points: int = None
     seed: int = 0
-    inside_test: str = "winding-number"
-    icp_max_iter: int = 100
-    icp_tol_m: float = 1e-5
-    iou_points: int = 20_000
+    inside_test: str = None
+    icp_max_iter: int = None
+    icp_tol_m: float = None
+    iou_points: int = None
     pck_max_m: float = 0.05
-    icp_stop_rms_m: float = 0.0
-    icp_keep: str = "best"
-    contact_frame: str = "raw"
-    volume_gate: bool = False
-    grid_dtype: str = "float64"
-    iou_inside: str = "winding-number"
-    protocol: str = "exact"
+    icp_stop_rms_m: float = None
+    icp_keep: str = None
+    contact_frame: str = None
+    volume_gate: bool = None
+    grid_dtype: str = None
+    iou_inside: str = None
+    protocol: str = DEFAULT_PROTOCOL
 
     def __post_init__(self):
+        if self.protocol not in PROTOCOLS:
+            raise HoprepError(f"protocol must be one of {', '.join(PROTOCOLS)}; got {self.protocol!r}")
+        for name, value in PROTOCOLS[self.protocol].items():
+            if getattr(self, name) is None:  # not given: the protocol's value
+                object.__setattr__(self, name, value)
         choices_of = {"align": ALIGN_CHOICES, "joints": JOINT_CHOICES, "center": CENTER_CHOICES,
                       "inside_test": INSIDE_CHOICES, "icp_keep": ICP_KEEP_CHOICES,
                       "contact_frame": CONTACT_FRAME_CHOICES, "grid_dtype": GRID_DTYPE_CHOICES,
@@ -128,26 +165,6 @@ class Conventions:
         return asdict(self)
 
 
-#: Fields that belong to a run, not to a protocol (a preset leaves them at their value).
-_RUN_FIELDS = ("seed", "pck_max_m", "protocol")
-#: What each protocol sets (docs/hoeval-score.md has the step-by-step table). ``exact`` is
-#: the geometrically exact procedure: the dataclass defaults, read from the class so that
-#: each value is written once; ``gsdf`` reproduces gSDF's released chain (``recon.py``'s ICP
-#: and written meshes, ``tools/eval.py``, ``tools/eval_contact.py``); ``halo`` the Occupancy
-#: Networks ``im2mesh/eval.py`` settings of the HALO set (100,000 points, no alignment,
-#: ray-parity inside test for the IoU).
-_EXACT = {f.name: f.default for f in fields(Conventions) if f.name not in _RUN_FIELDS}
-PROTOCOLS: dict[str, dict] = {
-    "exact": _EXACT,
-    "gsdf": {**_EXACT, "icp_stop_rms_m": 1e-3, "icp_keep": "last", "contact_frame": "aligned",
-             "volume_gate": True, "inside_test": "libigl", "grid_dtype": "float32"},
-    "halo": {**_EXACT, "align": "none", "n_points": 100_000, "iou_points": 100_000,
-             "iou_inside": "parity"},
-}
-#: The protocol of ``hoeval score`` when none is named: the published rows' (gSDF's).
-DEFAULT_PROTOCOL = "gsdf"
-
-
 def for_protocol(protocol: str = DEFAULT_PROTOCOL, **overrides) -> Conventions:
     """The conventions of a protocol, with some fields set otherwise.
 
@@ -168,4 +185,4 @@ def for_protocol(protocol: str = DEFAULT_PROTOCOL, **overrides) -> Conventions:
     if protocol not in PROTOCOLS:
         raise HoprepError(f"protocol must be one of {', '.join(PROTOCOLS)}; got {protocol!r}")
     given = {k: v for k, v in overrides.items() if v is not None}
-    return replace(Conventions(), **{**PROTOCOLS[protocol], "protocol": protocol, **given})
+    return Conventions(protocol=protocol, **given)

@@ -105,7 +105,7 @@ def run_row(run: ScoredRun, columns: Sequence[Column] = STANDARD_COLUMNS) -> Row
     else:
         n_bad = len(run.summary.get("failures", {}) or {})
         note = f"{n_bad} sample(s) with problems (failures in summary.json)" if n_bad else ""
-    conv["protocol"] = run.conventions.get("protocol", "exact" if run.conventions else None)
+    conv["protocol"] = run.conventions.get("protocol")  # None: not recorded, shown as unknown
     return Row(run.name, "run", str(run.run_dir), run.n_gt, cells, conv, note=note,
                caveats=gt_caveats(run.summary))
 
