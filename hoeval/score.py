@@ -328,22 +328,38 @@ def _prediction_ids_or_raise(pred_dir: Path) -> set[str]:
     return ids
 
 
-def _fmt(value) -> str:
-    return "-" if value is None else f"{value:.4g}"
+def _row_decimals(values) -> int:
+    """Decimals that give the row's largest value 4 significant digits (0 to 8)."""
+    finite = [abs(v) for v in values if v is not None and math.isfinite(v)]
+    top = max(finite, default=0.0)
+    if top == 0.0:
+        return 4
+    return min(8, max(0, 3 - math.floor(math.log10(top))))
+
+
+def _fmt(value, decimals: int) -> str:
+    if value is None:
+        return "-"
+    return f"{value:.{decimals}f}" if math.isfinite(value) else str(value)
 
 
 def format_table(summary: dict) -> str:
-    """The summary as a fixed-width text table (one row per metric, unit in the name)."""
-    header = (f"{'metric':<20} {'mean':>9} {'median':>9} {'ci95 (mean)':>21} {'count':>6} "
+    """The summary as a fixed-width text table (one row per metric, unit in the name).
+
+    The numbers of a row share one fixed-point format (4 significant digits for its largest
+    value), so mean, median and interval read against each other without exponents.
+    """
+    header = (f"{'metric':<20} {'mean':>11} {'median':>11} {'ci95 (mean)':>25} {'count':>6} "
               f"{'missing':>7}")
     lines = [header, "-" * len(header)]
     for name, rec in summary["metrics"].items():
         if rec.get("not_predicted"):
-            lines.append(f"{name:<20} {'(not predicted)':>41} {rec['count']:>6} {'-':>7}")
+            lines.append(f"{name:<20} {'(not predicted)':>49} {rec['count']:>6} {'-':>7}")
             continue
-        ci = f"[{_fmt(rec['ci95'][0])}, {_fmt(rec['ci95'][1])}]"
-        lines.append(f"{name:<20} {_fmt(rec['mean']):>9} {_fmt(rec['median']):>9} {ci:>21} "
-                     f"{rec['count']:>6} {rec['missing']:>7}")
+        d = _row_decimals([rec["mean"], rec["median"], *rec["ci95"]])
+        ci = f"[{_fmt(rec['ci95'][0], d)}, {_fmt(rec['ci95'][1], d)}]"
+        lines.append(f"{name:<20} {_fmt(rec['mean'], d):>11} {_fmt(rec['median'], d):>11} "
+                     f"{ci:>25} {rec['count']:>6} {rec['missing']:>7}")
     lines += [_conventions_line(summary), status_line(summary)]
     return "\n".join(lines)
 
@@ -355,7 +371,7 @@ def _conventions_line(summary: dict) -> str:
             f"{' (overridden: ' + ', '.join(over) + ')' if over else ''} "
             f"align={conv['align']} joints={conv['joints']} center={conv['center']} "
             f"voxel={conv['voxel_size_m'] * 100:g} cm points={conv['n_points']} "
-            f"seed={conv['seed']}")
+            f"score seed={conv['seed']}")
 
 
 def status_line(summary: dict) -> str:

@@ -80,14 +80,14 @@ def test_best_marked_by_direction_and_warnings_on_conventions(tmp_path):
     assert "fs_hand_5mm" in by["gSDF"].best            # 0.935 beats 0.9
     assert by["good"].warnings == [] and by["bad"].warnings == []
     odd = " ".join(by["odd"].warnings)
-    for key in ("align = none", "seed = 7", "voxel_size_m = 0.001", "n_samples = 4"):
+    for key in ("alignment: none", "scoring seed: 7", "voxel size [m]: 0.001", "test samples: 4"):
         assert key in odd
     pub = " ".join(by["gSDF"].warnings)
-    assert "seed = unseeded" in pub and "n_samples = 6285" in pub and "align" not in pub
+    assert "scoring seed: not fixed" in pub and "test samples: 6285" in pub and "alignment" not in pub
     assert by["gSDF"].kind == "published" and "Table 5" in by["gSDF"].source
     # With the odd run as baseline, the two others are the ones that differ.
     rows, ref = build_table([r1, r2, r3], baseline=r3)
-    assert ref["align"] == "none" and any("align" in w for w in rows[0].warnings)
+    assert ref["align"] == "none" and any("alignment" in w for w in rows[0].warnings)
 
 
 # --- significance ------------------------------------------------------------------------
@@ -147,12 +147,12 @@ def test_build_leaderboard_writes_all_formats(tmp_path):
     assert comps[0]["metrics"]["cd_hand_cm2"]["verdict"] == "worse"
     md = (out / "leaderboard.md").read_text()
     assert "CD_h [cm²] ↓" in md and "**0.112**" in md and "(n=11)" in md   # gSDF's CD_h is best
-    assert "**0.171" not in md and "n_samples = 6285 (reference: 12)" in md
+    assert "**0.171" not in md and "test samples: 6285; reference: 12" in md
     rows = list(csv.DictReader(io.StringIO((out / "leaderboard.csv").read_text())))
     assert rows[-1]["method"] == "runB"
     assert float(rows[-1]["CD_h [cm^2] median, lower is better"]) == pytest.approx(
         load_run(b).metric("cd_hand_cm2")["median"])
-    assert "seed = unseeded" in rows[0]["warnings"]
+    assert "scoring seed: not fixed" in rows[0]["warnings"]
     page = (out / "leaderboard.html").read_text()
     assert "http://" not in page and "https://" not in page and "<link" not in page
     assert page.count('src="data:image/png;base64,') == 2
@@ -181,7 +181,7 @@ def test_cli_leaderboard_and_errors(tmp_path, capsys):
     saved = json.loads((out / "leaderboard.json").read_text())
     assert saved["significance"]["baseline"] == "runB"
     assert [r["name"] for r in saved["rows"][-2:]] == ["runA", "runB"]
-    assert "dataset = dexycb" in " ".join(saved["rows"][0]["warnings"])  # obman runs vs DexYCB paper
+    assert "dataset: dexycb" in " ".join(saved["rows"][0]["warnings"])  # obman runs vs DexYCB paper
     assert main(["leaderboard", str(tmp_path / "nope"), "--out", str(out)]) == 1
     assert "nope" in capsys.readouterr().err
     assert len(STANDARD_COLUMNS) == 11

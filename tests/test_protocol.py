@@ -266,3 +266,23 @@ def test_one_default_protocol_for_the_class_the_function_and_the_cli():
                           "status_counts": {"ok": 0, "incomplete": 0, "error": 0}})
     assert "protocol=not recorded" in table
 
+
+
+def test_score_table_numbers_share_one_format_per_row():
+    from hoeval.score import format_table
+
+    def rec(mean, median, lo, hi):
+        return {"mean": mean, "median": median, "ci95": [lo, hi], "count": 5, "missing": 0}
+
+    summary = {"metrics": {"cd_hand_cm2": rec(1.234e-5, 9.9e-6, 8e-6, 2.1e-5),
+                           "e_hand_cm": rec(12.345, 11.0, 10.5, 14.25),
+                           "fs_hand_5mm": rec(0.5, 0.5, None, None)},
+               "conventions": {**Conventions(seed=3).as_dict(), "overridden": []},
+               "n_gt": 5, "status_counts": {"ok": 5, "incomplete": 0, "error": 0}}
+    table = format_table(summary)
+    cd, e, fs = table.splitlines()[2:5]
+    assert not any("e-" in row or "e+" in row for row in (cd, e, fs))
+    assert cd.split()[1:3] == ["0.00001234", "0.00000990"]
+    assert e.split()[1:3] == ["12.35", "11.00"]   # 4 significant digits for the row's largest
+    assert fs.split()[1:4] == ["0.5000", "0.5000", "[-,"]
+    assert "score seed=3" in table

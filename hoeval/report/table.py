@@ -201,14 +201,28 @@ def reference_conventions(conventions: Sequence[dict[str, Any]]) -> dict[str, An
     return reference
 
 
+#: How a warning names each compared key (units named where a value has one).
+KEY_LABELS = {"dataset": "dataset", "protocol": "protocol", "align": "alignment",
+              "joints": "joint error", "center": "object centre frame",
+              "voxel_size_m": "voxel size [m]", "n_points": "surface points per mesh",
+              "seed": "scoring seed", "inside_test": "inside test", "n_samples": "test samples"}
+#: Values that read better in words.
+_VALUE_WORDS = {"unseeded": "not fixed (new random points each evaluation)"}
+
+
 def convention_warnings(conv: dict[str, Any], reference: dict[str, Any]) -> list[str]:
-    """One message per key whose known value differs from the known reference value."""
+    """One message per key whose known value differs from the known reference value.
+
+    >>> convention_warnings({"seed": "unseeded", "n_samples": 6285}, {"seed": 0, "n_samples": 12})
+    ['scoring seed: not fixed (new random points each evaluation); reference: 0', 'test samples: 6285; reference: 12']
+    """
     out = []
     for key in COMPARED_KEYS:
         mine, ref = conv.get(key), reference.get(key)
         if mine is None or ref is None or _canon(mine) == _canon(ref):
             continue
-        out.append(f"{key} = {mine} (reference: {ref})")
+        out.append(f"{KEY_LABELS[key]}: {_VALUE_WORDS.get(mine, mine)}; "
+                   f"reference: {_VALUE_WORDS.get(ref, ref)}")
     return out
 
 
