@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 
 import pytest
 
 from cli import _common, hoeval_commands, hoprep_commands
+
+
+def _flat(text: str) -> str:
+    """Help text without argparse's line wrapping (which also breaks after a hyphen)."""
+    return re.sub(r"-\s+", "-", " ".join(text.split()))
 
 
 def _run(*args: str) -> subprocess.CompletedProcess:
@@ -20,8 +26,8 @@ def test_help_lists_every_subcommand_with_a_description(prog, package):
     res = _run(prog, "--help")
     assert res.returncode == 0, res.stderr
     for mod in _common.discover(package):
-        assert mod.NAME in res.stdout
-        assert mod.HELP.split()[0] in res.stdout
+        # The subcommand's own line: its name, then its whole one-line description.
+        assert _flat(f"{mod.NAME} {mod.HELP}") in _flat(res.stdout), mod.NAME
 
 
 @pytest.mark.parametrize("prog,package", [("cli.hoprep_main", hoprep_commands),
