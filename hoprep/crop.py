@@ -13,7 +13,7 @@ Two cameras describe the 256x256 crop:
   (:func:`virtual_camera`): a camera with the same focal lengths, rotated by ``R`` so that its
   optical axis passes through the box centre. Points are taken into its frame with
   ``X_v = R.T @ X`` (gSDF's ``rot_cam_extr``); their projections equal the original image
-  points mapped by the homography ``K_v @ R.T @ inv(K)`` (:func:`virtual_homography`), and the
+  points mapped by the homography ``K_v @ R.T @ inv(K)`` and the
   box centre maps to the crop centre. They match the affine crop only near the box centre.
 """
 
@@ -120,12 +120,6 @@ def crop_transform(bbox: np.ndarray, out_size: tuple[int, int] = (CROP_SIZE, CRO
     return np.hstack([lin, t[:, None]])
 
 
-def apply_affine(trans: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Map (n, 2) pixel points with a 2x3 affine."""
-    points = _as_points(points, "points")
-    return points @ np.asarray(trans)[:, :2].T + np.asarray(trans)[:, 2]
-
-
 def crop_image(image: np.ndarray, bbox: np.ndarray,
                out_size: tuple[int, int] = (CROP_SIZE, CROP_SIZE)) -> np.ndarray:
     """Warp ``image`` (H, W[, C]) into the ``out_size`` crop of ``bbox`` (bilinear; outside is 0)."""
@@ -185,16 +179,6 @@ def virtual_camera(K: np.ndarray, bbox: np.ndarray,
     r_y = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
     k_virtual = np.array([[K[0, 0], 0, w / 2], [0, K[1, 1], h / 2], [0, 0, 1]])
     return resize_intrinsics(k_virtual, (h, w), out_size), r_y @ r_x
-
-
-def virtual_homography(K: np.ndarray, bbox: np.ndarray,
-                       out_size: tuple[int, int] = (CROP_SIZE, CROP_SIZE)) -> np.ndarray:
-    """The 3x3 homography from original pixels to the virtual crop: ``K_v @ R.T @ inv(K)``.
-
-    ``cv2.warpPerspective(image, H, out_size[::-1])`` renders the perspective crop.
-    """
-    k_virtual, R = virtual_camera(K, bbox, out_size)
-    return k_virtual @ R.T @ np.linalg.inv(_as_intrinsics(K))
 
 
 def project(K: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -6,11 +6,22 @@ import cv2
 import numpy as np
 import pytest
 
-from hoprep.crop import (apply_affine, crop_image, crop_intrinsics, crop_transform,
-                         hand_object_bbox, process_bbox, project, resize_intrinsics,
-                         virtual_camera, virtual_homography)
+from hoprep.crop import (crop_image, crop_intrinsics, crop_transform, hand_object_bbox,
+                         process_bbox, project, resize_intrinsics, virtual_camera)
 
 K = np.array([[613.08, 0, 313.03], [0, 612.0, 245.01], [0, 0, 1]])
+
+
+def apply_affine(trans: np.ndarray, points) -> np.ndarray:
+    """Map (n, 2) pixel points with a 2x3 affine (the reference the crop is checked against)."""
+    points = np.asarray(points, dtype=np.float64)
+    return points @ np.asarray(trans)[:, :2].T + np.asarray(trans)[:, 2]
+
+
+def virtual_homography(K: np.ndarray, bbox) -> np.ndarray:
+    """The homography from original pixels to gSDF's virtual crop: ``K_v @ R.T @ inv(K)``."""
+    k_virtual, R = virtual_camera(K, bbox)
+    return k_virtual @ R.T @ np.linalg.inv(K)
 
 
 def _scene(rng, centre=(0.08, -0.05, 0.6)):
