@@ -214,8 +214,9 @@ def test_gsdf_scores_equal_with_one_or_two_workers(tmp_path):
 
 
 def test_gsdf_on_open_meshes_contact_and_iou_together_give_the_numbers_alone():
-    # An open object (a tenth of its faces removed) and an open hand: libigl's fast winding
-    # number, built once per mesh and asked by both families. Contact and IoU together or the
+    # An open object (a tenth of its faces removed) and an open hand: the IoU's inside test
+    # (libigl's fast winding number, built once per mesh) and the contact family's (the exact
+    # one, as libigl's default signed distance) side by side. Contact and IoU together or the
     # IoU alone: the same IoU.
     hand = _box([0.0, 0.0, 0.5], [0.04, 0.04, 0.54], subdivisions=3)
     obj = _box([0.03, 0.01, 0.51], [0.08, 0.03, 0.53], subdivisions=3)
@@ -228,9 +229,10 @@ def test_gsdf_on_open_meshes_contact_and_iou_together_give_the_numbers_alone():
     assert InsideTest(open_obj.vertices, open_obj.faces).exact is False
     assert both["iou_hand"] == alone["iou_hand"] and both["iou_obj"] == alone["iou_obj"]
     assert both["contact_ratio_pct"] == 100.0 and both["pen_depth_cm"] > 0
-    # libigl's depth on the open object: max over the hand vertices with w > 0.5 of (2w - 1) d.
+    # libigl's depth on the open object: max over the hand vertices with w > 0.5 of (2w - 1) d,
+    # with the exact winding number.
     raw, _ = score_sample("s", gt, pred, for_protocol("gsdf", align="none"), select(["contact"]))
-    w = winding_number(open_obj.vertices, open_obj.faces, open_hand.vertices)
+    w = winding_number(open_obj.vertices, open_obj.faces, open_hand.vertices, exact=True)
     d = MeshDistance(open_obj.vertices, open_obj.faces).closest(open_hand.vertices)[0]
     inside = w > 0.5
     assert raw["pen_depth_cm"] == pytest.approx(100 * np.max((2 * w[inside] - 1) * d[inside]),
@@ -286,3 +288,36 @@ def test_score_table_numbers_share_one_format_per_row():
     assert e.split()[1:3] == ["12.35", "11.00"]   # 4 significant digits for the row's largest
     assert fs.split()[1:4] == ["0.5000", "0.5000", "[-,"]
     assert "score seed=3" in table
+
+
+def test_gsdf_scores_joints_in_the_camera_frame_as_its_evaluation_does():
+    """gSDF's released evaluation: mean L2 of camera-frame joints; ``exact``: wrist-relative."""
+    rng = np.random.default_rng(3)
+    gt_j = np.array([0.0, 0.0, 0.5]) + rng.normal(scale=0.03, size=(21, 3))
+    shift = np.array([0.006, -0.008, 0.0])          # 1 cm, the same for every joint
+    gt, pred = Sample(joints=gt_j), Sample(joints=gt_j + shift)
+    fams = select(["e_hand_cm"])
+    gsdf, _ = score_sample("j", gt, pred, for_protocol("gsdf"), fams)
+    exact, _ = score_sample("j", gt, pred, for_protocol("exact"), fams)
+    assert gsdf["e_hand_cm"] == pytest.approx(1.0, abs=1e-12)
+    assert exact["e_hand_cm"] == pytest.approx(0.0, abs=1e-12)
+    assert for_protocol("gsdf", joints="wrist-relative").overridden() == ["joints"]
+
+
+def test_libigl_inside_test_takes_the_exact_winding_number_on_open_meshes():
+    """libigl's default signed distance sums every triangle's solid angle; so does the preset."""
+    from hoeval.metrics.sample import SampleContext
+    from hoprep.geometry.sdf import FastWindingNumber
+
+    sphere = trimesh.creation.icosphere(3, radius=0.04)
+    keep = sphere.triangles_center[:, 2] < 0.03          # a sphere with its cap cut off: open
+    v, f = sphere.vertices + [0, 0, 0.5], sphere.faces[keep]
+    obj = Mesh(np.asarray(v), np.asarray(f))
+    ctx = SampleContext("o", Sample(), Sample(obj=obj), for_protocol("gsdf"))
+    rng = np.random.default_rng(0)
+    pts = np.array([0, 0, 0.5]) + rng.uniform(-0.05, 0.05, size=(4000, 3))
+    w = ctx.winding("pred", "obj", pts)
+    exact = winding_number(obj.vertices, obj.faces, pts, exact=True)
+    np.testing.assert_allclose(w, exact, rtol=0, atol=1e-12)
+    fast = FastWindingNumber(obj.vertices, obj.faces)(pts)
+    assert np.abs(fast - exact).max() > 1e-6    # the approximation differs: the test can fail

@@ -40,8 +40,9 @@ _EXACT = {"align": "scale-translation", "joints": "wrist-relative", "center": "c
 #: the HALO set (100,000 points, no alignment, ray-parity inside test for the IoU).
 PROTOCOLS: dict[str, dict] = {
     "exact": _EXACT,
-    "gsdf": {**_EXACT, "icp_stop_rms_m": 1e-3, "icp_keep": "last", "contact_frame": "aligned",
-             "volume_gate": True, "inside_test": "libigl", "grid_dtype": "float32"},
+    "gsdf": {**_EXACT, "joints": "absolute", "icp_stop_rms_m": 1e-3, "icp_keep": "last",
+             "contact_frame": "aligned", "volume_gate": True, "inside_test": "libigl",
+             "grid_dtype": "float32"},
     "halo": {**_EXACT, "align": "none", "n_points": 100_000, "iou_points": 100_000,
              "iou_inside": "parity"},
 }

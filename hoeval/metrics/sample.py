@@ -172,12 +172,14 @@ class SampleContext:
                               from_input=exc.from_input, shared=True) from exc
 
     def winding(self, who: str, part: str, points: np.ndarray) -> np.ndarray:
-        """(N,) float64 generalised winding numbers of ``points`` on a mesh.
+        """(N,) float64 generalised winding numbers of ``points`` on a mesh (the ``libigl``
+        inside test's).
 
-        Exact integers on a closed mesh, libigl's fast winding number (its hierarchy built
-        once per mesh) on an open one: :meth:`hoprep.geometry.inside.InsideTest.winding`.
+        Exact integers on a closed mesh; on an open one the exact solid-angle sum, as
+        libigl's default signed distance computes it (its fast approximation differs near
+        the surface): :meth:`hoprep.geometry.inside.InsideTest.winding` with ``exact_open``.
         """
-        return self.inside_test(who, part).winding(points)
+        return self.inside_test(who, part).winding(points, exact_open=True)
 
     def distances(self, part: str) -> NNDistances:
         """Both-way nearest neighbours between GT and aligned predicted surface of ``part``."""

@@ -35,7 +35,7 @@ import numba
 import numpy as np
 
 from hoprep.geometry._arrays import as_mesh, as_points, bounds
-from hoprep.geometry.sdf import FastWindingNumber, _inside
+from hoprep.geometry.sdf import FastWindingNumber, _inside, winding_number
 
 __all__ = ["InsideTest", "is_closed"]
 
@@ -276,14 +276,17 @@ class InsideTest:
         pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         return _crossings(self.vertices, self.faces, *self._grid, pts)
 
-    def winding(self, points: np.ndarray) -> np.ndarray:
-        """(N,) float64 generalised winding numbers: exact integers on a closed mesh, libigl's
-        fast winding number on an open one."""
+    def winding(self, points: np.ndarray, exact_open: bool = False) -> np.ndarray:
+        """(N,) float64 generalised winding numbers: exact integers on a closed mesh; on an open
+        one libigl's fast winding number, or with ``exact_open`` the exact sum of every
+        triangle's solid angle (libigl's ``winding_number``, O(N F))."""
         pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         if self.exact:
             return self.winding_number(pts).astype(np.float64)
         if len(pts) == 0:
             return np.zeros(0)
+        if exact_open:
+            return winding_number(self.vertices, self.faces, pts, exact=True)
         if self._fast is None:
             self._fast = FastWindingNumber(*as_mesh(self.vertices, self.faces))
         return self._fast(as_points(pts))
