@@ -12,7 +12,7 @@ libraries and other random streams, and compares them with hoeval's ``halo`` pro
   parity (``trimesh``'s ``contains``), |A and B| / |A or B|.
 
 Cases: analytic ones whose values are known in closed form (concentric spheres: Chamfer-L1 =
-|r1 - r2|, IoU = (r_small / r_big)^3, NC = 1; nested boxes: IoU = volume ratio) and the stand-in
+|r1 - r2|, IoU = (r_small / r_big)^3, NC = 1 up to the facets; nested boxes: IoU = volume ratio) and the stand-in
 MANO hand scenes of bench/bench_hoeval.py (a perturbed hand, a marching-cubes object). Each
 evaluation runs under ``--seeds`` seeds; the table gives, per case and metric, the closed form
 (where known), both means with their seed-to-seed standard deviation, and the difference of
@@ -91,7 +91,7 @@ def analytic_cases():
     yield ("spheres r 40/42 mm, boxes 50/54 mm",
            _sphere(r1, c_h), _box(e1, c_o), _sphere(r2, c_h), _box(e2, c_o),
            {"hand": {"cdl1_mm": 1000 * (r2 - r1), "nc": 1.0, "iou": (r1 / r2) ** 3},
-            "obj": {"nc": 1.0, "iou": (e1 / e2) ** 3}})
+            "obj": {"iou": (e1 / e2) ** 3}})
 
 
 def _as_trimesh(mesh: Mesh) -> trimesh.Trimesh:
