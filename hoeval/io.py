@@ -24,19 +24,23 @@ from pathlib import Path
 
 import numpy as np
 
-from hoprep.constants import MAX_SCORED_EXTENT_M
+from hoprep.constants import (GT_EXPORT_COMPLETE, MAX_SCORED_EXTENT_M, MIN_SCORED_HAND_EXTENT_M,
+                              MIN_SCORED_OBJ_EXTENT_M)
 from hoprep.datasets.files import get_array
 from hoprep.errors import InputError
 from hoprep.geometry import bounds, read_mesh
 from hoprep.io import require_file
 
 __all__ = ["Mesh", "Sample", "GtIndex", "find_gt_info", "read_gt_index", "load_mesh", "load_gt_sample",
-           "load_prediction", "prediction_ids", "MESH_SUFFIXES", "MAX_EXTENT_M"]
+           "load_prediction", "prediction_ids", "read_json", "MESH_SUFFIXES", "MAX_EXTENT_M",
+           "MIN_EXTENT_M"]
 
 MESH_SUFFIXES = (".ply", ".obj", ".glb")
 # A hand or a hand-held object spans well under a metre; a larger box means millimetres
 # (hoprep.constants.MAX_SCORED_EXTENT_M says why this differs from the pipeline's limit).
 MAX_EXTENT_M = MAX_SCORED_EXTENT_M
+# ... and a hand narrower than 5 cm or an object narrower than 5 mm means kilometres.
+MIN_EXTENT_M = {"hand": MIN_SCORED_HAND_EXTENT_M, "obj": MIN_SCORED_OBJ_EXTENT_M}
 # Joints and centers are camera-frame positions: beyond 10 m they are not metres.
 MAX_POSITION_M = 10.0
 
@@ -91,12 +95,19 @@ class GtIndex:
         return found if found is not None else self.root / part
 
 
-def _read_json(path: Path):
+def read_json(path: str | Path):
+    """Parse a JSON file; every way it can fail is an :class:`InputError` naming it.
+
+    Not UTF-8, not JSON, or nested deeper than the parser's recursion limit (a
+    ``RecursionError``, which would otherwise take down the whole sample).
+    """
     path = require_file(path)
     try:
         return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise InputError(path, f"not readable JSON ({exc})") from exc
+    except RecursionError:
+        raise InputError(path, "not readable JSON (nested too deeply)") from None
 
 
 def find_gt_info(gt_dir: str | Path) -> Path:
@@ -120,8 +131,8 @@ def find_gt_info(gt_dir: str | Path) -> Path:
 
 def _split_of(info_path: Path) -> str | None:
     try:
-        return json.loads(info_path.read_text(encoding="utf-8")).get("split")
-    except (OSError, ValueError, AttributeError):
+        return read_json(info_path).get("split")
+    except (InputError, AttributeError):
         return None
 
 
@@ -134,20 +145,27 @@ def read_gt_index(gt_dir: str | Path) -> GtIndex:
     Raises
     ------
     InputError
-        When a metadata file is missing or malformed (this stops the run: without it there
-        is nothing to score against).
+        When a metadata file is missing or malformed, or the export did not finish
+        (``export_state`` in progress: killed, or still running); this stops the run:
+        without it there is nothing to score against.
     """
     info_path = find_gt_info(gt_dir)
     root = info_path.parent
-    info = _read_json(info_path)
+    info = read_json(info_path)
     if not isinstance(info, dict):
         raise InputError(root / "gt_info.json", "expected a JSON object")
+    # an index without the field is complete: exports of older versions, the flat layout
+    if info.get("export_state", GT_EXPORT_COMPLETE) != GT_EXPORT_COMPLETE:
+        raise InputError(info_path, "the ground-truth export did not finish (export_state "
+                                    f"{info['export_state']!r}: killed, or still running); its "
+                                    "meshes and annotations may mix two exports: run hoprep "
+                                    "export-gt again")
     ids_path = root / info.get("ids", "ids.json")
-    ids = _read_json(ids_path)
+    ids = read_json(ids_path)
     if not isinstance(ids, list) or not all(isinstance(i, str) for i in ids):
         raise InputError(ids_path, "expected a JSON list of id strings")
     ann_path = root / info.get("annotations", "annotations.json")
-    coco = _read_json(ann_path)
+    coco = read_json(ann_path)
     if not isinstance(coco, dict) or not isinstance(coco.get("annotations"), list):
         raise InputError(ann_path, "expected a COCO-style object with an 'annotations' list")
     by_id, conflicts = _annotations_by_id(coco["annotations"], ann_path)
@@ -176,25 +194,49 @@ def _annotations_by_id(annotations: list, path: Path) -> tuple[dict, dict]:
     return by_id, conflicts
 
 
-def load_mesh(path: str | Path, max_extent_m: float = MAX_EXTENT_M) -> Mesh:
+def load_mesh(path: str | Path, max_extent_m: float = MAX_EXTENT_M, min_extent_m: float = 0.0) -> Mesh:
     """Load a triangle mesh (``.ply``, ``.obj``, ``.glb``; a scene is merged into one mesh).
 
     Read by :func:`hoprep.geometry.read_mesh` (the file's vertices, not merged, not
-    reordered), then checked for units.
+    reordered), then checked for units: the largest side of its bounding box must lie in
+    ``[min_extent_m, max_extent_m]`` (:data:`MIN_EXTENT_M` gives a part's lower limit).
 
     Raises
     ------
     InputError
         Missing, unreadable or empty file, non-finite vertices, bad faces, or a bounding box
-        larger than ``max_extent_m`` (a mesh in millimetres).
+        larger than ``max_extent_m`` (a mesh in millimetres) or smaller than
+        ``min_extent_m`` (in kilometres).
     """
     verts, faces = read_mesh(path)
     lo, hi = bounds(verts)
     extent = float(np.max(hi - lo))
-    if extent > max_extent_m:
-        raise InputError(path, f"bounding box is {extent:.4g} m across (> {max_extent_m:g} m): "
-                               "wrong units? meshes must be in metres, not millimetres")
+    if (problem := extent_problem(extent, min_extent_m, max_extent_m)) is not None:
+        raise InputError(path, problem)
     return Mesh(verts, faces)
+
+
+def extent_problem(extent: float, min_extent_m: float, max_extent_m: float) -> str | None:
+    """Why a mesh ``extent`` metres across is not in metres, naming the likely unit; or None.
+
+    Above ``max_extent_m``: millimetres. Below ``min_extent_m``: kilometres when 1000 times
+    the extent is in range (a 0.2 m hand is 0.0002 km), else no unit is guessed.
+
+    Examples
+    --------
+    >>> extent_problem(0.0002, 0.05, 1.0)
+    'bounding box is 0.0002 m across (< 0.05 m): wrong units? meshes must be in metres, not kilometres'
+    >>> extent_problem(0.2, 0.05, 1.0) is None
+    True
+    """
+    if extent > max_extent_m:
+        return (f"bounding box is {extent:.4g} m across (> {max_extent_m:g} m): "
+                "wrong units? meshes must be in metres, not millimetres")
+    if extent < min_extent_m:
+        unit = ", not kilometres" if min_extent_m <= 1000 * extent <= max_extent_m else ""
+        return (f"bounding box is {extent:.4g} m across (< {min_extent_m:g} m): "
+                f"wrong units? meshes must be in metres{unit}")
+    return None
 
 
 def _positions(data, key: str, shape: tuple, path: Path) -> np.ndarray:
@@ -222,8 +264,10 @@ def load_gt_sample(index: GtIndex, id: str) -> Sample:
     gt = Sample()
     ann = index.annotations.get(id)
     ann_path = index.annotations_path or index.root / "annotations.json"
-    gt.hand = _try(gt, "hand_mesh", lambda: load_mesh(index.mesh_dir("mesh_hand") / f"{id}.obj"))
-    gt.obj = _try(gt, "obj_mesh", lambda: load_mesh(index.mesh_dir("mesh_obj") / f"{id}.obj"))
+    gt.hand = _try(gt, "hand_mesh", lambda: load_mesh(index.mesh_dir("mesh_hand") / f"{id}.obj",
+                                                      min_extent_m=MIN_EXTENT_M["hand"]))
+    gt.obj = _try(gt, "obj_mesh", lambda: load_mesh(index.mesh_dir("mesh_obj") / f"{id}.obj",
+                                                    min_extent_m=MIN_EXTENT_M["obj"]))
     if ann is None:
         why = index.conflicts.get(id, f"{ann_path}: no annotation with file_name {id!r}")
         for item in ("joints", "center", "corners"):
@@ -248,7 +292,7 @@ def _mesh_file(pred_dir: Path, id: str, part: str) -> tuple[Path, list[Path]]:
 def _load_pred_mesh(pred: Sample, root: Path, id: str, part: str) -> Mesh | None:
     """Load ``sdf_mesh/ID_part.*``; several files for one mesh: the first used, a warning."""
     path, ignored = _mesh_file(root, id, part)
-    mesh = _try(pred, f"{part}_mesh", lambda: load_mesh(path))
+    mesh = _try(pred, f"{part}_mesh", lambda: load_mesh(path, min_extent_m=MIN_EXTENT_M[part]))
     if ignored and mesh is not None:
         pred.problems[f"{part}_mesh"] = (f"warning: used {path.name}, ignored "
                                          f"{', '.join(p.name for p in ignored)}")
@@ -263,9 +307,9 @@ def load_prediction(pred_dir: str | Path, id: str) -> Sample:
     pred.obj = _load_pred_mesh(pred, root, id, "obj")
     hand_path = root / "hand_pose" / f"{id}.json"
     pred.joints = _try(pred, "joints",
-                       lambda: _positions(_read_json(hand_path), "joints", (21, 3), hand_path))
+                       lambda: _positions(read_json(hand_path), "joints", (21, 3), hand_path))
     obj_path = root / "obj_pose" / f"{id}.json"
-    data = _try(pred, "center", lambda: _read_json(obj_path))
+    data = _try(pred, "center", lambda: read_json(obj_path))
     if data is None:
         pred.problems["corners"] = pred.problems["center"]
         return pred

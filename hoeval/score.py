@@ -7,15 +7,15 @@ status (``ok`` or the reasons a metric is NaN). Samples run through :func:`hopre
 numbers do not depend on the number of workers.
 
 Outputs (written atomically): ``per_sample.csv`` (one row per GT id) and ``summary.json``
-(docs/architecture.md, extended with ``families``, ``status_counts``, ``unknown_ids`` and
-timings).
+(docs/architecture.md, extended with ``families``, ``status_counts``, ``unknown_ids``,
+timings and ``per_sample_sha256``, the hash of the CSV written with it).
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
-import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -25,13 +25,13 @@ import numpy as np
 
 from hoeval import __version__
 from hoeval.io import (GtIndex, Sample, load_gt_sample, load_prediction, prediction_ids,
-                       read_gt_index)
+                       read_gt_index, read_json)
 from hoeval.metrics import Conventions, metric_specs, select
 from hoeval.metrics.conventions import DEFAULT_PROTOCOL, for_protocol
 from hoeval.metrics.aggregate import summarize
 from hoeval.metrics.sample import SampleContext
 from hoeval.metrics.surface import FSCORE_CURVE_MM
-from hoprep.errors import HoprepError
+from hoprep.errors import HoprepError, InputError
 from hoprep.geometry.nn import one_thread
 from hoprep.io import check_writable, json_text, remove_stale_temps, write_files_atomic
 from hoprep.runner import Outcome, run_tasks, stage
@@ -289,12 +289,25 @@ def score(pred_dir: str | Path, gt_dir: str | Path, out_dir: str | Path | None =
     if curve:
         summary["fscore_curve"] = curve
     csv_path, summary_path = out / "per_sample.csv", out / "summary.json"
-    write_outputs(csv_path, _csv_text(rows, names), summary_path, summary)
+    csv_text = _csv_text(rows, names)
+    # The pair's seal: the two renames of write_outputs are not one step, so a kill between
+    # them leaves files of two runs, which hoeval.report.runs.load_run refuses.
+    summary["per_sample_sha256"] = csv_sha256(csv_text.encode("utf-8"))
+    write_outputs(csv_path, csv_text, summary_path, summary)
     return ScoreResult(rows, summary, csv_path, summary_path)
+
+
+def csv_sha256(data: bytes) -> str:
+    """``summary.json -> per_sample_sha256``: the hex SHA-256 of the ``per_sample.csv`` bytes."""
+    return hashlib.sha256(data).hexdigest()
 
 
 def write_outputs(csv_path: Path, csv_text: str, summary_path: Path, summary: dict) -> None:
     """Write ``per_sample.csv`` and ``summary.json``: both are replaced, or neither is.
+
+    Up to the two renames, which follow each other but are two steps: a process killed
+    between them leaves the new CSV next to the previous summary, whose
+    ``per_sample_sha256`` then names other bytes.
 
     Raises
     ------
@@ -310,8 +323,8 @@ def gt_provenance(gt_dir: Path) -> dict:
     None for a key the export does not record (exports of older versions).
     """
     try:
-        info = json.loads((Path(gt_dir) / "gt_info.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+        info = read_json(Path(gt_dir) / "gt_info.json")
+    except InputError:
         info = {}
     info = info if isinstance(info, dict) else {}
     return {"synthetic": info.get("synthetic"), "hand_model": info.get("hand_model")}

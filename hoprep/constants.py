@@ -1,9 +1,10 @@
-"""Numbers that several modules share, each defined once (lengths in metres).
+"""Numbers (and a few names) that several modules share, each defined once (lengths in metres).
 
 The sampling recipe of ``build-sdf-samples`` (docs/sample-format.md#sampling-recipe) is read
 by :func:`hoprep.geometry.sampling.sdf_sample_points`, :class:`hoprep.pipeline.config.SamplingOptions`
 and the CLI; the "wrong units" limits by the pipeline's mesh checks, ``export-gt`` and hoeval's
-mesh reader. This module imports nothing, so any layer may read it.
+mesh reader; the states of a ground-truth export by ``export-gt`` and hoeval's reader of it.
+This module imports nothing, so any layer may read it.
 """
 
 #: Points per mesh (hand and object each) of one pair's SDF samples.
@@ -29,3 +30,16 @@ MAX_DATASET_EXTENT_M = 3.0
 #: object (well under 1 m; gSDF's reconstruction grid spans about 0.6 m). A box larger than
 #: this fails the sample's mesh with "wrong units?".
 MAX_SCORED_EXTENT_M = 1.0
+#: Lower "wrong units" limits of the meshes ``hoeval`` scores, per part: a hand narrower than
+#: 5 cm or an object narrower than 5 mm (the largest side of the bounding box) is taken to be
+#: in kilometres (a 0.2 m hand is 0.0002 km). The scale-translation ICP would otherwise scale
+#: such a hand by 1000 and score it like a correct one (and the object, moved by the hand's
+#: transform, with an absurd Chamfer distance).
+MIN_SCORED_HAND_EXTENT_M = 0.05
+MIN_SCORED_OBJ_EXTENT_M = 0.005
+
+#: ``gt_info.json -> export_state`` of a finished ``export-gt``. While an export writes (from
+#: before its first mesh until its last file) its index holds :data:`GT_EXPORT_IN_PROGRESS`,
+#: and ``hoeval`` refuses it: a killed re-export leaves meshes and annotations of two exports.
+GT_EXPORT_COMPLETE = "complete"
+GT_EXPORT_IN_PROGRESS = "in progress"

@@ -448,11 +448,43 @@ def finish_run(summary_path: str | Path, summary: dict[str, Any], error: OutputE
 
 def _run_pool(task: Task, groups: list[list[str]], workers: int, mp_context: str,
               collect: Callable[[Outcome], None]) -> None:
-    """Run ``groups`` of ids in a process pool, each group in one worker; a dead worker fails
-    the ids in flight, then a new pool goes on."""
+    """Run ``groups`` of ids in a process pool, each group in one worker; when a worker dies,
+    the ids in flight are run again, each once, alone (:func:`_retry_alone`), then a new pool
+    goes on."""
     it = iter(groups)
-    while _pool_pass(task, it, workers, mp_context, collect):
-        pass
+    while (lost := _pool_pass(task, it, workers, mp_context, collect)) is not None:
+        _retry_alone(task, lost, mp_context, collect)
+
+
+def _new_pool(task: Task, workers: int, mp_context: str) -> ProcessPoolExecutor:
+    """A pool of ``workers`` processes, each given ``task`` once, at its start."""
+    context = get_context(mp_context)
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    return ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_install_task,
+                               initargs=(task, context.Value("i", 0), workers, cores))
+
+
+def _retry_alone(task: Task, ids: list[str], mp_context: str,
+                 collect: Callable[[Outcome], None]) -> None:
+    """Run ``ids`` (in flight when a worker died) again, one at a time in a fresh one-worker pool.
+
+    Which id killed the worker cannot be told (every id in flight fails with a broken pool,
+    the other workers' too), so each gets one more try, alone: an id whose worker dies again
+    is the one that kills it and fails; the ids after it go on in another fresh worker.
+    """
+    todo = list(ids)
+    while todo:
+        with _new_pool(task, 1, mp_context) as pool:
+            while todo:
+                id = todo.pop(0)
+                try:
+                    outcomes = pool.submit(_run_installed, [id]).result()
+                except BrokenProcessPool as exc:
+                    collect(Outcome(id, status="failed", error="worker process died, twice: "
+                                                                f"also when run alone ({exc})"))
+                    break
+                for out in outcomes:
+                    collect(out)
 
 
 _INSTALLED: list = []  # the task of this worker process (set by the pool's initializer)
@@ -476,38 +508,35 @@ def _run_installed(ids: list[str]) -> list[Outcome]:
 
 
 def _pool_pass(task: Task, it: Iterator[list[str]], workers: int, mp_context: str,
-               collect: Callable[[Outcome], None]) -> bool:
-    """Drain ``it`` (groups of ids) through one pool; True when the pool broke and ids may be left."""
+               collect: Callable[[Outcome], None]) -> list[str] | None:
+    """Drain ``it`` (groups of ids) through one pool; None when done, or the ids that were in
+    flight when the pool broke (a worker died: those are not collected, and ids may be left)."""
     # A bounded window of pending futures keeps memory flat for runs over 100k ids. The
     # task goes to each worker once, at its start: a task holding a whole dataset's index
     # (hoeval's GT annotations) would otherwise be pickled again for every id.
     window, pending = 4 * workers, {}
-    context = get_context(mp_context)
-    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_install_task,
-                             initargs=(task, context.Value("i", 0), workers, cores)) as pool:
+    with _new_pool(task, workers, mp_context) as pool:
         while True:
-            while len(pending) < window and (nxt := next(it, None)) is not None:
-                pending[pool.submit(_run_installed, nxt)] = nxt
-            if not pending:
-                return False
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
-            broken = False
+            lost: list[str] = []
+            while not lost and len(pending) < window and (nxt := next(it, None)) is not None:
+                try:
+                    pending[pool.submit(_run_installed, nxt)] = nxt
+                except BrokenProcessPool:  # a worker died while the window was being filled
+                    lost += nxt
+            if not pending and not lost:
+                return None
+            done = wait(pending, return_when=FIRST_COMPLETED)[0] if pending else set()
             for fut in done:
                 ids = pending.pop(fut)
                 try:
                     outcomes = fut.result()
-                except BrokenProcessPool as exc:  # the worker died (killed, out of memory, crash)
-                    broken = True
-                    outcomes = [Outcome(i, status="failed", error=f"worker process died: {exc}")
-                                for i in ids]
+                except BrokenProcessPool:  # the worker died (killed, out of memory, crash)
+                    lost += ids
+                    continue
                 for out in outcomes:
                     collect(out)
-            if broken:
-                for fut, ids in pending.items():
-                    for i in ids:
-                        collect(Outcome(i, status="failed", error="worker process died (pool broken)"))
-                return True
+            if lost:
+                return lost + [i for ids in pending.values() for i in ids]
 
 
 def _run_group(task: Task, ids: list[str]) -> list[Outcome]:

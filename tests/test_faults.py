@@ -640,3 +640,259 @@ def test_f09_link_dir_removes_a_killed_runs_temporary_link(tmp_path):
     assert (parent / "rgb").is_symlink() and (parent / "rgb").resolve() == target.resolve()
     assert not os.path.lexists(stale) and os.path.lexists(kept)
     assert sorted(p.name for p in parent.iterdir()) == sorted(["rgb", kept.name])
+
+
+# -- ground truth and score folders ---------------------------------------
+def _tree_state(root: Path) -> dict[str, bytes | str]:
+    """Every file's bytes and every link's target under ``root`` (links not followed)."""
+    state: dict[str, bytes | str] = {}
+    for dirpath, dirnames, filenames in os.walk(root):
+        for name in dirnames + filenames:
+            path = Path(dirpath) / name
+            rel = str(path.relative_to(root))
+            if path.is_symlink():
+                state[rel] = os.readlink(path)
+            elif path.is_file():
+                state[rel] = path.read_bytes()
+    return state
+
+
+def _hoeval(argv: list[str], capsys) -> tuple[int, str]:
+    from cli.hoeval_main import main as hoeval_main
+
+    capsys.readouterr()
+    rc = hoeval_main(argv)
+    return rc, capsys.readouterr().err
+
+
+def _killed_run(code: str, *args) -> subprocess.CompletedProcess:
+    """Run ``code`` in a fresh interpreter whose ``os.replace`` kills the process (SIGKILL)
+    after the rename that ``kill_after(dst)`` (defined by ``code``) says is the last."""
+    prelude = ("import os, sys\nreplace = os.replace\n"
+               "def killing_replace(src, dst, **kw):\n    replace(src, dst, **kw)\n"
+               "    if kill_after(str(dst)): os.kill(os.getpid(), 9)\n"
+               "os.replace = killing_replace\n")
+    return subprocess.run([sys.executable, "-c", prelude + code, *map(str, args)],
+                          env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
+
+
+@pytest.mark.parametrize("damage", ["empty", "unreadable"])
+def test_export_gt_of_an_empty_split_is_refused_and_touches_nothing(damage, fault_root, mano_root,
+                                                                    gt_dir, tmp_path, capsys):
+    root = _linked_copy(fault_root, tmp_path / "root")
+    meta = root / "train" / "meta"
+    for path in meta.glob("*.pkl"):
+        path.unlink() if damage == "empty" else _replace(path, b"not a pickle")
+    out = Path(shutil.copytree(gt_dir, tmp_path / "gt", symlinks=True))
+    before = _tree_state(out)
+    capsys.readouterr()
+    rc = hoprep_main(["export-gt", "obman", str(root), "--out", str(out), "--split", "train",
+                      "--mano-root", str(mano_root), "--no-progress"])
+    err = capsys.readouterr().err
+    line = err.strip().splitlines()[-1]
+    assert rc == 1 and line.startswith(f"hoprep export-gt: error: {meta}: "), err
+    if damage == "unreadable":  # each sample's own line, then the one error line
+        assert "of 4 listed, 4 unreadable" in line and err.count("skipped") == 4
+    assert _tree_state(out) == before
+    assert len(read_gt_index(out).ids) == 4  # the earlier export still scores
+
+
+def test_killed_re_export_is_refused_by_score_until_exported_again(fault_root, mano_root, gt_dir,
+                                                                   perfect_pred, tmp_path, capsys):
+    out = Path(shutil.copytree(gt_dir, tmp_path / "gt", symlinks=True))
+    code = ("meshes = []\ndef kill_after(dst):\n    meshes.append(dst.endswith('.obj'))\n"
+            "    return sum(meshes) == 3\n"
+            "from hoprep.datasets import open_dataset\n"
+            "from hoprep.datasets.export import export_ground_truth\n"
+            "export_ground_truth(open_dataset('obman', sys.argv[1], 'train', mano_root=sys.argv[2]),"
+            " sys.argv[3], progress=False)\n")
+    proc = _killed_run(code, fault_root, mano_root, out)
+    assert proc.returncode == -9
+    info = find_gt_info(out)
+    assert json.loads(info.read_text())["export_state"] == "in progress"
+    rc, err = _hoeval(["score", str(perfect_pred), "--gt", str(out), "--out", str(tmp_path / "eval"),
+                       "--points", "2000", "--metrics", "surface", "--no-progress"], capsys)
+    line = _one_error_line(err)
+    assert rc == 1 and line.startswith(f"hoeval score: error: {info}: ") and "did not finish" in line
+    assert not (tmp_path / "eval").exists()
+    export_ground_truth(open_dataset("obman", fault_root, "train", mano_root=mano_root), out,
+                        progress=False)
+    assert json.loads(info.read_text())["export_state"] == "complete"
+    assert read_gt_index(out).ids == read_gt_index(gt_dir).ids
+
+
+def _km(path: Path) -> None:
+    """Rewrite the predicted mesh ``path`` (binary PLY) in kilometres."""
+    mesh = trimesh.load(path, process=False)
+    path.unlink()
+    _write_ply(path, mesh.vertices * 1e-3, mesh.faces)
+
+
+@pytest.mark.parametrize("protocol", ["gsdf", "exact"])
+def test_meshes_in_kilometres_are_refused_naming_the_unit(protocol, perfect_pred, gt_dir, tmp_path):
+    from hoeval.metrics.conventions import for_protocol
+
+    pred = _linked_copy(perfect_pred, tmp_path / "pred")
+    both, obj_only = read_gt_index(gt_dir).ids[:2]
+    for sid, parts in ((both, ("hand", "obj")), (obj_only, ("obj",))):
+        for part in parts:
+            _km(pred / "sdf_mesh" / f"{sid}_{part}.ply")
+    res = score(pred, gt_dir, tmp_path / "eval", conventions=for_protocol(protocol, n_points=2000),
+                metrics=["surface"], progress=False)
+    rows = {r["id"]: r for r in res.rows}
+    for sid, parts in ((both, ("hand", "obj")), (obj_only, ("obj",))):
+        for part in parts:
+            assert (f"pred {part}_mesh: {pred / 'sdf_mesh' / f'{sid}_{part}.ply'}: bounding box is "
+                    in rows[sid]["status"]), rows[sid]["status"]
+        assert rows[sid]["status"].count("wrong units? meshes must be in metres, not kilometres") == len(parts)
+        assert np.isnan(rows[sid]["cd_obj_cm2"])
+    assert np.isnan(rows[both]["cd_hand_cm2"]) and np.isfinite(rows[obj_only]["cd_hand_cm2"])
+    assert all(r["status"] == "ok" for sid, r in rows.items() if sid not in (both, obj_only))
+    assert res.summary["metrics"]["cd_obj_cm2"]["count"] == len(rows) - 2  # the refused ones not in it
+
+
+def _scored_value(scored: Path, metric: str, sid: str) -> float:
+    run = load_run(scored)
+    return float(run.values(metric)[run.ids.index(sid)])
+
+
+def test_gt_object_in_kilometres_is_refused(perfect_pred, gt_dir, scored, tmp_path):
+    gt = _linked_copy(gt_dir, tmp_path / "gt")
+    sid = read_gt_index(gt).ids[0]
+    path = _gt_mesh(gt, "obj", sid)
+    v, f = read_obj(path)
+    _replace(path, ("".join(f"v {float(a)!r} {float(b)!r} {float(c)!r}\n" for a, b, c in v * 1e-3)
+                    + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in f)).encode())
+    res = score(perfect_pred, gt, tmp_path / "eval", conventions=CONV, metrics=["surface"],
+                progress=False)
+    row = next(r for r in res.rows if r["id"] == sid)
+    assert row["status"].startswith(f"gt obj_mesh: {path}: bounding box is ")
+    assert "(< 0.005 m): wrong units? meshes must be in metres, not kilometres" in row["status"]
+    assert np.isnan(row["cd_obj_cm2"]) and row["cd_hand_cm2"] == _scored_value(scored, "cd_hand_cm2", sid)
+
+
+def _nested(depth: int) -> str:
+    return '{"joints": ' + "[" * depth + "]" * depth + "}"
+
+
+def test_deeply_nested_json_names_the_file_and_the_meshes_are_scored(perfect_pred, gt_dir, scored, tmp_path):
+    pred = _linked_copy(perfect_pred, tmp_path / "pred")
+    sid = read_gt_index(gt_dir).ids[0]
+    hand_pose = pred / "hand_pose" / f"{sid}.json"
+    _replace(hand_pose, _nested(100_000).encode())
+    res = score(pred, gt_dir, tmp_path / "eval", conventions=CONV,
+                metrics=["surface", "hand_joints"], progress=False)
+    row = next(r for r in res.rows if r["id"] == sid)
+    assert row["status"] == f"pred joints: {hand_pose}: not readable JSON (nested too deeply)"
+    assert np.isnan(row["e_hand_cm"])
+    assert all(row[m] == _scored_value(scored, m, sid) for m in ("cd_hand_cm2", "cd_obj_cm2"))
+
+
+def test_deeply_nested_gt_and_summary_json_name_the_file(gt_dir, scored, tmp_path):
+    gt = _linked_copy(gt_dir, tmp_path / "gt")
+    ann_path = _gt_file(gt, "annotations")
+    _replace(ann_path, _nested(100_000).encode())
+    with pytest.raises(InputError, match="nested too deeply") as exc:
+        read_gt_index(gt)
+    assert exc.value.path == ann_path
+    run = _linked_copy(scored, tmp_path / "run")
+    _replace(run / "summary.json", _nested(100_000).encode())
+    with pytest.raises(InputError, match="nested too deeply") as exc:
+        load_run(run)
+    assert exc.value.path == run / "summary.json"
+
+
+def test_score_records_the_hash_of_its_csv(scored):
+    import hashlib
+
+    summary = json.loads((scored / "summary.json").read_text())
+    assert summary["per_sample_sha256"] == hashlib.sha256((scored / "per_sample.csv").read_bytes()).hexdigest()
+    assert tuple(load_run(scored).ids) == read_gt_index(summary["gt_dir"]).ids
+
+
+def test_score_killed_between_its_renames_is_refused_by_every_reader(scored, perfect_pred, gt_dir,
+                                                                     tmp_path, capsys):
+    pred = _linked_copy(perfect_pred, tmp_path / "pred")
+    sid = read_gt_index(gt_dir).ids[0]
+    (pred / "sdf_mesh" / f"{sid}_obj.ply").unlink()  # another run: other rows
+    run = Path(shutil.copytree(scored, tmp_path / "run"))
+    code = ("renames = []\ndef kill_after(dst):\n    renames.append(dst)\n    return len(renames) == 1\n"
+            "from hoeval.metrics import Conventions\nfrom hoeval.score import score\n"
+            "score(sys.argv[1], sys.argv[2], sys.argv[3], conventions=Conventions(n_points=2000),"
+            " metrics=['surface', 'contact'], progress=False)\n")
+    proc = _killed_run(code, pred, gt_dir, run)
+    assert proc.returncode == -9
+    assert (run / "per_sample.csv").read_bytes() != (scored / "per_sample.csv").read_bytes()
+    assert (run / "summary.json").read_bytes() == (scored / "summary.json").read_bytes()
+    with pytest.raises(InputError) as exc:
+        load_run(run)
+    message = str(exc.value)
+    assert str(run / "per_sample.csv") in message and str(run / "summary.json") in message
+    assert "different runs" in message
+    for argv in (["report", str(run), "--gallery", "0"],
+                 ["leaderboard", str(scored), str(run), "--out", str(tmp_path / "lb")]):
+        rc, err = _hoeval(argv + ["--no-progress"], capsys)
+        line = _one_error_line(err)
+        assert rc == 1 and str(run / "per_sample.csv") in line and str(run / "summary.json") in line
+    assert not (run / "report.html").exists() and not (tmp_path / "lb" / "leaderboard.md").exists()
+
+
+@pytest.mark.slow  # three worker processes start (3-5 s each)
+def test_score_with_a_killed_worker_scores_every_sample(scored, perfect_pred, gt_dir, tmp_path):
+    """SIGKILL of a worker of a real two-worker score while its samples are in flight: each
+    sample lost with the pool is scored again on a fresh worker; the files are those of one
+    worker."""
+    import multiprocessing
+    import signal
+    import threading
+    import time
+
+    killed: list[int] = []
+    done = threading.Event()
+
+    def kill_the_first_worker():  # the pool's workers are this process's only children
+        while not killed and not done.is_set():
+            for child in multiprocessing.active_children():
+                os.kill(child.pid, signal.SIGKILL)
+                killed.append(child.pid)
+                break
+            time.sleep(0.01)
+
+    killer = threading.Thread(target=kill_the_first_worker)
+    killer.start()
+    try:
+        res = score(perfect_pred, gt_dir, tmp_path / "eval", conventions=CONV, metrics=METRICS,
+                    workers=2, progress=False)
+    finally:
+        done.set()
+        killer.join()
+    assert len(killed) == 1 and res.summary["status_counts"]["error"] == 0
+    assert (tmp_path / "eval" / "per_sample.csv").read_bytes() == (scored / "per_sample.csv").read_bytes()
+
+
+class _KillsItsWorker:
+    """A runner task that kills its own process (SIGKILL) at one id, every time it is run."""
+
+    def __init__(self, fatal: str):
+        self.fatal = fatal
+
+    def __call__(self, id):
+        from hoprep.runner import Outcome
+
+        if id == self.fatal:
+            os.kill(os.getpid(), 9)
+        return Outcome(id)
+
+    def outputs(self, id):
+        return []
+
+
+@pytest.mark.slow  # three pools start, one after the other (each worker imports this module)
+def test_a_worker_killed_by_one_id_fails_only_that_id():
+    from hoprep.runner import run_tasks
+
+    ids = [f"{i:03d}" for i in range(8)]  # all in flight at once (4 x 2 workers)
+    summ = run_tasks(_KillsItsWorker("004"), ids, workers=2, progress=False)
+    assert [o.id for o in summ.by_status("failed")] == ["004"]
+    assert summ.outcomes[4].error.startswith("worker process died, twice")
+    assert summ.counts["ok"] == 7  # the others in flight with it were run again, alone

@@ -7,7 +7,6 @@ checks it; every problem is reported with the file that has it.
 from __future__ import annotations
 
 import csv
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from hoeval.io import read_json
+from hoeval.score import csv_sha256
 from hoprep.errors import InputError
 
 __all__ = ["ScoredRun", "load_run", "unique_names"]
@@ -87,8 +88,10 @@ def load_run(run_dir: str | Path) -> ScoredRun:
     Raises
     ------
     InputError
-        When the directory or summary.json is missing or does not follow the schema, or
-        per_sample.csv is malformed.
+        When the directory or summary.json is missing or does not follow the schema,
+        per_sample.csv is malformed, or the two are not of one run (the CSV's SHA-256 is not
+        the summary's ``per_sample_sha256``: a score killed between its two renames, or a
+        file copied from another run; summaries of older versions record no hash).
     """
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
@@ -98,17 +101,31 @@ def load_run(run_dir: str | Path) -> ScoredRun:
     run = ScoredRun(name=name, run_dir=run_dir, summary=summary)
     csv_path = run_dir / PER_SAMPLE
     if csv_path.exists():
+        _check_pair(csv_path, run_dir / SUMMARY, summary)
         run.ids, run.per_sample, run.status = _read_per_sample(csv_path)
     return run
+
+
+def _check_pair(csv_path: Path, summary_path: Path, summary: dict[str, Any]) -> None:
+    """Raise, naming both files, when ``csv_path`` is not the CSV ``summary`` was written with."""
+    recorded = summary.get("per_sample_sha256")
+    if recorded is None:
+        return  # written by an older version
+    try:
+        found = csv_sha256(csv_path.read_bytes())
+    except OSError as exc:
+        raise InputError(csv_path, f"cannot be read: {exc.strerror or exc}") from exc
+    if found != recorded:
+        raise InputError(csv_path, f"is not the per-sample table of {summary_path} (its SHA-256 "
+                                   f"{found[:12]}... is not the recorded per_sample_sha256 "
+                                   f"{str(recorded)[:12]}...): the two files are of different "
+                                   "runs (a score killed between its two renames?); score again")
 
 
 def _read_summary(path: Path) -> dict[str, Any]:
     if not path.exists():
         raise InputError(path, "not found: is this a directory written by `hoeval score`?")
-    try:
-        summary = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(path, f"cannot be read as JSON: {exc}") from exc
+    summary = read_json(path)
     if not isinstance(summary, dict):
         raise InputError(path, "must hold a JSON object")
     metrics = summary.get("metrics")

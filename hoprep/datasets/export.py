@@ -4,7 +4,8 @@ In gSDF's layout (:mod:`hoprep.layout`): the test meshes (camera frame, metres) 
 ``data/STAGE/mesh_hand/ID.obj`` and ``mesh_obj/ID.obj`` (DexYCB: ``data/mesh_data/...``),
 the COCO-style annotations ``DATASET_STAGE.json`` (docs/sample-format.md#annotations) and gSDF's split
 file ``splits/STAGE_TAG.json``; our index in ``hoprep/DATASET_STAGE/``: ``gt_info.json``
-(paths relative to it), ``gt_ids.json`` and ``gt_failures.json``; and the links to the
+(paths relative to it; its ``export_state`` is ``complete`` only once every other file is
+written), ``gt_ids.json`` and ``gt_failures.json``; and the links to the
 dataset's images where gSDF's test loader reads them (:func:`hoprep.layout.link_dataset`).
 :func:`build_annotation` is the one place that turns a record into an annotation dict; the
 SDF-sample pipeline reuses it and adds its own fields (``sdf_scale``, ``sdf_offset``, crop).
@@ -15,18 +16,19 @@ from __future__ import annotations
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 import numpy as np
 from tqdm import tqdm
 
 import hoprep
 from hoprep import crop
-from hoprep.constants import MAX_DATASET_EXTENT_M
+from hoprep.constants import GT_EXPORT_COMPLETE, GT_EXPORT_IN_PROGRESS, MAX_DATASET_EXTENT_M
 from hoprep.datasets.base import Dataset
 from hoprep.datasets.files import units_problem
 from hoprep.geometry.meshio import obj_bytes
 from hoprep.datasets.record import Record
+from hoprep.errors import InputError
 from hoprep.io import remove_stale_temps, write_bytes_atomic, write_json_atomic
 from hoprep.layout import Layout, claim_shared, link_dataset, write_split_file
 
@@ -92,10 +94,23 @@ def export_ground_truth(dataset: Dataset, out_dir: str | Path, progress: bool = 
     ``mesh_data`` is shared across setups: a mesh already there with the same bytes is left
     alone, and one recorded by another run with other bytes is never overwritten.
 
+    The index ``gt_info.json`` says whether the export is whole: before the first mesh is
+    written it is replaced by one whose ``export_state`` is ``"in progress"``
+    (:data:`hoprep.constants.GT_EXPORT_IN_PROGRESS`), which ``hoeval`` refuses, and only its
+    last write, after every other file, makes it ``"complete"``. A killed export (a re-export
+    over an earlier one leaves meshes of both) is therefore never scored.
+
     Returns
     -------
     dict
         The ``gt_info.json`` content (with ``n_samples``, ``n_failures``, ``skipped``).
+
+    Raises
+    ------
+    InputError
+        When not one sample can be exported (the listing holds none, or every listed sample
+        is unreadable, refused or left out), naming the listing; nothing is written then, so
+        an earlier export stays whole.
     """
     layout = Layout.of(out_dir, dataset.name, dataset.split, dataset.options)
     _remove_stale(layout)
@@ -112,12 +127,16 @@ def export_ground_truth(dataset: Dataset, out_dir: str | Path, progress: bool = 
             dataset.failures[record.id] = problem  # the same units check as build-sdf-samples
             report(record.id, problem)
             continue
-        for part, v, f in (("mesh_hand", record.hand_verts, record.hand_faces),
-                           ("mesh_obj", record.obj_verts, record.obj_faces)):
-            _write_mesh(layout, record.id, layout.mesh_dir(part) / f"{record.id}.obj", obj_bytes(v, f))
+        if not ids:  # nothing of an earlier export changes before this
+            write_json_atomic(layout.extras / "gt_info.json", _index_head(dataset, layout)
+                              | {"export_state": GT_EXPORT_IN_PROGRESS}, indent=1)
+        for path, data in _sample_files(layout, record):
+            _write_mesh(layout, record.id, path, data)
         images.append(build_image(record))
         annotations.append(build_annotation(record))
         ids.append(record.id)
+    if not ids:
+        raise _nothing_to_export(dataset)
     write_json_atomic(layout.annotations, {"images": images, "annotations": annotations})
     split_file = write_split_file(layout, [a["id"] for a in annotations])
     extras = layout.extras
@@ -128,18 +147,49 @@ def export_ground_truth(dataset: Dataset, out_dir: str | Path, progress: bool = 
     def rel(path: Path) -> str:
         return os.path.relpath(path, extras)
 
-    info = {"dataset": dataset.name, "split": dataset.split, "setup": layout.setup,
-            "stage": layout.stage, "annotations": rel(layout.annotations), "ids": "gt_ids.json",
-            "mesh_hand": rel(layout.mesh_dir("mesh_hand")), "mesh_obj": rel(layout.mesh_dir("mesh_obj")),
+    info = {**_index_head(dataset, layout), "annotations": rel(layout.annotations),
+            "ids": "gt_ids.json", **{folder: rel(layout.mesh_dir(folder)) for folder in MESH_FOLDERS},
             "split_file": rel(split_file), "failures": "gt_failures.json",
-            "version": hoprep.__version__, "n_samples": len(ids), "n_failures": len(dataset.failures),
+            "n_samples": len(ids), "n_failures": len(dataset.failures),
             "skipped": dict(sorted(dataset.skipped.items())), "options": dataset.options,
             # What the GT is made of (hoeval's report says so next to published rows).
             "synthetic": (dataset.root / "synth_info.json").is_file(),
             "hand_model": _hand_model(dataset.options)}
-    write_json_atomic(extras / "gt_info.json", info, indent=1)
     link_dataset(layout, dataset.root)  # gSDF's test loader reads the images through these
+    info["export_state"] = GT_EXPORT_COMPLETE  # the last write: the export is whole
+    write_json_atomic(extras / "gt_info.json", info, indent=1)
     return info
+
+
+#: The mesh folders of the export (``Layout.mesh_dir``), each with the record's mesh it holds.
+MESH_FOLDERS = {"mesh_hand": lambda r: (r.hand_verts, r.hand_faces),
+                "mesh_obj": lambda r: (r.obj_verts, r.obj_faces)}
+
+
+def _sample_files(layout: Layout, record: Record) -> Iterator[tuple[Path, bytes]]:
+    """The files of one sample: ``(path, bytes)`` for each of :data:`MESH_FOLDERS`."""
+    for folder, mesh in MESH_FOLDERS.items():
+        yield layout.mesh_dir(folder) / f"{record.id}.obj", obj_bytes(*mesh(record))
+
+
+def _index_head(dataset: Dataset, layout: Layout) -> dict[str, Any]:
+    """What ``gt_info.json`` says of the export in every state: which dataset, split and stage."""
+    return {"dataset": dataset.name, "split": dataset.split, "setup": layout.setup,
+            "stage": layout.stage, "version": hoprep.__version__}
+
+
+def _nothing_to_export(dataset: Dataset) -> InputError:
+    """The error of a split without one exportable sample, naming its listing."""
+    listed = len(dataset.failures) + sum(dataset.skipped.values())
+    where = f"no sample of the {dataset.split} split to export"
+    if not listed:
+        problem = f"lists no sample: {where}"
+    else:
+        left_out = ", ".join(f"{k} {v}" for k, v in sorted(dataset.skipped.items())) or "none"
+        problem = (f"{where}: of {listed} listed, {len(dataset.failures)} unreadable or refused "
+                   f"(the lines above), left out by selection: {left_out}")
+    return InputError(dataset._listing_source(), f"{problem}; nothing was written (an earlier "
+                                                  "export there is kept)")
 
 
 def _remove_stale(layout: Layout) -> None:
@@ -149,7 +199,7 @@ def _remove_stale(layout: Layout) -> None:
     (:func:`hoprep.io.remove_stale_temps`: only a dead process's of this host).
     """
     for d in (layout.annotations.parent, layout.split_file(0).parent, layout.extras,
-              layout.mesh_dir("mesh_hand"), layout.mesh_dir("mesh_obj")):
+              *(layout.mesh_dir(folder) for folder in MESH_FOLDERS)):
         remove_stale_temps(d)
 
 
