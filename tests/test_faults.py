@@ -652,8 +652,8 @@ def _tree_state(root: Path) -> dict[str, bytes | str]:
             rel = str(path.relative_to(root))
             if path.is_symlink():
                 state[rel] = os.readlink(path)
-            elif path.is_file():
-                state[rel] = path.read_bytes()
+            else:
+                state[rel] = path.read_bytes() if path.is_file() else "(folder)"
     return state
 
 
@@ -701,12 +701,12 @@ def test_killed_re_export_is_refused_by_score_until_exported_again(fault_root, m
                                                                    perfect_pred, tmp_path, capsys):
     out = Path(shutil.copytree(gt_dir, tmp_path / "gt", symlinks=True))
     code = ("meshes = []\ndef kill_after(dst):\n    meshes.append(dst.endswith('.obj'))\n"
-            "    return sum(meshes) == 3\n"
+            "    return sum(meshes) == 1\n"
             "from hoprep.datasets import open_dataset\n"
             "from hoprep.datasets.export import export_ground_truth\n"
             "export_ground_truth(open_dataset('obman', sys.argv[1], 'train', mano_root=sys.argv[2]),"
             " sys.argv[3], progress=False)\n")
-    proc = _killed_run(code, fault_root, mano_root, out)
+    proc = _killed_run(code, fault_root, mano_root, out)  # killed after its first mesh
     assert proc.returncode == -9
     info = find_gt_info(out)
     assert json.loads(info.read_text())["export_state"] == "in progress"
