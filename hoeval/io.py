@@ -39,7 +39,7 @@ MESH_SUFFIXES = (".ply", ".obj", ".glb")
 # A hand or a hand-held object spans well under a metre; a larger box means millimetres
 # (hoprep.constants.MAX_SCORED_EXTENT_M says why this differs from the pipeline's limit).
 MAX_EXTENT_M = MAX_SCORED_EXTENT_M
-# ... and a hand narrower than 5 cm or an object narrower than 5 mm means kilometres.
+# ... and a hand narrower than 1 cm or an object narrower than 2 mm means kilometres.
 MIN_EXTENT_M = {"hand": MIN_SCORED_HAND_EXTENT_M, "obj": MIN_SCORED_OBJ_EXTENT_M}
 # Joints and centers are camera-frame positions: beyond 10 m they are not metres.
 MAX_POSITION_M = 10.0
@@ -224,9 +224,9 @@ def extent_problem(extent: float, min_extent_m: float, max_extent_m: float) -> s
 
     Examples
     --------
-    >>> extent_problem(0.0002, 0.05, 1.0)
-    'bounding box is 0.0002 m across (< 0.05 m): wrong units? meshes must be in metres, not kilometres'
-    >>> extent_problem(0.2, 0.05, 1.0) is None
+    >>> extent_problem(0.0002, 0.01, 1.0)
+    'bounding box is 0.0002 m across (< 0.01 m): wrong units? meshes must be in metres, not kilometres'
+    >>> extent_problem(0.2, 0.01, 1.0) is None
     True
     """
     if extent > max_extent_m:

@@ -31,12 +31,15 @@ MAX_DATASET_EXTENT_M = 3.0
 #: this fails the sample's mesh with "wrong units?".
 MAX_SCORED_EXTENT_M = 1.0
 #: Lower "wrong units" limits of the meshes ``hoeval`` scores, per part: a hand narrower than
-#: 5 cm or an object narrower than 5 mm (the largest side of the bounding box) is taken to be
-#: in kilometres (a 0.2 m hand is 0.0002 km). The scale-translation ICP would otherwise scale
-#: such a hand by 1000 and score it like a correct one (and the object, moved by the hand's
-#: transform, with an absurd Chamfer distance).
-MIN_SCORED_HAND_EXTENT_M = 0.05
-MIN_SCORED_OBJ_EXTENT_M = 0.005
+#: 1 cm or an object narrower than 2 mm (the largest side of the bounding box) is taken to be
+#: in kilometres (a 0.2 m hand is 0.0002 km, a 0.1 m object 0.0001). The scale-translation
+#: ICP would otherwise scale such a hand by 1000 and score it like a correct one (and the
+#: object, moved by the hand's transform, with an absurd Chamfer distance). Loose on
+#: purpose, like the upper limit: a bad prediction in metres is scored, not refused (the
+#: vertex-wise mean of 17 synthetic training hands in their camera frames, a baseline of
+#: ``hogsdf.baselines``, is 4.3 cm across; a marching-cubes fragment is at least a voxel).
+MIN_SCORED_HAND_EXTENT_M = 0.01
+MIN_SCORED_OBJ_EXTENT_M = 0.002
 
 #: ``gt_info.json -> export_state`` of a finished ``export-gt``. While an export writes (from
 #: before its first mesh until its last file) its index holds :data:`GT_EXPORT_IN_PROGRESS`,

@@ -767,7 +767,7 @@ def test_gt_object_in_kilometres_is_refused(perfect_pred, gt_dir, scored, tmp_pa
                 progress=False)
     row = next(r for r in res.rows if r["id"] == sid)
     assert row["status"].startswith(f"gt obj_mesh: {path}: bounding box is ")
-    assert "(< 0.005 m): wrong units? meshes must be in metres, not kilometres" in row["status"]
+    assert "(< 0.002 m): wrong units? meshes must be in metres, not kilometres" in row["status"]
     assert np.isnan(row["cd_obj_cm2"]) and row["cd_hand_cm2"] == _scored_value(scored, "cd_hand_cm2", sid)
 
 
