@@ -1,4 +1,5 @@
-"""``hogsdf train|predict|describe|baseline``: the bundled gSDF model (needs the optional extra ``[model]``).
+"""``hogsdf train|predict|import-release|describe|baseline``: the bundled gSDF model (needs the
+optional extra ``[model]``).
 
 ``hoeval gsdf ...`` is an alias of the same commands (``cli/hoeval_commands/gsdf.py``).
 """
@@ -11,14 +12,43 @@ from typing import Sequence
 import hoprep
 from cli import _common
 from cli._common import add_mano_root, add_out, add_workers, field_default
-from hogsdf.config import CONFIGS, GsdfConfig
+from hogsdf.config import CONFIGS, CONVENTIONS, GsdfConfig
 
 CONFIG_NAMES = sorted(CONFIGS)
 #: The configuration of ``train`` / ``describe`` when none is named; the help texts of the
 #: options that override one of its fields show its value.
 DEFAULT_CONFIG = CONFIGS[field_default(GsdfConfig, "name")]()
 
-HELP = "train the bundled gSDF model or reconstruct meshes with it (needs torch: pip install .[model])"
+HELP = ("train the bundled gSDF model or reconstruct meshes with it (needs torch: "
+        'pip install torch==2.13.0 && pip install -e ".[model]")')
+RECON_CENTERS = ("predicted", "gt-wrist")   # hogsdf.reconstruct.RECON_CENTERS (no torch here)
+# Description paragraphs of the subcommands (``--help``); docs/gsdf.md has the details.
+DESCRIPTIONS = {
+    "train": "Train gSDF on a `hoprep build-sdf-samples` output (sample store, annotations, images) "
+             "into a run directory: config.json, log.jsonl, checkpoints/last.pt, failures.json and, at "
+             "the end, model.pt. --stage pose then --stage sdf --pose-weights is the release's two-stage "
+             "recipe (with paper-*, --stage pose is the release's pose_kpt recipe); --stage joint trains "
+             "everything at once. --conventions release trains with the release's coordinate "
+             "conventions. Several GPUs: torchrun --nproc_per_node N -m cli.hogsdf_main train ... "
+             "See docs/gsdf.md.",
+    "predict": "Reconstruct the hand and object meshes, joints and object centre of every annotated "
+               "sample of a split into a prediction directory that `hoeval score` reads "
+               "(sdf_mesh/, hand_pose/, obj_pose/, failures.json, prediction.json). --weights takes a "
+               "model.pt, 'bundled', or a release checkpoint (.pth.tar, with --config). "
+               "--recon-center says where the reconstruction grid is centred: the predicted wrist, or "
+               "the ground-truth wrist as the release does (recorded in prediction.json; the "
+               "leaderboard marks runs that used ground truth at test time). See docs/gsdf.md.",
+    "import-release": "Convert a checkpoint of the authors' gSDF release (a torch.save dict whose "
+                      "'network' entry is the DDP model's state dict) into a model.pt of a paper-* "
+                      "configuration with the release's conventions. Strict: every tensor is used and "
+                      "every shape checked; the first key that does not fit is named. No release "
+                      "code is needed. See docs/gsdf.md.",
+    "describe": "Print a configuration's parameter counts per part, in all, and trainable in each "
+                "training stage (the network is built with random weights; nothing is read).",
+    "baseline": "Write SDF-free baseline predictions at a gSDF run's own joints and object centres: "
+                "the MANO template posed by inverse kinematics (ik) or the mean training hand "
+                "(mean), and a sphere of the mean training object radius. See docs/validation.md.",
+}
 
 
 def _configured(what: str, field: str, show=None) -> str:
@@ -29,7 +59,7 @@ def _configured(what: str, field: str, show=None) -> str:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="gsdf_command", metavar="ACTION", required=True)
-    t = sub.add_parser("train", help="train on a build-sdf-samples output")
+    t = sub.add_parser("train", help="train on a build-sdf-samples output", description=DESCRIPTIONS["train"])
     t.add_argument("--data", required=True, help="build-sdf-samples output directory (HDF5 store, "
                    "annotations json, images)")
     t.add_argument("--config", default=DEFAULT_CONFIG.name, choices=CONFIG_NAMES,
@@ -61,13 +91,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help=_configured("network frame = (x - wrist) * recon_scale / 2, x in metres; "
                                     "paper-obman 7.0, paper-dexycb 6.2", "recon_scale"))
     t.add_argument("--seed", type=int, default=None, help=_configured("run seed", "seed"))
+    t.add_argument("--conventions", default=None, choices=list(CONVENTIONS),
+                   help=_configured("coordinate conventions: ours, or the release's (heatmap cell "
+                                    "corners, align_corners sampling, 5-bone Kabsch, wrist frame at the "
+                                    "network origin; docs/gsdf.md)", "conventions"))
     t.add_argument("--max-steps", type=int, default=None, help="stop after this many steps (default: none)")
     add_workers(t, 0, "data loader processes; 0 loads in this process")
     t.add_argument("--stage", default="joint", choices=["joint", "pose", "sdf"],
-                   help="joint: everything together; pose: the pose network alone; sdf: the rest, with "
-                        "the pose network of --pose-weights loaded and frozen (default: joint)")
+                   help="joint: everything together; pose: the pose network alone (paper-*: the "
+                        "release's pose recipe, 100 epochs); sdf: the rest, with the pose network of "
+                        "--pose-weights loaded and frozen (default: joint)")
     t.add_argument("--pose-weights", default=None,
-                   help="model.pt of a --stage pose run, for --stage sdf (default: none)")
+                   help="model.pt of a --stage pose run, or a release checkpoint, for --stage sdf "
+                        "(default: none)")
     t.add_argument("--backbone-weights", default=None,
                    help="local ResNet-18 state dict in torchvision's key layout initialising the "
                         "backbones that train (nothing is downloaded) (default: none, from scratch)")
@@ -81,19 +117,41 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     t.add_argument("--cache-samples", action="store_true",
                    help="keep each pair's samples in memory after the first epoch, ~0.8 MB per pair "
                         "(default: off, read from the store every time)")
-    p = sub.add_parser("predict", help="reconstruct meshes and poses into a predictions directory")
-    p.add_argument("--weights", default="bundled", help="model.pt / last.pt path, or 'bundled' (default: bundled)")
+    p = sub.add_parser("predict", help="reconstruct meshes and poses into a predictions directory",
+                       description=DESCRIPTIONS["predict"])
+    p.add_argument("--weights", default="bundled",
+                   help="model.pt / last.pt path, 'bundled', or a release checkpoint with --config "
+                        "(default: bundled)")
+    p.add_argument("--config", default=None, choices=CONFIG_NAMES,
+                   help="configuration of a release checkpoint (default: none, the weights' own)")
+    p.add_argument("--conventions", default=None, choices=list(CONVENTIONS),
+                   help="coordinate conventions (default: the weights' own; release for a release "
+                        "checkpoint)")
+    p.add_argument("--recon-center", default=None, choices=list(RECON_CENTERS),
+                   help="centre of the reconstruction grid and pixel alignment: the predicted wrist, or "
+                        "the ground-truth wrist as the release (uses ground truth at test time) "
+                        "(default: gt-wrist under --conventions release, else predicted)")
     p.add_argument("--data", required=True, help="directory with the split's annotations json and images")
     add_out(p, "predictions directory (PRED_DIR)")
     p.add_argument("--resolution", type=int, default=None,
                    help=_configured("SDF grid points per axis over +-2/recon_scale m", "mesh_resolution"))
     p.add_argument("--limit", type=int, default=None, help="reconstruct only the first N ids (default: all)")
     _common_io(p, split="test")
-    d = sub.add_parser("describe", help="print a configuration's parameter count per part and per stage")
+    r = sub.add_parser("import-release", help="convert a release checkpoint into a model.pt",
+                       description=DESCRIPTIONS["import-release"])
+    r.add_argument("checkpoint", help="the release's checkpoint file, e.g. snapshot_1600.pth.tar (required)")
+    r.add_argument("--config", required=True, choices=[n for n in CONFIG_NAMES if n.startswith("paper")
+                                                        and "video" not in n],
+                   help="the configuration the checkpoint was trained with")
+    add_out(r, "model.pt to write")
+    add_mano_root(r)
+    d = sub.add_parser("describe", help="print a configuration's parameter count per part and per stage",
+                       description=DESCRIPTIONS["describe"])
     d.add_argument("--config", default=DEFAULT_CONFIG.name, choices=CONFIG_NAMES,
                    help=f"configuration (default: {DEFAULT_CONFIG.name})")
     add_mano_root(d)
-    b = sub.add_parser("baseline", help="write a template-hand / mean-sphere baseline from a prediction directory")
+    b = sub.add_parser("baseline", help="write a template-hand / mean-sphere baseline from a prediction directory",
+                       description=DESCRIPTIONS["baseline"])
     b.add_argument("--pred", required=True, help="gSDF prediction directory whose joints and centres are "
                    "re-used")
     b.add_argument("--train-gt", required=True, help="export-gt of the training split (mean hand, mean "
@@ -132,12 +190,19 @@ def run(args: argparse.Namespace) -> int:
 
         print(describe(get_config(args.config), mano_root=args.mano_root))
         return 0
+    if args.gsdf_command == "import-release":
+        from hogsdf.config import get_config
+        from hogsdf.release import import_release
+
+        path = import_release(args.checkpoint, get_config(args.config), args.out, mano_root=args.mano_root)
+        print(f"weights: {path} (config {args.config}, conventions release)")
+        return 0
     setup_torch(args.device, args.threads)
     if args.gsdf_command == "train":
         from hogsdf.config import get_config
         from hogsdf.train import train
 
-        cfg = get_config(args.config, epochs=args.epochs, batch_size=args.batch_size,
+        cfg = get_config(args.config, stage=args.stage, conventions=args.conventions, epochs=args.epochs, batch_size=args.batch_size,
                          pose_warmup=args.pose_warmup, rot_aug_deg=args.rot_aug_deg, lr=args.lr,
                          pose_map=args.pose_map, hand_feature=args.hand_feature,
                          obj_feature=args.obj_feature,
@@ -158,7 +223,8 @@ def run(args: argparse.Namespace) -> int:
     failures = predict(args.weights, args.data, args.out, split=args.split, device=args.device,
                        annotations=args.annotations, resolution=args.resolution,
                        mano_root=args.mano_root, limit=args.limit, images=args.images,
-                       progress=not args.no_progress)
+                       progress=not args.no_progress, config=args.config, conventions=args.conventions,
+                       recon_center=args.recon_center)
     print(f"predictions: {args.out} ({len(failures)} failures, see failures.json)")
     return 0
 

@@ -10,7 +10,8 @@ skip at layer 2, tanh), point encodings ``hkine6`` / ``okine6`` (``hand_feature=
 ``obj_feature="center"``), no part classification, 2000 points per pair, ``clamp_dist`` 0.05,
 Adam lr 1e-4 halved at epochs 600 and 1200 of 1600, 64 pairs per GPU, cross-supervision from
 epoch 1201, SDF loss weights 0.5 / 0.5, centre loss 0.5 x MSE in metres; the pose network is
-trained first (``--stage pose``) and frozen. ``paper`` is ``paper-obman``;
+trained first (``--stage pose``, the release's ``pose_kpt`` recipe: :data:`RELEASE_POSE_STAGE`)
+and frozen. ``paper`` is ``paper-obman``;
 ``paper-dexycb-video3`` / ``-video5`` add the release's video transformer
 (``hsdf_osdf_2net_video_pa``).
 ``tiny`` keeps every stage but shrinks all sizes so that it trains on 2 CPU cores.
@@ -35,6 +36,16 @@ ORDINALS = ("views", "release")
 ROT_AUGS = ("uniform", "gauss")
 TRANSFORMERS = ("cells", "video")
 CENTER_BACKBONES = ("shape", "pose", "pose_detached")
+# Coordinate conventions (docs/gsdf.md, "The release, item by item", items 1-4): "ours" or the
+# release's ("release": corner-anchored heatmap cells, align_corners sampling, the 5-bone
+# Kabsch without reflection fix, the wrist frame at the network origin in training).
+CONVENTIONS = ("ours", "release")
+JOINT_LOSSES = ("net_sum", "mse_m")
+# The release's pose stage (playground/pose_kpt: config.py and experiments/*_hand.yaml), which
+# ``get_config(paper-*, stage="pose")`` applies: 100 epochs, lr x0.5 at 40 and 80, 32 pairs per
+# GPU, joints MSE in metres + the ordinal loss in metres, heatmap depth +- 0.20 m.
+RELEASE_POSE_STAGE = {"epochs": 100, "lr_decay_epochs": [40, 80], "batch_size": 32,
+                      "joint_loss": "mse_m", "pose_depth_range_m": 0.20, "save_every": 5}
 
 
 @dataclass
@@ -53,6 +64,11 @@ class GsdfConfig:
     image_size: int = 64                # square crop, pixels
     heatmap_size: int = 16              # H = W = D of the volumetric joint heatmaps
     depth_range_m: float = 0.28         # heatmap depth covers root depth +- this
+    # Depth range of the joint heatmaps alone (0: depth_range_m). The release's pose stage
+    # trains with 0.20 while its SDF stage decodes that network with 0.28 (kept under
+    # conventions "release"; "ours" decodes with the pose run's own range).
+    pose_depth_range_m: float = 0.0
+    conventions: str = "ours"           # ours | release (CONVENTIONS)
     pose_map: str = "s32"               # backbone map feeding the joint / centre heads: s32 | s8
     center_map: str = ""                # map feeding the object-centre head: s32 | s8 | "" (= pose_map)
     # Backbone feeding the object-centre head: "shape" (the shape backbone, trained by the
@@ -114,6 +130,9 @@ class GsdfConfig:
     center_loss: str = "net_sum"        # net_sum: squared error in network units summed over xyz;
                                         # mse_m: mean squared error in metres (release)
     sdf_loss: str = "one_sided"         # one_sided: see losses.clamped_l1; clamped: release's plain form
+    # net_sum: joints squared error in network units summed over xyz, the ordinal loss on
+    # network-frame joints; mse_m (the release's pose stage): MSE in metres, ordinal in metres.
+    joint_loss: str = "net_sum"
     # Epoch (0-based) from which each decoder is supervised by the points of both sample
     # files; before it, the hand decoder sees the hand file's points only and the object
     # decoder the object file's (release: 1201). 0 = both from the start.
@@ -149,6 +168,9 @@ class GsdfConfig:
             (self.decoder in DECODERS, f"decoder must be one of {DECODERS}"),
             (self.center_loss in CENTER_LOSSES, f"center_loss must be one of {CENTER_LOSSES}"),
             (self.sdf_loss in SDF_LOSSES, f"sdf_loss must be one of {SDF_LOSSES}"),
+            (self.joint_loss in JOINT_LOSSES, f"joint_loss must be one of {JOINT_LOSSES}"),
+            (self.conventions in CONVENTIONS, f"conventions must be one of {CONVENTIONS}"),
+            (self.pose_depth_range_m >= 0, "pose_depth_range_m must be >= 0 (0: depth_range_m)"),
             (self.ordinal in ORDINALS, f"ordinal must be one of {ORDINALS}"),
             (self.rot_aug in ROT_AUGS, f"rot_aug must be one of {ROT_AUGS}"),
             (0.0 <= self.rot_aug_prob <= 1.0, "rot_aug_prob must be in [0, 1]"),
@@ -166,6 +188,12 @@ class GsdfConfig:
     def pose_warmup_epochs(self) -> int:
         """Number of leading epochs without SDF losses (``round(pose_warmup * epochs)``)."""
         return int(round(self.pose_warmup * self.epochs))
+
+    @property
+    def pose_depth_m(self) -> float:
+        """Depth range (m) the joint heatmaps decode with (``pose_depth_range_m``, else
+        ``depth_range_m``)."""
+        return self.pose_depth_range_m or self.depth_range_m
 
     @property
     def center_map_name(self) -> str:
@@ -213,9 +241,8 @@ def _small() -> GsdfConfig:
 
 
 def _paper(dataset: str) -> GsdfConfig:
-    # The release (playground/hsdf_osdf_2net_pa, config.py and the two yaml files). The pose
-    # stage's own loss (pose_kpt) is not in the release: joints L2 plus the ordinal loss of
-    # common/loss/ordinal_loss.py (w_joints, w_ordinal), used by ``--stage pose`` only.
+    # The release (playground/hsdf_osdf_2net_pa, config.py and the two yaml files); its pose
+    # stage (playground/pose_kpt) is RELEASE_POSE_STAGE, applied by get_config(stage="pose").
     return GsdfConfig(
         name=f"paper-{dataset}", backbone="resnet18", backbone_width=64, sharing="symmetric",
         image_size=256, heatmap_size=64, depth_range_m=0.28, pose_map="s32", center_map="s32",
@@ -247,13 +274,17 @@ CONFIGS = {"tiny": _tiny, "small": _small, "paper-obman": lambda: _paper("obman"
            "paper-dexycb-video3": lambda: _paper_video(3), "paper-dexycb-video5": lambda: _paper_video(5)}
 
 
-def get_config(name: str, **overrides) -> GsdfConfig:
+def get_config(name: str, stage: str | None = None, **overrides) -> GsdfConfig:
     """Return the named configuration with ``overrides`` applied and validated.
 
     Parameters
     ----------
     name : str
         ``tiny``, ``small``, ``paper-obman``, ``paper-dexycb`` (``paper`` = ``paper-obman``).
+    stage : str or None
+        ``"pose"``: a ``paper-*`` configuration gets the release's pose-stage recipe
+        (:data:`RELEASE_POSE_STAGE`) before the overrides; other stages and configurations
+        are unchanged.
     **overrides
         Field values replacing the defaults (e.g. ``epochs=2``, ``recon_scale=7.0``).
     """
@@ -261,5 +292,7 @@ def get_config(name: str, **overrides) -> GsdfConfig:
         raise HoprepError(f"unknown gsdf config {name!r}; choose one of {sorted(CONFIGS)}")
     cfg = CONFIGS[name]()
     d = cfg.to_dict()
+    if stage == "pose" and name.startswith("paper"):
+        d.update(RELEASE_POSE_STAGE)
     d.update({k: v for k, v in overrides.items() if v is not None})
     return GsdfConfig.from_dict(d)

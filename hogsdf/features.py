@@ -84,7 +84,7 @@ def project(x_cam: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
     return uvw[..., :2] / uvw[..., 2:].clamp_min(1e-6)
 
 
-def sample_local(feat: torch.Tensor, uv: torch.Tensor, image_size: int) -> torch.Tensor:
+def sample_local(feat: torch.Tensor, uv: torch.Tensor, image_size: int, conventions: str = "ours") -> torch.Tensor:
     """Bilinear sampling of a feature map at pixel positions.
 
     Parameters
@@ -92,27 +92,37 @@ def sample_local(feat: torch.Tensor, uv: torch.Tensor, image_size: int) -> torch
     feat : (B, C, h, w) feature map covering the whole (image_size x image_size) crop.
     uv : (B, N, 2) pixel coordinates (pixel centres at integers).
     image_size : int
+    conventions : ``"ours"``: the grid ``(uv + 0.5) / image_size * 2 - 1`` with
+        ``align_corners=False`` (a map cell covers its pixels); ``"release"``
+        (``common/utils/sdf_utils.py`` ``pixel_align``): ``uv / image_size * 2 - 1`` with
+        ``align_corners=True`` (the map's corner cells centred on the crop's corners).
 
     Returns
     -------
     (B, N, C); zero for points projecting outside the crop.
     """
-    grid = (uv + 0.5) / image_size * 2.0 - 1.0
-    out = F.grid_sample(feat, grid[:, :, None, :], mode="bilinear", padding_mode="zeros", align_corners=False)
+    if conventions == "release":
+        grid, corners = uv / image_size * 2.0 - 1.0, True
+    elif conventions == "ours":
+        grid, corners = (uv + 0.5) / image_size * 2.0 - 1.0, False
+    else:
+        raise ValueError(f"unknown conventions {conventions!r}")
+    out = F.grid_sample(feat, grid[:, :, None, :], mode="bilinear", padding_mode="zeros", align_corners=corners)
     return out[..., 0].transpose(1, 2)
 
 
 def visual_features(feat: torch.Tensor, x_net: torch.Tensor, wrist_cam: torch.Tensor, k: torch.Tensor,
-                    recon_scale: float, image_size: int, local: bool = True) -> torch.Tensor:
+                    recon_scale: float, image_size: int, local: bool = True, conventions: str = "ours") -> torch.Tensor:
     """Per-point visual feature: the global (average-pooled) feature, or the local one.
 
     The local variant appends the point's depth (m) and unit viewing direction, as in the
     reference's pixel-aligned branch, giving (B, N, C + 4); the global one is (B, N, C).
+    ``conventions``: the sampling grid of :func:`sample_local`.
     """
     b, n = x_net.shape[:2]
     if not local:
         return feat.mean(dim=(2, 3))[:, None].expand(b, n, -1)
     x_cam = to_camera(x_net, wrist_cam, recon_scale)
-    sampled = sample_local(feat, project(x_cam, k), image_size)
+    sampled = sample_local(feat, project(x_cam, k), image_size, conventions)
     view = F.normalize(x_cam, dim=-1)
     return torch.cat([sampled, x_cam[..., 2:], view], -1)

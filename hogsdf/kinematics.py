@@ -30,8 +30,10 @@ _CHILD_21 = {
     1: 6, 2: 7, 3: 8, 4: 10, 5: 11, 6: 12, 7: 18, 8: 19, 9: 20,
     10: 14, 11: 15, 12: 16, 13: 2, 14: 3, 15: 4,
 }
-# Palm: the wrist and the bases of index, middle, little and ring (MANO 1, 4, 7, 10).
+# Palm: the wrist and the bases of index, middle, little and ring (MANO 1, 4, 7, 10); the
+# release's ``common/mano/inverse_kinematics.py`` (``ik_solver_mano``) adds the thumb base (13).
 _PALM_MANO = [1, 4, 7, 10]
+_PALM_MANO_RELEASE = [1, 4, 7, 10, 13]
 
 
 def rodrigues(aa: torch.Tensor) -> torch.Tensor:
@@ -162,14 +164,37 @@ def forward_chain(rots_local: torch.Tensor, j_rest: torch.Tensor, parents: list[
     return torch.stack(rots, 1), torch.stack(pos, 1)
 
 
-def _kabsch(src: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:
-    """Rotation R (B, 3, 3) minimising sum |R src_k - dst_k|^2 for (B, K, 3) vectors."""
+def _kabsch(src: torch.Tensor, dst: torch.Tensor, reflection_fix: bool = True) -> torch.Tensor:
+    """Rotation R (B, 3, 3) minimising sum |R src_k - dst_k|^2 for (B, K, 3) vectors.
+
+    ``reflection_fix``: where the unconstrained fit ``V U^T`` is a reflection (det -1), flip
+    the axis of the smallest singular value (the proper rotation closest to the fit); without
+    it (the release), such an item gets the identity.
+    """
     h = src.transpose(1, 2) @ dst
     u, _, vt = torch.linalg.svd(h)
-    d = torch.sign(torch.linalg.det(vt.transpose(1, 2) @ u.transpose(1, 2)))
+    fit = vt.transpose(1, 2) @ u.transpose(1, 2)
+    d = torch.sign(torch.linalg.det(fit))
+    if not reflection_fix:
+        eye = torch.eye(3, dtype=fit.dtype, device=fit.device).expand_as(fit)
+        return torch.where((d > 0)[:, None, None], fit, eye)
     diag = torch.ones_like(h[:, 0])
     diag = torch.stack([diag[:, 0], diag[:, 1], d], -1)
     return vt.transpose(1, 2) @ torch.diag_embed(diag) @ u.transpose(1, 2)
+
+
+def wrist_rotation(rest21: torch.Tensor, joints: torch.Tensor, conventions: str = "ours") -> torch.Tensor:
+    """The wrist's global rotation (B, 3, 3): Kabsch of the template palm bones (wrist to
+    finger bases, ``rest21`` (B, 21, 3)) onto those of ``joints`` (B, 21, 3).
+
+    ``ours``: the index, middle, little and ring bases, reflection-corrected; ``release``: the
+    five bases including the thumb's, and the identity where the fit is a reflection.
+    """
+    if conventions not in ("ours", "release"):
+        raise ValueError(f"unknown conventions {conventions!r}")
+    palm = [_MANO_TO_21[m] for m in (_PALM_MANO_RELEASE if conventions == "release" else _PALM_MANO)]
+    return _kabsch(rest21[:, palm] - rest21[:, :1], joints[:, palm] - joints[:, :1],
+                   reflection_fix=conventions == "ours")
 
 
 def _align(u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
@@ -182,7 +207,8 @@ def _align(u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     return axis / s.clamp_min(1e-9) * angle
 
 
-def inverse_kinematics(mano: TorchMano, joints: torch.Tensor, betas: torch.Tensor | None = None) -> torch.Tensor:
+def inverse_kinematics(mano: TorchMano, joints: torch.Tensor, betas: torch.Tensor | None = None,
+                       conventions: str = "ours") -> torch.Tensor:
     """Solve the 48-value MANO pose whose bone directions match ``joints``.
 
     Parameters
@@ -191,6 +217,7 @@ def inverse_kinematics(mano: TorchMano, joints: torch.Tensor, betas: torch.Tenso
     joints : (B, 21, 3) float, metres, 21-joint order (any frame; translation is ignored).
     betas : (B, 10) or None
         Shape whose rest limb lengths are used (template when None).
+    conventions : ``"ours"`` or ``"release"``: the wrist rotation's fit (:func:`wrist_rotation`).
 
     Returns
     -------
@@ -202,8 +229,7 @@ def inverse_kinematics(mano: TorchMano, joints: torch.Tensor, betas: torch.Tenso
     b = joints.shape[0]
     v_rest, j_rest = mano.rest(betas)
     rest21 = torch.cat([j_rest, v_rest[:, mano.tips]], 1)[:, TO_21].expand(b, -1, -1)
-    palm = [_MANO_TO_21[m] for m in _PALM_MANO]
-    r0 = _kabsch(rest21[:, palm] - rest21[:, :1], joints[:, palm] - joints[:, :1])
+    r0 = wrist_rotation(rest21, joints, conventions)
     parents = mano.parents.tolist()
     glob = {0: r0}
     pose = [matrix_to_axis_angle(r0)]

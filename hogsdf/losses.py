@@ -3,7 +3,9 @@ loss (L2 plus an ordinal loss over random virtual views), the object-centre loss
 hand-part classification loss.
 
 Joint errors are measured in the network frame (wrist-relative metres times
-``recon_scale / 2``), the same units as the SDF values; the centre error in the network frame
+``recon_scale / 2``), the same units as the SDF values, summed over xyz (``joint_loss=
+"net_sum"``), or, as in the release's pose stage (``"mse_m"``), as the mean squared error in
+metres with the ordinal loss on the joints in metres; the centre error in the network frame
 summed over xyz (``center_loss="net_sum"``) or, as in the release, as the mean squared error
 in metres (``"mse_m"``). Which terms a step has depends on the training stage: ``pose`` (the
 pose network alone: joints and ordinal), ``sdf`` (the pose network frozen: SDF and centre
@@ -156,10 +158,14 @@ def gsdf_loss(out: dict, batch: dict, cfg, generator: torch.Generator | None = N
     """
     s = cfg.recon_scale / 2
     wrist = batch["wrist"][:, None]
-    pj, tj = (out["joints"] - wrist) * s, (batch["joints"] - wrist) * s
+    if cfg.joint_loss == "mse_m":   # the release's pose stage: camera-frame metres
+        pj, tj = out["joints"], batch["joints"]
+    else:
+        pj, tj = (out["joints"] - wrist) * s, (batch["joints"] - wrist) * s
     terms = {}
     if stage != "sdf":  # the frozen pose network has nothing to learn
-        terms["joints"] = ((pj - tj) ** 2).sum(-1).mean()
+        err = (pj - tj) ** 2
+        terms["joints"] = err.mean() if cfg.joint_loss == "mse_m" else err.sum(-1).mean()
     if stage != "pose":
         err = out["center"] - batch["center"]
         terms["center"] = (err.pow(2).mean() if cfg.center_loss == "mse_m" else (err * s).pow(2).sum(-1).mean())

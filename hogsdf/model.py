@@ -131,29 +131,34 @@ class GSDFNet(nn.Module):
         fmap = self.neck(shape_feats if isinstance(self.neck, UpNeck) else shape_feats["s32"])
         fmap = fmap.reshape(b, t, *fmap.shape[1:])
         fmap = self.transformer(fmap) if self.transformer is not None else fmap[:, t // 2]
-        stride, d, rng = 4, self.cfg.heatmap_size, self.cfg.depth_range_m
+        stride, d, rng, conv = 4, self.cfg.heatmap_size, self.cfg.depth_range_m, self.cfg.conventions
         cm = self.cfg.center_map_name
-        joints = decode_volume(hand_cells, k, root_depth, stride, d, rng)
+        joints = decode_volume(hand_cells, k, root_depth, stride, d, self.cfg.pose_depth_m, conv)
         if self.cfg.center_backbone == "pose":
             center_src = pose_feats[cm]
         elif self.cfg.center_backbone == "pose_detached":
             center_src = pose_feats[cm].detach()
         else:
             center_src = shape_feats[cm].reshape(b, t, *shape_feats[cm].shape[1:])[:, t // 2]
-        center = decode_volume(self.center_head(center_src), k, root_depth, stride, d, rng)[:, 0]
+        center = decode_volume(self.center_head(center_src), k, root_depth, stride, d, rng, conv)[:, 0]
         return {"joints": joints, "center": center, "map": fmap, "k": k}
 
     def hand_frames(self, joints_cam: torch.Tensor, origin: torch.Tensor) -> dict:
         """Joint frames for the kinematic features, in the network frame around ``origin``.
 
-        Inverse kinematics (template limb lengths) from the detached joints; the frames'
-        positions are re-anchored at the given wrist.
+        Inverse kinematics (template limb lengths) from the detached joints. The frames'
+        positions: conventions ``ours`` re-anchor them at the wrist of ``joints_cam``;
+        ``release`` puts the wrist frame at ``origin`` (the release's ``ManoLayer(center_idx=0)``
+        zeroes the wrist translation of ``global_trans``, so its frame origin is the network
+        origin: the ground-truth wrist in training).
         """
         s = self.cfg.recon_scale / 2
         j = joints_cam.detach()
+        conv = self.cfg.conventions
         with torch.no_grad():
-            fk = self.mano(inverse_kinematics(self.mano, j.float()))
-        pos_cam = fk["positions"] - fk["positions"][:, :1] + j[:, :1]
+            fk = self.mano(inverse_kinematics(self.mano, j.float(), conventions=conv))
+        anchor = origin[:, None] if conv == "release" else j[:, :1]
+        pos_cam = fk["positions"] - fk["positions"][:, :1] + anchor
         return {"joints": (j - origin[:, None]) * s, "rots": fk["rotations"],
                 "pos": (pos_cam - origin[:, None]) * s}
 
@@ -178,8 +183,8 @@ class GSDFNet(nn.Module):
         fr = self.hand_frames(state["joints"] if kine_joints is None else kine_joints, origin)
         center = state["center"].detach() if cfg.detach_center else state["center"]
         center = (center - origin) * (cfg.recon_scale / 2)
-        vis = self.encoder(feats.visual_features(state["map"], points, origin, state["k"],
-                                                 cfg.recon_scale, cfg.image_size, cfg.local_features))
+        vis = self.encoder(feats.visual_features(state["map"], points, origin, state["k"], cfg.recon_scale,
+                                                 cfg.image_size, cfg.local_features, cfg.conventions))
         kin_h = feats.hand_features(points, fr["rots"], fr["pos"], cfg.hand_feature)
         kin_o = feats.obj_features(points, center, fr["joints"], fr["rots"], fr["pos"], cfg.obj_feature)
         raw = self.hand_decoder(torch.cat([vis, kin_h], -1))
@@ -192,7 +197,8 @@ class GSDFNet(nn.Module):
             images = images[:, images.shape[1] // 2]
         feats = self.pose_backbone((images - self.mean) / self.std)
         cells = self.hand_head(feats[self.cfg.pose_map])
-        return decode_volume(cells, k, root_depth, 4, self.cfg.heatmap_size, self.cfg.depth_range_m)
+        return decode_volume(cells, k, root_depth, 4, self.cfg.heatmap_size, self.cfg.pose_depth_m,
+                             self.cfg.conventions)
 
     def forward(self, batch: dict, pose_only: bool = False, joints_only: bool = False) -> dict:
         """Training pass: encode, then decode the batch's points around the true wrist.

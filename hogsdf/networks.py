@@ -114,26 +114,38 @@ def soft_argmax(heatmaps: torch.Tensor, num_joints: int) -> torch.Tensor:
     return torch.stack([x, y, z], -1)
 
 
+def _cell_offset(conventions: str) -> float:
+    """Where a heatmap cell's coordinate sits within the cell: 0.5 (its centre, ours) or 0
+    (its corner, the release's ``common/utils/pose_utils.py`` ``decode_volume``)."""
+    if conventions not in ("ours", "release"):
+        raise ValueError(f"unknown conventions {conventions!r}")
+    return 0.0 if conventions == "release" else 0.5
+
+
 def decode_volume(cells: torch.Tensor, k: torch.Tensor, root_depth: torch.Tensor, stride: int,
-                  depth_cells: int, depth_range_m: float) -> torch.Tensor:
+                  depth_cells: int, depth_range_m: float, conventions: str = "ours") -> torch.Tensor:
     """Heatmap cells (B, J, 3) -> camera-frame points (B, J, 3) metres.
 
-    Pixel = (cell + 0.5) * stride - 0.5; depth = root depth + the cell's offset scaled to
-    ``+- depth_range_m``; back-projection with K (B, 3, 3).
+    ``ours``: pixel = (cell + 0.5) * stride - 0.5 and depth = root depth + ((cell + 0.5) / D
+    * 2 - 1) * ``depth_range_m`` (cell centres); ``release``: pixel = cell * stride and depth =
+    root depth + (cell / D * 2 - 1) * ``depth_range_m`` (cell corners: +(stride - 1) / 2 px
+    and ``depth_range_m / D`` m from ours for the same heatmaps). Back-projection with K (B, 3, 3).
     """
-    uv = (cells[..., :2] + 0.5) * stride - 0.5
-    z = root_depth[:, None] + ((cells[..., 2] + 0.5) / depth_cells * 2 - 1) * depth_range_m
+    o = _cell_offset(conventions)
+    uv = (cells[..., :2] + o) * stride - o
+    z = root_depth[:, None] + ((cells[..., 2] + o) / depth_cells * 2 - 1) * depth_range_m
     fx, fy, cx, cy = k[:, 0, 0, None], k[:, 1, 1, None], k[:, 0, 2, None], k[:, 1, 2, None]
     return torch.stack([(uv[..., 0] - cx) / fx * z, (uv[..., 1] - cy) / fy * z, z], -1)
 
 
 def encode_volume(points: torch.Tensor, k: torch.Tensor, root_depth: torch.Tensor, stride: int,
-                  depth_cells: int, depth_range_m: float) -> torch.Tensor:
+                  depth_cells: int, depth_range_m: float, conventions: str = "ours") -> torch.Tensor:
     """Inverse of :func:`decode_volume`: camera points (B, J, 3) -> heatmap cells (B, J, 3)."""
+    o = _cell_offset(conventions)
     uvw = torch.einsum("bij,bnj->bni", k, points)
     uv = uvw[..., :2] / uvw[..., 2:]
     dz = (points[..., 2] - root_depth[:, None]) / depth_range_m
-    return torch.cat([(uv + 0.5) / stride - 0.5, ((dz + 1) / 2 * depth_cells - 0.5)[..., None]], -1)
+    return torch.cat([(uv + o) / stride - o, ((dz + 1) / 2 * depth_cells - o)[..., None]], -1)
 
 
 class UpNeck(nn.Module):

@@ -31,7 +31,7 @@ from tqdm import tqdm
 from hoprep.errors import HoprepError, InputError
 from hoprep.io import atomic_path, write_json_atomic, write_text_atomic
 from hoprep.store import SampleStore
-from hogsdf.config import GsdfConfig
+from hogsdf.config import RELEASE_POSE_STAGE, GsdfConfig
 from hogsdf.data import GsdfDataset, find_file
 from hogsdf.kinematics import TorchMano
 from hogsdf.losses import gsdf_loss
@@ -81,10 +81,15 @@ def load_backbone_weights(model: GSDFNet, path: str | Path, parts=("pose_backbon
 
 def load_pose_weights(model: GSDFNet, path: str | Path) -> None:
     """Load the pose network (pose backbone and joint head) from a ``--stage pose`` run's
-    ``model.pt`` / ``last.pt`` and freeze it (:meth:`GSDFNet.freeze_pose`)."""
+    ``model.pt`` / ``last.pt``, or from a release checkpoint of either stage
+    (:func:`hogsdf.release.pose_state`), and freeze it (:meth:`GSDFNet.freeze_pose`)."""
+    from hogsdf import release
+
     path = Path(path)
     try:
-        state = torch.load(path, map_location="cpu", weights_only=False)["model"]
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+        state = release.pose_state(ckpt["network"], model, path) if release.is_release_checkpoint(ckpt) \
+            else ckpt["model"]
     except (OSError, RuntimeError, KeyError, TypeError) as exc:
         raise InputError(path, f"not a gSDF weights file ({exc})") from exc
     for name, part in model.pose_parts().items():
@@ -95,6 +100,21 @@ def load_pose_weights(model: GSDFNet, path: str | Path) -> None:
             raise InputError(path, f"its {name} does not fit the config {model.cfg.name!r}: "
                                    f"{str(exc).splitlines()[0]}") from exc
     model.freeze_pose()
+
+
+def pose_depth_range(path: str | Path) -> float:
+    """The heatmap depth range (m) the pose network of ``path`` was trained with: a gSDF
+    weights file's own, or the release's pose stage's (:data:`RELEASE_POSE_STAGE`)."""
+    from hogsdf import release
+
+    path = Path(path)
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+        if release.is_release_checkpoint(ckpt):
+            return RELEASE_POSE_STAGE["pose_depth_range_m"]
+        return GsdfConfig.from_dict(ckpt["config"]).pose_depth_m
+    except (OSError, RuntimeError, KeyError, TypeError, HoprepError) as exc:
+        raise InputError(path, f"not a gSDF weights file ({exc})") from exc
 
 
 def load_init_weights(model: GSDFNet, path: str | Path) -> list[str]:
@@ -280,6 +300,10 @@ def train(data: str | Path, cfg: GsdfConfig, out: str | Path, device: str = "cpu
     if amp and device != "cuda":
         raise HoprepError("mixed precision (--amp) needs --device cuda")
     out, data = Path(out), Path(data)
+    if pose_weights is not None and cfg.conventions == "ours" and not resume:
+        # Decode the frozen pose network with the depth range it was trained with (the release
+        # decodes its 0.20 m pose stage with 0.28: conventions "release" keep that).
+        cfg = GsdfConfig.from_dict({**cfg.to_dict(), "pose_depth_range_m": pose_depth_range(pose_weights)})
     dist = _Dist(device)
     if dist.main:
         out.mkdir(parents=True, exist_ok=True)
