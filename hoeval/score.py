@@ -225,6 +225,7 @@ def _summary(index: GtIndex, pred_dir: Path, rows: list[dict], families, conv: C
         "pred_dir": str(pred_dir), "gt_dir": str(index.root), "dataset": index.dataset,
         "split": index.split, "n_gt": len(index.ids),
         "protocol": conv.protocol, "gt_provenance": gt_provenance(index.root),
+        "prediction": _prediction_record(pred_dir),
         "conventions": {**conv.as_dict(), "overridden": conv.overridden()},
         "families": [{"name": f.name, "metrics": list(f.metric_names),
                       "conventions": {c: getattr(conv, c) for c in f.conventions}}
@@ -237,6 +238,16 @@ def _summary(index: GtIndex, pred_dir: Path, rows: list[dict], families, conv: C
         "wall_s": run.wall_s, "workers": run.workers,
         "stage_s": run.timings,
     }
+
+
+def _prediction_record(pred_dir: Path) -> dict | None:
+    """The predictor's ``prediction.json`` (e.g. ``hogsdf predict``: conventions, reconstruction
+    centre, ``ground_truth_at_test``), or None when absent or unreadable."""
+    try:
+        record = json.loads((pred_dir / "prediction.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return record if isinstance(record, dict) else None
 
 
 def score(pred_dir: str | Path, gt_dir: str | Path, out_dir: str | Path | None = None,

@@ -18,7 +18,7 @@ from hoeval.report.columns import STANDARD_COLUMNS, Column
 from hoeval.report.runs import ScoredRun
 
 __all__ = ["Cell", "Row", "CONVENTION_KEYS", "run_row", "published_row", "build_table",
-           "gt_caveats", "not_comparable_reasons"]
+           "gt_caveats", "not_comparable_reasons", "test_time_gt_warnings"]
 
 # Conventions that change a number (docs/metric-definitions.md#conventions-that-change-a-number); "n_samples" and "dataset" are compared too.
 CONVENTION_KEYS = ("protocol", "align", "joints", "center", "voxel_size_m", "n_points", "seed",
@@ -107,7 +107,17 @@ def run_row(run: ScoredRun, columns: Sequence[Column] = STANDARD_COLUMNS) -> Row
         note = f"{n_bad} sample(s) with problems (failures in summary.json)" if n_bad else ""
     conv["protocol"] = run.conventions.get("protocol", "exact" if run.conventions else None)
     return Row(run.name, "run", str(run.run_dir), run.n_gt, cells, conv, note=note,
-               caveats=gt_caveats(run.summary))
+               caveats=gt_caveats(run.summary), warnings=test_time_gt_warnings(run.summary))
+
+
+def test_time_gt_warnings(summary: dict[str, Any]) -> list[str]:
+    """The ground truth a run's predictor read at test time (``prediction.ground_truth_at_test``
+    of its summary, e.g. ``hogsdf predict --recon-center gt-wrist``), as one warning."""
+    record = summary.get("prediction")
+    used = record.get("ground_truth_at_test") if isinstance(record, dict) else None
+    if not isinstance(used, list) or not used:
+        return []
+    return ["used ground truth at test time: " + "; ".join(str(u) for u in used)]
 
 
 def gt_caveats(summary: dict[str, Any]) -> list[str]:
