@@ -560,3 +560,31 @@ def test_sdf_stage_under_ours_decodes_with_the_pose_runs_depth_range(mano_root, 
         cells = model.hand_head(model.pose_backbone((image - model.mean) / model.std)["s8"])
         got = model.joints(image, k, root)
         torch.testing.assert_close(got, decode_volume(cells, k, root, 4, 16, 0.2), rtol=0, atol=1e-6)
+
+
+# --- the command line and the weights' README ------------------------------------------------
+
+def test_hogsdf_subcommands_have_description_paragraphs_and_the_readme_install_hint():
+    import argparse
+    from pathlib import Path
+
+    from cli import hogsdf_main
+
+    parser = hogsdf_main.build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    assert set(sub.choices) == set(hogsdf_main.DESCRIPTIONS)
+    for name, child in sub.choices.items():
+        assert child.description == hogsdf_main.DESCRIPTIONS[name] and len(child.description) > 100, name
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    hint = 'pip install torch==2.13.0 && pip install -e ".[model]"'
+    assert hint in readme and hint in hogsdf_main.HELP
+
+
+def test_weights_readme_states_the_tiny_parameter_count(mano_root):
+    from pathlib import Path
+
+    from hogsdf.train import build_model, count_parameters
+
+    n = count_parameters(build_model(get_config("tiny"), mano_root))["total"]
+    text = (Path(__file__).parents[1] / "hogsdf" / "weights" / "README.md").read_text()
+    assert f"{n:,} parameters" in text
