@@ -588,3 +588,25 @@ def test_weights_readme_states_the_tiny_parameter_count(mano_root):
     n = count_parameters(build_model(get_config("tiny"), mano_root))["total"]
     text = (Path(__file__).parents[1] / "hogsdf" / "weights" / "README.md").read_text()
     assert f"{n:,} parameters" in text
+
+
+def test_train_and_predict_take_the_conventions(data_dir, mano_root, tmp_path):  # noqa: F811
+    from cli.hogsdf_main import main
+
+    run = tmp_path / "run"
+    assert main(["train", "--data", str(data_dir), "--out", str(run), "--mano-root", str(mano_root),
+                 "--epochs", "1", "--batch-size", "2", "--max-steps", "1", "--conventions", "release",
+                 "--no-progress"]) == 0
+    assert json.loads((run / "config.json").read_text())["conventions"] == "release"
+    joints = {}
+    for name, extra in (("own", []), ("ours", ["--conventions", "ours"])):
+        pred = tmp_path / name
+        assert main(["predict", "--weights", str(run / "model.pt"), "--data", str(data_dir), "--out", str(pred),
+                     "--resolution", "8", "--limit", "1", "--mano-root", str(mano_root), "--no-progress",
+                     *extra]) == 0
+        record = json.loads((pred / "prediction.json").read_text())
+        joints[name] = np.array(json.loads((pred / "hand_pose" / f"{IDS[0]}.json").read_text())["joints"])
+        assert (record["conventions"], record["recon_center"]) == \
+            (("release", "gt-wrist") if name == "own" else ("ours", "predicted"))
+    # The same heatmaps decoded at cell centres (ours) and corners (release): depth range / D apart.
+    np.testing.assert_allclose(joints["ours"][:, 2] - joints["own"][:, 2], 0.28 / 16, atol=1e-6)
