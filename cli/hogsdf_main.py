@@ -202,7 +202,8 @@ def run(args: argparse.Namespace) -> int:
         from hogsdf.config import get_config
         from hogsdf.train import train
 
-        cfg = get_config(args.config, stage=args.stage, conventions=args.conventions, epochs=args.epochs, batch_size=args.batch_size,
+        cfg = get_config(args.config, stage=args.stage, conventions=args.conventions, epochs=args.epochs,
+                         batch_size=args.batch_size,
                          pose_warmup=args.pose_warmup, rot_aug_deg=args.rot_aug_deg, lr=args.lr,
                          pose_map=args.pose_map, hand_feature=args.hand_feature,
                          obj_feature=args.obj_feature,

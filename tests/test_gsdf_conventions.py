@@ -284,7 +284,8 @@ def test_every_release_tensor_lands_where_the_table_says(imported):
     for key, value in net.items():
         assert torch.equal(ours[our_key(key)], value), key
     # A few places by hand (the release's module names -> ours).
-    pairs = {"module.pose_model.backbone.layer2.0.downsample.1.running_var": "pose_backbone.stages.1.0.short.1.running_var",
+    pairs = {"module.pose_model.backbone.layer2.0.downsample.1.running_var":
+             "pose_backbone.stages.1.0.short.1.running_var",
              "module.pose_model.neck.deconv_layers.6.weight": "hand_head.up.6.weight",
              "module.volume_head.layers.0.bias": "center_head.out.bias",
              "module.backbone_2_sdf.deconv_layers.1.running_mean": "neck.1.running_mean",
