@@ -12,6 +12,7 @@ from typing import Sequence
 import hoprep
 from cli import _common
 from cli._common import add_mano_root, add_out, add_workers, field_default
+from hogsdf import INSTALL_HINT
 from hogsdf.config import CONFIGS, CONVENTIONS, GsdfConfig
 
 CONFIG_NAMES = sorted(CONFIGS)
@@ -19,8 +20,7 @@ CONFIG_NAMES = sorted(CONFIGS)
 #: options that override one of its fields show its value.
 DEFAULT_CONFIG = CONFIGS[field_default(GsdfConfig, "name")]()
 
-HELP = ("train the bundled gSDF model or reconstruct meshes with it (needs torch: "
-        'pip install torch==2.13.0 && pip install -e ".[model]")')
+HELP = f"train the bundled gSDF model or reconstruct meshes with it (needs torch: {INSTALL_HINT})"
 RECON_CENTERS = ("predicted", "gt-wrist")   # hogsdf.reconstruct.RECON_CENTERS (no torch here)
 # Description paragraphs of the subcommands (``--help``); docs/gsdf.md has the details.
 DESCRIPTIONS = {

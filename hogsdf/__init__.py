@@ -1,7 +1,8 @@
 """The bundled gSDF model (Chen et al., CVPR 2023) in PyTorch: the optional extra ``[model]``.
 
 Submodules (docs/gsdf.md): ``config`` (no torch), ``kinematics``, ``features``, ``networks``,
-``model``, ``losses``, ``samples`` (no torch), ``data``, ``train``, ``reconstruct``. This
+``model``, ``losses``, ``samples`` (no torch), ``data``, ``train``, ``reconstruct``,
+``release`` (the release's checkpoints). This
 package file imports nothing, so that ``hogsdf.config`` works without torch; the
 others need it::
 
@@ -10,8 +11,12 @@ others need it::
     from hogsdf.reconstruct import predict
 """
 
-__all__ = ["setup_torch", "config", "data", "features", "kinematics", "losses", "model", "networks", "reconstruct",
-           "samples", "train"]
+__all__ = ["setup_torch", "INSTALL_HINT", "config", "data", "features", "kinematics", "losses", "model", "networks",
+           "reconstruct", "release", "samples", "train"]
+
+#: How to install torch and the extra (the README's command).
+INSTALL_HINT = 'pip install torch==2.13.0 && pip install -e ".[model]"'
+
 
 
 def setup_torch(device: str = "cpu", threads: int | None = None) -> None:
@@ -21,7 +26,7 @@ def setup_torch(device: str = "cpu", threads: int | None = None) -> None:
     try:
         import torch
     except ImportError as exc:
-        raise HoprepError("hogsdf needs PyTorch: pip install 'hoprep[model]'") from exc
+        raise HoprepError(f"hogsdf needs PyTorch: {INSTALL_HINT}") from exc
     if device == "cuda" and not torch.cuda.is_available():
         raise HoprepError("--device cuda given but torch sees no CUDA device")
     if device not in ("cpu", "cuda"):
