@@ -26,7 +26,7 @@ from typing import Any, Iterator, Mapping
 
 import numpy as np
 
-from hoprep.errors import InputError, OutputError
+from hoprep.errors import HoprepError, InputError, OutputError
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -42,6 +42,12 @@ _TEMP_NAME = re.compile(r"^\..+\.(\d+)-([A-Za-z0-9-]*)\.[a-z0-9_]{8}\.tmp(\.[^.]
 
 def _host() -> str:
     return re.sub(r"[^A-Za-z0-9-]", "-", socket.gethostname())[:32]
+
+
+def is_write_error(exc: BaseException) -> bool:
+    """Whether ``exc`` is an OSError meaning a file cannot be written here (full disk, quota,
+    read-only file system, permissions), not a bug of the caller."""
+    return isinstance(exc, OSError) and exc.errno in _WRITE_ERRNOS
 
 
 def output_error(path: str | Path, exc: OSError) -> OutputError:
@@ -229,3 +235,98 @@ def _json_default(obj: Any) -> Any:
     if isinstance(obj, Path):
         return str(obj)
     raise TypeError(f"object of type {type(obj).__name__} is not JSON serialisable")
+
+
+class LockRefused(HoprepError):
+    """:func:`shared_lock` found the lock held by a live process of another key."""
+
+    def __init__(self, path: Path, problem: str):
+        self.path, self.problem = Path(path), problem
+        super().__init__(f"{path}: {problem}")
+
+
+@contextlib.contextmanager
+def shared_lock(path: str | Path, key: str, what: str = "run") -> Iterator[Path]:
+    """Hold the lock file ``path`` for ``key``, shared with the live holders of the same key.
+
+    The file holds ``{"key": KEY, "holders": ["PID-HOST", ...]}``, read and rewritten under
+    ``fcntl.flock``, so several processes of one key (the shards of one run) hold it
+    together, while a process of another key is refused as long as one holder lives. A
+    holder of this host whose process is gone (a killed run) is stale and dropped
+    (:func:`is_stale`, as for the temporary files); another host's holder is taken to be
+    alive. The last holder to leave removes the file.
+
+    Raises
+    ------
+    LockRefused
+        Naming ``path``, the other key's holders (pid and host) and what to do.
+    OutputError
+        The lock file cannot be created (read-only file system, ...).
+    """
+    path = Path(path)
+    tag = owner_tag()
+
+    def enter(rec: dict) -> dict:
+        holders = [h for h in rec.get("holders", []) if not _stale_tag(h)]
+        if holders and rec.get("key") != key:
+            others = ", ".join(f"pid {h.split('-', 1)[0]} on host {h.split('-', 1)[1]}" for h in holders)
+            raise LockRefused(path, f"locked by another {what} with other options ({others}); "
+                                    f"wait for it to end or write into another --out")
+        return {"key": key, "holders": holders + [tag]}
+
+    _update_lock(path, enter)
+    try:
+        yield path
+    finally:  # leaving never masks the run's own error; a holder left behind is stale later
+        with contextlib.suppress(OSError, HoprepError):
+            _update_lock(path, lambda rec: {**rec, "holders": [h for h in rec.get("holders", [])
+                                                               if h != tag and not _stale_tag(h)]})
+
+
+def _stale_tag(tag: Any) -> bool:
+    m = re.fullmatch(r"(\d+)-([A-Za-z0-9-]*)", str(tag))
+    return m is None or is_stale(m.group(1), m.group(2))
+
+
+def _update_lock(path: Path, update) -> None:
+    """Apply ``update(record) -> record`` to the lock file under an exclusive ``flock``.
+
+    A record without holders removes the file. The file is opened, locked and then checked
+    to still be the one at ``path`` (another process may have removed it meanwhile: then it
+    is opened again), so no two processes update different copies.
+    """
+    import fcntl
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        while True:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX)
+                try:
+                    same = os.fstat(fd).st_ino == os.stat(path).st_ino
+                except FileNotFoundError:
+                    same = False
+                if not same:
+                    continue
+                with os.fdopen(os.dup(fd), "r+", encoding="utf-8") as f:
+                    try:
+                        rec = json.loads(f.read() or "{}")
+                    except ValueError:
+                        rec = {}
+                    rec = update(rec if isinstance(rec, dict) else {})
+                    if not rec.get("holders"):
+                        os.unlink(path)
+                        return
+                    f.seek(0)
+                    f.truncate()
+                    f.write(json.dumps(rec))
+                    f.flush()
+                    os.fsync(f.fileno())
+                return
+            finally:
+                os.close(fd)  # releases the flock
+    except OSError as exc:
+        if exc.errno in _WRITE_ERRNOS:
+            raise output_error(path, exc) from exc
+        raise

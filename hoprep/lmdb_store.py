@@ -34,8 +34,8 @@ import cv2
 import lmdb
 import numpy as np
 
-from hoprep.errors import HoprepError, InputError
-from hoprep.io import is_stale, owner_tag
+from hoprep.errors import HoprepError, InputError, OutputError
+from hoprep.io import is_stale, is_write_error, output_error, owner_tag
 from hoprep.store import read_sample_file
 
 #: Columns per SDF row (gSDF's ``meta_info['dim']``).
@@ -83,31 +83,80 @@ def _put_all(env: lmdb.Environment, records: Iterable[tuple[str, bytes]]) -> Non
 
 
 def write_lmdb(path: str | Path, records: Iterable[tuple[str, bytes]], meta: dict,
-               map_size: int) -> Path:
+               map_size: int, staged: list[tuple[Path, Path]] | None = None) -> Path:
     """Write an LMDB environment at ``path`` (a folder) with ``meta_info.json``, atomically.
 
     ``records`` are ``(ascii key, bytes)`` pairs; ``map_size`` bounds the environment (twice
-    the data is ample: values are stored in overflow pages with little overhead).
+    the data is ample: values are stored in overflow pages with little overhead). With
+    ``staged`` (a list) the finished store stays in its temporary folder and ``(temporary,
+    path)`` is appended to the list, for :func:`swap_in_all` to put several stores in place
+    together (or :func:`discard` to drop them).
+
+    Raises
+    ------
+    OutputError
+        Naming ``path`` when the store cannot be written: a full disk says "no space left on
+        device" with the free bytes (LMDB itself may report it as an I/O error).
     """
     path = Path(path)
     tmp = _temp_store(path, "tmp")
     shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
     try:
-        env = lmdb.open(str(tmp), map_size=max(int(map_size), 1 << 20), subdir=True)
         try:
-            _put_all(env, records)
-        except lmdb.MapFullError as exc:
-            raise HoprepError(f"{path}: LMDB map of {map_size} bytes too small ({exc})") from None
-        finally:
-            env.close()
-        with open(tmp / "meta_info.json", "w", encoding="utf-8") as f:
-            json.dump(meta, f, indent=2)
-        _swap_in(tmp, path)
+            tmp.mkdir(parents=True)
+            env = lmdb.open(str(tmp), map_size=max(int(map_size), 1 << 20), subdir=True)
+            try:
+                _put_all(env, records)
+            except lmdb.MapFullError as exc:
+                raise HoprepError(f"{path}: LMDB map of {map_size} bytes too small ({exc})") from None
+            finally:
+                env.close()
+            with open(tmp / "meta_info.json", "w", encoding="utf-8") as f:
+                json.dump(meta, f, indent=2)
+        except (lmdb.Error, OSError) as exc:
+            if isinstance(exc, lmdb.MapFullError):
+                raise
+            raise _write_failure(path, exc) from exc
+        if staged is None:
+            _swap_in(tmp, path)
+        else:
+            staged.append((tmp, path))
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return path
+
+
+def _write_failure(path: Path, exc: BaseException) -> OutputError:
+    """The :class:`OutputError` of a store that could not be written.
+
+    LMDB reports a write that found the disk full as ``mdb_txn_commit: Input/output error``
+    (it flushes its pages with ``pwrite``); the free space of the store's file system tells
+    the two apart: under 1 MiB left, the disk is taken to be full.
+    """
+    if is_write_error(exc):
+        return output_error(path, exc)
+    try:
+        free = shutil.disk_usage(path.parent).free
+    except OSError:
+        free = None
+    if free is not None and free < (1 << 20):
+        return OutputError(path, f"no space left on device ({free} bytes free; LMDB said: {exc})")
+    return OutputError(path, str(exc))
+
+
+def swap_in_all(staged: list[tuple[Path, Path]]) -> None:
+    """Put the stores :func:`write_lmdb` staged in place, replacing older ones (renames only)."""
+    for tmp, path in staged:
+        _swap_in(tmp, path)
+    staged.clear()
+
+
+def discard(staged: list[tuple[Path, Path]]) -> None:
+    """Remove the temporary folders of staged stores (the stores in place are kept)."""
+    for tmp, _ in staged:
+        shutil.rmtree(tmp, ignore_errors=True)
+    staged.clear()
 
 
 def _temp_store(path: Path, kind: str) -> Path:
@@ -164,7 +213,7 @@ def remove_stale(folder: Path) -> list[Path]:
 
 
 def write_sdf_lmdb(path: str | Path, name: str, files: dict[str, Path], is_hand: bool,
-                   rows: int) -> Path:
+                   rows: int, staged: list[tuple[Path, Path]] | None = None) -> Path:
     """The ``sdf_hand`` / ``sdf_obj`` store of the npz ``files`` (``{id: path}``), streamed."""
     keys = sorted(files)
     meta = {"name": name, "pos_num": [], "neg_num": [], "dim": SDF_DIM, "keys": keys}
@@ -177,11 +226,13 @@ def write_sdf_lmdb(path: str | Path, name: str, files: dict[str, Path], is_hand:
             yield key, packed.tobytes()
 
     # meta is complete when write_lmdb writes it, after the last record
-    return write_lmdb(path, records(), meta, map_size=2 * rows * SDF_DIM * 4 * len(keys) + (1 << 22))
+    return write_lmdb(path, records(), meta, map_size=2 * rows * SDF_DIM * 4 * len(keys) + (1 << 22),
+                      staged=staged)
 
 
 def write_array_lmdb(path: str | Path, name: str, keys: list[str],
-                     load: Callable[[str], np.ndarray]) -> Path:
+                     load: Callable[[str], np.ndarray],
+                     staged: list[tuple[Path, Path]] | None = None) -> Path:
     """A store of uint8 images ``load(key)`` (decoded, H x W x C) as raw bytes, keys sorted."""
     keys = sorted(keys)
     if not keys:
@@ -192,7 +243,8 @@ def write_array_lmdb(path: str | Path, name: str, keys: list[str],
         for key in keys:
             yield key, np.ascontiguousarray(first if key == keys[0] else load(key)).tobytes()
 
-    return write_lmdb(path, records(), {"name": name}, map_size=4 * first.nbytes * len(keys) + (1 << 22))
+    return write_lmdb(path, records(), {"name": name}, map_size=4 * first.nbytes * len(keys) + (1 << 22),
+                      staged=staged)
 
 
 def read_image(path: Path) -> np.ndarray:
@@ -203,6 +255,7 @@ def read_image(path: Path) -> np.ndarray:
     return image
 
 
-def write_image_lmdb(path: str | Path, name: str, files: dict[str, Path]) -> Path:
+def write_image_lmdb(path: str | Path, name: str, files: dict[str, Path],
+                     staged: list[tuple[Path, Path]] | None = None) -> Path:
     """The ``rgb`` / ``segm`` store of the image ``files`` (``{id: path}``), decoded as gSDF does."""
-    return write_array_lmdb(path, name, list(files), lambda key: read_image(files[key]))
+    return write_array_lmdb(path, name, list(files), lambda key: read_image(files[key]), staged)

@@ -208,6 +208,8 @@ class _Markers:
         self.fingerprint = fingerprint
         self._base: str | None = None
         self._real_dirs: dict[str, str] = {}
+        #: ``(id, first changed input)`` of the markers whose inputs changed (:meth:`load`).
+        self.changed: list[tuple[str, str]] = []
 
     def path(self, id: str) -> Path:
         return self.dir / f"{id}.json"
@@ -233,6 +235,10 @@ class _Markers:
             return None
         expected = self._sizes(task, id) if outcome.status == "ok" else {}
         if sizes != expected or any(s is None for s in sizes.values()):
+            return None
+        changed = changed_input(outcome.info.get("inputs"))
+        if changed is not None:
+            self.changed.append((id, changed))
             return None
         outcome.skipped = True
         return outcome
@@ -263,6 +269,10 @@ class _Markers:
                 if not keep_info:
                     out.info = {}
                 done[i] = out
+        if self.changed:
+            first, path = self.changed[0]
+            log.warning("%d ids whose input files changed since their completion marker are "
+                        "computed again (e.g. %s: %s)", len(self.changed), first, path)
         return done
 
     def save(self, task: Task, out: Outcome) -> None:
@@ -274,15 +284,70 @@ class _Markers:
                                               "outcome": out.to_json(), "outputs": outputs})
 
 
-def read_marker(state_dir: str | Path, id: str) -> Outcome:
-    """The outcome recorded in the completion marker of ``id`` (``skipped`` set)."""
+def read_marker(state_dir: str | Path, id: str, fingerprint: str | None = None) -> Outcome:
+    """The outcome recorded in the completion marker of ``id`` (``skipped`` set).
+
+    With ``fingerprint``, a marker written under another one (a run with other options) is
+    refused too: the run-level files of a run are made only from its own markers.
+    """
     path = Path(state_dir) / f"{id}.json"
     try:
-        outcome, _ = _marker_fields(json.loads(path.read_text(encoding="utf-8")))
+        rec = json.loads(path.read_text(encoding="utf-8"))
+        outcome, _ = _marker_fields(rec)
     except (OSError, UnicodeDecodeError, ValueError, TypeError) as exc:
         raise HoprepError(f"{path}: no readable completion marker ({exc})") from None
+    if fingerprint is not None and rec.get("fingerprint") != fingerprint:
+        raise HoprepError(f"{path}: written by a run with other options (fingerprint "
+                          f"{str(rec.get('fingerprint'))[:12]}, this run's {fingerprint[:12]}) "
+                          "while this run ran; run it again")
     outcome.skipped = True
     return outcome
+
+
+def input_stats(paths: Iterable[str | Path]) -> dict[str, list[int]]:
+    """``{resolved path: [size, mtime_ns]}`` of a task's input files, for ``Outcome.info["inputs"]``.
+
+    A task that records them there gets its id computed again when any of them changes
+    (:func:`changed_input`); a missing file is recorded as ``[-1, -1]``.
+    """
+    stats = {}
+    for p in paths:
+        real = os.path.realpath(p)
+        try:
+            st = os.stat(real)
+            stats[real] = [st.st_size, st.st_mtime_ns]
+        except OSError:
+            stats[real] = [-1, -1]
+    return stats
+
+
+def changed_input(recorded: Any) -> str | None:
+    """The first input of ``recorded`` (:func:`input_stats`) whose size or mtime differ now, or None."""
+    if not isinstance(recorded, dict):
+        return None
+    for path, old in recorded.items():
+        if input_stats([path]).get(os.path.realpath(path)) != old:
+            return path
+    return None
+
+
+def rerun_ids(task: Task, ids: Sequence[str], state_dir: str | Path, fingerprint: str) -> list[Outcome]:
+    """Compute ``ids`` again in this process, replacing their markers (ids whose recorded
+    outputs turned out unreadable: they are not done). Returns their new outcomes."""
+    markers = _Markers(Path(state_dir), fingerprint)
+    outcomes = []
+    if ids:
+        _warm_up(task)
+    for i in ids:
+        markers.path(i).unlink(missing_ok=True)
+        out = _run_one(task, i)
+        if out.status != "failed":
+            try:
+                markers.save(task, out)
+            except OutputError as exc:
+                out = Outcome(i, status="failed", error=f"{type(exc).__name__}: {exc}", timings=out.timings)
+        outcomes.append(out)
+    return outcomes
 
 
 _OUTCOME_FIELDS = {f.name for f in dataclasses.fields(Outcome)} - {"skipped"}

@@ -22,6 +22,8 @@ from __future__ import annotations
 import io
 import json
 import os
+import zipfile
+import zlib
 from pathlib import Path
 from typing import Any, Iterable, Mapping
 
@@ -42,6 +44,9 @@ _SPEC = {
     "lab_pos_other": (np.int32, 4, "pos"), "lab_neg_other": (np.int32, 4, "neg"),
 }
 FORMAT_VERSION = 1
+# What numpy raises for an npz file that does not read back: damaged zip data (a bad CRC,
+# a cut file), a missing member, bytes that are no array.
+_READ_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error)
 
 
 def split_samples(points: np.ndarray, sdf_self: np.ndarray, sdf_other: np.ndarray,
@@ -109,7 +114,7 @@ def read_sample_file(path: str | Path) -> dict[str, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as exc:
+    except _READ_ERRORS as exc:  # a damaged zip (a flipped bit: "Bad CRC-32") names the file
         raise InputError(path, f"cannot read sample file: {exc}") from exc
     check_samples(arrays, path)
     return arrays
@@ -130,7 +135,7 @@ def read_norm_file(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as z:
             offset, scale = z["offset"], z["scale"]
-    except (OSError, ValueError, KeyError) as exc:
+    except _READ_ERRORS as exc:
         raise InputError(path, f"cannot read norm file (keys offset, scale): {exc}") from exc
     if offset.dtype != np.float32 or offset.shape != (3,) or scale.dtype != np.float32 or scale.shape != (1,):
         raise InputError(path, f"norm file needs offset float32 (3,) and scale float32 (1,), "

@@ -51,6 +51,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-lmdb", action="store_true",
                         help="do not write gSDF's LMDB stores at the end (default: write them; "
                              "DexYCB: train split only)")
+    parser.add_argument("--no-space-check", action="store_true",
+                        help="start even when the free space of OUT is below the estimated "
+                             "output size (default: refuse; the estimate is printed either way)")
     parser.add_argument("--no-check", action="store_true",
                         help="skip the double-sided-triangle test (default: run it)")
     parser.add_argument("--check-views", type=int, default=field_default(CheckOptions, "num_views"),
@@ -71,7 +74,8 @@ def run(args: argparse.Namespace) -> int:
         num_samples=args.num_samples, mano_root=args.mano_root, images=not args.no_images,
         lmdb=not args.no_lmdb, dataset_options=adapter_options(args, with_mano=False),
         checks=CheckOptions(run=not args.no_check, num_views=args.check_views,
-                            resolution=args.check_resolution), progress=not args.no_progress)
+                            resolution=args.check_resolution), progress=not args.no_progress,
+        space_check=not args.no_space_check)
     c = summary["counts"]
     print(f"{c['ok']} pairs written, {c['rejected']} rejected, {c['failed']} failed "
           f"({c['skipped']} already done); summary: {summary['outputs']['summary']}")

@@ -175,6 +175,7 @@ class ObManDataset(Dataset):
             obj_rest_corners_3d=obj["rest_corners"], cam_K=OBMAN_K.copy(),
             image_size=image_size, image_path=image_path,
             mask_path=mask_path if mask_path.is_file() else None, extra=extra,
+            sources=(meta_path,),
         ).check(meta_path)
 
     def _hand_pose(self, pca_pose: np.ndarray, hand_verts: np.ndarray, side: str):

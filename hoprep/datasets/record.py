@@ -73,6 +73,9 @@ class Record:
     extra : dict
         Dataset-specific values (e.g. ``ycb_id``, ShapeNet ids, the synthetic benchmark's
         analytic object description).
+    sources : tuple of Path
+        Files the adapter read the record from besides those named above (ObMan: the meta
+        file); :meth:`input_files` lists them all.
     """
 
     id: str
@@ -98,6 +101,18 @@ class Record:
     image_path: Path | None = None
     mask_path: Path | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    sources: tuple[Path, ...] = ()
+
+    def input_files(self) -> list[Path]:
+        """The files this record was read from: :attr:`sources`, the object model
+        (``extra["obj_path"]``, and the ``.pkl`` copy next to it that an adapter reads
+        instead when present), the image and the mask. Each once, in that order."""
+        files = [Path(p) for p in self.sources]
+        if self.extra.get("obj_path"):
+            obj = Path(self.extra["obj_path"])
+            files += [obj] + [p for p in [obj.with_suffix(".pkl")] if p.is_file()]
+        files += [p for p in (self.image_path, self.mask_path) if p is not None]
+        return list(dict.fromkeys(files))
 
     def check(self, path: str | Path | None = None) -> Record:
         """Check shapes, finiteness and meshes; return ``self``.

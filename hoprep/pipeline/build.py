@@ -27,6 +27,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
+import shutil
+import sys
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -34,14 +37,17 @@ import numpy as np
 
 from hoprep import crop, lmdb_store
 from hoprep.datasets import open_dataset
-from hoprep.errors import HoprepError, OutputError
-from hoprep.io import atomic_path, json_text, remove_stale_temps, write_json_atomic
+from hoprep.errors import HoprepError, InputError, OutputError
+from hoprep.io import atomic_path, json_text, remove_stale_temps, shared_lock, write_json_atomic
 from hoprep.layout import link_dataset, split_ids, write_split_file
 from hoprep.pipeline.config import BuildOptions, CheckOptions, SamplingOptions, output_paths
 from hoprep.pipeline.object_cache import disk_usage
 from hoprep.pipeline.task import PairTask
-from hoprep.runner import RunSummary, finish_run, read_marker, run_tasks
-from hoprep.store import SampleStore, build_store, pair_paths, stored_metadata
+from hoprep.runner import RunSummary, finish_run, read_marker, rerun_ids, run_tasks, select_shard
+from hoprep.store import (SampleStore, build_store, pair_paths, read_norm_file, read_sample_file,
+                          stored_metadata)
+
+log = logging.getLogger("hoprep.pipeline")
 
 # The per-pair sign methods (``SignedDistance.method``) are counted in ``sign_methods``.
 DISTANCE_METHOD = ("exact point-to-triangle distance (hoprep.geometry.sdf: the triangle picked "
@@ -58,7 +64,7 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
                       num_samples: int = SamplingOptions.num_samples, mano_root: str | Path | None = None,
                       images: bool = True, lmdb: bool = True, sampling: SamplingOptions | None = None,
                       checks: CheckOptions | None = None, dataset_options: dict[str, Any] | None = None,
-                      progress: bool = True) -> dict[str, Any]:
+                      progress: bool = True, space_check: bool = True) -> dict[str, Any]:
     """Build the SDF training samples of one split of a dataset.
 
     Parameters
@@ -97,15 +103,123 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
     paths = output_paths(out, split, dataset, dict(opts.dataset_options))
     ds = open_dataset(dataset, root, split, **opts.adapter_options())
     ids = ds.ids()
-    _remove_stale(opts, paths)
-    summary = run_tasks(PairTask(opts), ids, workers=workers, shard=shard, scheduler=scheduler,
-                        state_dir=paths["state"], fingerprint=opts.fingerprint(), progress=progress,
-                        desc=f"sdf {dataset} {split}", keep_info=False)
-    if shard is not None:
-        suffix = f".shard{shard[0]}of{shard[1]}"
-        paths = {k: (p.with_name(p.stem + suffix + p.suffix) if k in ("store", "annotations", "ids", "summary")
-                     else p) for k, p in paths.items()}
-    return _write_run_files(opts, summary, paths, dict(ds.failures), whole=shard is None)
+    _check_listing(ds, ids)
+    with shared_lock(lock_path(opts.layout()), opts.fingerprint(), "build-sdf-samples run"):
+        disk = _space_check(opts, paths, select_shard(ids, shard), shard is None, space_check, progress)
+        _remove_stale(opts, paths)
+        summary = run_tasks(PairTask(opts), ids, workers=workers, shard=shard, scheduler=scheduler,
+                            state_dir=paths["state"], fingerprint=opts.fingerprint(), progress=progress,
+                            desc=f"sdf {dataset} {split}", keep_info=False)
+        if shard is not None:
+            suffix = f".shard{shard[0]}of{shard[1]}"
+            paths = {k: (p.with_name(p.stem + suffix + p.suffix) if k in ("store", "annotations", "ids", "summary")
+                         else p) for k, p in paths.items()}
+        return _write_run_files(opts, summary, paths, dict(ds.failures), whole=shard is None, disk=disk)
+
+
+def lock_path(layout) -> Path:
+    """The lock file of a (dataset, split, setup) under ``OUT``: ``hoprep/DATASET_STAGE/run.lock``.
+
+    Held for the whole run (:func:`hoprep.io.shared_lock`, keyed on the options' fingerprint):
+    the shards of one run share it; a run with other options is refused while one lives.
+    """
+    return layout.extras / "run.lock"
+
+
+def _check_listing(ds, ids: list[str]) -> None:
+    """Stop before anything is touched when the split lists no usable id.
+
+    An empty ``meta/`` (or split file), or one whose every entry is refused, is an error
+    naming the listing: a run over it would otherwise replace a finished run's files with
+    empty ones.
+    """
+    if ids:
+        return
+    source = ds._listing_source()
+    if ds.failures:
+        first, why = next(iter(sorted(ds.failures.items())))
+        raise InputError(source, f"none of the {len(ds.failures)} listed ids can be used "
+                                 f"(e.g. {first}: {why})")
+    raise InputError(source, f"lists no {ds.name} {ds.split} pair; nothing to build")
+
+
+#: Bytes per sample point in one mesh's npz file and in the HDF5 store (uncompressed):
+#: ``pos``/``neg`` 4 float32, ``*_other`` 1 float32, ``lab_*`` and ``lab_*_other`` 4 int32 each.
+NPZ_BYTES_PER_POINT = 13 * 4
+#: Bytes per sample point in one of gSDF's SDF LMDB stores: 6 float32 (``lmdb_store.SDF_DIM``).
+LMDB_BYTES_PER_POINT = lmdb_store.SDF_DIM * 4
+#: One 256 x 256 BGR image, as the rgb / segm LMDB stores hold it (and a bound on a JPEG crop).
+IMAGE_BYTES = 256 * 256 * 3
+#: Per pair: the norm file, the npz headers, the completion marker and the annotation.
+PAIR_OVERHEAD_BYTES = 16 << 10
+#: A run is refused when the free space is below the estimate times this factor.
+SPACE_MARGIN = 1.1
+
+
+def estimate_bytes(opts: BuildOptions, pairs: int, whole: bool = True) -> dict[str, int]:
+    """The disk space ``pairs`` pairs take under the run's options (a formula, not a measurement).
+
+    Per pair, with ``S = num_samples``: ``npz`` = 2 meshes x S x 52 B + 16 KiB (norm file,
+    headers, marker, annotation) and, for DexYCB with images, one 256 x 256 x 3 crop bound;
+    ``hdf5`` = 2 x S x 52 B (the store compressed is smaller: an upper bound); ``lmdb`` (a run
+    of the whole split that writes them) = 2 x S x 24 B plus one 256 x 256 x 3 image per image
+    store (ObMan: rgb and segm; DexYCB: rgb). Returns the three totals and their sum
+    (``total``), in bytes.
+    """
+    s = opts.sampling.num_samples
+    layout = opts.layout()
+    npz = 2 * s * NPZ_BYTES_PER_POINT + PAIR_OVERHEAD_BYTES
+    if opts.images and opts.dataset == "dexycb":
+        npz += IMAGE_BYTES
+    lmdb = 0
+    if whole and opts.lmdb and layout.writes_lmdb:
+        lmdb = 2 * s * LMDB_BYTES_PER_POINT + (1 if layout.shared else 2) * IMAGE_BYTES
+    sizes = {"npz": npz * pairs, "hdf5": 2 * s * NPZ_BYTES_PER_POINT * pairs, "lmdb": lmdb * pairs}
+    sizes["total"] = sum(sizes.values())
+    return sizes
+
+
+def _space_check(opts: BuildOptions, paths: dict[str, Path], ids: list[str], whole: bool,
+                 check: bool, progress: bool) -> dict[str, Any]:
+    """Before the first pair: estimate the output (:func:`estimate_bytes`), print it with the
+    free space, and refuse the run when the space it still needs does not fit.
+
+    Needed: the per-pair files of the ids without a completion marker and, when there is
+    any, the run's stores in full (they are written next to the old ones, then renamed). A
+    run with every marker present needs nothing (it may keep its run files). ``check=False``
+    prints and records the numbers but refuses nothing.
+    """
+    state = paths["state"]
+    todo = sum(not (state / f"{i}.json").is_file() for i in ids)
+    full = estimate_bytes(opts, len(ids), whole)
+    needed = 0
+    if todo:
+        needed = estimate_bytes(opts, todo, whole)["npz"] + full["hdf5"] + full["lmdb"]
+    where = Path(opts.out)
+    while not where.exists() and where.parent != where:
+        where = where.parent
+    free = shutil.disk_usage(where).free
+    disk = {"estimated_bytes": full, "needed_bytes": needed, "free_bytes": free,
+            "pairs": len(ids), "pairs_to_compute": todo}
+    if progress:
+        print(f"{opts.dataset} {opts.split}: {len(ids)} pairs, estimated output {_human(full['total'])} "
+              f"(npz {_human(full['npz'])}, HDF5 {_human(full['hdf5'])}, LMDB {_human(full['lmdb'])}); "
+              f"{todo} to compute, needing {_human(needed)}; {_human(free)} free on {where}",
+              file=sys.stderr)
+    if check and free < SPACE_MARGIN * needed:
+        raise OutputError(where, f"not enough free space: the run needs about {_human(needed)} "
+                                 f"({needed} bytes, docs/build-sdf-samples.md#disk-space; refused "
+                                 f"below {SPACE_MARGIN:g} x that) and {_human(free)} ({free} bytes) "
+                                 "are free; free some space, write elsewhere, or pass --no-space-check")
+    return disk
+
+
+def _human(n: int) -> str:
+    """``n`` bytes in kB, MB, GB or TB (powers of 1000), three significant digits."""
+    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{n} B"
 
 
 def _remove_stale(opts: BuildOptions, paths: dict[str, Path]) -> None:
@@ -121,47 +235,133 @@ def _remove_stale(opts: BuildOptions, paths: dict[str, Path]) -> None:
 
 
 def _write_run_files(opts: BuildOptions, summary: RunSummary, paths: dict[str, Path],
-                     listing_failures: dict[str, str], whole: bool = True) -> dict[str, Any]:
+                     listing_failures: dict[str, str], whole: bool = True,
+                     disk: dict[str, Any] | None = None) -> dict[str, Any]:
     """Annotations, store, id list, split file, LMDB and summary, from the outcomes (sorted ids).
 
     On a resume with nothing to do, run-level files that already hold exactly what this run
-    would write are kept (:func:`_kept_outputs`): the npz files are not read again.
+    would write are kept (:func:`_kept_outputs`): the npz files are not read again. Else the
+    sample files of the skipped pairs are read back first, and a pair whose files do not
+    read back is computed again (:func:`_redo_unreadable`). A run in which no pair
+    succeeded leaves the run-level files as they were (:func:`_nothing_built`).
     """
-    ok_ids = [o.id for o in summary.by_status("ok")]
-    sign_methods: dict[str, dict[str, int]] = {}
-    metadata = {**opts.metadata(), "distance_method": DISTANCE_METHOD, "num_pairs": len(ok_ids)}
+    error, kept, ok_ids = None, None, [o.id for o in summary.by_status("ok")]
+    if not ok_ids:
+        return _nothing_built(opts, summary, paths, listing_failures, disk)
+    metadata = {**opts.metadata(), "distance_method": DISTANCE_METHOD}
     outputs = {k: str(p) for k, p in paths.items() if k not in ("state", "splits")}
-    error, kept = None, None
+    sign_methods: dict[str, dict[str, int]] = {}
     try:
-        kept = _kept_outputs(opts, summary, paths, ok_ids, metadata, whole)
+        kept = _kept_outputs(opts, summary, paths, ok_ids, {**metadata, "num_pairs": len(ok_ids)}, whole)
+        if kept is None:
+            summary = _redo_unreadable(opts, summary, paths)
+        ok_ids = [o.id for o in summary.by_status("ok")]
+        metadata["num_pairs"] = len(ok_ids)
         if kept is not None:
             sign_methods, extra = kept
             outputs.update(extra)
-        else:
-            sign_methods, ann_ids = _write_annotations(paths["annotations"], paths["state"], ok_ids)
+        elif ok_ids:
+            sign_methods, ann_ids = _write_annotations(paths["annotations"], paths["state"], ok_ids,
+                                                       opts.fingerprint())
             metadata["sign_methods"] = sign_methods
-            if ok_ids:
-                build_store(paths["sdf_root"], ok_ids, paths["store"], metadata)
-            else:  # a store of an earlier run must not stand next to this run's empty id list
-                paths["store"].unlink(missing_ok=True)
+            build_store(paths["sdf_root"], ok_ids, paths["store"], metadata)
             write_json_atomic(paths["ids"], ok_ids)
             if whole:
                 outputs.update(_write_gsdf_files(opts, paths, ok_ids, ann_ids))
     except OutputError as exc:  # e.g. the disk filled: say so in the summary, then fail
         error = exc
+    if not ok_ids:  # every pair that was done turned out unreadable and failed again
+        return _nothing_built(opts, summary, paths, listing_failures, disk)
     metadata["sign_methods"] = sign_methods
-    result = {"tool": "hoprep build-sdf-samples", **summary.to_json(),
-              "rejected_details": _rejection_details(opts, summary, paths["state"]),
-              "listing_failures": dict(sorted(listing_failures.items())),
+    result = {**_summary_head(opts, summary, paths, listing_failures, disk),
               "metadata": metadata,
               "options": dataclasses.asdict(opts),
               "fingerprint": opts.fingerprint(),
               "outputs": outputs,
-              "store_written": bool(ok_ids) and error is None,
+              "store_written": error is None,
               "run_files_kept": kept is not None and error is None,
               "object_cache": disk_usage(opts.out)}
     finish_run(paths["summary"], result, error)
     return result
+
+
+def _summary_head(opts: BuildOptions, summary: RunSummary, paths: dict[str, Path],
+                  listing_failures: dict[str, str], disk: dict[str, Any] | None) -> dict[str, Any]:
+    """The summary's counts, per-id outcomes, listing failures and disk estimate."""
+    return {"tool": "hoprep build-sdf-samples", **summary.to_json(),
+            "rejected_details": _rejection_details(opts, summary, paths["state"]),
+            "listing_failures": dict(sorted(listing_failures.items())),
+            **({"disk": disk} if disk is not None else {})}
+
+
+def _nothing_built(opts: BuildOptions, summary: RunSummary, paths: dict[str, Path],
+                   listing_failures: dict[str, str], disk: dict[str, Any] | None) -> dict[str, Any]:
+    """A run in which no pair succeeded: write its summary, leave every other run file as it
+    was, and fail (an earlier run's store, annotations, split file and LMDB stores are
+    another run's files: an empty result must not replace them). A shard with no id at all
+    just writes its summary."""
+    result = {**_summary_head(opts, summary, paths, listing_failures, disk),
+              "metadata": {**opts.metadata(), "distance_method": DISTANCE_METHOD, "num_pairs": 0},
+              "options": dataclasses.asdict(opts), "fingerprint": opts.fingerprint(),
+              "outputs": {"summary": str(paths["summary"])}, "store_written": False,
+              "run_files_kept": True, "object_cache": disk_usage(opts.out)}
+    c = summary.counts
+    problem = None
+    if c["total"]:
+        first = next(iter(summary.by_status("failed") or summary.by_status("rejected")))
+        why = first.error if first.status == "failed" else f"rejected: {first.reason}"
+        problem = (f"no pair succeeded ({c['failed']} failed, {c['rejected']} rejected; e.g. "
+                   f"{first.id}: {why}); the run files of {paths['summary'].parent} and OUT "
+                   f"are left as they were (run summary: {paths['summary']})")
+        result["nothing_built"] = problem
+    try:
+        write_json_atomic(paths["summary"], result, indent=1)
+    except OutputError as exc:
+        if problem is None:
+            raise
+        raise HoprepError(f"{problem.rsplit(' (run summary', 1)[0]}; the run summary could not "
+                          f"be written either ({exc.problem})") from exc
+    if problem is not None:
+        raise HoprepError(problem)
+    return result
+
+
+def _redo_unreadable(opts: BuildOptions, summary: RunSummary, paths: dict[str, Path]) -> RunSummary:
+    """Read back the sample files of the pairs this run skipped; compute again those that fail.
+
+    A skipped pair's files were checked only by their sizes; a flipped bit would stop the
+    store build. Each unreadable file is named in a warning and its pair is not done: it is
+    computed again here, in this process, and its marker replaced. Returns the summary with
+    the new outcomes.
+    """
+    bad = {}
+    for o in summary.by_status("ok"):
+        if o.skipped:
+            problem = _unreadable(paths["sdf_root"], o.id)
+            if problem is not None:
+                bad[o.id] = problem
+    if not bad:
+        return summary
+    for sid, problem in bad.items():
+        log.warning("%s; pair %s is computed again", problem, sid)
+    redone = {o.id: o for o in rerun_ids(PairTask(opts), sorted(bad), paths["state"], opts.fingerprint())}
+    for o in redone.values():
+        o.info = {k: v for k, v in o.info.items() if k == "traceback"}
+    outcomes = [redone.get(o.id, o) for o in summary.outcomes]
+    return RunSummary.from_outcomes(outcomes, wall_s=summary.wall_s, workers=summary.workers,
+                                    shard=summary.shard, scheduler=summary.scheduler)
+
+
+def _unreadable(sdf_root: Path, sid: str) -> str | None:
+    """Why one of the pair's three files does not read back (the error, naming the file), or None."""
+    files = pair_paths(sdf_root, sid)
+    try:
+        read_sample_file(files["hand"])
+        read_sample_file(files["obj"])
+        read_norm_file(files["norm"])
+    except InputError as exc:
+        return str(exc)
+    return None
 
 
 def _write_gsdf_files(opts: BuildOptions, paths: dict[str, Path], ok_ids: list[str],
@@ -173,18 +373,22 @@ def _write_gsdf_files(opts: BuildOptions, paths: dict[str, Path], ok_ids: list[s
     links = link_dataset(layout, opts.root)
     if links:
         written["links"] = ", ".join(links)
-    if opts.lmdb and layout.writes_lmdb and ok_ids:
+    if opts.lmdb and layout.writes_lmdb:
+        staged: list[tuple[Path, Path]] = []
         try:
-            written.update(_write_lmdb(opts, paths, ok_ids))
+            stores = _write_lmdb(opts, paths, ok_ids, staged)
+            lmdb_store.swap_in_all(staged)  # all of them or none: never a mix of two runs
+            written.update(stores)
         except HoprepError as exc:  # the other run files stand; the summary says why
             written["lmdb_error"] = str(exc)
-    elif opts.lmdb and layout.writes_lmdb:  # as the store: an earlier run's must not stand here
-        for name in ("rgb", "sdf_hand", "sdf_obj") + (() if layout.shared else ("segm",)):
-            lmdb_store.remove_store(layout.lmdb(name))
+        finally:
+            lmdb_store.discard(staged)
     return written
 
 
-def _write_lmdb(opts: BuildOptions, paths: dict[str, Path], ok_ids: list[str]) -> dict[str, str]:
+def _write_lmdb(opts: BuildOptions, paths: dict[str, Path], ok_ids: list[str],
+                staged: list[tuple[Path, Path]]) -> dict[str, str]:
+    """Build the stage's LMDB stores into their temporary folders (``staged``, not in place)."""
     layout = opts.layout()
     pairs = {sid: pair_paths(paths["sdf_root"], sid) for sid in ok_ids}
     rows = opts.sampling.num_samples
@@ -192,18 +396,18 @@ def _write_lmdb(opts: BuildOptions, paths: dict[str, Path], ok_ids: list[str]) -
     for name, is_hand, mesh in (("sdf_hand", True, "hand"), ("sdf_obj", False, "obj")):
         written[f"lmdb_{name}"] = str(lmdb_store.write_sdf_lmdb(
             layout.lmdb(name), layout.lmdb_name(name), {s: p[mesh] for s, p in pairs.items()},
-            is_hand, rows))
+            is_hand, rows, staged))
     if layout.shared:  # gSDF crops the original image by the annotation's box
         written["lmdb_rgb"] = str(lmdb_store.write_array_lmdb(
             layout.lmdb("rgb"), layout.lmdb_name("rgb"), ok_ids,
-            lambda sid: _original_crop(paths["state"], sid)))
+            lambda sid: _original_crop(paths["state"], sid), staged))
         return written
     split_dir = Path(opts.root) / opts.split  # ObMan: the dataset's own 256 x 256 images
     for name, ext in (("rgb", ".jpg"), ("segm", ".png")):
         files = {s: split_dir / name / f"{s}{ext}" for s in ok_ids}
         if all(p.is_file() for p in files.values()):
             written[f"lmdb_{name}"] = str(lmdb_store.write_image_lmdb(
-                layout.lmdb(name), layout.lmdb_name(name), files))
+                layout.lmdb(name), layout.lmdb_name(name), files, staged))
     return written
 
 
@@ -242,8 +446,8 @@ def _marker_info(state_dir: Path, id: str) -> dict[str, Any]:
         return {}
 
 
-def _write_annotations(path: Path, state_dir: Path,
-                       ids: list[str]) -> tuple[dict[str, dict[str, int]], list[int]]:
+def _write_annotations(path: Path, state_dir: Path, ids: list[str],
+                       fingerprint: str | None = None) -> tuple[dict[str, dict[str, int]], list[int]]:
     """Stream the COCO file from the completion markers, one pair at a time.
 
     Holding every annotation of a 100k-pair split as Python lists would take gigabytes, so
@@ -254,7 +458,7 @@ def _write_annotations(path: Path, state_dir: Path,
     images, ann_ids = [], []
     with atomic_path(path) as tmp, open(tmp, "w", encoding="utf-8") as f:
         f.write('{"annotations": [')
-        for k, info in enumerate(_marker_infos(state_dir, ids, counts, ann_ids)):
+        for k, info in enumerate(_marker_infos(state_dir, ids, counts, ann_ids, fingerprint)):
             f.write(("" if k == 0 else ", ") + json.dumps(info["annotation"]))
             images.append(info["image"])
         f.write('], "images": ' + json.dumps(images) + "}")
@@ -271,10 +475,13 @@ def _marker_annotations(state_dir: Path, ids: list[str]) -> tuple[dict[str, dict
 
 
 def _marker_infos(state_dir: Path, ids: list[str], counts: dict[str, dict[str, int]],
-                  ann_ids: list[int]) -> Iterator[dict[str, Any]]:
-    """The marker info of each id in turn; counts its sign methods and collects its annotation id."""
+                  ann_ids: list[int], fingerprint: str | None = None) -> Iterator[dict[str, Any]]:
+    """The marker info of each id in turn; counts its sign methods and collects its annotation id.
+
+    With ``fingerprint``, a marker of another one stops the run (:func:`read_marker`).
+    """
     for sid in ids:
-        info = read_marker(state_dir, sid).info
+        info = read_marker(state_dir, sid, fingerprint).info
         ann_ids.append(int(info["annotation"]["id"]))
         for mesh, method in info["sign_methods"].items():
             counts[mesh][method] = counts[mesh].get(method, 0) + 1

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -89,10 +90,20 @@ class BuildOptions:
     dataset_options: tuple[tuple[str, Any], ...] = ()
 
     def fingerprint(self) -> str:
-        """SHA-256 of the options that change the per-pair outputs (not ``out``)."""
+        """SHA-256 of the options that change the per-pair outputs (not ``out``).
+
+        The path options (``root``, ``mano_root`` and the adapter's ``*_root`` / ``*_file``
+        options: ``--shapenet-root``, ``--split-file``) enter resolved
+        (:func:`resolved_path`), so ``data`` and its absolute path, or a link to it, give the
+        same fingerprint and a resume finds its markers.
+        """
         d = dataclasses.asdict(self)
         d.pop("out")
         d.pop("lmdb")  # run-level files only
+        d["root"] = resolved_path(self.root)
+        d["mano_root"] = resolved_path(self.mano_root)
+        d["dataset_options"] = [(k, resolved_path(v) if _is_path_option(k) else v)
+                                for k, v in self.dataset_options]
         d["version"] = hoprep.__version__
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
 
@@ -114,6 +125,16 @@ class BuildOptions:
                 "sampling": dataclasses.asdict(self.sampling),
                 "checks": dataclasses.asdict(self.checks), "sign_convention": "negative inside",
                 "frame": "normalised: x_n = (x + offset) * scale"}
+
+
+def resolved_path(path: str | Path | None) -> str | None:
+    """``path`` absolute, with its symbolic links resolved (None stays None)."""
+    return None if path is None else os.path.realpath(path)
+
+
+def _is_path_option(name: str) -> bool:
+    """Whether an adapter option names a file or directory (``shapenet_root``, ``split_file``)."""
+    return name.endswith(("_root", "_file", "_dir", "_path"))
 
 
 def output_paths(out: str | Path, split: str, dataset: str,

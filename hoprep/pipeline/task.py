@@ -31,7 +31,7 @@ from hoprep.layout import claim_shared
 from hoprep.pipeline import checking, stages
 from hoprep.pipeline.config import BuildOptions, output_paths
 from hoprep.pipeline.object_cache import ObjectCache, cache_dir
-from hoprep.runner import Outcome, stage
+from hoprep.runner import Outcome, input_stats, stage
 from hoprep.seeding import rng_for
 from hoprep.store import (SAMPLE_KEYS, check_samples, pair_paths, read_norm_file, read_sample_file, write_norm_file,
                           write_sample_file)
@@ -161,6 +161,7 @@ class PairTask:
             if self._writes_image():
                 self._write_crop(record, np.asarray(annotation["bbox"]))
         info = {"annotation": annotation, "image": build_image(record),
+                "inputs": input_stats(record.input_files()),
                 "image_path": None if record.image_path is None else str(record.image_path),
                 "sign_methods": samples.sign_methods, "checks": checked.report,
                 "counts": {m: [len(s["pos"]), len(s["neg"])] for m, s in
