@@ -14,6 +14,7 @@ import json
 import logging
 import os
 import pickle
+import re
 import shutil
 import subprocess
 import sys
@@ -33,7 +34,7 @@ from hoeval.score import score
 from hoprep.datasets import open_dataset
 from hoprep.datasets.export import export_ground_truth
 from hoprep.geometry.meshio import read_obj
-from hoprep.errors import InputError, OutputError, UnsafePickleError
+from hoprep.errors import HoprepError, InputError, OutputError, UnsafePickleError
 from hoprep.io import atomic_path, owner_tag
 from hoprep.layout import Layout
 from hoprep.pipeline import CheckOptions, build_sdf_samples, output_paths
@@ -189,7 +190,7 @@ def test_f01_disk_full_during_the_pairs(fault_root, mano_root, tmp_path, capsys)
         out = fs / "out"
         rc = hoprep_main(["build-sdf-samples", "obman", str(fault_root), "--out", str(out),
                           "--split", "train", "--num-samples", "20000", "--no-check", "--quiet",
-                          "--mano-root", str(mano_root)])
+                          "--mano-root", str(mano_root), "--no-space-check"])  # the disk fills mid-run
         err = capsys.readouterr().err
         assert rc == 1 and "no space left on device" in err and "Traceback" not in err
         assert not _temps(out)
@@ -301,19 +302,22 @@ def test_f07_malformed_markers_are_recomputed_with_a_warning(fault_root, mano_ro
     assert output_paths(out, "train", "obman")["store"].read_bytes() == store  # deterministic
 
 
-def test_f08_rerun_without_success_leaves_consistent_outputs(fault_root, mano_root, built, tmp_path):
-    out = Path(shutil.copytree(built, tmp_path / "out"))
+def test_f08_rerun_without_success_leaves_the_earlier_run_files(fault_root, mano_root, built, tmp_path):
+    """Every pair of the rerun fails: the run says so and fails, and the earlier run's store,
+    annotations, id list, split file and LMDB stores stay as they were (they are another
+    run's files; an empty result must not replace them). Its summary records the failures."""
+    out = Path(shutil.copytree(built, tmp_path / "out", symlinks=True))
+    before = _tree(out, but=("run_summary.json",))
     root = _linked_copy(fault_root, tmp_path / "root")
     for meta in (root / "train" / "meta").glob("*.pkl"):
         _replace(meta, b"not a pickle")
-    summary = build_sdf_samples("obman", root, "train", out, mano_root=mano_root, **KW)
+    with pytest.raises(HoprepError, match="no pair succeeded") as exc:
+        build_sdf_samples("obman", root, "train", out, mano_root=mano_root, **KW)
+    assert "not a readable pickle" in str(exc.value) and "left as they were" in str(exc.value)
+    assert _tree(out, but=("run_summary.json",)) == before
+    summary = json.loads(output_paths(out, "train", "obman")["summary"].read_text())
     assert summary["counts"]["ok"] == 0 and summary["counts"]["failed"] == 4
-    paths = output_paths(out, "train", "obman")
-    assert _ids(out) == [] and not paths["store"].exists()
-    assert json.loads(paths["annotations"].read_text())["annotations"] == []
-    layout = Layout.of(out, "obman", "train")  # gSDF's LMDB stores go with the store
-    assert not any(layout.lmdb(name).exists() for name in ("rgb", "segm", "sdf_hand", "sdf_obj"))
-    assert summary["store_written"] is False
+    assert summary["store_written"] is False and summary["run_files_kept"] is True
 
 
 def test_f09_stale_temp_files_are_removed_at_the_next_start(fault_root, mano_root, built, tmp_path):
@@ -640,3 +644,200 @@ def test_f09_link_dir_removes_a_killed_runs_temporary_link(tmp_path):
     assert (parent / "rgb").is_symlink() and (parent / "rgb").resolve() == target.resolve()
     assert not os.path.lexists(stale) and os.path.lexists(kept)
     assert sorted(p.name for p in parent.iterdir()) == sorted(["rgb", kept.name])
+
+
+# -- run files: locks, empty splits, markers, disk -------------------------
+def _tree(root: Path, but: tuple[str, ...] = ()) -> dict[str, object]:
+    """Every entry under ``root``: a file's bytes, a link's target, a folder's name (``but``:
+    names left out). Two equal trees mean nothing under ``root`` was touched."""
+    tree: dict[str, object] = {}
+    for p in sorted(root.rglob("*")):
+        if p.name in but:
+            continue
+        rel = str(p.relative_to(root))
+        tree[rel] = (os.readlink(p) if p.is_symlink() else "dir" if p.is_dir() else p.read_bytes())
+    return tree
+
+
+def _build_cli(root: Path, out: Path, mano_root: Path, *extra: str) -> list[str]:
+    return ["build-sdf-samples", "obman", str(root), "--out", str(out), "--split", "train",
+            "--num-samples", str(N), "--no-check", "--quiet", "--mano-root", str(mano_root), *extra]
+
+
+def test_empty_meta_directory_is_refused_and_touches_nothing(fault_root, mano_root, built, tmp_path, capsys):
+    out = Path(shutil.copytree(built, tmp_path / "out", symlinks=True))
+    before = _tree(out)
+    root = tmp_path / "r"
+    for name in ("meta", "rgb", "segm"):
+        (root / "train" / name).mkdir(parents=True)
+    capsys.readouterr()
+    rc = hoprep_main(_build_cli(root, out, mano_root))
+    line = _one_error_line(capsys.readouterr().err)
+    assert rc == 1 and str(root / "train" / "meta") in line and "lists no obman train pair" in line
+    assert _tree(out) == before
+
+
+def test_split_file_with_no_usable_id_is_refused_and_touches_nothing(fault_root, mano_root, built,
+                                                                     tmp_path, capsys):
+    out = Path(shutil.copytree(built, tmp_path / "out", symlinks=True))
+    before = _tree(out)
+    for name, ids in (("empty.json", []), ("unusable.json", ["..", "../.."])):
+        split_file = tmp_path / name
+        split_file.write_text(json.dumps(ids))
+        capsys.readouterr()
+        rc = hoprep_main(_build_cli(fault_root, out, mano_root, "--split-file", str(split_file)))
+        line = _one_error_line(capsys.readouterr().err)
+        assert rc == 1 and str(split_file) in line, line
+        assert ("none of the 2 listed ids can be used" in line) == bool(ids), line
+        assert _tree(out) == before
+
+
+_HOLD_LOCK = ("import sys, time\nfrom hoprep.io import shared_lock\n"
+              "with shared_lock(sys.argv[1], sys.argv[2]):\n    print('held', flush=True)\n    time.sleep(600)\n")
+
+
+def test_run_with_other_options_is_refused_while_another_holds_the_lock(fault_root, mano_root, built,
+                                                                        tmp_path, capsys):
+    """A live run of other options (another seed) holds the split's lock: the run stops with
+    one line naming the lock file and that run's pid and host, and touches nothing. Once that
+    run is killed (SIGKILL: its holder entry stays in the file), the lock is stale and the
+    next run takes it over; the shards of one run share it (test_concurrent_runs_...)."""
+    from hoprep.pipeline.build import lock_path
+
+    out = Path(shutil.copytree(built, tmp_path / "out", symlinks=True))
+    before = _tree(out)
+    lock = lock_path(Layout.of(out, "obman", "train"))
+    holder = subprocess.Popen([sys.executable, "-c", _HOLD_LOCK, str(lock), "another-fingerprint"],
+                              stdout=subprocess.PIPE, text=True,
+                              env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        capsys.readouterr()
+        rc = hoprep_main(_build_cli(fault_root, out, mano_root))
+        line = _one_error_line(capsys.readouterr().err)
+        assert rc == 1 and str(lock) in line and f"pid {holder.pid} on host" in line, line
+        assert {k: v for k, v in _tree(out).items() if "run.lock" not in k} == before
+    finally:
+        subprocess.run(["kill", "-9", str(holder.pid)], check=True)
+        holder.wait()
+    assert lock.is_file()  # the killed holder left its entry
+    summary = build_sdf_samples("obman", fault_root, "train", out, mano_root=mano_root, **KW)
+    assert summary["counts"]["skipped"] == 4 and not lock.exists()  # taken over, then released
+
+
+def test_run_files_are_made_only_from_this_runs_markers(fault_root, mano_root, built, tmp_path):
+    """A marker of another fingerprint is not done (the pair is computed again); a marker
+    rewritten under another fingerprint while the run ran stops the run files naming it."""
+    from hoprep.pipeline.build import _write_annotations
+
+    out = Path(shutil.copytree(built, tmp_path / "out"))
+    state = output_paths(out, "train", "obman")["state"]
+    rec = json.loads((state / "00000001.json").read_text())
+    (state / "00000001.json").write_text(json.dumps({**rec, "fingerprint": "0" * 64}))
+    summary = build_sdf_samples("obman", fault_root, "train", out, mano_root=mano_root, **KW)
+    assert summary["counts"]["skipped"] == 3 and summary["counts"]["ok"] == 4
+    assert json.loads((state / "00000001.json").read_text())["fingerprint"] == summary["fingerprint"]
+    (state / "00000002.json").write_text(json.dumps({**rec, "fingerprint": "0" * 64}))
+    with pytest.raises(HoprepError, match=r"00000002\.json: written by a run with other options"):
+        _write_annotations(tmp_path / "a.json", state, _ids(out), summary["fingerprint"])
+
+
+def test_bit_flipped_sample_file_is_named_and_computed_again(fault_root, mano_root, built, tmp_path, caplog):
+    out = Path(shutil.copytree(built, tmp_path / "out"))
+    flipped = _pairs(out, "00000001")["hand"]
+    data = bytearray(flipped.read_bytes())
+    data[len(data) // 2] ^= 0x10  # same size: the marker's sizes still match
+    _replace(flipped, bytes(data))
+    with pytest.raises(InputError, match="cannot read sample file") as exc:
+        from hoprep.store import read_sample_file
+        read_sample_file(flipped)
+    assert exc.value.path == flipped
+    (output_paths(out, "train", "obman")["state"] / "00000002.json").unlink()  # the store is rebuilt
+    with caplog.at_level(logging.WARNING, logger="hoprep.pipeline"):
+        summary = build_sdf_samples("obman", fault_root, "train", out, mano_root=mano_root, **KW)
+    assert summary["counts"]["ok"] == 4 and summary["counts"]["skipped"] == 2
+    assert f"{flipped}: cannot read sample file" in caplog.text and "00000001 is computed again" in caplog.text
+    assert flipped.read_bytes() == _pairs(built, "00000001")["hand"].read_bytes()
+    assert output_paths(out, "train", "obman")["store"].read_bytes() == \
+        output_paths(built, "train", "obman")["store"].read_bytes()
+
+
+def test_disk_full_during_the_lmdb_stores_names_the_store_and_keeps_the_old_ones(built, tmp_path, capsys):
+    with _tmpfs(tmp_path / "fs", size="8m") as fs:
+        out = Path(shutil.copytree(built, fs / "out", symlinks=True))
+        paths, layout = output_paths(out, "train", "obman"), Layout.of(out, "obman", "train")
+        stores = {name: _lmdb_items(layout.lmdb(name)) for name in ("rgb", "segm", "sdf_hand", "sdf_obj")}
+        store = paths["store"].read_bytes()
+        paths["store"].unlink()  # the run files are written again
+        _fill(fs, leave=len(store) + (256 << 10))  # the HDF5 store fits, the image stores do not
+        capsys.readouterr()
+        rc = hoprep_main(_build_cli(_root_of(built), out, _mano_of(built)))
+        stdout = capsys.readouterr().out
+        summary = json.loads(paths["summary"].read_text())
+        error = summary["outputs"]["lmdb_error"]
+        assert rc == 1 and "no space left on device" in error and ".lmdb" in error, error
+        assert f"LMDB stores not written: {error}" in stdout
+        assert paths["store"].read_bytes() == store  # the other run files stand
+        # all four stores or none: the earlier ones are intact, no temporary is left
+        assert {name: _lmdb_items(layout.lmdb(name)) for name in stores} == stores
+        assert not _temps(out) and not list(layout.lmdb("rgb").parent.glob(".*.lmdb.*"))
+
+
+def test_run_that_does_not_fit_is_refused_before_the_first_pair(fault_root, mano_root, tmp_path, capsys):
+    with _tmpfs(tmp_path / "fs") as fs:
+        out = fs / "out"
+        rc = hoprep_main(["build-sdf-samples", "obman", str(fault_root), "--out", str(out),
+                          "--split", "train", "--num-samples", "20000", "--no-check", "--quiet",
+                          "--mano-root", str(mano_root)])
+        line = _one_error_line(capsys.readouterr().err)
+        assert rc == 1 and "not enough free space" in line and "--no-space-check" in line
+        m = re.search(r"needs about [\d.]+ MB \((\d+) bytes.*and [\d.]+ MB \((\d+) bytes\) are free", line)
+        assert m and int(m.group(2)) == shutil.disk_usage(fs).free < int(m.group(1)), line
+        assert not out.exists()  # refused before anything was made
+
+
+def test_estimate_bounds_the_written_output(built, capsys):
+    """The printed estimate is an upper bound of what a build writes, within a factor 2 of
+    it (the HDF5 store compresses; the rgb / segm links hold no bytes of ours)."""
+    from hoprep.pipeline.build import estimate_bytes
+    from hoprep.pipeline.config import BuildOptions, SamplingOptions
+
+    opts = BuildOptions("obman", str(_root_of(built)), "train", str(built), sampling=SamplingOptions(N))
+    written = sum(p.stat().st_size for p in Path(built).rglob("*")
+                  if p.is_file() and not p.is_symlink() and ".hoprep_object_cache" not in p.parts
+                  and "run_summary" not in p.name)
+    estimate = estimate_bytes(opts, 4)["total"]
+    assert written <= estimate <= 2 * written, (written, estimate)
+    rc = hoprep_main(["build-sdf-samples", "obman", str(_root_of(built)), "--out", str(built),
+                      "--split", "train", "--num-samples", str(N), "--no-check",
+                      "--mano-root", str(_mano_of(built))])
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert "obman train: 4 pairs, estimated output" in err and "0 to compute" in err and " free on " in err
+
+
+def test_resume_with_the_dataset_root_spelled_otherwise(fault_root, mano_root, built, tmp_path, monkeypatch):
+    out = Path(shutil.copytree(built, tmp_path / "out"))
+    monkeypatch.chdir(fault_root.parent)
+    os.symlink(mano_root, tmp_path / "mano_link")
+    summary = build_sdf_samples("obman", fault_root.name, "train", out, mano_root=tmp_path / "mano_link",
+                                **KW)
+    assert summary["counts"]["skipped"] == 4
+
+
+def test_edited_input_is_computed_again_with_one_warning(fault_root, mano_root, tmp_path, caplog):
+    root = _linked_copy(fault_root, tmp_path / "root")
+    meta = root / "train" / "meta" / "00000002.pkl"
+    _replace(meta, meta.read_bytes())  # a file of its own, to edit
+    out = tmp_path / "out"
+    first = build_sdf_samples("obman", root, "train", out, mano_root=mano_root, **KW)
+    samples = _pairs(out, "00000002")["hand"].read_bytes()
+    st = meta.stat()
+    os.utime(meta, ns=(st.st_atime_ns, st.st_mtime_ns + 10 ** 9))  # saved again, one second later
+    with caplog.at_level(logging.WARNING, logger="hoprep.runner"):
+        again = build_sdf_samples("obman", root, "train", out, mano_root=mano_root, **KW)
+    assert first["counts"]["ok"] == again["counts"]["ok"] == 4 and again["counts"]["skipped"] == 3
+    lines = [r.getMessage() for r in caplog.records if "input files changed" in r.getMessage()]
+    assert lines == [f"1 ids whose input files changed since their completion marker are computed "
+                     f"again (e.g. 00000002: {os.path.realpath(meta)})"]
+    assert _pairs(out, "00000002")["hand"].read_bytes() == samples

@@ -104,8 +104,8 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
     ds = open_dataset(dataset, root, split, **opts.adapter_options())
     ids = ds.ids()
     _check_listing(ds, ids)
+    disk = _space_check(opts, paths, select_shard(ids, shard), shard is None, space_check, progress)
     with shared_lock(lock_path(opts.layout()), opts.fingerprint(), "build-sdf-samples run"):
-        disk = _space_check(opts, paths, select_shard(ids, shard), shard is None, space_check, progress)
         _remove_stale(opts, paths)
         summary = run_tasks(PairTask(opts), ids, workers=workers, shard=shard, scheduler=scheduler,
                             state_dir=paths["state"], fingerprint=opts.fingerprint(), progress=progress,
@@ -151,7 +151,10 @@ LMDB_BYTES_PER_POINT = lmdb_store.SDF_DIM * 4
 #: One 256 x 256 BGR image, as the rgb / segm LMDB stores hold it (and a bound on a JPEG crop).
 IMAGE_BYTES = 256 * 256 * 3
 #: Per pair: the norm file, the npz headers, the completion marker and the annotation.
-PAIR_OVERHEAD_BYTES = 16 << 10
+PAIR_OVERHEAD_BYTES = 24 << 10
+#: LMDB: per value, its overflow pages' header and rounding (one 4 KiB page); per store, the
+#: meta pages and ``lock.mdb``. HDF5: per store, its index, attributes and chunk tables.
+LMDB_VALUE_OVERHEAD, LMDB_STORE_OVERHEAD, HDF5_STORE_OVERHEAD = 4 << 10, 16 << 10, 64 << 10
 #: A run is refused when the free space is below the estimate times this factor.
 SPACE_MARGIN = 1.1
 
@@ -159,22 +162,26 @@ SPACE_MARGIN = 1.1
 def estimate_bytes(opts: BuildOptions, pairs: int, whole: bool = True) -> dict[str, int]:
     """The disk space ``pairs`` pairs take under the run's options (a formula, not a measurement).
 
-    Per pair, with ``S = num_samples``: ``npz`` = 2 meshes x S x 52 B + 16 KiB (norm file,
-    headers, marker, annotation) and, for DexYCB with images, one 256 x 256 x 3 crop bound;
-    ``hdf5`` = 2 x S x 52 B (the store compressed is smaller: an upper bound); ``lmdb`` (a run
-    of the whole split that writes them) = 2 x S x 24 B plus one 256 x 256 x 3 image per image
-    store (ObMan: rgb and segm; DexYCB: rgb). Returns the three totals and their sum
-    (``total``), in bytes.
+    With ``S = num_samples`` (docs/build-sdf-samples.md#disk-space): per pair, ``npz`` = 2
+    meshes x S x 52 B + 24 KiB (norm file, headers, marker, annotation), plus for DexYCB with
+    images one 256 x 256 x 3 B bound of the crop; ``hdf5`` = 2 x S x 52 B per pair + 64 KiB
+    (uncompressed: the store is smaller, this is a bound); ``lmdb`` (a run of the whole split
+    that writes them) = per pair 2 x (S x 24 B + 4 KiB) plus (256 x 256 x 3 B + 4 KiB) per
+    image store (ObMan: rgb and segm; DexYCB: rgb), + 16 KiB per store. Returns the three
+    totals and their sum (``total``), in bytes.
     """
     s = opts.sampling.num_samples
     layout = opts.layout()
     npz = 2 * s * NPZ_BYTES_PER_POINT + PAIR_OVERHEAD_BYTES
     if opts.images and opts.dataset == "dexycb":
         npz += IMAGE_BYTES
-    lmdb = 0
+    sizes = {"npz": npz * pairs, "hdf5": 2 * s * NPZ_BYTES_PER_POINT * pairs + HDF5_STORE_OVERHEAD,
+             "lmdb": 0}
     if whole and opts.lmdb and layout.writes_lmdb:
-        lmdb = 2 * s * LMDB_BYTES_PER_POINT + (1 if layout.shared else 2) * IMAGE_BYTES
-    sizes = {"npz": npz * pairs, "hdf5": 2 * s * NPZ_BYTES_PER_POINT * pairs, "lmdb": lmdb * pairs}
+        images = 1 if layout.shared else 2
+        per_pair = (2 * (s * LMDB_BYTES_PER_POINT + LMDB_VALUE_OVERHEAD)
+                    + images * (IMAGE_BYTES + LMDB_VALUE_OVERHEAD))
+        sizes["lmdb"] = per_pair * pairs + (2 + images) * LMDB_STORE_OVERHEAD
     sizes["total"] = sum(sizes.values())
     return sizes
 
@@ -311,8 +318,8 @@ def _nothing_built(opts: BuildOptions, summary: RunSummary, paths: dict[str, Pat
         first = next(iter(summary.by_status("failed") or summary.by_status("rejected")))
         why = first.error if first.status == "failed" else f"rejected: {first.reason}"
         problem = (f"no pair succeeded ({c['failed']} failed, {c['rejected']} rejected; e.g. "
-                   f"{first.id}: {why}); the run files of {paths['summary'].parent} and OUT "
-                   f"are left as they were (run summary: {paths['summary']})")
+                   f"{first.id}: {why}); the store, annotations, id list, split file and LMDB "
+                   f"stores of an earlier run are left as they were (run summary: {paths['summary']})")
         result["nothing_built"] = problem
     try:
         write_json_atomic(paths["summary"], result, indent=1)
