@@ -33,7 +33,10 @@ Resume: after an id succeeds (or is rejected) the runner writes a completion mar
 outputs and a fingerprint of the run's arguments. A restarted run with the same fingerprint
 skips every id whose marker is present and whose outputs still have the recorded sizes, and
 reuses the recorded outcome, so a killed-and-restarted run ends with the same files and the
-same summary counts as an uninterrupted one. Failed ids get no marker and are retried.
+same summary counts as an uninterrupted one. Failed ids get no marker and are retried. A task
+that records the size and mtime of an id's input files in ``Outcome.info["inputs"]``
+(:func:`input_stats`) gets the id computed again when one of them changed (one warning per
+run gives the count).
 
 Results are collected by id and reported in sorted-id order, so they do not depend on the
 number of workers or on completion order.

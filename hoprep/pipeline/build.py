@@ -15,8 +15,8 @@ for ObMan's train split (DexYCB: ``train`` with setup s0, stage ``train_s0``):
 ``hoprep/DATASET_STAGE/``
     our extras: ``sdf_SPLIT.h5`` (the HDF5 store, :mod:`hoprep.store`), ``ids.json`` (the
     sorted ids with samples), ``run_summary.json`` (counts, rejections with their numbers,
-    failures, per-stage timings), ``state/ID.json`` (completion markers, resume) and, for
-    DexYCB, the crops ``rgb/ID.jpg``.
+    failures, per-stage timings), ``state/ID.json`` (completion markers, resume),
+    ``run.lock`` (while a run lives: :func:`lock_path`) and, for DexYCB, the crops ``rgb/ID.jpg``.
 
 With ``shard=(k, n)`` the store, annotations, id list and summary get a ``.shardKofN``
 suffix and no split file or LMDB is written; one more run without a shard (it skips every
@@ -89,11 +89,29 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
         Write the DexYCB crops ``rgb/ID.jpg``.
     lmdb : bool
         Write gSDF's LMDB stores at the end (ObMan: every split; DexYCB: train only).
+    space_check : bool
+        Refuse a run whose free space is below 1.1 x the estimated space it needs
+        (:func:`estimate_bytes`); False only prints the numbers.
 
     Returns
     -------
     dict
         The run summary (also written to ``hoprep/DATASET_STAGE/run_summary.json``).
+
+    Raises
+    ------
+    InputError
+        The split lists no usable id (naming the meta directory or split file); nothing is touched.
+    LockRefused
+        Another live run with other options writes this (dataset, split, setup) under ``out``.
+    OutputError
+        Not enough free space (both numbers), or an output could not be written.
+    HoprepError
+        No pair succeeded: the summary is written, the earlier run files are left as they were.
+
+    A run never removes or rewrites a file it did not produce under its own fingerprint, two
+    runs into one ``out`` cannot interleave (the lock; shards of one run share it), and every
+    listed input that is not used is named (docs/build-sdf-samples.md, *Runs sharing an OUT*).
     """
     sampling = sampling or SamplingOptions(num_samples=int(num_samples))
     opts = BuildOptions(dataset=dataset, root=str(root), split=split, out=str(out), seed=int(seed),
