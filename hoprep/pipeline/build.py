@@ -158,7 +158,8 @@ def _check_listing(ds, ids: list[str]) -> None:
         first, why = next(iter(sorted(ds.failures.items())))
         raise InputError(source, f"none of the {len(ds.failures)} listed ids can be used "
                                  f"(e.g. {first}: {why})")
-    raise InputError(source, f"lists no {ds.name} {ds.split} pair; nothing to build")
+    left_out = f" ({sum(ds.skipped.values())} left out by the selection rules: {ds.skipped})" if ds.skipped else ""
+    raise InputError(source, f"lists no {ds.name} {ds.split} pair{left_out}; nothing to build")
 
 
 #: Bytes per sample point in one mesh's npz file and in the HDF5 store (uncompressed):
