@@ -302,22 +302,26 @@ def test_f07_malformed_markers_are_recomputed_with_a_warning(fault_root, mano_ro
     assert output_paths(out, "train", "obman")["store"].read_bytes() == store  # deterministic
 
 
-def test_f08_rerun_without_success_leaves_the_earlier_run_files(fault_root, mano_root, built, tmp_path):
-    """Every pair of the rerun fails: the run says so and fails, and the earlier run's store,
-    annotations, id list, split file and LMDB stores stay as they were (they are another
-    run's files; an empty result must not replace them). Its summary records the failures."""
+def test_f08_rerun_without_success_leaves_the_earlier_run_files(fault_root, mano_root, built, tmp_path, capsys):
+    """Every pair of the rerun fails: the run says so and exits 1, and the earlier run's store,
+    annotations, id list, split file, links and LMDB stores stay as they were (they are
+    another run's files; an empty result must not replace them). Its summary records the
+    failures."""
     out = Path(shutil.copytree(built, tmp_path / "out", symlinks=True))
     before = _tree(out, but=("run_summary.json",))
     root = _linked_copy(fault_root, tmp_path / "root")
     for meta in (root / "train" / "meta").glob("*.pkl"):
         _replace(meta, b"not a pickle")
-    with pytest.raises(HoprepError, match="no pair succeeded") as exc:
-        build_sdf_samples("obman", root, "train", out, mano_root=mano_root, **KW)
-    assert "not a readable pickle" in str(exc.value) and "left as they were" in str(exc.value)
+    capsys.readouterr()
+    rc = hoprep_main(_build_cli(root, out, mano_root))
+    stdout = capsys.readouterr().out
+    assert rc == 1 and "0 pairs written" in stdout
+    assert "no pair succeeded (4 failed, 0 rejected; e.g. 00000000: " in stdout and "left as they were" in stdout
     assert _tree(out, but=("run_summary.json",)) == before
     summary = json.loads(output_paths(out, "train", "obman")["summary"].read_text())
     assert summary["counts"]["ok"] == 0 and summary["counts"]["failed"] == 4
     assert summary["store_written"] is False and summary["run_files_kept"] is True
+    assert "not a readable pickle" in summary["nothing_built"]
 
 
 def test_f09_stale_temp_files_are_removed_at_the_next_start(fault_root, mano_root, built, tmp_path):

@@ -86,7 +86,11 @@ def run(args: argparse.Namespace) -> int:
     lmdb_error = summary["outputs"].get("lmdb_error")
     if lmdb_error:
         print(f"  LMDB stores not written: {lmdb_error}")
-    return batch_exit_code(c["failed"] + len(summary["listing_failures"]) + bool(lmdb_error))
+    nothing = summary.get("nothing_built")
+    if nothing:
+        print(f"  {nothing}")
+    return batch_exit_code(c["failed"] + len(summary["listing_failures"]) + bool(lmdb_error)
+                           + bool(nothing))
 
 
 def rejection_lines(summary: dict) -> list[str]:

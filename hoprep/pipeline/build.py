@@ -322,33 +322,30 @@ def _summary_head(opts: BuildOptions, summary: RunSummary, paths: dict[str, Path
 
 def _nothing_built(opts: BuildOptions, summary: RunSummary, paths: dict[str, Path],
                    listing_failures: dict[str, str], disk: dict[str, Any] | None) -> dict[str, Any]:
-    """A run in which no pair succeeded: write its summary, leave every other run file as it
-    was, and fail (an earlier run's store, annotations, split file and LMDB stores are
-    another run's files: an empty result must not replace them). A shard with no id at all
-    just writes its summary."""
+    """A run in which no pair succeeded: write its summary and leave every other run file as
+    it was (an earlier run's store, annotations, split file and LMDB stores are that run's
+    files: an empty result must not replace them). The summary's ``nothing_built`` says so
+    (the command prints it and exits 1); a shard with no id at all has none."""
     result = {**_summary_head(opts, summary, paths, listing_failures, disk),
               "metadata": {**opts.metadata(), "distance_method": DISTANCE_METHOD, "num_pairs": 0},
               "options": dataclasses.asdict(opts), "fingerprint": opts.fingerprint(),
               "outputs": {"summary": str(paths["summary"])}, "store_written": False,
               "run_files_kept": True, "object_cache": disk_usage(opts.out)}
     c = summary.counts
-    problem = None
     if c["total"]:
         first = next(iter(summary.by_status("failed") or summary.by_status("rejected")))
         why = first.error if first.status == "failed" else f"rejected: {first.reason}"
-        problem = (f"no pair succeeded ({c['failed']} failed, {c['rejected']} rejected; e.g. "
-                   f"{first.id}: {why}); the store, annotations, id list, split file and LMDB "
-                   f"stores of an earlier run are left as they were (run summary: {paths['summary']})")
-        result["nothing_built"] = problem
+        result["nothing_built"] = (f"no pair succeeded ({c['failed']} failed, {c['rejected']} "
+                                   f"rejected; e.g. {first.id}: {why}); the store, annotations, "
+                                   "id list, split file and LMDB stores of an earlier run are left "
+                                   "as they were")
     try:
         write_json_atomic(paths["summary"], result, indent=1)
     except OutputError as exc:
-        if problem is None:
+        if "nothing_built" not in result:
             raise
-        raise HoprepError(f"{problem.rsplit(' (run summary', 1)[0]}; the run summary could not "
-                          f"be written either ({exc.problem})") from exc
-    if problem is not None:
-        raise HoprepError(problem)
+        raise HoprepError(f"{result['nothing_built']}; the run summary could not be written "
+                          f"either ({exc.problem})") from exc
     return result
 
 
