@@ -106,8 +106,9 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
         Another live run with other options writes this (dataset, split, setup) under ``out``.
     OutputError
         Not enough free space (both numbers), or an output could not be written.
-    HoprepError
-        No pair succeeded: the summary is written, the earlier run files are left as they were.
+
+    A run in which no pair succeeded writes only its summary, whose ``nothing_built`` says
+    so; the earlier run files are left as they were.
 
     A run never removes or rewrites a file it did not produce under its own fingerprint, two
     runs into one ``out`` cannot interleave (the lock; shards of one run share it), and every
