@@ -18,6 +18,7 @@ import re
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import lmdb
@@ -845,3 +846,40 @@ def test_edited_input_is_computed_again_with_one_warning(fault_root, mano_root, 
     assert lines == [f"1 ids whose input files changed since their completion marker are computed "
                      f"again (e.g. 00000002: {os.path.realpath(meta)})"]
     assert _pairs(out, "00000002")["hand"].read_bytes() == samples
+
+
+@pytest.mark.slow
+def test_two_runs_with_other_seeds_into_one_output_do_not_mix(fault_root, mano_root, tmp_path):
+    """Seed 1 (2 workers) and seed 0 (1 worker) started into one OUT while the first runs: the
+    second is refused at its start (or, had the first already ended, runs after it); either
+    way every id the run files list has the summary's fingerprint in its marker, and the
+    HDF5 store and the LMDB store hold that marker's npz samples."""
+    from hoprep.lmdb_store import pack_sdf
+    from hoprep.pipeline.build import lock_path
+    from hoprep.store import SampleStore, read_sample_file
+
+    out = tmp_path / "out"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    cmd = [sys.executable, "-m", "cli.hoprep_main", *_build_cli(fault_root, out, mano_root)]
+    first = subprocess.Popen(cmd + ["--seed", "1", "--workers", "2"], env=env, stderr=subprocess.PIPE, text=True)
+    lock = lock_path(Layout.of(out, "obman", "train"))
+    while not lock.exists() and first.poll() is None:
+        time.sleep(0.01)
+    second = subprocess.run(cmd + ["--seed", "0"], env=env, capture_output=True, text=True, timeout=300)
+    assert first.wait(timeout=300) == 0
+    if second.returncode:  # refused: one line naming the lock and the first run
+        line = _one_error_line(second.stderr)
+        assert str(lock) in line and f"pid {first.pid} on host" in line, line
+    paths = output_paths(out, "train", "obman")
+    summary = json.loads(paths["summary"].read_text())
+    assert summary["options"]["seed"] == (1 if second.returncode else 0)
+    layout = Layout.of(out, "obman", "train")
+    with contextlib.closing(lmdb.open(str(layout.lmdb("sdf_hand")), readonly=True, lock=False)) as env_, \
+            env_.begin() as txn, SampleStore(paths["store"]) as store:
+        for sid in _ids(out):
+            marker = json.loads((paths["state"] / f"{sid}.json").read_text())
+            assert marker["fingerprint"] == summary["fingerprint"], sid
+            hand = read_sample_file(_pairs(out, sid)["hand"])
+            assert np.array_equal(store.read(sid)["hand"]["pos"], hand["pos"]), sid
+            packed, _, _ = pack_sdf(hand, True, N)
+            assert txn.get(sid.encode()) == packed.tobytes(), sid
