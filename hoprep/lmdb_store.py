@@ -17,7 +17,9 @@ raw bytes, plus a ``meta_info.json`` in the environment's folder that its loader
     ``meta_info.json``: ``name``.
 
 Each store is built in a temporary folder next to its final place and renamed into place when
-complete, so a killed run leaves either the previous store or none, never half of one.
+complete, so a killed run leaves either the previous store or none, never half of one; the
+stores of one run can be staged and renamed in together (:func:`write_lmdb`'s ``staged``,
+:func:`swap_in_all`), so a store that fails leaves no mix of two runs' stores.
 """
 
 from __future__ import annotations
@@ -177,15 +179,6 @@ def _swap_in(tmp: Path, path: Path) -> None:
         os.rename(path, old)
     os.rename(tmp, path)
     shutil.rmtree(old, ignore_errors=True)
-
-
-def remove_store(path: Path) -> None:
-    """Remove the store at ``path``, if any (renamed away first: never left half-deleted)."""
-    if path.is_dir():
-        old = _temp_store(path, "old")
-        shutil.rmtree(old, ignore_errors=True)
-        os.rename(path, old)
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def remove_stale(folder: Path) -> list[Path]:

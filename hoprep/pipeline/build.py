@@ -39,7 +39,7 @@ from hoprep import crop, lmdb_store
 from hoprep.datasets import open_dataset
 from hoprep.errors import HoprepError, InputError, OutputError
 from hoprep.io import atomic_path, json_text, remove_stale_temps, shared_lock, write_json_atomic
-from hoprep.layout import link_dataset, split_ids, write_split_file
+from hoprep.layout import Layout, link_dataset, split_ids, write_split_file
 from hoprep.pipeline.config import BuildOptions, CheckOptions, SamplingOptions, output_paths
 from hoprep.pipeline.object_cache import disk_usage
 from hoprep.pipeline.task import PairTask
@@ -136,7 +136,7 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
         return _write_run_files(opts, summary, paths, dict(ds.failures), whole=shard is None, disk=disk)
 
 
-def lock_path(layout) -> Path:
+def lock_path(layout: Layout) -> Path:
     """The lock file of a (dataset, split, setup) under ``OUT``: ``hoprep/DATASET_STAGE/run.lock``.
 
     Held for the whole run (:func:`hoprep.io.shared_lock`, keyed on the options' fingerprint):
