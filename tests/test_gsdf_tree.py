@@ -193,6 +193,10 @@ def test_dexycb_setups_share_sdf_data_without_overwriting(synth_dexycb, mano_roo
     assert all("dexycb_train_s0" in e for e in summary["failures"].values())
     refused = _files(out)
     assert {f: h for f, h in refused.items() if "_s1" not in f} == {f: h for f, h in after.items() if "_s1" not in f}
+    # no pair of the refused run succeeded: s1's files of its earlier run are left as they were
+    summary_s1 = str(Path("hoprep") / "dexycb_train_s1" / "run_summary.json")
+    assert {f: h for f, h in refused.items() if f != summary_s1} == {f: h for f, h in after.items() if f != summary_s1}
+    assert "no pair succeeded" in summary["nothing_built"]
     # gSDF's names: dexycb_train_s0.json, splits/train_s0_N.json of annotation ids, sdf_data, LMDB
     coco = _json(out / "dexycb_train_s0.json")
     images = {im["id"]: im["file_name"] for im in coco["images"]}
@@ -224,10 +228,10 @@ def test_dexycb_setups_share_sdf_data_without_overwriting(synth_dexycb, mano_roo
             assert np.abs(got.astype(float) - ours).mean() < 3  # our JPEG crop shows the same
     env.close()
     # test split: no LMDB (gSDF's names carry no split), meshes where gSDF's evaluation reads them;
-    # s1's stores went with its rerun in which no pair succeeded, as its HDF5 store
+    # s1's stores and HDF5 store are those of its first run (the refused rerun left them)
     assert sorted(p.name for p in (out / "data").glob("*.lmdb")) == sorted(
-        f"{k}_s0.lmdb" for k in ("rgb", "sdf_hand", "sdf_obj"))
-    assert not (out / "hoprep" / "dexycb_train_s1" / "sdf_train.h5").exists()
+        f"{k}_{setup}.lmdb" for k in ("rgb", "sdf_hand", "sdf_obj") for setup in ("s0", "s1"))
+    assert (out / "hoprep" / "dexycb_train_s1" / "sdf_train.h5").exists()
     gt = _json(out / "hoprep" / "dexycb_test_s0" / "gt_ids.json")
     assert gt and all((out / "data" / "mesh_data" / "mesh_obj" / f"{i}.obj").is_file() for i in gt)
     assert (out / "dexycb_test_s0.json").is_file()
