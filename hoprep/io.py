@@ -1,7 +1,7 @@
 """Atomic file output: write to a temporary file in the same directory, then rename.
 
 (And the one check that an input file exists, :func:`require_file`, whose error every
-reader of the toolkit raises.)
+reader of the toolkit raises; :func:`file_problem` says why a path is not a readable file.)
 
 A run that is killed half-way never leaves a half-written file behind, and a file that
 already exists is only replaced once its successor is complete. A file that cannot be written
@@ -20,6 +20,7 @@ import os
 import re
 import secrets
 import socket
+import stat
 import tempfile
 from pathlib import Path
 from typing import Any, Iterator, Mapping
@@ -117,11 +118,42 @@ def write_files_atomic(contents: Mapping[str | Path, bytes | str]) -> None:
 
 
 def require_file(path: str | Path) -> Path:
-    """Return ``path`` as a Path, or raise ``InputError(path, "file not found")``."""
+    """Return ``path`` as a Path, or raise ``InputError(path, problem)`` with
+    :func:`file_problem`'s reason (``"file not found"`` when nothing is there)."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "file not found")
+    problem = file_problem(path)
+    if problem is not None:
+        raise InputError(path, problem)
     return path
+
+
+def file_problem(path: str | Path) -> str | None:
+    """Why ``path`` is not a file that can be read, or None when it is a (regular) file.
+
+    Said precisely: a symbolic link to a target that does not exist (a link farm whose share
+    is not mounted), a link loop, a directory or a link to one, a FIFO or device, a missing
+    file. No file is opened (a FIFO would block); no read permission shows when it is read.
+    """
+    path = Path(path)
+    try:
+        mode = path.stat().st_mode
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            return "a symbolic link loop (the link resolves to itself)"
+        if path.is_symlink():
+            return (f"a symbolic link to {os.readlink(path)}, which does not exist (a share "
+                    "that is not mounted?)")
+        if exc.errno == errno.ENOENT:
+            return "file not found"
+        return f"cannot read file ({exc.strerror or exc})"
+    if stat.S_ISDIR(mode):
+        if path.is_symlink():
+            return f"a symbolic link to the directory {os.readlink(path)}, not a file"
+        return "a directory, not a file"
+    if not stat.S_ISREG(mode):
+        kind = "a FIFO" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode) else "a device"
+        return f"not a regular file ({kind})"
+    return None
 
 
 def check_writable(directory: str | Path) -> Path:

@@ -14,6 +14,14 @@ Memory: a pickle can ask an allowed constructor for memory it does not carry
 shape). The allowed callables are wrapped so that no call allocates more than its arguments,
 read from the file, hold: an integer size, a lazy ``range`` turned into a container, or a
 numpy reconstruction with a non-empty shape is refused as :class:`UnsafePickleError`.
+Shared references cost nothing in the file and everything later: a list holding one list
+twice, sixty levels deep, is a few hundred bytes that ``np.asarray`` expands into 2**60
+values. So what a load returns is measured before anyone converts it
+(:func:`check_expansion`): every object reachable from it counted as often as it is
+reached (an array by its size), and the nesting depth. More than the file's own size plus
+:data:`MAX_SHARED_EXPANSION` values, containers nested deeper than :data:`MAX_DEPTH`, or a
+container that holds itself, is refused as :class:`UnsafePickleError`: a few milliseconds
+for the hostile file, a pass over the objects (not their values) for a real one.
 """
 
 from __future__ import annotations
@@ -43,6 +51,15 @@ _NUMPY_CORE_GLOBALS = {("multiarray", "_reconstruct"), ("multiarray", "scalar"),
 
 _SPARSE_CLASSES = {"csc_matrix", "csr_matrix", "coo_matrix", "lil_matrix", "dok_matrix",
                    "bsr_matrix", "dia_matrix", "csc_array", "csr_array", "coo_array"}
+
+
+#: Values a load may return beyond the pickle's own size (a value in a pickle takes at least one
+#: byte, so data without shared references never exceeds that size): 4M, 32 MB as float64.
+#: What sharing adds in real files is far less (the MANO and ObMan files share no array).
+MAX_SHARED_EXPANSION = 1 << 22
+#: Deepest nesting of containers a load may return: real files nest 4 deep (a dict of chumpy
+#: objects whose state holds arrays), numpy refuses more than 64 dimensions.
+MAX_DEPTH = 32
 
 
 class ChumpyStub:
@@ -224,15 +241,20 @@ def restricted_load(file_or_path: str | os.PathLike | BinaryIO) -> Any:
         path = Path(file_or_path)
         if not path.is_file():
             raise InputError(path, "file not found")
-        with open(path, "rb") as f:
+        try:
+            f = open(path, "rb")
+        except OSError as exc:  # e.g. no read permission
+            raise InputError(path, f"cannot read file ({exc.strerror or exc})") from exc
+        with f:
             return _load(f, path)
     source = getattr(file_or_path, "name", None)
     return _load(file_or_path, source if isinstance(source, (str, Path)) else None)
 
 
 def _load(f: BinaryIO, source: str | Path | None) -> Any:
+    start = _position(f)
     try:
-        return RestrictedUnpickler(f, source).load()
+        obj = RestrictedUnpickler(f, source).load()
     except UnsafePickleError as exc:
         if exc.path is None and source is not None:
             raise UnsafePickleError(source, exc.problem) from None
@@ -240,6 +262,102 @@ def _load(f: BinaryIO, source: str | Path | None) -> Any:
     except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError,
             IndexError, KeyError, ImportError, UnicodeDecodeError, RecursionError) as exc:
         raise InputError(source, f"not a readable pickle ({type(exc).__name__}: {exc})") from exc
+    except OSError as exc:  # the device, a network share
+        raise InputError(source, f"cannot read file ({exc.strerror or exc})") from exc
+    end = _position(f)
+    size = end - start if start is not None and end is not None else 0
+    check_expansion(obj, size + MAX_SHARED_EXPANSION, source)
+    return obj
+
+
+def _position(f: BinaryIO) -> int | None:
+    try:
+        return f.tell()
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
+# Values that hold nothing else (counted as one).
+_ATOMS = (type(None), bool, int, float, complex, str, bytes, bytearray, np.generic, np.dtype,
+          range, slice, type)
+
+
+def _children(obj: Any) -> Any:
+    """What a returned object refers to, or None for an atom or a numeric array."""
+    if isinstance(obj, dict):
+        return [x for kv in obj.items() for x in kv]
+    if isinstance(obj, (list, tuple, set, frozenset)):
+        return obj
+    if isinstance(obj, np.ndarray):
+        return obj.ravel().tolist() if obj.dtype.hasobject else None
+    if isinstance(obj, _ATOMS):
+        return None
+    return list(vars(obj).values()) if hasattr(obj, "__dict__") else []  # stubs, sparse matrices
+
+
+def check_expansion(obj: Any, limit: int, source: str | Path | None = None) -> int:
+    """The number of values ``obj`` expands to, every shared object counted as often as it is
+    reached (an array by its size); raise when that exceeds ``limit``.
+
+    Each object is visited once (its count is memoised), so a hostile graph costs its number
+    of distinct objects, not its expansion.
+
+    Raises
+    ------
+    UnsafePickleError
+        More than ``limit`` values, containers nested deeper than :data:`MAX_DEPTH`, or a
+        container that holds itself; the message names ``source``.
+    """
+    counts: dict[int, int] = {}
+    on_path: set[int] = set()
+
+    def atom_count(x: Any) -> int | None:
+        if isinstance(x, _ATOMS):
+            return 1
+        if isinstance(x, np.ndarray) and not x.dtype.hasobject:
+            return max(int(x.size), 1)
+        return counts.get(id(x))
+
+    first = atom_count(obj)
+    if first is not None:
+        return _within(first, limit, source)
+    stack = [(obj, iter(_children(obj) or ()), 1)]
+    on_path.add(id(obj))
+    while stack:
+        node, kids, total = stack[-1]
+        for kid in kids:
+            n = atom_count(kid)
+            if n is None:
+                if id(kid) in on_path:
+                    raise UnsafePickleError(source, f"pickle holds a {type(kid).__name__} that "
+                                                    "contains itself (refused by the restricted "
+                                                    "unpickler)")
+                if len(stack) >= MAX_DEPTH:
+                    raise UnsafePickleError(source, f"pickle nests containers more than "
+                                                    f"{MAX_DEPTH} deep (refused by the restricted "
+                                                    "unpickler)")
+                stack[-1] = (node, kids, total)
+                stack.append((kid, iter(_children(kid) or ()), 1))
+                on_path.add(id(kid))
+                break
+            total = _within(total + n, limit, source)
+        else:
+            stack.pop()
+            on_path.discard(id(node))
+            counts[id(node)] = total
+            if stack:
+                parent, pkids, ptotal = stack[-1]
+                stack[-1] = (parent, pkids, _within(ptotal + total, limit, source))
+    return counts[id(obj)]
+
+
+def _within(n: int, limit: int, source: str | Path | None) -> int:
+    if n > limit:
+        raise UnsafePickleError(source, f"pickle expands to more than {limit:,} values (shared "
+                                        "references repeat one object; an array counts its "
+                                        "size): memory the file does not carry (refused by the "
+                                        "restricted unpickler)")
+    return n
 
 
 def restricted_loads(data: bytes) -> Any:

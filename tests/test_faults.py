@@ -640,3 +640,99 @@ def test_f09_link_dir_removes_a_killed_runs_temporary_link(tmp_path):
     assert (parent / "rgb").is_symlink() and (parent / "rgb").resolve() == target.resolve()
     assert not os.path.lexists(stale) and os.path.lexists(kept)
     assert sorted(p.name for p in parent.iterdir()) == sorted(["rgb", kept.name])
+
+
+# -- listings, hostile files and messages -----------------------------------
+def _build_cli(root: Path, out: Path, mano_root: Path, *extra: str) -> list[str]:
+    return ["build-sdf-samples", "obman", str(root), "--out", str(out), "--split", "train",
+            "--num-samples", str(N), "--no-check", "--no-progress", "--no-lmdb",
+            "--mano-root", str(mano_root), *extra]
+
+
+def test_listed_names_that_are_not_files_are_listing_failures(fault_root, mano_root, tmp_path, caplog):
+    """A link farm whose share is offline (a dangling link), a link loop, a directory named
+    like a meta file and a link to a directory: each is a listing failure naming the path and
+    the reason, in the run summary and as a warning (which the console prints), and the exit
+    code is 1; the four pairs are built."""
+    root = _linked_copy(fault_root, tmp_path / "root")
+    meta = root / "train" / "meta"
+    os.symlink(tmp_path / "share" / "00000010.pkl", meta / "00000010.pkl")
+    os.symlink(meta / "00000011.pkl", meta / "00000011.pkl")
+    (meta / "00000012.pkl").mkdir()
+    os.symlink(tmp_path, meta / "00000013.pkl")
+    out = tmp_path / "out"
+    with caplog.at_level(logging.WARNING, logger="hoprep.datasets"):
+        rc = hoprep_main(_build_cli(root, out, mano_root))
+    warned = [r.getMessage() for r in caplog.records if r.name == "hoprep.datasets"]
+    summary = json.loads(output_paths(out, "train", "obman")["summary"].read_text())
+    listing = summary["listing_failures"]
+    assert rc == 1 and summary["counts"]["ok"] == 4 and sorted(listing) == [
+        "00000010", "00000011", "00000012", "00000013"]
+    reasons = {"00000010": "which does not exist", "00000011": "symbolic link loop",
+               "00000012": "a directory, not a file", "00000013": "link to the directory"}
+    for sid, reason in reasons.items():
+        assert listing[sid].startswith(f"{meta / sid}.pkl: ") and reason in listing[sid]
+        assert warned.count(listing[sid]) == 1
+    assert str(tmp_path / "share" / "00000010.pkl") in listing["00000010"]
+
+
+def test_dexycb_sequence_behind_a_dangling_link_is_a_failure_and_keeps_the_split(tmp_path, mano_root):
+    """A DexYCB sequence folder that is a link to an offline share is a listing failure
+    naming it, and still counts in the split rule's sequence index (s0 keeps every 5th
+    sequence for val/test): the other sequences keep their split."""
+    from hoprep.synth.dexycb import generate
+
+    root = tmp_path / "dexycb"
+    generate(root, seed=0, num_subjects=1, num_sequences=6, num_serials=1, num_frames=5,
+             workers=1, mano_root=mano_root)
+    kw = {"mano_root": mano_root, "check_images": False, "frame_step": 1}
+    before = open_dataset("dexycb", root, "train", **kw).ids()
+    subject = next(p for p in root.iterdir() if "subject" in p.name)
+    first = sorted(p for p in subject.iterdir() if p.is_dir())[0]
+    shutil.rmtree(first)
+    os.symlink(tmp_path / "share" / first.name, first)
+    ds = open_dataset("dexycb", root, "train", **kw)
+    key = f"{int(subject.name.rsplit('-', 1)[1])}_{first.name}"
+    assert ds.ids() == [i for i in before if not i.startswith(key)] != before
+    assert ds.failures[key].startswith(f"{first}: ") and "which does not exist" in ds.failures[key]
+
+
+def _no_dac_override(code: str) -> str:
+    """Python source that runs ``code`` as root without the capabilities that let root read
+    any file (CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH), dropped from the bounding, permitted
+    and effective sets: file permissions then hold for root as for a service account."""
+    return ("import ctypes, os, sys\nlibc = ctypes.CDLL(None, use_errno=True)\n"
+            "for cap in (1, 2):\n    assert libc.prctl(24, cap, 0, 0, 0) == 0  # PR_CAPBSET_DROP\n"
+            "class H(ctypes.Structure):\n    _fields_ = [('v', ctypes.c_uint32), ('pid', ctypes.c_int)]\n"
+            "class D(ctypes.Structure):\n    _fields_ = [('e', ctypes.c_uint32), ('p', ctypes.c_uint32), "
+            "('i', ctypes.c_uint32)]\n"
+            "h, d = H(0x20080522, 0), (D * 2)()\nassert libc.capget(ctypes.byref(h), d) == 0\n"
+            "d[0].e &= ~6; d[0].p &= ~6; d[0].i &= ~6\nassert libc.capset(ctypes.byref(h), d) == 0\n"
+            + code)
+
+
+def test_unreadable_meta_fails_its_pair_and_the_others_are_built(fault_root, mano_root, tmp_path):
+    """A meta file without read permission (mode 000, read by a process without the
+    capabilities that let root ignore permissions: real EACCES, as a service account meets
+    it) fails its own pair, the error naming the file; the grouping step (which reads every
+    meta) and the three other pairs go on."""
+    if os.geteuid() != 0:
+        pytest.skip("the capability drop needs root (CI runs the suite as root)")
+    root = _linked_copy(fault_root, tmp_path / "root")
+    meta = root / "train" / "meta" / "00000001.pkl"
+    _replace(meta, (fault_root / "train" / "meta" / "00000001.pkl").read_bytes())
+    meta.chmod(0)
+    out = tmp_path / "out"
+    probe = _no_dac_override(f"try:\n    open({str(meta)!r}, 'rb')\nexcept PermissionError:\n"
+                             "    sys.exit(0)\nsys.exit(3)\n")
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    if subprocess.run([sys.executable, "-c", probe], env=env).returncode != 0:
+        pytest.skip("capabilities cannot be dropped here")
+    code = _no_dac_override("from cli.hoprep_main import main\nsys.exit(main(sys.argv[1:]))\n")
+    proc = subprocess.run([sys.executable, "-c", code, *_build_cli(root, out, mano_root)], env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    summary = json.loads(output_paths(out, "train", "obman")["summary"].read_text())
+    assert summary["counts"]["ok"] == 3 and list(summary["failures"]) == ["00000001"]
+    assert f"{meta}: cannot read file (Permission denied)" in summary["failures"]["00000001"]
+    assert "Traceback" not in proc.stderr

@@ -132,11 +132,21 @@ class Dataset:
         return Path(split_file) if split_file is not None else self.root
 
     def _screened_ids(self) -> list[str]:
-        """:meth:`_candidate_ids` less the refused ones, which go to :attr:`failures`."""
+        """:meth:`_candidate_ids` less the refused ones, which go to :attr:`failures`.
+
+        ``_candidate_ids`` records there what its listing met that is not a sample (a meta
+        name that is not a file, a sequence whose folder is a dangling link); each failure
+        new to :attr:`failures` is also a warning on the ``hoprep.datasets`` logger, so that
+        the console names it.
+        """
         from hoprep.datasets.files import screen_ids
 
+        before = dict(self.failures)
         ids, refused = screen_ids(self._candidate_ids(), self._listing_source(), self._index_of)
         self.failures.update(refused)
+        for sid, message in self.failures.items():
+            if before.get(sid) != message:
+                log.warning("%s", message)
         return ids
 
     @property

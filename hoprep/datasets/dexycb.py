@@ -9,6 +9,7 @@ gSDF's (docs/datasets-format.md#dexycb-splits, #dexycb-in-gsdf). Works on the re
 from __future__ import annotations
 
 from collections.abc import Callable
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +28,7 @@ from hoprep.datasets.transforms import (
 )
 from hoprep.errors import HoprepError, InputError
 from hoprep.geometry.meshio import read_obj
+from hoprep.io import file_problem
 
 SUBJECTS = ("20200709-subject-01", "20200813-subject-02", "20200820-subject-03",
             "20200903-subject-04", "20200908-subject-05", "20200918-subject-06",
@@ -81,6 +83,13 @@ def split_rule(setup: str, split: str) -> SplitRule:
 def sample_id(subject: str, sequence: str, serial: str, frame: int) -> str:
     """gSDF's file_name, e.g. ``1_20200709_141841_932122060861_50`` (docs/datasets-format.md#dexycb-in-gsdf)."""
     return f"{subject_number(subject)}_{sequence}_{serial}_{frame}"
+
+
+def _dir_problem(path: Path) -> str | None:
+    """Why ``path`` is not a directory (:func:`~hoprep.io.file_problem`'s reasons), or None."""
+    if path.is_dir():
+        return None
+    return file_problem(path) or "a file, not a directory"
 
 
 def subject_number(subject: str) -> int:
@@ -173,14 +182,14 @@ class DexYCBDataset(Dataset):
         flat = 0
         for s_idx in self.rule.subjects:
             subject_dir = self.root / SUBJECTS[s_idx]
-            if not subject_dir.is_dir():
-                continue  # a partial copy (or the synthetic benchmark) has fewer subjects
-            sequences = sorted(p.name for p in subject_dir.iterdir()
-                               if p.is_dir() and not p.name.startswith("."))
+            sequences = self._sequences(subject_dir)
             for i, seq in enumerate(sequences):
                 if not self.rule.sequence(i):
                     continue
                 try:
+                    problem = _dir_problem(subject_dir / seq)
+                    if problem is not None:
+                        raise InputError(subject_dir / seq, problem)
                     meta = self._meta(SUBJECTS[s_idx], seq)
                 except InputError as exc:
                     self.failures[f"{subject_number(SUBJECTS[s_idx])}_{seq}"] = str(exc)
@@ -192,6 +201,27 @@ class DexYCBDataset(Dataset):
                         flat += 1
         self._frames = frames
         return frames
+
+    def _sequences(self, subject_dir: Path) -> list[str]:
+        """The sequence names of a subject, sorted: its folders, and the links among its
+        entries that lead nowhere (a share that is not mounted), which count in the split
+        rule's sequence index and fail in :meth:`_index`; other files are not sequences. A
+        subject that is not there is none (a partial copy, the synthetic benchmark); one
+        that cannot be listed is a failure."""
+        if not os.path.lexists(subject_dir):
+            return []
+        try:
+            problem = _dir_problem(subject_dir)
+            if problem is not None:
+                raise InputError(subject_dir, problem)
+            entries = list(subject_dir.iterdir())
+        except (InputError, OSError) as exc:
+            failure = exc if isinstance(exc, InputError) else InputError(
+                subject_dir, f"cannot list the subject ({exc.strerror or exc})")
+            self.failures[subject_dir.name] = str(failure)
+            return []
+        return sorted(p.name for p in entries if not p.name.startswith(".")
+                      and (p.is_dir() or (p.is_symlink() and not p.exists())))
 
     def _serials(self, meta: dict) -> list[str]:
         """The sequence's cameras kept by the split rule, in the toolkit's serial order."""

@@ -15,18 +15,29 @@ from typing import Any
 import numpy as np
 
 from hoprep.errors import InputError
-from hoprep.io import require_file
+from hoprep.io import file_problem, require_file
 from hoprep.safe_pickle import restricted_load
 
 
-def list_stems(directory: str | Path, suffix: str) -> list[str]:
-    """Sorted stems of the files ``directory/*SUFFIX``, hidden files left out.
+def list_files(directory: str | Path, suffix: str) -> tuple[list[str], dict[str, str]]:
+    """The names ``directory/*SUFFIX``, hidden ones left out: ``(stems of the files, sorted;
+    {stem: "<path>: <problem>"} for the names that are not a file)``.
 
     Names starting with a dot are not samples: macOS leaves ``._NAME`` AppleDouble files next
-    to every file copied from it, editors and sync tools leave others.
+    to every file copied from it, editors and sync tools leave others. Every other name is a
+    sample, so one that is not a file (a link to a share that is not mounted, a link loop, a
+    directory) is reported with :func:`file_problem`'s reason, never dropped in silence.
     """
-    return sorted(p.stem for p in Path(directory).glob(f"*{suffix}")
-                  if not p.name.startswith(".") and p.is_file())
+    stems, problems = [], {}
+    for p in Path(directory).glob(f"*{suffix}"):
+        if p.name.startswith("."):
+            continue
+        problem = file_problem(p)
+        if problem is None:
+            stems.append(p.stem)
+        else:
+            problems[p.stem] = f"{p}: {problem}"
+    return sorted(stems), dict(sorted(problems.items()))
 
 
 def screen_ids(ids: Iterable[str], source: str | Path,

@@ -20,7 +20,7 @@ from hoprep.datasets.files import (
     as_str,
     check_image,
     get_array,
-    list_stems,
+    list_files,
     load_pickle_dict,
 )
 from hoprep.datasets.record import Record
@@ -35,6 +35,7 @@ from hoprep.datasets.transforms import (
 )
 from hoprep.errors import InputError
 from hoprep.geometry.meshio import check_arrays, read_obj
+from hoprep.io import file_problem
 from hoprep.mano.provenance import PROVENANCE_KEY
 
 #: ObMan's renderer camera: 60 mm lens, 32 mm sensor, 256 x 256 pixels (docs/datasets-format.md#obman-camera).
@@ -120,7 +121,9 @@ class ObManDataset(Dataset):
     def _candidate_ids(self) -> list[str]:
         if self.split_file is not None:
             return read_split_file(self.split_file)
-        return list_stems(self.split_dir / "meta", ".pkl")
+        ids, broken = list_files(self.split_dir / "meta", ".pkl")
+        self.failures.update(broken)  # a meta name that is not a file: a listing failure
+        return ids
 
     def _index_of(self, sample_id: str) -> int | None:
         return int(sample_id) if sample_id.isdigit() else None
@@ -138,9 +141,13 @@ class ObManDataset(Dataset):
 
     def read(self, sample_id: str) -> Record:
         meta_path = self.split_dir / "meta" / f"{sample_id}.pkl"
-        if self.split_file is not None and not meta_path.is_file():
+        problem = file_problem(meta_path) if self.split_file is not None else None
+        if problem == "file not found":
             raise InputError(meta_path, f"id {sample_id} is listed in {self.split_file} "
                                         "but its meta file is missing")
+        if problem is not None:
+            raise InputError(meta_path, f"id {sample_id} is listed in {self.split_file}: "
+                                        f"{problem}")
         meta = load_pickle_dict(meta_path)
         side = as_str(meta.get("side", "right"))
         _hands.check_provenance(meta.get(PROVENANCE_KEY), self.mano_root, side, meta_path)

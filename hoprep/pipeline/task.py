@@ -113,7 +113,8 @@ class PairTask:
         model under shuffled ids, so without groups those would rarely be reused, and with
         ungrouped sorted ids several workers would build one model at once. For ObMan this
         reads every meta once (in this process, before the first pair); metas that cannot be
-        read form the first group (their pairs fail when they run, with the error). DexYCB's
+        read (broken, hostile, no read permission) form the first group, and their pairs fail
+        when they run, each with its error; the others are built. DexYCB's
         sorted ids already keep a sequence's frames (one grasped object) together: one group
         per sequence and camera.
         """
@@ -125,7 +126,7 @@ class PairTask:
                       disable=not (progress and dataset.object_key_reads)):
             try:
                 keys[i] = dataset.object_key(i) or ""
-            except HoprepError:
+            except (HoprepError, OSError):  # e.g. no read permission: the pair says so
                 keys[i] = ""
         groups: dict[str, list[str]] = {}
         for i in sorted(ids, key=lambda i: (keys[i], i)):
