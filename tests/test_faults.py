@@ -736,3 +736,19 @@ def test_unreadable_meta_fails_its_pair_and_the_others_are_built(fault_root, man
     assert summary["counts"]["ok"] == 3 and list(summary["failures"]) == ["00000001"]
     assert f"{meta}: cannot read file (Permission denied)" in summary["failures"]["00000001"]
     assert "Traceback" not in proc.stderr
+
+
+def test_memory_bomb_meta_fails_its_own_pair(fault_root, mano_root, tmp_path):
+    """A meta of a few hundred bytes whose ``coords_3d`` is a list holding one list twice,
+    60 levels deep (2**60 values once converted), fails its pair naming the file; the others
+    are built."""
+    x = [0.0, 0.0, 0.0]
+    for _ in range(60):
+        x = [x, x]
+    root = _linked_copy(fault_root, tmp_path / "root")
+    meta = root / "train" / "meta" / "00000001.pkl"
+    good = restricted_load(fault_root / "train" / "meta" / "00000001.pkl")
+    _replace(meta, pickle.dumps({**good, "coords_3d": x}, protocol=2))
+    summary = build_sdf_samples("obman", root, "train", tmp_path / "out", mano_root=mano_root, **KW)
+    assert summary["counts"]["ok"] == 3 and list(summary["failures"]) == ["00000001"]
+    assert f"{meta}: pickle nests containers more than 32 deep" in summary["failures"]["00000001"]

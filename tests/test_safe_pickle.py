@@ -105,3 +105,58 @@ def test_open_file_object_is_accepted(tmp_path):
     path.write_bytes(pickle.dumps({"a": np.zeros(3)}, protocol=2))
     with open(path, "rb") as f:
         assert restricted_load(f)["a"].shape == (3,)
+
+
+def _doubling(levels: int, leaf) -> list:
+    """A list holding one list twice, ``levels`` deep: ~20 bytes a level in a pickle (the
+    memo refers back), ``2**levels`` copies of ``leaf`` once expanded."""
+    x = leaf
+    for _ in range(levels):
+        x = [x, x]
+    return x
+
+
+@pytest.mark.parametrize("levels, why", [(22, "expands to more than"), (60, "more than 32 deep")])
+def test_shared_reference_bomb_is_refused_before_conversion(tmp_path, levels, why):
+    # np.asarray of the 22-level one builds 2**22 x 3 floats (minutes and GBs at 24 levels);
+    # the 60-level one is the file of a few hundred bytes that would ask 2**60.
+    path = tmp_path / "meta.pkl"
+    path.write_bytes(pickle.dumps({"coords_3d": _doubling(levels, [0.0, 0.0, 0.0])}, protocol=2))
+    assert path.stat().st_size < 1500
+    with pytest.raises(UnsafePickleError, match=why) as err:
+        restricted_load(path)
+    assert str(err.value).startswith(f"{path}: ")
+
+
+def test_shared_array_counts_its_size_each_time_it_is_reached():
+    arr = np.zeros(1000)
+    data = pickle.dumps({"x": _doubling(13, arr)}, protocol=2)  # 8192 references, 8M values
+    with pytest.raises(UnsafePickleError, match="expands to more than"):
+        restricted_loads(data)
+    back = restricted_loads(pickle.dumps({"x": _doubling(8, arr)}, protocol=2))  # 256k values
+    assert np.asarray(back["x"]).shape == (2,) * 8 + (1000,)
+
+
+def test_container_that_holds_itself_is_refused():
+    loop: list = [1.0]
+    loop.append(loop)
+    with pytest.raises(UnsafePickleError, match="list that contains itself"):
+        restricted_loads(pickle.dumps({"verts_3d": loop}, protocol=2))
+
+
+def test_real_size_files_load(mano_root):
+    """The stand-in MANO model (the official files' arrays and sizes: posedirs 778x3x135,
+    shapedirs a chumpy Select, a sparse J_regressor) and an ObMan-layout meta holding its
+    arrays as lists of floats (778 x 3 vertices) load: they stay far inside the bounds."""
+    from hoprep.safe_pickle import MAX_DEPTH, check_expansion
+
+    model = restricted_load(mano_root / "MANO_RIGHT.pkl")
+    assert model["posedirs"].shape == (778, 3, 135)
+    assert 470_000 < check_expansion(model, 1 << 40) < 500_000
+    rng = np.random.default_rng(0)
+    meta = {"verts_3d": rng.normal(size=(778, 3)).tolist(), "coords_3d": rng.normal(size=(21, 3)).tolist(),
+            "coords_2d": rng.normal(size=(21, 2)).tolist(), "pca_pose": rng.normal(size=45).tolist(),
+            "affine_transform": np.eye(4).tolist(), "side": "right", "obj_path": "x/model.pkl",
+            "class_id": "02876657", "sample_id": "abc", "hand_pose": [0.1] * 45}
+    back = restricted_loads(pickle.dumps(meta, protocol=2))
+    assert back == meta and check_expansion(back, 1 << 40) < 5000 and MAX_DEPTH >= 8
