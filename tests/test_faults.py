@@ -752,3 +752,64 @@ def test_memory_bomb_meta_fails_its_own_pair(fault_root, mano_root, tmp_path):
     summary = build_sdf_samples("obman", root, "train", tmp_path / "out", mano_root=mano_root, **KW)
     assert summary["counts"]["ok"] == 3 and list(summary["failures"]) == ["00000001"]
     assert f"{meta}: pickle nests containers more than 32 deep" in summary["failures"]["00000001"]
+
+
+def _object_file(root: Path, sid: str) -> Path:
+    return root / str(restricted_load(root / "train" / "meta" / f"{sid}.pkl")["obj_path"])
+
+
+def test_millimetre_object_names_its_mesh_file(fault_root, mano_root, tmp_path):
+    root = _linked_copy(fault_root, tmp_path / "root")
+    obj = _object_file(root, "00000002")
+    v, f = read_obj(obj)
+    _replace(obj, ("".join(f"v {float(a)!r} {float(b)!r} {float(c)!r}\n" for a, b, c in v * 1000)
+                   + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in f)).encode())
+    summary = build_sdf_samples("obman", root, "train", tmp_path / "out", mano_root=mano_root, **KW)
+    error = summary["failures"]["00000002"]
+    assert f"{obj}: the object mesh of 00000002 is " in error and "wrong units" in error
+    export_ground_truth(open_dataset("obman", root, "train", mano_root=mano_root), tmp_path / "gt",
+                        progress=False)
+    failures = json.loads(_gt_file(tmp_path / "gt", "failures").read_text())
+    assert failures["00000002"].startswith(f"{obj}: the object mesh of 00000002 is ")
+
+
+@pytest.mark.parametrize("damage, problem", [
+    ("gzip", "gzip-compressed; decompress it"),
+    ("1e30", "non-finite or out-of-range coordinate (1e+30) at vertex 5 (0-based;"),
+    ("NaN", "non-finite or out-of-range coordinate (NaN) at vertex 5 (0-based;"),
+])
+def test_object_file_messages_name_the_real_problem(fault_root, mano_root, tmp_path, damage, problem):
+    """A gzip'd OBJ once said "no faces", a vertex at 1e30 "zero surface area"."""
+    import gzip
+
+    root = _linked_copy(fault_root, tmp_path / "root")
+    obj = _object_file(root, "00000001")
+    text = obj.read_bytes()
+    if damage == "gzip":
+        data = gzip.compress(text)
+    else:
+        lines = text.decode().splitlines(True)
+        at = [i for i, line in enumerate(lines) if line.startswith("v ")][5]
+        lines[at] = "v 0.01 1e30 0.02\n" if damage == "1e30" else "v 0.01 nan 0.02\n"
+        data = "".join(lines).encode()
+    _replace(obj, data)
+    ds = open_dataset("obman", root, "train", mano_root=mano_root, check_images=False)
+    assert [r.id for r in ds.iter_records(on_error=lambda *_: None)] == ["00000000", "00000002", "00000004"]
+    assert ds.failures["00000001"].startswith(f"{obj}: {problem}")
+
+
+def test_nan_in_a_mano_model_names_the_file_and_the_array(tmp_path):
+    """Checked once, at load: before, every pair of the model failed in the hand fit with
+    "SVD did not converge"."""
+    from hoprep.mano.loader import load_mano
+    from hoprep.mano.standin import build_standin_model
+
+    model = dict(build_standin_model())
+    model["weights"] = np.array(model["weights"])
+    model["weights"][100, 3] = np.nan
+    path = tmp_path / "MANO_RIGHT.pkl"
+    path.write_bytes(pickle.dumps(model, protocol=2))
+    with pytest.raises(InputError) as exc:
+        load_mano(tmp_path, "right")
+    assert str(exc.value) == (f"{path}: key 'weights' holds 1 NaN or infinite values (a MANO "
+                              "model's arrays are finite)")

@@ -322,7 +322,7 @@ class DexYCBDataset(Dataset):
             image_size=image_size, image_path=image_path, mask_path=label_path,
             extra={"ycb_id": ycb_id, "ycb_name": YCB_CLASSES.get(ycb_id, str(ycb_id)),
                    "subject": fr.subject, "sequence": fr.sequence, "serial": fr.serial,
-                   "frame": fr.frame, "setup": self.setup},
+                   "frame": fr.frame, "setup": self.setup, "obj_path": str(obj["path"])},
         ).check(label_path)
 
     def _grasped_pose(self, meta: dict, labels: dict, label_path: Path) -> tuple[int, np.ndarray]:
@@ -356,7 +356,7 @@ class DexYCBDataset(Dataset):
         rot, trans = polar_rotation(pose_y[:, :3], label_path), pose_y[:, 3]
         lo, hi = rest_verts.min(axis=0), rest_verts.max(axis=0)
         off = (lo + hi) / 2
-        return {"verts": apply_transform(pose_y, rest_verts), "faces": faces.copy(),
+        return {"path": path, "verts": apply_transform(pose_y, rest_verts), "faces": faces.copy(),
                 "transform": homogeneous(rot, rot @ off + trans),
                 "rest_corners": box_corners(lo, hi, "trimesh") - off}
 

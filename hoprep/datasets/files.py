@@ -128,14 +128,24 @@ def units_problem(record, max_extent_m: float) -> str | None:
     """Why ``record``'s meshes are not in metres (a mesh wider than ``max_extent_m``), or None.
 
     The check ``build-sdf-samples`` applies to every pair (``hoprep.pipeline.checking``), for
-    the writers that do not run the full mesh check (``export-gt``).
+    the writers that do not run the full mesh check (``export-gt``); the message is
+    :func:`units_error`'s.
     """
-    for mesh, verts in (("hand", record.hand_verts), ("object", record.obj_verts)):
+    for mesh, verts in (("hand", record.hand_verts), ("obj", record.obj_verts)):
         extent = float(np.ptp(np.asarray(verts, dtype=np.float64), axis=0).max()) if len(verts) else 0.0
         if extent > max_extent_m:
-            return (f"{record.id}: {mesh} mesh is {extent:.1f} m wide: wrong units? (millimetres "
-                    "instead of metres; meshes must be in metres)")
+            return str(units_error(record, mesh, extent))
     return None
+
+
+def units_error(record, mesh: str, extent_m: float) -> InputError:
+    """The error of ``record``'s ``mesh`` (``"hand"`` or ``"obj"``) found ``extent_m`` wide:
+    it names the object's mesh file when the record tells it (``extra["obj_path"]``), else
+    the pair's id."""
+    path = record.extra.get("obj_path") if mesh == "obj" else None
+    what = f"the object mesh of {record.id}" if path else f"{record.id}: {mesh} mesh"
+    return InputError(path, f"{what} is {extent_m:.1f} m wide: wrong units? (millimetres "
+                            "instead of metres; meshes must be in metres)")
 
 
 def check_image(path: str | Path) -> tuple[int, int]:

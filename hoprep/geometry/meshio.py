@@ -9,9 +9,12 @@ Reading (every reader keeps the file's vertices as they are: not merged, not reo
 - :func:`read_mesh`: a ``.obj``, ``.ply`` or ``.glb`` file (a scene merged into one mesh): OBJ
   by :func:`read_obj`'s parsers, a binary PLY of triangles read in place by numpy, anything
   else by trimesh.
-- :func:`check_arrays`: the checks every reader applies (shapes, finite values, faces
-  indexing vertices, a surface with area), each failure an :class:`InputError` naming the
-  file.
+- :func:`check_arrays`: the checks every reader applies (shapes, finite coordinates within
+  :data:`MAX_COORDINATE`, faces indexing vertices, a surface with area), each failure an
+  :class:`InputError` naming the file.
+
+A compressed file (gzip, bzip2, xz, zstd, zip) is refused as such ("gzip-compressed;
+decompress it"), not read as text that holds no records.
 
 Writing (:func:`obj_bytes`, :func:`write_obj`): byte-deterministic (fixed decimals, no
 timestamps), atomic (``hoprep.io``). Vertices are written with 8 decimals: 1e-8 m
@@ -76,6 +79,7 @@ def read_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         Missing, unreadable or empty file, non-finite vertices, bad faces, or no surface.
     """
     path = require_file(path)
+    _refuse_compressed(path)
     try:
         suffix = path.suffix.lower()
         plain = {".obj": _read_plain_obj, ".ply": _read_plain_ply}.get(suffix, lambda _: None)(path)
@@ -100,6 +104,11 @@ def read_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return check_arrays(verts, faces, path)
 
 
+#: Largest absolute coordinate a mesh may hold: a million units (1000 km in metres, 1 km in
+#: millimetres) is no hand, object or scene; beyond it a stray vertex (1e30) would make every
+#: face look degenerate next to the mesh's extent, and the area check would say so instead.
+MAX_COORDINATE = 1e6
+
 # Below this share of its bounding box's squared extent, a mesh's area is rounding noise: a
 # collinear mesh stored in float32 has ~1e-5 of it; real hands and objects have ~1, a 1 mm
 # thin 10 cm blade 1e-2.
@@ -112,6 +121,7 @@ def check_arrays(vertices, faces, path: str | Path) -> tuple[np.ndarray, np.ndar
     A mesh without surface (every face degenerate: collinear or repeated vertices) is refused
     here, where the file is known, rather than failing later in sampling or distances.
     """
+    _check_coordinates(vertices, path)
     try:
         v, f = as_mesh(vertices, faces, name="mesh")
     except InputError as exc:
@@ -122,6 +132,44 @@ def check_arrays(vertices, faces, path: str | Path) -> tuple[np.ndarray, np.ndar
 
 
 
+def _check_coordinates(vertices, path: str | Path) -> None:
+    """Refuse the first vertex with a NaN, infinite or larger than :data:`MAX_COORDINATE`
+    coordinate, naming its value and index (shapes are :func:`as_mesh`'s to check)."""
+    v = np.asarray(vertices)
+    if v.ndim != 2 or v.shape[1] != 3 or not np.issubdtype(v.dtype, np.number) or not v.size:
+        return
+    bad = ~(np.abs(v) <= MAX_COORDINATE)  # NaN compares False
+    rows = bad.any(axis=1)
+    if rows.any():
+        i = int(np.argmax(rows))
+        x = float(v[i][bad[i]][0])
+        value = "NaN" if np.isnan(x) else f"{x:g}"
+        n = int(rows.sum())
+        first = f", the first of {n}" if n > 1 else ""
+        raise InputError(path, f"non-finite or out-of-range coordinate ({value}) at vertex {i} "
+                               f"(0-based{first}; a coordinate must be finite and at most "
+                               f"{MAX_COORDINATE:.0e} in absolute value)")
+
+
+#: The first bytes of the compressed formats a mesh file is sometimes left in.
+_COMPRESSED = {b"\x1f\x8b": "gzip", b"BZh": "bzip2", b"\xfd7zXZ\x00": "xz",
+               b"\x28\xb5\x2f\xfd": "zstd", b"PK\x03\x04": "zip"}
+
+
+def _refuse_compressed(path: Path, head: bytes | None = None) -> None:
+    """An :class:`InputError` when the file starts like a compressed archive."""
+    if head is None:
+        try:
+            with open(path, "rb") as fh:
+                head = fh.read(8)
+        except OSError as exc:
+            raise InputError(path, f"cannot read file ({exc.strerror or exc})") from exc
+    for magic, kind in _COMPRESSED.items():
+        if head.startswith(magic):
+            raise InputError(path, f"{kind}-compressed; decompress it (a mesh file is read as "
+                                   "it is)")
+
+
 def _read_general_obj(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """Any OBJ file, checked: :func:`read_obj`'s parser for what the fast path refuses.
 
@@ -130,9 +178,12 @@ def _read_general_obj(path: Path) -> tuple[np.ndarray, np.ndarray]:
     :func:`_faces_general`). Errors as :func:`read_obj`'s.
     """
     try:
-        text = path.read_text(encoding="utf-8", errors="replace")
+        data = path.read_bytes()
     except OSError as exc:
         raise InputError(path, f"cannot read file ({exc})") from exc
+    _refuse_compressed(path, data[:8])
+    # decoded as a text-mode read would: universal newlines
+    text = data.decode("utf-8", errors="replace").replace("\r\n", "\n").replace("\r", "\n")
     lines = text.splitlines()
     v_lines = [line[2:] for line in lines if line.startswith("v ")]
     try:

@@ -110,10 +110,16 @@ def _checked(data: dict, key: str, shape: tuple, path: Path, dtype=np.float64) -
         raise InputError(path, f"not a MANO model: key {key!r} is missing")
     value = _regressor_array(data[key], path) if key == "J_regressor" else \
         _chumpy_to_array(data[key], path, key)
-    value = np.array(value, dtype=dtype)
+    try:
+        value = np.array(value, dtype=dtype)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise InputError(path, f"key {key!r} is not a numeric array ({exc})") from exc
     if value.ndim != len(shape) or any(s is not None and s != v for s, v in zip(shape, value.shape)):
         want = "x".join("n" if s is None else str(s) for s in shape)
         raise InputError(path, f"key {key!r} has shape {value.shape}, expected ({want})")
+    if not np.isfinite(value).all():  # else every hand of the model fails, far from the cause
+        raise InputError(path, f"key {key!r} holds {int((~np.isfinite(value)).sum())} NaN or "
+                               "infinite values (a MANO model's arrays are finite)")
     value.setflags(write=False)
     return value
 
@@ -170,7 +176,8 @@ def load_mano(root: str | os.PathLike, side: str = "right") -> ManoModel:
     Raises
     ------
     InputError
-        The file is missing, not a pickle, not a MANO model, or refers to unsafe globals.
+        The file is missing, not a pickle, not a MANO model (a key missing, of the wrong
+        shape, or holding NaN or infinite values), or refers to unsafe globals.
     """
     if side not in SIDES:
         raise ValueError(f"side must be 'right' or 'left', got {side!r}")

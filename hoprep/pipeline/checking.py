@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from hoprep.constants import MAX_DATASET_EXTENT_M
+from hoprep.datasets.files import units_error
 from hoprep.datasets.record import Record
 from hoprep.errors import HoprepError, InputError
 from hoprep.geometry import checks
@@ -192,6 +193,5 @@ def _sane(record: Record, mesh: str, verts: np.ndarray, faces: np.ndarray) -> tu
         raise InputError(None, f"{where} has face indices outside [0, {len(verts)})")
     extent = float(np.ptp(verts, axis=0).max())
     if extent > MAX_EXTENT_M:
-        raise InputError(None, f"{where} is {extent:.1f} m wide: wrong units? (millimetres "
-                               "instead of metres; meshes must be in metres)")
+        raise units_error(record, mesh, extent)
     return verts, faces.astype(np.int64)
