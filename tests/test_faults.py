@@ -813,3 +813,29 @@ def test_nan_in_a_mano_model_names_the_file_and_the_array(tmp_path):
         load_mano(tmp_path, "right")
     assert str(exc.value) == (f"{path}: key 'weights' holds 1 NaN or infinite values (a MANO "
                               "model's arrays are finite)")
+
+
+def test_unwritable_package_and_home_cache_the_kernels_in_the_temporary_directory(tmp_path):
+    """A service account: the package installed read-only and a read-only HOME (a read-only
+    tmpfs, which holds for root too). numba refused to import the geometry ("cannot cache
+    function ...: no locator available"); now one warning names the temporary folder the
+    kernels are cached in, and a kernel runs and is cached there."""
+    with _tmpfs(tmp_path / "fs", "40m") as fs:
+        shutil.copytree(Path(__file__).parents[1] / "hoprep", fs / "hoprep",
+                        ignore=shutil.ignore_patterns("__pycache__"))
+        (fs / "home").mkdir()
+        subprocess.run(["mount", "-o", "remount,ro", str(fs)], check=True)
+        (tmp_path / "tmp").mkdir()
+        env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "XDG_CACHE_HOME")}
+        env.update(HOME=str(fs / "home"), TMPDIR=str(tmp_path / "tmp"), PYTHONPATH=str(fs))
+        code = ("import numpy as np\nfrom hoprep.geometry import _arrays\n"
+                "print(_arrays.bounds(np.eye(3))[1].tolist())\n")
+        proc = subprocess.run([sys.executable, "-c", code], env=env, cwd=tmp_path,
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        assert proc.stdout.strip() == "[1.0, 1.0, 1.0]"
+        cache = tmp_path / "tmp" / f"hoprep-numba-cache-{os.getuid()}"
+        line = _one_error_line(proc.stderr)
+        assert line.startswith(f"{cache}: caching numba's compiled kernels here: ")
+        assert str(fs / "hoprep" / "geometry" / "__pycache__") in line
+        assert list(cache.rglob("_arrays._bounds-*.nbi"))

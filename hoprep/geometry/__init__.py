@@ -31,7 +31,8 @@ Modules:
 - :class:`TriangleTree`, :class:`TreeShape` (module ``_bvh``): exact float64 closest
   triangles, a hierarchy that moved copies of a mesh reuse.
 - :mod:`hoprep.geometry.warm`: :func:`load_kernels` (a worker's compiled kernels loaded
-  before its first pair).
+  before its first pair); :func:`~hoprep.geometry.warm.ensure_cache_dir` (run at import: a
+  writable cache folder for numba, with one warning when it is not numba's own).
 - :mod:`hoprep.geometry.double_sided`: :func:`staged_double_sided_test` (closed meshes: a
   coarse pass decides where it cannot change the decision).
 - :mod:`hoprep.geometry.similarity`: :func:`model_frame` (an object in its own rest frame,
@@ -44,6 +45,10 @@ states the conventions and the measured reasons behind each method choice.
 from __future__ import annotations
 
 import importlib
+
+from hoprep.geometry.warm import ensure_cache_dir
+
+ensure_cache_dir()  # before any kernel is defined (numba refuses a module it cannot cache)
 
 # public name -> the module that defines it
 _WHERE = {

@@ -1,17 +1,84 @@
-"""Load the compiled kernels of the per-pair geometry before a worker's first pair.
+"""Load the compiled kernels of the per-pair geometry before a worker's first pair; make
+sure numba has somewhere to cache them.
 
 numba compiles the toolkit's kernels once per machine and caches them; a new process still
 loads them on first use, and the first load of all also sets numba's type registries up
 (about half a second). A worker of ``build-sdf-samples`` would pay that inside its first
 pair's timings; :func:`load_kernels` pays it at the worker's start instead
 (``PairTask.warm_up``, called by :mod:`hoprep.runner`).
+
+numba caches a kernel in ``NUMBA_CACHE_DIR`` when set, else in the ``__pycache__`` folder next
+to its source, else in the user's cache (``~/.cache/numba``), and refuses to import the module
+when none is writable ("cannot cache function ...: no locator available"): a service account
+running an installed package with a read-only home. :func:`ensure_cache_dir`, run when
+:mod:`hoprep.geometry` is imported (before any kernel is defined), then points numba at a
+folder of the temporary directory, with one warning; the processes the run starts inherit it.
 """
 
 from __future__ import annotations
 
+import logging
+import os
+import sys
+import tempfile
+from pathlib import Path
+
 import numpy as np
 
-__all__ = ["load_kernels"]
+from hoprep.errors import HoprepError
+
+__all__ = ["ensure_cache_dir", "load_kernels"]
+
+log = logging.getLogger("hoprep.geometry")
+
+
+def _writable(directory: Path) -> bool:
+    """Whether a file can be created in ``directory`` (made if missing), as numba tests it."""
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=directory).close()
+    except OSError:
+        return False
+    return True
+
+
+def _user_cache() -> Path:
+    """numba's user-wide cache folder (what its ``UserWideCacheLocator`` uses)."""
+    from numba.misc.appdirs import AppDirs
+
+    return Path(AppDirs(appname="numba", appauthor=False).user_cache_dir)
+
+
+def ensure_cache_dir() -> Path | None:
+    """The folder numba will cache the kernels in when it is not numba's own choice: None
+    when ``NUMBA_CACHE_DIR``, the package's ``__pycache__`` or the user's cache is writable;
+    else ``<tmp>/hoprep-numba-cache-<uid>``, set as ``NUMBA_CACHE_DIR`` (inherited by the
+    processes started afterwards) with one warning.
+
+    Raises
+    ------
+    HoprepError
+        No writable folder at all (then set ``NUMBA_CACHE_DIR`` to one).
+    """
+    chosen = os.environ.get("NUMBA_CACHE_DIR")
+    if chosen and _writable(Path(chosen)):
+        return None
+    in_tree = Path(__file__).resolve().parent / "__pycache__"
+    if _writable(in_tree) or _writable(_user_cache()):
+        return None
+    uid = os.getuid() if hasattr(os, "getuid") else "user"
+    fallback = Path(tempfile.gettempdir()) / f"hoprep-numba-cache-{uid}"
+    if not _writable(fallback):
+        raise HoprepError(f"numba cannot cache the compiled kernels: {in_tree}, {_user_cache()} "
+                          f"and {fallback} are not writable; set NUMBA_CACHE_DIR to a writable "
+                          "folder")
+    os.environ["NUMBA_CACHE_DIR"] = str(fallback)
+    config = sys.modules.get("numba.core.config")
+    if config is not None:  # numba read the environment when it was imported
+        config.CACHE_DIR = str(fallback)
+    log.warning("%s", f"{fallback}: caching numba's compiled kernels here: {in_tree} and "
+                      f"{_user_cache()} are not writable (set NUMBA_CACHE_DIR to choose)")
+    return fallback
 
 _TETRA_OBJ = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n"
 
