@@ -282,6 +282,9 @@ _ATOMS = (type(None), bool, int, float, complex, str, bytes, bytearray, np.gener
           range, slice, type)
 
 
+_PLAIN = frozenset({type(None), bool, int, float, str, bytes})
+
+
 def _children(obj: Any) -> Any:
     """What a returned object refers to, or None for an atom or a numeric array."""
     if isinstance(obj, dict):
@@ -312,6 +315,11 @@ def check_expansion(obj: Any, limit: int, source: str | Path | None = None) -> i
     on_path: set[int] = set()
 
     def atom_count(x: Any) -> int | None:
+        kind = type(x)
+        if kind in _PLAIN:
+            return 1
+        if (kind is list or kind is tuple) and set(map(type, x)) <= _PLAIN:
+            return len(x) + 1  # a flat list of numbers (a vertex): counted without a visit
         if isinstance(x, _ATOMS):
             return 1
         if isinstance(x, np.ndarray) and not x.dtype.hasobject:
