@@ -80,7 +80,8 @@ class Dataset:
     ----------
     failures : dict[str, str]
         ``{id: "<file>: <problem>"}`` for samples that could not be read, filled by
-        :meth:`iter_records` and :meth:`ids`.
+        :meth:`iter_records` and :meth:`ids` (the listing's refusals among them: ids that
+        cannot name a file or collide, listed names that are not a file).
     skipped : dict[str, int]
         Counts of samples left out by selection rules, by reason.
     """

@@ -8,8 +8,8 @@ gSDF's (docs/datasets-format.md#dexycb-splits, #dexycb-in-gsdf). Works on the re
 
 from __future__ import annotations
 
-from collections.abc import Callable
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
