@@ -1139,3 +1139,202 @@ def test_two_runs_with_other_seeds_into_one_output_do_not_mix(fault_root, mano_r
             assert np.array_equal(store.read(sid)["hand"]["pos"], hand["pos"]), sid
             packed, _, _ = pack_sdf(hand, True, N)
             assert txn.get(sid.encode()) == packed.tobytes(), sid
+
+
+# -- listings, hostile files and messages -----------------------------------
+def _build_cli(root: Path, out: Path, mano_root: Path, *extra: str) -> list[str]:
+    return ["build-sdf-samples", "obman", str(root), "--out", str(out), "--split", "train",
+            "--num-samples", str(N), "--no-check", "--no-progress", "--no-lmdb",
+            "--mano-root", str(mano_root), *extra]
+
+
+def test_listed_names_that_are_not_files_are_listing_failures(fault_root, mano_root, tmp_path, caplog):
+    """A link farm whose share is offline (a dangling link), a link loop, a directory named
+    like a meta file and a link to a directory: each is a listing failure naming the path and
+    the reason, in the run summary and as a warning (which the console prints), and the exit
+    code is 1; the four pairs are built."""
+    root = _linked_copy(fault_root, tmp_path / "root")
+    meta = root / "train" / "meta"
+    os.symlink(tmp_path / "share" / "00000010.pkl", meta / "00000010.pkl")
+    os.symlink(meta / "00000011.pkl", meta / "00000011.pkl")
+    (meta / "00000012.pkl").mkdir()
+    os.symlink(tmp_path, meta / "00000013.pkl")
+    out = tmp_path / "out"
+    with caplog.at_level(logging.WARNING, logger="hoprep.datasets"):
+        rc = hoprep_main(_build_cli(root, out, mano_root))
+    warned = [r.getMessage() for r in caplog.records if r.name == "hoprep.datasets"]
+    summary = json.loads(output_paths(out, "train", "obman")["summary"].read_text())
+    listing = summary["listing_failures"]
+    assert rc == 1 and summary["counts"]["ok"] == 4 and sorted(listing) == [
+        "00000010", "00000011", "00000012", "00000013"]
+    reasons = {"00000010": "which does not exist", "00000011": "symbolic link loop",
+               "00000012": "a directory, not a file", "00000013": "link to the directory"}
+    for sid, reason in reasons.items():
+        assert listing[sid].startswith(f"{meta / sid}.pkl: ") and reason in listing[sid]
+        assert warned.count(listing[sid]) == 1
+    assert str(tmp_path / "share" / "00000010.pkl") in listing["00000010"]
+
+
+def test_dexycb_sequence_behind_a_dangling_link_is_a_failure_and_keeps_the_split(tmp_path, mano_root):
+    """A DexYCB sequence folder that is a link to an offline share is a listing failure
+    naming it, and still counts in the split rule's sequence index (s0 keeps every 5th
+    sequence for val/test): the other sequences keep their split."""
+    from hoprep.synth.dexycb import generate
+
+    root = tmp_path / "dexycb"
+    generate(root, seed=0, num_subjects=1, num_sequences=6, num_serials=1, num_frames=5,
+             workers=1, mano_root=mano_root)
+    kw = {"mano_root": mano_root, "check_images": False, "frame_step": 1}
+    before = open_dataset("dexycb", root, "train", **kw).ids()
+    subject = next(p for p in root.iterdir() if "subject" in p.name)
+    first = sorted(p for p in subject.iterdir() if p.is_dir())[0]
+    shutil.rmtree(first)
+    os.symlink(tmp_path / "share" / first.name, first)
+    ds = open_dataset("dexycb", root, "train", **kw)
+    key = f"{int(subject.name.rsplit('-', 1)[1])}_{first.name}"
+    assert ds.ids() == [i for i in before if not i.startswith(key)] != before
+    assert ds.failures[key].startswith(f"{first}: ") and "which does not exist" in ds.failures[key]
+
+
+def _no_dac_override(code: str) -> str:
+    """Python source that runs ``code`` as root without the capabilities that let root read
+    any file (CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH), dropped from the bounding, permitted
+    and effective sets: file permissions then hold for root as for a service account."""
+    return ("import ctypes, os, sys\nlibc = ctypes.CDLL(None, use_errno=True)\n"
+            "for cap in (1, 2):\n    assert libc.prctl(24, cap, 0, 0, 0) == 0  # PR_CAPBSET_DROP\n"
+            "class H(ctypes.Structure):\n    _fields_ = [('v', ctypes.c_uint32), ('pid', ctypes.c_int)]\n"
+            "class D(ctypes.Structure):\n    _fields_ = [('e', ctypes.c_uint32), ('p', ctypes.c_uint32), "
+            "('i', ctypes.c_uint32)]\n"
+            "h, d = H(0x20080522, 0), (D * 2)()\nassert libc.capget(ctypes.byref(h), d) == 0\n"
+            "d[0].e &= ~6; d[0].p &= ~6; d[0].i &= ~6\nassert libc.capset(ctypes.byref(h), d) == 0\n"
+            + code)
+
+
+def test_unreadable_meta_fails_its_pair_and_the_others_are_built(fault_root, mano_root, tmp_path):
+    """A meta file without read permission (mode 000, read by a process without the
+    capabilities that let root ignore permissions: real EACCES, as a service account meets
+    it) fails its own pair, the error naming the file; the grouping step (which reads every
+    meta) and the three other pairs go on."""
+    if os.geteuid() != 0:
+        pytest.skip("the capability drop needs root (CI runs the suite as root)")
+    root = _linked_copy(fault_root, tmp_path / "root")
+    meta = root / "train" / "meta" / "00000001.pkl"
+    _replace(meta, (fault_root / "train" / "meta" / "00000001.pkl").read_bytes())
+    meta.chmod(0)
+    out = tmp_path / "out"
+    probe = _no_dac_override(f"try:\n    open({str(meta)!r}, 'rb')\nexcept PermissionError:\n"
+                             "    sys.exit(0)\nsys.exit(3)\n")
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    if subprocess.run([sys.executable, "-c", probe], env=env).returncode != 0:
+        pytest.skip("capabilities cannot be dropped here")
+    code = _no_dac_override("from cli.hoprep_main import main\nsys.exit(main(sys.argv[1:]))\n")
+    proc = subprocess.run([sys.executable, "-c", code, *_build_cli(root, out, mano_root)], env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    summary = json.loads(output_paths(out, "train", "obman")["summary"].read_text())
+    assert summary["counts"]["ok"] == 3 and list(summary["failures"]) == ["00000001"]
+    assert f"{meta}: cannot read file (Permission denied)" in summary["failures"]["00000001"]
+    assert "Traceback" not in proc.stderr
+
+
+def test_memory_bomb_meta_fails_its_own_pair(fault_root, mano_root, tmp_path):
+    """A meta of a few hundred bytes whose ``coords_3d`` is a list holding one list twice,
+    60 levels deep (2**60 values once converted), fails its pair naming the file; the others
+    are built."""
+    x = [0.0, 0.0, 0.0]
+    for _ in range(60):
+        x = [x, x]
+    root = _linked_copy(fault_root, tmp_path / "root")
+    meta = root / "train" / "meta" / "00000001.pkl"
+    good = restricted_load(fault_root / "train" / "meta" / "00000001.pkl")
+    _replace(meta, pickle.dumps({**good, "coords_3d": x}, protocol=2))
+    summary = build_sdf_samples("obman", root, "train", tmp_path / "out", mano_root=mano_root, **KW)
+    assert summary["counts"]["ok"] == 3 and list(summary["failures"]) == ["00000001"]
+    assert f"{meta}: pickle nests containers more than 32 deep" in summary["failures"]["00000001"]
+
+
+def _object_file(root: Path, sid: str) -> Path:
+    return root / str(restricted_load(root / "train" / "meta" / f"{sid}.pkl")["obj_path"])
+
+
+def test_millimetre_object_names_its_mesh_file(fault_root, mano_root, tmp_path):
+    root = _linked_copy(fault_root, tmp_path / "root")
+    obj = _object_file(root, "00000002")
+    v, f = read_obj(obj)
+    _replace(obj, ("".join(f"v {float(a)!r} {float(b)!r} {float(c)!r}\n" for a, b, c in v * 1000)
+                   + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in f)).encode())
+    summary = build_sdf_samples("obman", root, "train", tmp_path / "out", mano_root=mano_root, **KW)
+    error = summary["failures"]["00000002"]
+    assert f"{obj}: the object mesh of 00000002 is " in error and "wrong units" in error
+    export_ground_truth(open_dataset("obman", root, "train", mano_root=mano_root), tmp_path / "gt",
+                        progress=False)
+    failures = json.loads(_gt_file(tmp_path / "gt", "failures").read_text())
+    assert failures["00000002"].startswith(f"{obj}: the object mesh of 00000002 is ")
+
+
+@pytest.mark.parametrize("damage, problem", [
+    ("gzip", "gzip-compressed; decompress it"),
+    ("1e30", "non-finite or out-of-range coordinate (1e+30) at vertex 5 (0-based;"),
+    ("NaN", "non-finite or out-of-range coordinate (NaN) at vertex 5 (0-based;"),
+])
+def test_object_file_messages_name_the_real_problem(fault_root, mano_root, tmp_path, damage, problem):
+    """A gzip'd OBJ once said "no faces", a vertex at 1e30 "zero surface area"."""
+    import gzip
+
+    root = _linked_copy(fault_root, tmp_path / "root")
+    obj = _object_file(root, "00000001")
+    text = obj.read_bytes()
+    if damage == "gzip":
+        data = gzip.compress(text)
+    else:
+        lines = text.decode().splitlines(True)
+        at = [i for i, line in enumerate(lines) if line.startswith("v ")][5]
+        lines[at] = "v 0.01 1e30 0.02\n" if damage == "1e30" else "v 0.01 nan 0.02\n"
+        data = "".join(lines).encode()
+    _replace(obj, data)
+    ds = open_dataset("obman", root, "train", mano_root=mano_root, check_images=False)
+    assert [r.id for r in ds.iter_records(on_error=lambda *_: None)] == ["00000000", "00000002", "00000004"]
+    assert ds.failures["00000001"].startswith(f"{obj}: {problem}")
+
+
+def test_nan_in_a_mano_model_names_the_file_and_the_array(tmp_path):
+    """Checked once, at load: before, every pair of the model failed in the hand fit with
+    "SVD did not converge"."""
+    from hoprep.mano.loader import load_mano
+    from hoprep.mano.standin import build_standin_model
+
+    model = dict(build_standin_model())
+    model["weights"] = np.array(model["weights"])
+    model["weights"][100, 3] = np.nan
+    path = tmp_path / "MANO_RIGHT.pkl"
+    path.write_bytes(pickle.dumps(model, protocol=2))
+    with pytest.raises(InputError) as exc:
+        load_mano(tmp_path, "right")
+    assert str(exc.value) == (f"{path}: key 'weights' holds 1 NaN or infinite values (a MANO "
+                              "model's arrays are finite)")
+
+
+def test_unwritable_package_and_home_cache_the_kernels_in_the_temporary_directory(tmp_path):
+    """A service account: the package installed read-only and a read-only HOME (a read-only
+    tmpfs, which holds for root too). numba refused to import the geometry ("cannot cache
+    function ...: no locator available"); now one warning names the temporary folder the
+    kernels are cached in, and a kernel runs and is cached there."""
+    with _tmpfs(tmp_path / "fs", "40m") as fs:
+        shutil.copytree(Path(__file__).parents[1] / "hoprep", fs / "hoprep",
+                        ignore=shutil.ignore_patterns("__pycache__"))
+        (fs / "home").mkdir()
+        subprocess.run(["mount", "-o", "remount,ro", str(fs)], check=True)
+        (tmp_path / "tmp").mkdir()
+        env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "XDG_CACHE_HOME")}
+        env.update(HOME=str(fs / "home"), TMPDIR=str(tmp_path / "tmp"), PYTHONPATH=str(fs))
+        code = ("import numpy as np\nfrom hoprep.geometry import _arrays\n"
+                "print(_arrays.bounds(np.eye(3))[1].tolist())\n")
+        proc = subprocess.run([sys.executable, "-c", code], env=env, cwd=tmp_path,
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        assert proc.stdout.strip() == "[1.0, 1.0, 1.0]"
+        cache = tmp_path / "tmp" / f"hoprep-numba-cache-{os.getuid()}"
+        line = _one_error_line(proc.stderr)
+        assert line.startswith(f"{cache}: caching numba's compiled kernels here: ")
+        assert str(fs / "hoprep" / "geometry" / "__pycache__") in line
+        assert list(cache.rglob("_arrays._bounds-*.nbi"))

@@ -15,18 +15,29 @@ from typing import Any
 import numpy as np
 
 from hoprep.errors import InputError
-from hoprep.io import require_file
+from hoprep.io import file_problem, require_file
 from hoprep.safe_pickle import restricted_load
 
 
-def list_stems(directory: str | Path, suffix: str) -> list[str]:
-    """Sorted stems of the files ``directory/*SUFFIX``, hidden files left out.
+def list_files(directory: str | Path, suffix: str) -> tuple[list[str], dict[str, str]]:
+    """The names ``directory/*SUFFIX``, hidden ones left out: ``(stems of the files, sorted;
+    {stem: "<path>: <problem>"} for the names that are not a file)``.
 
     Names starting with a dot are not samples: macOS leaves ``._NAME`` AppleDouble files next
-    to every file copied from it, editors and sync tools leave others.
+    to every file copied from it, editors and sync tools leave others. Every other name is a
+    sample, so one that is not a file (a link to a share that is not mounted, a link loop, a
+    directory) is reported with :func:`file_problem`'s reason, never dropped in silence.
     """
-    return sorted(p.stem for p in Path(directory).glob(f"*{suffix}")
-                  if not p.name.startswith(".") and p.is_file())
+    stems, problems = [], {}
+    for p in Path(directory).glob(f"*{suffix}"):
+        if p.name.startswith("."):
+            continue
+        problem = file_problem(p)
+        if problem is None:
+            stems.append(p.stem)
+        else:
+            problems[p.stem] = f"{p}: {problem}"
+    return sorted(stems), dict(sorted(problems.items()))
 
 
 def screen_ids(ids: Iterable[str], source: str | Path,
@@ -117,14 +128,24 @@ def units_problem(record, max_extent_m: float) -> str | None:
     """Why ``record``'s meshes are not in metres (a mesh wider than ``max_extent_m``), or None.
 
     The check ``build-sdf-samples`` applies to every pair (``hoprep.pipeline.checking``), for
-    the writers that do not run the full mesh check (``export-gt``).
+    the writers that do not run the full mesh check (``export-gt``); the message is
+    :func:`units_error`'s.
     """
-    for mesh, verts in (("hand", record.hand_verts), ("object", record.obj_verts)):
+    for mesh, verts in (("hand", record.hand_verts), ("obj", record.obj_verts)):
         extent = float(np.ptp(np.asarray(verts, dtype=np.float64), axis=0).max()) if len(verts) else 0.0
         if extent > max_extent_m:
-            return (f"{record.id}: {mesh} mesh is {extent:.1f} m wide: wrong units? (millimetres "
-                    "instead of metres; meshes must be in metres)")
+            return str(units_error(record, mesh, extent))
     return None
+
+
+def units_error(record, mesh: str, extent_m: float) -> InputError:
+    """The error of ``record``'s ``mesh`` (``"hand"`` or ``"obj"``) found ``extent_m`` wide:
+    it names the object's mesh file when the record tells it (``extra["obj_path"]``), else
+    the pair's id."""
+    path = record.extra.get("obj_path") if mesh == "obj" else None
+    what = f"the object mesh of {record.id}" if path else f"{record.id}: {mesh} mesh"
+    return InputError(path, f"{what} is {extent_m:.1f} m wide: wrong units? (millimetres "
+                            "instead of metres; meshes must be in metres)")
 
 
 def check_image(path: str | Path) -> tuple[int, int]:
