@@ -1142,7 +1142,7 @@ def test_two_runs_with_other_seeds_into_one_output_do_not_mix(fault_root, mano_r
 
 
 # -- listings, hostile files and messages -----------------------------------
-def _build_cli(root: Path, out: Path, mano_root: Path, *extra: str) -> list[str]:
+def _build_cli_without_lmdb(root: Path, out: Path, mano_root: Path, *extra: str) -> list[str]:
     return ["build-sdf-samples", "obman", str(root), "--out", str(out), "--split", "train",
             "--num-samples", str(N), "--no-check", "--no-progress", "--no-lmdb",
             "--mano-root", str(mano_root), *extra]
@@ -1161,7 +1161,7 @@ def test_listed_names_that_are_not_files_are_listing_failures(fault_root, mano_r
     os.symlink(tmp_path, meta / "00000013.pkl")
     out = tmp_path / "out"
     with caplog.at_level(logging.WARNING, logger="hoprep.datasets"):
-        rc = hoprep_main(_build_cli(root, out, mano_root))
+        rc = hoprep_main(_build_cli_without_lmdb(root, out, mano_root))
     warned = [r.getMessage() for r in caplog.records if r.name == "hoprep.datasets"]
     summary = json.loads(output_paths(out, "train", "obman")["summary"].read_text())
     listing = summary["listing_failures"]
@@ -1228,7 +1228,7 @@ def test_unreadable_meta_fails_its_pair_and_the_others_are_built(fault_root, man
     if subprocess.run([sys.executable, "-c", probe], env=env).returncode != 0:
         pytest.skip("capabilities cannot be dropped here")
     code = _no_dac_override("from cli.hoprep_main import main\nsys.exit(main(sys.argv[1:]))\n")
-    proc = subprocess.run([sys.executable, "-c", code, *_build_cli(root, out, mano_root)], env=env,
+    proc = subprocess.run([sys.executable, "-c", code, *_build_cli_without_lmdb(root, out, mano_root)], env=env,
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 1, proc.stderr
     summary = json.loads(output_paths(out, "train", "obman")["summary"].read_text())
