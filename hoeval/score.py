@@ -242,12 +242,21 @@ def _summary(index: GtIndex, pred_dir: Path, rows: list[dict], families, conv: C
 
 def _prediction_record(pred_dir: Path) -> dict | None:
     """The predictor's ``prediction.json`` (e.g. ``hogsdf predict``: conventions, reconstruction
-    centre, ``ground_truth_at_test``), or None when absent or unreadable."""
-    try:
-        record = json.loads((pred_dir / "prediction.json").read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+    centre, ``ground_truth_at_test``), or None when the folder has none.
+
+    Raises
+    ------
+    InputError
+        When the file is there but unreadable or not a JSON object: what it would record
+        (ground truth used at test time) cannot be left out of the summary silently.
+    """
+    path = pred_dir / "prediction.json"
+    if not path.exists() and not path.is_symlink():
         return None
-    return record if isinstance(record, dict) else None
+    record = read_json(path)
+    if not isinstance(record, dict):
+        raise InputError(path, "expected a JSON object")
+    return record
 
 
 def score(pred_dir: str | Path, gt_dir: str | Path, out_dir: str | Path | None = None,

@@ -1338,3 +1338,12 @@ def test_unwritable_package_and_home_cache_the_kernels_in_the_temporary_director
         assert line.startswith(f"{cache}: caching numba's compiled kernels here: ")
         assert str(fs / "hoprep" / "geometry" / "__pycache__") in line
         assert list(cache.rglob("_arrays._bounds-*.nbi"))
+
+
+def test_unreadable_prediction_record_stops_the_score_naming_it(perfect_pred, gt_dir, tmp_path):
+    """``prediction.json`` says whether ground truth was used at test time: never dropped."""
+    pred = _linked_copy(perfect_pred, tmp_path / "pred")
+    (pred / "prediction.json").write_text('{"recon_center": ')
+    with pytest.raises(InputError, match="prediction.json: not readable JSON"):
+        score(pred, gt_dir, tmp_path / "eval", conventions=CONV, metrics=METRICS, progress=False)
+    assert not (tmp_path / "eval" / "summary.json").exists()
