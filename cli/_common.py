@@ -19,6 +19,7 @@ import dataclasses
 import importlib
 import inspect
 import pkgutil
+import signal
 import sys
 import traceback
 from types import ModuleType
@@ -165,16 +166,22 @@ def iter_parsers(parser: argparse.ArgumentParser, name: str | None = None):
 
 
 def run_cli(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> int:
-    """Parse ``argv`` and run the chosen subcommand; errors become one line and exit 1."""
+    """Parse ``argv`` and run the chosen subcommand; errors become one line and exit 1.
+
+    Ctrl-C is one line and exit 130; a batch run stopped by SIGTERM (its workers ended, what
+    finished recorded: :class:`hoprep.runner.Interrupted`) one line and exit 143.
+    """
     args = parser.parse_args(argv)
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
     try:
         return int(args._run(args) or 0)
-    except KeyboardInterrupt:
-        print(f"{parser.prog}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:  # Ctrl-C, or a stopped run (hoprep.runner.Interrupted)
+        signum = getattr(exc, "signum", signal.SIGINT)
+        print(f"{parser.prog}: {'interrupted' if signum == signal.SIGINT else 'terminated'}",
+              file=sys.stderr)
+        return 128 + signum
     except Exception as exc:  # noqa: BLE001 - the CLI's one place that turns errors into a line
         if getattr(args, "debug", False):
             traceback.print_exc()

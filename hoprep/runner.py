@@ -37,6 +37,13 @@ same summary counts as an uninterrupted one. Failed ids get no marker and are re
 
 Results are collected by id and reported in sorted-id order, so they do not depend on the
 number of workers or on completion order.
+
+Signals: SIGINT (Ctrl-C) and SIGTERM stop a run promptly (:class:`Interrupted`): the work not
+started is cancelled, the outcome of every id that finished is collected (its marker
+written: a worker reports each id as it finishes, not its group at the end) and the worker
+processes are ended. Workers ignore SIGINT (the terminal sends it to all of them; the parent
+decides) and end with their parent even when it is killed outright (Linux: the parent-death
+signal; elsewhere a thread that watches the parent).
 """
 
 from __future__ import annotations
@@ -46,6 +53,12 @@ import dataclasses
 import json
 import logging
 import os
+import pickle
+import select
+import signal
+import struct
+import sys
+import threading
 import time
 import traceback
 from collections import Counter
@@ -312,6 +325,64 @@ def _size(path: Path | str) -> int | None:
         return None
 
 
+class Interrupted(KeyboardInterrupt):
+    """A run stopped by a signal (SIGINT, SIGTERM): the ids that finished are recorded (their
+    markers written), the others were cancelled and the worker processes ended.
+
+    A ``KeyboardInterrupt``, so that code catching Ctrl-C catches it; ``signum`` is the
+    signal (a command exits ``128 + signum``: 130 for SIGINT, 143 for SIGTERM).
+    """
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+
+
+#: The signal that asked the running pool to stop (set by the handler :func:`_stop_signals`
+#: installs; the pool's loop checks it between two short waits).
+_STOP: list[int] = []
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def _stop_signals(defer: bool) -> Iterator[None]:
+    """While active, SIGINT and SIGTERM stop the run: with ``defer`` the handler only records
+    the signal in :data:`_STOP` (the pool's loop stops at its next check, so the handler never
+    interrupts the loop halfway through starting a worker or collecting an outcome);
+    otherwise it raises :class:`Interrupted` at once (a run in this process).
+
+    Only in the main thread (the only one where Python runs signal handlers); a signal
+    ignored on entry (a background job's SIGINT) stays ignored; the previous handlers are
+    restored on exit.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):  # noqa: ARG001 - the signal module's signature
+        if not defer:
+            raise Interrupted(signum)
+        _STOP[:] = [signum]
+
+    previous = {s: signal.getsignal(s) for s in _STOP_SIGNALS}
+    _STOP.clear()
+    for s, old in previous.items():
+        if old is not signal.SIG_IGN:
+            signal.signal(s, handler)
+    try:
+        yield
+    finally:
+        for s, old in previous.items():
+            signal.signal(s, old if old is not None else signal.SIG_DFL)
+        _STOP.clear()
+
+
+def _check_stop() -> None:
+    """Raise :class:`Interrupted` when a signal asked the run to stop."""
+    if _STOP:
+        raise Interrupted(_STOP[0])
+
+
 def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[int, int] | None = None,
               scheduler: str | None = None, state_dir: str | Path | None = None,
               fingerprint: str = "", progress: bool = True, desc: str = "pairs",
@@ -343,6 +414,12 @@ def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[
     id_source : path or None
         The file the ids came from, named in the failure of an id that cannot name a file
         (such ids fail one by one; the others run).
+
+    Raises
+    ------
+    Interrupted
+        SIGINT or SIGTERM arrived (module docstring): the outcomes of the ids that finished
+        were collected (markers written), the rest cancelled; no summary is returned.
     """
     if workers < 1:
         raise HoprepError(f"workers must be >= 1, got {workers}")
@@ -372,10 +449,11 @@ def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[
         results[out.id] = out
         bar.update(1)
 
-    with bar:
+    local = scheduler is None and (workers == 1 or len(todo) <= 1)
+    with bar, _stop_signals(defer=scheduler is None and not local):
         if scheduler is not None:
             _run_dask(task, groups, scheduler, collect)
-        elif workers == 1 or len(todo) <= 1:
+        elif local:
             if todo:
                 _warm_up(task)
             for i in (i for g in groups for i in g):
@@ -455,14 +533,19 @@ def _run_pool(task: Task, groups: list[list[str]], workers: int, mp_context: str
         pass
 
 
-_INSTALLED: list = []  # the task of this worker process (set by the pool's initializer)
+_INSTALLED: list = []  # the task of this worker process and its outcome pipe (the initializer's)
 
 
-def _install_task(task: Task, slots, workers: int, cores: Sequence[int]) -> None:
-    """The pool's initializer: keep the task, confine the worker to its cores (its index
-    taken from the shared counter ``slots``; no cores: a platform without CPU affinity), then
-    the task's warm-up (on those cores)."""
-    _INSTALLED[:] = [task]
+def _install_task(task: Task, slots, workers: int, cores: Sequence[int], sink: "_OutcomePipe",
+                  parent: int) -> None:
+    """The pool's initializer: SIGINT ignored (the parent decides), the worker bound to end with
+    ``parent``; keep the task and the pipe its outcomes go back by; confine the worker to its
+    cores (its index taken from the shared counter ``slots``; no cores: a platform without CPU
+    affinity), then the task's warm-up (on those cores)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _unblock_sigint()  # blocked since the worker was started (:func:`_sigint_blocked`)
+    _end_with_parent(parent)
+    _INSTALLED[:] = [task, sink]
     if cores:
         with slots.get_lock():
             index = slots.value
@@ -471,43 +554,199 @@ def _install_task(task: Task, slots, workers: int, cores: Sequence[int]) -> None
     _warm_up(task)
 
 
-def _run_installed(ids: list[str]) -> list[Outcome]:
-    return _run_group(_INSTALLED[0], ids)
+def _run_installed(ids: list[str]) -> None:
+    """One group in a worker: each outcome goes back to the parent as soon as it is known."""
+    task, sink = _INSTALLED
+    for i in ids:
+        sink.send(_run_one(task, i))
+
+
+@contextlib.contextmanager
+def _sigint_blocked() -> Iterator[None]:
+    """Block SIGINT in this thread while a pool may start a worker: the worker inherits the
+    mask, so a Ctrl-C during its start-up (seconds of imports) does not raise in it; it ignores
+    SIGINT from its initializer on. A SIGINT meanwhile waits and reaches this process after."""
+    if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - Windows
+        yield
+        return
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+def _unblock_sigint() -> None:
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+def _end_with_parent(parent: int) -> None:
+    """End this worker when process ``parent`` ends, however it ends (SIGKILL included).
+
+    Linux: ``prctl(PR_SET_PDEATHSIG, SIGTERM)``; elsewhere a daemon thread that checks every
+    second that the parent is still this process's parent. Either way a parent that already
+    ended before this call ends the worker now.
+    """
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            if libc.prctl(1, signal.SIGTERM, 0, 0, 0) == 0:  # PR_SET_PDEATHSIG = 1
+                if os.getppid() != parent:
+                    os._exit(1)
+                return
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="hoprep-parent-watch", daemon=True).start()
+
+
+class _OutcomePipe:
+    """The outcomes of one pool's workers, sent back one by one as each id finishes.
+
+    One pipe for all workers; a writer holds ``lock`` for a whole frame (8-byte length, then
+    the pickled :class:`Outcome`). The parent reads without blocking and keeps only complete
+    frames, so a worker killed halfway through a frame (out of memory, a stopped run) cannot
+    stall it: the incomplete frame is the last in the pipe (the lock) and is dropped.
+    """
+
+    def __init__(self, context):
+        self._reader, self._writer = context.Pipe(duplex=False)
+        self._lock = context.Lock()
+        self._buffer = bytearray()
+        os.set_blocking(self._reader.fileno(), False)
+
+    def __getstate__(self):  # what a worker gets: the writing end
+        return {"_writer": self._writer, "_lock": self._lock}
+
+    def send(self, out: Outcome) -> None:
+        """In a worker: send ``out`` (an outcome that cannot be pickled is sent as a failure)."""
+        try:
+            data = pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception as exc:  # noqa: BLE001 - e.g. a lambda in info: that id failed
+            data = pickle.dumps(Outcome(out.id, status="failed", timings=out.timings,
+                                        error=f"its outcome cannot be sent back: {type(exc).__name__}: {exc}"))
+        frame = memoryview(struct.pack("!Q", len(data)) + data)
+        fd = self._writer.fileno()
+        with self._lock:
+            while frame:
+                frame = frame[os.write(fd, frame):]
+
+    def receive(self, timeout: float) -> list[Outcome]:
+        """In the parent: the outcomes whose frames are complete, waiting up to ``timeout``
+        seconds for the first bytes."""
+        fd = self._reader.fileno()
+        if timeout > 0:
+            select.select([fd], [], [], timeout)
+        with contextlib.suppress(BlockingIOError):
+            while chunk := os.read(fd, 1 << 20):
+                self._buffer += chunk
+        outs = []
+        while len(self._buffer) >= 8:
+            n = struct.unpack("!Q", self._buffer[:8])[0]
+            if len(self._buffer) < 8 + n:
+                break
+            outs.append(pickle.loads(self._buffer[8:8 + n]))  # our own workers' frames
+            del self._buffer[:8 + n]
+        return outs
+
+    def close(self) -> None:
+        self._reader.close()
+        self._writer.close()
+
+
+#: Seconds the pool's loop waits for an outcome before it checks its futures and signals.
+_POLL_S = 0.1
 
 
 def _pool_pass(task: Task, it: Iterator[list[str]], workers: int, mp_context: str,
                collect: Callable[[Outcome], None]) -> bool:
-    """Drain ``it`` (groups of ids) through one pool; True when the pool broke and ids may be left."""
+    """Drain ``it`` (groups of ids) through one pool; True when the pool broke and ids may be left.
+
+    A stop (:class:`Interrupted`, or any error) cancels what has not started, collects what
+    finished and ends the workers before it propagates.
+    """
     # A bounded window of pending futures keeps memory flat for runs over 100k ids. The
     # task goes to each worker once, at its start: a task holding a whole dataset's index
     # (hoeval's GT annotations) would otherwise be pickled again for every id.
-    window, pending = 4 * workers, {}
+    window = 4 * workers
+    pending: dict[Any, set[str]] = {}  # future -> its ids not reported yet
+    owner: dict[str, Any] = {}          # id -> its future
     context = get_context(mp_context)
     cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_install_task,
-                             initargs=(task, context.Value("i", 0), workers, cores)) as pool:
+    sink = _OutcomePipe(context)
+
+    def take(outs: list[Outcome]) -> None:
+        for out in outs:
+            fut = owner.pop(out.id, None)
+            if fut is not None:
+                pending[fut].discard(out.id)
+                collect(out)
+
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_install_task,
+                               initargs=(task, context.Value("i", 0), workers, cores, sink, os.getpid()))
+    try:
         while True:
             while len(pending) < window and (nxt := next(it, None)) is not None:
-                pending[pool.submit(_run_installed, nxt)] = nxt
+                with _sigint_blocked():  # a submit may start a worker
+                    fut = pool.submit(_run_installed, nxt)
+                pending[fut] = set(nxt)
+                owner.update(dict.fromkeys(nxt, fut))
             if not pending:
-                return False
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                break
+            take(sink.receive(_POLL_S))
+            _check_stop()
+            done = [f for f in pending if f.done()]
+            if not done:
+                continue
+            take(sink.receive(0))  # a finished group's outcomes were sent before it returned
             broken = False
             for fut in done:
-                ids = pending.pop(fut)
-                try:
-                    outcomes = fut.result()
-                except BrokenProcessPool as exc:  # the worker died (killed, out of memory, crash)
-                    broken = True
-                    outcomes = [Outcome(i, status="failed", error=f"worker process died: {exc}")
-                                for i in ids]
-                for out in outcomes:
-                    collect(out)
-            if broken:
+                exc = fut.exception()
+                broken |= isinstance(exc, BrokenProcessPool)
+                error = (f"worker process died: {exc}" if isinstance(exc, BrokenProcessPool)
+                         else f"{type(exc).__name__}: {exc}" if exc is not None
+                         else "the worker reported no outcome")
+                for i in sorted(pending.pop(fut)):
+                    owner.pop(i, None)
+                    collect(Outcome(i, status="failed", error=error))
+            if broken:  # the pool ends its other workers: what they finished still counts
+                _end_workers(pool)
+                take(sink.receive(0))
                 for fut, ids in pending.items():
-                    for i in ids:
+                    for i in sorted(ids):
                         collect(Outcome(i, status="failed", error="worker process died (pool broken)"))
                 return True
+    except BaseException as exc:
+        _end_workers(pool)
+        if isinstance(exc, KeyboardInterrupt):  # a stop: keep what finished
+            take(sink.receive(0))
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+        sink.close()
+    return False
+
+
+def _end_workers(pool: ProcessPoolExecutor, grace_s: float = 2.0) -> None:
+    """Cancel the pool's work not started and end its worker processes (SIGTERM, then SIGKILL
+    after ``grace_s``), waiting until they are gone."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())  # gone after a shutdown
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        with contextlib.suppress(Exception):
+            p.terminate()
+    deadline = time.monotonic() + grace_s
+    for p in procs:
+        p.join(max(0.0, deadline - time.monotonic()))
+        if p.is_alive():
+            p.kill()
+            p.join()
 
 
 def _run_group(task: Task, ids: list[str]) -> list[Outcome]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 
@@ -347,3 +348,69 @@ def test_a_failing_warm_up_is_left_to_the_ids(tmp_path):
     summ = run_tasks(WarmTask(tmp_path, fail=True), IDS, workers=2, progress=False)
     ref = run_tasks(FileTask(tmp_path / "ref"), IDS, progress=False)
     assert summ.counts == ref.counts   # the ids ran: the warm-up's error stopped nothing
+
+
+# -- signals -------------------------------------------------------------------------------
+class SlowGroupedTask(FileTask):
+    """FileTask at 0.2 s an id, its ids in two groups (one per worker of a 2-worker pool)."""
+
+    def order(self, ids, progress):
+        return [ids[:len(ids) // 2], ids[len(ids) // 2:]]
+
+    def __call__(self, id):
+        import time
+        time.sleep(0.2)
+        return super().__call__(id)
+
+
+_SLOW_RUN = """
+import sys
+from pathlib import Path
+sys.path.insert(0, {tests!r})
+from test_runner import SlowGroupedTask
+from hoprep.runner import run_tasks
+
+if __name__ == "__main__":
+    out = Path({out!r})
+    try:
+        run_tasks(SlowGroupedTask(out), [f"{{i:03d}}" for i in range(60)], workers=2,
+                  state_dir=out / "state", progress=False)
+    except KeyboardInterrupt as exc:
+        sys.exit(128 + getattr(exc, "signum", 2))
+"""
+
+
+def test_ctrl_c_stops_the_pool_at_once_and_keeps_the_markers_of_finished_ids(tmp_path):
+    """A Ctrl-C (SIGINT to the whole process group, as a terminal sends it) stops a pool run
+    within a second or two, not after the groups in flight (6 s each here), and every id whose
+    outputs were written has its completion marker: a resume does not redo it."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    script = tmp_path / "run.py"
+    script.write_text(_SLOW_RUN.format(tests=str(Path(__file__).parent), out=str(out)))
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    proc = subprocess.Popen([sys.executable, str(script)], env=env, start_new_session=True,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while len(list((out / "b").glob("*.npz"))) < 4 and time.monotonic() < deadline:
+            assert proc.poll() is None, proc.stderr.read()
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)
+        t0 = time.monotonic()
+        _, err = proc.communicate(timeout=30)
+        elapsed = time.monotonic() - t0
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert elapsed < 3.0, elapsed
+    written = {p.stem for p in (out / "b").glob("*.npz")}
+    marked = {p.stem for p in (out / "state").glob("*.json")}
+    assert 4 <= len(written) < 50                          # the rest was cancelled
+    assert written <= marked, sorted(written - marked)     # what finished is recorded
