@@ -640,3 +640,116 @@ def test_f09_link_dir_removes_a_killed_runs_temporary_link(tmp_path):
     assert (parent / "rgb").is_symlink() and (parent / "rgb").resolve() == target.resolve()
     assert not os.path.lexists(stale) and os.path.lexists(kept)
     assert sorted(p.name for p in parent.iterdir()) == sorted(["rgb", kept.name])
+
+
+# -- signals, workers and arguments ------------------------------------------
+def _proc_stat(pid: int) -> tuple[str, int] | None:
+    """(state, parent pid) of process ``pid`` from /proc, or None when it is gone."""
+    try:
+        fields = (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return fields[0], int(fields[1])
+
+
+def _children(pid: int) -> set[int]:
+    return {int(d.name) for d in Path("/proc").iterdir()
+            if d.name.isdigit() and (_proc_stat(int(d.name)) or ("", 0))[1] == pid}
+
+
+def _running(pids) -> set[int]:
+    """The processes of ``pids`` still running (a zombie, never reaped in a container whose
+    first process does not reap, has ended)."""
+    return {p for p in pids if (st := _proc_stat(p)) is not None and st[0] != "Z"}
+
+
+def _read(path: Path) -> bytes:
+    try:
+        return path.read_bytes()
+    except OSError:
+        return b""
+
+
+def _workers_started(proc: subprocess.Popen, n: int, loaded: bytes = b"",
+                     timeout: float = 60.0) -> set[int]:
+    """Wait until ``proc`` has ``n`` pool workers (children running multiprocessing's spawn
+    entry point) that each mapped a library whose path holds ``loaded`` (their start-up
+    imports under way); all its children then (the workers and the resource tracker)."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, "the run ended before its workers started"
+        kids = _children(proc.pid)
+        spawned = [k for k in kids if b"spawn_main" in _read(Path("/proc") / str(k) / "cmdline")
+                   and loaded in _read(Path("/proc") / str(k) / "maps")]
+        if len(spawned) >= n:
+            return kids
+        time.sleep(0.01)
+    raise AssertionError("the workers did not start")
+
+
+@contextlib.contextmanager
+def _cli_run(args: list[str]):
+    """A real `python -m cli.hoprep_main ARGS` in its own session (a process group, as a shell
+    job); on the way out every process left of it is killed, the test's orphans included."""
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    proc = subprocess.Popen([sys.executable, "-m", "cli.hoprep_main", *args], env=env,
+                            start_new_session=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    seen: set[int] = set()
+    try:
+        yield proc, seen
+    finally:
+        for pid in _running(seen | {proc.pid}):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, 9)
+        proc.communicate()
+
+
+def _build_args(fault_root, mano_root, out, workers: int = 2) -> list[str]:
+    return ["build-sdf-samples", "obman", str(fault_root), "--out", str(out), "--split", "train",
+            "--num-samples", str(N), "--no-check", "--no-progress", "--mano-root", str(mano_root),
+            "--workers", str(workers)]
+
+
+def _gone_within(pids: set[int], seconds: float) -> set[int]:
+    """The processes of ``pids`` still running after ``seconds``."""
+    import time
+
+    deadline = time.monotonic() + seconds
+    while _running(pids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return _running(pids)
+
+
+@pytest.mark.parametrize("signum", [15, 9], ids=["SIGTERM", "SIGKILL"])
+def test_s12_workers_end_with_their_parent(signum, fault_root, mano_root, tmp_path):
+    """SIGTERM to the parent of a `build-sdf-samples --workers 2` run ends its workers and the
+    resource tracker, and the run exits 143 with one line; SIGKILL (no handler can run) ends
+    them too (the parent-death signal of each worker)."""
+    with _cli_run(_build_args(fault_root, mano_root, tmp_path / "out")) as (proc, seen):
+        seen |= _workers_started(proc, 2)
+        os.kill(proc.pid, signum)
+        proc.wait(timeout=30)
+        assert _gone_within(seen, 5.0) == set()
+        err = proc.stderr.read()
+    if signum == 15:
+        assert proc.returncode == 143 and err == "hoprep: terminated\n", err
+
+
+def test_s15_ctrl_c_during_worker_start_up_is_one_line(fault_root, mano_root, tmp_path):
+    """Ctrl-C (SIGINT to the whole process group) while the workers import: one line, exit
+    130, within a few seconds, every worker gone."""
+    import time
+
+    with _cli_run(_build_args(fault_root, mano_root, tmp_path / "out")) as (proc, seen):
+        seen |= _workers_started(proc, 2, loaded=b"numpy")
+        os.killpg(proc.pid, 2)
+        t0 = time.monotonic()
+        proc.wait(timeout=30)
+        elapsed = time.monotonic() - t0
+        assert _gone_within(seen, 5.0) == set()
+        out, err = proc.stdout.read(), proc.stderr.read()
+    assert (proc.returncode, err, out) == (130, "hoprep: interrupted\n", "")
+    assert elapsed < 5.0
