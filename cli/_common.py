@@ -18,12 +18,14 @@ import argparse
 import dataclasses
 import importlib
 import inspect
+import math
+import operator
 import pkgutil
 import signal
 import sys
 import traceback
 from types import ModuleType
-from typing import Sequence
+from typing import Callable, Sequence
 
 
 def discover(package: ModuleType) -> list[ModuleType]:
@@ -100,6 +102,49 @@ def param_default(func, name: str):
     return value
 
 
+def count(low: int | Callable[[], int], high: int | None = None, why: str = ""):
+    """An argparse ``type``: an integer in ``[low, high]`` (``high`` None: no upper bound).
+
+    Anything else is a usage error (exit 2) naming the option, the range and ``why``.
+    ``low`` may be a function, called at the first check, for a minimum read from a library
+    whose import the parser should not pay for.
+    """
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        lo = low() if callable(low) else low
+        if value < lo or (high is not None and value > high):
+            bound = f">= {lo}" if high is None else f"in {lo}..{high}"
+            raise argparse.ArgumentTypeError(f"must be {bound}{why}, got {value}")
+        return value
+
+    parse.__name__ = "count"  # argparse names the type in its own messages
+    return parse
+
+
+def number(low: float | None = None, high: float | None = None, above: float | None = None):
+    """An argparse ``type``: a finite number, ``>= low``, ``<= high`` and ``> above`` where
+    given; anything else is a usage error (exit 2) naming the option and the range."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        limits = [(name, bound, test) for name, bound, test in
+                  ((">=", low, operator.ge), (">", above, operator.gt), ("<=", high, operator.le))
+                  if bound is not None]
+        if not math.isfinite(value) or not all(test(value, b) for _, b, test in limits):
+            bounds = "".join(f" {name} {b:g}" if not k else f" and {name} {b:g}"
+                             for k, (name, b, _) in enumerate(limits))
+            raise argparse.ArgumentTypeError(f"must be a finite number{bounds}, got {text}")
+        return value
+
+    parse.__name__ = "number"
+    return parse
+
+
 def add_mano_root(parser: argparse.ArgumentParser) -> None:
     """``--mano-root``: resolved once, by :func:`hoprep.mano.resolve_mano_root`."""
     parser.add_argument("--mano-root", default=None,
@@ -110,7 +155,7 @@ def add_mano_root(parser: argparse.ArgumentParser) -> None:
 def add_workers(parser: argparse.ArgumentParser, default: int, what: str = "worker processes; "
                 "1 runs in this process") -> None:
     """``--workers``: processes (or loader processes) of the command's library function."""
-    parser.add_argument("--workers", type=int, default=default,
+    parser.add_argument("--workers", type=count(1), default=default,
                         help=f"{what} (default: {default})")
 
 
@@ -188,6 +233,31 @@ def run_cli(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> int:
         msg = str(exc) or type(exc).__name__
         print(f"{parser.prog} {args.command}: error: {msg}", file=sys.stderr)
         return 1
+
+
+def printable(text: str) -> str:
+    """``text`` for one console line: each control character (a newline, an escape) written
+    as its Python escape (``\\n``, ``\\x1b``), so that an id or a message cannot split or
+    rewrite the line; printable text as is."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
+#: Failures a batch command prints before "... and N more (see RECORD)".
+MAX_FAILURE_LINES = 10
+
+
+def failure_lines(failures: dict[str, str], record: str, verb: str = "failed") -> list[str]:
+    """The console lines of a run's ``failures`` (id -> error), in their order: the first
+    :data:`MAX_FAILURE_LINES` as ``  VERB ID: error``, then ``  ... and N more (see RECORD)``
+    where ``record`` is the file listing them all; ids and errors one line each
+    (:func:`printable`)."""
+    items = list(failures.items())
+    lines = [f"  {verb} {printable(str(k))}: {printable(str(e))}" for k, e in items[:MAX_FAILURE_LINES]]
+    if len(items) > MAX_FAILURE_LINES:
+        lines.append(f"  ... and {len(items) - MAX_FAILURE_LINES} more (see {printable(str(record))})")
+    return lines
 
 
 def batch_exit_code(n_failed: int) -> int:

@@ -753,3 +753,94 @@ def test_s15_ctrl_c_during_worker_start_up_is_one_line(fault_root, mano_root, tm
         out, err = proc.stdout.read(), proc.stderr.read()
     assert (proc.returncode, err, out) == (130, "hoprep: interrupted\n", "")
     assert elapsed < 5.0
+
+
+_BAD_OPTIONS = [
+    ("hoprep", ["build-sdf-samples", "obman", "ROOT", "--out", "OUT"], "--workers", "0"),
+    ("hoprep", ["build-sdf-samples", "obman", "ROOT", "--out", "OUT"], "--num-samples", "0"),
+    ("hoprep", ["build-sdf-samples", "obman", "ROOT", "--out", "OUT"], "--num-samples", "1"),
+    ("hoprep", ["build-sdf-samples", "obman", "ROOT", "--out", "OUT"], "--num-samples", "-5"),
+    ("hoprep", ["build-sdf-samples", "obman", "ROOT", "--out", "OUT"], "--num-samples", "2"),
+    ("hoprep", ["build-sdf-samples", "obman", "ROOT", "--out", "OUT"], "--check-views", "0"),
+    ("hoprep", ["build-sdf-samples", "obman", "ROOT", "--out", "OUT"], "--check-resolution", "0"),
+    ("hoprep", ["build-sdf-samples", "dexycb", "ROOT", "--out", "OUT"], "--frame-step", "0"),
+    ("hoprep", ["export-gt", "dexycb", "ROOT", "--out", "OUT"], "--frame-step", "-1"),
+    ("hoprep", ["synth", "obman", "--out", "OUT", "--num", "4"], "--workers", "0"),
+    ("hoprep", ["synth", "obman", "--out", "OUT"], "--num", "0"),
+    ("hoprep", ["synth", "obman", "--out", "OUT", "--num", "4"], "--num-objects", "0"),
+    ("hoprep", ["synth", "obman", "--out", "OUT", "--num", "4"], "--share-penetrating", "1.5"),
+    ("hoprep", ["synth", "obman", "--out", "OUT", "--num", "4"], "--share-separated", "nan"),
+    ("hoprep", ["synth", "dexycb", "--out", "OUT"], "--num-subjects", "11"),
+    ("hoprep", ["synth", "dexycb", "--out", "OUT"], "--num-serials", "0"),
+    ("hoprep", ["synth", "dexycb", "--out", "OUT"], "--num-sequences", "0"),
+    ("hoprep", ["synth", "dexycb", "--out", "OUT"], "--num-frames", "1"),
+    ("hoprep", ["demo", "--out", "OUT"], "--num", "2"),
+    ("hoprep", ["demo", "--out", "OUT"], "--workers", "-1"),
+    ("hoeval", ["score", "PRED", "--gt", "GT"], "--workers", "0"),
+    ("hoeval", ["score", "PRED", "--gt", "GT"], "--voxel", "0"),
+    ("hoeval", ["score", "PRED", "--gt", "GT"], "--voxel", "inf"),
+    ("hoeval", ["score", "PRED", "--gt", "GT"], "--points", "0"),
+    ("hoeval", ["score", "PRED", "--gt", "GT"], "--iou-points", "-3"),
+    ("hoeval", ["leaderboard", "RUN", "--out", "OUT"], "--n-boot", "10"),
+    ("hoeval", ["leaderboard", "RUN", "--out", "OUT"], "--gallery", "-1"),
+    ("hoeval", ["report", "RUN"], "--gallery", "-1"),
+]
+
+
+@pytest.mark.parametrize("prog, args, option, value", _BAD_OPTIONS,
+                         ids=[f"{a[0]} {o} {v}" for _, a, o, v in _BAD_OPTIONS])
+def test_s19_out_of_range_numbers_are_usage_errors(prog, args, option, value, capsys):
+    """A number no run can use is refused when the command line is parsed: exit 2 and a usage
+    line naming the option, before anything is read or written (not one failure per pair)."""
+    from cli import hoeval_main, hoprep_main
+
+    argv = [*args, option, value]
+    parser = (hoprep_main if prog == "hoprep" else hoeval_main).build_parser(argv)
+    with pytest.raises(SystemExit) as exc:
+        parser.parse_args(argv)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and f"argument {option}: must be" in err, err
+
+
+def test_s19_the_smallest_usable_num_samples_is_accepted(fault_root, mano_root, tmp_path):
+    """The minimum --num-samples the parser takes (one surface point drawn twice, one
+    uniform point) builds a pair: the check refuses no count the recipe can split."""
+    from cli.hoprep_commands.build_sdf_samples import min_num_samples
+    from hoprep.geometry.sampling import near_surface_count
+
+    n = min_num_samples()
+    assert near_surface_count(n) == 2 and n - near_surface_count(n) == 1
+    argv = _build_args(fault_root, mano_root, tmp_path / "out", workers=1)
+    argv[argv.index("--num-samples") + 1] = str(n)
+    from cli.hoprep_main import build_parser
+    assert build_parser(argv).parse_args(argv).num_samples == n
+
+
+def test_s20_console_lists_ten_failures_then_the_rest_and_the_refused_ids(fault_root, mano_root,
+                                                                           tmp_path, capsys):
+    """20 failing ids: 10 lines, then "... and 12 more (see .../run_summary.json)"; the refused
+    colliding ids (2, 00000002) each get a line; an id holding a newline or an escape stays on
+    its line (escaped). export-gt lists its failures the same way."""
+    ids = [f"{i:08d}" for i in range(100, 120)] + ["2", "00000002", "a\nb", "\x1b[31mred"]
+    split = tmp_path / "split.json"
+    split.write_text(json.dumps(ids))
+    out = tmp_path / "out"
+    argv = _build_args(fault_root, mano_root, out, workers=1) + ["--split-file", str(split)]
+    assert hoprep_main(argv) == 1
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("0 pairs written, 0 rejected, 22 failed, 2 refused (0 already done)")
+    assert all(line.startswith(("  failed ", "  refused ", "  ... and ")) for line in lines[1:]), lines
+    assert sum(line.startswith("  failed ") for line in lines) == 10
+    summary = output_paths(out, "train", "obman")["summary"]
+    assert f"  ... and 12 more (see {summary})" in lines
+    refused = [line for line in lines if line.startswith("  refused ")]
+    assert [line.split(":")[0] for line in refused] == ["  refused 00000002", "  refused 2"]
+    assert "  failed \\x1b[31mred: " in "\n".join(lines) and "\x1b" not in "\n".join(lines)
+
+    assert hoprep_main(["export-gt", "obman", str(fault_root), "--split", "train", "--out",
+                        str(tmp_path / "gt"), "--no-progress", "--mano-root", str(mano_root),
+                        "--split-file", str(split)]) == 1
+    lines = capsys.readouterr().out.splitlines()
+    assert sum(line.startswith("  failed ") for line in lines) == 10
+    assert lines[-1] == "  ... and 14 more (see hoprep/obman_train/gt_failures.json)", lines
+    assert all(line.startswith(("  failed ", "  ... and ")) for line in lines[1:]), lines

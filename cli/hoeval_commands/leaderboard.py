@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from cli._common import add_out, add_seed, param_default
+from cli._common import add_out, add_seed, count, param_default
 
 NAME = "leaderboard"
 HELP = "compare scored runs (+ published rows): Markdown, CSV, JSON and a self-contained HTML page"
@@ -21,10 +21,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--baseline", metavar="RUN_DIR", default=None,
                         help="run every other run is compared to and whose conventions are the "
                              "reference (default: the first run; conventions: the majority)")
-    parser.add_argument("--n-boot", type=int, default=param_default(build_leaderboard, "n_boot"),
+    parser.add_argument("--n-boot", type=count(100), default=param_default(build_leaderboard, "n_boot"),
                         help="paired bootstrap resamples, count")
     add_seed(parser, param_default(build_leaderboard, "seed"), "bootstrap seed")
-    parser.add_argument("--gallery", type=int, default=param_default(build_leaderboard, "gallery_k"),
+    parser.add_argument("--gallery", type=count(0), default=param_default(build_leaderboard, "gallery_k"),
                         metavar="K", help="best and worst samples rendered per run, count, 0 for none")
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from cli._common import param_default
+from cli._common import count, param_default
 
 NAME = "report"
 HELP = "write RUN_DIR/report.html (table, distributions, F-score curve, gallery) for one scored run"
@@ -17,7 +17,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="directory written by `hoeval score` (summary.json, per_sample.csv)")
     parser.add_argument("--published", choices=("obman", "dexycb"), default=None,
                         help="add the gSDF paper's published rows of this dataset (default: none)")
-    parser.add_argument("--gallery", type=int, default=param_default(build_report, "gallery_k"),
+    parser.add_argument("--gallery", type=count(0), default=param_default(build_report, "gallery_k"),
                         metavar="K", help="best and worst samples rendered, count, 0 for none")
 
 

@@ -26,7 +26,7 @@ def _by_protocol(field: str, show=str) -> str:
 
 
 def add_arguments(parser) -> None:
-    from cli._common import add_out, add_seed, add_workers, field_default, param_default
+    from cli._common import add_out, add_seed, add_workers, count, field_default, number, param_default
     from hoeval.metrics.conventions import (ALIGN_CHOICES, CENTER_CHOICES, DEFAULT_PROTOCOL,
                                             INSIDE_CHOICES, JOINT_CHOICES, PROTOCOLS, Conventions)
     from hoeval.score import score
@@ -47,12 +47,12 @@ def add_arguments(parser) -> None:
                         help="hand joint error convention " + _by_protocol("joints"))
     parser.add_argument("--center", choices=CENTER_CHOICES, default=None,
                         help="object center/corner error frame " + _by_protocol("center"))
-    parser.add_argument("--voxel", type=float, default=None,
+    parser.add_argument("--voxel", type=number(above=0), default=None,
                         help="intersection-volume grid spacing, cm "
                              + _by_protocol("voxel_size_m", lambda m: f"{m * 100:g}"))
-    parser.add_argument("--points", type=int, default=None,
+    parser.add_argument("--points", type=count(1), default=None,
                         help="surface samples per mesh, count " + _by_protocol("n_points"))
-    parser.add_argument("--iou-points", type=int, default=None,
+    parser.add_argument("--iou-points", type=count(1), default=None,
                         help="uniform samples in the union box for the volumetric IoU, count "
                              + _by_protocol("iou_points"))
     parser.add_argument("--inside-test", choices=INSIDE_CHOICES, default=None,

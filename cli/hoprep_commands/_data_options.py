@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from cli._common import add_mano_root
+from cli._common import add_mano_root, count
 
 #: Adapter keyword -> the datasets it applies to (for the error of a misplaced option).
 _ONLY = {"shapenet_root": "obman", "setup": "dexycb", "frame_step": "dexycb",
@@ -39,7 +39,7 @@ def add_dataset_arguments(parser: argparse.ArgumentParser) -> None:
                              "(default: every sample of the split)")
     parser.add_argument("--setup", choices=("s0", "s1", "s2", "s3"), default=s,
                         help="DexYCB only: the toolkit's split setup (default: s0, as gSDF)")
-    parser.add_argument("--frame-step", type=int, default=s, metavar="N",
+    parser.add_argument("--frame-step", type=count(1), default=s, metavar="N",
                         help="DexYCB only: keep every N-th frame (default: 5, as gSDF)")
     parser.add_argument("--contact-filter", choices=("on", "off"), default=s,
                         help="DexYCB only: drop frames whose object is > 5 mm from the hand "

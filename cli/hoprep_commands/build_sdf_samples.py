@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from cli._common import add_out, add_seed, add_workers, batch_exit_code, field_default, param_default
+from cli._common import (add_out, add_seed, add_workers, batch_exit_code, count, failure_lines,
+                         field_default, param_default, printable)
 from cli.hoprep_commands._data_options import add_dataset_arguments, adapter_options
 from hoprep.errors import HoprepError
 from hoprep.pipeline.config import BuildOptions, CheckOptions, SamplingOptions
@@ -28,6 +29,14 @@ def _shard(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def min_num_samples() -> int:
+    """The fewest points per mesh that the sampling recipe can split: at least one surface
+    point (drawn as two perturbed copies) and one uniform point."""
+    from hoprep.geometry.sampling import near_surface_count
+
+    return next(n for n in range(1, 1000) if 2 <= near_surface_count(n) < n)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", metavar="DATASET", help="dataset name: obman or dexycb")
     parser.add_argument("root", metavar="ROOT", help="dataset root directory")
@@ -43,7 +52,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_seed(parser, field_default(BuildOptions, "seed"), "sampling seed")
     parser.add_argument("--strict", action="store_true",
                         help="treat mesh warnings as failures (default: off)")
-    parser.add_argument("--num-samples", type=int, default=field_default(SamplingOptions, "num_samples"),
+    parser.add_argument("--num-samples", type=count(min_num_samples, why=" (one surface and one uniform point)"),
+                        default=field_default(SamplingOptions, "num_samples"),
                         help="points per mesh, hand and object each (default: %(default)s)")
     add_dataset_arguments(parser)
     parser.add_argument("--no-images", action="store_true",
@@ -53,10 +63,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "DexYCB: train split only)")
     parser.add_argument("--no-check", action="store_true",
                         help="skip the double-sided-triangle test (default: run it)")
-    parser.add_argument("--check-views", type=int, default=field_default(CheckOptions, "num_views"),
+    parser.add_argument("--check-views", type=count(1), default=field_default(CheckOptions, "num_views"),
                         help="views of the double-sided-triangle test (default: %(default)s, the "
                              "reference's)")
-    parser.add_argument("--check-resolution", type=int,
+    parser.add_argument("--check-resolution", type=count(1),
                         default=field_default(CheckOptions, "resolution"),
                         help="rays per side of each view of that test (default: %(default)s; the "
                              "reference rendered 400)")
@@ -72,13 +82,14 @@ def run(args: argparse.Namespace) -> int:
         lmdb=not args.no_lmdb, dataset_options=adapter_options(args, with_mano=False),
         checks=CheckOptions(run=not args.no_check, num_views=args.check_views,
                             resolution=args.check_resolution), progress=not args.no_progress)
-    c = summary["counts"]
-    print(f"{c['ok']} pairs written, {c['rejected']} rejected, {c['failed']} failed "
-          f"({c['skipped']} already done); summary: {summary['outputs']['summary']}")
-    for line in rejection_lines(summary):
+    c, refused = summary["counts"], summary["listing_failures"]
+    record = summary["outputs"]["summary"]
+    print(f"{c['ok']} pairs written, {c['rejected']} rejected, {c['failed']} failed"
+          + (f", {len(refused)} refused" if refused else "")
+          + f" ({c['skipped']} already done); summary: {record}")
+    for line in (rejection_lines(summary) + failure_lines(summary["failures"], record)
+                 + failure_lines(refused, record, "refused")):
         print(line)
-    for sid, err in list(summary["failures"].items())[:10]:
-        print(f"  failed {sid}: {err}")
     lmdb_error = summary["outputs"].get("lmdb_error")
     if lmdb_error:
         print(f"  LMDB stores not written: {lmdb_error}")
@@ -94,7 +105,7 @@ def rejection_lines(summary: dict) -> list[str]:
         line = f"  rejected ({reason}): {n}"
         if first is not None:
             d = details[first]
-            line += f", e.g. {first}: {d.get('message')}"
+            line += f", e.g. {printable(first)}: {printable(str(d.get('message')))}"
             if "thresholds" in d:
                 t = d["thresholds"]
                 line += (f" (thresholds: {t['max_wrong_observation_ratio']} of the pixels, "

@@ -4,17 +4,25 @@ from __future__ import annotations
 
 import argparse
 
-from cli._common import add_mano_root, add_out, add_seed, add_workers, param_default
+from cli._common import add_mano_root, add_out, add_seed, add_workers, count, param_default
 
 NAME = "demo"
 HELP = "synthesise, build SDF samples, reconstruct with the bundled gSDF model, score, report"
+
+
+def min_num() -> int:
+    """The fewest synthetic pairs whose split has a training and a test pair."""
+    from hoprep.synth.obman import split_counts
+
+    return next(n for n in range(1, 1000) if split_counts(n)["train"] and split_counts(n)["test"])
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from cli.demo import run_demo
 
     add_out(parser, "output directory (data/, samples/, gt/, pred/, pred/eval/report.html)")
-    parser.add_argument("--num", type=int, default=param_default(run_demo, "num"),
+    parser.add_argument("--num", type=count(min_num, why=" (a training and a test pair)"),
+                        default=param_default(run_demo, "num"),
                         help="synthetic hand-object pairs in all")
     add_seed(parser, param_default(run_demo, "seed"), "seed of the synthetic data and of the sampling")
     add_workers(parser, param_default(run_demo, "workers"), "processes for synthesis and sampling")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from cli._common import add_out, batch_exit_code
+from cli._common import add_out, batch_exit_code, failure_lines
 from cli.hoprep_commands._data_options import add_dataset_arguments, adapter_options
 
 NAME = "export-gt"
@@ -31,7 +31,9 @@ def run(args: argparse.Namespace) -> int:
     dataset = open_dataset(args.dataset, args.root, args.split, **adapter_options(args))
     info = export_ground_truth(dataset, args.out, progress=not args.no_progress)
     skipped = ", ".join(f"{k} {v}" for k, v in info["skipped"].items()) or "none"
+    record = f"hoprep/{args.dataset}_{info['stage']}/gt_failures.json"
     print(f"{info['n_samples']} samples written to {args.out} "
-          f"({info['n_failures']} failures, see hoprep/{args.dataset}_{info['stage']}/gt_failures.json; "
-          f"left out by selection: {skipped})")
+          f"({info['n_failures']} failures, see {record}; left out by selection: {skipped})")
+    for line in failure_lines(dict(sorted(dataset.failures.items())), record):
+        print(line)
     return batch_exit_code(info["n_failures"])

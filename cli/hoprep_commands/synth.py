@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from cli._common import (add_mano_root, add_out, add_seed, add_workers, batch_exit_code,
-                         field_default, param_default)
+from cli._common import (add_mano_root, add_out, add_seed, add_workers, batch_exit_code, count,
+                         failure_lines, field_default, number, param_default)
 
 NAME = "synth"
 HELP = "write a synthetic hand-object dataset in the exact ObMan or DexYCB layout"
@@ -28,10 +28,10 @@ def _common(p: argparse.ArgumentParser, generate) -> None:
                         "(default: off)")
     p.add_argument("--depth", action="store_true",
                    help="also write depth images (default: off)")
-    p.add_argument("--share-penetrating", type=float,
+    p.add_argument("--share-penetrating", type=number(0, 1),
                    default=field_default(GraspOptions, "share_penetrating"),
                    help="share of grasps that interpenetrate by 0.5-2 mm (default: %(default)s)")
-    p.add_argument("--share-separated", type=float,
+    p.add_argument("--share-separated", type=number(0, 1),
                    default=field_default(GraspOptions, "share_separated"),
                    help="share of grasps with a 2-10 mm gap, not touching (default: %(default)s)")
 
@@ -41,16 +41,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     sub = parser.add_subparsers(dest="layout", metavar="LAYOUT", required=True)
     ob = sub.add_parser("obman", help="ObMan layout: {train,val,test}/{rgb,segm,meta}")
-    ob.add_argument("--num", type=int, required=True,
+    ob.add_argument("--num", type=count(1), required=True,
                     help="total pairs, split 70/10/20 %% into train/val/test")
-    ob.add_argument("--num-objects", type=int, default=None,
+    ob.add_argument("--num-objects", type=count(1), default=None,
                     help="size of the object pool the pairs draw from (default: min(num, 200))")
     _common(ob, obman.generate)
     dx = sub.add_parser("dexycb", help="DexYCB layout: subjects/sequences/serials, calibration, models")
-    for name, text in (("num_subjects", "subjects, 1-10"),
-                       ("num_sequences", "sequences (videos) per subject"),
-                       ("num_serials", "cameras, 1-8"), ("num_frames", "frames per sequence, >= 2")):
-        dx.add_argument(f"--{name.replace('_', '-')}", type=int,
+    for name, text, kind in (("num_subjects", "subjects, 1-10", count(1, len(dexycb.SUBJECTS))),
+                             ("num_sequences", "sequences (videos) per subject", count(1)),
+                             ("num_serials", "cameras, 1-8", count(1, len(dexycb.SERIALS))),
+                             ("num_frames", "frames per sequence, >= 2", count(2))):
+        dx.add_argument(f"--{name.replace('_', '-')}", type=kind,
                         default=param_default(dexycb.generate, name), help=text)
     _common(dx, dexycb.generate)
 
@@ -74,8 +75,8 @@ def run(args: argparse.Namespace) -> int:
                                num_sequences=args.num_sequences, num_serials=args.num_serials,
                                num_frames=args.num_frames, **common)
         print(f"{info['written']} DexYCB-layout sequences written to {args.out}")
-    for key, err in info["failures"].items():
-        print(f"  failed {key}: {err}")
+    for line in failure_lines(info["failures"], f"{args.out}/synth_info.json"):
+        print(line)
     if args.preview:
         print(f"preview: {args.out}/preview.png")
     return batch_exit_code(len(info["failures"]))
