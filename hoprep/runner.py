@@ -62,7 +62,7 @@ import threading
 import time
 import traceback
 from collections import Counter
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import CancelledError, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
 from pathlib import Path
@@ -450,9 +450,10 @@ def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[
         bar.update(1)
 
     local = scheduler is None and (workers == 1 or len(todo) <= 1)
+    stopped = None
     with bar, _stop_signals(defer=scheduler is None and not local):
         if scheduler is not None:
-            _run_dask(task, groups, scheduler, collect)
+            stopped = _run_dask(task, groups, scheduler, collect)
         elif local:
             if todo:
                 _warm_up(task)
@@ -462,7 +463,7 @@ def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[
             _run_pool(task, groups, workers, mp_context, collect)
     ordered = [results[i] for i in todo_all]
     return RunSummary.from_outcomes(ordered, wall_s=time.perf_counter() - t0, workers=workers,
-                                    shard=shard, scheduler=scheduler)
+                                    shard=shard, scheduler=scheduler, stopped=stopped)
 
 
 #: Most ids a local pool sends to one worker at once (a longer group of ``task.order`` is
@@ -761,27 +762,143 @@ def _run_warm_group(task: Task, ids: list[str]) -> list[Outcome]:
     return _run_group(task, ids)
 
 
+#: Seconds between two looks of a Dask run at its futures and its cluster.
+_DASK_POLL_S = 0.5
+#: Seconds a Dask cluster may stay without a worker before the run stops (a cluster that
+#: replaces a lost worker within it goes on).
+DASK_NO_WORKER_S = 10.0
+
+
 def _run_dask(task: Task, groups: list[list[str]], scheduler: str,
-              collect: Callable[[Outcome], None]) -> None:
+              collect: Callable[[Outcome], None]) -> str | None:
+    """Run ``groups`` on the Dask cluster at ``scheduler``, one task per group.
+
+    A lost scheduler, or a cluster left without workers for :data:`DASK_NO_WORKER_S`, stops
+    the run: what finished is collected, every id not run fails with the returned reason (one
+    line naming the scheduler, or the lost worker) and a rerun resumes, on the cluster or
+    locally. A group whose Dask task failed (its worker died, a lost input) fails its ids.
+    """
     try:
-        from dask.distributed import Client, as_completed
+        from dask.distributed import Client
+        from dask.distributed import wait as dask_wait
     except ImportError as exc:  # pragma: no cover - dask is an optional extra
         raise HoprepError("--scheduler needs dask[distributed] (pip install 'hoprep[distributed]')") from exc
-    with Client(scheduler) as client:
+    try:
+        client = Client(scheduler)
+    except (OSError, TimeoutError) as exc:
+        raise HoprepError(f"cannot connect to the Dask scheduler {scheduler}: {exc}") from None
+    left: dict[Any, list[str]] = dict(enumerate(groups))  # not collected yet: by future once sent
+    stopped = None
+    watch = _ClusterWatch(client, scheduler)
+    try:
         if not groups:
-            return
+            return None
         # Ship the task once to every worker instead of once per id; a group runs in one worker.
-        task_f = client.scatter(task, broadcast=True, hash=False)
+        try:
+            task_f = client.scatter(task, broadcast=True, hash=False)
+        except TimeoutError as exc:
+            raise _NoWorker(f"the Dask cluster {scheduler} has no worker ({exc})") from None
         futures = client.map(_run_warm_group, [task_f] * len(groups), groups, pure=False)
-        for fut in as_completed(futures):
-            for out in fut.result():
-                collect(out)
-            fut.release()
+        left = dict(zip(futures, groups))
+        while left and stopped is None:
+            with contextlib.suppress(TimeoutError, CancelledError):
+                dask_wait(list(left), timeout=_DASK_POLL_S, return_when="FIRST_COMPLETED")
+            stopped = watch.problem()  # before the results: a lost scheduler cancels every future
+            if stopped is not None:
+                break
+            for fut in [f for f in left if f.done()]:
+                try:
+                    outcomes = fut.result()
+                except CancelledError as exc:  # its worker and the task's data were lost
+                    stopped = watch.problem() or watch.cancelled(exc)
+                    break
+                except Exception as exc:  # noqa: BLE001 - the group's ids fail, the run goes on
+                    error = f"Dask task failed: {type(exc).__name__}: {exc}"
+                    outcomes = [Outcome(i, status="failed", error=error) for i in left[fut]]
+                del left[fut]
+                for out in outcomes:
+                    collect(out)
+                fut.release()
+    except _NoWorker as exc:
+        stopped = str(exc)
+    except (OSError, TimeoutError, CancelledError) as exc:  # the connection to the scheduler broke
+        stopped = watch.problem() or f"lost the Dask scheduler {scheduler} ({type(exc).__name__}: {exc})"
+    finally:
+        with contextlib.suppress(Exception), _quiet("distributed"):  # no traceback of its reconnect
+            client.close(timeout=2)
+    if stopped is not None:
+        log.info("%s: stopping; %d ids not run (a rerun resumes)", stopped, sum(map(len, left.values())))
+        for ids in left.values():
+            for i in ids:
+                collect(Outcome(i, status="failed", error=stopped))
+    return stopped
+
+
+class _NoWorker(Exception):
+    """A Dask cluster without a worker to take the task (its message says which)."""
+
+
+class _ClusterWatch:
+    """What stops a Dask run: its client no longer connected to the scheduler, or a cluster
+    without workers for :data:`DASK_NO_WORKER_S` (naming the workers it lost)."""
+
+    def __init__(self, client, scheduler: str):
+        self.client, self.scheduler = client, scheduler
+        self.seen: set[str] = set()
+        self.empty_since: float | None = None
+
+    def problem(self) -> str | None:
+        if self.client.status not in ("running", "newly-created"):
+            return f"lost the Dask scheduler {self.scheduler}"
+        workers = set(self.client.scheduler_info().get("workers", {}))
+        lost = self.seen - workers
+        self.seen |= workers
+        if workers:
+            self.empty_since = None
+            return None
+        now = time.monotonic()
+        self.empty_since = self.empty_since or now
+        if now - self.empty_since < DASK_NO_WORKER_S:
+            return None
+        return (f"the Dask cluster {self.scheduler} has had no worker for {DASK_NO_WORKER_S:g} s "
+                f"(lost: {self._lost()})")
+
+    def cancelled(self, exc: BaseException) -> str:
+        """The reason of a stop on a task the cluster cancelled (``exc``)."""
+        workers = set(self.client.scheduler_info().get("workers", {}))
+        self.seen |= workers
+        return (f"the Dask cluster {self.scheduler} lost worker {self._lost(workers)} and with it "
+                f"the run's tasks ({type(exc).__name__})")
+
+    def _lost(self, workers: set[str] | None = None) -> str:
+        workers = set(self.client.scheduler_info().get("workers", {})) if workers is None else workers
+        return ", ".join(sorted(self.seen - workers)) or "unknown"
+
+
+@contextlib.contextmanager
+def _quiet(name: str) -> Iterator[None]:
+    """Silence logger ``name`` and every logger under it for the ``with`` body (a child with a
+    level of its own would otherwise still print)."""
+    loggers = [logging.getLogger(n) for n in [name, *logging.root.manager.loggerDict]
+               if n == name or n.startswith(name + ".")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL + 1)
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
 
 
 @dataclasses.dataclass
 class RunSummary:
-    """Counts, rejections, failures and timings of one run (``to_json`` gives the summary file)."""
+    """Counts, rejections, failures and timings of one run (``to_json`` gives the summary file).
+
+    ``stopped``: why a Dask run stopped before its end (its scheduler or its workers lost);
+    the ids it did not run failed with that reason, and the summary file has it as
+    ``"stopped"`` (no such key after a complete run).
+    """
 
     outcomes: list[Outcome]
     counts: dict[str, int]
@@ -791,6 +908,7 @@ class RunSummary:
     workers: int
     shard: tuple[int, int] | None
     scheduler: str | None
+    stopped: str | None = None
 
     @classmethod
     def from_outcomes(cls, outcomes: list[Outcome], **kw: Any) -> "RunSummary":
@@ -807,7 +925,9 @@ class RunSummary:
         return [o for o in self.outcomes if o.status == status]
 
     def to_json(self) -> dict[str, Any]:
+        stopped = {} if self.stopped is None else {"stopped": self.stopped}
         return {
+            **stopped,
             "counts": self.counts,
             "rejections": self.rejections,
             "rejected": {o.id: o.reason for o in self.by_status("rejected")},

@@ -414,3 +414,79 @@ def test_ctrl_c_stops_the_pool_at_once_and_keeps_the_markers_of_finished_ids(tmp
     marked = {p.stem for p in (out / "state").glob("*.json")}
     assert 4 <= len(written) < 50                          # the rest was cancelled
     assert written <= marked, sorted(written - marked)     # what finished is recorded
+
+
+# -- a Dask cluster that loses its scheduler or its worker ---------------------------------
+class SlowTask(FileTask):
+    """FileTask at 0.2 s an id."""
+
+    def __call__(self, id):
+        import time
+        time.sleep(0.2)
+        return super().__call__(id)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def _cluster():
+    """A real scheduler and one worker (no nanny: killing it kills the worker), each its own
+    process on 127.0.0.1; yields (address, scheduler process, worker process)."""
+    import subprocess
+    import sys
+
+    distributed = pytest.importorskip("dask.distributed")
+    address = f"tcp://127.0.0.1:{_free_port()}"
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    sched = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host",
+                              "127.0.0.1", "--port", address.rsplit(":", 1)[1], "--no-dashboard"], **quiet)
+    env = {**__import__("os").environ, "PYTHONPATH": f"{Path(__file__).parents[1]}:{Path(__file__).parent}"}
+    worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address,
+                               "--nthreads", "1", "--no-nanny", "--no-dashboard"], env=env, **quiet)
+    try:
+        with distributed.Client(address, timeout=60) as client:
+            client.wait_for_workers(1, timeout=60)
+        yield address, sched, worker
+    finally:
+        for p in (worker, sched):
+            p.kill()
+            p.wait()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("lost", ["scheduler", "worker"])
+def test_dask_run_that_loses_its_cluster_stops_records_and_resumes_locally(lost, tmp_path):
+    """Killed scheduler, or killed only worker: the run stops within seconds (not a 30 s
+    reconnect), returns a summary of what finished, every id not run failed with one reason
+    naming the scheduler or the worker; a local rerun completes and skips what finished."""
+    import threading
+    import time
+
+    ids = [f"{i:03d}" for i in range(60)]
+    out = tmp_path / "out"
+    with _cluster() as (address, sched, worker):
+        def kill_when_started():
+            while len(list((out / "state").glob("*.json"))) < 3:
+                time.sleep(0.05)
+            (sched if lost == "scheduler" else worker).kill()
+
+        threading.Thread(target=kill_when_started, daemon=True).start()
+        t0 = time.monotonic()
+        summ = run_tasks(SlowTask(out), ids, scheduler=address, state_dir=out / "state", progress=False)
+        elapsed = time.monotonic() - t0
+    assert elapsed < 15, elapsed
+    assert summ.stopped is not None and summ.to_json()["stopped"] == summ.stopped
+    assert (address if lost == "scheduler" else "lost worker tcp://127.0.0.1:") in summ.stopped
+    done = [o for o in summ.outcomes if o.status != "failed"]
+    not_run = [o for o in summ.by_status("failed") if o.error == summ.stopped]
+    assert len(done) >= 3 and len(not_run) >= 20
+    assert all(o.error == summ.stopped or o.id.endswith("7") for o in summ.by_status("failed"))
+    again = run_tasks(FileTask(out), ids, state_dir=out / "state", progress=False)  # locally
+    assert again.counts["skipped"] == len(done) and again.stopped is None
+    assert again.counts == run_tasks(FileTask(tmp_path / "ref"), ids, progress=False).counts | {"skipped": len(done)}

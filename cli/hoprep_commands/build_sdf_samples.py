@@ -87,7 +87,12 @@ def run(args: argparse.Namespace) -> int:
     print(f"{c['ok']} pairs written, {c['rejected']} rejected, {c['failed']} failed"
           + (f", {len(refused)} refused" if refused else "")
           + f" ({c['skipped']} already done); summary: {record}")
-    for line in (rejection_lines(summary) + failure_lines(summary["failures"], record)
+    stopped, failures = summary.get("stopped"), summary["failures"]
+    not_run = {sid for sid, err in failures.items() if stopped and err == stopped}
+    failures = {sid: err for sid, err in failures.items() if sid not in not_run}
+    stop_line = [f"  {len(not_run)} pairs not run: {printable(stopped)}; the same command (or "
+                 f"without --scheduler: locally) resumes"] if stopped else []
+    for line in (rejection_lines(summary) + stop_line + failure_lines(failures, record)
                  + failure_lines(refused, record, "refused")):
         print(line)
     lmdb_error = summary["outputs"].get("lmdb_error")
