@@ -380,14 +380,25 @@ class _Run:
         return terms
 
     def train_epoch(self, loader, epoch: int, failures: dict, progress: bool = True) -> None:
-        """One pass over ``loader``; rank 0 appends one log line per step."""
+        """One pass over ``loader``; rank 0 appends one log line per step.
+
+        Under ``torchrun`` every process takes the same steps (each step's gradients are
+        averaged across them): a step that one process has no readable pair for is skipped by
+        all of them, and at the end every process's unreadable pairs are in ``failures``.
+        """
         self.net.train()
         log = open(self.log_path, "a") if self.dist.main else None
+        world = self.dist.world
         try:
             for batch, bad in tqdm(loader, desc=f"gsdf epoch {epoch + 1}/{self.cfg.epochs}", leave=False,
                                    disable=not progress):
                 failures.update(bad)
-                if batch is None:
+                if world > 1:  # 1 where this process has a batch; the minimum over all of them
+                    have = torch.tensor([float(batch is not None)], device=self.device)
+                    torch.distributed.all_reduce(have, op=torch.distributed.ReduceOp.MIN)
+                    if have.item() == 0:
+                        continue
+                elif batch is None:
                     continue
                 terms = self.train_step(to_device(batch, self.device), epoch)
                 if log is not None:
@@ -398,6 +409,11 @@ class _Run:
         finally:
             if log is not None:
                 log.close()
+        if world > 1:  # rank 0 writes failures.json: it gets every process's
+            every: list = [None] * world
+            torch.distributed.all_gather_object(every, failures)
+            for other in every:
+                failures.update(other)
         self.sched.step()
         self.epoch = epoch + 1
 

@@ -415,3 +415,50 @@ def test_two_processes_step_like_one_with_the_whole_batch(data_dir, mano_root, t
     assert not torch.equal(a["shape_backbone.stages.0.0.0.weight"], init["shape_backbone.stages.0.0.0.weight"])
     assert not torch.equal(a["shape_backbone.stages.0.0.1.running_mean"],
                            init["shape_backbone.stages.0.0.1.running_mean"])
+
+
+def _ddp_pose_worker(rank, world, port, data_dir, mano_root, out):
+    import os
+
+    from hogsdf.train import train
+
+    torch.set_num_threads(1)
+    os.environ.update(RANK=str(rank), WORLD_SIZE=str(world), LOCAL_RANK=str(rank),
+                      MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    try:
+        train(data_dir, _cfg(num_classes=0, epochs=1, batch_size=1), out, stage="pose",
+              mano_root=mano_root, progress=False)
+    finally:
+        torch.distributed.destroy_process_group()
+
+
+def test_two_processes_agree_on_the_steps_when_a_pair_cannot_be_read(data_dir, mano_root, tmp_path):
+    """One image missing: the process dealt it has one batch fewer; every process still takes
+    the same steps (no wait in a collective forever), and failures.json names the pair."""
+    import shutil
+    import socket
+    import time
+
+    import torch.multiprocessing as mp
+
+    data = tmp_path / "data"
+    shutil.copytree(data_dir, data)
+    (data / "rgb" / f"{IDS[1]}.png").unlink()
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    ctx = mp.start_processes(_ddp_pose_worker, args=(2, port, data, mano_root, tmp_path / "run"),
+                             nprocs=2, join=False, start_method="spawn")
+    deadline = time.monotonic() + 120
+    try:
+        while not ctx.join(timeout=1):
+            assert time.monotonic() < deadline, "the two processes did not finish: a collective hangs"
+    finally:
+        for p in ctx.processes:
+            if p.is_alive():
+                p.kill()
+    failures = json.loads((tmp_path / "run" / "failures.json").read_text())
+    assert list(failures) == [IDS[1]] and "rgb" in failures[IDS[1]]
+    steps = [json.loads(ln)["step"] for ln in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert steps == list(range(1, len(steps) + 1)) and 1 <= len(steps) <= 2
+    assert (tmp_path / "run" / "model.pt").is_file()
