@@ -461,6 +461,7 @@ def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[
                 collect(_run_one(task, i))
         else:
             _run_pool(task, groups, workers, mp_context, collect)
+            _check_stop()  # a signal during the last outcomes is not lost
     ordered = [results[i] for i in todo_all]
     return RunSummary.from_outcomes(ordered, wall_s=time.perf_counter() - t0, workers=workers,
                                     shard=shard, scheduler=scheduler, stopped=stopped)
@@ -706,22 +707,16 @@ def _pool_pass(task: Task, it: Iterator[list[str]], workers: int, mp_context: st
             if not done:
                 continue
             take(sink.receive(0))  # a finished group's outcomes were sent before it returned
-            broken = False
-            for fut in done:
-                exc = fut.exception()
-                broken |= isinstance(exc, BrokenProcessPool)
-                error = (f"worker process died: {exc}" if isinstance(exc, BrokenProcessPool)
-                         else f"{type(exc).__name__}: {exc}" if exc is not None
-                         else "the worker reported no outcome")
-                for i in sorted(pending.pop(fut)):
-                    owner.pop(i, None)
-                    collect(Outcome(i, status="failed", error=error))
+            broken = any(_group_error(f).startswith("worker process died") for f in done)
             if broken:  # the pool ends its other workers: what they finished still counts
                 _end_workers(pool)
                 take(sink.receive(0))
-                for fut, ids in pending.items():
-                    for i in sorted(ids):
-                        collect(Outcome(i, status="failed", error="worker process died (pool broken)"))
+            for fut in list(pending) if broken else done:
+                error = _group_error(fut) if fut in done else "worker process died (pool broken)"
+                for i in sorted(pending.pop(fut)):
+                    owner.pop(i, None)
+                    collect(Outcome(i, status="failed", error=error))
+            if broken:
                 return True
     except BaseException as exc:
         _end_workers(pool)
@@ -732,6 +727,16 @@ def _pool_pass(task: Task, it: Iterator[list[str]], workers: int, mp_context: st
         pool.shutdown(wait=True, cancel_futures=True)
         sink.close()
     return False
+
+
+def _group_error(fut) -> str:
+    """Why the ids of a finished group that reported no outcome failed."""
+    if fut.cancelled() or not fut.done():
+        return "worker process died (pool broken)"
+    exc = fut.exception()
+    if isinstance(exc, BrokenProcessPool):  # the worker died (killed, out of memory, crash)
+        return f"worker process died: {exc}"
+    return f"{type(exc).__name__}: {exc}" if exc is not None else "the worker reported no outcome"
 
 
 def _end_workers(pool: ProcessPoolExecutor, grace_s: float = 2.0) -> None:

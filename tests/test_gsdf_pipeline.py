@@ -432,6 +432,7 @@ def _ddp_pose_worker(rank, world, port, data_dir, mano_root, out):
         torch.distributed.destroy_process_group()
 
 
+@pytest.mark.slow
 def test_two_processes_agree_on_the_steps_when_a_pair_cannot_be_read(data_dir, mano_root, tmp_path):
     """One image missing: the process dealt it has one batch fewer; every process still takes
     the same steps (no wait in a collective forever), and failures.json names the pair."""
