@@ -538,15 +538,15 @@ def _run_pool(task: Task, groups: list[list[str]], workers: int, mp_context: str
 _INSTALLED: list = []  # the task of this worker process and its outcome pipe (the initializer's)
 
 
-def _install_task(task: Task, slots, workers: int, cores: Sequence[int], sink: "_OutcomePipe",
-                  parent: int) -> None:
+def _install_task(guard: "_ParentGuard", task: Task, slots, workers: int, cores: Sequence[int],
+                  sink: "_OutcomePipe") -> None:
     """The pool's initializer: SIGINT ignored (the parent decides), the worker bound to end with
-    ``parent``; keep the task and the pipe its outcomes go back by; confine the worker to its
-    cores (its index taken from the shared counter ``slots``; no cores: a platform without CPU
-    affinity), then the task's warm-up (on those cores)."""
+    its parent (``guard``); keep the task and the pipe its outcomes go back by; confine the
+    worker to its cores (its index taken from the shared counter ``slots``; no cores: a
+    platform without CPU affinity), then the task's warm-up (on those cores)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _unblock_sigint()  # blocked since the worker was started (:func:`_sigint_blocked`)
-    _end_with_parent(parent)
+    _end_with_parent(guard.parent)
     _INSTALLED[:] = [task, sink]
     if cores:
         with slots.get_lock():
@@ -583,13 +583,36 @@ def _unblock_sigint() -> None:
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
+class _ParentGuard:
+    """The first of a pool's initializer arguments: a spawned worker unpickles it before the
+    task (whose imports take seconds), and unpickling it binds the worker to end with
+    ``parent`` (:func:`_end_with_parent`), so a parent killed meanwhile ends it too."""
+
+    def __init__(self, parent: int):
+        self.parent = parent
+
+    def __reduce__(self):
+        return _guarded, (self.parent,)
+
+
+def _guarded(parent: int) -> _ParentGuard:
+    _end_with_parent(parent)
+    return _ParentGuard(parent)
+
+
+_BOUND: list[int] = []  # the parents this process is bound to
+
+
 def _end_with_parent(parent: int) -> None:
     """End this worker when process ``parent`` ends, however it ends (SIGKILL included).
 
     Linux: ``prctl(PR_SET_PDEATHSIG, SIGTERM)``; elsewhere a daemon thread that checks every
     second that the parent is still this process's parent. Either way a parent that already
-    ended before this call ends the worker now.
+    ended before this call ends the worker now. A second call changes nothing.
     """
+    if parent in _BOUND:  # a worker forked by a worker is bound to its own parent
+        return
+    _BOUND.append(parent)
     if sys.platform.startswith("linux"):
         with contextlib.suppress(OSError, AttributeError):
             import ctypes
@@ -691,7 +714,8 @@ def _pool_pass(task: Task, it: Iterator[list[str]], workers: int, mp_context: st
                 collect(out)
 
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_install_task,
-                               initargs=(task, context.Value("i", 0), workers, cores, sink, os.getpid()))
+                               initargs=(_ParentGuard(os.getpid()), task, context.Value("i", 0), workers,
+                                         cores, sink))
     try:
         while True:
             while len(pending) < window and (nxt := next(it, None)) is not None:
