@@ -40,6 +40,13 @@ run gives the count).
 
 Results are collected by id and reported in sorted-id order, so they do not depend on the
 number of workers or on completion order.
+
+Signals: SIGINT (Ctrl-C) and SIGTERM stop a run promptly (:class:`Interrupted`): the work not
+started is cancelled, the outcome of every id that finished is collected (its marker
+written: a worker reports each id as it finishes, not its group at the end) and the worker
+processes are ended. Workers ignore SIGINT (the terminal sends it to all of them; the parent
+decides) and end with their parent even when it is killed outright (Linux: the parent-death
+signal; elsewhere a thread that watches the parent).
 """
 
 from __future__ import annotations
@@ -49,10 +56,16 @@ import dataclasses
 import json
 import logging
 import os
+import pickle
+import select
+import signal
+import struct
+import sys
+import threading
 import time
 import traceback
 from collections import Counter
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures import CancelledError, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
 from pathlib import Path
@@ -380,6 +393,64 @@ def _size(path: Path | str) -> int | None:
         return None
 
 
+class Interrupted(KeyboardInterrupt):
+    """A run stopped by a signal (SIGINT, SIGTERM): the ids that finished are recorded (their
+    markers written), the others were cancelled and the worker processes ended.
+
+    A ``KeyboardInterrupt``, so that code catching Ctrl-C catches it; ``signum`` is the
+    signal (a command exits ``128 + signum``: 130 for SIGINT, 143 for SIGTERM).
+    """
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+
+
+#: The signal that asked the running pool to stop (set by the handler :func:`_stop_signals`
+#: installs; the pool's loop checks it between two short waits).
+_STOP: list[int] = []
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def _stop_signals(defer: bool) -> Iterator[None]:
+    """While active, SIGINT and SIGTERM stop the run: with ``defer`` the handler only records
+    the signal in :data:`_STOP` (the pool's loop stops at its next check, so the handler never
+    interrupts the loop halfway through starting a worker or collecting an outcome);
+    otherwise it raises :class:`Interrupted` at once (a run in this process).
+
+    Only in the main thread (the only one where Python runs signal handlers); a signal
+    ignored on entry (a background job's SIGINT) stays ignored; the previous handlers are
+    restored on exit.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):  # noqa: ARG001 - the signal module's signature
+        if not defer:
+            raise Interrupted(signum)
+        _STOP[:] = [signum]
+
+    previous = {s: signal.getsignal(s) for s in _STOP_SIGNALS}
+    _STOP.clear()
+    for s, old in previous.items():
+        if old is not signal.SIG_IGN:
+            signal.signal(s, handler)
+    try:
+        yield
+    finally:
+        for s, old in previous.items():
+            signal.signal(s, old if old is not None else signal.SIG_DFL)
+        _STOP.clear()
+
+
+def _check_stop() -> None:
+    """Raise :class:`Interrupted` when a signal asked the run to stop."""
+    if _STOP:
+        raise Interrupted(_STOP[0])
+
+
 def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[int, int] | None = None,
               scheduler: str | None = None, state_dir: str | Path | None = None,
               fingerprint: str = "", progress: bool = True, desc: str = "pairs",
@@ -411,6 +482,12 @@ def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[
     id_source : path or None
         The file the ids came from, named in the failure of an id that cannot name a file
         (such ids fail one by one; the others run).
+
+    Raises
+    ------
+    Interrupted
+        SIGINT or SIGTERM arrived (module docstring): the outcomes of the ids that finished
+        were collected (markers written), the rest cancelled; no summary is returned.
     """
     if workers < 1:
         raise HoprepError(f"workers must be >= 1, got {workers}")
@@ -440,19 +517,22 @@ def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[
         results[out.id] = out
         bar.update(1)
 
-    with bar:
+    local = scheduler is None and (workers == 1 or len(todo) <= 1)
+    stopped = None
+    with bar, _stop_signals(defer=scheduler is None and not local):
         if scheduler is not None:
-            _run_dask(task, groups, scheduler, collect)
-        elif workers == 1 or len(todo) <= 1:
+            stopped = _run_dask(task, groups, scheduler, collect)
+        elif local:
             if todo:
                 _warm_up(task)
             for i in (i for g in groups for i in g):
                 collect(_run_one(task, i))
         else:
             _run_pool(task, groups, workers, mp_context, collect)
+            _check_stop()  # a signal during the last outcomes is not lost
     ordered = [results[i] for i in todo_all]
     return RunSummary.from_outcomes(ordered, wall_s=time.perf_counter() - t0, workers=workers,
-                                    shard=shard, scheduler=scheduler)
+                                    shard=shard, scheduler=scheduler, stopped=stopped)
 
 
 #: Most ids a local pool sends to one worker at once (a longer group of ``task.order`` is
@@ -524,45 +604,34 @@ def _run_pool(task: Task, groups: list[list[str]], workers: int, mp_context: str
         _retry_alone(task, lost, mp_context, collect)
 
 
-def _new_pool(task: Task, workers: int, mp_context: str) -> ProcessPoolExecutor:
-    """A pool of ``workers`` processes, each given ``task`` once, at its start."""
-    context = get_context(mp_context)
-    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-    return ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_install_task,
-                               initargs=(task, context.Value("i", 0), workers, cores))
-
-
 def _retry_alone(task: Task, ids: list[str], mp_context: str,
                  collect: Callable[[Outcome], None]) -> None:
-    """Run ``ids`` (in flight when a worker died) again, one at a time in a fresh one-worker pool.
+    """Run ``ids`` (in flight when a worker died) again, one at a time in a one-worker pool.
 
-    Which id killed the worker cannot be told (every id in flight fails with a broken pool,
+    Which id killed the worker cannot be told (every id in flight is lost with a broken pool,
     the other workers' too), so each gets one more try, alone: an id whose worker dies again
-    is the one that kills it and fails; the ids after it go on in another fresh worker.
+    is the one that kills it and fails; the ids after it go on in a fresh worker.
     """
-    todo = list(ids)
-    while todo:
-        with _new_pool(task, 1, mp_context) as pool:
-            while todo:
-                id = todo.pop(0)
-                try:
-                    outcomes = pool.submit(_run_installed, [id]).result()
-                except BrokenProcessPool as exc:
-                    collect(Outcome(id, status="failed", error="worker process died, twice: "
-                                                                f"also when run alone ({exc})"))
-                    break
-                for out in outcomes:
-                    collect(out)
+    it = iter([[i] for i in ids])
+    while (lost := _pool_pass(task, it, 1, mp_context, collect, window=1)) is not None:
+        for i in lost:
+            collect(Outcome(i, status="failed",
+                            error="worker process died, twice: also when run alone"))
 
 
-_INSTALLED: list = []  # the task of this worker process (set by the pool's initializer)
+_INSTALLED: list = []  # the task of this worker process and its outcome pipe (the initializer's)
 
 
-def _install_task(task: Task, slots, workers: int, cores: Sequence[int]) -> None:
-    """The pool's initializer: keep the task, confine the worker to its cores (its index
-    taken from the shared counter ``slots``; no cores: a platform without CPU affinity), then
-    the task's warm-up (on those cores)."""
-    _INSTALLED[:] = [task]
+def _install_task(guard: "_ParentGuard", task: Task, slots, workers: int, cores: Sequence[int],
+                  sink: "_OutcomePipe") -> None:
+    """The pool's initializer: SIGINT ignored (the parent decides), the worker bound to end with
+    its parent (``guard``); keep the task and the pipe its outcomes go back by; confine the
+    worker to its cores (its index taken from the shared counter ``slots``; no cores: a
+    platform without CPU affinity), then the task's warm-up (on those cores)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _unblock_sigint()  # blocked since the worker was started (:func:`_sigint_blocked`)
+    _end_with_parent(guard.parent)
+    _INSTALLED[:] = [task, sink]
     if cores:
         with slots.get_lock():
             index = slots.value
@@ -571,40 +640,231 @@ def _install_task(task: Task, slots, workers: int, cores: Sequence[int]) -> None
     _warm_up(task)
 
 
-def _run_installed(ids: list[str]) -> list[Outcome]:
-    return _run_group(_INSTALLED[0], ids)
+def _run_installed(ids: list[str]) -> None:
+    """One group in a worker: each outcome goes back to the parent as soon as it is known."""
+    task, sink = _INSTALLED
+    for i in ids:
+        sink.send(_run_one(task, i))
+
+
+@contextlib.contextmanager
+def _sigint_blocked() -> Iterator[None]:
+    """Block SIGINT in this thread while a pool may start a worker: the worker inherits the
+    mask, so a Ctrl-C during its start-up (seconds of imports) does not raise in it; it ignores
+    SIGINT from its initializer on. A SIGINT meanwhile waits and reaches this process after."""
+    if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - Windows
+        yield
+        return
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+def _unblock_sigint() -> None:
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+
+class _ParentGuard:
+    """The first of a pool's initializer arguments: a spawned worker unpickles it before the
+    task (whose imports take seconds), and unpickling it binds the worker to end with
+    ``parent`` (:func:`_end_with_parent`), so a parent killed meanwhile ends it too."""
+
+    def __init__(self, parent: int):
+        self.parent = parent
+
+    def __reduce__(self):
+        return _guarded, (self.parent,)
+
+
+def _guarded(parent: int) -> _ParentGuard:
+    _end_with_parent(parent)
+    return _ParentGuard(parent)
+
+
+_BOUND: list[int] = []  # the parents this process is bound to
+
+
+def _end_with_parent(parent: int) -> None:
+    """End this worker when process ``parent`` ends, however it ends (SIGKILL included).
+
+    Linux: ``prctl(PR_SET_PDEATHSIG, SIGTERM)``; elsewhere a daemon thread that checks every
+    second that the parent is still this process's parent. Either way a parent that already
+    ended before this call ends the worker now. A second call changes nothing.
+    """
+    if parent in _BOUND:  # a worker forked by a worker is bound to its own parent
+        return
+    _BOUND.append(parent)
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            if libc.prctl(1, signal.SIGTERM, 0, 0, 0) == 0:  # PR_SET_PDEATHSIG = 1
+                if os.getppid() != parent:
+                    os._exit(1)
+                return
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="hoprep-parent-watch", daemon=True).start()
+
+
+class _OutcomePipe:
+    """The outcomes of one pool's workers, sent back one by one as each id finishes.
+
+    One pipe for all workers; a writer holds ``lock`` for a whole frame (8-byte length, then
+    the pickled :class:`Outcome`). The parent reads without blocking and keeps only complete
+    frames, so a worker killed halfway through a frame (out of memory, a stopped run) cannot
+    stall it: the incomplete frame is the last in the pipe (the lock) and is dropped.
+    """
+
+    def __init__(self, context):
+        self._reader, self._writer = context.Pipe(duplex=False)
+        self._lock = context.Lock()
+        self._buffer = bytearray()
+        os.set_blocking(self._reader.fileno(), False)
+
+    def __getstate__(self):  # what a worker gets: the writing end
+        return {"_writer": self._writer, "_lock": self._lock}
+
+    def send(self, out: Outcome) -> None:
+        """In a worker: send ``out`` (an outcome that cannot be pickled is sent as a failure)."""
+        try:
+            data = pickle.dumps(out, protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception as exc:  # noqa: BLE001 - e.g. a lambda in info: that id failed
+            data = pickle.dumps(Outcome(out.id, status="failed", timings=out.timings,
+                                        error=f"its outcome cannot be sent back: {type(exc).__name__}: {exc}"))
+        frame = memoryview(struct.pack("!Q", len(data)) + data)
+        fd = self._writer.fileno()
+        with self._lock:
+            while frame:
+                frame = frame[os.write(fd, frame):]
+
+    def receive(self, timeout: float) -> list[Outcome]:
+        """In the parent: the outcomes whose frames are complete, waiting up to ``timeout``
+        seconds for the first bytes."""
+        fd = self._reader.fileno()
+        if timeout > 0:
+            select.select([fd], [], [], timeout)
+        with contextlib.suppress(BlockingIOError):
+            while chunk := os.read(fd, 1 << 20):
+                self._buffer += chunk
+        outs = []
+        while len(self._buffer) >= 8:
+            n = struct.unpack("!Q", self._buffer[:8])[0]
+            if len(self._buffer) < 8 + n:
+                break
+            outs.append(pickle.loads(self._buffer[8:8 + n]))  # our own workers' frames
+            del self._buffer[:8 + n]
+        return outs
+
+    def close(self) -> None:
+        self._reader.close()
+        self._writer.close()
+
+
+#: Seconds the pool's loop waits for an outcome before it checks its futures and signals.
+_POLL_S = 0.1
 
 
 def _pool_pass(task: Task, it: Iterator[list[str]], workers: int, mp_context: str,
-               collect: Callable[[Outcome], None]) -> list[str] | None:
-    """Drain ``it`` (groups of ids) through one pool; None when done, or the ids that were in
-    flight when the pool broke (a worker died: those are not collected, and ids may be left)."""
+               collect: Callable[[Outcome], None], window: int | None = None) -> list[str] | None:
+    """Drain ``it`` (groups of ids) through one pool, at most ``window`` groups pending (default
+    4 per worker); None when done, or, when the pool broke (a worker died), the ids in flight
+    that reported no outcome (not collected; ids may be left in ``it``).
+
+    A stop (:class:`Interrupted`, or any error) cancels what has not started, collects what
+    finished and ends the workers before it propagates.
+    """
     # A bounded window of pending futures keeps memory flat for runs over 100k ids. The
     # task goes to each worker once, at its start: a task holding a whole dataset's index
     # (hoeval's GT annotations) would otherwise be pickled again for every id.
-    window, pending = 4 * workers, {}
-    with _new_pool(task, workers, mp_context) as pool:
+    window = window or 4 * workers
+    pending: dict[Any, set[str]] = {}  # future -> its ids not reported yet
+    owner: dict[str, Any] = {}          # id -> its future
+    context = get_context(mp_context)
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    sink = _OutcomePipe(context)
+
+    def take(outs: list[Outcome]) -> None:
+        for out in outs:
+            fut = owner.pop(out.id, None)
+            if fut is not None:
+                pending[fut].discard(out.id)
+                collect(out)
+
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_install_task,
+                               initargs=(_ParentGuard(os.getpid()), task, context.Value("i", 0), workers,
+                                         cores, sink))
+    try:
         while True:
-            lost: list[str] = []
-            while not lost and len(pending) < window and (nxt := next(it, None)) is not None:
-                try:
-                    pending[pool.submit(_run_installed, nxt)] = nxt
-                except BrokenProcessPool:  # a worker died while the window was being filled
-                    lost += nxt
-            if not pending and not lost:
-                return None
-            done = wait(pending, return_when=FIRST_COMPLETED)[0] if pending else set()
+            while len(pending) < window and (nxt := next(it, None)) is not None:
+                with _sigint_blocked():  # a submit may start a worker
+                    fut = pool.submit(_run_installed, nxt)
+                pending[fut] = set(nxt)
+                owner.update(dict.fromkeys(nxt, fut))
+            if not pending:
+                break
+            take(sink.receive(_POLL_S))
+            _check_stop()
+            done = [f for f in pending if f.done()]
+            if not done:
+                continue
+            take(sink.receive(0))  # a finished group's outcomes were sent before it returned
+            broken = any(_group_error(f).startswith("worker process died") for f in done)
+            if broken:  # the pool ends its other workers: what they finished still counts
+                _end_workers(pool)
+                take(sink.receive(0))
+            if broken:
+                lost = sorted(i for fut in pending for i in pending[fut])
+                pending.clear()
+                return lost
             for fut in done:
-                ids = pending.pop(fut)
-                try:
-                    outcomes = fut.result()
-                except BrokenProcessPool:  # the worker died (killed, out of memory, crash)
-                    lost += ids
-                    continue
-                for out in outcomes:
-                    collect(out)
-            if lost:
-                return lost + [i for ids in pending.values() for i in ids]
+                error = _group_error(fut)
+                for i in sorted(pending.pop(fut)):
+                    owner.pop(i, None)
+                    collect(Outcome(i, status="failed", error=error))
+    except BaseException as exc:
+        _end_workers(pool)
+        if isinstance(exc, KeyboardInterrupt):  # a stop: keep what finished
+            take(sink.receive(0))
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+        sink.close()
+    return None
+
+
+def _group_error(fut) -> str:
+    """Why the ids of a finished group that reported no outcome failed."""
+    if fut.cancelled() or not fut.done():
+        return "worker process died (pool broken)"
+    exc = fut.exception()
+    if isinstance(exc, BrokenProcessPool):  # the worker died (killed, out of memory, crash)
+        return f"worker process died: {exc}"
+    return f"{type(exc).__name__}: {exc}" if exc is not None else "the worker reported no outcome"
+
+
+def _end_workers(pool: ProcessPoolExecutor, grace_s: float = 2.0) -> None:
+    """Cancel the pool's work not started and end its worker processes (SIGTERM, then SIGKILL
+    after ``grace_s``), waiting until they are gone."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())  # gone after a shutdown
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        with contextlib.suppress(Exception):
+            p.terminate()
+    deadline = time.monotonic() + grace_s
+    for p in procs:
+        p.join(max(0.0, deadline - time.monotonic()))
+        if p.is_alive():
+            p.kill()
+            p.join()
 
 
 def _run_group(task: Task, ids: list[str]) -> list[Outcome]:
@@ -619,27 +879,142 @@ def _run_warm_group(task: Task, ids: list[str]) -> list[Outcome]:
     return _run_group(task, ids)
 
 
+#: Seconds between two looks of a Dask run at its futures and its cluster.
+_DASK_POLL_S = 0.5
+#: Seconds a Dask cluster may stay without a worker before the run stops (a cluster that
+#: replaces a lost worker within it goes on).
+DASK_NO_WORKER_S = 10.0
+
+
 def _run_dask(task: Task, groups: list[list[str]], scheduler: str,
-              collect: Callable[[Outcome], None]) -> None:
+              collect: Callable[[Outcome], None]) -> str | None:
+    """Run ``groups`` on the Dask cluster at ``scheduler``, one task per group.
+
+    A lost scheduler, or a cluster left without workers for :data:`DASK_NO_WORKER_S`, stops
+    the run: what finished is collected, every id not run fails with the returned reason (one
+    line naming the scheduler, or the lost worker) and a rerun resumes, on the cluster or
+    locally. A group whose Dask task failed (its worker died, a lost input) fails its ids.
+    """
     try:
-        from dask.distributed import Client, as_completed
+        from dask.distributed import Client
+        from dask.distributed import wait as dask_wait
     except ImportError as exc:  # pragma: no cover - dask is an optional extra
         raise HoprepError("--scheduler needs dask[distributed] (pip install 'hoprep[distributed]')") from exc
-    with Client(scheduler) as client:
+    try:
+        client = Client(scheduler)
+    except (OSError, TimeoutError) as exc:
+        raise HoprepError(f"cannot connect to the Dask scheduler {scheduler}: {exc}") from None
+    left: dict[Any, list[str]] = dict(enumerate(groups))  # not collected yet: by future once sent
+    stopped = None
+    watch = _ClusterWatch(client, scheduler)
+    try:
         if not groups:
-            return
+            return None
         # Ship the task once to every worker instead of once per id; a group runs in one worker.
-        task_f = client.scatter(task, broadcast=True, hash=False)
+        try:
+            task_f = client.scatter(task, broadcast=True, hash=False)
+        except TimeoutError as exc:
+            raise _NoWorker(f"the Dask cluster {scheduler} has no worker ({exc})") from None
         futures = client.map(_run_warm_group, [task_f] * len(groups), groups, pure=False)
-        for fut in as_completed(futures):
-            for out in fut.result():
-                collect(out)
-            fut.release()
+        left = dict(zip(futures, groups))
+        while left and stopped is None:
+            with contextlib.suppress(TimeoutError, CancelledError):
+                dask_wait(list(left), timeout=_DASK_POLL_S, return_when="FIRST_COMPLETED")
+            stopped = watch.problem()  # before the results: a lost scheduler cancels every future
+            if stopped is not None:
+                break
+            for fut in [f for f in left if f.done()]:
+                try:
+                    outcomes = fut.result()
+                except CancelledError as exc:  # its worker and the task's data were lost
+                    stopped = watch.problem() or watch.cancelled(exc)
+                    break
+                except Exception as exc:  # noqa: BLE001 - the group's ids fail, the run goes on
+                    error = f"Dask task failed: {type(exc).__name__}: {exc}"
+                    outcomes = [Outcome(i, status="failed", error=error) for i in left[fut]]
+                del left[fut]
+                for out in outcomes:
+                    collect(out)
+                fut.release()
+    except _NoWorker as exc:
+        stopped = str(exc)
+    except (OSError, TimeoutError, CancelledError) as exc:  # the connection to the scheduler broke
+        stopped = watch.problem() or f"lost the Dask scheduler {scheduler} ({type(exc).__name__}: {exc})"
+    finally:
+        with contextlib.suppress(Exception), _quiet("distributed"):  # no traceback of its reconnect
+            client.close(timeout=2)
+    if stopped is not None:
+        log.info("%s: stopping; %d ids not run (a rerun resumes)", stopped, sum(map(len, left.values())))
+        for ids in left.values():
+            for i in ids:
+                collect(Outcome(i, status="failed", error=stopped))
+    return stopped
+
+
+class _NoWorker(Exception):
+    """A Dask cluster without a worker to take the task (its message says which)."""
+
+
+class _ClusterWatch:
+    """What stops a Dask run: its client no longer connected to the scheduler, or a cluster
+    without workers for :data:`DASK_NO_WORKER_S` (naming the workers it lost)."""
+
+    def __init__(self, client, scheduler: str):
+        self.client, self.scheduler = client, scheduler
+        self.seen: set[str] = set()
+        self.empty_since: float | None = None
+
+    def problem(self) -> str | None:
+        if self.client.status not in ("running", "newly-created"):
+            return f"lost the Dask scheduler {self.scheduler}"
+        workers = set(self.client.scheduler_info().get("workers", {}))
+        self.seen |= workers
+        if workers:
+            self.empty_since = None
+            return None
+        now = time.monotonic()
+        self.empty_since = self.empty_since or now
+        if now - self.empty_since < DASK_NO_WORKER_S:
+            return None
+        return (f"the Dask cluster {self.scheduler} has had no worker for {DASK_NO_WORKER_S:g} s "
+                f"(lost: {self._lost()})")
+
+    def cancelled(self, exc: BaseException) -> str:
+        """The reason of a stop on a task the cluster cancelled (``exc``)."""
+        workers = set(self.client.scheduler_info().get("workers", {}))
+        self.seen |= workers
+        return (f"the Dask cluster {self.scheduler} lost worker {self._lost(workers)} and with it "
+                f"the run's tasks ({type(exc).__name__})")
+
+    def _lost(self, workers: set[str] | None = None) -> str:
+        workers = set(self.client.scheduler_info().get("workers", {})) if workers is None else workers
+        return ", ".join(sorted(self.seen - workers)) or "unknown"
+
+
+@contextlib.contextmanager
+def _quiet(name: str) -> Iterator[None]:
+    """Silence logger ``name`` and every logger under it for the ``with`` body (a child with a
+    level of its own would otherwise still print)."""
+    loggers = [logging.getLogger(n) for n in [name, *logging.root.manager.loggerDict]
+               if n == name or n.startswith(name + ".")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL + 1)
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
 
 
 @dataclasses.dataclass
 class RunSummary:
-    """Counts, rejections, failures and timings of one run (``to_json`` gives the summary file)."""
+    """Counts, rejections, failures and timings of one run (``to_json`` gives the summary file).
+
+    ``stopped``: why a Dask run stopped before its end (its scheduler or its workers lost);
+    the ids it did not run failed with that reason, and the summary file has it as
+    ``"stopped"`` (no such key after a complete run).
+    """
 
     outcomes: list[Outcome]
     counts: dict[str, int]
@@ -649,6 +1024,7 @@ class RunSummary:
     workers: int
     shard: tuple[int, int] | None
     scheduler: str | None
+    stopped: str | None = None
 
     @classmethod
     def from_outcomes(cls, outcomes: list[Outcome], **kw: Any) -> "RunSummary":
@@ -665,7 +1041,9 @@ class RunSummary:
         return [o for o in self.outcomes if o.status == status]
 
     def to_json(self) -> dict[str, Any]:
+        stopped = {} if self.stopped is None else {"stopped": self.stopped}
         return {
+            **stopped,
             "counts": self.counts,
             "rejections": self.rejections,
             "rejected": {o.id: o.reason for o in self.by_status("rejected")},

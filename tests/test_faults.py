@@ -1347,3 +1347,207 @@ def test_unreadable_prediction_record_stops_the_score_naming_it(perfect_pred, gt
     with pytest.raises(InputError, match="prediction.json: not readable JSON"):
         score(pred, gt_dir, tmp_path / "eval", conventions=CONV, metrics=METRICS, progress=False)
     assert not (tmp_path / "eval" / "summary.json").exists()
+
+
+# -- signals, workers and arguments ------------------------------------------
+def _proc_stat(pid: int) -> tuple[str, int] | None:
+    """(state, parent pid) of process ``pid`` from /proc, or None when it is gone."""
+    try:
+        fields = (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return fields[0], int(fields[1])
+
+
+def _children(pid: int) -> set[int]:
+    return {int(d.name) for d in Path("/proc").iterdir()
+            if d.name.isdigit() and (_proc_stat(int(d.name)) or ("", 0))[1] == pid}
+
+
+def _running(pids) -> set[int]:
+    """The processes of ``pids`` still running (a zombie, never reaped in a container whose
+    first process does not reap, has ended)."""
+    return {p for p in pids if (st := _proc_stat(p)) is not None and st[0] != "Z"}
+
+
+def _read(path: Path) -> bytes:
+    try:
+        return path.read_bytes()
+    except OSError:
+        return b""
+
+
+def _workers_started(proc: subprocess.Popen, n: int, loaded: bytes = b"",
+                     timeout: float = 60.0) -> set[int]:
+    """Wait until ``proc`` has ``n`` pool workers (children running multiprocessing's spawn
+    entry point) that each mapped a library whose path holds ``loaded`` (their start-up
+    imports under way); all its children then (the workers and the resource tracker)."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, "the run ended before its workers started"
+        kids = _children(proc.pid)
+        spawned = [k for k in kids if b"spawn_main" in _read(Path("/proc") / str(k) / "cmdline")
+                   and loaded in _read(Path("/proc") / str(k) / "maps")]
+        if len(spawned) >= n:
+            return kids
+        time.sleep(0.01)
+    raise AssertionError("the workers did not start")
+
+
+@contextlib.contextmanager
+def _cli_run(args: list[str]):
+    """A real `python -m cli.hoprep_main ARGS` in its own session (a process group, as a shell
+    job); on the way out every process left of it is killed, the test's orphans included."""
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    proc = subprocess.Popen([sys.executable, "-m", "cli.hoprep_main", *args], env=env,
+                            start_new_session=True, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    seen: set[int] = set()
+    try:
+        yield proc, seen
+    finally:
+        for pid in _running(seen | {proc.pid}):
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, 9)
+        proc.communicate()
+
+
+def _build_args(fault_root, mano_root, out, workers: int = 2) -> list[str]:
+    return ["build-sdf-samples", "obman", str(fault_root), "--out", str(out), "--split", "train",
+            "--num-samples", str(N), "--no-check", "--no-progress", "--mano-root", str(mano_root),
+            "--workers", str(workers)]
+
+
+def _gone_within(pids: set[int], seconds: float) -> set[int]:
+    """The processes of ``pids`` still running after ``seconds``."""
+    import time
+
+    deadline = time.monotonic() + seconds
+    while _running(pids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return _running(pids)
+
+
+@pytest.mark.parametrize("signum", [15, 9], ids=["SIGTERM", "SIGKILL"])
+def test_s12_workers_end_with_their_parent(signum, fault_root, mano_root, tmp_path):
+    """SIGTERM to the parent of a `build-sdf-samples --workers 2` run ends its workers and the
+    resource tracker, and the run exits 143 with one line; SIGKILL (no handler can run) ends
+    them too (the parent-death signal of each worker)."""
+    with _cli_run(_build_args(fault_root, mano_root, tmp_path / "out")) as (proc, seen):
+        seen |= _workers_started(proc, 2)
+        os.kill(proc.pid, signum)
+        proc.wait(timeout=30)
+        assert _gone_within(seen, 5.0) == set()
+        err = proc.stderr.read()
+    if signum == 15:
+        assert proc.returncode == 143 and err == "hoprep: terminated\n", err
+
+
+def test_s15_ctrl_c_during_worker_start_up_is_one_line(fault_root, mano_root, tmp_path):
+    """Ctrl-C (SIGINT to the whole process group) while the workers import: one line, exit
+    130, within a few seconds, every worker gone."""
+    import time
+
+    with _cli_run(_build_args(fault_root, mano_root, tmp_path / "out")) as (proc, seen):
+        seen |= _workers_started(proc, 2, loaded=b"numpy")
+        os.killpg(proc.pid, 2)
+        t0 = time.monotonic()
+        proc.wait(timeout=30)
+        elapsed = time.monotonic() - t0
+        assert _gone_within(seen, 5.0) == set()
+        out, err = proc.stdout.read(), proc.stderr.read()
+    assert (proc.returncode, err, out) == (130, "hoprep: interrupted\n", "")
+    assert elapsed < 5.0
+
+
+_BAD_OPTIONS = [
+    ("hoprep", ["build-sdf-samples", "obman", "ROOT", "--out", "OUT"], "--workers", "0"),
+    ("hoprep", ["build-sdf-samples", "obman", "ROOT", "--out", "OUT"], "--num-samples", "0"),
+    ("hoprep", ["build-sdf-samples", "obman", "ROOT", "--out", "OUT"], "--num-samples", "1"),
+    ("hoprep", ["build-sdf-samples", "obman", "ROOT", "--out", "OUT"], "--num-samples", "-5"),
+    ("hoprep", ["build-sdf-samples", "obman", "ROOT", "--out", "OUT"], "--num-samples", "2"),
+    ("hoprep", ["build-sdf-samples", "obman", "ROOT", "--out", "OUT"], "--check-views", "0"),
+    ("hoprep", ["build-sdf-samples", "obman", "ROOT", "--out", "OUT"], "--check-resolution", "0"),
+    ("hoprep", ["build-sdf-samples", "dexycb", "ROOT", "--out", "OUT"], "--frame-step", "0"),
+    ("hoprep", ["export-gt", "dexycb", "ROOT", "--out", "OUT"], "--frame-step", "-1"),
+    ("hoprep", ["synth", "obman", "--out", "OUT", "--num", "4"], "--workers", "0"),
+    ("hoprep", ["synth", "obman", "--out", "OUT"], "--num", "0"),
+    ("hoprep", ["synth", "obman", "--out", "OUT", "--num", "4"], "--num-objects", "0"),
+    ("hoprep", ["synth", "obman", "--out", "OUT", "--num", "4"], "--share-penetrating", "1.5"),
+    ("hoprep", ["synth", "obman", "--out", "OUT", "--num", "4"], "--share-separated", "nan"),
+    ("hoprep", ["synth", "dexycb", "--out", "OUT"], "--num-subjects", "11"),
+    ("hoprep", ["synth", "dexycb", "--out", "OUT"], "--num-serials", "0"),
+    ("hoprep", ["synth", "dexycb", "--out", "OUT"], "--num-sequences", "0"),
+    ("hoprep", ["synth", "dexycb", "--out", "OUT"], "--num-frames", "1"),
+    ("hoprep", ["demo", "--out", "OUT"], "--num", "2"),
+    ("hoprep", ["demo", "--out", "OUT"], "--workers", "-1"),
+    ("hoeval", ["score", "PRED", "--gt", "GT"], "--workers", "0"),
+    ("hoeval", ["score", "PRED", "--gt", "GT"], "--voxel", "0"),
+    ("hoeval", ["score", "PRED", "--gt", "GT"], "--voxel", "inf"),
+    ("hoeval", ["score", "PRED", "--gt", "GT"], "--points", "0"),
+    ("hoeval", ["score", "PRED", "--gt", "GT"], "--iou-points", "-3"),
+    ("hoeval", ["leaderboard", "RUN", "--out", "OUT"], "--n-boot", "10"),
+    ("hoeval", ["leaderboard", "RUN", "--out", "OUT"], "--gallery", "-1"),
+    ("hoeval", ["report", "RUN"], "--gallery", "-1"),
+]
+
+
+@pytest.mark.parametrize("prog, args, option, value", _BAD_OPTIONS,
+                         ids=[f"{a[0]} {o} {v}" for _, a, o, v in _BAD_OPTIONS])
+def test_s19_out_of_range_numbers_are_usage_errors(prog, args, option, value, capsys):
+    """A number no run can use is refused when the command line is parsed: exit 2 and a usage
+    line naming the option, before anything is read or written (not one failure per pair)."""
+    from cli import hoeval_main, hoprep_main
+
+    argv = [*args, option, value]
+    parser = (hoprep_main if prog == "hoprep" else hoeval_main).build_parser(argv)
+    with pytest.raises(SystemExit) as exc:
+        parser.parse_args(argv)
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and f"argument {option}: must be" in err, err
+
+
+def test_s19_the_smallest_usable_num_samples_is_accepted(fault_root, mano_root, tmp_path):
+    """The minimum --num-samples the parser takes (one surface point drawn twice, one
+    uniform point) builds a pair: the check refuses no count the recipe can split."""
+    from cli.hoprep_commands.build_sdf_samples import min_num_samples
+    from hoprep.geometry.sampling import near_surface_count
+
+    n = min_num_samples()
+    assert near_surface_count(n) == 2 and n - near_surface_count(n) == 1
+    argv = _build_args(fault_root, mano_root, tmp_path / "out", workers=1)
+    argv[argv.index("--num-samples") + 1] = str(n)
+    from cli.hoprep_main import build_parser
+    assert build_parser(argv).parse_args(argv).num_samples == n
+
+
+def test_s20_console_lists_ten_failures_then_the_rest_and_the_refused_ids(fault_root, mano_root,
+                                                                           tmp_path, capsys):
+    """20 failing ids: 10 lines, then "... and 12 more (see .../run_summary.json)"; the refused
+    colliding ids (2, 00000002) each get a line; an id holding a newline or an escape stays on
+    its line (escaped). export-gt lists its failures the same way."""
+    ids = [f"{i:08d}" for i in range(100, 120)] + ["2", "00000002", "a\nb", "\x1b[31mred"]
+    split = tmp_path / "split.json"
+    split.write_text(json.dumps(ids))
+    out = tmp_path / "out"
+    argv = _build_args(fault_root, mano_root, out, workers=1) + ["--split-file", str(split)]
+    assert hoprep_main(argv) == 1
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("0 pairs written, 0 rejected, 22 failed, 2 refused (0 already done)")
+    assert all(line.startswith(("  failed ", "  refused ", "  ... and ")) for line in lines[1:]), lines
+    assert sum(line.startswith("  failed ") for line in lines) == 10
+    summary = output_paths(out, "train", "obman")["summary"]
+    assert f"  ... and 12 more (see {summary})" in lines
+    refused = [line for line in lines if line.startswith("  refused ")]
+    assert [line.split(":")[0] for line in refused] == ["  refused 00000002", "  refused 2"]
+    assert "  failed \\x1b[31mred: " in "\n".join(lines) and "\x1b" not in "\n".join(lines)
+
+    assert hoprep_main(["export-gt", "obman", str(fault_root), "--split", "train", "--out",
+                        str(tmp_path / "gt"), "--no-progress", "--mano-root", str(mano_root),
+                        "--split-file", str(split)]) == 1
+    lines = capsys.readouterr().out.splitlines()
+    assert sum(line.startswith("  failed ") for line in lines) == 10
+    assert lines[-1] == "  ... and 14 more (see hoprep/obman_train/gt_failures.json)", lines
+    assert all(line.startswith(("  failed ", "  ... and ")) for line in lines[1:]), lines

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 
@@ -347,3 +348,145 @@ def test_a_failing_warm_up_is_left_to_the_ids(tmp_path):
     summ = run_tasks(WarmTask(tmp_path, fail=True), IDS, workers=2, progress=False)
     ref = run_tasks(FileTask(tmp_path / "ref"), IDS, progress=False)
     assert summ.counts == ref.counts   # the ids ran: the warm-up's error stopped nothing
+
+
+# -- signals -------------------------------------------------------------------------------
+class SlowGroupedTask(FileTask):
+    """FileTask at 0.2 s an id, its ids in two groups (one per worker of a 2-worker pool)."""
+
+    def order(self, ids, progress):
+        return [ids[:len(ids) // 2], ids[len(ids) // 2:]]
+
+    def __call__(self, id):
+        import time
+        time.sleep(0.2)
+        return super().__call__(id)
+
+
+_SLOW_RUN = """
+import sys
+from pathlib import Path
+sys.path.insert(0, {tests!r})
+from test_runner import SlowGroupedTask
+from hoprep.runner import run_tasks
+
+if __name__ == "__main__":
+    out = Path({out!r})
+    try:
+        run_tasks(SlowGroupedTask(out), [f"{{i:03d}}" for i in range(60)], workers=2,
+                  state_dir=out / "state", progress=False)
+    except KeyboardInterrupt as exc:
+        sys.exit(128 + getattr(exc, "signum", 2))
+"""
+
+
+def test_ctrl_c_stops_the_pool_at_once_and_keeps_the_markers_of_finished_ids(tmp_path):
+    """A Ctrl-C (SIGINT to the whole process group, as a terminal sends it) stops a pool run
+    within a second or two, not after the groups in flight (6 s each here), and every id whose
+    outputs were written has its completion marker: a resume does not redo it."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "out"
+    script = tmp_path / "run.py"
+    script.write_text(_SLOW_RUN.format(tests=str(Path(__file__).parent), out=str(out)))
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    proc = subprocess.Popen([sys.executable, str(script)], env=env, start_new_session=True,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while len(list((out / "b").glob("*.npz"))) < 4 and time.monotonic() < deadline:
+            assert proc.poll() is None, proc.stderr.read()
+            time.sleep(0.05)
+        os.killpg(proc.pid, signal.SIGINT)
+        t0 = time.monotonic()
+        _, err = proc.communicate(timeout=30)
+        elapsed = time.monotonic() - t0
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    assert elapsed < 3.0, elapsed
+    written = {p.stem for p in (out / "b").glob("*.npz")}
+    marked = {p.stem for p in (out / "state").glob("*.json")}
+    assert 4 <= len(written) < 50                          # the rest was cancelled
+    assert written <= marked, sorted(written - marked)     # what finished is recorded
+
+
+# -- a Dask cluster that loses its scheduler or its worker ---------------------------------
+class SlowTask(FileTask):
+    """FileTask at 0.2 s an id."""
+
+    def __call__(self, id):
+        import time
+        time.sleep(0.2)
+        return super().__call__(id)
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def _cluster():
+    """A real scheduler and one worker (no nanny: killing it kills the worker), each its own
+    process on 127.0.0.1; yields (address, scheduler process, worker process)."""
+    import subprocess
+    import sys
+
+    distributed = pytest.importorskip("dask.distributed")
+    address = f"tcp://127.0.0.1:{_free_port()}"
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    sched = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host",
+                              "127.0.0.1", "--port", address.rsplit(":", 1)[1], "--no-dashboard"], **quiet)
+    env = {**__import__("os").environ, "PYTHONPATH": f"{Path(__file__).parents[1]}:{Path(__file__).parent}"}
+    worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address,
+                               "--nthreads", "1", "--no-nanny", "--no-dashboard"], env=env, **quiet)
+    try:
+        with distributed.Client(address, timeout=60) as client:
+            client.wait_for_workers(1, timeout=60)
+        yield address, sched, worker
+    finally:
+        for p in (worker, sched):
+            p.kill()
+            p.wait()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("lost", ["scheduler", "worker"])
+def test_dask_run_that_loses_its_cluster_stops_records_and_resumes_locally(lost, tmp_path):
+    """Killed scheduler, or killed only worker: the run stops within seconds (not a 30 s
+    reconnect), returns a summary of what finished, every id not run failed with one reason
+    naming the scheduler or the worker; a local rerun completes and skips what finished."""
+    import threading
+    import time
+
+    ids = [f"{i:03d}" for i in range(60)]
+    out = tmp_path / "out"
+    with _cluster() as (address, sched, worker):
+        def kill_when_started():
+            while len(list((out / "state").glob("*.json"))) < 3:
+                time.sleep(0.05)
+            (sched if lost == "scheduler" else worker).kill()
+
+        threading.Thread(target=kill_when_started, daemon=True).start()
+        t0 = time.monotonic()
+        summ = run_tasks(SlowTask(out), ids, scheduler=address, state_dir=out / "state", progress=False)
+        elapsed = time.monotonic() - t0
+    assert elapsed < 15, elapsed
+    assert summ.stopped is not None and summ.to_json()["stopped"] == summ.stopped
+    assert (address if lost == "scheduler" else "lost worker tcp://127.0.0.1:") in summ.stopped
+    done = [o for o in summ.outcomes if o.status != "failed"]
+    not_run = [o for o in summ.by_status("failed") if o.error == summ.stopped]
+    assert len(done) >= 3 and len(not_run) >= 20
+    assert all(o.error == summ.stopped or o.id.endswith("7") for o in summ.by_status("failed"))
+    again = run_tasks(FileTask(out), ids, state_dir=out / "state", progress=False)  # locally
+    assert again.counts["skipped"] == len(done) and again.stopped is None
+    assert again.counts == run_tasks(FileTask(tmp_path / "ref"), ids, progress=False).counts | {"skipped": len(done)}
