@@ -21,7 +21,7 @@ INSTALL_HINT = 'pip install torch==2.13.0 && pip install -e ".[model]"'
 
 def setup_torch(device: str = "cpu", threads: int | None = None) -> None:
     """Import torch (clear error when the extra is missing), check ``device``, set CPU threads."""
-    from hoprep.errors import HoprepError
+    from hoprep.errors import HoprepError, InputError
 
     try:
         import torch
@@ -30,6 +30,6 @@ def setup_torch(device: str = "cpu", threads: int | None = None) -> None:
     if device == "cuda" and not torch.cuda.is_available():
         raise HoprepError("--device cuda given but torch sees no CUDA device")
     if device not in ("cpu", "cuda"):
-        raise HoprepError(f"device must be 'cpu' or 'cuda', got {device!r}")
+        raise InputError(None, f"device must be 'cpu' or 'cuda', got {device!r}")
     if threads:
         torch.set_num_threads(int(threads))

@@ -22,7 +22,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
-from hoprep.errors import HoprepError
+from hoprep.errors import InputError
 
 HAND_FEATURES = {"none": 3, "wrist": 6, "kine": 51}
 OBJ_FEATURES = {"none": 3, "center": 6, "center_joints": 69, "kine": 72}
@@ -181,7 +181,7 @@ class GsdfConfig:
         ]
         for ok, msg in checks:
             if not ok:
-                raise HoprepError(f"gsdf config {self.name!r}: {msg}")
+                raise InputError(None, f"gsdf config {self.name!r}: {msg}")
         return self
 
     @property
@@ -216,7 +216,7 @@ class GsdfConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:
-            raise HoprepError(f"gsdf config: unknown fields {unknown}")
+            raise InputError(None, f"gsdf config: unknown fields {unknown}")
         return cls(**d).validate()
 
 
@@ -289,7 +289,7 @@ def get_config(name: str, stage: str | None = None, **overrides) -> GsdfConfig:
         Field values replacing the defaults (e.g. ``epochs=2``, ``recon_scale=7.0``).
     """
     if name not in CONFIGS:
-        raise HoprepError(f"unknown gsdf config {name!r}; choose one of {sorted(CONFIGS)}")
+        raise InputError(None, f"unknown gsdf config {name!r}; choose one of {sorted(CONFIGS)}")
     cfg = CONFIGS[name]()
     d = cfg.to_dict()
     if stage == "pose" and name.startswith("paper"):

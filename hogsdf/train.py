@@ -294,11 +294,11 @@ def train(data: str | Path, cfg: GsdfConfig, out: str | Path, device: str = "cpu
     amp : float16 autocast with loss scaling (CUDA only).
     """
     if stage not in STAGES:
-        raise HoprepError(f"stage must be one of {STAGES}, not {stage!r}")
+        raise InputError(None, f"stage must be one of {STAGES}, not {stage!r}")
     if (stage == "sdf") != (pose_weights is not None):
-        raise HoprepError("--pose-weights goes with --stage sdf (and the sdf stage needs it)")
+        raise InputError(None, "--pose-weights goes with --stage sdf (and the sdf stage needs it)")
     if amp and device != "cuda":
-        raise HoprepError("mixed precision (--amp) needs --device cuda")
+        raise InputError(None, "mixed precision (--amp) needs --device cuda")
     out, data = Path(out), Path(data)
     if pose_weights is not None and cfg.conventions == "ours" and not resume:
         # Decode the frozen pose network with the depth range it was trained with (the release

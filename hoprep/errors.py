@@ -1,7 +1,12 @@
-"""Exceptions shared by hoprep and hoeval.
+"""Exceptions shared by hoprep, hoeval and hogsdf.
 
 Every error caused by bad input names the file and the problem, so that one line printed by
-the CLI is enough to find and fix it.
+the CLI is enough to find and fix it. The hierarchy::
+
+    HoprepError                  the toolkit's own errors (the CLIs print them as one line)
+    +-- InputError (ValueError)  a bad file (path named) or a bad argument (path None)
+    |   +-- UnsafePickleError    a pickle asking for what the restricted unpickler refuses
+    +-- OutputError              an output that cannot be written (path named)
 """
 
 from __future__ import annotations
@@ -13,8 +18,12 @@ class HoprepError(Exception):
     """Base class of the toolkit's own errors (the CLI prints them as one line)."""
 
 
-class InputError(HoprepError):
+class InputError(HoprepError, ValueError):
     """A file or value given to the toolkit is missing, unreadable or malformed.
+
+    A :class:`ValueError`, so that a library caller catches every bad argument one way
+    (``except ValueError``), whether the toolkit or numpy raised it; a bad file keeps its
+    path (``error.path``).
 
     Parameters
     ----------

@@ -73,7 +73,7 @@ from typing import Any, Callable, Iterable, Iterator, Protocol, Sequence
 
 from tqdm.auto import tqdm
 
-from hoprep.errors import HoprepError, OutputError
+from hoprep.errors import HoprepError, InputError, OutputError
 from hoprep.io import check_writable, remove_stale_temps, write_json_atomic
 
 STATUSES = ("ok", "rejected", "failed")
@@ -164,7 +164,7 @@ def parse_shard(text: str) -> tuple[int, int]:
     try:
         k, n = (int(p) for p in text.split("/"))
     except ValueError:
-        raise HoprepError(f"--shard must look like K/N (e.g. 0/4), got {text!r}") from None
+        raise InputError(None, f"--shard must look like K/N (e.g. 0/4), got {text!r}") from None
     _check_shard((k, n))
     return k, n
 
@@ -172,7 +172,7 @@ def parse_shard(text: str) -> tuple[int, int]:
 def _check_shard(shard: tuple[int, int]) -> None:
     k, n = shard
     if n < 1 or not 0 <= k < n:
-        raise HoprepError(f"shard {k}/{n}: need N >= 1 and 0 <= K < N")
+        raise InputError(None, f"shard {k}/{n}: need N >= 1 and 0 <= K < N")
 
 
 def select_shard(ids: Iterable[str], shard: tuple[int, int] | None) -> list[str]:
@@ -490,7 +490,7 @@ def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[
         were collected (markers written), the rest cancelled; no summary is returned.
     """
     if workers < 1:
-        raise HoprepError(f"workers must be >= 1, got {workers}")
+        raise InputError(None, f"workers must be >= 1, got {workers}")
     todo_all = select_shard(ids, shard)
     t0 = time.perf_counter()
     where = f"{id_source}: " if id_source is not None else ""

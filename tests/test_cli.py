@@ -78,3 +78,23 @@ def test_mano_standin_command_writes_loadable_files(tmp_path):
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "MANO_RIGHT.pkl").is_file() and (tmp_path / "MANO_LEFT.pkl").is_file()
     assert "778 vertices" in res.stdout
+
+
+def test_bad_arguments_are_value_errors_for_library_callers():
+    """One way to catch a bad argument: ``ValueError`` (``InputError`` is one)."""
+    from hoeval.metrics import Conventions, select
+    from hoeval.metrics.conventions import for_protocol
+    from hoprep.datasets import open_dataset
+    from hoprep.errors import HoprepError, InputError, OutputError, UnsafePickleError
+    from hoprep.runner import parse_shard
+
+    assert issubclass(InputError, ValueError) and issubclass(UnsafePickleError, ValueError)
+    assert issubclass(InputError, HoprepError) and not issubclass(OutputError, ValueError)
+    for bad in (lambda: for_protocol("paper"), lambda: Conventions(voxel_size_m=0),
+                lambda: Conventions(n_points=0), lambda: select(["no_such_metric"]),
+                lambda: open_dataset("no_such_dataset", ".", "train"), lambda: parse_shard("1-2"),
+                lambda: parse_shard("3/2")):
+        with pytest.raises(ValueError) as info:
+            bad()
+        assert isinstance(info.value, InputError) and info.value.path is None
+    assert InputError("a.obj", "no faces").path.name == "a.obj"

@@ -57,16 +57,16 @@ def adapter_options(args: argparse.Namespace, with_mano: bool = True) -> dict[st
 
     Raises
     ------
-    HoprepError
+    InputError
         A dataset-specific option given for another dataset (the CLI prints one line).
     """
-    from hoprep.errors import HoprepError
+    from hoprep.errors import InputError
 
     options: dict[str, object] = dict(args.dataset_option)
     for name in ("shapenet_root", "split_file", "setup", "frame_step", "contact_filter"):
         if hasattr(args, name):
             if _ONLY.get(name, args.dataset) != args.dataset:
-                raise HoprepError(f"--{name.replace('_', '-')} is for {_ONLY[name]} only, "
+                raise InputError(None, f"--{name.replace('_', '-')} is for {_ONLY[name]} only, "
                                   f"not {args.dataset}")
             options[name] = getattr(args, name)
     if "contact_filter" in options and isinstance(options["contact_filter"], str):

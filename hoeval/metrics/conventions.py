@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
 
-from hoprep.errors import HoprepError
+from hoprep.errors import InputError
 
 __all__ = ["Conventions", "ALIGN_CHOICES", "JOINT_CHOICES", "CENTER_CHOICES", "PROTOCOLS",
            "DEFAULT_PROTOCOL", "for_protocol"]
@@ -135,7 +135,7 @@ class Conventions:
 
     def __post_init__(self):
         if self.protocol not in PROTOCOLS:
-            raise HoprepError(f"protocol must be one of {', '.join(PROTOCOLS)}; got {self.protocol!r}")
+            raise InputError(None, f"protocol must be one of {', '.join(PROTOCOLS)}; got {self.protocol!r}")
         for name, value in PROTOCOLS[self.protocol].items():
             if getattr(self, name) is None:  # not given: the protocol's value
                 object.__setattr__(self, name, value)
@@ -146,14 +146,14 @@ class Conventions:
         for field, choices in choices_of.items():
             value = getattr(self, field)
             if value not in choices:
-                raise HoprepError(f"{field} must be one of {', '.join(choices)}; got {value!r}")
+                raise InputError(None, f"{field} must be one of {', '.join(choices)}; got {value!r}")
         if not self.voxel_size_m > 0:
-            raise HoprepError(f"voxel size must be > 0 m, got {self.voxel_size_m}")
+            raise InputError(None, f"voxel size must be > 0 m, got {self.voxel_size_m}")
         for field in ("n_points", "iou_points", "icp_max_iter"):
             if int(getattr(self, field)) < 1:
-                raise HoprepError(f"{field} must be >= 1, got {getattr(self, field)}")
+                raise InputError(None, f"{field} must be >= 1, got {getattr(self, field)}")
         if not self.icp_stop_rms_m >= 0:
-            raise HoprepError(f"icp_stop_rms_m must be >= 0 m, got {self.icp_stop_rms_m}")
+            raise InputError(None, f"icp_stop_rms_m must be >= 0 m, got {self.icp_stop_rms_m}")
 
     def overridden(self) -> list[str]:
         """The fields whose value differs from the protocol's preset, in field order."""
@@ -184,6 +184,6 @@ def for_protocol(protocol: str = DEFAULT_PROTOCOL, **overrides) -> Conventions:
     ('gsdf', 0.001, ['n_points'])
     """
     if protocol not in PROTOCOLS:
-        raise HoprepError(f"protocol must be one of {', '.join(PROTOCOLS)}; got {protocol!r}")
+        raise InputError(None, f"protocol must be one of {', '.join(PROTOCOLS)}; got {protocol!r}")
     given = {k: v for k, v in overrides.items() if v is not None}
     return Conventions(protocol=protocol, **given)

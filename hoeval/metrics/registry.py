@@ -18,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, Iterable
 
-from hoprep.errors import HoprepError
+from hoprep.errors import InputError
 
 __all__ = ["MetricSpec", "Family", "register", "families", "metric_specs", "select"]
 
@@ -108,6 +108,6 @@ def select(names: Iterable[str] | None) -> list[Family]:
                      None)
         if owner is None:
             known = ", ".join(list(_FAMILIES) + list(metric_specs()))
-            raise HoprepError(f"unknown metric or family {name!r}; known: {known}")
+            raise InputError(None, f"unknown metric or family {name!r}; known: {known}")
         wanted.add(owner.name)
     return [f for f in _FAMILIES.values() if f.name in wanted]

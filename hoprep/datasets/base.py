@@ -53,12 +53,12 @@ def open_dataset(name: str, root: str | Path, split: str, **options: Any) -> Dat
     """
     _discover()
     if name not in _REGISTRY:
-        raise HoprepError(f"unknown dataset {name!r}; available: {', '.join(sorted(_REGISTRY))}")
+        raise InputError(None, f"unknown dataset {name!r}; available: {', '.join(sorted(_REGISTRY))}")
     cls = _REGISTRY[name]
     accepted = [p for p in inspect.signature(cls.__init__).parameters if p not in ("self", "root", "split")]
     unknown = sorted(set(options) - set(accepted))
     if unknown:
-        raise HoprepError(f"{name}: unknown option(s) {', '.join(unknown)}; "
+        raise InputError(None, f"{name}: unknown option(s) {', '.join(unknown)}; "
                           f"accepted: {', '.join(accepted)}")
     return cls(root, split, **options)
 
@@ -94,7 +94,7 @@ class Dataset:
         if not self.root.is_dir():
             raise InputError(self.root, f"{self.name} root directory not found")
         if split not in self.splits:
-            raise HoprepError(f"{self.name}: unknown split {split!r}; expected one of {self.splits}")
+            raise InputError(None, f"{self.name}: unknown split {split!r}; expected one of {self.splits}")
         self.split = split
         #: The selection options in effect, JSON-ready (written to gt_info.json by the export).
         self.options: dict[str, Any] = {}

@@ -75,7 +75,7 @@ def split_rule(setup: str, split: str) -> SplitRule:
     """The toolkit's rule for ``setup`` (s0 seen, s1 unseen subjects, s2 unseen cameras,
     s3 unseen objects) and ``split`` (train / val / test); docs/datasets-format.md#dexycb-splits."""
     if (setup, split) not in _SPLIT_RULES:
-        raise HoprepError(f"unknown DexYCB setup/split {setup!r}/{split!r}; setups s0-s3, "
+        raise InputError(None, f"unknown DexYCB setup/split {setup!r}/{split!r}; setups s0-s3, "
                           "splits train/val/test")
     return _SPLIT_RULES[(setup, split)]
 
@@ -154,7 +154,7 @@ class DexYCBDataset(Dataset):
         self.rule = split_rule(setup, split)
         self.setup = setup
         if int(frame_step) < 1:
-            raise HoprepError(f"frame_step must be >= 1, got {frame_step}")
+            raise InputError(None, f"frame_step must be >= 1, got {frame_step}")
         self.frame_step = int(frame_step)
         self.right_only = right_only
         self.contact_filter = (split == "test") if contact_filter is None else bool(contact_filter)

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from hoprep.errors import HoprepError
+from hoprep.errors import HoprepError, InputError
 from hoprep.synth.shapes import object_sdf
 
 __all__ = ["GAP_MODES", "GraspOptions", "HandPose", "sample_gap", "sample_hand_pose",
@@ -60,7 +60,7 @@ class GraspOptions:
     def __post_init__(self):
         shares = (self.share_penetrating, self.share_separated)
         if min(shares) < 0 or sum(shares) > 1:
-            raise HoprepError(f"gap shares must be >= 0 and sum to <= 1, got {shares}")
+            raise InputError(None, f"gap shares must be >= 0 and sum to <= 1, got {shares}")
 
 
 @dataclass

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hoprep.errors import HoprepError
+from hoprep.errors import InputError
 from hoprep.io import write_bytes_atomic, write_json_atomic
 from hoprep.mano import face_part_labels, load_mano, resolve_mano_root
 from hoprep.mano.provenance import PROVENANCE_KEY, model_identity
@@ -58,7 +58,7 @@ SKIPPED_RESIDUE = 3   # frame indices i with i % 7 == 3 are skipped (ObMan-like 
 def split_counts(num: int) -> dict[str, int]:
     """Pairs per split: 70/10/20 % rounded, val and test at least 1 when ``num >= 3``."""
     if num < 1:
-        raise HoprepError(f"num must be >= 1, got {num}")
+        raise InputError(None, f"num must be >= 1, got {num}")
     if num < 3:
         return {"train": num, "val": 0, "test": 0}
     val = max(1, round(SPLIT_SHARES["val"] * num))
@@ -276,7 +276,7 @@ def generate(out_dir, num: int, seed: int = 0, workers: int = 1, mano_root=None,
     load_mano(root, "right")   # a missing or broken model fails here, naming the file
     n_obj = int(num_objects) if num_objects else min(num, 200)
     if n_obj < 1:
-        raise HoprepError(f"num_objects must be >= 1, got {num_objects}")
+        raise InputError(None, f"num_objects must be >= 1, got {num_objects}")
     offsets = (0, counts["train"], counts["train"] + counts["val"])
     cfg = _Config(str(out), int(seed), str(root), n_obj, offsets, bool(depth),
                   options or GraspOptions())
