@@ -27,7 +27,7 @@ from hoprep.geometry.normalize import apply, normalization
 from hoprep.geometry.raycast import RayScene
 
 __all__ = ["DoubleSidedReport", "MeshReport", "check_mesh", "clean_mesh", "double_sided_test",
-           "sphere_views"]
+           "sphere_views", "view_counts"]
 
 
 @dataclass(frozen=True)
@@ -233,6 +233,34 @@ def _view_rays(eye: np.ndarray, resolution: int) -> tuple[np.ndarray, np.ndarray
     return origins, np.broadcast_to(forward, origins.shape)
 
 
+def view_counts(vertices, faces, n_views: int = 100, resolution: int = 100, radius: float = 1.1,
+                normalize: bool = True, progress: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """How often each face is seen from its front and from its back in the views of
+    :func:`double_sided_test` (same parameters).
+
+    Returns
+    -------
+    front, back : (F,) int64
+        Pixels (rays) whose first hit is the face's front, its back.
+    """
+    verts, tris = as_mesh(vertices, faces)
+    if n_views < 1 or resolution < 1:
+        raise InputError(None, "n_views and resolution must be >= 1")
+    if normalize:
+        verts = apply(verts, *normalization(verts, verts))
+    scene = RayScene([(verts, tris)])
+    front = np.zeros(len(tris), np.int64)
+    back = np.zeros(len(tris), np.int64)
+    with tqdm(total=n_views, desc="double-sided test", disable=not progress, unit="view") as bar:
+        for origins, directions, views in _views(n_views, resolution, float(radius)):
+            hits = scene.first_hit(origins, directions, refine=False)
+            side = scene.facing(hits, directions)
+            front += np.bincount(hits.tri_id[side > 0], minlength=len(tris))
+            back += np.bincount(hits.tri_id[side < 0], minlength=len(tris))
+            bar.update(views)
+    return front, back
+
+
 def double_sided_test(vertices, faces, n_views: int = 100, resolution: int = 100,
                       radius: float = 1.1, max_back_pixel_ratio: float = 0.02,
                       max_back_face_ratio: float = 0.05, normalize: bool = True,
@@ -268,21 +296,7 @@ def double_sided_test(vertices, faces, n_views: int = 100, resolution: int = 100
     -------
     DoubleSidedReport
     """
-    verts, tris = as_mesh(vertices, faces)
-    if n_views < 1 or resolution < 1:
-        raise InputError(None, "n_views and resolution must be >= 1")
-    if normalize:
-        verts = apply(verts, *normalization(verts, verts))
-    scene = RayScene([(verts, tris)])
-    front = np.zeros(len(tris), np.int64)
-    back = np.zeros(len(tris), np.int64)
-    with tqdm(total=n_views, desc="double-sided test", disable=not progress, unit="view") as bar:
-        for origins, directions, views in _views(n_views, resolution, float(radius)):
-            hits = scene.first_hit(origins, directions, refine=False)
-            side = scene.facing(hits, directions)
-            front += np.bincount(hits.tri_id[side > 0], minlength=len(tris))
-            back += np.bincount(hits.tri_id[side < 0], minlength=len(tris))
-            bar.update(views)
+    front, back = view_counts(vertices, faces, n_views, resolution, radius, normalize, progress)
     observed_pixels = front.sum() + back.sum()
     observed_faces = (front + back) > 0
     pixel_ratio = float(back.sum() / observed_pixels) if observed_pixels else 0.0
