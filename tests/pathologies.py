@@ -39,11 +39,22 @@ class Polytope:
                    planes[:, :3] / np.linalg.norm(planes[:, :3], axis=1, keepdims=True), planes[:, 3])
 
     def inside(self, p):
-        return (p @ self.normals.T - self.offsets <= 0).all(axis=1)
+        """Every face plane has the point on its inner side (balls about the centre first:
+        inside the inscribed one is inside, outside the circumscribed one outside)."""
+        p = np.asarray(p, float).reshape(-1, 3)
+        c = self.vertices.mean(axis=0)
+        r = np.linalg.norm(p - c, axis=1)
+        r_in = (self.offsets - self.normals @ c).min()
+        out = r < r_in
+        test = np.flatnonzero((r >= r_in) & (r <= np.linalg.norm(self.vertices - c, axis=1).max()))
+        for s in range(0, len(test), 1000):
+            idx = test[s:s + 1000]
+            out[idx] = (p[idx] @ self.normals.T - self.offsets <= 0).all(axis=1)
+        return out
 
     def depth(self, p):
-        """Distance to the boundary from inside (exact for a convex polytope)."""
-        return (self.offsets - p @ self.normals.T).min(axis=1)
+        """Distance to the boundary from inside (for a convex polytope, to its triangles)."""
+        return udf(self.vertices, self.faces, p)
 
 
 def udf(vertices, faces, points) -> np.ndarray:
@@ -212,9 +223,9 @@ def soup(rng, n_parts: int = 2000) -> Case:
 
 
 def bottle(rng) -> Case:
-    body = _prism((0, 0, -0.15), 0.3, 0.9)
-    cap = _prism((0, 0, 0.4), 0.14, 0.3)
-    inner = _prism((0, 0, -0.15), 0.29, 0.88)     # a duplicated body inside the first
+    body = _prism((0, 0, -0.15), 0.3, 0.9, sections=24)
+    cap = _prism((0, 0, 0.4), 0.14, 0.3, sections=24)
+    inner = _prism((0, 0, -0.15), 0.29, 0.88, sections=24)   # a duplicated body inside the first
     v, f = _join([body, _inverted(cap), _inverted(inner)])
     return Case("bottle_overlap", v, f, [Polytope.of(body), Polytope.of(cap)], "union", False)
 
