@@ -8,6 +8,7 @@ far points, and the largest distance error against that solid's exact signed dis
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
@@ -134,3 +135,143 @@ def test_options_vocabulary():
         RepairOptions("fill")
     with pytest.raises(InputError):
         RepairOptions("solid", epsilon=0.0)
+
+
+# --------------------------------------------------------------------------- build-sdf-samples
+
+from hoprep.pipeline import CheckOptions, build_sdf_samples, checking  # noqa: E402
+from hoprep.pipeline.config import BuildOptions  # noqa: E402
+from hoprep.store import SampleStore, pair_paths, read_norm_file, read_sample_file  # noqa: E402
+
+COARSE = CheckOptions(num_views=12, resolution=32)
+
+
+def _replace_model(root, sid, make):
+    """Write ``make(vertices, faces)`` over the ShapeNet model of pair ``sid``."""
+    import trimesh
+
+    from hoprep.datasets import open_dataset
+
+    ds = open_dataset("obman", root, "train", check_images=False)
+    path = next(root.glob(f"ShapeNetCore.v2/*/{ds.read(sid).extra['sample_id']}/models/*.obj"))
+    mesh = trimesh.load(path, process=False, force="mesh")
+    v, f = make(np.asarray(mesh.vertices), np.asarray(mesh.faces))
+    lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in v] + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in f]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _bowl_like(v, f):
+    """A single-sheet bowl of the model's size (open hemisphere, one layer)."""
+    import trimesh
+
+    centre = 0.5 * (v.min(axis=0) + v.max(axis=0))
+    radius = 0.5 * float(np.ptp(v, axis=0).max())
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=radius)
+    keep = sphere.triangles_center[:, 1] < 0
+    return np.asarray(sphere.vertices) + centre, np.asarray(sphere.faces[keep])
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory, mano_root):
+    """One synthetic root (2 object models), its first model made a bowl sheet; built with
+    each repair mode."""
+    from hoprep.datasets import open_dataset
+    from hoprep.synth.obman import generate
+
+    root = tmp_path_factory.mktemp("repair_root")
+    generate(root, num=8, seed=1, workers=1, mano_root=mano_root, num_objects=2, progress=False)
+    ds = open_dataset("obman", root, "train", check_images=False)
+    ids = ds.ids()
+    model = {i: ds.read(i).extra["sample_id"] for i in ids}
+    _replace_model(root, ids[0], _bowl_like)
+    bowl_ids = sorted(i for i in ids if model[i] == model[ids[0]])
+    out = {}
+    for mode in ("none", "orient", "solid"):
+        o = tmp_path_factory.mktemp(f"repair_{mode}")
+        s = build_sdf_samples("obman", root, "train", o, num_samples=400, mano_root=mano_root,
+                              progress=False, checks=COARSE, object_repair=mode)
+        out[mode] = (o, s)
+    return root, ids, bowl_ids, out
+
+
+def test_none_rejects_and_says_what_would_recover(runs):
+    from cli.hoprep_commands.build_sdf_samples import repair_lines
+
+    _, ids, bowl, out = runs
+    o, s = out["none"]
+    assert s["rejected"] == {i: checking.DOUBLE_SIDED for i in bowl}
+    assert "object_repair" not in s["metadata"]
+    ann = json.loads((o / "obman_train.json").read_text())["annotations"]
+    assert len(ann) == len(ids) - len(bowl) and not any("object_repair" in a for a in ann)
+    (line,) = repair_lines(s)
+    assert f"{len(bowl)} pair(s)" in line and "--object-repair solid" in line
+
+
+def test_none_keeps_the_fingerprint_and_metadata():
+    """``none`` adds nothing to the options' fingerprint or metadata (resume markers of runs
+    without the option stay valid; the store and summary metadata are unchanged)."""
+    import dataclasses
+    import hashlib
+
+    import hoprep
+
+    opts = BuildOptions("obman", "root", "train", "out")
+    d = dataclasses.asdict(opts)
+    for key in ("out", "lmdb", "object_repair"):
+        d.pop(key)
+    d["version"] = hoprep.__version__
+    old = hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
+    assert opts.fingerprint() == old and "object_repair" not in opts.metadata()
+    solid = dataclasses.replace(opts, object_repair=RepairOptions("solid"))
+    assert solid.fingerprint() != old and solid.metadata()["object_repair"]["method"] == "solid"
+
+
+def test_orient_cannot_recover_a_sheet_and_says_why(runs):
+    _, _, bowl, out = runs
+    _, s = out["orient"]
+    assert s["rejected"] == {i: checking.REPAIR_FAILED for i in bowl}
+    msg = s["rejected_details"][bowl[0]]["message"]
+    assert "--object-repair orient failed its checks" in msg and "from the back" in msg
+    assert s["metadata"]["object_repair"]["failed"] == len(bowl)
+
+
+def test_solid_recovers_the_sheet_with_its_record(runs):
+    from hoprep.datasets import open_dataset
+    from hoprep.geometry import clean_mesh
+
+    root, ids, bowl, out = runs
+    o, s = out["solid"]
+    assert s["counts"]["ok"] == len(ids) and not s["rejected"]
+    rep = s["metadata"]["object_repair"]
+    assert rep["pairs"] == {"solid": len(bowl)} and sorted(rep["records"]) == bowl
+    ann = {a["file_name"]: a for a in json.loads((o / "obman_train.json").read_text())["annotations"]}
+    for sid in ids:
+        assert ("object_repair" in ann[sid]) == (sid in bowl)
+    record = ann[bowl[0]]["object_repair"]
+    assert record["method"] == "solid" and record["sheet_faces"] > 0 and not record["enclosed"]
+    assert record["epsilon_m"] == pytest.approx(record["hausdorff_m"]) and record["epsilon_m"] > 0
+    assert any("object mesh repaired (--object-repair solid)" in w for w in s["warnings"][bowl[0]])
+    with SampleStore(o / "hoprep" / "obman_train" / "sdf_train.h5") as store:
+        assert store.metadata["object_repair"]["records"][bowl[0]] == record
+    # the samples are the eps-shell's field: udf to the sheet minus eps, in the pair's frame
+    ds = open_dataset("obman", root, "train", check_images=False)
+    for sid in bowl:
+        rec = ds.read(sid)
+        v, f, _ = clean_mesh(rec.obj_verts, rec.obj_faces)
+        offset, scale = read_norm_file(pair_paths(o / "data" / "train", sid)["norm"])
+        samples = read_sample_file(pair_paths(o / "data" / "train", sid)["obj"])
+        rows = np.concatenate([samples["pos"], samples["neg"]])
+        v_n = (v + offset) * scale[0]
+        eps = ann[sid]["object_repair"]["epsilon_m"] * scale[0]
+        expected = pathologies.udf(v_n, f, rows[:, :3].astype(np.float64)) - eps
+        assert np.abs(rows[:, 3] - expected).max() < 2e-6
+
+
+def test_unrepaired_pairs_are_byte_identical_across_modes(runs):
+    _, ids, bowl, out = runs
+    for sid in sorted(set(ids) - set(bowl)):
+        for mesh in ("hand", "obj", "norm"):
+            a = pair_paths(out["none"][0] / "data" / "train", sid)[mesh].read_bytes()
+            for mode in ("orient", "solid"):
+                assert pair_paths(out[mode][0] / "data" / "train", sid)[mesh].read_bytes() == a

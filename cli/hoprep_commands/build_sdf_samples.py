@@ -7,6 +7,7 @@ import argparse
 from cli._common import add_out, add_seed, add_workers, batch_exit_code, field_default, param_default
 from cli.hoprep_commands._data_options import add_dataset_arguments, adapter_options
 from hoprep.errors import HoprepError
+from hoprep.geometry.repair import REPAIR_METHODS, RepairOptions
 from hoprep.pipeline.config import BuildOptions, CheckOptions, SamplingOptions
 from hoprep.runner import parse_shard, run_tasks
 
@@ -60,6 +61,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         default=field_default(CheckOptions, "resolution"),
                         help="rays per side of each view of that test (default: %(default)s; the "
                              "reference rendered 400)")
+    add_repair_arguments(parser)
+
+
+def add_repair_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--object-repair`` and ``--repair-epsilon`` (build-sdf-samples and export-gt)."""
+    parser.add_argument("--object-repair", choices=REPAIR_METHODS,
+                        default=field_default(RepairOptions, "method"),
+                        help="object models the double-sided-triangle test rejects: none rejects "
+                             "their pairs (the reference's behaviour); orient makes each "
+                             "component's faces consistent and outward, then tests again; solid "
+                             "builds a stated solid (closed parts united, sheets grown by "
+                             "--repair-epsilon) and takes the exact signed distance of it. "
+                             "Repaired pairs carry an object_repair record "
+                             "(docs/build-sdf-samples.md#object-repair) (default: %(default)s)")
+    parser.add_argument("--repair-epsilon", type=float,
+                        default=field_default(RepairOptions, "epsilon"),
+                        help="solid: how far sheets are grown, in units of the object model's "
+                             "bounding radius (the record gives it in metres) "
+                             "(default: %(default)s)")
+
+
+def repair_options(args: argparse.Namespace) -> RepairOptions:
+    return RepairOptions(args.object_repair, epsilon=args.repair_epsilon)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -71,11 +95,14 @@ def run(args: argparse.Namespace) -> int:
         num_samples=args.num_samples, mano_root=args.mano_root, images=not args.no_images,
         lmdb=not args.no_lmdb, dataset_options=adapter_options(args, with_mano=False),
         checks=CheckOptions(run=not args.no_check, num_views=args.check_views,
-                            resolution=args.check_resolution), progress=not args.no_progress)
+                            resolution=args.check_resolution), progress=not args.no_progress,
+        object_repair=repair_options(args))
     c = summary["counts"]
     print(f"{c['ok']} pairs written, {c['rejected']} rejected, {c['failed']} failed "
           f"({c['skipped']} already done); summary: {summary['outputs']['summary']}")
     for line in rejection_lines(summary):
+        print(line)
+    for line in repair_lines(summary):
         print(line)
     for sid, err in list(summary["failures"].items())[:10]:
         print(f"  failed {sid}: {err}")
@@ -83,6 +110,24 @@ def run(args: argparse.Namespace) -> int:
     if lmdb_error:
         print(f"  LMDB stores not written: {lmdb_error}")
     return batch_exit_code(c["failed"] + len(summary["listing_failures"]) + bool(lmdb_error))
+
+
+def repair_lines(summary: dict) -> list[str]:
+    """What the object repair did, or (with none) how many rejected pairs it would try."""
+    repair = summary["metadata"].get("object_repair")
+    if repair is not None:
+        pairs = ", ".join(f"{n} by {m}" for m, n in repair["pairs"].items()) or "none"
+        return [f"  object repair ({repair['method']}): pairs repaired: {pairs}; "
+                f"repairs that failed their checks: {repair['failed']} (each repaired pair's "
+                "object_repair record is in the annotations and the HDF5 store)"]
+    objects = sum(1 for d in summary.get("rejected_details", {}).values()
+                  if d.get("double_sided", {}).get("obj", {}).get("passed") is False)
+    if not objects:
+        return []
+    return [f"  {objects} pair(s) were rejected for their object's double-sided triangles: "
+            "--object-repair orient would try to recover those whose only defect is the "
+            "orientation of their faces, --object-repair solid all of them "
+            "(docs/build-sdf-samples.md#object-repair)"]
 
 
 def rejection_lines(summary: dict) -> list[str]:

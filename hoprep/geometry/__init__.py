@@ -36,6 +36,9 @@ Modules:
   coarse pass decides where it cannot change the decision).
 - :mod:`hoprep.geometry.similarity`: :func:`model_frame` (an object in its own rest frame,
   normalised on its own).
+- :mod:`hoprep.geometry.repair`: :class:`RepairOptions`, :func:`orient`, :func:`build_solid`,
+  :class:`SolidProxy` (object models that are not solids: re-oriented components, or a
+  stated solid with its exact field).
 
 Units are metres unless a function says it works in normalised units. docs/geometry.md
 states the conventions and the measured reasons behind each method choice.
@@ -62,7 +65,9 @@ _WHERE = {
     **dict.fromkeys(["sample_surface", "sdf_sample_points"], "sampling"),
     **dict.fromkeys(["normalization"], "normalize"),
     **dict.fromkeys(["DoubleSidedReport", "MeshReport", "check_mesh", "clean_mesh",
-                     "double_sided_test"], "checks"),
+                     "double_sided_test", "view_counts"], "checks"),
+    **dict.fromkeys(["REPAIR_METHODS", "RepairOptions", "RepairRecord", "SolidProxy",
+                     "build_solid", "orient"], "repair"),
 }
 
 __all__ = sorted(_WHERE)

@@ -49,18 +49,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import ndimage
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import breadth_first_order, connected_components
 
 from hoprep.errors import InputError
-from hoprep.geometry._arrays import as_mesh, as_points, face_normals
-from hoprep.geometry._bvh import TriangleTree
-from hoprep.geometry._topology import directed_edges
-from hoprep.geometry._triangle import TriangleTable
 
-__all__ = ["NONE", "ORIENT", "REPAIR_METHODS", "SOLID", "OrientResult", "RepairOptions",
-           "RepairRecord", "SolidProxy", "build_solid", "orient"]
+__all__ = ["NONE", "ORIENT", "REPAIR_METHODS", "SOLID", "SOLID_SIGN", "MovedSolid", "OrientResult",
+           "RepairOptions", "RepairRecord", "SolidDistance", "SolidProxy", "build_solid", "orient"]
 
 NONE, ORIENT, SOLID = "none", "orient", "solid"
 #: The ``--object-repair`` vocabulary, in order of what it changes.
@@ -154,6 +147,21 @@ class RepairRecord:
 
 # --------------------------------------------------------------------------- orient
 
+def _arrays():
+    """The compiled array helpers, imported on first use (this module's options are read by
+    the command lines, which must not load numba)."""
+    from hoprep.geometry import _arrays as module
+
+    return module
+
+
+def _topology():
+    from hoprep.geometry import _topology as module
+
+    return module
+
+
+
 
 @dataclass
 class OrientResult:
@@ -194,7 +202,7 @@ def orient(vertices, faces, n_views: int = VOTE_VIEWS, resolution: int = VOTE_RE
     -------
     OrientResult
     """
-    verts, tris = as_mesh(vertices, faces)
+    verts, tris = _arrays().as_mesh(vertices, faces)
     component, relative = _consistent(tris, len(verts))
     out = np.where(relative[:, None], tris[:, ::-1], tris)
     n_comp = int(component.max()) + 1
@@ -217,8 +225,11 @@ def orient(vertices, faces, n_views: int = VOTE_VIEWS, resolution: int = VOTE_RE
 def _consistent(tris: np.ndarray, n_vert: int) -> tuple[np.ndarray, np.ndarray]:
     """Components over two-face edges and, per face, whether to reverse it so that each
     component's two-face edges are traversed once each way (first face of each kept)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import breadth_first_order, connected_components
+
     n = len(tris)
-    edges = directed_edges(tris)
+    edges = _topology().directed_edges(tris)
     owner = np.repeat(np.arange(n), 3)
     key = np.minimum(edges[:, 0], edges[:, 1]) * n_vert + np.maximum(edges[:, 0], edges[:, 1])
     order = np.argsort(key, kind="stable")
@@ -253,7 +264,7 @@ def _consistent(tris: np.ndarray, n_vert: int) -> tuple[np.ndarray, np.ndarray]:
 def _closed_components(tris: np.ndarray, component: np.ndarray, n_comp: int, n_vert: int
                        ) -> np.ndarray:
     """(C,) bool: each edge of the component has exactly two of its faces, opposite ways."""
-    edges = directed_edges(tris)
+    edges = _topology().directed_edges(tris)
     comp = np.repeat(component, 3)
     lo, hi = np.minimum(edges[:, 0], edges[:, 1]), np.maximum(edges[:, 0], edges[:, 1])
     key = (comp * n_vert + lo) * n_vert + hi
@@ -300,9 +311,39 @@ class SolidProxy:
     # state of a lattice point
     _BLOCKED, _OUTSIDE, _ENCLOSED = 0, 1, 2
 
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The proxy as plain arrays (the per-object cache's npz); :meth:`from_arrays` undoes it."""
+        out = {"union_vertices": self.union_vertices, "union_faces": self.union_faces.astype(np.int32),
+               "sheet_vertices": self.sheet_vertices, "sheet_faces": self.sheet_faces.astype(np.int32),
+               "enclosed_side": self.enclosed_side,
+               "epsilon": np.float64(self.epsilon)}
+        if self._grid is not None:
+            origin, step, shape, state, node_udf = self._grid
+            out.update(grid_origin=origin, grid_step=np.float64(step), grid_state=state,
+                       grid_udf=node_udf)
+        return out
+
+    @classmethod
+    def from_arrays(cls, arrays, record: RepairRecord) -> "SolidProxy":
+        grid = None
+        if "grid_state" in arrays:
+            state = np.asarray(arrays["grid_state"])
+            grid = (np.asarray(arrays["grid_origin"]), float(arrays["grid_step"]), state.shape,
+                    state, np.asarray(arrays["grid_udf"]))
+        return cls(float(arrays["epsilon"]), np.asarray(arrays["union_vertices"], np.float64),
+                   np.asarray(arrays["union_faces"], np.int64),
+                   np.asarray(arrays["sheet_vertices"], np.float64),
+                   np.asarray(arrays["sheet_faces"], np.int64),
+                   np.asarray(arrays["enclosed_side"], bool), record, grid)
+
+    def moved(self, to_model, scale: float) -> "MovedSolid":
+        """This field in another frame: ``to_model`` maps (N, 3) points there to this frame,
+        where a length is ``scale`` times the other frame's (a similarity)."""
+        return MovedSolid(self, to_model, float(scale))
+
     def signed_distance(self, points) -> np.ndarray:
         """(N,) float64: the field at ``points`` (model frame), NEGATIVE INSIDE."""
-        pts = as_points(points)
+        pts = _arrays().as_points(points)
         out = np.full(len(pts), np.inf)
         if len(self.union_faces):
             out = self.union_distance().signed_distance(pts).distance
@@ -321,15 +362,18 @@ class SolidProxy:
 
     def _sheet_structures(self):
         if self._sheets is None:
+            from hoprep.geometry._bvh import TriangleTree
+            from hoprep.geometry._triangle import TriangleTable
+
             tree = TriangleTree(self.sheet_vertices, self.sheet_faces)
             table = TriangleTable(self.sheet_vertices, self.sheet_faces)
-            normals = face_normals(self.sheet_vertices, self.sheet_faces)[0]
+            normals = _arrays().face_normals(self.sheet_vertices, self.sheet_faces)[0]
             self._sheets = (tree, table, normals)
         return self._sheets
 
     def sheet_udf(self, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Exact unsigned distance to ``S``: ``(udf (N,), face (N,), offset (N, 3))``."""
-        return _closest(*self._sheet_structures()[:2], as_points(points))
+        return _closest(*self._sheet_structures()[:2], _arrays().as_points(points))
 
     def _sheet_side(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Unsigned distance to ``S`` and whether each point lies in ``F``."""
@@ -364,7 +408,7 @@ class SolidProxy:
         parts = [(self.union_vertices, self.union_faces)] if len(self.union_faces) else []
         if len(self.sheet_faces):
             v, f = self.sheet_vertices, self.sheet_faces
-            normals, areas = face_normals(v, f)
+            normals, areas = _arrays().face_normals(v, f)
             vn = np.zeros_like(v)
             np.add.at(vn, f.reshape(-1), np.repeat(normals * areas[:, None], 3, axis=0))
             vn /= np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-300)
@@ -405,6 +449,36 @@ class SolidProxy:
         return result
 
 
+#: The sign method reported for distances taken from a :class:`SolidProxy`.
+SOLID_SIGN = "solid proxy (object repair)"
+
+
+@dataclass
+class SolidDistance:
+    """Signed distances from a :class:`MovedSolid` (the ``distance`` of a
+    :class:`~hoprep.geometry.sdf.SignedDistance`)."""
+
+    distance: np.ndarray
+    method: str = SOLID_SIGN
+
+
+class MovedSolid:
+    """A :class:`SolidProxy` queried in another frame (a pair's normalised frame).
+
+    ``signed_distance(points).distance`` is the proxy's field at ``to_model(points)`` divided
+    by ``scale`` (the model-frame length of one unit of this frame): the same solid, moved.
+    """
+
+    sign_method = SOLID_SIGN
+
+    def __init__(self, proxy: SolidProxy, to_model, scale: float):
+        self.proxy, self.to_model, self.scale = proxy, to_model, scale
+
+    def signed_distance(self, points) -> SolidDistance:
+        pts = _arrays().as_points(points)
+        return SolidDistance(self.proxy.signed_distance(self.to_model(pts)) / self.scale)
+
+
 def build_solid(vertices, faces, epsilon: float = EPSILON, grid: int = GRID,
                 oriented: OrientResult | None = None) -> SolidProxy:
     """The solid of ``solid`` for one model (module docstring).
@@ -425,7 +499,7 @@ def build_solid(vertices, faces, epsilon: float = EPSILON, grid: int = GRID,
     -------
     SolidProxy
     """
-    verts, tris = as_mesh(vertices, faces)
+    verts, tris = _arrays().as_mesh(vertices, faces)
     o = oriented if oriented is not None else orient(verts, tris)
     closed_comp = o.closed.copy()
     union_v, union_f, parts = _union(verts, o.faces, o.component, closed_comp)
@@ -534,6 +608,8 @@ def _flood(proxy: SolidProxy, grid: int):
         d = np.minimum(d, np.abs(d_c))
     free.flat[idx] &= d > clear
     node_udf.flat[idx] = d
+    from scipy import ndimage
+
     labels, _ = ndimage.label(free)
     border = np.unique(np.concatenate([labels[0].ravel(), labels[-1].ravel(), labels[:, 0].ravel(),
                                        labels[:, -1].ravel(), labels[:, :, 0].ravel(),
@@ -571,7 +647,7 @@ def _face_sides(proxy: SolidProxy) -> np.ndarray:
     four), and take the answer of the first that the lattice decides and that the face
     itself is closest to (nothing else in between); a side no probe decides faces outside."""
     v, f = proxy.sheet_vertices, proxy.sheet_faces
-    normals = face_normals(v, f)[0]
+    normals = _arrays().face_normals(v, f)[0]
     centroid = v[f].mean(axis=1)
     step = proxy._grid[1]
     side = np.zeros((len(f), 2), bool)
@@ -593,7 +669,7 @@ def _face_sides(proxy: SolidProxy) -> np.ndarray:
     return side
 
 
-def _closest(tree: TriangleTree, table: TriangleTable, pts: np.ndarray):
+def _closest(tree, table, pts: np.ndarray):
     """Exact unsigned distance, closest face and offset (point - closest) of each point."""
     n = len(pts)
     udf, face, offset = np.empty(n), np.empty(n, np.int64), np.empty((n, 3))
@@ -608,11 +684,13 @@ def _closest(tree: TriangleTree, table: TriangleTable, pts: np.ndarray):
 
 def _surface_distance(v, f, ref_v, ref_f) -> float:
     """Largest distance from the vertices and area samples of mesh ``(v, f)`` to ``(ref_v, ref_f)``."""
+    from hoprep.geometry._bvh import TriangleTree
+    from hoprep.geometry._triangle import TriangleTable
     from hoprep.geometry.sampling import sample_surface
 
     pts, _ = sample_surface(v, f, _HAUSDORFF_SAMPLES, np.random.default_rng(0))
     pts = np.concatenate([v, pts])
-    ref_v, ref_f = as_mesh(ref_v, ref_f)
+    ref_v, ref_f = _arrays().as_mesh(ref_v, ref_f)
     udf, _, _ = _closest(TriangleTree(ref_v, ref_f), TriangleTable(ref_v, ref_f), pts)
     return float(udf.max())
 

@@ -35,6 +35,7 @@ import numpy as np
 from hoprep import crop, lmdb_store
 from hoprep.datasets import open_dataset
 from hoprep.errors import HoprepError, OutputError
+from hoprep.geometry.repair import RepairOptions
 from hoprep.io import atomic_path, json_text, remove_stale_temps, write_json_atomic
 from hoprep.layout import link_dataset, split_ids, write_split_file
 from hoprep.pipeline.config import BuildOptions, CheckOptions, SamplingOptions, output_paths
@@ -58,7 +59,8 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
                       num_samples: int = SamplingOptions.num_samples, mano_root: str | Path | None = None,
                       images: bool = True, lmdb: bool = True, sampling: SamplingOptions | None = None,
                       checks: CheckOptions | None = None, dataset_options: dict[str, Any] | None = None,
-                      progress: bool = True) -> dict[str, Any]:
+                      progress: bool = True, object_repair: RepairOptions | str | None = None
+                      ) -> dict[str, Any]:
     """Build the SDF training samples of one split of a dataset.
 
     Parameters
@@ -83,6 +85,9 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
         Write the DexYCB crops ``rgb/ID.jpg``.
     lmdb : bool
         Write gSDF's LMDB stores at the end (ObMan: every split; DexYCB: train only).
+    object_repair : RepairOptions, "none", "orient", "solid" or None
+        What to do with an object model the double-sided test rejects (docs/build-sdf-samples.md,
+        *Object repair*); None or ``"none"`` rejects its pairs, as the reference does.
 
     Returns
     -------
@@ -93,7 +98,9 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
     opts = BuildOptions(dataset=dataset, root=str(root), split=split, out=str(out), seed=int(seed),
                         strict=bool(strict), mano_root=None if mano_root is None else str(mano_root),
                         images=images, lmdb=bool(lmdb), sampling=sampling, checks=checks or CheckOptions(),
-                        dataset_options=tuple(sorted((dataset_options or {}).items())))
+                        dataset_options=tuple(sorted((dataset_options or {}).items())),
+                        object_repair=object_repair if isinstance(object_repair, RepairOptions)
+                        else RepairOptions(object_repair or "none"))
     paths = output_paths(out, split, dataset, dict(opts.dataset_options))
     ds = open_dataset(dataset, root, split, **opts.adapter_options())
     ids = ds.ids()
@@ -130,6 +137,9 @@ def _write_run_files(opts: BuildOptions, summary: RunSummary, paths: dict[str, P
     ok_ids = [o.id for o in summary.by_status("ok")]
     sign_methods: dict[str, dict[str, int]] = {}
     metadata = {**opts.metadata(), "distance_method": DISTANCE_METHOD, "num_pairs": len(ok_ids)}
+    if opts.object_repair.repairs:
+        metadata["object_repair"] = {**metadata["object_repair"],
+                                     **_repair_counts(summary, paths["state"], ok_ids)}
     outputs = {k: str(p) for k, p in paths.items() if k not in ("state", "splits")}
     error, kept = None, None
     try:
@@ -233,6 +243,22 @@ def _rejection_details(opts: BuildOptions, summary: RunSummary, state_dir: Path)
             entry["thresholds"] = thresholds
         details[o.id] = entry
     return details
+
+
+def _repair_counts(summary: RunSummary, state_dir: Path, ok_ids: list[str]) -> dict[str, Any]:
+    """Pairs per repair method, the repairs that failed, and each repaired pair's record."""
+    from hoprep.pipeline.checking import REPAIR_FAILED
+
+    records = {}
+    for sid in ok_ids:
+        record = _marker_info(state_dir, sid).get("object_repair")
+        if record is not None:
+            records[sid] = record
+    pairs: dict[str, int] = {}
+    for record in records.values():
+        pairs[record["method"]] = pairs.get(record["method"], 0) + 1
+    return {"pairs": dict(sorted(pairs.items())),
+            "failed": int(summary.rejections.get(REPAIR_FAILED, 0)), "records": records}
 
 
 def _marker_info(state_dir: Path, id: str) -> dict[str, Any]:

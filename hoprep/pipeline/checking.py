@@ -8,7 +8,9 @@ Wraps :mod:`hoprep.geometry.checks` with the pipeline's policy:
   than 60 cm, a hand more than 25 cm from it), which is what a wrong assumption about the
   input's conventions (ObMan's object scale, a wrong MANO model) looks like;
 * a pair that fails the double-sided-triangle test (docs/sample-format.md#double-sided-triangle-test) is *rejected*
-  (:class:`PairRejected`, with the two ratios), as the reference rejects it;
+  (:class:`PairRejected`, with the two ratios), as the reference rejects it, unless
+  ``--object-repair`` repaired its object; a repair that fails its own checks rejects the
+  pair with :data:`REPAIR_FAILED` and the repair's numbers;
 * what cleaning had to repair is returned as warnings (``--strict`` turns them into failures).
 """
 
@@ -57,6 +59,8 @@ OBJ_DIAGONAL_RANGE_M = (0.01, 0.60)
 #: Largest plausible distance from the hand to the object's bounding box (metres).
 MAX_HAND_OBJECT_GAP_M = 0.25
 DOUBLE_SIDED = "double_sided_triangles"
+#: Rejection reason of a pair whose object ``--object-repair`` could not repair.
+REPAIR_FAILED = "object_repair_failed"
 
 
 def check_pair(record: Record, clean=checks.clean_mesh) -> CheckedPair:
@@ -154,7 +158,7 @@ def _other_convention(record: Record, diagonal: float) -> str:
 
 def double_sided(hand_verts_n: np.ndarray, hand_faces: np.ndarray, obj_verts_n: np.ndarray,
                  obj_faces: np.ndarray, opts: CheckOptions, report: dict[str, Any],
-                 tests: dict[str, Any] | None = None) -> None:
+                 tests: dict[str, Any] | None = None, repair: dict[str, Any] | None = None) -> None:
     """The double-sided-triangle test on both normalised meshes; raise :class:`PairRejected`.
 
     By default both meshes are tested in the pair's normalised frame, as the reference
@@ -162,6 +166,11 @@ def double_sided(hand_verts_n: np.ndarray, hand_faces: np.ndarray, obj_verts_n: 
     the signature of :func:`~hoprep.geometry.checks.double_sided_test` (the per-object
     cache's result of the object, the staged test of the closed hand). The ratios of both
     go into ``report`` (and so into the run summary) either way.
+
+    ``repair`` is what ``--object-repair`` did to the object model (the per-object cache's
+    ``ObjectHandle.repair``): the object's test is then the repaired model's, the original's
+    ratios go into ``report["double_sided_obj_before"]`` and the repair into
+    ``report["object_repair"]``; a repair that did not pass rejects with :data:`REPAIR_FAILED`.
     """
     if not opts.run:
         return
@@ -172,6 +181,12 @@ def double_sided(hand_verts_n: np.ndarray, hand_faces: np.ndarray, obj_verts_n: 
                    max_back_pixel_ratio=opts.max_wrong_observation_ratio,
                    max_back_face_ratio=opts.max_bad_triangle_ratio, normalize=False)
         report[f"double_sided_{mesh}"] = dataclasses.asdict(res)
+        if mesh == "obj" and repair is not None:
+            report["double_sided_obj_before"] = repair["before"]
+            report["object_repair"] = {k: v for k, v in repair.items() if k != "before"}
+            if not repair["passed"]:
+                raise PairRejected(REPAIR_FAILED, f"obj mesh: --object-repair {repair['method']} "
+                                   f"failed its checks: {repair['reason']}", report)
         if not res.passed:
             raise PairRejected(DOUBLE_SIDED, f"{mesh} mesh: {res.back_pixel_ratio:.3f} of the "
                                f"observed pixels and {res.back_face_ratio:.3f} of the triangles "

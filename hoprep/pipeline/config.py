@@ -15,6 +15,7 @@ from typing import Any
 
 import hoprep
 from hoprep.constants import NEAR_SURFACE_RATIO, NUM_SAMPLES, RADIUS_BUFFER, VARIANCE_1, VARIANCE_2
+from hoprep.geometry.repair import RepairOptions
 from hoprep.layout import Layout
 
 
@@ -72,6 +73,8 @@ class BuildOptions:
     lmdb : bool, write gSDF's LMDB stores at the end of the run.
     jpeg_quality : int, quality of the crops.
     dataset_options : extra keyword arguments for the dataset adapter.
+    object_repair : RepairOptions, what to do with an object model the double-sided test
+        rejects (``--object-repair``; ``none``, the default, rejects its pairs).
     """
 
     dataset: str
@@ -87,12 +90,15 @@ class BuildOptions:
     sampling: SamplingOptions = field(default_factory=SamplingOptions)
     checks: CheckOptions = field(default_factory=CheckOptions)
     dataset_options: tuple[tuple[str, Any], ...] = ()
+    object_repair: RepairOptions = field(default_factory=RepairOptions)
 
     def fingerprint(self) -> str:
         """SHA-256 of the options that change the per-pair outputs (not ``out``)."""
         d = dataclasses.asdict(self)
         d.pop("out")
         d.pop("lmdb")  # run-level files only
+        if not self.object_repair.repairs:   # "none" leaves every output as without the option
+            d.pop("object_repair")
         d["version"] = hoprep.__version__
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
 
@@ -113,7 +119,9 @@ class BuildOptions:
                 "seed": self.seed,
                 "sampling": dataclasses.asdict(self.sampling),
                 "checks": dataclasses.asdict(self.checks), "sign_convention": "negative inside",
-                "frame": "normalised: x_n = (x + offset) * scale"}
+                "frame": "normalised: x_n = (x + offset) * scale",
+                **({"object_repair": dataclasses.asdict(self.object_repair)}
+                   if self.object_repair.repairs else {})}
 
 
 def output_paths(out: str | Path, split: str, dataset: str,

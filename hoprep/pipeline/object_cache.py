@@ -66,6 +66,7 @@ import hoprep
 from hoprep.errors import InputError
 from hoprep.geometry import TreeShape, TriangleTree, checks
 from hoprep.geometry.checks import DoubleSidedReport, MeshReport
+from hoprep.geometry.repair import ORIENT, SOLID, RepairOptions, RepairRecord, SolidProxy, build_solid, orient
 from hoprep.geometry.sdf import WINDING_NUMBER, FastWindingNumber, MeshDistance, Welding
 from hoprep.geometry.similarity import model_frame_map
 from hoprep.io import write_npz_atomic
@@ -129,6 +130,8 @@ class _Entry:
     topology: Welding | None = None  # welding and edge twins (memory only, set by a pair)
     winding: FastWindingNumber | None = None  # model-frame winding number (memory only)
     tree_shape: TreeShape | None = None  # model-frame closest-triangle tree (memory only)
+    repair: dict[str, Any] | None = None  # what --object-repair did (None: nothing to repair)
+    solid: SolidProxy | None = None       # the solid of a passed "solid" repair
 
     def winding_number(self) -> FastWindingNumber:
         """The cleaned model's winding-number hierarchy in the model frame (built once)."""
@@ -163,12 +166,18 @@ class ObjectCache:
         Disk bound (:data:`DEFAULT_MAX_BYTES`).
     memory_entries : int
         Entries kept in memory (default 64; a 55k-triangle model takes ~2 MB).
+    repair : RepairOptions
+        What to do with a model the double-sided test rejects (part of the key unless
+        ``none``): ``orient`` stores its re-oriented faces, ``solid`` its proxy, both with the
+        repair's record and the test's result before and after.
     """
 
     def __init__(self, directory: str | Path | None, checks: CheckOptions,
-                 max_bytes: int = DEFAULT_MAX_BYTES, memory_entries: int = 64):
+                 max_bytes: int = DEFAULT_MAX_BYTES, memory_entries: int = 64,
+                 repair: RepairOptions = RepairOptions()):
         self.directory = None if directory is None else Path(directory)
         self.checks = checks
+        self.repair = repair
         self.max_bytes = int(max_bytes)
         self.memory_entries = int(memory_entries)
         self._memory: OrderedDict[tuple[str, int], _Entry] = OrderedDict()
@@ -177,7 +186,8 @@ class ObjectCache:
         # the fields of the reports too: an entry written by other code is another key
         self._salt = json.dumps([_FORMAT, hoprep.__version__, dataclasses.asdict(checks),
                                  [f.name for f in dataclasses.fields(MeshReport)],
-                                 [f.name for f in dataclasses.fields(DoubleSidedReport)]],
+                                 [f.name for f in dataclasses.fields(DoubleSidedReport)]]
+                                + ([dataclasses.asdict(repair)] if repair.repairs else []),
                                 sort_keys=True).encode()
 
     def handle(self, record, timings: dict[str, float]) -> ObjectHandle:
@@ -261,9 +271,48 @@ class ObjectCache:
                 clean_v, clean_f, n_views=o.num_views, resolution=o.resolution,
                 max_back_pixel_ratio=o.max_wrong_observation_ratio,
                 max_back_face_ratio=o.max_bad_triangle_ratio, normalize=True))
+        repair = solid = None
+        if ds is not None and not ds["passed"] and self.repair.repairs:
+            clean_f, repair, solid, ds = self._repair(clean_v, clean_f, ds)
+        if solid is not None:   # the pair's distances come from the proxy
+            return _Entry(model_vertices.astype(np.float32), vertex_map, clean_f,
+                          dataclasses.asdict(report), ds, None, False, repair=repair, solid=solid)
         distance = MeshDistance(clean_v, clean_f)
         return _Entry(model_vertices.astype(np.float32), vertex_map, clean_f,
-                      dataclasses.asdict(report), ds, distance.suspect, bool(distance.closed))
+                      dataclasses.asdict(report), ds, distance.suspect, bool(distance.closed),
+                      repair=repair)
+
+    def _repair(self, vertices: np.ndarray, faces: np.ndarray, before: dict[str, Any]):
+        """``--object-repair`` of a rejected model (model frame): ``(faces, repair info, solid
+        or None, double-sided result after)``; the info's ``passed`` says whether the repair
+        passed its own checks (the double-sided test again, and for ``solid`` the union's
+        distance to the original)."""
+        o, r = self.checks, self.repair
+
+        def test(v, f):
+            return checks.double_sided_test(
+                v, f, n_views=o.num_views, resolution=o.resolution,
+                max_back_pixel_ratio=o.max_wrong_observation_ratio,
+                max_back_face_ratio=o.max_bad_triangle_ratio, normalize=True)
+
+        oriented = orient(vertices, faces)
+        info: dict[str, Any] = {"method": r.method, "before": before}
+        if r.method == ORIENT:
+            after = test(vertices, oriented.faces)
+            record = RepairRecord(ORIENT, int(oriented.flipped.sum()), 0.0, 0.0)
+            info.update(passed=bool(after.passed), record=dataclasses.asdict(record),
+                        reason=None if after.passed else "re-oriented, it still shows "
+                        f"{after.back_pixel_ratio:.3f} of the observed pixels and "
+                        f"{after.back_face_ratio:.3f} of its triangles from the back")
+            return oriented.faces, info, None, dataclasses.asdict(after)
+        proxy = build_solid(vertices, faces, r.epsilon, r.grid, oriented=oriented)
+        result = proxy.check(vertices, faces, test)
+        after = result.pop("double_sided", None)
+        info.update(passed=bool(result["passed"]), reason=result["reason"],
+                    union_distance=result["union_distance"],
+                    record=dataclasses.asdict(proxy.record))
+        return (faces, info, proxy if result["passed"] else None,
+                before if after is None else dataclasses.asdict(after))
 
     def _path(self, key: str, slot: int) -> Path:
         return self.directory / key[:2] / f"{key}.{slot}.npz"
@@ -276,10 +325,16 @@ class ObjectCache:
             with np.load(path, allow_pickle=False) as z:
                 meta = json.loads(str(z["meta"]))
                 faces = z["faces"].astype(np.int64)
+                repair = meta.get("repair")
+                solid = None
+                if repair is not None and repair["method"] == SOLID and repair["passed"]:
+                    solid = SolidProxy.from_arrays(
+                        {k[len("solid_"):]: z[k] for k in z.files if k.startswith("solid_")},
+                        RepairRecord(**repair["record"]))
                 entry = _Entry(z["model"], z["vertex_map"].astype(np.int64), faces,
                                meta["report"], meta["double_sided"],
                                _mask(z["suspect"], len(faces)) if meta["has_suspect"] else None,
-                               meta["closed"])
+                               meta["closed"], repair=repair, solid=solid)
         except (OSError, ValueError, KeyError):
             return None   # absent, evicted meanwhile, or unreadable: rebuilt and rewritten
         _touch(path)
@@ -289,13 +344,16 @@ class ObjectCache:
         if self.directory is None:
             return
         meta = {"report": entry.report, "double_sided": entry.double_sided,
-                "has_suspect": entry.suspect is not None, "closed": entry.closed}
+                "has_suspect": entry.suspect is not None, "closed": entry.closed,
+                **({"repair": entry.repair} if entry.repair is not None else {})}
+        solid = {} if entry.solid is None else \
+            {f"solid_{k}": v for k, v in entry.solid.to_arrays().items()}
         suspect = np.zeros(0, np.int32) if entry.suspect is None else \
             np.flatnonzero(entry.suspect).astype(np.int32)
         write_npz_atomic(self._path(key, slot), model=entry.model,
                          vertex_map=entry.vertex_map.astype(np.int32),
                          faces=entry.faces.astype(np.int32), suspect=suspect,
-                         meta=np.array(json.dumps(meta)))
+                         meta=np.array(json.dumps(meta)), **solid)
         self._account(self._path(key, slot))
 
     def _account(self, written: Path) -> None:
@@ -343,6 +401,18 @@ class ObjectHandle:
             return checks.clean_mesh(verts, tris)
         return verts[self.entry.vertex_map], self.entry.faces.copy(), MeshReport(**self.entry.report)
 
+    @property
+    def repair(self) -> dict[str, Any] | None:
+        """What ``--object-repair`` did to the model (None: it passed, or nothing was asked)."""
+        return None if self.entry is None else self.entry.repair
+
+    def repair_record(self) -> dict[str, Any] | None:
+        """The pair's ``object_repair`` record (lengths in metres), for a passed repair."""
+        info = self.repair
+        if info is None or not info["passed"]:
+            return None
+        return RepairRecord(**info["record"]).to_json(metres=self.frame[3])
+
     def double_sided(self, vertices_n: np.ndarray, faces: np.ndarray, **options) -> DoubleSidedReport:
         """The model's double-sided result (the pair's ``vertices_n`` are not needed)."""
         if self.entry is None or self.entry.double_sided is None:
@@ -367,6 +437,8 @@ class ObjectHandle:
         """
         if self.entry is None:
             return MeshDistance(vertices_n, faces)
+        if self.entry.solid is not None:
+            return self._moved_solid(offset, scale)
         guess = self._winding_guess(offset, scale)
         # the pose's rotation turns model-frame directions into the pair's (scale > 0)
         tree = TriangleTree.on(self.entry.triangle_tree_shape(), vertices_n, self.frame[0])
@@ -379,6 +451,16 @@ class ObjectHandle:
                                 closest_triangles=tree)
         self.entry.topology = distance.topology
         return distance
+
+    def _moved_solid(self, offset, scale):
+        """The model's solid at the pair's normalised points (``x_n = (x + offset) * scale``)."""
+        rot, t, center, radius = self.frame
+        offset = np.asarray(offset, np.float64).reshape(3)
+        scale = float(np.asarray(scale, np.float64).reshape(-1)[0])
+
+        def to_model(points: np.ndarray) -> np.ndarray:
+            return ((points / scale - offset - t) @ rot - center) / radius
+        return self.entry.solid.moved(to_model, 1.0 / (scale * radius))
 
     def _winding_guess(self, offset, scale):
         """Normalised points -> the model's winding number at them (None: no pose known)."""

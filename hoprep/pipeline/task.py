@@ -90,10 +90,10 @@ class PairTask:
     def objects(self) -> ObjectCache:
         """This process's front of the per-object cache under ``out``."""
         o = self.opts
-        key = (o.out, o.checks)
+        key = (o.out, o.checks, o.object_repair)
         if key not in _OBJECTS:
             _OBJECTS.clear()
-            _OBJECTS[key] = ObjectCache(cache_dir(o.out), o.checks)
+            _OBJECTS[key] = ObjectCache(cache_dir(o.out), o.checks, repair=o.object_repair)
         return _OBJECTS[key]
 
     def outputs(self, id: str) -> list[Path]:
@@ -155,16 +155,20 @@ class PairTask:
             obj_distance = None if obj is None else obj.distance(
                 pair.obj_verts, pair.obj_faces, pair.offset, pair.scale)
             samples = stages.pair_samples(pair, hand_pts, hand_src, obj_pts, labels, obj_distance)
+        repaired = None if obj is None else obj.repair_record()
         with stage(timings, "write"):
             self._write_pair(id, samples, pair)
             annotation = self._annotation(record, pair)
+            if repaired is not None:
+                annotation["object_repair"] = repaired
             if self._writes_image():
                 self._write_crop(record, np.asarray(annotation["bbox"]))
         info = {"annotation": annotation, "image": build_image(record),
                 "image_path": None if record.image_path is None else str(record.image_path),
                 "sign_methods": samples.sign_methods, "checks": checked.report,
                 "counts": {m: [len(s["pos"]), len(s["neg"])] for m, s in
-                           (("hand", samples.hand), ("obj", samples.obj))}}
+                           (("hand", samples.hand), ("obj", samples.obj))},
+                **({"object_repair": repaired} if repaired is not None else {})}
         return Outcome(id, warnings=checked.warnings, timings=timings, info=info)
 
     def _write_pair(self, id: str, samples, pair: stages.NormalisedPair) -> None:
@@ -200,7 +204,14 @@ class PairTask:
                                          checked.obj_faces, opts.sampling.radius_buffer)
         with stage(timings, "double_sided"):
             checking.double_sided(pair.hand_verts, pair.hand_faces, pair.obj_verts, pair.obj_faces,
-                                  opts.checks, checked.report, tests)
+                                  opts.checks, checked.report, tests,
+                                  repair=None if obj is None else obj.repair)
+        if obj is not None and obj.repair_record() is not None:
+            r = obj.repair_record()
+            checked.warnings.append(
+                f"object mesh repaired (--object-repair {r['method']}): the double-sided test "
+                f"rejected the model; {r['flipped_faces']} faces flipped, proxy within "
+                f"{r['hausdorff_m']:.3g} m of the original, eps {r['epsilon_m']:.3g} m")
         return record, checked, pair, obj
 
     def _check(self, record: Record, timings: dict[str, float]):
