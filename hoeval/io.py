@@ -63,6 +63,9 @@ class Sample:
     center: np.ndarray | None = None
     corners: np.ndarray | None = None
     problems: dict[str, str] = field(default_factory=dict)
+    #: GT only: the object's repaired mesh (``mesh_obj_solid``, written by ``export-gt
+    #: --object-repair``): the object's inside tests use it, its surface metrics ``obj``.
+    obj_solid: Mesh | None = None
 
 
 @dataclass(frozen=True)
@@ -85,6 +88,8 @@ class GtIndex:
     hand_dir: Path | None = None
     obj_dir: Path | None = None
     annotations_path: Path | None = None
+    #: ``mesh_obj_solid`` of an export with ``--object-repair`` (None: no repaired objects)
+    obj_solid_dir: Path | None = None
 
     def mesh_dir(self, part: str) -> Path:
         found = self.hand_dir if part == "mesh_hand" else self.obj_dir
@@ -154,7 +159,8 @@ def read_gt_index(gt_dir: str | Path) -> GtIndex:
     return GtIndex(root, str(info.get("dataset", "")), str(info.get("split", "")),
                    tuple(sorted(set(ids))), by_id, conflicts, ids_path,
                    hand_dir=root / info.get("mesh_hand", "mesh_hand"),
-                   obj_dir=root / info.get("mesh_obj", "mesh_obj"), annotations_path=ann_path)
+                   obj_dir=root / info.get("mesh_obj", "mesh_obj"), annotations_path=ann_path,
+                   obj_solid_dir=root / info["mesh_obj_solid"] if "mesh_obj_solid" in info else None)
 
 
 def _annotations_by_id(annotations: list, path: Path) -> tuple[dict, dict]:
@@ -224,6 +230,9 @@ def load_gt_sample(index: GtIndex, id: str) -> Sample:
     ann_path = index.annotations_path or index.root / "annotations.json"
     gt.hand = _try(gt, "hand_mesh", lambda: load_mesh(index.mesh_dir("mesh_hand") / f"{id}.obj"))
     gt.obj = _try(gt, "obj_mesh", lambda: load_mesh(index.mesh_dir("mesh_obj") / f"{id}.obj"))
+    solid = None if index.obj_solid_dir is None else index.obj_solid_dir / f"{id}.obj"
+    if solid is not None and solid.is_file():
+        gt.obj_solid = _try(gt, "obj_solid_mesh", lambda: load_mesh(solid))
     if ann is None:
         why = index.conflicts.get(id, f"{ann_path}: no annotation with file_name {id!r}")
         for item in ("joints", "center", "corners"):

@@ -305,7 +305,8 @@ def write_outputs(csv_path: Path, csv_text: str, summary_path: Path, summary: di
 
 
 def gt_provenance(gt_dir: Path) -> dict:
-    """What ``gt_info.json`` says the ground truth is made of (``synthetic``, ``hand_model``).
+    """What ``gt_info.json`` says the ground truth is made of (``synthetic``, ``hand_model``,
+    and ``object_repair`` for an export whose objects' inside tests use repaired meshes).
 
     None for a key the export does not record (exports of older versions).
     """
@@ -314,7 +315,8 @@ def gt_provenance(gt_dir: Path) -> dict:
     except (OSError, ValueError):
         info = {}
     info = info if isinstance(info, dict) else {}
-    return {"synthetic": info.get("synthetic"), "hand_model": info.get("hand_model")}
+    return {"synthetic": info.get("synthetic"), "hand_model": info.get("hand_model"),
+            **({"object_repair": info["object_repair"]} if "object_repair" in info else {})}
 
 
 def _prediction_ids_or_raise(pred_dir: Path) -> set[str]:

@@ -146,19 +146,18 @@ from hoprep.store import SampleStore, pair_paths, read_norm_file, read_sample_fi
 COARSE = CheckOptions(num_views=12, resolution=32)
 
 
-def _replace_model(root, sid, make):
+def _replace_model(root, sid, make, split="train"):
     """Write ``make(vertices, faces)`` over the ShapeNet model of pair ``sid``."""
     import trimesh
 
     from hoprep.datasets import open_dataset
 
-    ds = open_dataset("obman", root, "train", check_images=False)
+    ds = open_dataset("obman", root, split, check_images=False)
     path = next(root.glob(f"ShapeNetCore.v2/*/{ds.read(sid).extra['sample_id']}/models/*.obj"))
     mesh = trimesh.load(path, process=False, force="mesh")
     v, f = make(np.asarray(mesh.vertices), np.asarray(mesh.faces))
     lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in v] + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in f]
     path.write_text("\n".join(lines) + "\n")
-    return path
 
 
 def _bowl_like(v, f):
@@ -275,3 +274,46 @@ def test_unrepaired_pairs_are_byte_identical_across_modes(runs):
             a = pair_paths(out["none"][0] / "data" / "train", sid)[mesh].read_bytes()
             for mode in ("orient", "solid"):
                 assert pair_paths(out[mode][0] / "data" / "train", sid)[mesh].read_bytes() == a
+
+
+# --------------------------------------------------------------------------- export-gt, hoeval
+
+
+def test_export_gt_writes_the_solid_and_hoeval_tests_inside_it(tmp_path, mano_root):
+    from hoeval.io import load_gt_sample, read_gt_index
+    from hoeval.metrics.conventions import for_protocol
+    from hoeval.metrics.sample import SampleContext
+    from hoeval.score import gt_provenance
+    from hoprep.datasets import open_dataset
+    from hoprep.datasets.export import export_ground_truth
+    from hoprep.synth.obman import generate
+
+    root = tmp_path / "root"
+    generate(root, num=8, seed=1, workers=1, mano_root=mano_root, num_objects=2, progress=False)
+    ds = open_dataset("obman", root, "test", check_images=False, mano_root=str(mano_root))
+    ids = ds.ids()
+    model = {i: ds.read(i).extra["sample_id"] for i in ids}
+    _replace_model(root, ids[0], _bowl_like, split="test")
+    bowl = sorted(i for i in ids if model[i] == model[ids[0]])
+    plain = export_ground_truth(ds, tmp_path / "plain", progress=False)
+    ds = open_dataset("obman", root, "test", check_images=False, mano_root=str(mano_root))
+    info = export_ground_truth(ds, tmp_path / "gt", progress=False, object_repair=RepairOptions("solid"))
+    assert "mesh_obj_solid" not in plain and "object_repair" not in plain
+    assert info["object_repair"]["pairs"] == {"solid": len(bowl)}
+    index = read_gt_index(tmp_path / "gt")
+    for sid in ids:
+        gt = load_gt_sample(index, sid)
+        assert (gt.obj_solid is not None) == (sid in bowl)
+        assert ("object_repair" in index.annotations[sid]) == (sid in bowl)
+    gt = load_gt_sample(index, bowl[0])
+    ctx = SampleContext(bowl[0], gt, gt, for_protocol("gsdf"))
+    assert len(ctx.inside_test("gt", "obj").vertices) == len(gt.obj_solid.vertices)
+    assert len(ctx.mesh("gt", "obj").vertices) == len(gt.obj.vertices)   # surfaces: the original
+    # inside the eps-shell (half eps off the sheet) is inside the solid
+    rec = index.annotations[bowl[0]]["object_repair"]
+    v, f = gt.obj.vertices, gt.obj.faces
+    from hoprep.geometry import face_normals
+    n = face_normals(v, f)[0]
+    probe = v[f].mean(axis=1) + 0.5 * rec["epsilon_m"] * n
+    assert ctx.inside("gt", "obj", probe).mean() > 0.95
+    assert gt_provenance(index.root)["object_repair"]["method"] == "solid"

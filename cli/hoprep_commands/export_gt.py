@@ -6,6 +6,7 @@ import argparse
 
 from cli._common import add_out, batch_exit_code
 from cli.hoprep_commands._data_options import add_dataset_arguments, adapter_options
+from cli.hoprep_commands.build_sdf_samples import add_repair_arguments, repair_options
 
 NAME = "export-gt"
 HELP = "write a dataset split's ground-truth meshes and annotations (gSDF's tree, read by hoeval)"
@@ -22,6 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split", default="test", help="split to export")
     add_out(parser, "output directory (gSDF's dataset tree); created if missing")
     add_dataset_arguments(parser)
+    add_repair_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -29,9 +31,14 @@ def run(args: argparse.Namespace) -> int:
     from hoprep.datasets.export import export_ground_truth
 
     dataset = open_dataset(args.dataset, args.root, args.split, **adapter_options(args))
-    info = export_ground_truth(dataset, args.out, progress=not args.no_progress)
+    info = export_ground_truth(dataset, args.out, progress=not args.no_progress,
+                               object_repair=repair_options(args))
     skipped = ", ".join(f"{k} {v}" for k, v in info["skipped"].items()) or "none"
     print(f"{info['n_samples']} samples written to {args.out} "
           f"({info['n_failures']} failures, see hoprep/{args.dataset}_{info['stage']}/gt_failures.json; "
           f"left out by selection: {skipped})")
+    if "object_repair" in info:
+        pairs = ", ".join(f"{n} {m}" for m, n in info["object_repair"]["pairs"].items()) or "none"
+        print(f"object repair ({info['object_repair']['method']}): {pairs}; repaired objects in "
+              f"{info['mesh_obj_solid']} (hoeval's inside tests of the object use them)")
     return batch_exit_code(info["n_failures"])

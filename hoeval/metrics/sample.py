@@ -200,9 +200,11 @@ class SampleContext:
         return self._cached(("iou_samples", part), make)
 
     def inside_test(self, who: str, part: str) -> InsideTest:
-        """The reusable inside test of a mesh (exact winding number when it is closed)."""
+        """The reusable inside test of a mesh (exact winding number when it is closed); the GT
+        object's is its repaired mesh where the export has one (``Sample.obj_solid``)."""
         def make():
-            mesh = self.mesh(who, part)
+            solid = self.gt.obj_solid if (who, part) == ("gt", "obj") else None
+            mesh = solid if solid is not None else self.mesh(who, part)
             return InsideTest(mesh.vertices, mesh.faces)
         return self._cached(("inside_test", who, part), make)
 

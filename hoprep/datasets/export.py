@@ -84,11 +84,16 @@ def build_image(record: Record) -> dict[str, Any]:
             "height": int(record.image_size[0]), "width": int(record.image_size[1])}
 
 
-def export_ground_truth(dataset: Dataset, out_dir: str | Path, progress: bool = True) -> dict[str, Any]:
+def export_ground_truth(dataset: Dataset, out_dir: str | Path, progress: bool = True,
+                        object_repair=None) -> dict[str, Any]:
     """Write the ground truth of ``dataset`` (one split) into gSDF's tree under ``out_dir``.
 
     Every file is written atomically; a sample that cannot be read is reported on stderr (one
-    line naming the file), left out, and listed in ``gt_failures.json``. DexYCB's
+    line naming the file), left out, and listed in ``gt_failures.json``. With
+    ``object_repair`` (a :class:`hoprep.geometry.repair.RepairOptions` other than ``none``),
+    each object model that the double-sided test rejects is repaired as ``build-sdf-samples``
+    does, its repaired mesh written to ``mesh_obj_solid/ID.obj`` (listed in the index; hoeval's
+    inside tests use it) and its record to the annotation's ``object_repair``. DexYCB's
     ``mesh_data`` is shared across setups: a mesh already there with the same bytes is left
     alone, and one recorded by another run with other bytes is never overwritten.
 
@@ -100,6 +105,10 @@ def export_ground_truth(dataset: Dataset, out_dir: str | Path, progress: bool = 
     layout = Layout.of(out_dir, dataset.name, dataset.split, dataset.options)
     _remove_stale(layout)
     images, annotations, ids = [], [], []
+    solids = None
+    if object_repair is not None and object_repair.repairs:
+        from hoprep.pipeline.object_cache import RepairedObjects
+        solids = RepairedObjects(object_repair)
 
     def report(sid: str, message: str) -> None:
         tqdm.write(f"hoprep export-gt: skipped {sid}: {message}", file=sys.stderr)
@@ -117,6 +126,12 @@ def export_ground_truth(dataset: Dataset, out_dir: str | Path, progress: bool = 
             _write_mesh(layout, record.id, layout.mesh_dir(part) / f"{record.id}.obj", obj_bytes(v, f))
         images.append(build_image(record))
         annotations.append(build_annotation(record))
+        repaired = None if solids is None else solids.of(record)
+        if repaired is not None:
+            if repaired[0] is not None:
+                _write_mesh(layout, record.id, layout.mesh_dir("mesh_obj_solid") / f"{record.id}.obj",
+                            obj_bytes(repaired[0], repaired[1]))
+            annotations[-1]["object_repair"] = repaired[2]
         ids.append(record.id)
     write_json_atomic(layout.annotations, {"images": images, "annotations": annotations})
     split_file = write_split_file(layout, [a["id"] for a in annotations])
@@ -137,6 +152,8 @@ def export_ground_truth(dataset: Dataset, out_dir: str | Path, progress: bool = 
             # What the GT is made of (hoeval's report says so next to published rows).
             "synthetic": (dataset.root / "synth_info.json").is_file(),
             "hand_model": _hand_model(dataset.options)}
+    if solids is not None:
+        info.update(mesh_obj_solid=rel(layout.mesh_dir("mesh_obj_solid")), object_repair=solids.summary())
     write_json_atomic(extras / "gt_info.json", info, indent=1)
     link_dataset(layout, dataset.root)  # gSDF's test loader reads the images through these
     return info

@@ -72,8 +72,8 @@ from hoprep.geometry.similarity import model_frame_map
 from hoprep.io import write_npz_atomic
 from hoprep.pipeline.config import CheckOptions
 
-__all__ = ["CACHE_DIR", "DEFAULT_MAX_BYTES", "ObjectCache", "ObjectHandle", "cache_dir",
-           "disk_usage"]
+__all__ = ["CACHE_DIR", "DEFAULT_MAX_BYTES", "ObjectCache", "ObjectHandle", "RepairedObjects",
+           "cache_dir", "disk_usage"]
 
 #: Directory under OUT (hidden: no dataset, split or layout name can collide with it).
 CACHE_DIR = ".hoprep_object_cache"
@@ -535,3 +535,49 @@ def _evict(directory: Path, max_bytes: int) -> int:
             pass
         total -= size
     return total
+
+
+class RepairedObjects:
+    """``export-gt``'s object repair: per object model (in memory, computed once per model),
+    the mesh whose inside ``hoeval`` tests in place of the original's.
+
+    Parameters
+    ----------
+    repair : RepairOptions
+    checks : CheckOptions
+        The double-sided test that decides which models need a repair (default: the
+        reference's, as ``build-sdf-samples``).
+    """
+
+    def __init__(self, repair: RepairOptions, checks: CheckOptions = CheckOptions()):
+        self.cache = ObjectCache(None, checks, repair=repair)
+        self.repair = repair
+        self.counts: dict[str, int] = {}
+
+    def of(self, record) -> tuple[np.ndarray, np.ndarray, dict[str, Any]] | None:
+        """``(vertices, faces, record)`` of the repaired object of ``record`` in its camera
+        frame (metres): the re-oriented mesh for ``orient``, the solid's surface
+        (:meth:`~hoprep.geometry.repair.SolidProxy.surface_mesh`) for ``solid``; the record as
+        the annotations' ``object_repair`` (a failed repair: ``passed`` false, its reason, no
+        mesh). None when the model needed no repair."""
+        handle = self.cache.handle(record, {})
+        verts, faces, _ = handle.clean(record.obj_verts, record.obj_faces)
+        info = handle.repair
+        if info is None:
+            return None
+        key = info["method"] if info["passed"] else "failed"
+        self.counts[key] = self.counts.get(key, 0) + 1
+        if not info["passed"]:
+            return None, None, {"method": info["method"], "passed": False, "reason": info["reason"]}
+        record_json = {**handle.repair_record(), "passed": True}
+        if handle.entry.solid is None:
+            return verts, faces, record_json
+        rot, t, center, radius = handle.frame
+        v, f = handle.entry.solid.surface_mesh()
+        return (v * radius + center) @ rot.T + t, f, record_json
+
+    def summary(self) -> dict[str, Any]:
+        """The GT index's ``object_repair``: options, models' pairs per outcome, what uses it."""
+        return {**dataclasses.asdict(self.repair), "pairs": dict(sorted(self.counts.items())),
+                "inside_tests": "mesh_obj_solid (hoeval's inside tests of the object; Chamfer "
+                                "and F-scores keep mesh_obj)"}
