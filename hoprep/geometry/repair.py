@@ -250,15 +250,21 @@ def _consistent(tris: np.ndarray, n_vert: int) -> tuple[np.ndarray, np.ndarray]:
     rows = np.r_[fa, fb, np.full(len(roots), n)]
     cols = np.r_[fb, fa, roots]
     walk = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n + 1, n + 1)).tocsr()
-    visit, pred = breadth_first_order(walk, n, directed=True, return_predecessors=True)
-    lookup = dict(zip(zip(fa.tolist(), fb.tolist()), same.tolist()))
-    lookup.update(zip(zip(fb.tolist(), fa.tolist()), same.tolist()))
-    relative = np.zeros(n + 1, bool)
-    for face in visit[1:].tolist():
-        parent = int(pred[face])
-        if parent != n:
-            relative[face] = relative[parent] ^ bool(lookup[(face, parent)])
-    return component.astype(np.int64), relative[:n]
+    _, pred = breadth_first_order(walk, n, directed=True, return_predecessors=True)
+    # parity of each face's tree edge, then the parities along the path to its root summed
+    # (xor) by pointer jumping: log2(depth) vectorised steps
+    pred = pred[:n].astype(np.int64)
+    keys = np.r_[fa * (n + 1) + fb, fb * (n + 1) + fa]
+    order = np.argsort(keys)
+    tree = pred != n
+    where = np.searchsorted(keys[order], np.flatnonzero(tree) * (n + 1) + pred[tree])
+    relative = np.zeros(n, bool)
+    relative[tree] = np.r_[same, same][order[where]].astype(bool)
+    up = np.where(tree, pred, np.arange(n))   # a component's first face is its own root
+    while (up != up[up]).any():   # invariant: relative[i] = xor of the edges from i to up[i]
+        relative = relative ^ relative[up]
+        up = up[up]
+    return component.astype(np.int64), relative
 
 
 def _closed_components(tris: np.ndarray, component: np.ndarray, n_comp: int, n_vert: int
