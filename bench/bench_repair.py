@@ -8,7 +8,10 @@
 2. *Accepted share* per defect of tests/pathologies.py and mode over ``--seeds`` draws, with
    the sign agreement against the stated solid (near: |d| < 0.01, far: the rest) and the
    largest distance error, model frame (the unit ball).
-3. *Whole run*: ``build-sdf-samples`` on a synthetic ObMan root whose object models are
+3. *Grid read-out*: the bowl's exact eps-shell field sampled on a 64^3 and a 128^3 grid and
+   read out trilinearly at the sample points (what a grid method such as mesh2sdf stores, at
+   best), against the exact field.
+4. *Whole run*: ``build-sdf-samples`` on a synthetic ObMan root whose object models are
    replaced in turn by a bowl sheet and a soup of flipped panels (the rest stay), with each
    mode: pairs written and rejected, wall time per pair, pairs repaired.
 
@@ -145,6 +148,33 @@ def acceptance_table(seeds: int) -> list[str]:
     return rows
 
 
+def grid_table() -> list[str]:
+    import pathologies
+    from scipy.interpolate import RegularGridInterpolator
+
+    from hoprep.geometry import checks
+    from hoprep.geometry.repair import build_solid
+    from hoprep.geometry.sampling import sdf_sample_points
+
+    case = pathologies.bowl(np.random.default_rng(0))
+    v, f, _ = checks.clean_mesh(case.vertices, case.faces)
+    proxy = build_solid(v, f)
+    pts, _ = sdf_sample_points(v, f, np.random.default_rng(1), n_total=20000)
+    exact = proxy.signed_distance(pts)
+    near = np.abs(exact) < 0.01
+    rows = ["| grid | largest error | median error | near-surface sign agreement |",
+            "| --- | ---: | ---: | ---: |"]
+    for n in (64, 128):
+        ax = np.linspace(-1, 1, n)
+        nodes = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3)
+        field = proxy.signed_distance(nodes).reshape(n, n, n)
+        read = RegularGridInterpolator((ax, ax, ax), field)(np.clip(pts, -1, 1))
+        err = np.abs(read - exact)
+        rows.append(f"| {n}^3 | {err.max():.1e} | {np.median(err):.1e} | "
+                    f"{(np.sign(read[near]) == np.sign(exact[near])).mean():.2%} |")
+    return rows
+
+
 def run_table(pairs: int, objects: int, num_samples: int) -> list[str]:
     import trimesh
 
@@ -193,13 +223,15 @@ def main() -> None:
     parser.add_argument("--pairs", type=int, default=24, help="synthetic pairs of the run (default 24)")
     parser.add_argument("--objects", type=int, default=4, help="object models of the run (default 4)")
     parser.add_argument("--num-samples", type=int, default=20000, help="points per mesh (default 20000)")
-    parser.add_argument("--skip", default="", help="comma-separated parts to skip: cost,accept,run")
+    parser.add_argument("--skip", default="", help="comma-separated parts to skip: cost,accept,grid,run")
     args = parser.parse_args()
     skip = set(filter(None, args.skip.split(",")))
     if "cost" not in skip:
         print("\n".join(cost_table([int(s) for s in args.sizes.split(",")])), "\n", flush=True)
     if "accept" not in skip:
         print("\n".join(acceptance_table(args.seeds)), "\n", flush=True)
+    if "grid" not in skip:
+        print("\n".join(grid_table()), "\n", flush=True)
     if "run" not in skip:
         print("\n".join(run_table(args.pairs, args.objects, args.num_samples)), flush=True)
 
