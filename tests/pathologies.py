@@ -171,7 +171,7 @@ def _flip_some(meshes, rng):
 
 
 def flipped_closed_parts(rng) -> Case:
-    """Closed parts, some inside out (the pipeline's cleaning already turns them back)."""
+    """Closed parts, some inside out (the pipeline's cleaning turns them back in some draws)."""
     parts = _parts()
     v, f = _join(_flip_some(parts, rng))
     return Case("flipped_closed_parts", v, f, [Polytope.of(m) for m in parts], "disjoint", True)

@@ -77,9 +77,9 @@ def add_repair_arguments(parser: argparse.ArgumentParser) -> None:
                              "(docs/build-sdf-samples.md#object-repair) (default: %(default)s)")
     parser.add_argument("--repair-epsilon", type=float,
                         default=field_default(RepairOptions, "epsilon"),
-                        help="solid: how far sheets are grown, in units of the object model's "
-                             "bounding radius (the record gives it in metres) "
-                             "(default: %(default)s)")
+                        help="solid: how far sheets are grown, in model-frame units (the object "
+                             "centred on its bounding box, its farthest vertex at 1/1.03); the "
+                             "record gives it in metres (default: %(default)s)")
 
 
 def repair_options(args: argparse.Namespace) -> RepairOptions:
