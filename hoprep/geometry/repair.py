@@ -384,6 +384,9 @@ class SolidProxy:
     def _sheet_side(self, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Unsigned distance to ``S`` and whether each point lies in ``F``."""
         udf, face, offset = self.sheet_udf(pts)
+        if not self.enclosed_side.any() and (
+                self._grid is None or not (self._grid[3] == self._ENCLOSED).any()):
+            return udf, np.zeros(len(pts), bool)   # nothing enclosed: every point outside F
         normals = self._sheet_structures()[2]
         front = np.einsum("ij,ij->i", offset, normals[face]) >= 0
         enclosed = self.enclosed_side[face, front.astype(np.int64)]
@@ -526,9 +529,10 @@ def build_solid(vertices, faces, epsilon: float = EPSILON, grid: int = GRID,
         proxy.sheet_vertices, proxy.sheet_faces = verts[used], remap[sheet_f]
         proxy.enclosed_side = np.zeros((len(sheet_f), 2), bool)
         proxy._grid = _flood(proxy, int(grid))
-        side = _face_sides(proxy)
-        interior = side.all(axis=1)
         enclosed = bool((proxy._grid[3] == SolidProxy._ENCLOSED).any())
+        # without an enclosed lattice point no probe can find one: every side faces outside
+        side = _face_sides(proxy) if enclosed else np.zeros((len(proxy.sheet_faces), 2), bool)
+        interior = side.all(axis=1)
         if interior.any():   # enclosed on both sides: not part of the boundary
             dropped += int(interior.sum())
             keep = ~interior
