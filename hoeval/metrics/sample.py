@@ -203,7 +203,7 @@ class SampleContext:
         """The reusable inside test of a mesh (exact winding number when it is closed); the GT
         object's is its repaired mesh where the export has one (``Sample.obj_solid``)."""
         def make():
-            solid = self.gt.obj_solid if (who, part) == ("gt", "obj") else None
+            solid = getattr(self.gt, "obj_solid", None) if (who, part) == ("gt", "obj") else None
             mesh = solid if solid is not None else self.mesh(who, part)
             return InsideTest(mesh.vertices, mesh.faces)
         return self._cached(("inside_test", who, part), make)
