@@ -436,9 +436,7 @@ class SolidProxy:
         of it); ``double_sided`` (a callable ``(v, f) -> DoubleSidedReport``) re-tests the
         proxy's surface (:meth:`surface_mesh`).
         """
-        result = {"passed": True, "union_distance": float(self.record.hausdorff
-                                                          if not len(self.sheet_faces) else 0.0),
-                  "reason": None}
+        result = {"passed": True, "union_distance": 0.0, "reason": None}
         if len(self.union_faces):
             dist = _surface_distance(self.union_vertices, self.union_faces,
                                      original_vertices, original_faces)

@@ -25,6 +25,12 @@ in thousands. What depends only on the model is computed once and kept:
   winding-number sign at the pair's points mapped into that frame wherever it is clear of
   the threshold (``winding_guess`` of :class:`~hoprep.geometry.sdf.MeshDistance`; the pair's
   own hierarchy decides the rest). Both leave the samples bit for bit the per-pair path's.
+* with ``--object-repair orient|solid``, for a model the double-sided test rejects: the
+  repair (:mod:`hoprep.geometry.repair`, in the model frame): ``orient``'s re-oriented faces
+  (the entry's faces), or ``solid``'s proxy (its union, sheets, side labels and flood-fill
+  lattice, stored with the entry), with the repair's record and the test's result before and
+  after; a pair's object distances then come from the proxy moved into the pair's frame
+  (:meth:`ObjectHandle.distance`);
 * in memory only: the shape of the model's closest-triangle tree
   (:class:`~hoprep.geometry.TreeShape`: hierarchy and node axes, in the model frame).
   Each pair's object queries use the tree on its own normalised vertices
