@@ -25,6 +25,12 @@ in thousands. What depends only on the model is computed once and kept:
   winding-number sign at the pair's points mapped into that frame wherever it is clear of
   the threshold (``winding_guess`` of :class:`~hoprep.geometry.sdf.MeshDistance`; the pair's
   own hierarchy decides the rest). Both leave the samples bit for bit the per-pair path's.
+* with ``--object-repair orient|solid``, for a model the double-sided test rejects: the
+  repair (:mod:`hoprep.geometry.repair`, in the model frame): ``orient``'s re-oriented faces
+  (the entry's faces), or ``solid``'s proxy (its union, sheets, side labels and flood-fill
+  lattice, stored with the entry), with the repair's record and the test's result before and
+  after; a pair's object distances then come from the proxy moved into the pair's frame
+  (:meth:`ObjectHandle.distance`);
 * in memory only: the shape of the model's closest-triangle tree
   (:class:`~hoprep.geometry.TreeShape`: hierarchy and node axes, in the model frame).
   Each pair's object queries use the tree on its own normalised vertices
@@ -66,13 +72,14 @@ import hoprep
 from hoprep.errors import InputError
 from hoprep.geometry import TreeShape, TriangleTree, checks
 from hoprep.geometry.checks import DoubleSidedReport, MeshReport
+from hoprep.geometry.repair import ORIENT, SOLID, RepairOptions, RepairRecord, SolidProxy, build_solid, orient
 from hoprep.geometry.sdf import WINDING_NUMBER, FastWindingNumber, MeshDistance, Welding
 from hoprep.geometry.similarity import model_frame_map
 from hoprep.io import write_npz_atomic
 from hoprep.pipeline.config import CheckOptions
 
-__all__ = ["CACHE_DIR", "DEFAULT_MAX_BYTES", "ObjectCache", "ObjectHandle", "cache_dir",
-           "disk_usage"]
+__all__ = ["CACHE_DIR", "DEFAULT_MAX_BYTES", "ObjectCache", "ObjectHandle", "RepairedObjects",
+           "cache_dir", "disk_usage"]
 
 #: Directory under OUT (hidden: no dataset, split or layout name can collide with it).
 CACHE_DIR = ".hoprep_object_cache"
@@ -129,6 +136,8 @@ class _Entry:
     topology: Welding | None = None  # welding and edge twins (memory only, set by a pair)
     winding: FastWindingNumber | None = None  # model-frame winding number (memory only)
     tree_shape: TreeShape | None = None  # model-frame closest-triangle tree (memory only)
+    repair: dict[str, Any] | None = None  # what --object-repair did (None: nothing to repair)
+    solid: SolidProxy | None = None       # the solid of a passed "solid" repair
 
     def winding_number(self) -> FastWindingNumber:
         """The cleaned model's winding-number hierarchy in the model frame (built once)."""
@@ -163,12 +172,18 @@ class ObjectCache:
         Disk bound (:data:`DEFAULT_MAX_BYTES`).
     memory_entries : int
         Entries kept in memory (default 64; a 55k-triangle model takes ~2 MB).
+    repair : RepairOptions
+        What to do with a model the double-sided test rejects (part of the key unless
+        ``none``): ``orient`` stores its re-oriented faces, ``solid`` its proxy, both with the
+        repair's record and the test's result before and after.
     """
 
     def __init__(self, directory: str | Path | None, checks: CheckOptions,
-                 max_bytes: int = DEFAULT_MAX_BYTES, memory_entries: int = 64):
+                 max_bytes: int = DEFAULT_MAX_BYTES, memory_entries: int = 64,
+                 repair: RepairOptions = RepairOptions()):
         self.directory = None if directory is None else Path(directory)
         self.checks = checks
+        self.repair = repair
         self.max_bytes = int(max_bytes)
         self.memory_entries = int(memory_entries)
         self._memory: OrderedDict[tuple[str, int], _Entry] = OrderedDict()
@@ -177,7 +192,8 @@ class ObjectCache:
         # the fields of the reports too: an entry written by other code is another key
         self._salt = json.dumps([_FORMAT, hoprep.__version__, dataclasses.asdict(checks),
                                  [f.name for f in dataclasses.fields(MeshReport)],
-                                 [f.name for f in dataclasses.fields(DoubleSidedReport)]],
+                                 [f.name for f in dataclasses.fields(DoubleSidedReport)]]
+                                + ([dataclasses.asdict(repair)] if repair.repairs else []),
                                 sort_keys=True).encode()
 
     def handle(self, record, timings: dict[str, float]) -> ObjectHandle:
@@ -261,9 +277,48 @@ class ObjectCache:
                 clean_v, clean_f, n_views=o.num_views, resolution=o.resolution,
                 max_back_pixel_ratio=o.max_wrong_observation_ratio,
                 max_back_face_ratio=o.max_bad_triangle_ratio, normalize=True))
+        repair = solid = None
+        if ds is not None and not ds["passed"] and self.repair.repairs:
+            clean_f, repair, solid, ds = self._repair(clean_v, clean_f, ds)
+        if solid is not None:   # the pair's distances come from the proxy
+            return _Entry(model_vertices.astype(np.float32), vertex_map, clean_f,
+                          dataclasses.asdict(report), ds, None, False, repair=repair, solid=solid)
         distance = MeshDistance(clean_v, clean_f)
         return _Entry(model_vertices.astype(np.float32), vertex_map, clean_f,
-                      dataclasses.asdict(report), ds, distance.suspect, bool(distance.closed))
+                      dataclasses.asdict(report), ds, distance.suspect, bool(distance.closed),
+                      repair=repair)
+
+    def _repair(self, vertices: np.ndarray, faces: np.ndarray, before: dict[str, Any]):
+        """``--object-repair`` of a rejected model (model frame): ``(faces, repair info, solid
+        or None, double-sided result after)``; the info's ``passed`` says whether the repair
+        passed its own checks (the double-sided test again, and for ``solid`` the union's
+        distance to the original)."""
+        o, r = self.checks, self.repair
+
+        def test(v, f):
+            return checks.double_sided_test(
+                v, f, n_views=o.num_views, resolution=o.resolution,
+                max_back_pixel_ratio=o.max_wrong_observation_ratio,
+                max_back_face_ratio=o.max_bad_triangle_ratio, normalize=True)
+
+        oriented = orient(vertices, faces)
+        info: dict[str, Any] = {"method": r.method, "before": before}
+        if r.method == ORIENT:
+            after = test(vertices, oriented.faces)
+            record = RepairRecord(ORIENT, int(oriented.flipped.sum()), 0.0, 0.0)
+            info.update(passed=bool(after.passed), record=dataclasses.asdict(record),
+                        reason=None if after.passed else "re-oriented, it still shows "
+                        f"{after.back_pixel_ratio:.3f} of the observed pixels and "
+                        f"{after.back_face_ratio:.3f} of its triangles from the back")
+            return oriented.faces, info, None, dataclasses.asdict(after)
+        proxy = build_solid(vertices, faces, r.epsilon, r.grid, oriented=oriented)
+        result = proxy.check(vertices, faces, test)
+        after = result.pop("double_sided", None)
+        info.update(passed=bool(result["passed"]), reason=result["reason"],
+                    union_distance=result["union_distance"],
+                    record=dataclasses.asdict(proxy.record))
+        return (faces, info, proxy if result["passed"] else None,
+                before if after is None else dataclasses.asdict(after))
 
     def _path(self, key: str, slot: int) -> Path:
         return self.directory / key[:2] / f"{key}.{slot}.npz"
@@ -276,10 +331,16 @@ class ObjectCache:
             with np.load(path, allow_pickle=False) as z:
                 meta = json.loads(str(z["meta"]))
                 faces = z["faces"].astype(np.int64)
+                repair = meta.get("repair")
+                solid = None
+                if repair is not None and repair["method"] == SOLID and repair["passed"]:
+                    solid = SolidProxy.from_arrays(
+                        {k[len("solid_"):]: z[k] for k in z.files if k.startswith("solid_")},
+                        RepairRecord(**repair["record"]))
                 entry = _Entry(z["model"], z["vertex_map"].astype(np.int64), faces,
                                meta["report"], meta["double_sided"],
                                _mask(z["suspect"], len(faces)) if meta["has_suspect"] else None,
-                               meta["closed"])
+                               meta["closed"], repair=repair, solid=solid)
         except (OSError, ValueError, KeyError):
             return None   # absent, evicted meanwhile, or unreadable: rebuilt and rewritten
         _touch(path)
@@ -289,13 +350,16 @@ class ObjectCache:
         if self.directory is None:
             return
         meta = {"report": entry.report, "double_sided": entry.double_sided,
-                "has_suspect": entry.suspect is not None, "closed": entry.closed}
+                "has_suspect": entry.suspect is not None, "closed": entry.closed,
+                **({"repair": entry.repair} if entry.repair is not None else {})}
+        solid = {} if entry.solid is None else \
+            {f"solid_{k}": v for k, v in entry.solid.to_arrays().items()}
         suspect = np.zeros(0, np.int32) if entry.suspect is None else \
             np.flatnonzero(entry.suspect).astype(np.int32)
         write_npz_atomic(self._path(key, slot), model=entry.model,
                          vertex_map=entry.vertex_map.astype(np.int32),
                          faces=entry.faces.astype(np.int32), suspect=suspect,
-                         meta=np.array(json.dumps(meta)))
+                         meta=np.array(json.dumps(meta)), **solid)
         self._account(self._path(key, slot))
 
     def _account(self, written: Path) -> None:
@@ -343,6 +407,18 @@ class ObjectHandle:
             return checks.clean_mesh(verts, tris)
         return verts[self.entry.vertex_map], self.entry.faces.copy(), MeshReport(**self.entry.report)
 
+    @property
+    def repair(self) -> dict[str, Any] | None:
+        """What ``--object-repair`` did to the model (None: it passed, or nothing was asked)."""
+        return None if self.entry is None else self.entry.repair
+
+    def repair_record(self) -> dict[str, Any] | None:
+        """The pair's ``object_repair`` record (lengths in metres), for a passed repair."""
+        info = self.repair
+        if info is None or not info["passed"]:
+            return None
+        return RepairRecord(**info["record"]).to_json(metres=self.frame[3])
+
     def double_sided(self, vertices_n: np.ndarray, faces: np.ndarray, **options) -> DoubleSidedReport:
         """The model's double-sided result (the pair's ``vertices_n`` are not needed)."""
         if self.entry is None or self.entry.double_sided is None:
@@ -367,6 +443,8 @@ class ObjectHandle:
         """
         if self.entry is None:
             return MeshDistance(vertices_n, faces)
+        if self.entry.solid is not None:
+            return self._moved_solid(offset, scale)
         guess = self._winding_guess(offset, scale)
         # the pose's rotation turns model-frame directions into the pair's (scale > 0)
         tree = TriangleTree.on(self.entry.triangle_tree_shape(), vertices_n, self.frame[0])
@@ -379,6 +457,16 @@ class ObjectHandle:
                                 closest_triangles=tree)
         self.entry.topology = distance.topology
         return distance
+
+    def _moved_solid(self, offset, scale):
+        """The model's solid at the pair's normalised points (``x_n = (x + offset) * scale``)."""
+        rot, t, center, radius = self.frame
+        offset = np.asarray(offset, np.float64).reshape(3)
+        scale = float(np.asarray(scale, np.float64).reshape(-1)[0])
+
+        def to_model(points: np.ndarray) -> np.ndarray:
+            return ((points / scale - offset - t) @ rot - center) / radius
+        return self.entry.solid.moved(to_model, 1.0 / (scale * radius))
 
     def _winding_guess(self, offset, scale):
         """Normalised points -> the model's winding number at them (None: no pose known)."""
@@ -453,3 +541,49 @@ def _evict(directory: Path, max_bytes: int) -> int:
             pass
         total -= size
     return total
+
+
+class RepairedObjects:
+    """``export-gt``'s object repair: per object model (in memory, computed once per model),
+    the mesh whose inside ``hoeval`` tests in place of the original's.
+
+    Parameters
+    ----------
+    repair : RepairOptions
+    checks : CheckOptions
+        The double-sided test that decides which models need a repair (default: the
+        reference's, as ``build-sdf-samples``).
+    """
+
+    def __init__(self, repair: RepairOptions, checks: CheckOptions = CheckOptions()):
+        self.cache = ObjectCache(None, checks, repair=repair)
+        self.repair = repair
+        self.counts: dict[str, int] = {}
+
+    def of(self, record) -> tuple[np.ndarray, np.ndarray, dict[str, Any]] | None:
+        """``(vertices, faces, record)`` of the repaired object of ``record`` in its camera
+        frame (metres): the re-oriented mesh for ``orient``, the solid's surface
+        (:meth:`~hoprep.geometry.repair.SolidProxy.surface_mesh`) for ``solid``; the record as
+        the annotations' ``object_repair`` (a failed repair: ``passed`` false, its reason, no
+        mesh). None when the model needed no repair."""
+        handle = self.cache.handle(record, {})
+        verts, faces, _ = handle.clean(record.obj_verts, record.obj_faces)
+        info = handle.repair
+        if info is None:
+            return None
+        key = info["method"] if info["passed"] else "failed"
+        self.counts[key] = self.counts.get(key, 0) + 1
+        if not info["passed"]:
+            return None, None, {"method": info["method"], "passed": False, "reason": info["reason"]}
+        record_json = {**handle.repair_record(), "passed": True}
+        if handle.entry.solid is None:
+            return verts, faces, record_json
+        rot, t, center, radius = handle.frame
+        v, f = handle.entry.solid.surface_mesh()
+        return (v * radius + center) @ rot.T + t, f, record_json
+
+    def summary(self) -> dict[str, Any]:
+        """The GT index's ``object_repair``: options, models' pairs per outcome, what uses it."""
+        return {**dataclasses.asdict(self.repair), "pairs": dict(sorted(self.counts.items())),
+                "inside_tests": "mesh_obj_solid (hoeval's inside tests of the object; Chamfer "
+                                "and F-scores keep mesh_obj)"}
