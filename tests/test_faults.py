@@ -1536,7 +1536,9 @@ def test_s20_console_lists_ten_failures_then_the_rest_and_the_refused_ids(fault_
     assert hoprep_main(argv) == 1
     lines = capsys.readouterr().out.splitlines()
     assert lines[0].startswith("0 pairs written, 0 rejected, 22 failed, 2 refused (0 already done)")
-    assert all(line.startswith(("  failed ", "  refused ", "  ... and ")) for line in lines[1:]), lines
+    # The failure lines, then the one line saying that the earlier run files were left alone.
+    assert lines[-1].startswith("  no pair succeeded"), lines
+    assert all(line.startswith(("  failed ", "  refused ", "  ... and ")) for line in lines[1:-1]), lines
     assert sum(line.startswith("  failed ") for line in lines) == 10
     summary = output_paths(out, "train", "obman")["summary"]
     assert f"  ... and 12 more (see {summary})" in lines

@@ -242,5 +242,7 @@ def test_shared_winding_queries_give_the_same_numbers():
     assert np.array_equal(ctx.inside("pred", "obj", queries),
                           contains(pred.obj.vertices, pred.obj.faces, queries))
     assert fast is not None and ctx.inside_test("pred", "obj")._fast is fast  # built once
+    # The libigl convention's winding numbers: exact on the open mesh too, as libigl's
+    # default signed distance computes them.
     assert np.array_equal(ctx.winding("pred", "obj", queries),
-                          winding_number(pred.obj.vertices, pred.obj.faces, queries))
+                          winding_number(pred.obj.vertices, pred.obj.faces, queries, exact=True))
