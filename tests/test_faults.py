@@ -1546,6 +1546,10 @@ def test_s20_console_lists_ten_failures_then_the_rest_and_the_refused_ids(fault_
     assert [line.split(":")[0] for line in refused] == ["  refused 00000002", "  refused 2"]
     assert "  failed \\x1b[31mred: " in "\n".join(lines) and "\x1b" not in "\n".join(lines)
 
+    # export-gt refuses a split without one usable id (nothing to export), so its listing gets
+    # the split's real pairs too.
+    real = sorted(p.stem for p in (fault_root / "train" / "meta").glob("*.pkl"))
+    split.write_text(json.dumps(real + ids))
     assert hoprep_main(["export-gt", "obman", str(fault_root), "--split", "train", "--out",
                         str(tmp_path / "gt"), "--no-progress", "--mano-root", str(mano_root),
                         "--split-file", str(split)]) == 1

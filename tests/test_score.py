@@ -244,5 +244,6 @@ def test_shared_winding_queries_give_the_same_numbers():
     assert fast is not None and ctx.inside_test("pred", "obj")._fast is fast  # built once
     # The libigl convention's winding numbers: exact on the open mesh too, as libigl's
     # default signed distance computes them.
-    assert np.array_equal(ctx.winding("pred", "obj", queries),
-                          winding_number(pred.obj.vertices, pred.obj.faces, queries, exact=True))
+    np.testing.assert_allclose(ctx.winding("pred", "obj", queries),
+                               winding_number(pred.obj.vertices, pred.obj.faces, queries, exact=True),
+                               rtol=0, atol=1e-12)

@@ -129,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"  LMDB stores not written: {lmdb_error}")
     nothing = summary.get("nothing_built")
     if nothing:
-        print(f"  {nothing}")
+        print(f"  {printable(nothing)}")
     return batch_exit_code(c["failed"] + len(summary["listing_failures"]) + bool(lmdb_error)
                            + bool(nothing))
 
