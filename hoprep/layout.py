@@ -111,8 +111,14 @@ class Layout:
         return not self.shared or self.split == "train"
 
     def split_file(self, n: int) -> Path:
-        """``splits/STAGE_TAG.json``; TAG is the count as gSDF names its files (``87k``, or ``28``)."""
-        tag = f"{round(n / 1000)}k" if n >= 1000 else str(n)
+        """``splits/STAGE_TAG.json``; TAG is the count as gSDF names its files (``87k``), below
+        1,000 pairs the count and ``p`` (``28p``).
+
+        The tag is what gSDF's configuration names (``trainset_3d_split``), and its yacs
+        configuration reads a command-line value as a Python literal: a bare number (``28``)
+        would become an int and be refused against the string default, so no tag is numeric.
+        """
+        tag = f"{round(n / 1000)}k" if n >= 1000 else f"{n}p"
         return self.out / "splits" / f"{self.stage}_{tag}.json"
 
     # our extras ---------------------------------------------------------------------------
@@ -151,7 +157,7 @@ def split_ids(annotation_ids: list[int]) -> list[str]:
 def write_split_file(layout: "Layout", annotation_ids: list[int]) -> Path:
     """Write gSDF's split file of ``layout``'s stage and drop the one an earlier run wrote.
 
-    The file name carries the count (``train_28.json``), so a rerun that ends with another
+    The file name carries the count (``train_28p.json``), so a rerun that ends with another
     number of pairs would leave the earlier file next to the new one, listing ids that the
     stage's annotation file may no longer hold. The last split file written for the stage
     (by ``build-sdf-samples`` or ``export-gt``, which write the same stage's annotation

@@ -37,7 +37,7 @@ def test_obman_export_matches_records_and_reads_in_hoeval(synth_obman, mano_root
     assert _json(extras / "gt_ids.json") == sorted(records) and _json(extras / "gt_failures.json") == {}
     coco = _json(out / "obman_test.json")  # gSDF's names: obman_STAGE.json, data/STAGE/mesh_*
     # gSDF's split file: the annotation ids as 8-digit strings, read with int()
-    split = _json(out / "splits" / f"test_{len(records)}.json")
+    split = _json(out / "splits" / f"test_{len(records)}p.json")
     assert sorted(int(i) for i in split) == sorted(a["id"] for a in coco["annotations"])
     assert [im["file_name"] for im in coco["images"]] == [a["file_name"] for a in coco["annotations"]]
     for ann in coco["annotations"]:

@@ -370,7 +370,7 @@ def test_f09_export_gt_removes_stale_temps_at_the_start(fault_root, mano_root, g
     out = Path(shutil.copytree(gt_dir, tmp_path / "gt", symlinks=True))
     layout = Layout.of(out, "obman", "train")
     planted = [_planted_temps(d, stem, ".json") for d, stem in (
-        (out, "obman_train"), (layout.split_file(0).parent, "train_4"), (layout.extras, "gt_info"),
+        (out, "obman_train"), (layout.split_file(0).parent, "train_4p"), (layout.extras, "gt_info"),
         (layout.mesh_dir("mesh_hand"), "00000000"), (layout.mesh_dir("mesh_obj"), "00000000"))]
     export_ground_truth(open_dataset("obman", fault_root, "train", mano_root=mano_root), out,
                         progress=False)

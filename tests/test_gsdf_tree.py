@@ -200,7 +200,7 @@ def test_dexycb_setups_share_sdf_data_without_overwriting(synth_dexycb, mano_roo
     # gSDF's names: dexycb_train_s0.json, splits/train_s0_N.json of annotation ids, sdf_data, LMDB
     coco = _json(out / "dexycb_train_s0.json")
     images = {im["id"]: im["file_name"] for im in coco["images"]}
-    split = [int(i) for i in _json(out / "splits" / f"train_s0_{len(train)}.json")]
+    split = [int(i) for i in _json(out / "splits" / f"train_s0_{len(train)}p.json")]
     assert sorted(split) == sorted(a["id"] for a in coco["annotations"])
     for aid in split:
         name = images[aid]
@@ -256,11 +256,29 @@ def test_a_rerun_with_another_count_replaces_its_split_file(tmp_path):
 
     layout = Layout.of(tmp_path, "obman", "train")
     first = write_split_file(layout, [3, 1, 2])
-    assert first.name == "train_3.json" and _json(first) == ["00000001", "00000002", "00000003"]
+    assert first.name == "train_3p.json" and _json(first) == ["00000001", "00000002", "00000003"]
     mine = tmp_path / "splits" / "train_87k.json"   # a file the user put there: never touched
     mine.write_text('["00000007"]')
     second = write_split_file(layout, [1, 2])
-    assert second.name == "train_2.json" and not first.exists() and mine.is_file()
+    assert second.name == "train_2p.json" and not first.exists() and mine.is_file()
     second.write_text('["00000001"]')                # edited since: kept
     third = write_split_file(layout, [1, 2, 3, 4])
-    assert third.name == "train_4.json" and second.is_file() and mine.is_file()
+    assert third.name == "train_4p.json" and second.is_file() and mine.is_file()
+
+
+def test_split_tags_are_never_numbers(tmp_path):
+    """gSDF's yacs configuration reads ``trainset_3d_split`` from the command line as a Python
+    literal: a numeric tag would become an int and be refused against the string default."""
+    import ast
+
+    from hoprep.layout import Layout
+
+    layout = Layout.of(tmp_path, "obman", "train")
+    for n, tag in ((0, "0p"), (28, "28p"), (999, "999p"), (1000, "1k"), (87190, "87k")):
+        found = layout.split_file(n).stem.removeprefix("train_")
+        assert found == tag
+        try:
+            value = ast.literal_eval(found)
+        except (ValueError, SyntaxError):
+            value = found
+        assert isinstance(value, str), found
