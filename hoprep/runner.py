@@ -518,6 +518,8 @@ def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[
         bar.update(1)
 
     local = scheduler is None and (workers == 1 or len(todo) <= 1)
+    if not local and scheduler is None:
+        _warn_if_oversubscribed(workers)
     stopped = None
     with bar, _stop_signals(defer=scheduler is None and not local):
         if scheduler is not None:
@@ -592,6 +594,23 @@ def finish_run(summary_path: str | Path, summary: dict[str, Any], error: OutputE
         raise HoprepError(f"{error}; the run summary could not be written either ({exc.problem})") from exc
     if error is not None:
         raise HoprepError(f"{error} (run summary: {summary_path})") from error
+
+
+def usable_cores() -> int:
+    """The CPU cores this process may run on (its affinity mask; else the machine's count)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def _warn_if_oversubscribed(workers: int) -> None:
+    """One warning when more worker processes are asked for than the process has cores: each
+    worker runs single-threaded, so the extra ones only share cores (and add memory)."""
+    cores = usable_cores()
+    if workers > cores:
+        log.warning("%d workers asked for, but this process may use %d CPU core%s: the extra "
+                    "workers share cores and add memory without speeding the run up",
+                    workers, cores, "" if cores == 1 else "s")
 
 
 def _run_pool(task: Task, groups: list[list[str]], workers: int, mp_context: str,

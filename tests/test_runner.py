@@ -490,3 +490,18 @@ def test_dask_run_that_loses_its_cluster_stops_records_and_resumes_locally(lost,
     again = run_tasks(FileTask(out), ids, state_dir=out / "state", progress=False)  # locally
     assert again.counts["skipped"] == len(done) and again.stopped is None
     assert again.counts == run_tasks(FileTask(tmp_path / "ref"), ids, progress=False).counts | {"skipped": len(done)}
+
+
+def test_more_workers_than_cores_warns_once(tmp_path, caplog):
+    """``--workers 8`` on a 2-core machine is not taken silently."""
+    from hoprep.runner import usable_cores
+
+    cores = usable_cores()
+    with caplog.at_level("WARNING", logger="hoprep.runner"):
+        run_tasks(FileTask(tmp_path / "many"), IDS[:4], workers=cores + 1, progress=False)
+    warned = [r.getMessage() for r in caplog.records if "CPU core" in r.getMessage()]
+    assert len(warned) == 1 and f"{cores + 1} workers asked for" in warned[0]
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="hoprep.runner"):
+        run_tasks(FileTask(tmp_path / "few"), IDS[:4], workers=min(2, cores), progress=False)
+    assert not [r for r in caplog.records if "CPU core" in r.getMessage()]
