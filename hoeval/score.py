@@ -33,6 +33,7 @@ from hoeval.metrics.sample import SampleContext
 from hoeval.metrics.surface import FSCORE_CURVE_MM
 from hoprep.errors import HoprepError, InputError
 from hoprep.geometry.nn import one_thread
+from hoprep.geometry.warm import announce_compilation
 from hoprep.io import check_writable, json_text, remove_stale_temps, write_files_atomic
 from hoprep.runner import Outcome, run_tasks, stage
 
@@ -299,6 +300,7 @@ def score(pred_dir: str | Path, gt_dir: str | Path, out_dir: str | Path | None =
     out = out if out is not None else pred_dir / "eval"
     check_writable(out)  # fail before the first sample
     remove_stale_temps(out)  # a killed score's (only a dead process's of this host)
+    announce_compilation()  # a new installation's first sample compiles the kernels
     run = run_tasks(task, list(index.ids), workers=workers, progress=progress, desc="samples",
                     id_source=index.ids_path)
     names = [m for f in families for m in f.metric_names]

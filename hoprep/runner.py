@@ -505,7 +505,13 @@ def run_tasks(task: Task, ids: Sequence[str], *, workers: int = 1, shard: tuple[
     bar = tqdm(total=len(todo_all), initial=len(results), desc=desc, disable=not progress,
                dynamic_ncols=True)
 
+    first = [True]
+
     def collect(out: Outcome) -> None:
+        if first[0]:  # the rate starts with the first result: worker start-up and a first
+            first[0] = False  # compilation of the kernels stay out of the ETA
+            bar.reset()
+            bar.update(len(results))
         if markers is not None and out.status != "failed":
             try:
                 markers.save(task, out)

@@ -76,3 +76,21 @@ def test_the_one_obj_reader_gives_the_general_parsers_numbers(tmp_path):
         v_mesh, f_mesh = read_mesh(path)
         assert v_mesh.tobytes() == v.tobytes() and np.array_equal(f_mesh, f), name
     assert read_obj(tmp_path / "long.obj")[0].tobytes() == verts.tobytes()  # repr round-trips
+
+
+def test_a_cold_kernel_cache_is_announced_once(tmp_path, monkeypatch, caplog):
+    """A new installation's first run says that it compiles the kernels (not a silent 15-30 s)."""
+    from hoprep.geometry import warm
+
+    empty = tmp_path / "cache"
+    empty.mkdir()
+    monkeypatch.setattr(warm, "_cache_folders", lambda: [empty])
+    with caplog.at_level("WARNING", logger="hoprep.geometry"):
+        assert warm.announce_compilation() is True
+    assert [r.getMessage() for r in caplog.records] == [warm.COMPILE_NOTICE]
+    (empty / "some" / "where").mkdir(parents=True)
+    (empty / "some" / "where" / "_bvh._frame-144.py311.nbi").write_bytes(b"")
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="hoprep.geometry"):
+        assert warm.announce_compilation() is False
+    assert caplog.records == []

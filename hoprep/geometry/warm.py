@@ -27,7 +27,7 @@ import numpy as np
 
 from hoprep.errors import HoprepError
 
-__all__ = ["ensure_cache_dir", "load_kernels"]
+__all__ = ["ensure_cache_dir", "load_kernels", "kernels_cached", "announce_compilation"]
 
 log = logging.getLogger("hoprep.geometry")
 
@@ -97,3 +97,42 @@ def load_kernels() -> None:
     _arrays.bounds(verts)
     sampling.sample_surface(verts, faces, 4, np.random.default_rng(0))
     TriangleTree(verts, faces).moved(verts, np.eye(3)).closest_faces(verts)
+
+
+#: What the first run on a new installation costs, said when it starts (measured: the first
+#: pair of ``build-sdf-samples`` 14 s, the first sample of ``hoeval score`` 29 s on the 2-core
+#: development machine, against well under a second once the kernels are cached).
+COMPILE_NOTICE = ("compiling the toolkit's numba kernels: once per installation, about 15-30 s "
+                  "on 2 cores, then cached (the first item takes that long)")
+
+
+def _cache_folders() -> list[Path]:
+    """Where numba may have cached the toolkit's kernels (:func:`ensure_cache_dir`)."""
+    here = Path(__file__).resolve().parent
+    folders = [here / "__pycache__"]
+    chosen = os.environ.get("NUMBA_CACHE_DIR")
+    if chosen:
+        folders.append(Path(chosen))
+    try:
+        folders.append(_user_cache())
+    except ImportError:  # pragma: no cover - numba is a dependency
+        pass
+    return folders
+
+
+def kernels_cached() -> bool:
+    """Whether numba's cache holds the geometry kernels (an index file of the closest-triangle
+    tree's, the last kernel :func:`load_kernels` compiles), in any folder it may use."""
+    for folder in _cache_folders():
+        if folder.is_dir() and next(folder.rglob("_bvh.*.nbi"), None) is not None:
+            return True
+    return False
+
+
+def announce_compilation() -> bool:
+    """Log :data:`COMPILE_NOTICE` once (a warning, so the console shows it) when the kernels
+    are not cached yet; returns whether it did."""
+    if kernels_cached():
+        return False
+    log.warning("%s", COMPILE_NOTICE)
+    return True

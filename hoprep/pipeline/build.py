@@ -39,6 +39,7 @@ from hoprep import crop, lmdb_store
 from hoprep.datasets import open_dataset
 from hoprep.errors import HoprepError, InputError, OutputError
 from hoprep.geometry.repair import RepairOptions
+from hoprep.geometry.warm import announce_compilation
 from hoprep.io import atomic_path, json_text, remove_stale_temps, shared_lock, write_json_atomic
 from hoprep.layout import Layout, link_dataset, split_ids, write_split_file
 from hoprep.pipeline.config import BuildOptions, CheckOptions, SamplingOptions, output_paths
@@ -133,6 +134,7 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
     disk = _space_check(opts, paths, select_shard(ids, shard), shard is None, space_check, progress)
     with shared_lock(lock_path(opts.layout()), opts.fingerprint(), "build-sdf-samples run"):
         _remove_stale(opts, paths)
+        announce_compilation()  # a new installation's first pair compiles the kernels
         summary = run_tasks(PairTask(opts), ids, workers=workers, shard=shard, scheduler=scheduler,
                             state_dir=paths["state"], fingerprint=opts.fingerprint(), progress=progress,
                             desc=f"sdf {dataset} {split}", keep_info=False)
