@@ -200,6 +200,25 @@ def build_parser(prog: str, description: str, package: ModuleType, version: str,
     return parser
 
 
+def entry_point(prog: str, description: str, package: ModuleType):
+    """The ``build_parser(argv=None)`` and ``main(argv=None)`` of a command made of the
+    subcommand modules of ``package`` (``hoprep``, ``hoeval``): :func:`build_parser` and
+    :func:`run_cli` with the toolkit's version."""
+    def command_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+        import hoprep
+
+        return build_parser(prog, description, package, hoprep.__version__, argv)
+
+    def main(argv: Sequence[str] | None = None) -> int:
+        argv = sys.argv[1:] if argv is None else list(argv)
+        return run_cli(command_parser(argv), argv)
+
+    command_parser.__doc__ = (f"The ``{prog}`` argument parser (also used to check the command "
+                              f"lines of the docs); ``argv``: see :func:`cli._common.build_parser`.")
+    main.__doc__ = f"Run ``{prog}`` on ``argv`` (default: the process's arguments); the exit code."
+    return command_parser, main
+
+
 def iter_parsers(parser: argparse.ArgumentParser, name: str | None = None):
     """``(command line, parser)`` of ``parser`` and every nested subcommand, depth first."""
     name = name or parser.prog

@@ -98,3 +98,29 @@ def test_bad_arguments_are_value_errors_for_library_callers():
             bad()
         assert isinstance(info.value, InputError) and info.value.path is None
     assert InputError("a.obj", "no faces").path.name == "a.obj"
+
+
+def test_hogsdf_help_lists_every_action_with_its_description():
+    """The third command, ``hogsdf``: its top-level help names each action with its help line,
+    and each action's own help runs."""
+    import argparse
+
+    from cli import hogsdf_main
+
+    parser = hogsdf_main.build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    res = _run("cli.hogsdf_main", "--help")
+    assert res.returncode == 0, res.stderr
+    listed = {a.dest: a.help for a in sub._choices_actions}
+    assert {"train", "predict", "describe", "baseline", "import-release"} <= set(listed)
+    for name, help_text in listed.items():
+        assert help_text and _flat(f"{name} {help_text}") in _flat(res.stdout), name
+        out = _run("cli.hogsdf_main", name, "--help")
+        assert out.returncode == 0 and "usage: hogsdf " + name in out.stdout, (name, out.stderr)
+
+
+def test_hoprep_and_hoeval_share_one_entry_point():
+    from cli import hoeval_main, hoprep_main
+
+    assert hoprep_main.build_parser().prog == "hoprep" and hoeval_main.build_parser().prog == "hoeval"
+    assert hoprep_main.main.__code__ is hoeval_main.main.__code__   # one definition, two commands
