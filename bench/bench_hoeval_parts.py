@@ -13,7 +13,7 @@ same thing, in the same run, and the two results are compared:
   winding number;
 - penetration depth (the largest distance to the mesh) of 150 points in a 1 cm ball 1.5 cm
   inside the mesh (a finger pushed in), and of 300 points spread under the whole surface:
-  ``contact.farthest_surface_distance`` (bounds from a tree of 30,000 surface samples, as
+  ``hoprep.geometry.farthest_surface_distance`` (bounds from a tree of 30,000 surface samples, as
   the scorer has them; the spread points go to its BVH fallback) vs a BVH
   (``MeshDistance(few_queries=True)``, build + query);
 - the F-score curve (40 thresholds, 2 x 30,000 distances): ``surface.fscore_curve`` vs one
@@ -46,7 +46,7 @@ from bench_hoeval import object_mesh  # noqa: E402
 
 from hoprep.geometry.meshio import _read_plain_obj, _read_plain_ply  # noqa: E402
 from hoeval.metrics.align import fit_matched  # noqa: E402
-from hoeval.metrics.contact import farthest_surface_distance  # noqa: E402
+from hoprep.geometry import farthest_surface_distance  # noqa: E402
 from hoprep.geometry.nn import PointTree  # noqa: E402
 from hoeval.metrics.surface import (FSCORE_CURVE_MM, NNDistances, fscore, fscore_curve,  # noqa: E402
                                     normal_consistency)

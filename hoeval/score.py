@@ -32,8 +32,7 @@ from hoeval.metrics.aggregate import summarize
 from hoeval.metrics.sample import SampleContext
 from hoeval.metrics.surface import FSCORE_CURVE_MM
 from hoprep.errors import HoprepError, InputError
-from hoprep.geometry.nn import one_thread
-from hoprep.geometry.warm import announce_compilation
+from hoprep.geometry import announce_compilation, one_thread
 from hoprep.io import check_writable, json_text, remove_stale_temps, write_files_atomic
 from hoprep.runner import Outcome, run_tasks, stage
 

@@ -1,6 +1,8 @@
 """The geometry core's public surface (hoprep.geometry.__all__) and the package boundaries."""
 
 import ast
+import importlib
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -94,3 +96,53 @@ def test_a_cold_kernel_cache_is_announced_once(tmp_path, monkeypatch, caplog):
     with caplog.at_level("WARNING", logger="hoprep.geometry"):
         assert warm.announce_compilation() is False
     assert caplog.records == []
+
+
+def _docs_api_table() -> dict[str, str]:
+    """``{name: module}`` of the geometry API table of docs/architecture.md."""
+    text = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+    start = text.index("| module | public names | what |")
+    rows = text[start:text.index("\n\n", start)].splitlines()[2:]
+    table = {}
+    for row in rows:
+        module, names = [c.strip() for c in row.strip().strip("|").split("|")][:2]
+        for name in re.findall(r"`([A-Za-z_][A-Za-z_0-9]*)`", names):
+            table[name] = module.strip("`")
+    return table
+
+
+def _facade_imports() -> tuple[set[str], list[str]]:
+    """Names the other packages import from ``hoprep.geometry``, and their imports of its
+    modules (which the boundary forbids)."""
+    names, offenders = set(), []
+    for package in ("hoprep", "hoeval", "hogsdf", "cli"):
+        for path in sorted((ROOT / package).rglob("*.py")):
+            if path.is_relative_to(ROOT / "hoprep" / "geometry"):
+                continue
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if isinstance(node, ast.ImportFrom) and node.module == "hoprep.geometry":
+                    names |= {a.name for a in node.names}
+                elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("hoprep.geometry."):
+                    offenders.append(f"{path.relative_to(ROOT)}: from {node.module} import ...")
+                elif isinstance(node, ast.Import):
+                    offenders += [f"{path.relative_to(ROOT)}: import {a.name}" for a in node.names
+                                  if a.name.startswith("hoprep.geometry.")]
+    return names, offenders
+
+
+def test_all_the_docs_table_and_the_other_packages_imports_agree():
+    """One list: ``__all__`` (the ``TYPE_CHECKING`` block), the docs' API table, and what the
+    other packages import, which they import from the package, never from its modules."""
+    table = _docs_api_table()
+    assert sorted(table) == geometry.__all__
+    where = geometry._public_names()
+    for name, module in table.items():
+        if module != "(arrays)":   # the arrays row gathers the private helper modules' names
+            assert where[name][0] == f"hoprep.geometry.{module}", name
+        else:
+            assert where[name][0].split(".")[-1].startswith("_"), name
+    used, offenders = _facade_imports()
+    assert offenders == []
+    assert used <= set(geometry.__all__), sorted(used - set(geometry.__all__))
+    for name in geometry.__all__:
+        assert getattr(geometry, name) is getattr(importlib.import_module(where[name][0]), where[name][1])

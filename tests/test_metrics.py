@@ -211,7 +211,8 @@ def test_overlapping_spheres_contact():
 
 
 def test_winding_contact_measures_equal_the_signed_distance_definition():
-    from hoeval.metrics.contact import farthest_surface_distance, winding_contact_measures
+    from hoeval.metrics.contact import winding_contact_measures
+    from hoprep.geometry import farthest_surface_distance
     from hoprep.geometry.inside import InsideTest
     r, h = 0.02, 0.002
     va, fa = _sphere_mesh(r, [0.0, 0.0, 0.0], 3)
@@ -244,7 +245,7 @@ def _all_face_distances(v, f, pts):
 
 
 def test_farthest_surface_distance_is_the_exact_maximum():
-    from hoeval.metrics.contact import farthest_surface_distance
+    from hoprep.geometry import farthest_surface_distance
     # A box of half-sizes (0.03, 0.02, 0.01): a point's depth is its distance to the nearest
     # face plane, exactly.
     box = trimesh.creation.box(extents=(0.06, 0.04, 0.02))

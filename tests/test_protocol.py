@@ -14,8 +14,8 @@ import trimesh
 from hoeval.io import Mesh, Sample
 from hoeval.metrics import Conventions, select
 from hoeval.metrics.align import Similarity, initial_scale_translation, scale_translation_icp
-from hoeval.metrics.contact import (aabb_intersection_grid, farthest_surface_distance,
-                                    winding_contact_measures)
+from hoprep.geometry import farthest_surface_distance
+from hoeval.metrics.contact import aabb_intersection_grid, winding_contact_measures
 from hoeval.metrics.conventions import for_protocol
 from hoprep.geometry.inside import InsideTest
 from hoprep.geometry.nn import PointTree

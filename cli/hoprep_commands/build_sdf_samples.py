@@ -8,7 +8,7 @@ from cli._common import (add_out, add_seed, add_workers, batch_exit_code, count,
                          field_default, param_default, printable)
 from cli.hoprep_commands._data_options import add_dataset_arguments, adapter_options
 from hoprep.errors import HoprepError
-from hoprep.geometry.repair import REPAIR_METHODS, RepairOptions
+from hoprep.geometry import REPAIR_METHODS, RepairOptions
 from hoprep.pipeline.config import BuildOptions, CheckOptions, SamplingOptions
 from hoprep.runner import parse_shard, run_tasks
 
@@ -33,7 +33,7 @@ def _shard(text: str) -> tuple[int, int]:
 def min_num_samples() -> int:
     """The fewest points per mesh that the sampling recipe can split: at least one surface
     point (drawn as two perturbed copies) and one uniform point."""
-    from hoprep.geometry.sampling import near_surface_count
+    from hoprep.geometry import near_surface_count
 
     return next(n for n in range(1, 1000) if 2 <= near_surface_count(n) < n)
 

@@ -29,7 +29,7 @@ import numba
 import numpy as np
 
 from hoeval.metrics.surface import NNDistances
-from hoprep.geometry.nn import PointTree
+from hoprep.geometry import PointTree
 
 __all__ = ["Similarity", "initial_scale_translation", "fit_scale_translation", "fit_matched",
            "scale_translation_icp"]

@@ -22,11 +22,7 @@ from hoeval.metrics.conventions import Conventions
 from hoeval.metrics.surface import NNDistances, nn_distances
 from hoeval.metrics.volume import IouSamples, iou_samples
 from hoprep.errors import HoprepError
-from hoprep.geometry import face_normals
-from hoprep.geometry.inside import InsideTest
-from hoprep.geometry.nn import PointTree
-from hoprep.geometry.sampling import sample_surface
-from hoprep.geometry.sdf import MeshDistance
+from hoprep.geometry import InsideTest, MeshDistance, PointTree, face_normals, sample_surface
 from hoprep.seeding import rng_for
 
 __all__ = ["Unavailable", "Surface", "SampleContext", "sample_points"]
@@ -254,7 +250,7 @@ class SampleContext:
         number, the contact family asks it for the hand vertices and the grid points inside
         the hand, thousands of points at most, where building the faster BVH would cost
         more. (Under the default convention the depth needs no such structure:
-        :func:`hoeval.metrics.contact.farthest_surface_distance`.)
+        :func:`hoprep.geometry.farthest_surface_distance`.)
         """
         def make():
             mesh = self.mesh(who, part)

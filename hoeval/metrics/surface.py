@@ -20,7 +20,7 @@ import numba
 import numpy as np
 
 from hoeval.metrics.registry import MetricSpec, register
-from hoprep.geometry.nn import PointTree
+from hoprep.geometry import PointTree
 
 __all__ = ["NNDistances", "nn_distances", "chamfer_cm2", "fscore", "fscore_curve",
            "chamfer_l1_mm", "normal_consistency", "evaluate_surface", "evaluate_surface_halo",

@@ -14,9 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable
 
-import numba
 import numpy as np
-from hoprep.geometry import bounds
+from hoprep.geometry import bounds, in_box
 
 from hoeval.metrics.registry import MetricSpec, register
 
@@ -40,7 +39,7 @@ def union_box_samples(bounds_a: np.ndarray, bounds_b: np.ndarray, n_points: int,
     lo = np.minimum(bounds_a[0], bounds_b[0])
     hi = np.maximum(bounds_a[1], bounds_b[1])
     points = rng.uniform(lo, hi, size=(int(n_points), 3))
-    return points, _in_box(points, bounds_a), _in_box(points, bounds_b)
+    return points, in_box(points, bounds_a), in_box(points, bounds_b)
 
 
 def iou_from_inside(in_box_a: np.ndarray, inside_a: np.ndarray, in_box_b: np.ndarray,
@@ -94,22 +93,6 @@ def volumetric_iou(bounds_a: np.ndarray, inside_a: InsideTest, bounds_b: np.ndar
     """
     points, box_a, box_b = union_box_samples(bounds_a, bounds_b, n_points, rng)
     return iou_from_inside(box_a, inside_a(points[box_a]), box_b, inside_b(points[box_b]))
-
-
-def _in_box(points: np.ndarray, box: np.ndarray) -> np.ndarray:
-    """(N,) bool: ``box[0] <= p <= box[1]`` in every coordinate."""
-    return _in_box_kernel(np.ascontiguousarray(points, dtype=np.float64),
-                          np.asarray(box, dtype=np.float64))
-
-
-@numba.njit(cache=True)
-def _in_box_kernel(points, box):
-    out = np.empty(points.shape[0], dtype=np.bool_)
-    for i in range(points.shape[0]):
-        x, y, z = points[i, 0], points[i, 1], points[i, 2]
-        out[i] = (box[0, 0] <= x <= box[1, 0] and box[0, 1] <= y <= box[1, 1]
-                  and box[0, 2] <= z <= box[1, 2])
-    return out
 
 
 def _bounds(vertices: np.ndarray) -> np.ndarray:

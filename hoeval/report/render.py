@@ -14,8 +14,7 @@ from typing import Sequence
 import numpy as np
 
 from hoprep.errors import InputError
-from hoprep.geometry import face_normals
-from hoprep.geometry.raycast import RayScene
+from hoprep.geometry import RayScene, face_normals
 
 __all__ = ["View", "fit_view", "render", "HAND_RGB", "OBJ_RGB"]
 

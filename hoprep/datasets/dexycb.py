@@ -27,7 +27,7 @@ from hoprep.datasets.transforms import (
     polar_rotation,
 )
 from hoprep.errors import HoprepError, InputError
-from hoprep.geometry.meshio import read_obj
+from hoprep.geometry import read_obj
 from hoprep.io import file_problem
 
 SUBJECTS = ("20200709-subject-01", "20200813-subject-02", "20200820-subject-03",

@@ -26,7 +26,7 @@ from hoprep import crop
 from hoprep.constants import GT_EXPORT_COMPLETE, GT_EXPORT_IN_PROGRESS, MAX_DATASET_EXTENT_M
 from hoprep.datasets.base import Dataset
 from hoprep.datasets.files import units_problem
-from hoprep.geometry.meshio import obj_bytes
+from hoprep.geometry import obj_bytes
 from hoprep.datasets.record import Record
 from hoprep.errors import InputError
 from hoprep.io import remove_stale_temps, write_bytes_atomic, write_json_atomic

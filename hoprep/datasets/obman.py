@@ -34,7 +34,7 @@ from hoprep.datasets.transforms import (
     rotation_to_axis_angle,
 )
 from hoprep.errors import InputError
-from hoprep.geometry.meshio import check_arrays, read_obj
+from hoprep.geometry import check_arrays, read_obj
 from hoprep.io import file_problem
 from hoprep.mano.provenance import PROVENANCE_KEY
 

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from hoprep.errors import InputError
-from hoprep.geometry.meshio import check_arrays
+from hoprep.geometry import check_arrays
 
 HAND_SIDES = ("right", "left")
 

@@ -1,12 +1,15 @@
 """Geometry core shared by ``hoprep``, ``hoeval`` and ``hogsdf``: the public surface.
 
 Everything another package needs from the geometry is importable from here by name
-(``from hoprep.geometry import MeshDistance, read_mesh``); the names listed in ``__all__``
-are the supported API, and modules whose name starts with an underscore (``_arrays``,
-``_triangle``, ``_topology``, ``_kdtree``, ``_bvh``) are implementation details that only this package
-imports. A name is loaded on first use (PEP 562), so importing this package loads no
-compiled library: ``hoprep.geometry.checks`` (pymeshlab, Embree) is only loaded by code
-that uses a mesh check.
+(``from hoprep.geometry import MeshDistance, read_mesh``), and other packages import it from
+here only, never from a module of the package. The one list of those names is the block of
+imports under ``if TYPE_CHECKING:`` below: tools (type checkers, editors) read it as plain
+imports, ``__all__`` is its names, and at run time each name is loaded from its module on
+first use (PEP 562), so importing this package loads no compiled library (importing every
+module costs about 4 s on 2 cores: pymeshlab, Embree, libigl, fcpw and numba's kernels) and
+``hoprep.geometry.checks`` is loaded only by code that uses a mesh check. Modules whose name
+starts with an underscore (``_arrays``, ``_triangle``, ``_topology``, ``_kdtree``, ``_bvh``)
+are implementation details.
 
 Modules:
 
@@ -23,7 +26,12 @@ Modules:
 - :mod:`hoprep.geometry.nn`: :class:`PointTree`, :func:`one_thread` (exact nearest
   neighbours, a k-d tree queried block by block).
 - :mod:`hoprep.geometry.sampling`: :func:`sample_surface`, :func:`sdf_sample_points`.
-- :mod:`hoprep.geometry.normalize`: :func:`normalization`, :func:`apply`, :func:`invert`.
+- :mod:`hoprep.geometry.normalize`: :func:`normalization`, ``apply_normalization`` and
+  ``invert_normalization`` (its ``apply`` and ``invert``).
+- :mod:`hoprep.geometry.proximity`: :func:`farthest_surface_distance`,
+  :func:`weighted_surface_distance` (the penetration depth's exact largest distance).
+- :mod:`hoprep.geometry.repair`: the object repair (:class:`RepairOptions`, :func:`orient`,
+  :func:`build_solid`).
 - :mod:`hoprep.geometry.checks`: :func:`check_mesh`, :func:`clean_mesh`,
   :func:`double_sided_test`.
 - array helpers: :func:`as_points`, :func:`as_mesh`, :func:`bounds`, :func:`face_normals`,
@@ -47,42 +55,58 @@ states the conventions and the measured reasons behind each method choice.
 
 from __future__ import annotations
 
+import ast
 import importlib
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 from hoprep.geometry.warm import ensure_cache_dir
 
 ensure_cache_dir()  # before any kernel is defined (numba refuses a module it cannot cache)
 
-# public name -> the module that defines it
-_WHERE = {
-    **dict.fromkeys(["as_mesh", "as_points", "bounds", "face_normals"], "_arrays"),
-    "TriangleTable": "_triangle",
-    **dict.fromkeys(["TreeShape", "TriangleTree"], "_bvh"),
-    "load_kernels": "warm",
-    **dict.fromkeys(["check_arrays", "obj_bytes", "read_mesh", "read_obj", "write_obj"],
-                   "meshio"),
-    **dict.fromkeys(["RayHits", "RayScene"], "raycast"),
-    **dict.fromkeys(["HYBRID", "PSEUDONORMAL", "WINDING_NUMBER",
-                     "MeshDistance", "SignedDistance", "contains", "signed_distance",
-                     "winding_number"], "sdf"),
-    **dict.fromkeys(["InsideTest", "is_closed"], "inside"),
-    **dict.fromkeys(["PointTree", "one_thread"], "nn"),
-    **dict.fromkeys(["sample_surface", "sdf_sample_points"], "sampling"),
-    **dict.fromkeys(["normalization"], "normalize"),
-    **dict.fromkeys(["DoubleSidedReport", "MeshReport", "check_mesh", "clean_mesh",
-                     "double_sided_test", "view_counts"], "checks"),
-    **dict.fromkeys(["REPAIR_METHODS", "RepairOptions", "RepairRecord", "SolidProxy",
-                     "build_solid", "orient"], "repair"),
-}
+if TYPE_CHECKING:  # the public names: read by tools, and by _public_names() at run time
+    from hoprep.geometry._arrays import as_mesh, as_points, bounds, face_normals, in_box
+    from hoprep.geometry._bvh import TreeShape, TriangleTree
+    from hoprep.geometry._triangle import TriangleTable
+    from hoprep.geometry.checks import (DoubleSidedReport, MeshReport, check_mesh, clean_mesh,
+                                        double_sided_test, view_counts)
+    from hoprep.geometry.double_sided import staged_double_sided_test
+    from hoprep.geometry.inside import InsideTest, is_closed
+    from hoprep.geometry.meshio import check_arrays, obj_bytes, read_mesh, read_obj, write_obj
+    from hoprep.geometry.nn import PointTree, one_thread
+    from hoprep.geometry.normalize import apply as apply_normalization
+    from hoprep.geometry.normalize import invert as invert_normalization
+    from hoprep.geometry.normalize import normalization
+    from hoprep.geometry.proximity import farthest_surface_distance, weighted_surface_distance
+    from hoprep.geometry.raycast import RayHits, RayScene
+    from hoprep.geometry.repair import (ORIENT, REPAIR_METHODS, SOLID, RepairOptions,
+                                        RepairRecord, SolidProxy, build_solid, orient)
+    from hoprep.geometry.sampling import near_surface_count, sample_surface, sdf_sample_points
+    from hoprep.geometry.sdf import (HYBRID, PSEUDONORMAL, WINDING_NUMBER, FastWindingNumber,
+                                     MeshDistance, SignedDistance, Welding, contains,
+                                     signed_distance, winding_number)
+    from hoprep.geometry.similarity import model_frame, model_frame_map
+    from hoprep.geometry.warm import announce_compilation, load_kernels
 
+
+def _public_names() -> dict[str, tuple[str, str]]:
+    """``{public name: (module, name in the module)}``, read from the ``TYPE_CHECKING`` block."""
+    tree = ast.parse(Path(__file__).read_text(encoding="utf-8"))
+    block = next(node for node in tree.body if isinstance(node, ast.If)
+                 and getattr(node.test, "id", None) == "TYPE_CHECKING")
+    return {alias.asname or alias.name: (node.module, alias.name)
+            for node in block.body if isinstance(node, ast.ImportFrom) for alias in node.names}
+
+
+_WHERE = _public_names()
 __all__ = sorted(_WHERE)
 
 
 def __getattr__(name: str):
-    module = _WHERE.get(name)
-    if module is None:
+    where = _WHERE.get(name)
+    if where is None:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    value = getattr(importlib.import_module(where[0]), where[1])
     globals()[name] = value
     return value
 

@@ -103,6 +103,21 @@ def _bounds(pts):
     return lo, hi
 
 
+def in_box(points: np.ndarray, box: np.ndarray) -> np.ndarray:
+    """(N,) bool: ``box[0] <= p <= box[1]`` in every coordinate (``box``: (2, 3), lo and hi)."""
+    return _in_box(np.ascontiguousarray(points, dtype=np.float64), np.asarray(box, dtype=np.float64))
+
+
+@numba.njit(cache=True)
+def _in_box(points, box):
+    out = np.empty(points.shape[0], dtype=np.bool_)
+    for i in range(points.shape[0]):
+        x, y, z = points[i, 0], points[i, 1], points[i, 2]
+        out[i] = (box[0, 0] <= x <= box[1, 0] and box[0, 1] <= y <= box[1, 1]
+                  and box[0, 2] <= z <= box[1, 2])
+    return out
+
+
 def _spread_bits(bits: int) -> np.ndarray:
     """Table of ``i`` with its bits spread three apart (bit b moved to bit 3 b)."""
     i = np.arange(2 ** bits)

@@ -38,8 +38,7 @@ import numpy as np
 from hoprep import crop, lmdb_store
 from hoprep.datasets import open_dataset
 from hoprep.errors import HoprepError, InputError, OutputError
-from hoprep.geometry.repair import RepairOptions
-from hoprep.geometry.warm import announce_compilation
+from hoprep.geometry import RepairOptions, announce_compilation
 from hoprep.io import atomic_path, json_text, remove_stale_temps, shared_lock, write_json_atomic
 from hoprep.layout import Layout, link_dataset, split_ids, write_split_file
 from hoprep.pipeline.config import BuildOptions, CheckOptions, SamplingOptions, output_paths

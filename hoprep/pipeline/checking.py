@@ -27,7 +27,7 @@ from hoprep.constants import MAX_DATASET_EXTENT_M
 from hoprep.datasets.files import units_error
 from hoprep.datasets.record import Record
 from hoprep.errors import HoprepError, InputError
-from hoprep.geometry import checks
+from hoprep.geometry import MeshReport, check_mesh, clean_mesh, double_sided_test
 from hoprep.pipeline.config import CheckOptions
 
 
@@ -64,7 +64,7 @@ DOUBLE_SIDED = "double_sided_triangles"
 REPAIR_FAILED = "object_repair_failed"
 
 
-def check_pair(record: Record, clean=checks.clean_mesh) -> CheckedPair:
+def check_pair(record: Record, clean=clean_mesh) -> CheckedPair:
     """Check both meshes of ``record`` and clean the object; raise or reject as documented.
 
     The hand keeps its MANO topology (778 vertices, 1552 faces: the part labels are per face),
@@ -104,12 +104,12 @@ def check_pair(record: Record, clean=checks.clean_mesh) -> CheckedPair:
 
 
 @lru_cache(maxsize=8)
-def _hand_report(faces: bytes, n_vertices: int) -> checks.MeshReport:
+def _hand_report(faces: bytes, n_vertices: int) -> MeshReport:
     """``check_mesh`` of the hand, once per process for its faces: the report depends only on
     the faces and the vertex count (vertices are not welded), and every MANO hand of a side
     has the same ones."""
     tris = np.frombuffer(faces, dtype=np.int64).reshape(-1, 3)
-    return checks.check_mesh(np.zeros((n_vertices, 3)), tris)
+    return check_mesh(np.zeros((n_vertices, 3)), tris)
 
 
 def check_plausible(record: Record, hand_verts: np.ndarray, obj_verts: np.ndarray) -> None:
@@ -177,7 +177,7 @@ def double_sided(hand_verts_n: np.ndarray, hand_faces: np.ndarray, obj_verts_n: 
         return
     tests = tests or {}
     for mesh, v, f in (("hand", hand_verts_n, hand_faces), ("obj", obj_verts_n, obj_faces)):
-        test = tests.get(mesh, checks.double_sided_test)
+        test = tests.get(mesh, double_sided_test)
         res = test(v, f, n_views=opts.num_views, resolution=opts.resolution,
                    max_back_pixel_ratio=opts.max_wrong_observation_ratio,
                    max_back_face_ratio=opts.max_bad_triangle_ratio, normalize=False)

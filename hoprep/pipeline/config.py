@@ -16,7 +16,7 @@ from typing import Any
 
 import hoprep
 from hoprep.constants import NEAR_SURFACE_RATIO, NUM_SAMPLES, RADIUS_BUFFER, VARIANCE_1, VARIANCE_2
-from hoprep.geometry.repair import RepairOptions
+from hoprep.geometry import RepairOptions
 from hoprep.layout import Layout
 
 

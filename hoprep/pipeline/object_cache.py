@@ -70,11 +70,10 @@ import numpy as np
 
 import hoprep
 from hoprep.errors import InputError
-from hoprep.geometry import TreeShape, TriangleTree, checks
-from hoprep.geometry.checks import DoubleSidedReport, MeshReport
-from hoprep.geometry.repair import ORIENT, SOLID, RepairOptions, RepairRecord, SolidProxy, build_solid, orient
-from hoprep.geometry.sdf import WINDING_NUMBER, FastWindingNumber, MeshDistance, Welding
-from hoprep.geometry.similarity import model_frame_map
+from hoprep.geometry import (ORIENT, SOLID, WINDING_NUMBER, DoubleSidedReport, FastWindingNumber,
+                             MeshDistance, MeshReport, RepairOptions, RepairRecord, SolidProxy,
+                             TreeShape, TriangleTree, Welding, build_solid, clean_mesh,
+                             double_sided_test, model_frame_map, orient)
 from hoprep.io import write_npz_atomic
 from hoprep.pipeline.config import CheckOptions
 
@@ -265,7 +264,7 @@ class ObjectCache:
         face has exactly zero area can depend on the frame's rounding, so the first pair
         that shows a model decides for all (the per-pair path decided per pose).
         """
-        camera_v, clean_f, report = checks.clean_mesh(vertices, faces)
+        camera_v, clean_f, report = clean_mesh(vertices, faces)
         vertex_map = _row_map(vertices, camera_v)
         if vertex_map is None:
             return None
@@ -273,7 +272,7 @@ class ObjectCache:
         ds = None
         o = self.checks
         if o.run:
-            ds = dataclasses.asdict(checks.double_sided_test(
+            ds = dataclasses.asdict(double_sided_test(
                 clean_v, clean_f, n_views=o.num_views, resolution=o.resolution,
                 max_back_pixel_ratio=o.max_wrong_observation_ratio,
                 max_back_face_ratio=o.max_bad_triangle_ratio, normalize=True))
@@ -296,7 +295,7 @@ class ObjectCache:
         o, r = self.checks, self.repair
 
         def test(v, f):
-            return checks.double_sided_test(
+            return double_sided_test(
                 v, f, n_views=o.num_views, resolution=o.resolution,
                 max_back_pixel_ratio=o.max_wrong_observation_ratio,
                 max_back_face_ratio=o.max_bad_triangle_ratio, normalize=True)
@@ -401,10 +400,10 @@ class ObjectHandle:
         try:
             model, *self.frame = model_frame_map(verts, self.transform)
         except InputError:   # no rigid pose or no extent: cleaned per pair, as before
-            return checks.clean_mesh(verts, tris)
+            return clean_mesh(verts, tris)
         self.entry = self.cache.entry(verts, model, tris, self.timings)
         if self.entry is None:
-            return checks.clean_mesh(verts, tris)
+            return clean_mesh(verts, tris)
         return verts[self.entry.vertex_map], self.entry.faces.copy(), MeshReport(**self.entry.report)
 
     @property
@@ -422,7 +421,7 @@ class ObjectHandle:
     def double_sided(self, vertices_n: np.ndarray, faces: np.ndarray, **options) -> DoubleSidedReport:
         """The model's double-sided result (the pair's ``vertices_n`` are not needed)."""
         if self.entry is None or self.entry.double_sided is None:
-            return checks.double_sided_test(vertices_n, faces, **options)
+            return double_sided_test(vertices_n, faces, **options)
         return DoubleSidedReport(**self.entry.double_sided)
 
     def distance(self, vertices_n: np.ndarray, faces: np.ndarray, offset=None, scale=None

@@ -13,10 +13,9 @@ from functools import lru_cache
 import numpy as np
 
 from hoprep.errors import InputError
-from hoprep.geometry import normalize
+from hoprep.geometry import apply_normalization, normalization
 from hoprep.constants import RADIUS_BUFFER
-from hoprep.geometry.sampling import near_surface_count, sdf_sample_points
-from hoprep.geometry.sdf import MeshDistance
+from hoprep.geometry import MeshDistance, near_surface_count, sdf_sample_points
 from hoprep.pipeline.config import SamplingOptions
 from hoprep.store import split_samples
 
@@ -48,9 +47,9 @@ def normalise_pair(hand_verts: np.ndarray, hand_faces: np.ndarray, obj_verts: np
     The saved float32 offset and scale are the ones applied, so loaders that invert with the
     saved values recover the sampled points exactly.
     """
-    offset, scale = normalize.normalization(hand_verts, obj_verts, buffer=buffer)
-    return NormalisedPair(normalize.apply(hand_verts, offset, scale), np.asarray(hand_faces),
-                          normalize.apply(obj_verts, offset, scale), np.asarray(obj_faces),
+    offset, scale = normalization(hand_verts, obj_verts, buffer=buffer)
+    return NormalisedPair(apply_normalization(hand_verts, offset, scale), np.asarray(hand_faces),
+                          apply_normalization(obj_verts, offset, scale), np.asarray(obj_faces),
                           offset, scale)
 
 

@@ -25,7 +25,7 @@ from hoprep.datasets.base import Dataset
 from hoprep.datasets.export import build_annotation, build_image
 from hoprep.datasets.record import Record
 from hoprep.errors import HoprepError, InputError
-from hoprep.geometry.double_sided import staged_double_sided_test
+from hoprep.geometry import staged_double_sided_test
 from hoprep.io import write_bytes_atomic
 from hoprep.layout import claim_shared
 from hoprep.pipeline import checking, stages
@@ -67,8 +67,7 @@ class PairTask:
         repeated (a Dask worker calls it before each group)."""
         if self.opts in _WARM:
             return
-        from hoprep.geometry import checks  # noqa: F401 - pymeshlab and Embree, imported once
-        from hoprep.geometry.warm import load_kernels
+        from hoprep.geometry import clean_mesh, load_kernels  # noqa: F401 - clean_mesh: pymeshlab and Embree, imported once
 
         load_kernels()
         self.dataset()

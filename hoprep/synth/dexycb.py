@@ -30,7 +30,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from hoprep.errors import HoprepError
-from hoprep.geometry.raycast import RayScene
+from hoprep.geometry import RayScene
 from hoprep.io import write_bytes_atomic, write_json_atomic, write_npz_atomic
 from hoprep.mano import load_mano, resolve_mano_root
 from hoprep.mano.provenance import PROVENANCE_KEY, model_identity

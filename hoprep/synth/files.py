@@ -9,7 +9,7 @@ from typing import Any
 import yaml
 
 from hoprep.io import write_text_atomic
-from hoprep.geometry.meshio import obj_bytes, write_obj
+from hoprep.geometry import obj_bytes, write_obj
 
 __all__ = ["obj_bytes", "write_obj", "pickle_bytes", "write_yaml", "sorted_dict"]
 

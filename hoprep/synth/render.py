@@ -13,8 +13,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from hoprep.geometry._arrays import face_normals
-from hoprep.geometry.raycast import RayScene
+from hoprep.geometry import RayScene, face_normals
 from hoprep.synth.camera import pixel_rays
 
 __all__ = ["Hits", "cast", "composite", "shade", "noise_background", "encode_jpg", "encode_png",
