@@ -56,7 +56,6 @@ def test_several_meshes_nearest_wins_and_misses_are_flagged():
     np.testing.assert_array_equal(mesh_id, [0, 1, 2, -1])
     assert tri_id[3] == -1 and np.isinf(t[3])
     np.testing.assert_allclose(t[:3], [4.5, 6.5, 4.5], atol=1e-12)
-    assert scene.num_meshes == 3
 
 
 def test_matches_brute_force_on_random_rays():

@@ -84,11 +84,6 @@ class RayScene:
             [v[f[:, 0]] for v, f in zip(self._vertices, self._faces)])
         self._all_normals = np.concatenate(self._normals)
 
-    @property
-    def num_meshes(self) -> int:
-        """Number of meshes in the scene."""
-        return len(self._faces)
-
     def first_hit(self, origins, directions, refine: bool = True) -> RayHits:
         """Return the first triangle hit by each ray.
 
