@@ -9,6 +9,7 @@ far points, and the largest distance error against that solid's exact signed dis
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -219,6 +220,7 @@ def test_none_keeps_the_fingerprint_and_metadata():
     d = dataclasses.asdict(opts)
     for key in ("out", "lmdb", "object_repair"):
         d.pop(key)
+    d["root"] = os.path.realpath("root")   # path options enter resolved
     d["version"] = hoprep.__version__
     old = hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()
     assert opts.fingerprint() == old and "object_repair" not in opts.metadata()
