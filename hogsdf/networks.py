@@ -138,16 +138,6 @@ def decode_volume(cells: torch.Tensor, k: torch.Tensor, root_depth: torch.Tensor
     return torch.stack([(uv[..., 0] - cx) / fx * z, (uv[..., 1] - cy) / fy * z, z], -1)
 
 
-def encode_volume(points: torch.Tensor, k: torch.Tensor, root_depth: torch.Tensor, stride: int,
-                  depth_cells: int, depth_range_m: float, conventions: str = "ours") -> torch.Tensor:
-    """Inverse of :func:`decode_volume`: camera points (B, J, 3) -> heatmap cells (B, J, 3)."""
-    o = _cell_offset(conventions)
-    uvw = torch.einsum("bij,bnj->bni", k, points)
-    uv = uvw[..., :2] / uvw[..., 2:]
-    dz = (points[..., 2] - root_depth[:, None]) / depth_range_m
-    return torch.cat([(uv + o) / stride - o, ((dz + 1) / 2 * depth_cells - o)[..., None]], -1)
-
-
 class UpNeck(nn.Module):
     """Upsample the stride-32 map to stride 8 and fuse it with the stride-8 map (U-Net step)."""
 

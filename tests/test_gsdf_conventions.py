@@ -26,7 +26,8 @@ from hoprep.errors import InputError  # noqa: E402
 from hogsdf import features as feats  # noqa: E402
 from hogsdf.config import get_config  # noqa: E402
 from hogsdf.kinematics import TorchMano, wrist_rotation  # noqa: E402
-from hogsdf.networks import decode_volume, encode_volume  # noqa: E402
+from hogsdf.networks import decode_volume  # noqa: E402
+from volume_coding import encode_volume  # noqa: E402
 from test_gsdf_pipeline import IDS, data_dir  # noqa: E402,F401 - the pipeline's data directory fixture
 from test_gsdf_release import _tv_forward, _tv_resnet18_state  # noqa: E402
 

@@ -9,7 +9,8 @@ torch.set_num_threads(1)   # tiny tensors: threads only add contention on a shar
 from hogsdf import features as F  # noqa: E402
 from hogsdf.kinematics import rodrigues  # noqa: E402
 from hogsdf.losses import clamped_l1, ordinal_depth_loss, part_loss, random_rotations  # noqa: E402
-from hogsdf.networks import ResNet18, SDFDecoder, decode_volume, encode_volume, soft_argmax  # noqa: E402
+from hogsdf.networks import ResNet18, SDFDecoder, decode_volume, soft_argmax  # noqa: E402
+from volume_coding import encode_volume  # noqa: E402
 
 G = torch.Generator().manual_seed(0)
 
