@@ -1142,12 +1142,6 @@ def test_two_runs_with_other_seeds_into_one_output_do_not_mix(fault_root, mano_r
 
 
 # -- listings, hostile files and messages -----------------------------------
-def _build_cli_without_lmdb(root: Path, out: Path, mano_root: Path, *extra: str) -> list[str]:
-    return ["build-sdf-samples", "obman", str(root), "--out", str(out), "--split", "train",
-            "--num-samples", str(N), "--no-check", "--no-progress", "--no-lmdb",
-            "--mano-root", str(mano_root), *extra]
-
-
 def test_listed_names_that_are_not_files_are_listing_failures(fault_root, mano_root, tmp_path, caplog):
     """A link farm whose share is offline (a dangling link), a link loop, a directory named
     like a meta file and a link to a directory: each is a listing failure naming the path and
@@ -1161,7 +1155,7 @@ def test_listed_names_that_are_not_files_are_listing_failures(fault_root, mano_r
     os.symlink(tmp_path, meta / "00000013.pkl")
     out = tmp_path / "out"
     with caplog.at_level(logging.WARNING, logger="hoprep.datasets"):
-        rc = hoprep_main(_build_cli_without_lmdb(root, out, mano_root))
+        rc = hoprep_main(_build_cli(root, out, mano_root, "--no-lmdb"))
     warned = [r.getMessage() for r in caplog.records if r.name == "hoprep.datasets"]
     summary = json.loads(output_paths(out, "train", "obman")["summary"].read_text())
     listing = summary["listing_failures"]
@@ -1228,7 +1222,8 @@ def test_unreadable_meta_fails_its_pair_and_the_others_are_built(fault_root, man
     if subprocess.run([sys.executable, "-c", probe], env=env).returncode != 0:
         pytest.skip("capabilities cannot be dropped here")
     code = _no_dac_override("from cli.hoprep_main import main\nsys.exit(main(sys.argv[1:]))\n")
-    proc = subprocess.run([sys.executable, "-c", code, *_build_cli_without_lmdb(root, out, mano_root)], env=env,
+    proc = subprocess.run([sys.executable, "-c", code,
+                           *_build_cli(root, out, mano_root, "--no-lmdb")], env=env,
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 1, proc.stderr
     summary = json.loads(output_paths(out, "train", "obman")["summary"].read_text())
@@ -1414,12 +1409,6 @@ def _cli_run(args: list[str]):
         proc.communicate()
 
 
-def _build_args(fault_root, mano_root, out, workers: int = 2) -> list[str]:
-    return ["build-sdf-samples", "obman", str(fault_root), "--out", str(out), "--split", "train",
-            "--num-samples", str(N), "--no-check", "--no-progress", "--mano-root", str(mano_root),
-            "--workers", str(workers)]
-
-
 def _gone_within(pids: set[int], seconds: float) -> set[int]:
     """The processes of ``pids`` still running after ``seconds``."""
     import time
@@ -1435,7 +1424,7 @@ def test_s12_workers_end_with_their_parent(signum, fault_root, mano_root, tmp_pa
     """SIGTERM to the parent of a `build-sdf-samples --workers 2` run ends its workers and the
     resource tracker, and the run exits 143 with one line; SIGKILL (no handler can run) ends
     them too (the parent-death signal of each worker)."""
-    with _cli_run(_build_args(fault_root, mano_root, tmp_path / "out")) as (proc, seen):
+    with _cli_run(_build_cli(fault_root, tmp_path / "out", mano_root, "--workers", "2")) as (proc, seen):
         seen |= _workers_started(proc, 2)
         os.kill(proc.pid, signum)
         proc.wait(timeout=30)
@@ -1450,7 +1439,7 @@ def test_s15_ctrl_c_during_worker_start_up_is_one_line(fault_root, mano_root, tm
     130, within a few seconds, every worker gone."""
     import time
 
-    with _cli_run(_build_args(fault_root, mano_root, tmp_path / "out")) as (proc, seen):
+    with _cli_run(_build_cli(fault_root, tmp_path / "out", mano_root, "--workers", "2")) as (proc, seen):
         seen |= _workers_started(proc, 2, loaded=b"numpy")
         os.killpg(proc.pid, 2)
         t0 = time.monotonic()
@@ -1517,7 +1506,7 @@ def test_s19_the_smallest_usable_num_samples_is_accepted(fault_root, mano_root, 
 
     n = min_num_samples()
     assert near_surface_count(n) == 2 and n - near_surface_count(n) == 1
-    argv = _build_args(fault_root, mano_root, tmp_path / "out", workers=1)
+    argv = _build_cli(fault_root, tmp_path / "out", mano_root, "--workers", "1")
     argv[argv.index("--num-samples") + 1] = str(n)
     from cli.hoprep_main import build_parser
     assert build_parser(argv).parse_args(argv).num_samples == n
@@ -1532,7 +1521,7 @@ def test_s20_console_lists_ten_failures_then_the_rest_and_the_refused_ids(fault_
     split = tmp_path / "split.json"
     split.write_text(json.dumps(ids))
     out = tmp_path / "out"
-    argv = _build_args(fault_root, mano_root, out, workers=1) + ["--split-file", str(split)]
+    argv = _build_cli(fault_root, out, mano_root, "--workers", "1") + ["--split-file", str(split)]
     assert hoprep_main(argv) == 1
     lines = capsys.readouterr().out.splitlines()
     assert lines[0].startswith("0 pairs written, 0 rejected, 22 failed, 2 refused (0 already done)")
