@@ -186,6 +186,7 @@ def test_f01_disk_full_while_the_store_is_written(built, tmp_path, capsys):
         assert summary["counts"]["skipped"] == 4  # the finished pairs were kept
 
 
+@pytest.mark.slow
 def test_f01_disk_full_during_the_pairs(fault_root, mano_root, tmp_path, capsys):
     with _tmpfs(tmp_path / "fs") as fs:
         out = fs / "out"
@@ -274,6 +275,7 @@ def test_f05_object_of_degenerate_faces_fails_at_the_mesh_check(fault_root, mano
     assert summary["counts"]["ok"] == 3 and all(p.is_file() for p in _pairs(out, "00000001").values())
 
 
+@pytest.mark.slow
 def test_f06_resume_is_keyed_on_the_resolved_path(fault_root, mano_root, built, tmp_path, monkeypatch):
     work = tmp_path / "work"
     shutil.copytree(built, work / "out")
@@ -415,6 +417,7 @@ def test_f09_kill_between_the_lmdb_renames_is_cleaned(fault_root, mano_root, bui
     assert _lmdb_items(store) == _lmdb_items(Layout.of(built, "obman", "train").lmdb("sdf_hand"))
 
 
+@pytest.mark.slow
 def test_concurrent_runs_on_one_output_directory(fault_root, mano_root, built, tmp_path):
     """Already survived: two shards run at once into one OUT (each removing stale temporaries
     at its start, neither touching the other's), then a whole-split run skips every pair."""
@@ -531,6 +534,7 @@ def _edited_run(scored: Path, tmp_path: Path, edit) -> Path:
     return run
 
 
+@pytest.mark.slow
 def test_f13_run_name_is_escaped_in_md_and_csv(scored, tmp_path):
     run = _edited_run(scored, tmp_path, lambda s: s.update(
         run_name="evil<script>alert(1)</script>\nsecond line|pipe"))
@@ -546,6 +550,7 @@ def test_f13_run_name_is_escaped_in_md_and_csv(scored, tmp_path):
     assert "evil<script>alert(1)</script> second line|pipe" in csv_text
 
 
+@pytest.mark.slow
 def test_f13_csv_field_is_not_a_spreadsheet_formula(scored, tmp_path):
     run = _edited_run(scored, tmp_path, lambda s: s.update(run_name='=HYPERLINK("x")'))
     build_leaderboard([run], tmp_path / "lb", progress=False)
@@ -706,6 +711,7 @@ def test_export_gt_of_an_empty_split_is_refused_and_touches_nothing(damage, faul
     assert len(read_gt_index(out).ids) == 4  # the earlier export still scores
 
 
+@pytest.mark.slow
 def test_killed_re_export_is_refused_by_score_until_exported_again(fault_root, mano_root, gt_dir,
                                                                    perfect_pred, tmp_path, capsys):
     out = Path(shutil.copytree(gt_dir, tmp_path / "gt", symlinks=True))
@@ -819,6 +825,7 @@ def test_score_records_the_hash_of_its_csv(scored):
     assert tuple(load_run(scored).ids) == read_gt_index(summary["gt_dir"]).ids
 
 
+@pytest.mark.slow
 def test_score_killed_between_its_renames_is_refused_by_every_reader(scored, perfect_pred, gt_dir,
                                                                      tmp_path, capsys):
     pred = _linked_copy(perfect_pred, tmp_path / "pred")
@@ -1086,6 +1093,7 @@ def test_resume_with_the_dataset_root_spelled_otherwise(fault_root, mano_root, b
     assert summary["counts"]["skipped"] == 4
 
 
+@pytest.mark.slow
 def test_edited_input_is_computed_again_with_one_warning(fault_root, mano_root, tmp_path, caplog):
     root = _linked_copy(fault_root, tmp_path / "root")
     meta = root / "train" / "meta" / "00000002.pkl"
@@ -1169,6 +1177,7 @@ def test_listed_names_that_are_not_files_are_listing_failures(fault_root, mano_r
     assert str(tmp_path / "share" / "00000010.pkl") in listing["00000010"]
 
 
+@pytest.mark.slow
 def test_dexycb_sequence_behind_a_dangling_link_is_a_failure_and_keeps_the_split(tmp_path, mano_root):
     """A DexYCB sequence folder that is a link to an offline share is a listing failure
     naming it, and still counts in the split rule's sequence index (s0 keeps every 5th
@@ -1204,6 +1213,7 @@ def _no_dac_override(code: str) -> str:
             + code)
 
 
+@pytest.mark.slow
 def test_unreadable_meta_fails_its_pair_and_the_others_are_built(fault_root, mano_root, tmp_path):
     """A meta file without read permission (mode 000, read by a process without the
     capabilities that let root ignore permissions: real EACCES, as a service account meets
@@ -1309,6 +1319,7 @@ def test_nan_in_a_mano_model_names_the_file_and_the_array(tmp_path):
                               "model's arrays are finite)")
 
 
+@pytest.mark.slow
 def test_unwritable_package_and_home_cache_the_kernels_in_the_temporary_directory(tmp_path):
     """A service account: the package installed read-only and a read-only HOME (a read-only
     tmpfs, which holds for root too). numba refused to import the geometry ("cannot cache
@@ -1420,6 +1431,7 @@ def _gone_within(pids: set[int], seconds: float) -> set[int]:
 
 
 @pytest.mark.parametrize("signum", [15, 9], ids=["SIGTERM", "SIGKILL"])
+@pytest.mark.slow
 def test_s12_workers_end_with_their_parent(signum, fault_root, mano_root, tmp_path):
     """SIGTERM to the parent of a `build-sdf-samples --workers 2` run ends its workers and the
     resource tracker, and the run exits 143 with one line; SIGKILL (no handler can run) ends
@@ -1434,6 +1446,7 @@ def test_s12_workers_end_with_their_parent(signum, fault_root, mano_root, tmp_pa
         assert proc.returncode == 143 and err == "hoprep: terminated\n", err
 
 
+@pytest.mark.slow
 def test_s15_ctrl_c_during_worker_start_up_is_one_line(fault_root, mano_root, tmp_path):
     """Ctrl-C (SIGINT to the whole process group) while the workers import: one line, exit
     130, within a few seconds, every worker gone."""
