@@ -1,43 +1,48 @@
-"""Whole-pipeline throughput of ``build-sdf-samples``: the per-pair path (baseline) against the
-per-object path, on 1 and 2 workers, projected to ObMan's 141,550 training pairs.
+"""Whole-pipeline cost of ``build-sdf-samples`` on an ObMan-like mix, against a baseline source
+tree in the same run: seconds per pair on 1 and 2 workers, the projection for ObMan's 141,550
+training pairs, bytes per pair per output, and the samples checked against the baseline's and
+against brute force.
 
-Generates a synthetic ObMan-layout split whose objects come from a small pool (several pairs
-per object, as ObMan reuses its ShapeNet models), then three object variants of the same
-pairs:
+The mix: a synthetic ObMan-layout train split with ``--models`` object models and ~52 pairs
+per model (ObMan's reuse: 141,550 pairs over 2,722 models), each model subdivided to at least
+its ``--min-faces`` entry (16k-55k triangles, real scan sizes); the models listed in
+``--open-models`` get their vertices split along a seam (copies at equal positions, as OBJ
+files split them at UV seams) and three faces removed (small holes: their signs come from the
+winding number).
 
-``synthetic``  the benchmark's own objects (2-7k triangles);
-``16k``        the same models subdivided to >= 16,000 triangles (real YCB/ShapeNet sizes);
-``16k-seams``  the subdivided models with vertices split along a seam (copies at equal
-               positions, as OBJ files split them at UV seams) and a few triangles removed
-               (small holes, as in real scans).
+``--baseline DIR`` is a source tree of the code to compare with (e.g. ``git worktree add
+../hoprep-base COMMIT``); without it only the current code's figures are printed. Each tree
+runs in its own process (``PYTHONPATH=TREE``), serving pairs on request:
 
-Each variant runs the pairs with ``PairTask(per_object=False)`` (the baseline,
-printed as ``previous``: every pair cleans, ray-casts and indexes its object and ray-casts its
-hand at full resolution) and with the per-object path (``hoprep.pipeline.object_cache``), each into a
-fresh output directory: on 1 worker both in this process, pair by pair, alternating which
-goes first (so that both see the same machine load), this process confined to one core (the
-per-core cost: fcpw and libigl would otherwise use a second core's threads); on 2 worker
-processes (``hoprep.runner.run_tasks``, whose workers each get their share of the cores) four
-runs, previous, per-object, per-object, previous, each path's two averaged. It prints
-per-stage mean seconds, pairs per second, seconds per pair, the speed-up per pair, the
-scaling efficiency (seconds per pair on 1 worker over that on 2: the rate of 2 workers over
-twice the rate of 1, worker start-up left out), the projected hours for 141,550 pairs on 2
-workers (with ObMan's ~52 pairs per object instead of this run's), checks that both paths
-wrote the same samples (points, signs, labels, decisions; signed distances within 1e-7 plus
-the files' float32 step: the per-object path's object distances are exact in float64, the
-per-pair path's fcpw picks in float32), the peak
-resident memory of a worker process, the cache's disk use, where the per-object pair's time
-goes on one core (closest-triangle queries, distance-structure builds, winding numbers), the
-memory of the largest model's closest-triangle tree (its shape, and one pair's tree), and
-how far the winding-number guess of the open models is from the exact winding number.
+``w=1``  both trees' processes confined to the same core, pair by pair in turn (which tree
+         goes first alternates), so that both see the same machine load: the per-core cost a
+         worker of a 2-core run pays;
+``w=2``  each tree's ``run_tasks`` with two workers (one core each), four runs in the order
+         baseline, current, current, baseline, each tree's two averaged.
 
-    python bench/bench_pipeline.py --pairs 30 --objects 2 --num-samples 20000
+``s/pair`` is the work of a pair inside its worker (the sum of its stages, the object model's
+builds included on the pair that meets a model first; each worker's start-up is left out).
+Hours: 141,550 x the 2-worker s/pair / 2 workers.
+
+Samples (the 1-worker run's files): current against baseline (points, signs, distances
+within 1e-7 plus the stored value's float32 step, part labels: every differing label row is
+checked to be a tie, a hand face with the old labels and one with the new both within
+1e-7 of the point's least distance), and current against brute force on ``--exact-pairs``
+pairs (``--exact-points`` points of each set): the least float64 distance over all
+triangles, the exact winding number's side (libigl's O(N F) sum, inside where
+``|w| >= 0.5``) and the part labels of the nearest hand face under the tie rule (the
+lowest-numbered face touching a closest vertex or edge).
+
+Bytes: each tree's ``hoprep build-sdf-samples`` with its default outputs on the first
+``--bytes-pairs`` pairs of the mix (plus the current tree with ``--lmdb``), per pair and
+output.
+
+    OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 python bench/bench_pipeline.py --baseline ../hoprep-base
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import shutil
@@ -52,20 +57,75 @@ import numpy as np
 OBMAN_PAIRS = 141_550
 OBMAN_PAIRS_PER_OBJECT = 141_550 / 2_722
 
-_MEMORY_PROBE = r"""
-import json, sys
+# A pair server, run as ``python -c _SERVER CORES`` with PYTHONPATH set to the tree under
+# test: one JSON command per stdin line, one JSON answer per stdout line. Only APIs that the
+# trees compared share.
+_SERVER = r"""
+import json, os, sys, time
+os.environ.setdefault("IGL_NUM_THREADS", "1")
+cores = json.loads(sys.argv[1])
+if cores:
+    os.sched_setaffinity(0, set(cores))
+from pathlib import Path
+from hoprep.datasets import open_dataset
 from hoprep.pipeline.config import BuildOptions, SamplingOptions
 from hoprep.pipeline.task import PairTask
-root, mano, out, n = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
-task = PairTask(BuildOptions("obman", root, "train", out, mano_root=mano,
-                             sampling=SamplingOptions(num_samples=n)))
-for sid in sys.argv[5:]:
-    task(sid)
-# VmHWM (peak resident set of this process image): ru_maxrss would carry the parent's
-# peak across exec.
-hwm = next(l for l in open("/proc/self/status") if l.startswith("VmHWM"))
-print(json.dumps({"peak_rss_mb": int(hwm.split()[1]) / 1024}))
+from hoprep.runner import run_tasks
+
+out = sys.stdout
+sys.stdout = sys.stderr   # library prints must not mix with the answers
+task = None
+
+def options(c):
+    return BuildOptions("obman", c["root"], "train", c["out"], mano_root=c["mano"],
+                        sampling=SamplingOptions(num_samples=c["n"]))
+
+for line in sys.stdin:
+    c = json.loads(line)
+    if c["cmd"] == "open":
+        task = PairTask(options(c))
+        task.warm_up()
+        ids = open_dataset("obman", c["root"], "train", mano_root=c["mano"]).ids()
+        answer = {"ids": [i for g in task.order(ids) for i in g]}
+    elif c["cmd"] == "pair":
+        o = task(c["id"])
+        answer = {"status": o.status, "timings": o.timings}
+    elif c["cmd"] == "run":
+        t = PairTask(options(c))
+        ids = open_dataset("obman", c["root"], "train", mano_root=c["mano"]).ids()
+        t0 = time.perf_counter()
+        s = run_tasks(t, ids, workers=c["workers"], state_dir=Path(c["out"]) / ".state",
+                      fingerprint=t.opts.fingerprint(), progress=False)
+        answer = {"wall": time.perf_counter() - t0,
+                  "outcomes": [{"status": o.status, "timings": o.timings} for o in s.outcomes]}
+    else:
+        break
+    out.write(json.dumps(answer) + "\n")
+    out.flush()
 """
+
+
+class _Server:
+    """One tree's pair server (a subprocess)."""
+
+    def __init__(self, tree: Path, cores: list[int] | None):
+        env = {**os.environ, "PYTHONPATH": str(tree)}
+        # run in the tree (``python -c`` puts the working directory first on sys.path)
+        self.proc = subprocess.Popen([sys.executable, "-c", _SERVER, json.dumps(cores)], env=env,
+                                     cwd=tree, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     text=True)
+
+    def ask(self, **command):
+        self.proc.stdin.write(json.dumps(command) + "\n")
+        self.proc.stdin.flush()
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"pair server stopped (exit {self.proc.wait()}) on {command}")
+        return json.loads(line)
+
+    def close(self):
+        self.proc.stdin.close()
+        self.proc.wait()
 
 
 def _subdivide(verts: np.ndarray, faces: np.ndarray, min_faces: int) -> tuple[np.ndarray, np.ndarray]:
@@ -93,449 +153,326 @@ def _seams_and_holes(verts: np.ndarray, faces: np.ndarray, rng: np.random.Genera
     return verts, np.delete(faces, drop, axis=0)
 
 
-def _make_variant(src: Path, dst: Path, variant: str, min_faces: int) -> int:
-    """Copy the dataset, rewriting every object model for ``variant``; returns faces of one."""
-    from hoprep.geometry.meshio import read_obj, write_obj
+def _make_mix(root: Path, min_faces: list[int], open_models: set[int]) -> list[dict]:
+    """Rewrite every object model of the dataset at ``root`` in place; returns one
+    ``{"faces", "open"}`` per model (in sorted path order)."""
+    from hoprep.geometry import read_obj, write_obj
 
-    shutil.copytree(src, dst)
-    n_faces = 0
-    for k, obj in enumerate(sorted(dst.glob("ShapeNetCore.v2/*/*/models/model_normalized.obj"))):
+    models = []
+    for k, obj in enumerate(sorted(root.glob("ShapeNetCore.v2/*/*/models/model_normalized.obj"))):
         v, f = read_obj(obj)
-        v, f = _subdivide(v, f, min_faces)
-        if variant == "16k-seams":
+        v, f = _subdivide(v, f, min_faces[k % len(min_faces)])
+        if k in open_models:
             v, f = _seams_and_holes(v, f, np.random.default_rng(k))
         obj.with_suffix(".pkl").unlink(missing_ok=True)
         write_obj(obj, v, f)
-        n_faces = max(n_faces, len(f))
-    return n_faces
+        models.append({"faces": len(f), "open": k in open_models})
+    return models
 
 
-def _fresh_task(root: Path, mano: Path, out: Path, n: int, per_object: bool = True):
-    """``(PairTask, ids)`` of the split under ``root``, this process's adapter and object
-    caches cleared first (each run starts cold, as a new worker would)."""
-    from hoprep.datasets import open_dataset
-    from hoprep.pipeline import task as task_module
-    from hoprep.pipeline.config import BuildOptions, SamplingOptions
-
-    task_module._DATASETS.clear()
-    task_module._OBJECTS.clear()
-    task_module._WARM.clear()
-    opts = BuildOptions("obman", str(root), "train", str(out), mano_root=str(mano),
-                        sampling=SamplingOptions(num_samples=n))
-    return task_module.PairTask(opts, per_object=per_object), \
-        open_dataset("obman", root, "train", mano_root=mano).ids()
+def _busy(timings: dict[str, float]) -> float:
+    """Seconds of work of one pair (its stages; object_* are inside check)."""
+    return sum(v for k, v in timings.items() if not k.startswith("object_") and k != "total")
 
 
-@contextlib.contextmanager
-def _one_core():
-    """This process confined to one core (its last allowed one) for the ``with`` body."""
-    from hoprep.runner import confine_worker
-
-    allowed = sorted(os.sched_getaffinity(0))
-    confine_worker({allowed[-1]})
+def _one_worker(trees: dict[str, Path], root: Path, mano: Path, tmp: Path, n: int, core: int):
+    """Both trees pair by pair on ``core``: {tree: (s/pair, {stage: mean s}, out dir)}."""
+    servers = {name: _Server(tree, [core]) for name, tree in trees.items()}
+    outs = {name: tmp / f"out-{name}-w1" for name in trees}
     try:
-        yield
+        ids = None
+        for name, server in servers.items():
+            ids = server.ask(cmd="open", root=str(root), mano=str(mano), out=str(outs[name]), n=n)["ids"]
+        stages = {name: {} for name in trees}
+        busy = {name: 0.0 for name in trees}
+        names = list(trees)
+        for k, sid in enumerate(ids):
+            for name in (names if k % 2 == 0 else names[::-1]):
+                answer = servers[name].ask(cmd="pair", id=sid)
+                if answer["status"] != "ok":
+                    raise RuntimeError(f"{name}: pair {sid} {answer['status']}")
+                busy[name] += _busy(answer["timings"])
+                for key, value in answer["timings"].items():
+                    stages[name][key] = stages[name].get(key, 0.0) + value / len(ids)
     finally:
-        os.sched_setaffinity(0, allowed)
+        for server in servers.values():
+            server.close()
+    return {name: (busy[name] / len(ids), stages[name], outs[name]) for name in trees}, ids
 
 
-def _run(root: Path, mano: Path, out: Path, workers: int, n: int, per_object: bool):
-    from hoprep.runner import run_tasks
-
-    task, ids = _fresh_task(root, mano, out, n, per_object)
-    t0 = time.perf_counter()
-    summary = run_tasks(task, ids, workers=workers, state_dir=out / ".state",
-                        fingerprint=task.opts.fingerprint(), progress=False)
-    return time.perf_counter() - t0, summary
-
-
-class _Summary:
-    """What the table needs of a run: counts, per-stage sums and counts, outcomes. Given the
-    outcomes of several runs of the same ids, the sums and counts are their means per run."""
-
-    def __init__(self, outcomes, runs: int = 1):
-        self.outcomes = outcomes[:len(outcomes) // runs]
-        self.counts = {"total": len(self.outcomes),
-                       "ok": sum(o.status == "ok" for o in self.outcomes),
-                       "rejected": sum(o.status == "rejected" for o in self.outcomes)}
-        self.timings: dict[str, dict[str, float]] = {}
-        for o in outcomes:
-            for k, t in o.timings.items():
-                st = self.timings.setdefault(k, {"sum": 0.0, "count": 0})
-                st["sum"] += t / runs
-                st["count"] += 1 / runs
+def _two_workers(trees: dict[str, Path], root: Path, mano: Path, tmp: Path, n: int):
+    """Each tree's run_tasks on 2 workers, runs ABBA: {tree: (s/pair, wall s)}."""
+    names = list(trees)
+    order = names + names[::-1] if len(names) == 2 else names
+    busy, wall = {name: [] for name in names}, {name: [] for name in names}
+    for k, name in enumerate(order):
+        server = _Server(trees[name], None)
+        try:
+            out = tmp / f"out-{name}-w2-{k}"
+            answer = server.ask(cmd="run", root=str(root), mano=str(mano), out=str(out), n=n, workers=2)
+        finally:
+            server.close()
+        done = [o for o in answer["outcomes"] if o["status"] == "ok"]
+        busy[name].append(sum(_busy(o["timings"]) for o in done) / max(len(done), 1))
+        wall[name].append(answer["wall"])
+        shutil.rmtree(out, ignore_errors=True)
+    return {name: (float(np.mean(busy[name])), float(np.mean(wall[name]))) for name in names}
 
 
-def _run_abba(root: Path, mano: Path, dirs: dict[bool, Path], workers: int, n: int):
-    """The two paths on ``workers`` processes in the order previous, per-object, per-object,
-    previous (each run into a fresh directory; the first of each into ``dirs``): a drift of
-    the machine's load over the four runs weighs on both paths alike. Returns
-    {per_object: (mean wall, _Summary of both runs)}."""
-    walls, outcomes = {False: [], True: []}, {False: [], True: []}
-    for k, p in enumerate((False, True, True, False)):
-        out = dirs[p] if k < 2 else dirs[p].with_name(dirs[p].name + "-again")
-        wall, summary = _run(root, mano, out, workers, n, p)
-        walls[p].append(wall)
-        outcomes[p].extend(summary.outcomes)
-    return {p: (float(np.mean(walls[p])), _Summary(outcomes[p], runs=2)) for p in (False, True)}
-
-
-def _run_interleaved(root: Path, mano: Path, outs: dict[bool, Path], n: int):
-    """Both paths in this process, pair by pair, alternating which goes first: machine load
-    drifts alike for both (the 1-worker rows). Returns {per_object: (wall, summary)}."""
-    tasks = {}
-    for p in (False, True):
-        tasks[p], ids = _fresh_task(root, mano, outs[p], n, p)
-    for task in tasks.values():
-        task.warm_up()   # as a one-worker run does before its first pair
-    wall, outcomes = {False: 0.0, True: 0.0}, {False: [], True: []}
-    for k, sid in enumerate(ids):
-        for p in ((False, True) if k % 2 == 0 else (True, False)):
-            t0 = time.perf_counter()
-            outcomes[p].append(tasks[p](sid))
-            wall[p] += time.perf_counter() - t0
-    return {p: (wall[p], _Summary(outcomes[p])) for p in (False, True)}
-
-
-def _compare(out_a: Path, out_b: Path, ids: list[str]) -> dict[str, float]:
-    """Largest distance difference (absolute, and beyond one float32 step of the stored
-    value: the files are float32, the computed float64 distances may differ by 1e-7), the
-    count of distances more than 1e-7 plus one step apart, and counts of differing points,
-    signs and labels."""
+def _sample_files(out: Path, sid: str) -> dict[str, dict[str, np.ndarray]]:
     from hoprep.pipeline.config import output_paths
     from hoprep.store import pair_paths
 
-    root_a = output_paths(out_a, "train", "obman")["sdf_root"]
-    root_b = output_paths(out_b, "train", "obman")["sdf_root"]
-    worst, beyond, over, points, signs, labels, files = 0.0, 0.0, 0, 0, 0, 0, 0
-
-    def distances(a, b):
-        nonlocal worst, beyond, over
-        diff = np.abs(a.astype(np.float64) - b)
-        if diff.size:
-            past = diff - np.spacing(np.abs(a))
-            worst, beyond = max(worst, float(diff.max())), max(beyond, float(past.max()))
-            over += int((past > 1e-7).sum())
-    for sid in ids:
-        pa, pb = pair_paths(root_a, sid), pair_paths(root_b, sid)
-        if not pa["hand"].is_file() and not pb["hand"].is_file():
-            raise RuntimeError(f"{sid}: no sample file under {root_a} or {root_b}")
-        if not pa["hand"].is_file() or not pb["hand"].is_file():
-            files += pa["hand"].is_file() != pb["hand"].is_file()
-            continue
-        for mesh in ("hand", "obj", "norm"):
-            za, zb = np.load(pa[mesh]), np.load(pb[mesh])
-            for key in za.files:
-                a, b = za[key], zb[key]
-                if a.shape != b.shape:
-                    points += 1
-                elif key in ("pos", "neg"):
-                    points += int((a[:, :3] != b[:, :3]).any(axis=1).sum())
-                    distances(a[:, 3], b[:, 3])
-                    signs += int((np.sign(a[:, 3]) != np.sign(b[:, 3])).sum())
-                elif key.endswith("_other") and not key.startswith("lab"):
-                    distances(a, b)
-                    signs += int((np.sign(a) != np.sign(b)).sum())
-                elif key.startswith("lab"):
-                    labels += int((a != b).any(axis=1).sum())
-                else:
-                    points += int((a != b).sum())
-    return {"max_abs_sdf": worst, "beyond_step": beyond, "over": over, "points": points,
-            "signs": signs, "labels": labels, "files": files}
+    paths = pair_paths(output_paths(out, "train", "obman")["sdf_root"], sid)
+    return {mesh: dict(np.load(paths[mesh])) for mesh in ("hand", "obj")}
 
 
-def _exactness(root: Path, mano: Path, out_a: Path, out_b: Path, ids: list[str], n: int
-               ) -> dict[str, float]:
-    """For the distances the two paths wrote more than 1e-7 plus one float32 step apart: the
-    exact distance there (the least over all triangles of the float64 closest-point formula,
-    at the pair's float64 sample points, regenerated with the run's seeds) and how far each
-    path's stored value is from it: ``{"count", "previous", "per_object"}`` (max abs)."""
-    from hoprep.geometry._triangle import TriangleTable
+def _pair_meshes(root: Path, mano: Path, sid: str, n: int, scratch: Path):
+    """(NormalisedPair, hand points, object points) of pair ``sid``, float64, as the current
+    tree builds them (same seeds; its object cache under ``scratch``)."""
     from hoprep.pipeline import stages
-    from hoprep.pipeline.config import output_paths
+    from hoprep.pipeline.config import BuildOptions, SamplingOptions
+    from hoprep.pipeline.task import PairTask
     from hoprep.seeding import rng_for
-    from hoprep.store import pair_paths
 
-    roots = [output_paths(o, "train", "obman")["sdf_root"] for o in (out_a, out_b)]
-    found = {"count": 0, "previous": 0.0, "per_object": 0.0}
-    task = None
+    task = PairTask(BuildOptions("obman", str(root), "train", str(scratch),
+                                 mano_root=str(mano), sampling=SamplingOptions(num_samples=n)))
+    _, _, pair, _ = task._prepare(sid, {})
+    o = task.opts
+    hand = stages.sample_points(pair.hand_verts, pair.hand_faces,
+                                rng_for(o.seed, f"sdf/obman/{sid}/hand"), o.sampling)[0]
+    obj = stages.sample_points(pair.obj_verts, pair.obj_faces,
+                               rng_for(o.seed, f"sdf/obman/{sid}/obj"), o.sampling)[0]
+    return pair, hand, obj
+
+
+def _rows(files: dict, mesh: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(points float32 (n, 3), own sdf (n,), other sdf (n,), labels (n, 4)) of one file, the
+    positives then the negatives; labels: the hand's own for the hand file, the ``_other``
+    ones (of the nearest hand face) for the object file."""
+    z = files[mesh]
+    lab = "lab_{}" if mesh == "hand" else "lab_{}_other"
+    pts = np.concatenate([z["pos"][:, :3], z["neg"][:, :3]])
+    own = np.concatenate([z["pos"][:, 3], z["neg"][:, 3]])
+    other = np.concatenate([z["pos_other"][:, 0], z["neg_other"][:, 0]])
+    labels = np.concatenate([z[lab.format("pos")], z[lab.format("neg")]])
+    return pts, own, other, labels
+
+
+def _exact_distances(verts: np.ndarray, faces: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N, F) float64: the exact distance from each point to each triangle (brute force)."""
+    from hoprep.geometry import TriangleTable
+
+    table = TriangleTable(verts, faces)
+    out = np.empty((len(points), len(faces)))
+    every = np.arange(len(faces))
+    for i, p in enumerate(points):
+        offset = table.closest(np.repeat(p[:, None], len(faces), axis=1), every)[2]
+        out[i] = np.sqrt((offset ** 2).sum(axis=0))
+    return out
+
+
+def _compare(root: Path, mano: Path, out_base: Path, out_cur: Path, ids: list[str], n: int
+             ) -> dict[str, float]:
+    """Current samples against the baseline's (module docstring)."""
+    worst = beyond = 0.0
+    over = points = signs = labels = ties = not_ties = 0
     for sid in ids:
-        files = [pair_paths(r, sid) for r in roots]
-        if not all(f["hand"].is_file() for f in files):
-            continue
-        far = []   # (mesh file, key, row)
+        a, b = _sample_files(out_base, sid), _sample_files(out_cur, sid)
+        pair = None
         for mesh in ("hand", "obj"):
-            za, zb = np.load(files[0][mesh]), np.load(files[1][mesh])
-            for key in ("pos", "neg", "pos_other", "neg_other"):
-                a, b = za[key][:, -1], zb[key][:, -1]
-                past = np.abs(a.astype(np.float64) - b) - np.spacing(np.abs(a))
-                far += [(mesh, key, int(r)) for r in np.flatnonzero(past > 1e-7)]
-        if not far:
-            continue
-        if task is None:
-            task, _ = _fresh_task(root, mano, out_a.with_name(out_a.name + "-exact"), n, True)
-        _, _, pair, _ = task._prepare(sid, {})
-        meshes = {"hand": (pair.hand_verts, pair.hand_faces), "obj": (pair.obj_verts, pair.obj_faces)}
-        opts = task.opts
-        for mesh, key, row in far:
-            rng = rng_for(opts.seed, f"sdf/{opts.dataset}/{sid}/{mesh}")   # the pair's own seed
-            pts, _ = stages.sample_points(*meshes[mesh], rng, opts.sampling)
-            stored = np.load(files[1][mesh])["pos" if key.startswith("pos") else "neg"][row, :3]
-            point = pts[np.flatnonzero((pts.astype(np.float32) == stored).all(axis=1))[0]]
-            other = {"hand": "obj", "obj": "hand"}[mesh] if key.endswith("_other") else mesh
-            v, f = meshes[other]
-            offset = TriangleTable(v, f).closest(np.repeat(point[:, None], len(f), axis=1),
-                                                 np.arange(len(f)))[2]
-            exact = float(np.sqrt((offset ** 2).sum(axis=0)).min())
-            found["count"] += 1
-            for name, z in (("previous", files[0]), ("per_object", files[1])):
-                value = abs(float(np.load(z[mesh])[key][row, -1]))
-                found[name] = max(found[name], abs(value - exact))
-    return found
+            pa, own_a, oth_a, lab_a = _rows(a, mesh)
+            pb, own_b, oth_b, lab_b = _rows(b, mesh)
+            if pa.shape != pb.shape or (pa != pb).any():
+                points += max(len(pa), len(pb))
+                continue
+            for x, y in ((own_a, own_b), (oth_a, oth_b)):
+                diff = np.abs(x.astype(np.float64) - y)
+                past = diff - np.spacing(np.abs(x))
+                worst, beyond = max(worst, float(diff.max())), max(beyond, float(past.max()))
+                over += int((past > 1e-7).sum())
+                signs += int((np.sign(x) != np.sign(y)).sum())
+            changed = np.flatnonzero((lab_a != lab_b).any(axis=1))
+            labels += len(changed)
+            if not len(changed):
+                continue
+            if pair is None:
+                pair, hand_pts, obj_pts = _pair_meshes(root, mano, sid, n, out_cur.with_name("scratch"))
+                face_labels = _face_labels(mano)
+            # the changed points, float64 as sampled (the stored ones are their float32 copies)
+            sampled = hand_pts if mesh == "hand" else obj_pts
+            index = {tuple(p): k for k, p in enumerate(sampled.astype(np.float32))}
+            pts = sampled[[index[tuple(p)] for p in pa[changed]]]
+            d = _exact_distances(pair.hand_verts, pair.hand_faces, pts)
+            for row, k in enumerate(changed):
+                near = d[row] <= d[row].min() + 1e-7
+                found = face_labels[near]
+                tie = (found == lab_a[k]).all(axis=1).any() and (found == lab_b[k]).all(axis=1).any()
+                ties += bool(tie)
+                not_ties += not tie
+    return {"max_abs_sdf": worst, "beyond_step": beyond, "over": over, "points": points,
+            "signs": signs, "labels": labels, "ties": ties, "not_ties": not_ties}
 
 
-def _guess_accuracy(root: Path, mano: Path, n: int, exact_points: int = 2000) -> dict[str, float]:
-    """How far the model-frame winding-number guess (``object_cache.GUESS_ACCURACY``) and the
-    pair's own hierarchy (libigl's default accuracy) are from the exact winding number, on
-    every pair's sample points (exact: libigl's O(N F) sum, on ``exact_points`` of them)."""
+def _face_labels(mano: Path) -> np.ndarray:
+    from hoprep.pipeline import stages
+
+    return stages.hand_part_labels(str(mano), "right")
+
+
+def _brute_force(root: Path, mano: Path, out: Path, ids: list[str], n: int, pairs: int,
+                 per_set: int) -> dict[str, float]:
+    """Current samples against brute force on ``pairs`` pairs (module docstring)."""
     import igl
 
-    from hoprep.datasets import open_dataset
-    from hoprep.geometry.sdf import FastWindingNumber
-    from hoprep.pipeline import checking, stages
-    from hoprep.pipeline.config import CheckOptions, SamplingOptions
-    from hoprep.pipeline.object_cache import ObjectCache
-    from hoprep.seeding import rng_for
+    from hoprep.geometry import Welding, TriangleTable
 
-    ds = open_dataset("obman", root, "train", mano_root=mano)
-    cache = ObjectCache(None, CheckOptions())
-    worst = {"guess_exact": 0.0, "own_exact": 0.0, "guess_own": 0.0}
-    points = near = 0
-    for sid in ds.ids():
-        record = ds.read(sid)
-        obj = cache.handle(record, {})
-        checked = checking.check_pair(record, clean=obj.clean)
-        pair = stages.normalise_pair(checked.hand_verts, checked.hand_faces, checked.obj_verts,
-                                     checked.obj_faces)
-        opts = SamplingOptions(num_samples=n)
-        pts = np.concatenate([stages.sample_points(v, f, rng_for(0, f"sdf/obman/{sid}/{m}"), opts)[0]
-                              for m, v, f in (("hand", pair.hand_verts, pair.hand_faces),
-                                              ("obj", pair.obj_verts, pair.obj_faces))])
-        guess = np.abs(obj._winding_guess(pair.offset, pair.scale)(pts))
-        own = np.abs(FastWindingNumber(pair.obj_verts, pair.obj_faces)(pts))
-        pick = np.random.default_rng(0).choice(len(pts), exact_points, replace=False)
-        exact = np.abs(igl.winding_number(pair.obj_verts, pair.obj_faces, pts[pick]))
-        worst["guess_exact"] = max(worst["guess_exact"], float(np.abs(guess[pick] - exact).max()))
-        worst["own_exact"] = max(worst["own_exact"], float(np.abs(own[pick] - exact).max()))
-        worst["guess_own"] = max(worst["guess_own"], float(np.abs(guess - own).max()))
-        points += len(pts)
-        near += int((np.abs(guess - 0.5) < 0.25).sum())
-    return {**worst, "points": points, "near": near, "pairs": len(ds.ids())}
-
-
-def _parts(root: Path, mano: Path, out: Path, n: int) -> dict[str, float]:
-    """Seconds per pair of the per-object path's parts, on its pairs after a first pass that
-    builds the objects (this process, on its current cores): the closest-triangle queries (fcpw, the model's tree),
-    the distance structures' builds, the winding-number evaluations, and the whole pair."""
-    from hoprep.geometry import _bvh, sdf
-
-    spent = {"queries": 0.0, "builds": 0.0, "winding": 0.0}
-    timed = [(sdf.MeshDistance, "_closest_faces", "queries"), (sdf.MeshDistance, "__init__", "builds"),
-             (_bvh.TriangleTree, "closest_faces", "queries"), (_bvh.TriangleTree, "__init__", "builds"),
-             (sdf.FastWindingNumber, "__init__", "winding"), (sdf.FastWindingNumber, "__call__", "winding")]
-    originals = [(cls, name, getattr(cls, name)) for cls, name, _ in timed]
-
-    def timer(fn, key):
-        def wrapped(*a, **k):
-            t0 = time.perf_counter()
-            try:
-                return fn(*a, **k)
-            finally:
-                spent[key] += time.perf_counter() - t0
-        return wrapped
-
-    task, ids = _fresh_task(root, mano, out, n)
-    for i in ids:
-        task(i)   # the objects built and in memory, as for the pairs after a model's first
-    for cls, name, key in timed:
-        setattr(cls, name, timer(getattr(cls, name), key))
-    try:
-        t0 = time.perf_counter()
-        for i in ids:
-            task(i)
-        total = time.perf_counter() - t0
-    finally:
-        for cls, name, fn in originals:
-            setattr(cls, name, fn)
-    # the winding numbers of the self-intersection probes run inside a build: counted there too
-    return {**{k: v / len(ids) for k, v in spent.items()}, "pair": total / len(ids)}
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    checked = sign_errors = label_errors = 0
+    face_labels = _face_labels(mano)
+    for sid in ids[::max(len(ids) // pairs, 1)][:pairs]:
+        pair, hand_pts, obj_pts = _pair_meshes(root, mano, sid, n, out.with_name("scratch"))
+        files = _sample_files(out, sid)
+        meshes = {"hand": (pair.hand_verts, pair.hand_faces), "obj": (pair.obj_verts, pair.obj_faces)}
+        from hoprep.geometry._topology import edge_twins, weld_by_position
+        rep, inv = weld_by_position(pair.hand_verts)
+        welded = inv[pair.hand_faces]
+        welding = Welding(rep, inv, welded, edge_twins(welded))
+        for mesh, sampled in (("hand", hand_pts), ("obj", obj_pts)):
+            pts32, own, other, labels = _rows(files, mesh)
+            index = {tuple(p): k for k, p in enumerate(sampled.astype(np.float32))}
+            pick = rng.choice(len(pts32), min(per_set, len(pts32)), replace=False)
+            pts = sampled[[index[tuple(p)] for p in pts32[pick]]]
+            for target, stored in ((mesh, own[pick]), ("obj" if mesh == "hand" else "hand", other[pick])):
+                v, f = meshes[target]
+                d = _exact_distances(v, f, pts)
+                exact = d.min(axis=1)
+                past = np.abs(np.abs(stored.astype(np.float64)) - exact) - np.spacing(np.abs(stored))
+                worst = max(worst, float(past.max()))
+                w = np.abs(igl.winding_number(v, f, pts))
+                sign_errors += int(((w >= 0.5) != (stored < 0)).sum())
+                checked += len(pts)
+                if target == "hand" and mesh == "obj":
+                    # nearest hand face: least distance, then the tie rule
+                    face = d.argmin(axis=1)
+                    region = TriangleTable(v, f).closest(np.ascontiguousarray(pts.T), face)[1]
+                    face = welding.lowest_touching(face, region)
+                    label_errors += int((face_labels[face] != labels[pick]).any(axis=1).sum())
+    return {"checked": checked, "beyond_step": worst, "sign_errors": sign_errors,
+            "label_errors": label_errors}
 
 
-def _tree_memory() -> dict[str, float]:
-    """Memory (MB) of the largest model's tree shape in this process's object caches (as
-    :func:`_parts` left them), and of one pair's tree on it (its turned axes, corners, bounds)."""
-    from hoprep.geometry import TriangleTree
-    from hoprep.pipeline import task as task_module
-
-    entries = [e for cache in task_module._OBJECTS.values() for e in cache._memory.values()
-               if e.tree_shape is not None]
-    entry = max(entries, key=lambda e: len(e.faces))
-    shape = entry.tree_shape
-    tree = TriangleTree.on(shape, entry.model[entry.vertex_map], np.eye(3))
-    shape_bytes = sum(a.nbytes for a in (shape.left, shape.first, shape.last, shape.order, shape.axes))
-    pair_bytes = sum(a.nbytes for a in (tree.shape.axes, tree._triangles, tree._box, tree._slab))
-    return {"faces": len(entry.faces), "shape": shape_bytes / 1e6, "pair": pair_bytes / 1e6}
-
-
-def _stage_means(summary) -> dict[str, float]:
-    n = max(summary.counts["total"], 1)
-    return {k: v["sum"] / n for k, v in summary.timings.items()}
+def _output_bytes(tree: Path, root: Path, mano: Path, out: Path, n: int, extra: list[str]) -> dict:
+    """Bytes per pair per output of the tree's ``build-sdf-samples`` (default outputs + ``extra``)."""
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    cmd = [sys.executable, "-c", "import sys; from cli.hoprep_main import main; sys.exit(main())",
+           "build-sdf-samples", "obman", str(root), "--split", "train", "--out", str(out),
+           "--mano-root", str(mano), "--num-samples", str(n), "--workers", "1", "--no-progress",
+           *extra]
+    subprocess.run(cmd, env=env, cwd=tree, check=True, capture_output=True, text=True)
+    pairs = len(list(out.glob("data/train/sdf_hand/*.npz")))
+    size = lambda paths: sum(p.stat().st_size for p in paths if p.is_file())  # noqa: E731
+    data = out / "data" / "train"
+    parts = {"npz": size(data.glob("sdf_*/*.npz")) + size(data.glob("norm/*.npz")),
+             "hdf5": size(out.glob("hoprep/*/*.h5")),
+             "lmdb": size(p for d in data.glob("*.lmdb") for p in d.rglob("*")),
+             "annotations": size(out.glob("*.json")) + size(out.glob("splits/*.json"))}
+    parts["total"] = sum(parts.values())
+    return {k: v / max(pairs, 1) for k, v in parts.items()} | {"pairs": pairs}
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--pairs", type=int, default=30, help="synthetic pairs generated (default 30; 70%% train)")
-    parser.add_argument("--objects", type=int, default=2, help="object pool (default 2: ~10 pairs per object)")
+    parser.add_argument("--baseline", type=Path, help="source tree of the code to compare with")
+    parser.add_argument("--models", type=int, default=3, help="object models (default 3)")
+    parser.add_argument("--pairs-per-model", type=int, default=52, help="train pairs per model (default 52)")
+    parser.add_argument("--min-faces", default="16000,30000,50000",
+                        help="least triangles per model, cycled (default 16000,30000,50000)")
+    parser.add_argument("--open-models", default="2", help="models made open (default 2: the largest)")
     parser.add_argument("--num-samples", type=int, default=20000, help="points per mesh (default 20000)")
-    parser.add_argument("--min-faces", type=int, default=16000, help="triangles of the subdivided objects")
-    parser.add_argument("--variants", default="synthetic,16k,16k-seams")
+    parser.add_argument("--exact-pairs", type=int, default=4, help="pairs checked by brute force")
+    parser.add_argument("--exact-points", type=int, default=150, help="points per set checked by brute force")
+    parser.add_argument("--bytes-pairs", type=int, default=12, help="pairs of the bytes runs")
+    parser.add_argument("--lmdb-run", action=argparse.BooleanOptionalAction, default=True,
+                        help="also the current tree's bytes with --lmdb (default on)")
+    parser.add_argument("--no-two-workers", action="store_true", help="skip the 2-worker runs")
     args = parser.parse_args(argv)
 
-    os.environ["IGL_NUM_THREADS"] = "1"   # before libigl's first use (read once)
     from hoprep.mano.standin import write_standin
-    from hoprep.pipeline.object_cache import disk_usage
     from hoprep.synth.obman import generate
 
-    rows, checks, faces = [], {}, {}
+    here = Path(__file__).resolve().parents[1]
+    trees = {"baseline": args.baseline.resolve()} if args.baseline else {}
+    trees["current"] = here
+    min_faces = [int(x) for x in args.min_faces.split(",")]
+    open_models = {int(x) for x in args.open_models.split(",") if x}
+    core = sorted(os.sched_getaffinity(0))[-1]
     with tempfile.TemporaryDirectory(prefix="bench_pipeline_") as tmp:
         tmp = Path(tmp)
         write_standin(tmp / "mano")
-        generate(tmp / "synthetic", num=args.pairs, seed=0, workers=1, mano_root=tmp / "mano",
-                 num_objects=args.objects, progress=False)
-        faces["synthetic"] = 0
-        for variant in args.variants.split(","):
-            root = tmp / variant
-            if variant != "synthetic":
-                faces[variant] = _make_variant(tmp / "synthetic", root, variant, args.min_faces)
-            for workers in (1, 2):
-                outs = {}
-                dirs = {p: tmp / f"out-{variant}-{workers}-{int(p)}" for p in (False, True)}
-                if workers == 1:
-                    with _one_core():
-                        runs = _run_interleaved(root, tmp / "mano", dirs, args.num_samples)
-                else:
-                    runs = _run_abba(root, tmp / "mano", dirs, workers, args.num_samples)
-                for per_object in (False, True):
-                    out = dirs[per_object]
-                    wall, summary = runs[per_object]
-                    outs[per_object] = (out, summary)
-                    rows.append({"variant": variant, "workers": workers, "per_object": per_object,
-                                 "total": summary.counts["total"], "ok": summary.counts["ok"],
-                                 "rejected": summary.counts.get("rejected", 0), "wall": wall,
-                                 "stages": _stage_means(summary),
-                                 "builds": summary.timings.get("object_build", {}).get("count", 0)})
-                ids = sorted(o.id for o in outs[False][1].outcomes)
-                same_status = all(a.status == b.status and a.warnings == b.warnings for a, b in
-                                  zip(sorted(outs[False][1].outcomes, key=lambda o: o.id),
-                                      sorted(outs[True][1].outcomes, key=lambda o: o.id)))
-                checks[(variant, workers)] = {**_compare(outs[False][0], outs[True][0], ids),
-                                              "same_decisions": same_status}
-                if workers == 1 and checks[(variant, workers)]["over"]:
-                    checks[(variant, workers)]["exact"] = _exactness(
-                        root, tmp / "mano", outs[False][0], outs[True][0], ids, args.num_samples)
-        usage = disk_usage(tmp / f"out-{variant}-1-1")
-        probe_ids = sorted(p.stem for p in (tmp / "synthetic/train/meta").glob("*.pkl"))[:6]
-        probe = subprocess.run([sys.executable, "-c", _MEMORY_PROBE, str(tmp / variant), str(tmp / "mano"),
-                                str(tmp / "probe"), str(args.num_samples), *probe_ids],
-                               capture_output=True, text=True, check=True)
-        memory = json.loads(probe.stdout.strip().splitlines()[-1])
-        guess = _guess_accuracy(tmp / variant, tmp / "mano", args.num_samples) \
-            if variant == "16k-seams" else None
-        with _one_core():
-            parts = _parts(tmp / variant, tmp / "mano", tmp / "parts", args.num_samples)
-            tree_mb = _tree_memory()
+        t0 = time.perf_counter()
+        total = int(np.ceil(args.models * args.pairs_per_model / 0.7))
+        generate(tmp / "mix", num=total, seed=0, workers=2, mano_root=tmp / "mano",
+                 num_objects=args.models, progress=False)
+        models = _make_mix(tmp / "mix", min_faces, open_models)
+        generate(tmp / "small", num=int(np.ceil(args.bytes_pairs / 0.7)), seed=1, workers=2,
+                 mano_root=tmp / "mano", num_objects=args.models, progress=False)
+        _make_mix(tmp / "small", min_faces, open_models)
+        print(f"data: {time.perf_counter() - t0:.0f} s")
 
-    _print(rows, checks, faces, args, memory, usage, variant)
-    print(f"per-object path on one core, {variant}, objects already built, s per pair: "
-          f"{parts['pair']:.3f} in all, of which closest-triangle queries "
-          f"{parts['queries']:.3f} (fcpw on the hand, the model's tree on the object), builds "
-          f"{parts['builds']:.3f} (MeshDistance of hand and object, the object's moved tree), "
-          f"winding numbers {parts['winding']:.3f} (hierarchies and queries; those of the "
-          "hand's self-intersection probes also inside the builds)")
-    print(f"closest-triangle tree of the largest model ({variant}, {tree_mb['faces']} faces): "
-          f"its shape, kept per warm model, {tree_mb['shape']:.1f} MB (the faces, which the "
-          f"entry holds anyway, left out); a pair's tree on it {tree_mb['pair']:.1f} MB more")
-    if guess is not None:
-        from hoprep.pipeline.object_cache import GUESS_ACCURACY
+        one, ids = _one_worker(trees, tmp / "mix", tmp / "mano", tmp, args.num_samples, core)
+        two = {} if args.no_two_workers else _two_workers(trees, tmp / "mix", tmp / "mano", tmp,
+                                                          args.num_samples)
+        compare = _compare(tmp / "mix", tmp / "mano", one["baseline"][2], one["current"][2], ids,
+                           args.num_samples) if "baseline" in trees else None
+        brute = _brute_force(tmp / "mix", tmp / "mano", one["current"][2], ids, args.num_samples,
+                             args.exact_pairs, args.exact_points)
+        sizes = {name: _output_bytes(tree, tmp / "small", tmp / "mano", tmp / f"bytes-{name}",
+                                     args.num_samples, []) for name, tree in trees.items()}
+        if args.lmdb_run:
+            sizes["current --lmdb"] = _output_bytes(here, tmp / "small", tmp / "mano",
+                                                    tmp / "bytes-current-lmdb", args.num_samples, ["--lmdb"])
 
-        print(f"winding-number sign of the open models ({variant}, {guess['pairs']} pairs, "
-              f"{guess['points']} points): max |guess - exact| {guess['guess_exact']:.4f} "
-              f"(model frame, accuracy {GUESS_ACCURACY}), max |own - exact| "
-              f"{guess['own_exact']:.4f} (pair's hierarchy, accuracy 2; exact on 2,000 points "
-              f"per pair), max |guess - own| {guess['guess_own']:.4f} (all points); "
-              f"{guess['near']} points within the 0.25 margin (the pair's own decides there)")
+    _print(args, models, len(ids), one, two, compare, brute, sizes)
     return 0
 
 
-def _busy(r) -> float:
-    """Seconds of work per pair inside the workers (the stages; object_* are inside check)."""
-    return sum(v for k, v in r["stages"].items() if not k.startswith("object_") and k != "total")
-
-
-def _obman(r) -> float:
-    """Per-pair seconds with this run's object builds spread over ObMan's pairs per object."""
-    st = r["stages"]
-    build = st.get("object_build", 0.0) * r["total"]
-    return _busy(r) - build / r["total"] + (build / r["builds"] / OBMAN_PAIRS_PER_OBJECT
-                                            if r["builds"] else 0.0)
-
-
-def _print(rows, checks, faces, args, memory, usage, last_variant) -> None:
-    print(f"build-sdf-samples, synthetic ObMan train split ({rows[0]['total']} pairs, "
-          f"{args.objects} objects), {args.num_samples} points per mesh")
-    print("previous = PairTask(per_object=False), the per-pair path; per-object = the default")
-    print("w=1: one worker confined to one core (both paths in turn, pair by pair); w=2: two "
-          "worker processes, one core each (runs previous, per-object, per-object, previous; "
-          "means of each path's two)")
-    print("wall_s, pairs/s: the whole run, worker start-up included; s/pair: work per pair in a worker "
-          "(its stages); speedup per pair vs previous, same variant and workers; scaling = "
-          "s/pair on 1 worker / s/pair on 2; obman_s: s/pair with the object builds spread "
-          "over 52 pairs per object; h@141.5k: ObMan's 141,550 pairs on 2 workers at obman_s")
-    print(f"{'variant':>10} {'tris':>6} {'w':>2} {'path':>10} {'pairs':>5} {'ok':>3} {'rej':>3} "
-          f"{'wall_s':>7} {'pairs/s':>7} {'s/pair':>6} {'speedup':>7} {'scaling':>7} {'obman_s':>7} "
-          f"{'speedup':>7} {'h@141.5k':>8}")
-    by = {(r["variant"], r["workers"], r["per_object"]): r for r in rows}
-    for r in rows:
-        base = by[(r["variant"], r["workers"], False)]
-        one = by[(r["variant"], 1, r["per_object"])]
-        hours = OBMAN_PAIRS * _obman(r) / 2 / 3600 if r["workers"] == 2 else float("nan")
-        print(f"{r['variant']:>10} {faces[r['variant']] or '2-7k':>6} {r['workers']:>2} "
-              f"{'per-object' if r['per_object'] else 'previous':>10} {r['total']:>5} {r['ok']:>3} "
-              f"{r['rejected']:>3} {r['wall']:>7.2f} {r['total'] / r['wall']:>7.2f} {_busy(r):>6.3f} "
-              f"{_busy(base) / _busy(r):>6.2f}x {_busy(one) / _busy(r):>6.0%} {_obman(r):>7.3f} "
-              f"{_obman(base) / _obman(r):>6.2f}x {hours:>8.1f}")
-    print("\nper-pair stage means (s; object_build/object_load are inside check):")
-    for r in rows:
-        print(f"  {r['variant']:>10} w={r['workers']} {'per-object' if r['per_object'] else 'previous':>10}: "
-              + ", ".join(f"{k} {v:.3f}" for k, v in r["stages"].items())
-              + f" ({r['builds']:g} object builds)")
-    print("\nsamples, per-object vs previous (same pairs):")
-    for (variant, workers), c in checks.items():
-        print(f"  {variant:>10} w={workers}: max |sdf diff| {c['max_abs_sdf']:.1e} (normalised; "
-              f"beyond the value's float32 step {max(c['beyond_step'], 0):.1e}), over 1e-7 + one "
-              f"step {c['over']}, points differing {c['points']}, signs {c['signs']}, labels "
-              f"{c['labels']}, files {c['files']}, same decisions and warnings: "
-              f"{c['same_decisions']}")
-        if "exact" in c:
-            e = c["exact"]
-            print(f"  {'':>10}      the {e['count']} over: |stored - exact| up to {e['previous']:.1e} "
-                  f"(previous) and {e['per_object']:.1e} (per-object); exact = least float64 "
-                  "distance over all triangles at the float64 point")
-    print(f"\npeak RSS of a worker process running 6 pairs ({last_variant}): {memory['peak_rss_mb']:.0f} MB")
-    print(f"object cache on disk ({last_variant}, 1 worker): {usage['entries']} entries, "
-          f"{usage['bytes'] / 1e6:.2f} MB (bound {usage['max_bytes'] / 2 ** 30:.0f} GiB)")
+def _print(args, models, n_pairs, one, two, compare, brute, sizes) -> None:
+    print(f"build-sdf-samples, ObMan-like mix: {n_pairs} train pairs, {len(models)} models "
+          f"(~{n_pairs / len(models):.0f} pairs each), {args.num_samples} points per mesh; models: "
+          + ", ".join(f"{m['faces']} faces{' (open)' if m['open'] else ''}" for m in models))
+    print("s/pair: work per pair inside a worker; w=1 on one core, trees pair by pair in turn; "
+          "w=2: run_tasks on 2 workers, ABBA; h@141.5k: 141,550 pairs x w=2 s/pair / 2")
+    names = list(one)
+    print(f"{'tree':>9} {'s/pair w=1':>10} {'s/pair w=2':>10} {'scaling':>7} {'wall w=2':>8} "
+          f"{'h@141.5k':>8} {'speed-up':>8}")
+    for name in names:
+        s1 = one[name][0]
+        s2, wall = two.get(name, (float("nan"), float("nan")))
+        base = one["baseline"][0] / s1 if "baseline" in one else float("nan")
+        print(f"{name:>9} {s1:>10.3f} {s2:>10.3f} {s1 / s2:>7.0%} {wall:>8.1f} "
+              f"{OBMAN_PAIRS * s2 / 2 / 3600:>8.2f} {base:>7.2f}x")
+    print("stage means on one core (s):")
+    for name in names:
+        print(f"  {name:>9}: " + ", ".join(f"{k} {v:.3f}" for k, v in one[name][1].items()))
+    if compare is not None:
+        c = compare
+        print(f"samples, current vs baseline: points differing {c['points']}, signs {c['signs']}, "
+              f"max |sdf diff| {c['max_abs_sdf']:.1e} (beyond the float32 step "
+              f"{max(c['beyond_step'], 0):.1e}; over 1e-7 + step: {c['over']}), label rows "
+              f"differing {c['labels']} (at a tie {c['ties']}, not at a tie {c['not_ties']})")
+    b = brute
+    print(f"samples, current vs brute force ({b['checked']} point-mesh distances): beyond the "
+          f"float32 step {max(b['beyond_step'], 0):.1e}, sides differing from the exact winding "
+          f"number {b['sign_errors']}, object points' hand labels differing from the nearest "
+          f"face's under the tie rule {b['label_errors']}")
+    print(f"bytes per pair ({next(iter(sizes.values()))['pairs']} pairs, default outputs):")
+    for name, s in sizes.items():
+        print(f"  {name:>15}: " + ", ".join(f"{k} {v / 1e6:.3f} MB" for k, v in s.items() if k != "pairs")
+              + f"; ObMan train {s['total'] * OBMAN_PAIRS / 1e9:.0f} GB")
     print(f"load average at the end (1, 5, 15 min): {', '.join(f'{x:.1f}' for x in os.getloadavg())} "
-          f"on {os.cpu_count()} cores (shared: absolute times are noisy, same-run ratios hold)")
+          f"on {os.cpu_count()} cores")
 
 
 if __name__ == "__main__":

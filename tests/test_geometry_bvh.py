@@ -134,3 +134,68 @@ def test_every_node_bound_holds_its_triangles():
         assert (along >= tree._slab[i, :3]).all() and (along <= tree._slab[i, 3:]).all(), i
         big += shape.last[i] - shape.first[i] > 256
     assert big > 10
+
+
+def test_the_visiting_order_changes_no_answer(blob):
+    v, f, pts = blob
+    tree = TriangleTree(v, f)
+    shuffled = np.random.default_rng(5).permutation(len(pts))
+    np.testing.assert_array_equal(tree.closest_faces(pts, visit=shuffled), tree.closest_faces(pts))
+    with pytest.raises(ValueError, match="visit"):
+        tree.closest_faces(pts, visit=shuffled[:-1])
+
+
+def _lowest_touching_by_hand(v, f, face, region):
+    """The tie rule written out: the face, or the lowest face sharing the closest vertex or
+    the closest edge (by vertex positions, so independent of any welding)."""
+    out = []
+    for g, r in zip(face, region):
+        if r == 0:
+            out.append(g)
+            continue
+        corners = [f[g][r - 1]] if r <= 3 else [f[g][r - 4], f[g][(r - 3) % 3]]
+        touching = [h for h in range(len(f)) if all(
+            (v[f[h]] == v[c]).all(axis=1).any() for c in corners)]
+        out.append(min(touching))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("backend", ["fcpw", "tree"])
+def test_a_closest_vertex_or_edge_gives_the_lowest_touching_face(backend):
+    # points outside a box near its corners and edges: the closest feature is a vertex or an
+    # edge shared by several equally near faces, and fcpw and the tree pick among them by
+    # rounding; the reported face follows the stated rule instead
+    box = trimesh.creation.box(extents=(2, 2, 2))
+    v, f = np.asarray(box.vertices, float), np.asarray(box.faces)
+    rng = np.random.default_rng(2)
+    pts = np.concatenate([np.sign(rng.normal(size=(60, 3))) * (1 + rng.uniform(0.1, 1, (60, 3))),
+                          np.c_[rng.uniform(-0.9, 0.9, 40), 1 + rng.uniform(0.1, 1, (40, 2))],
+                          rng.uniform(-3, 3, (100, 3))])
+    tree = TriangleTree(v, f) if backend == "tree" else None
+    result = MeshDistance(v, f, closest_triangles=tree).signed_distance(pts)
+    region = TriangleTable(v, f).closest(np.ascontiguousarray(pts.T), result.face)[1]
+    assert (region[:100] != 0).all()   # the corner and edge points do meet a vertex or an edge
+    np.testing.assert_array_equal(result.face, _lowest_touching_by_hand(v, f, result.face, region))
+    d2 = _brute_d2(v, f, pts)
+    np.testing.assert_allclose(d2[np.arange(len(pts)), result.face], d2.min(axis=1), rtol=1e-12, atol=1e-14)
+
+
+def test_the_tie_rule_makes_both_backends_agree_on_a_posed_hand(mano_root):
+    from hoprep.mano import ManoLayer, load_mano
+
+    model = load_mano(mano_root, "right")
+    rng = np.random.default_rng(4)
+    v = ManoLayer(model, use_pca=False)(rng.normal(0.0, 0.3, (1, 48))).vertices[0]
+    f = model.faces_closed.astype(np.int64)
+    pts = v[rng.integers(len(v), size=2000)] + rng.normal(0, 0.02, (2000, 3))
+    fcpw_face = MeshDistance(v, f).signed_distance(pts).face
+    tree_face = MeshDistance(v, f, closest_triangles=TriangleTree(v, f)).signed_distance(pts).face
+    region = TriangleTable(v, f).closest(np.ascontiguousarray(pts.T), tree_face)[1]
+    assert (region != 0).sum() > 500   # most points off the hand meet a vertex or an edge
+    # the backends pick different faces among tied ones; the rule leaves only rounding-level
+    # near-ties (fcpw's float32 pick) to differ
+    d2 = _brute_d2(v, f, pts)
+    differ = np.flatnonzero(fcpw_face != tree_face)
+    assert len(differ) <= 0.01 * len(pts)
+    gap = np.sqrt(d2[differ, fcpw_face[differ]]) - np.sqrt(d2[differ, tree_face[differ]])
+    assert np.abs(gap).max(initial=0) <= 1e-7

@@ -34,7 +34,7 @@ from hoprep.datasets.transforms import (
     rotation_to_axis_angle,
 )
 from hoprep.errors import InputError
-from hoprep.geometry import check_arrays, read_obj
+from hoprep.geometry import bounds, check_arrays, read_obj
 from hoprep.io import file_problem
 from hoprep.mano.provenance import PROVENANCE_KEY
 
@@ -215,7 +215,7 @@ class ObManDataset(Dataset):
         # gSDF: AABB of obj_transform^-1 applied to the camera-frame mesh, i.e. the model in
         # its scaled rest frame, not centred (the centre stays the model origin).
         rest = apply_transform(np.linalg.inv(transform), verts)
-        corners = box_corners(rest.min(axis=0), rest.max(axis=0), "obman")
+        corners = box_corners(*bounds(rest), "obman")
         return {"path": path, "verts": verts, "faces": faces.copy(), "transform": transform,
                 "rest_corners": corners}
 

@@ -484,14 +484,21 @@ class TriangleTree:
     def n_faces(self) -> int:
         return len(self.shape.faces)
 
-    def closest_faces(self, points) -> np.ndarray:
+    def closest_faces(self, points, visit=None) -> np.ndarray:
         """(N,) int64: the index of the face nearest to each of ``points`` ((N, 3) float).
 
         Exact in float64 (the least squared distance over all faces; ties to the lowest
-        index)."""
+        index). ``visit`` is the order in which to answer the points (a permutation of N;
+        default their Morton order, :func:`~hoprep.geometry.morton_order`): a caller
+        querying one point set against several meshes sorts it once. Only the speed
+        depends on it."""
         pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         if len(pts) == 0:
             return np.zeros(0, np.int64)
+        if visit is None:
+            visit = morton_order(np.ascontiguousarray(pts.T))
+        elif np.shape(visit) != (len(pts),):
+            raise ValueError(f"visit must be ({len(pts)},), got {np.shape(visit)}")
         sh = self.shape
-        return query(pts, morton_order(np.ascontiguousarray(pts.T)), self._triangles,
-                     sh.order, sh.axes, self._box, self._slab, sh.left, sh.first, sh.last)
+        return query(pts, np.asarray(visit, dtype=np.int64), self._triangles, sh.order, sh.axes,
+                     self._box, self._slab, sh.left, sh.first, sh.last)

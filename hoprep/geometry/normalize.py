@@ -17,7 +17,7 @@ import numpy as np
 
 from hoprep.constants import RADIUS_BUFFER
 from hoprep.errors import InputError
-from hoprep.geometry._arrays import as_points
+from hoprep.geometry._arrays import as_points, bounds
 
 __all__ = ["apply", "distance_to_metres", "invert", "normalization"]
 
@@ -54,7 +54,7 @@ def normalization(hand_vertices, obj_vertices, buffer: float = RADIUS_BUFFER
         raise InputError(None, "normalization needs at least one vertex")
     if not buffer > 0:
         raise InputError(None, f"buffer must be > 0, got {buffer!r}")
-    center = 0.5 * (allv.min(axis=0) + allv.max(axis=0))
+    center = 0.5 * np.add(*bounds(allv))
     radius = np.linalg.norm(allv - center, axis=1).max() * buffer
     if not radius > 0:
         raise InputError(None, "all vertices coincide: the pair has no extent to normalise")

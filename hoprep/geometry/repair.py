@@ -481,7 +481,9 @@ class MovedSolid:
     def __init__(self, proxy: SolidProxy, to_model, scale: float):
         self.proxy, self.to_model, self.scale = proxy, to_model, scale
 
-    def signed_distance(self, points) -> SolidDistance:
+    def signed_distance(self, points, visit=None) -> SolidDistance:
+        """The field at ``points`` ((N, 3)); ``visit`` (the speed hint of
+        :meth:`~hoprep.geometry.sdf.MeshDistance.signed_distance`) is not needed here."""
         pts = _arrays().as_points(points)
         return SolidDistance(self.proxy.signed_distance(self.to_model(pts)) / self.scale)
 

@@ -27,6 +27,7 @@ can state it. Note trimesh's ``signed_distance`` is positive inside; this module
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from operator import attrgetter
 
 import fcpw
@@ -66,7 +67,10 @@ class SignedDistance:
     closest_point : (N, 3) float64
         The closest point on the surface.
     face : (N,) int64
-        Index of the triangle holding the closest point.
+        Index of the triangle holding the closest point. On a closed mesh, where that point
+        is a vertex or an edge (every triangle touching it is then equally near), the
+        lowest-numbered triangle touching it, whichever the closest-triangle query found
+        (:meth:`MeshDistance.signed_distance`).
     method : str
         How the sign was decided: ``"pseudonormal"``, ``"pseudonormal+winding-number"``
         or ``"winding-number"`` (see the module docstring).
@@ -240,21 +244,29 @@ class MeshDistance:
         distance, closest, face, _ = self._query(as_points(points), signed=False)
         return distance, closest, face
 
-    def signed_distance(self, points) -> SignedDistance:
+    def signed_distance(self, points, visit=None) -> SignedDistance:
         """Signed distance of each point (NEGATIVE INSIDE), closest point and face.
 
         Parameters
         ----------
         points : (N, 3) float
             Query points, in the mesh's units.
+        visit : (N,) int or None
+            The points' Morton order (:func:`~hoprep.geometry.morton_order` of
+            ``points.T``), when the caller queries one point set against several meshes and
+            sorts it once. Only the speed depends on it.
 
         Returns
         -------
         SignedDistance
+            Its ``face`` follows one rule on a closed mesh: where the closest point is a
+            vertex or an edge, the lowest-numbered triangle touching it (the triangles that
+            touch it are equally near, and the query's pick among them depends on rounding);
+            on other meshes, the triangle the query found.
         """
         pts = as_points(points)
         pseudonormal = self.sign_method != WINDING_NUMBER
-        distance, closest, face, outside = self._query(pts, signed=pseudonormal)
+        distance, closest, face, outside = self._query(pts, signed=pseudonormal, visit=visit)
         if not pseudonormal:
             outside = ~self.contains(pts)
         elif self._suspect is not None:
@@ -263,14 +275,19 @@ class MeshDistance:
         return SignedDistance(np.where(outside, distance, -distance), closest, face,
                               self.sign_method)
 
-    def _query(self, pts: np.ndarray, signed: bool) -> tuple[np.ndarray, ...]:
-        """Distance, closest point, face and (if ``signed``) pseudo-normal side, in order."""
+    def _query(self, pts: np.ndarray, signed: bool, visit=None) -> tuple[np.ndarray, ...]:
+        """Distance, closest point, face (the lowest touching one at a vertex or edge of a
+        closed mesh) and (if ``signed``) pseudo-normal side, in order."""
         n = len(pts)
         if n == 0:
             return np.zeros(0), np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, bool)
         pts_t = np.ascontiguousarray(pts.T)
-        face = self._closest_faces(pts_t) if self._tree is None else self._tree.closest_faces(pts)
+        if self._tree is None:
+            face = self._closest_faces(pts_t, visit)
+        else:
+            face = self._tree.closest_faces(pts, visit=visit)
         distance, closest_t, outside = np.empty(n), np.empty((3, n)), np.empty(n, bool)
+        region = np.empty(n, np.int8)
         # The exact float64 step, in the points' own order (its small per-face tables need
         # no coherence) and after all fcpw queries (which would evict its arrays from cache).
         table, local = self._triangles, face
@@ -279,13 +296,15 @@ class MeshDistance:
             table = TriangleTable(self.vertices, self.faces[found])
         for start in range(0, n, _CHUNK_POINTS):
             span = slice(start, min(start + _CHUNK_POINTS, n))
-            closest_t[:, span], region, offset = table.closest(pts_t[:, span], local[span])
+            closest_t[:, span], region[span], offset = table.closest(pts_t[:, span], local[span])
             distance[span] = np.sqrt(offset[0] ** 2 + offset[1] ** 2 + offset[2] ** 2)
             if signed:
-                outside[span] = self._pseudonormal_outside(offset, face[span], region)
+                outside[span] = self._pseudonormal_outside(offset, face[span], region[span])
+        if self._topology is not None and self._topology.twins is not None:
+            face = self._topology.lowest_touching(face, region)
         return distance, closest_t.T, face, outside
 
-    def _closest_faces(self, pts_t: np.ndarray) -> np.ndarray:
+    def _closest_faces(self, pts_t: np.ndarray, order: np.ndarray | None = None) -> np.ndarray:
         """(N,) int64: the triangle fcpw finds closest (in float32) to each point (3, N).
 
         Queries in Morton order walk the BVH coherently: faster than random order
@@ -294,7 +313,8 @@ class MeshDistance:
         on fcpw's own threads, one per core the process may use.
         """
         n = pts_t.shape[1]
-        order = morton_order(pts_t)
+        if order is None:
+            order = morton_order(pts_t)
         face = np.empty(n, np.int64)
         # one result list, resized by fcpw for every chunk
         hits = fcpw.interaction_3D_list()
@@ -378,6 +398,40 @@ class Welding:
         if not np.array_equal(rep[self.inverse].view(np.uint64), vertices.view(np.uint64)):
             return False   # a vertex moved apart from its representative (bit for bit)
         return _distinct_rows(rep)
+
+    @cached_property
+    def _vertex_first_face(self) -> np.ndarray:
+        """(U,) int64: the lowest-numbered face touching each welded vertex."""
+        first = np.full(len(self.representative), len(self.faces), np.int64)
+        np.minimum.at(first, self.faces.reshape(-1), np.repeat(np.arange(len(self.faces)), 3))
+        return first
+
+    def lowest_touching(self, face: np.ndarray, region: np.ndarray) -> np.ndarray:
+        """The lowest-numbered face touching each closest feature (closed meshes).
+
+        Parameters
+        ----------
+        face : (N,) int64
+            A face holding each point's closest point.
+        region : (N,) int8
+            Which feature of that face (:mod:`hoprep.geometry._triangle`'s codes: 0 the
+            face, 1-3 its vertex k, 4-6 its edge from vertex k to k + 1).
+
+        Returns
+        -------
+        (N,) int64: ``face`` where the feature is the face itself; else the lowest index
+        among the faces sharing that vertex or edge (welded).
+        """
+        out = face.copy()
+        at_vertex = np.flatnonzero((region >= 1) & (region <= 3))
+        if len(at_vertex):
+            corner = self.faces[face[at_vertex], region[at_vertex].astype(np.int64) - 1]
+            out[at_vertex] = self._vertex_first_face[corner]
+        at_edge = np.flatnonzero(region >= 4)
+        if len(at_edge):
+            f = face[at_edge]
+            out[at_edge] = np.minimum(f, self.twins[3 * f + region[at_edge] - 4] // 3)
+        return out
 
 
 def _distinct_rows(rows: np.ndarray) -> bool:

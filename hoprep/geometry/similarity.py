@@ -14,7 +14,7 @@ import numpy as np
 
 from hoprep.constants import RADIUS_BUFFER
 from hoprep.errors import InputError
-from hoprep.geometry._arrays import as_points
+from hoprep.geometry._arrays import as_points, bounds
 
 __all__ = ["model_frame", "model_frame_map"]
 
@@ -61,7 +61,7 @@ def model_frame_map(vertices, transform, buffer: float = RADIUS_BUFFER):
     if not np.allclose(rot @ rot.T, np.eye(3), atol=1e-6) or np.linalg.det(rot) < 0:
         raise InputError(None, "model_frame needs a rigid transform (a rotation block)")
     rest = (verts - t) @ rot
-    center = 0.5 * (rest.min(axis=0) + rest.max(axis=0))
+    center = 0.5 * np.add(*bounds(rest))
     radius = float(np.linalg.norm(rest - center, axis=1).max()) * buffer
     if not radius > 0:
         raise InputError(None, "all object vertices coincide: no extent for a model frame")

@@ -27,7 +27,7 @@ from hoprep.constants import MAX_DATASET_EXTENT_M
 from hoprep.datasets.files import units_error
 from hoprep.datasets.record import Record
 from hoprep.errors import HoprepError, InputError
-from hoprep.geometry import MeshReport, check_mesh, clean_mesh, double_sided_test
+from hoprep.geometry import MeshReport, bounds, check_mesh, clean_mesh, double_sided_test
 from hoprep.pipeline.config import CheckOptions
 
 
@@ -127,13 +127,13 @@ def check_plausible(record: Record, hand_verts: np.ndarray, obj_verts: np.ndarra
         The pair is implausible; the message names the numbers and the likely cause.
     """
     lo, hi = OBJ_DIAGONAL_RANGE_M
-    diagonal = float(np.linalg.norm(np.ptp(obj_verts, axis=0)))
+    box_lo, box_hi = bounds(obj_verts)
+    diagonal = float(np.linalg.norm(box_hi - box_lo))
     if not lo <= diagonal <= hi:
         raise InputError(None, f"{record.id}: the object is {100 * diagonal:.1f} cm across "
                                f"(bounding-box diagonal in the camera frame), outside the "
                                f"{100 * lo:.0f}-{100 * hi:.0f} cm of a hand-held object; "
                                + _other_convention(record, diagonal))
-    box_lo, box_hi = obj_verts.min(axis=0), obj_verts.max(axis=0)
     outside = np.maximum(box_lo - hand_verts, 0.0) + np.maximum(hand_verts - box_hi, 0.0)
     gap = float(np.sqrt((outside ** 2).sum(axis=1)).min())
     if gap > MAX_HAND_OBJECT_GAP_M:
@@ -206,7 +206,7 @@ def _sane(record: Record, mesh: str, verts: np.ndarray, faces: np.ndarray) -> tu
                                "vertices with NaN or infinite coordinates")
     if faces.min() < 0 or faces.max() >= len(verts):
         raise InputError(None, f"{where} has face indices outside [0, {len(verts)})")
-    extent = float(np.ptp(verts, axis=0).max())
+    extent = float(np.subtract(*bounds(verts)[::-1]).max())
     if extent > MAX_EXTENT_M:
         raise units_error(record, mesh, extent)
     return verts, faces.astype(np.int64)

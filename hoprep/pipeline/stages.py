@@ -15,7 +15,7 @@ import numpy as np
 from hoprep.errors import InputError
 from hoprep.geometry import apply_normalization, normalization
 from hoprep.constants import RADIUS_BUFFER
-from hoprep.geometry import MeshDistance, near_surface_count, sdf_sample_points
+from hoprep.geometry import MeshDistance, TriangleTree, morton_order, near_surface_count, sdf_sample_points
 from hoprep.pipeline.config import SamplingOptions
 from hoprep.store import split_samples
 
@@ -93,24 +93,50 @@ def pair_samples(pair: NormalisedPair, hand_points: np.ndarray, hand_source: np.
     -------
     PairSamples
         Hand points carry the labels of their source face (uniform points: of the nearest hand
-        face); object points carry the labels of their nearest hand face in ``_other``.
+        face); object points carry the labels of their nearest hand face in ``_other``. The
+        nearest hand face of a point whose closest hand point is a vertex or an edge (all the
+        faces touching it equally near) is the lowest-numbered face touching it
+        (:class:`~hoprep.geometry.SignedDistance`'s ``face``).
+
+    Both meshes' closest triangles are exact in float64 (:class:`~hoprep.geometry.TriangleTree`:
+    the hand's tree is built per pair, ~1 ms on MANO's 1,552 faces; the object's comes with
+    ``obj_distance``); each point set is sorted along a Morton curve once for its queries.
     """
     hand_labels = np.asarray(hand_labels)
     if len(hand_labels) != len(pair.hand_faces):
         raise InputError(None, f"{len(hand_labels)} hand-part label rows for "
                                f"{len(pair.hand_faces)} hand faces")
-    hand_md = MeshDistance(pair.hand_verts, pair.hand_faces)
+    hand_md = hand_distance(pair.hand_verts, pair.hand_faces)
     obj_md = obj_distance or MeshDistance(pair.obj_verts, pair.obj_faces)
-    h_self = hand_md.signed_distance(hand_points)
-    h_other = obj_md.signed_distance(hand_points)
-    o_self = obj_md.signed_distance(obj_points)
-    o_other = hand_md.signed_distance(obj_points)
+    hand_order = morton_order(np.ascontiguousarray(hand_points.T))
+    obj_order = morton_order(np.ascontiguousarray(obj_points.T))
+    h_self = hand_md.signed_distance(hand_points, visit=hand_order)
+    h_other = obj_md.signed_distance(hand_points, visit=hand_order)
+    o_self = obj_md.signed_distance(obj_points, visit=obj_order)
+    o_other = hand_md.signed_distance(obj_points, visit=obj_order)
     hand_face = np.where(hand_source >= 0, hand_source, h_self.face)
     zeros_h = np.zeros((len(hand_points), 4), np.int32)
     zeros_o = np.zeros((len(obj_points), 4), np.int32)
     hand = split_samples(hand_points, h_self.distance, h_other.distance, hand_labels[hand_face], zeros_h)
     obj = split_samples(obj_points, o_self.distance, o_other.distance, zeros_o, hand_labels[o_other.face])
     return PairSamples(hand, obj, {"hand": hand_md.sign_method, "obj": obj_md.sign_method})
+
+
+# The welding of the last hand built in this process (MANO's topology is fixed: the next
+# hand's is the same unless its vertices weld otherwise, which Welding.welds checks).
+_HAND_TOPOLOGY: dict[int, object] = {}
+
+
+def hand_distance(verts: np.ndarray, faces: np.ndarray) -> MeshDistance:
+    """The hand's distance structure: exact float64 closest triangles
+    (:class:`~hoprep.geometry.TriangleTree`, built on this pose) and the welding of the
+    previous hand of the same face count when it welds these vertices exactly."""
+    verts, faces = np.asarray(verts, np.float64), np.asarray(faces, np.int64)
+    md = MeshDistance(verts, faces, topology=_HAND_TOPOLOGY.get(len(faces)),
+                      closest_triangles=TriangleTree(verts, faces))
+    _HAND_TOPOLOGY.clear()
+    _HAND_TOPOLOGY[len(faces)] = md.topology
+    return md
 
 
 @lru_cache(maxsize=4)
