@@ -9,6 +9,7 @@ import trimesh
 from hoprep.errors import InputError
 from hoprep.geometry._triangle import EDGE, FACE, VERTEX, closest_point_on_triangles
 from hoprep.geometry.sdf import (
+    CAPPED,
     HYBRID,
     PSEUDONORMAL,
     WINDING_NUMBER,
@@ -150,25 +151,27 @@ def _sphere_with_flipped_duplicates():
     return s.vertices, np.concatenate([s.faces, dup])
 
 
-@pytest.mark.parametrize("make, inside_fn, outside_fn", [
+@pytest.mark.parametrize("make, inside_fn, outside_fn, method", [
     (_open_box,
      lambda p: (np.abs(p[:, :2]).max(1) < 0.4) & (p[:, 2] > -0.4) & (p[:, 2] < 0.2),
-     lambda p: np.abs(p).max(1) > 0.7),
+     lambda p: np.abs(p).max(1) > 0.7, CAPPED),
     (_sphere_with_hole,
      lambda p: np.linalg.norm(p, axis=1) < 0.8,
-     lambda p: np.linalg.norm(p, axis=1) > 1.2),
+     lambda p: np.linalg.norm(p, axis=1) > 1.2, CAPPED),
     (_sphere_with_flipped_duplicates,
      lambda p: np.linalg.norm(p, axis=1) < 0.9,
-     lambda p: np.linalg.norm(p, axis=1) > 1.1),
+     lambda p: np.linalg.norm(p, axis=1) > 1.1, WINDING_NUMBER),
 ], ids=["open_box", "sphere_with_hole", "flipped_duplicates"])
-def test_sign_of_non_watertight_meshes_uses_winding_number(make, inside_fn, outside_fn):
+def test_sign_of_non_watertight_meshes_uses_winding_number(make, inside_fn, outside_fn, method):
+    # open meshes whose boundary loops close with fans sign through the capped mesh where
+    # that is provably the winding number's side, and by the winding number elsewhere
     v, f = make()
     md = MeshDistance(v, f)
-    assert not md.closed and md.sign_method == WINDING_NUMBER
+    assert not md.closed and md.sign_method == method
     rng = np.random.default_rng(3)
     pts = rng.uniform(-1.3, 1.3, (6000, 3))
     res = md.signed_distance(pts)
-    assert res.method == WINDING_NUMBER
+    assert res.method == method
     inside, outside = inside_fn(pts), outside_fn(pts)
     assert inside.sum() > 100 and outside.sum() > 1000
     assert (res.distance[inside] < 0).all()
@@ -461,3 +464,69 @@ def test_large_winding_number_batches_keep_their_values_and_order():
     np.testing.assert_array_equal(fwn(pts), winding_number(v, f, pts))
     coarse = fwn(pts, accuracy=1.5)
     assert np.abs(coarse - fwn(pts)).max() < 0.05
+
+
+def _sphere_with_small_holes(seed=0):
+    """A bumpy sphere (5,120 faces) with vertices split along a seam and three faces removed."""
+    s = trimesh.creation.icosphere(4, radius=1.0)
+    v = np.asarray(s.vertices) * (1 + 0.1 * np.sin(4 * np.asarray(s.vertices)[:, :1]))
+    f = np.asarray(s.faces)
+    side = v[f].mean(axis=1)[:, 0] > 0
+    used = np.unique(f[side])
+    copy = np.full(len(v), -1)
+    copy[used] = len(v) + np.arange(len(used))
+    f = f.copy()
+    f[side] = copy[f[side]]
+    v = np.concatenate([v, v[used]])
+    drop = np.random.default_rng(seed).choice(len(f), 3, replace=False)
+    return v, np.delete(f, drop, axis=0)
+
+
+def test_capped_sign_is_the_exact_winding_number_side():
+    import igl
+
+    v, f = _sphere_with_small_holes()
+    md = MeshDistance(v, f)
+    assert md.sign_method == CAPPED and len(md.topology.loops) == 3
+    rng = np.random.default_rng(1)
+    near = v[rng.integers(len(v), size=3000)] + rng.normal(0, 0.05, (3000, 3))
+    pts = np.concatenate([near, rng.uniform(-1.5, 1.5, (2000, 3))])
+    res = md.signed_distance(pts)
+    exact = np.abs(igl.winding_number(v, f, pts)) >= 0.5
+    np.testing.assert_array_equal(res.distance < 0, exact)
+    forced = MeshDistance(v, f, sign_method="winding-number").signed_distance(pts)
+    np.testing.assert_array_equal(np.abs(res.distance), np.abs(forced.distance))
+    # the caps decide almost everywhere; the winding number only near the holes
+    certain = md._cap_certain(pts, np.abs(res.distance))
+    assert certain.mean() > 0.95
+    hole_centres = md._caps[0]
+    assert not md._cap_certain(hole_centres, np.zeros(len(hole_centres))).any()
+
+
+def test_a_large_opening_leaves_its_points_to_the_winding_number():
+    # a hemisphere bowl: the cap of its rim is as large as the bowl, so no point near the
+    # bowl is certain, and the signs are the winding number's
+    import igl
+
+    s = trimesh.creation.icosphere(3, radius=1.0)
+    v, f = np.asarray(s.vertices), np.asarray(s.faces)[s.triangles_center[:, 2] < 0]
+    md = MeshDistance(v, f)
+    assert md.sign_method == CAPPED
+    pts = np.random.default_rng(2).uniform(-1.2, 1.2, (3000, 3))
+    res = md.signed_distance(pts)
+    assert md._cap_certain(pts, np.abs(res.distance)).mean() < 0.05
+    np.testing.assert_array_equal(res.distance < 0, np.abs(igl.winding_number(v, f, pts)) >= 0.5)
+
+
+def test_a_pinched_or_non_manifold_boundary_is_not_capped():
+    from hoprep.geometry._topology import cap_faces
+
+    s = trimesh.creation.icosphere(2, radius=1.0)
+    f = np.asarray(s.faces)
+    # two holes sharing one vertex: that vertex starts two boundary edges
+    shared = f[0, 0]
+    touching = np.flatnonzero((f == shared).any(axis=1))
+    pinched = np.delete(f, touching[[0, 3]], axis=0)
+    assert cap_faces(pinched, len(s.vertices)) is None
+    assert cap_faces(np.concatenate([f[1:], f[1:2]]), len(s.vertices)) is None   # a face twice
+    assert cap_faces(f, len(s.vertices)) is None                                # closed

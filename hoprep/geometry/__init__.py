@@ -83,7 +83,7 @@ if TYPE_CHECKING:  # the public names: read by tools, and by _public_names() at 
     from hoprep.geometry.repair import (ORIENT, REPAIR_METHODS, SOLID, RepairOptions,
                                         RepairRecord, SolidProxy, build_solid, orient)
     from hoprep.geometry.sampling import near_surface_count, sample_surface, sdf_sample_points
-    from hoprep.geometry.sdf import (HYBRID, PSEUDONORMAL, WINDING_NUMBER, FastWindingNumber,
+    from hoprep.geometry.sdf import (CAPPED, HYBRID, PSEUDONORMAL, WINDING_NUMBER, FastWindingNumber,
                                      MeshDistance, SignedDistance, Welding, contains,
                                      signed_distance, winding_number)
     from hoprep.geometry.similarity import model_frame, model_frame_map

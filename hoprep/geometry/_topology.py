@@ -53,6 +53,74 @@ def edge_twins(faces: np.ndarray) -> np.ndarray | None:
     return order[pos]
 
 
+#: Most boundary loops an open mesh may have for its caps (:func:`cap_faces`): each loop
+#: costs one distance bound per query point.
+MAX_CAP_LOOPS = 64
+
+
+def cap_faces(faces: np.ndarray, n_vert: int) -> tuple[list[np.ndarray], np.ndarray] | None:
+    """The loops of an open mesh's boundary and the fan faces that close each one.
+
+    The mesh (``faces`` welded, ``n_vert`` welded vertices) qualifies when it is
+    consistently oriented and edge-manifold but for its boundary (every directed edge used
+    once), its boundary is at least one and at most :data:`MAX_CAP_LOOPS` simple loops (each
+    boundary vertex starts and ends exactly one boundary edge), and the faces closing each
+    loop with a fan from a new vertex (vertex ``n_vert + i`` for loop ``i``, at the loop's
+    centroid: :func:`cap_centres`) make the mesh closed and consistently oriented.
+
+    Returns
+    -------
+    (loops, caps) or None
+        ``loops``: one (n_i,) int64 array per loop, in the direction the mesh's faces use
+        each boundary edge; ``caps``: (sum n_i, 3) int64 fan faces, oriented as the mesh.
+        None when the mesh does not qualify.
+    """
+    if len(faces) == 0 or (faces[:, 0] == faces[:, 1]).any() or (faces[:, 1] == faces[:, 2]).any() \
+            or (faces[:, 2] == faces[:, 0]).any():
+        return None
+    edges = directed_edges(faces)
+    key = edges[:, 0] * n_vert + edges[:, 1]
+    key_sorted = np.sort(key)
+    if (np.diff(key_sorted) == 0).any():
+        return None   # a directed edge used twice: non-manifold or inconsistent winding
+    reverse = edges[:, 1] * n_vert + edges[:, 0]
+    pos = np.minimum(np.searchsorted(key_sorted, reverse), len(key_sorted) - 1)
+    boundary = edges[key_sorted[pos] != reverse]
+    if len(boundary) == 0:
+        return None   # closed
+    succ = np.full(n_vert, -1, np.int64)
+    succ[boundary[:, 0]] = boundary[:, 1]
+    if len(np.unique(boundary[:, 0])) != len(boundary) or len(np.unique(boundary[:, 1])) != len(boundary):
+        return None   # a boundary vertex on two loops (a pinch)
+    loops, seen = [], np.zeros(n_vert, bool)
+    for start in boundary[:, 0]:
+        if seen[start]:
+            continue
+        loop = [start]
+        seen[start] = True
+        v = succ[start]
+        while v != start:
+            if v < 0 or seen[v] or len(loop) > len(boundary):
+                return None
+            loop.append(v)
+            seen[v] = True
+            v = succ[v]
+        loops.append(np.array(loop, np.int64))
+        if len(loops) > MAX_CAP_LOOPS:
+            return None
+    # the mesh uses u -> w on the boundary: the cap uses w -> u, then the centre
+    caps = np.concatenate([np.stack([np.roll(loop, -1), loop, np.full(len(loop), n_vert + i)], axis=1)
+                           for i, loop in enumerate(loops)])
+    if edge_twins(np.concatenate([faces, caps])) is None:
+        return None
+    return loops, caps
+
+
+def cap_centres(vertices: np.ndarray, loops: list[np.ndarray]) -> np.ndarray:
+    """(L, 3): the centroid of each loop's vertices (the fan centre of its cap)."""
+    return np.array([vertices[loop].mean(axis=0) for loop in loops]).reshape(-1, 3)
+
+
 def count_components(faces: np.ndarray, n_vert: int) -> int:
     """Number of connected components of faces sharing vertices (unreferenced ones ignored)."""
     rows = np.repeat(faces[:, 0], 2)

@@ -16,9 +16,13 @@ Method (chosen by measurement, see docs/geometry.md):
    which is exact for such meshes and nearly free ("pseudonormal"). If such a mesh
    intersects itself or has nested/overlapping shells, points whose closest face is on or
    next to a crossing or buried sheet take the winding-number sign instead
-   ("pseudonormal+winding-number"). For any other mesh (open, with holes, non-manifold,
-   double-sided faces), the generalised winding number (libigl's fast winding number;
-   inside where ``|w| >= 0.5``; "winding-number").
+   ("pseudonormal+winding-number"). An open mesh whose boundary loops close with fans
+   (:func:`hoprep.geometry._topology.cap_faces`) takes the capped mesh's pseudo-normal sign
+   where the caps provably cannot move its winding number across the threshold
+   (:meth:`MeshDistance._cap_certain`), and the winding number elsewhere
+   ("capped-pseudonormal+winding-number"). For any other mesh (non-manifold, double-sided
+   faces), the generalised winding number (libigl's fast winding number; inside where
+   ``|w| >= 0.5``; "winding-number").
 
 The method actually used is reported in ``SignedDistance.method`` so that output metadata
 can state it. Note trimesh's ``signed_distance`` is positive inside; this module's is not.
@@ -39,13 +43,14 @@ from hoprep.geometry import _topology
 from hoprep.geometry._arrays import as_mesh, as_points, bounds, morton_order
 from hoprep.geometry._triangle import TriangleTable
 
-__all__ = ["HYBRID", "PSEUDONORMAL", "WINDING_NUMBER", "FastWindingNumber", "MeshDistance",
+__all__ = ["CAPPED", "HYBRID", "PSEUDONORMAL", "WINDING_NUMBER", "FastWindingNumber", "MeshDistance",
            "SignedDistance", "WINDING_MARGIN", "Welding", "contains", "signed_distance",
            "winding_number"]
 
 PSEUDONORMAL = "pseudonormal"
 WINDING_NUMBER = "winding-number"
 HYBRID = "pseudonormal+winding-number"
+CAPPED = "capped-pseudonormal+winding-number"
 _SIGN_METHODS = ("auto", PSEUDONORMAL, WINDING_NUMBER)
 # Points per chunk of a query. Chunks of 8,192 keep every temporary small enough for the
 # allocator to recycle: with 16,384 or more, each 40,000-point query took ~1,200-2,100
@@ -72,8 +77,9 @@ class SignedDistance:
         lowest-numbered triangle touching it, whichever the closest-triangle query found
         (:meth:`MeshDistance.signed_distance`).
     method : str
-        How the sign was decided: ``"pseudonormal"``, ``"pseudonormal+winding-number"``
-        or ``"winding-number"`` (see the module docstring).
+        How the sign was decided: ``"pseudonormal"``, ``"pseudonormal+winding-number"``,
+        ``"capped-pseudonormal+winding-number"`` or ``"winding-number"`` (see the module
+        docstring).
     """
 
     distance: np.ndarray
@@ -93,7 +99,9 @@ class MeshDistance:
         Triangles, counter-clockwise seen from outside.
     sign_method : {"auto", "pseudonormal", "winding-number"}
         ``"auto"`` (default) uses the pseudo-normal when the mesh is closed and consistently
-        oriented (after welding vertices at equal positions), else the winding number;
+        oriented (after welding vertices at equal positions), the capped mesh's where an
+        open mesh's boundary loops close with fans and the caps cannot change the side,
+        else the winding number;
         ``"winding-number"`` forces the winding number. The method finally used (with the
         self-intersection fallback) is in :attr:`sign_method` and in every result.
     few_queries : bool
@@ -154,6 +162,7 @@ class MeshDistance:
         #: None when not examined (a forced winding-number sign does not need the topology).
         self.closed = None
         self.sign_method = WINDING_NUMBER
+        self._caps = None   # (centres (L, 3), radii (L,), areas (L,)) of a capped open mesh
         if sign_method != WINDING_NUMBER:
             self._topology = _welding(self.vertices, self.faces, topology)
             welded_vertices = self.vertices[self._topology.representative]
@@ -164,6 +173,8 @@ class MeshDistance:
                                  "oriented mesh; use sign_method='winding-number' or 'auto'")
             if self.closed:
                 self._prepare_pseudonormals(welded_vertices, twins, suspect)
+            elif self._topology.caps is not None:
+                self._prepare_capped(welded_vertices, suspect)
         self._tree = closest_triangles
         if closest_triangles is None:
             self._build_scene(few_queries)
@@ -188,24 +199,37 @@ class MeshDistance:
                           else fcpw.aggregate_type.bvh_surface_area, True)
 
     def _prepare_pseudonormals(self, welded_vertices: np.ndarray, twins: np.ndarray,
-                               suspect: np.ndarray | None) -> None:
-        face_n, edge_n, vertex_n = _topology.pseudo_normals(welded_vertices, self._welded,
-                                                            twins)
+                               suspect: np.ndarray | None, capped: tuple | None = None) -> None:
+        """The feature normals and the faces signed by the winding number instead; with
+        ``capped`` (the open mesh's vertices and faces with its caps, welded, and the
+        capped mesh's winding number), those of the capped mesh, for this mesh's faces."""
+        n_faces = len(self.faces)
+        if capped is None:
+            normal_v, normal_f = welded_vertices, self._welded
+            # the volume of the unwelded copy: equal positions, the same sums
+            volume = _topology.signed_volume(self.vertices, self.faces)
+        else:
+            normal_v, normal_f, capped_winding = capped
+            volume = _topology.signed_volume(normal_v, normal_f)
+        face_n, edge_n, vertex_n = _topology.pseudo_normals(normal_v, normal_f, twins)
         # A closed mesh whose faces all point inwards: the enclosed region is still inside,
         # so the normals are turned to point outwards.
-        self._flip = -1.0 if _topology.signed_volume(self.vertices, self.faces) < 0 else 1.0
+        self._flip = -1.0 if volume < 0 else 1.0
         # One column per (face, region code): the pseudo-normal of that feature of that face,
         # so that the sign test is a single gather. In the order of the region codes of
         # hoprep.geometry._triangle: FACE 0, VERTEX 1-3, EDGE 4-6; written in place, (3, F, 7).
-        feature_n = np.empty((3, len(face_n), 7))
-        feature_n[:, :, 0] = face_n.T
+        feature_n = np.empty((3, n_faces, 7))
+        feature_n[:, :, 0] = face_n[:n_faces].T
         for k in range(3):
             feature_n[:, :, 1 + k] = vertex_n[self._welded[:, k]].T
-            feature_n[:, :, 4 + k] = edge_n[:, k].T
+            feature_n[:, :, 4 + k] = edge_n[:n_faces, k].T
         if self._flip < 0:
             np.negative(feature_n, out=feature_n)
         self._feature_normals = feature_n.reshape(3, -1)  # (3, 7F)
-        if suspect is None:
+        if suspect is None and capped is not None:
+            suspect = _topology.suspect_faces(normal_v, normal_f, normal_f, self._flip,
+                                              winding=capped_winding)[:n_faces]
+        elif suspect is None:
             # its probes build the mesh's winding-number hierarchy, kept for the sign queries
             suspect = _topology.suspect_faces(self.vertices, self.faces, self._welded, self._flip,
                                               winding=self.winding_number)
@@ -215,6 +239,51 @@ class MeshDistance:
         #: Faces (bool (F,)) near which the winding number decides the sign instead.
         self._suspect = suspect if suspect.any() else None
         self.sign_method = PSEUDONORMAL if self._suspect is None else HYBRID
+        if capped is not None:
+            self.sign_method = CAPPED
+
+    def _prepare_capped(self, welded_vertices: np.ndarray, suspect: np.ndarray | None) -> None:
+        """An open mesh whose boundary loops close with fans (:func:`~hoprep.geometry.
+        _topology.cap_faces`): the capped mesh's pseudo-normals and its faces signed by
+        the winding number, and each cap's bound (centre, radius, area) for the points
+        whose sign the capped mesh decides (:meth:`_cap_certain`)."""
+        loops, caps = self._topology.loops, self._topology.caps
+        centres = _topology.cap_centres(welded_vertices, loops)
+        vertices = np.concatenate([welded_vertices, centres])
+        faces = np.concatenate([self._welded, caps])
+        winding = None
+
+        def capped_winding(points):
+            nonlocal winding
+            if winding is None:
+                winding = FastWindingNumber(vertices, faces)
+            return winding(np.ascontiguousarray(points, dtype=np.float64))
+        self._prepare_pseudonormals(welded_vertices, self._topology.cap_twins, suspect,
+                                    capped=(vertices, faces, capped_winding))
+        radii = np.array([np.sqrt(((welded_vertices[loop] - c) ** 2).sum(axis=1)).max()
+                          for loop, c in zip(loops, centres)])
+        tri = vertices[caps]
+        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        loop_of = np.repeat(np.arange(len(loops)), [len(loop) for loop in loops])
+        self._caps = centres, radii, np.bincount(loop_of, area, len(loops))
+
+    def _cap_certain(self, points: np.ndarray, distance: np.ndarray) -> np.ndarray:
+        """(N,) bool: where the capped mesh's sign is the open mesh's winding-number sign.
+
+        The winding number of the open mesh is the capped mesh's (an integer) minus its caps'.
+        A cap of area ``A`` inside a ball of radius ``r`` about ``c`` subtends at ``p`` a solid
+        angle of at most ``A / (|p - c| - r)^2``, so where those sum to at most pi (a quarter of
+        a turn: the caps' winding number within 0.25) and every cap is farther than the
+        mesh's closest point, the open mesh's winding number is within 0.25 of the capped
+        one's, whose side the pseudo-normal of that closest point gives."""
+        centres, radii, areas = self._caps
+        certain = np.ones(len(points), bool)
+        angle = np.zeros(len(points))
+        for c, r, a in zip(centres, radii, areas):
+            gap = np.sqrt(((points - c) ** 2).sum(axis=1)) - r
+            certain &= gap > distance
+            angle += a / np.maximum(gap, 1e-150) ** 2   # where gap <= 0, certain is False
+        return certain & (angle <= np.pi)
 
     @property
     def topology(self) -> Welding | None:
@@ -269,9 +338,13 @@ class MeshDistance:
         distance, closest, face, outside = self._query(pts, signed=pseudonormal, visit=visit)
         if not pseudonormal:
             outside = ~self.contains(pts)
-        elif self._suspect is not None:
-            check = np.flatnonzero(self._suspect[face])
-            outside[check] = ~self.contains(pts[check])
+        else:
+            check = np.zeros(len(pts), bool) if self._suspect is None else self._suspect[face]
+            if self._caps is not None:
+                check |= ~self._cap_certain(pts, distance)
+            check = np.flatnonzero(check)
+            if len(check):
+                outside[check] = ~self.contains(pts[check])
         return SignedDistance(np.where(outside, distance, -distance), closest, face,
                               self.sign_method)
 
@@ -381,12 +454,19 @@ class Welding:
         The welded faces.
     twins : (3F,) int64 or None
         :func:`hoprep.geometry._topology.edge_twins` of the welded faces (None: not closed).
+    loops, caps, cap_twins : list of (n_i,) int64, (C, 3) int64, (3 (F + C),) int64, or None
+        An open mesh whose boundary loops close with fans
+        (:func:`hoprep.geometry._topology.cap_faces`): the loops, the fan faces (the centre
+        of loop i is welded vertex ``U + i``) and the edge twins of the capped faces.
     """
 
     representative: np.ndarray
     inverse: np.ndarray
     faces: np.ndarray
     twins: np.ndarray | None
+    loops: list | None = None
+    caps: np.ndarray | None = None
+    cap_twins: np.ndarray | None = None
 
     def welds(self, vertices: np.ndarray, faces: np.ndarray) -> bool:
         """Whether ``numpy.unique`` would merge exactly these ``vertices`` ((V, 3) float64),
@@ -450,7 +530,13 @@ def _welding(vertices: np.ndarray, faces: np.ndarray, cached: Welding | None) ->
         return cached
     representative, inverse = _topology.weld_by_position(vertices)
     welded = inverse[faces]
-    return Welding(representative, inverse, welded, _topology.edge_twins(welded))
+    twins = _topology.edge_twins(welded)
+    capped = None if twins is not None else _topology.cap_faces(welded, len(representative))
+    if capped is None:
+        return Welding(representative, inverse, welded, twins)
+    loops, caps = capped
+    return Welding(representative, inverse, welded, None, loops, caps,
+                   _topology.edge_twins(np.concatenate([welded, caps])))
 
 
 _PRIMITIVE = attrgetter("primitive_index")

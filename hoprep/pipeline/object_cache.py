@@ -44,7 +44,7 @@ Models are recognised by content: the key is the SHA-256 of the faces and the ve
 (with the check options and the toolkit version); an entry is used only when its stored
 model-frame vertices match the pair's within :data:`MATCH_TOL` (up to :data:`_SLOTS` models
 with equal faces share a key). Entries live in memory (the last used, per process) and on
-disk under ``OUT/.hoprep_object_cache/v1/`` (``KEY.SLOT.npz``, written atomically: any number
+disk under ``OUT/.hoprep_object_cache/v2/`` (``KEY.SLOT.npz``, written atomically: any number
 of workers or Dask processes may write the same entry at once, the last rename wins and the
 copies are equal; an unreadable or evicted entry is a miss). So a resumed run, and every
 worker, reuses what an earlier one built. Disk use is bounded (:data:`DEFAULT_MAX_BYTES`,
@@ -70,7 +70,7 @@ import numpy as np
 
 import hoprep
 from hoprep.errors import InputError
-from hoprep.geometry import (ORIENT, SOLID, WINDING_NUMBER, DoubleSidedReport, FastWindingNumber,
+from hoprep.geometry import (CAPPED, ORIENT, SOLID, WINDING_NUMBER, DoubleSidedReport, FastWindingNumber,
                              MeshDistance, MeshReport, RepairOptions, RepairRecord, SolidProxy,
                              TreeShape, TriangleTree, Welding, build_solid, clean_mesh,
                              double_sided_test, model_frame_map, orient)
@@ -82,7 +82,7 @@ __all__ = ["CACHE_DIR", "DEFAULT_MAX_BYTES", "ObjectCache", "ObjectHandle", "Rep
 
 #: Directory under OUT (hidden: no dataset, split or layout name can collide with it).
 CACHE_DIR = ".hoprep_object_cache"
-_FORMAT = "v1"
+_FORMAT = "v2"
 #: Disk bound of the cache (4 GiB; an entry is ~0.3 MB per 16k triangles: ObMan's 2,700 models
 #: at that size take ~0.9 GB).
 DEFAULT_MAX_BYTES = 4 * 1024 ** 3
@@ -131,12 +131,13 @@ class _Entry:
     report: dict[str, Any]          # MeshReport fields
     double_sided: dict[str, Any] | None
     suspect: np.ndarray | None      # (F',) bool or None
-    closed: bool = True             # False: the winding number signs every point
+    closed: bool = True             # False: the winding number signs every point, unless capped
     topology: Welding | None = None  # welding and edge twins (memory only, set by a pair)
     winding: FastWindingNumber | None = None  # model-frame winding number (memory only)
     tree_shape: TreeShape | None = None  # model-frame closest-triangle tree (memory only)
     repair: dict[str, Any] | None = None  # what --object-repair did (None: nothing to repair)
     solid: SolidProxy | None = None       # the solid of a passed "solid" repair
+    capped: bool = False            # open, and signed through its capped mesh (CAPPED)
 
     def winding_number(self) -> FastWindingNumber:
         """The cleaned model's winding-number hierarchy in the model frame (built once)."""
@@ -285,7 +286,7 @@ class ObjectCache:
         distance = MeshDistance(clean_v, clean_f)
         return _Entry(model_vertices.astype(np.float32), vertex_map, clean_f,
                       dataclasses.asdict(report), ds, distance.suspect, bool(distance.closed),
-                      repair=repair)
+                      repair=repair, capped=distance.sign_method == CAPPED)
 
     def _repair(self, vertices: np.ndarray, faces: np.ndarray, before: dict[str, Any]):
         """``--object-repair`` of a rejected model (model frame): ``(faces, repair info, solid
@@ -339,7 +340,8 @@ class ObjectCache:
                 entry = _Entry(z["model"], z["vertex_map"].astype(np.int64), faces,
                                meta["report"], meta["double_sided"],
                                _mask(z["suspect"], len(faces)) if meta["has_suspect"] else None,
-                               meta["closed"], repair=repair, solid=solid)
+                               meta["closed"], repair=repair, solid=solid,
+                               capped=meta["capped"])
         except (OSError, ValueError, KeyError):
             return None   # absent, evicted meanwhile, or unreadable: rebuilt and rewritten
         _touch(path)
@@ -350,6 +352,7 @@ class ObjectCache:
             return
         meta = {"report": entry.report, "double_sided": entry.double_sided,
                 "has_suspect": entry.suspect is not None, "closed": entry.closed,
+                "capped": entry.capped,
                 **({"repair": entry.repair} if entry.repair is not None else {})}
         solid = {} if entry.solid is None else \
             {f"solid_{k}": v for k, v in entry.solid.to_arrays().items()}
@@ -447,14 +450,18 @@ class ObjectHandle:
         guess = self._winding_guess(offset, scale)
         # the pose's rotation turns model-frame directions into the pair's (scale > 0)
         tree = TriangleTree.on(self.entry.triangle_tree_shape(), vertices_n, self.frame[0])
-        if not self.entry.closed:   # what "auto" finds for an open mesh, without the search
+        entry = self.entry
+        if not entry.closed and not entry.capped:   # what "auto" finds, without the search
             return MeshDistance(vertices_n, faces, sign_method=WINDING_NUMBER, winding_guess=guess,
                                 closest_triangles=tree)
-        suspect = self.entry.suspect
-        distance = MeshDistance(vertices_n, faces, topology=self.entry.topology, winding_guess=guess,
-                                suspect=np.zeros(len(faces), bool) if suspect is None else suspect,
-                                closest_triangles=tree)
-        self.entry.topology = distance.topology
+        suspect = np.zeros(len(faces), bool) if entry.suspect is None else entry.suspect
+        distance = MeshDistance(vertices_n, faces, topology=entry.topology, winding_guess=guess,
+                                suspect=suspect, closest_triangles=tree)
+        if (distance.sign_method == CAPPED) != entry.capped or bool(distance.closed) != entry.closed:
+            # this pose welds otherwise than the model: its own search, as the per-pair path
+            distance = MeshDistance(vertices_n, faces, winding_guess=guess, closest_triangles=tree)
+        else:
+            entry.topology = distance.topology
         return distance
 
     def _moved_solid(self, offset, scale):
