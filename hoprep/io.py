@@ -22,6 +22,7 @@ import secrets
 import socket
 import stat
 import tempfile
+import zipfile
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
@@ -248,15 +249,46 @@ def write_json_atomic(path: str | Path, obj: Any, indent: int | None = None) -> 
     write_text_atomic(path, json_text(obj, indent=indent))
 
 
-def write_npz_atomic(path: str | Path, compressed: bool = False, **arrays: np.ndarray) -> None:
-    """Write ``arrays`` as an ``.npz`` file atomically.
+#: The zip timestamp of every member :func:`npz_bytes` writes (the earliest a zip can hold, as numpy's).
+NPZ_DATE_TIME = (1980, 1, 1, 0, 0, 0)
 
-    The bytes depend only on the arrays (numpy writes fixed zip timestamps), so the same
-    arrays give a byte-identical file.
+
+def npz_bytes(arrays: Mapping[str, np.ndarray], level: int | Mapping[str, int] = 0) -> bytes:
+    """``arrays`` as the bytes of an ``.npz`` file (a zip of ``NAME.npy`` members).
+
+    ``level`` is the zlib level of every member, or a mapping from array name to level
+    (names it leaves out are stored): 0 stores a member (``np.savez``'s file), 1-9 deflates
+    it at that level (``np.savez_compressed`` uses 6). ``np.load`` reads any mix. Every member
+    has the fixed date :data:`NPZ_DATE_TIME` and mode 0600, so the bytes depend only on the
+    arrays (names, order, dtypes, shapes, values) and the levels.
     """
+    levels = {name: int(level.get(name, 0) if isinstance(level, Mapping) else level) for name in arrays}
+    bad = {name: lv for name, lv in levels.items() if not 0 <= lv <= 9}
+    if bad:
+        raise ValueError(f"zlib levels must be 0 (stored) to 9, got {bad}")
     buf = io.BytesIO()
-    (np.savez_compressed if compressed else np.savez)(buf, **arrays)
-    write_bytes_atomic(path, buf.getvalue())
+    with zipfile.ZipFile(buf, "w", allowZip64=True) as zf:
+        for name, array in arrays.items():
+            member = io.BytesIO()
+            np.lib.format.write_array(member, np.asanyarray(array), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=NPZ_DATE_TIME)
+            info.external_attr = 0o600 << 16
+            if levels[name]:
+                zf.writestr(info, member.getbuffer(), zipfile.ZIP_DEFLATED, levels[name])
+            else:
+                zf.writestr(info, member.getbuffer(), zipfile.ZIP_STORED)
+    return buf.getvalue()
+
+
+def write_npz_atomic(path: str | Path, compressed: bool = False,
+                     level: int | Mapping[str, int] | None = None, **arrays: np.ndarray) -> None:
+    """Write ``arrays`` as an ``.npz`` file atomically (:func:`npz_bytes`).
+
+    ``level`` is the zlib level of every member or per array name (0 stores, 1-9 deflates);
+    without it, ``compressed`` deflates every member at level 6 (as ``np.savez_compressed``)
+    and stores them otherwise. The same arrays at the same levels give a byte-identical file.
+    """
+    write_bytes_atomic(path, npz_bytes(arrays, (6 if compressed else 0) if level is None else level))
 
 
 def _json_default(obj: Any) -> Any:

@@ -44,6 +44,11 @@ _SPEC = {
     "lab_pos_other": (np.int32, 4, "pos"), "lab_neg_other": (np.int32, 4, "neg"),
 }
 FORMAT_VERSION = 1
+#: zlib level of each member of a sample file (:func:`write_sample_file`): the int32 labels
+#: are deflated at level 3 (to about a tenth), the float32 members are stored, since deflate
+#: saves under 10 % of them at 6-12x the write time (bench/bench_npz.py,
+#: docs/benchmarks.md#sample-file-compression-benchbench_npzpy).
+SAMPLE_LEVELS = {key: (3 if key.startswith("lab_") else 0) for key in SAMPLE_KEYS}
 # What numpy raises for an npz file that does not read back: damaged zip data (a bad CRC,
 # a cut file), a missing member, bytes that are no array.
 _READ_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error)
@@ -103,9 +108,13 @@ def check_samples(arrays: Mapping[str, np.ndarray], path: str | Path | None = No
 
 
 def write_sample_file(path: str | Path, arrays: Mapping[str, np.ndarray]) -> None:
-    """Check ``arrays`` against the contract and write them as an npz file, atomically."""
+    """Check ``arrays`` against the contract and write them as an npz file, atomically.
+
+    The members are zlib-deflated or stored as :data:`SAMPLE_LEVELS` says (plain ``np.load``
+    reads them); the same arrays give a byte-identical file.
+    """
     check_samples(arrays, path)
-    write_npz_atomic(path, **{k: arrays[k] for k in SAMPLE_KEYS})
+    write_npz_atomic(path, level=SAMPLE_LEVELS, **{k: arrays[k] for k in SAMPLE_KEYS})
 
 
 def read_sample_file(path: str | Path) -> dict[str, np.ndarray]:

@@ -10,6 +10,7 @@ elsewhere they skip with the reason.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import logging
 import os
@@ -43,7 +44,8 @@ from hoprep.safe_pickle import restricted_load, restricted_loads
 from hoprep.store import pair_paths
 
 N = 300  # points per mesh: the recipe is the same, the suite stays fast
-KW = {"num_samples": N, "checks": CheckOptions(run=False), "progress": False}
+# with gSDF's LMDB stores (off by default): the faults below reach them too
+KW = {"num_samples": N, "checks": CheckOptions(run=False), "progress": False, "lmdb": True}
 CONV = Conventions(n_points=2000, protocol="exact")
 METRICS = ["surface", "contact"]
 
@@ -175,9 +177,7 @@ def test_f01_disk_full_while_the_store_is_written(built, tmp_path, capsys):
         summary_path = output_paths(out, "train", "obman")["summary"]
         summary_path.unlink()
         capsys.readouterr()
-        rc = hoprep_main(["build-sdf-samples", "obman", str(_root_of(built)), "--out", str(out),
-                          "--split", "train", "--num-samples", str(N), "--no-check", "--quiet",
-                          "--mano-root", str(_mano_of(built))])
+        rc = hoprep_main(_build_cli(_root_of(built), out, _mano_of(built)))
         line = _one_error_line(capsys.readouterr().err)
         assert rc == 1 and "sdf_train.h5" in line and "no space left" in line
         assert not _temps(out) and not output_paths(out, "train", "obman")["store"].exists()
@@ -929,7 +929,7 @@ def _tree(root: Path, but: tuple[str, ...] = ()) -> dict[str, object]:
 
 def _build_cli(root: Path, out: Path, mano_root: Path, *extra: str) -> list[str]:
     return ["build-sdf-samples", "obman", str(root), "--out", str(out), "--split", "train",
-            "--num-samples", str(N), "--no-check", "--quiet", "--mano-root", str(mano_root), *extra]
+            "--num-samples", str(N), "--no-check", "--quiet", "--mano-root", str(mano_root), "--lmdb", *extra]
 
 
 def test_empty_meta_directory_is_refused_and_touches_nothing(fault_root, mano_root, built, tmp_path, capsys):
@@ -1066,18 +1066,28 @@ def test_run_that_does_not_fit_is_refused_before_the_first_pair(fault_root, mano
 
 def test_estimate_bounds_the_written_output(built, capsys):
     """The printed estimate is an upper bound of what a build writes, within a factor 2 of
-    it (the HDF5 store compresses; the rgb / segm links hold no bytes of ours)."""
-    from hoprep.pipeline.build import estimate_bytes
+    it (the rgb / segm links hold no bytes of ours); output_bytes counts every file."""
+    from hoprep.pipeline.build import OUTPUT_PARTS, estimate_bytes, output_bytes
     from hoprep.pipeline.config import BuildOptions, SamplingOptions
 
-    opts = BuildOptions("obman", str(_root_of(built)), "train", str(built), sampling=SamplingOptions(N))
-    written = sum(p.stat().st_size for p in Path(built).rglob("*")
-                  if p.is_file() and not p.is_symlink() and ".hoprep_object_cache" not in p.parts
-                  and "run_summary" not in p.name)
-    estimate = estimate_bytes(opts, 4)["total"]
-    assert written <= estimate <= 2 * written, (written, estimate)
+    opts = BuildOptions("obman", str(_root_of(built)), "train", str(built), sampling=SamplingOptions(N),
+                        lmdb=True)
+    files = [p for p in Path(built).rglob("*") if p.is_file() and not p.is_symlink()
+             and ".hoprep_object_cache" not in p.parts and p.name != "run_summary.json"]
+    written = sum(p.stat().st_size for p in files)
+    estimate = estimate_bytes(opts, 4)
+    assert written <= estimate["total"] <= 2 * written, (written, estimate)
+    measured = output_bytes(built, "train", "obman")
+    summary = output_paths(built, "train", "obman")["summary"].stat()
+    assert measured["pairs"] == 4 and measured["total"]["bytes"] == written + summary.st_size
+    assert measured["total"]["disk_bytes"] == sum(p.stat().st_blocks * 512 for p in files) + summary.st_blocks * 512
+    assert sum(measured[part]["per_pair"] for part in OUTPUT_PARTS) == pytest.approx(measured["total"]["bytes"] / 4)
+    for part in ("npz", "hdf5", "lmdb"):
+        assert 0 < measured[part]["bytes"] <= estimate[part], part
+    without = estimate_bytes(dataclasses.replace(opts, lmdb=False), 4)
+    assert without["lmdb"] == 0 and without["total"] == estimate["total"] - estimate["lmdb"]
     rc = hoprep_main(["build-sdf-samples", "obman", str(_root_of(built)), "--out", str(built),
-                      "--split", "train", "--num-samples", str(N), "--no-check",
+                      "--split", "train", "--num-samples", str(N), "--no-check", "--lmdb",
                       "--mano-root", str(_mano_of(built))])
     assert rc == 0
     err = capsys.readouterr().err

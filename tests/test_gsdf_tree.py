@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import zipfile
 from pathlib import Path
 
 import cv2
@@ -20,6 +21,7 @@ from cli.hoprep_main import main as hoprep_main
 from hoprep.datasets import open_dataset
 from hoprep.errors import HoprepError
 from hoprep.lmdb_store import write_lmdb
+from hoprep.store import SampleStore
 
 N = 1000
 CHECK_ARGS = ["--check-views", "8", "--check-resolution", "24", "--num-samples", str(N), "--quiet"]
@@ -55,9 +57,17 @@ def _gsdf_read_sdf_lmdb(path: Path, key: str) -> np.ndarray:
     return rows.reshape(-1, meta["dim"])[:total], meta["pos_num"][i]
 
 
+def _zip_read_npz(path: Path) -> dict[str, np.ndarray]:
+    """The arrays of an npz file read with the zip format and the npy format alone."""
+    with zipfile.ZipFile(path) as zf:
+        return {info.filename[:-len(".npy")]: np.lib.format.read_array(zf.open(info), allow_pickle=False)
+                for info in zf.infolist()}
+
+
 def _check_sdf_lmdb(lmdb_dir: Path, name: str, npz: Path, key: str, is_hand: bool) -> None:
     rows, n_pos = _gsdf_read_sdf_lmdb(lmdb_dir, key)
     z = np.load(npz)
+    assert all(np.array_equal(z[k], v) for k, v in _zip_read_npz(npz).items())
     # gSDF's create_lmdb: hand [pos|pos_other|lab_pos[:,0]]; object [xyz|pos_other|sdf|lab_pos_other[:,0]]
     for half, sl in (("pos", slice(0, n_pos)), ("neg", slice(n_pos, None))):
         own, other = z[half], z[f"{half}_other"][:, 0]
@@ -75,8 +85,10 @@ def _check_sdf_lmdb(lmdb_dir: Path, name: str, npz: Path, key: str, is_hand: boo
 def obman_tree(synth_obman, mano_root, tmp_path_factory):
     out = tmp_path_factory.mktemp("obman_tree")
     base = ["--out", str(out), "--mano-root", str(mano_root)]
-    assert hoprep_main(["build-sdf-samples", "obman", str(synth_obman), "--split", "train", *base, *CHECK_ARGS]) == 0
+    assert hoprep_main(["build-sdf-samples", "obman", str(synth_obman), "--split", "train", *base, *CHECK_ARGS,
+                        "--lmdb"]) == 0
     train_files = _files(out)
+    # the test split with the default outputs: no LMDB
     assert hoprep_main(["build-sdf-samples", "obman", str(synth_obman), "--split", "test", *base, *CHECK_ARGS]) == 0
     assert hoprep_main(["export-gt", "obman", str(synth_obman), "--split", "test", *base, "--no-progress"]) == 0
     return out, train_files
@@ -93,7 +105,7 @@ def test_obman_splits_never_touch_each_other(obman_tree, synth_obman, mano_root)
     # the resume markers are keyed by split too: a rerun of train finds every pair done
     summary = _json(out / "hoprep" / "obman_train" / "run_summary.json")
     assert hoprep_main(["build-sdf-samples", "obman", str(synth_obman), "--split", "train", "--out", str(out),
-                        "--mano-root", str(mano_root), *CHECK_ARGS]) == 0
+                        "--mano-root", str(mano_root), *CHECK_ARGS, "--lmdb"]) == 0
     again = _json(out / "hoprep" / "obman_train" / "run_summary.json")
     assert again["counts"]["skipped"] == summary["counts"]["ok"] + summary["counts"]["rejected"]
     summaries = lambda files: {f: h for f, h in files.items() if not f.endswith("run_summary.json")}  # noqa: E731
@@ -120,9 +132,37 @@ def test_obman_tree_loads_the_way_gsdf_reads_it(obman_tree, synth_obman):
             else:
                 for mesh in ("mesh_hand", "mesh_obj"):
                     assert (out / "data" / "test" / mesh / f"{name}.obj").is_file()
+    assert not list((out / "data" / "test").glob("*.lmdb"))  # LMDB only with --lmdb
     # our id list stays available under its own name
     ids = _json(out / "hoprep" / "obman_train" / "ids.json")
     assert ids == sorted(a["file_name"] for a in _json(out / "obman_train.json")["images"])
+
+
+def test_obman_npz_files_read_without_hoprep(obman_tree):
+    """The sample files (label members deflated, float members stored) read with plain
+    ``np.load``, as gSDF's loaders do, and with ``zipfile`` + the npy format alone, equal to the
+    HDF5 store's arrays, members dated 1980-01-01; the norm files likewise."""
+    out, _ = obman_tree
+    data = out / "data" / "train"
+    ids = _json(out / "hoprep" / "obman_train" / "ids.json")
+    with SampleStore(out / "hoprep" / "obman_train" / "sdf_train.h5") as store:
+        for sid in ids:
+            stored = store.read(sid)
+            for mesh in ("hand", "obj"):
+                path = data / f"sdf_{mesh}" / f"{sid}.npz"
+                raw = _zip_read_npz(path)
+                with np.load(path) as z:
+                    assert sorted(z.files) == sorted(raw) == sorted(stored[mesh])
+                    for key in z.files:
+                        assert np.array_equal(z[key], raw[key]) and z[key].dtype == raw[key].dtype
+                        assert np.array_equal(raw[key], stored[mesh][key]), (sid, mesh, key)
+                with zipfile.ZipFile(path) as zf:
+                    methods = {i.filename: i.compress_type for i in zf.infolist()}
+                    assert {i.date_time for i in zf.infolist()} == {(1980, 1, 1, 0, 0, 0)}
+                assert methods == {f"{k}.npy": zipfile.ZIP_DEFLATED if k.startswith("lab_") else zipfile.ZIP_STORED
+                                   for k in raw}
+            norm = _zip_read_npz(data / "norm" / f"{sid}.npz")
+            assert np.array_equal(norm["offset"], stored["offset"]) and np.array_equal(norm["scale"], stored["scale"])
 
 
 def test_obman_lmdb_reads_back_equal_to_the_npz(obman_tree, synth_obman):
@@ -175,7 +215,7 @@ def test_dexycb_setups_share_sdf_data_without_overwriting(synth_dexycb, mano_roo
     test = open_dataset("dexycb", synth_dexycb, "test", check_images=False).ids()
     (tmp_path / "train.json").write_text(json.dumps(train))
     base = ["--out", str(out), "--mano-root", str(mano_root)]
-    build = ["build-sdf-samples", "dexycb", str(synth_dexycb), *base, *CHECK_ARGS]
+    build = ["build-sdf-samples", "dexycb", str(synth_dexycb), *base, *CHECK_ARGS, "--lmdb"]
     assert hoprep_main([*build, "--split", "train", "--split-file", str(tmp_path / "train.json")]) == 0
     train_files = _files(out)
     # the same frames under setup s1 (same samples), the test split, its ground truth

@@ -108,9 +108,29 @@ def test_store_and_annotations_match_the_npz_files(obman_run):
     assert anns[ids[0]]["bbox"] == [0.0, 0.0, 256.0, 256.0]
 
 
+def test_default_outputs_and_their_bytes_per_pair(obman_run):
+    """The default build writes no LMDB store; output_bytes counts its files, within the estimate."""
+    from hoprep.pipeline.build import OUTPUT_PARTS, estimate_bytes, output_bytes
+    from hoprep.pipeline.config import BuildOptions, SamplingOptions
+
+    out, _ = obman_run
+    summary = json.loads(output_paths(out, "train", "obman")["summary"].read_text())
+    assert not list(Path(out).rglob("*.lmdb")) and not any(k.startswith("lmdb") for k in summary["outputs"])
+    measured = output_bytes(out, "train", "obman")
+    ids = json.loads(output_paths(out, "train", "obman")["ids"].read_text())
+    npz = sum(pairs(out, sid)[m].stat().st_size for sid in ids for m in ("hand", "obj"))
+    assert measured["pairs"] == len(ids) and measured["npz"]["bytes"] == npz
+    assert measured["lmdb"]["bytes"] == 0 and measured["hdf5"]["bytes"] == output_paths(out, "train", "obman")["store"].stat().st_size
+    assert measured["total"]["bytes"] == sum(measured[p]["bytes"] for p in OUTPUT_PARTS)
+    estimate = estimate_bytes(BuildOptions("obman", "", "train", str(out), sampling=SamplingOptions(N)), len(ids))
+    assert estimate["lmdb"] == 0 and measured["total"]["bytes"] <= estimate["total"]
+    assert measured["hdf5"]["bytes"] <= estimate["hdf5"] and measured["npz"]["bytes"] <= estimate["npz"]
+
+
 def test_workers_and_resume_give_identical_files(synth_obman, mano_root, obman_run, tmp_path):
     ref, _ = obman_run
-    kw = dict(num_samples=N, mano_root=mano_root, progress=False, checks=CHECKS)
+    # with the LMDB stores (the reference has the default outputs: the pair files are the same)
+    kw = dict(num_samples=N, mano_root=mano_root, progress=False, checks=CHECKS, lmdb=True)
     s2 = build_sdf_samples("obman", synth_obman, "train", tmp_path, workers=2, **kw)
     ids = json.loads(output_paths(ref, "train", "obman")["ids"].read_text())
     for sid in ids:

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import io
 import pickle
+import zipfile
 
 import numpy as np
 import pytest
 from conftest import unpack_gsdf
 
 from hoprep.errors import InputError
-from hoprep.store import (SAMPLE_KEYS, SampleStore, SampleStoreWriter, build_store, pair_paths,
+from hoprep.io import npz_bytes, write_npz_atomic
+from hoprep.store import (SAMPLE_KEYS, SAMPLE_LEVELS, SampleStore, SampleStoreWriter, build_store, pair_paths,
                           read_norm_file, read_sample_file, split_samples, write_norm_file,
                           write_sample_file)
 
@@ -50,6 +53,49 @@ def test_split_samples_follows_the_contract(tmp_path):
     # the fifth column is the distance to the other sphere, recomputed from the xyz
     other = np.linalg.norm(samples[:, :3] - [0.3, 0, 0], axis=1) - 0.2
     np.testing.assert_allclose(samples[:, 4], other, atol=1e-5)
+
+
+def _zip_read(path) -> dict[str, np.ndarray]:
+    """An npz file's arrays read with ``zipfile`` and the npy format alone (no hoprep, no np.load)."""
+    with zipfile.ZipFile(path) as zf:
+        return {i.filename.removesuffix(".npy"): np.lib.format.read_array(zf.open(i), allow_pickle=False)
+                for i in zf.infolist()}
+
+
+def test_sample_files_deflate_the_labels_and_read_anywhere(tmp_path):
+    arrays, _, _ = _sphere_samples(np.random.default_rng(4), 2000)
+    write_sample_file(tmp_path / "a.npz", arrays)
+    for back in (_zip_read(tmp_path / "a.npz"), dict(np.load(tmp_path / "a.npz"))):  # gSDF: np.load
+        assert list(back) == list(SAMPLE_KEYS)
+        assert all(back[k].dtype == arrays[k].dtype and np.array_equal(back[k], arrays[k]) for k in SAMPLE_KEYS)
+    with zipfile.ZipFile(tmp_path / "a.npz") as zf:
+        infos = {i.filename: i for i in zf.infolist()}
+    assert {i.date_time for i in infos.values()} == {(1980, 1, 1, 0, 0, 0)}
+    for key in SAMPLE_KEYS:
+        info = infos[f"{key}.npy"]
+        assert info.compress_type == (zipfile.ZIP_DEFLATED if SAMPLE_LEVELS[key] else zipfile.ZIP_STORED)
+        if key.startswith("lab_"):
+            assert SAMPLE_LEVELS[key] > 0 and info.compress_size < info.file_size / 2
+    # the bytes depend only on the arrays: the same arrays (fresh copies) give the same file
+    write_sample_file(tmp_path / "b.npz", {k: v.copy() for k, v in arrays.items()})
+    assert (tmp_path / "a.npz").read_bytes() == (tmp_path / "b.npz").read_bytes()
+
+
+def test_npz_bytes_levels(tmp_path):
+    arrays = {"x": np.arange(3000, dtype=np.int32).reshape(-1, 3) % 7, "y": np.linspace(0, 1, 50)}
+    stored, deflated = npz_bytes(arrays, 0), npz_bytes(arrays, 6)
+    mixed = npz_bytes(arrays, {"x": 1})
+    assert len(deflated) < len(mixed) < len(stored)
+    for data in (stored, deflated, mixed):
+        (tmp_path / "c.npz").write_bytes(data)
+        with np.load(tmp_path / "c.npz") as z:
+            assert all(np.array_equal(z[k], v) for k, v in arrays.items())
+    with zipfile.ZipFile(io.BytesIO(mixed)) as zf:
+        assert [i.compress_type for i in zf.infolist()] == [zipfile.ZIP_DEFLATED, zipfile.ZIP_STORED]
+    write_npz_atomic(tmp_path / "d.npz", compressed=True, **arrays)
+    assert (tmp_path / "d.npz").read_bytes() == deflated
+    with pytest.raises(ValueError, match="0 .stored. to 9"):
+        npz_bytes(arrays, {"y": 10})
 
 
 def test_contract_violations_name_the_file(tmp_path):

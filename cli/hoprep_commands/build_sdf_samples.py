@@ -18,7 +18,7 @@ DESCRIPTION = (
     "Read every pair of DATASET at ROOT, check and normalise its meshes, sample points near "
     "both surfaces and in the unit cube, compute exact signed distances (negative inside) and "
     "hand-part labels, and write them into gSDF's own dataset tree under OUT (npz files, "
-    "COCO-style annotations, split file, LMDB stores; our HDF5 store, id list and run summary "
+    "COCO-style annotations, split file and, with --lmdb, LMDB stores; our HDF5 store, id list and run summary "
     "under OUT/hoprep/), so that gSDF's datasets/obman or datasets/dexycb can be a link to OUT. "
     "Restarting with the same options skips finished pairs. See docs/build-sdf-samples.md.")
 
@@ -59,9 +59,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_dataset_arguments(parser)
     parser.add_argument("--no-images", action="store_true",
                         help="do not write the 256x256 DexYCB crops rgb/ID.jpg (default: write them)")
-    parser.add_argument("--no-lmdb", action="store_true",
-                        help="do not write gSDF's LMDB stores at the end (default: write them; "
-                             "DexYCB: train split only)")
+    parser.add_argument("--lmdb", action=argparse.BooleanOptionalAction,
+                        default=field_default(BuildOptions, "lmdb"),
+                        help="write gSDF's LMDB stores at the end, for its use_lmdb: True configs "
+                             "(DexYCB: train split only); they hold the samples once more, raw, "
+                             "and ObMan's decoded images (default: off)")
     parser.add_argument("--no-space-check", action="store_true",
                         help="start even when the free space of OUT is below the estimated "
                              "output size (default: refuse; the estimate is printed either way)")
@@ -106,7 +108,7 @@ def run(args: argparse.Namespace) -> int:
         args.dataset, args.root, args.split, args.out, workers=args.workers, shard=args.shard,
         scheduler=args.scheduler, seed=args.seed, strict=args.strict,
         num_samples=args.num_samples, mano_root=args.mano_root, images=not args.no_images,
-        lmdb=not args.no_lmdb, dataset_options=adapter_options(args, with_mano=False),
+        lmdb=args.lmdb, dataset_options=adapter_options(args, with_mano=False),
         checks=CheckOptions(run=not args.no_check, num_views=args.check_views,
                             resolution=args.check_resolution), progress=not args.no_progress,
         space_check=not args.no_space_check, object_repair=repair_options(args))

@@ -11,7 +11,8 @@ for ObMan's train split (DexYCB: ``train`` with setup s0, stage ``train_s0``):
 ``splits/STAGE_TAG.json``
     gSDF's split file: the annotation ids of the pairs with samples (8-digit strings);
 ``data/STAGE/*.lmdb`` (DexYCB: ``data/*_SETUP.lmdb``)
-    gSDF's LMDB stores (:mod:`hoprep.lmdb_store`), built from the finished pairs at the end;
+    with ``lmdb=True`` only: gSDF's LMDB stores (:mod:`hoprep.lmdb_store`), built from the
+    finished pairs at the end;
 ``hoprep/DATASET_STAGE/``
     our extras: ``sdf_SPLIT.h5`` (the HDF5 store, :mod:`hoprep.store`), ``ids.json`` (the
     sorted ids with samples), ``run_summary.json`` (counts, rejections with their numbers,
@@ -63,7 +64,7 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
                       workers: int = 1, shard: tuple[int, int] | None = None,
                       scheduler: str | None = None, seed: int = 0, strict: bool = False,
                       num_samples: int = SamplingOptions.num_samples, mano_root: str | Path | None = None,
-                      images: bool = True, lmdb: bool = True, sampling: SamplingOptions | None = None,
+                      images: bool = True, lmdb: bool = False, sampling: SamplingOptions | None = None,
                       checks: CheckOptions | None = None, dataset_options: dict[str, Any] | None = None,
                       progress: bool = True, space_check: bool = True,
                       object_repair: RepairOptions | str | None = None) -> dict[str, Any]:
@@ -90,7 +91,8 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
     images : bool
         Write the DexYCB crops ``rgb/ID.jpg``.
     lmdb : bool
-        Write gSDF's LMDB stores at the end (ObMan: every split; DexYCB: train only).
+        Write gSDF's LMDB stores at the end (ObMan: every split; DexYCB: train only), for
+        gSDF's ``use_lmdb: True`` configs; off by default (docs/build-sdf-samples.md#lmdb-stores).
     space_check : bool
         Refuse a run whose free space is below 1.1 x the estimated space it needs
         (:func:`estimate_bytes`); False only prints the numbers.
@@ -171,39 +173,50 @@ def _check_listing(ds, ids: list[str]) -> None:
     raise InputError(source, f"lists no {ds.name} {ds.split} pair{left_out}; nothing to build")
 
 
-#: Bytes per sample point in one mesh's npz file and in the HDF5 store (uncompressed):
-#: ``pos``/``neg`` 4 float32, ``*_other`` 1 float32, ``lab_*`` and ``lab_*_other`` 4 int32 each.
-NPZ_BYTES_PER_POINT = 13 * 4
+#: Bytes per sample point in one mesh's npz file, a bound from measurement: the float32
+#: members (``pos``/``neg`` 4, ``*_other`` 1) are stored, 20 B exactly; the two int32 label
+#: arrays (4 + 4, 32 B raw) are deflated (:data:`hoprep.store.SAMPLE_LEVELS`) to at most
+#: 1.44 B per point with the npy headers (bench/bench_npz.py on the synthetic benchmark,
+#: docs/benchmarks.md), bounded here by 2 B.
+NPZ_BYTES_PER_POINT = 22
+#: Bytes per sample point and mesh in the HDF5 store (shuffle + gzip), a bound from
+#: measurement: 18.0 B in an 11-pair store of the synthetic benchmark, 19.3 B in a store of
+#: one pair (its fixed part included).
+HDF5_BYTES_PER_POINT = 20
 #: Bytes per sample point in one of gSDF's SDF LMDB stores: 6 float32 (``lmdb_store.SDF_DIM``).
 LMDB_BYTES_PER_POINT = lmdb_store.SDF_DIM * 4
 #: One 256 x 256 BGR image, as the rgb / segm LMDB stores hold it (and a bound on a JPEG crop).
 IMAGE_BYTES = 256 * 256 * 3
-#: Per pair: the norm file, the npz headers, the completion marker and the annotation.
-PAIR_OVERHEAD_BYTES = 24 << 10
-#: LMDB: per value, its overflow pages' header and rounding (one 4 KiB page); per store, the
-#: meta pages and ``lock.mdb``. HDF5: per store, its index, attributes and chunk tables.
-LMDB_VALUE_OVERHEAD, LMDB_STORE_OVERHEAD, HDF5_STORE_OVERHEAD = 4 << 10, 16 << 10, 64 << 10
+#: Per pair: the norm file (one 4 KiB block), the completion marker (7.4 kB, two blocks),
+#: the annotation (5.3 kB) and the last partial block of each sample file (up to 2 x 4 KiB):
+#: 21 kB on disk measured (:func:`output_bytes`, bench/bench_npz.py), bounded by 32 KiB.
+PAIR_OVERHEAD_BYTES = 32 << 10
+#: LMDB: per value, its overflow pages' header and rounding (one 4 KiB page) and its leaf
+#: entry and ``meta_info.json`` line (128 B); per store, the meta pages and ``lock.mdb``.
+#: HDF5: per store, its index, attributes and chunk tables.
+LMDB_VALUE_OVERHEAD, LMDB_STORE_OVERHEAD, HDF5_STORE_OVERHEAD = (4 << 10) + 128, 16 << 10, 64 << 10
 #: A run is refused when the free space is below the estimate times this factor.
 SPACE_MARGIN = 1.1
 
 
 def estimate_bytes(opts: BuildOptions, pairs: int, whole: bool = True) -> dict[str, int]:
-    """The disk space ``pairs`` pairs take under the run's options (a formula, not a measurement).
+    """The disk space ``pairs`` pairs take under the run's options, an upper bound.
 
-    With ``S = num_samples`` (docs/build-sdf-samples.md#disk-space): per pair, ``npz`` = 2
-    meshes x S x 52 B + 24 KiB (norm file, headers, marker, annotation), plus for DexYCB with
-    images one 256 x 256 x 3 B bound of the crop; ``hdf5`` = 2 x S x 52 B per pair + 64 KiB
-    (uncompressed: the store is smaller, this is a bound); ``lmdb`` (a run of the whole split
-    that writes them) = per pair 2 x (S x 24 B + 4 KiB) plus (256 x 256 x 3 B + 4 KiB) per
-    image store (ObMan: rgb and segm; DexYCB: rgb), + 16 KiB per store. Returns the three
-    totals and their sum (``total``), in bytes.
+    A formula whose per-point sizes are bounds taken from measurement (the constants above;
+    docs/build-sdf-samples.md#disk-space). With ``S = num_samples``: per pair, ``npz`` = 2
+    meshes x S x 22 B + 32 KiB (norm file, headers, marker, annotation), plus for DexYCB with
+    images one 256 x 256 x 3 B bound of the crop; ``hdf5`` = 2 x S x 20 B per pair + 64 KiB;
+    ``lmdb`` (only for a run of the whole split with ``lmdb=True``) = per pair
+    2 x (S x 24 B + V) plus (256 x 256 x 3 B + V) per image store (ObMan: rgb and segm;
+    DexYCB: rgb), V = 4 KiB + 128 B, + 16 KiB per store. Returns the three totals and their sum
+    (``total``), in bytes.
     """
     s = opts.sampling.num_samples
     layout = opts.layout()
     npz = 2 * s * NPZ_BYTES_PER_POINT + PAIR_OVERHEAD_BYTES
     if opts.images and opts.dataset == "dexycb":
         npz += IMAGE_BYTES
-    sizes = {"npz": npz * pairs, "hdf5": 2 * s * NPZ_BYTES_PER_POINT * pairs + HDF5_STORE_OVERHEAD,
+    sizes = {"npz": npz * pairs, "hdf5": 2 * s * HDF5_BYTES_PER_POINT * pairs + HDF5_STORE_OVERHEAD,
              "lmdb": 0}
     if whole and opts.lmdb and layout.writes_lmdb:
         images = 1 if layout.shared else 2
@@ -212,6 +225,67 @@ def estimate_bytes(opts: BuildOptions, pairs: int, whole: bool = True) -> dict[s
         sizes["lmdb"] = per_pair * pairs + (2 + images) * LMDB_STORE_OVERHEAD
     sizes["total"] = sum(sizes.values())
     return sizes
+
+
+#: The outputs :func:`output_bytes` measures, in the order it lists them.
+OUTPUT_PARTS = ("npz", "norm", "hdf5", "lmdb", "annotations", "markers", "crops", "other")
+
+
+def output_bytes(out: str | Path, split: str, dataset: str = "obman",
+                 dataset_options: dict[str, Any] | None = None) -> dict[str, Any]:
+    """What each output of a finished build of ``split`` under ``out`` takes on disk.
+
+    The pairs are those of the run's ``ids.json``. Parts (:data:`OUTPUT_PARTS`): ``npz`` the
+    two sample files of each pair, ``norm`` its norm file, ``hdf5`` the HDF5 store, ``lmdb``
+    the stage's LMDB stores (every file in their folders; none when not written),
+    ``annotations`` the COCO file and the split file, ``markers`` the completion markers,
+    ``crops`` DexYCB's ``rgb/ID.jpg``, ``other`` the run's other files in
+    ``hoprep/DATASET_STAGE/`` (``ids.json``, ``run_summary.json``, ...). Links into the
+    dataset and the object cache (shared by the runs of ``out``,
+    :func:`hoprep.pipeline.object_cache.disk_usage`) are not counted.
+
+    Returns
+    -------
+    dict
+        ``pairs`` and, per part and for their ``total``: ``bytes`` (the files' sizes),
+        ``disk_bytes`` (the blocks allocated to them), and both per pair, ``per_pair`` and
+        ``disk_per_pair``.
+
+    Raises
+    ------
+    InputError
+        ``ids.json`` is missing or unreadable (no finished build of ``split`` under ``out``).
+    """
+    paths = output_paths(out, split, dataset, dataset_options)
+    layout = Layout.of(out, dataset, split, dataset_options)
+    try:
+        ids = json.loads(paths["ids"].read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise InputError(paths["ids"], f"no finished build to measure: {exc}") from exc
+    files: dict[str, list[Path]] = {part: [] for part in OUTPUT_PARTS}
+    for sid in ids:
+        pair = pair_paths(paths["sdf_root"], sid)
+        files["npz"] += [pair["hand"], pair["obj"]]
+        files["norm"].append(pair["norm"])
+        files["markers"].append(paths["state"] / f"{sid}.json")
+        files["crops"].append(paths["rgb"] / f"{sid}.jpg")
+    files["hdf5"].append(paths["store"])
+    stores = {layout.lmdb(name) for name in ("rgb", "segm", "sdf_hand", "sdf_obj")}
+    files["lmdb"] = [f for store in sorted(stores) if store.is_dir() for f in sorted(store.iterdir())]
+    files["annotations"] = [paths["annotations"], *paths["splits"].glob(f"{layout.stage}_*.json")]
+    files["other"] = [f for f in sorted(layout.extras.iterdir()) if f != paths["store"]]
+    result: dict[str, Any] = {"pairs": len(ids)}
+    for part, found in files.items():
+        stats = [p.stat() for p in found if p.is_file() and not p.is_symlink()]
+        result[part] = _sizes(sum(st.st_size for st in stats), sum(st.st_blocks * 512 for st in stats), len(ids))
+    result["total"] = _sizes(sum(result[p]["bytes"] for p in OUTPUT_PARTS),
+                             sum(result[p]["disk_bytes"] for p in OUTPUT_PARTS), len(ids))
+    return result
+
+
+def _sizes(size: int, disk: int, pairs: int) -> dict[str, float]:
+    return {"bytes": size, "disk_bytes": disk, "per_pair": size / max(pairs, 1),
+            "disk_per_pair": disk / max(pairs, 1)}
 
 
 def _space_check(opts: BuildOptions, paths: dict[str, Path], ids: list[str], whole: bool,

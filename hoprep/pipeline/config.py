@@ -71,7 +71,8 @@ class BuildOptions:
     strict : bool, turn mesh warnings into failures.
     mano_root : MANO directory or None for the stand-in.
     images : bool, write the 256x256 crops ``rgb/ID.jpg`` (DexYCB only).
-    lmdb : bool, write gSDF's LMDB stores at the end of the run.
+    lmdb : bool, write gSDF's LMDB stores at the end of the run (``--lmdb``; off by default:
+        they hold each pair's samples once more, raw, and ObMan's decoded images).
     jpeg_quality : int, quality of the crops.
     dataset_options : extra keyword arguments for the dataset adapter.
     object_repair : RepairOptions, what to do with an object model the double-sided test
@@ -86,7 +87,7 @@ class BuildOptions:
     strict: bool = False
     mano_root: str | None = None
     images: bool = True
-    lmdb: bool = True
+    lmdb: bool = False
     jpeg_quality: int = 95
     sampling: SamplingOptions = field(default_factory=SamplingOptions)
     checks: CheckOptions = field(default_factory=CheckOptions)
