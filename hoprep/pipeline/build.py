@@ -180,9 +180,11 @@ def _check_listing(ds, ids: list[str]) -> None:
 #: docs/benchmarks.md), bounded here by 2 B.
 NPZ_BYTES_PER_POINT = 22
 #: Bytes per sample point and mesh in the HDF5 store (shuffle + gzip), a bound from
-#: measurement: 18.0 B in an 11-pair store of the synthetic benchmark, 19.3 B in a store of
-#: one pair (its fixed part included).
+#: measurement: the datasets of an 11-pair store of the synthetic benchmark hold 17.7 B.
 HDF5_BYTES_PER_POINT = 20
+#: Per pair in the HDF5 store: the space of the chunks rewritten as the pairs are appended
+#: (13.5 kB per pair measured at 20,000 points, 17 kB at 1,000, the store's fixed part included).
+HDF5_PAIR_OVERHEAD = 16 << 10
 #: Bytes per sample point in one of gSDF's SDF LMDB stores: 6 float32 (``lmdb_store.SDF_DIM``).
 LMDB_BYTES_PER_POINT = lmdb_store.SDF_DIM * 4
 #: One 256 x 256 BGR image, as the rgb / segm LMDB stores hold it (and a bound on a JPEG crop).
@@ -205,7 +207,8 @@ def estimate_bytes(opts: BuildOptions, pairs: int, whole: bool = True) -> dict[s
     A formula whose per-point sizes are bounds taken from measurement (the constants above;
     docs/build-sdf-samples.md#disk-space). With ``S = num_samples``: per pair, ``npz`` = 2
     meshes x S x 22 B + 32 KiB (norm file, headers, marker, annotation), plus for DexYCB with
-    images one 256 x 256 x 3 B bound of the crop; ``hdf5`` = 2 x S x 20 B per pair + 64 KiB;
+    images one 256 x 256 x 3 B bound of the crop; ``hdf5`` = (2 x S x 20 B + 16 KiB) per pair
+    + 64 KiB;
     ``lmdb`` (only for a run of the whole split with ``lmdb=True``) = per pair
     2 x (S x 24 B + V) plus (256 x 256 x 3 B + V) per image store (ObMan: rgb and segm;
     DexYCB: rgb), V = 4 KiB + 128 B, + 16 KiB per store. Returns the three totals and their sum
@@ -216,8 +219,8 @@ def estimate_bytes(opts: BuildOptions, pairs: int, whole: bool = True) -> dict[s
     npz = 2 * s * NPZ_BYTES_PER_POINT + PAIR_OVERHEAD_BYTES
     if opts.images and opts.dataset == "dexycb":
         npz += IMAGE_BYTES
-    sizes = {"npz": npz * pairs, "hdf5": 2 * s * HDF5_BYTES_PER_POINT * pairs + HDF5_STORE_OVERHEAD,
-             "lmdb": 0}
+    hdf5 = 2 * s * HDF5_BYTES_PER_POINT + HDF5_PAIR_OVERHEAD
+    sizes = {"npz": npz * pairs, "hdf5": hdf5 * pairs + HDF5_STORE_OVERHEAD, "lmdb": 0}
     if whole and opts.lmdb and layout.writes_lmdb:
         images = 1 if layout.shared else 2
         per_pair = (2 * (s * LMDB_BYTES_PER_POINT + LMDB_VALUE_OVERHEAD)
