@@ -47,7 +47,7 @@ FORMAT_VERSION = 1
 #: zlib level of each member of a sample file (:func:`write_sample_file`): the int32 labels
 #: are deflated at level 3 (to about a tenth), the float32 members are stored, since deflate
 #: saves under 10 % of them at 6-12x the write time (bench/bench_npz.py,
-#: docs/benchmarks.md#sample-file-compression-benchbench_npzpy).
+#: docs/benchmarks.md, *Sample file compression*).
 SAMPLE_LEVELS = {key: (3 if key.startswith("lab_") else 0) for key in SAMPLE_KEYS}
 # What numpy raises for an npz file that does not read back: damaged zip data (a bad CRC,
 # a cut file), a missing member, bytes that are no array.

@@ -188,7 +188,7 @@ def test_f01_disk_full_while_the_store_is_written(built, tmp_path, capsys):
 
 @pytest.mark.slow
 def test_f01_disk_full_during_the_pairs(fault_root, mano_root, tmp_path, capsys):
-    with _tmpfs(tmp_path / "fs") as fs:
+    with _tmpfs(tmp_path / "fs", size="2m") as fs:  # about two pairs' files at 20,000 points
         out = fs / "out"
         rc = hoprep_main(["build-sdf-samples", "obman", str(fault_root), "--out", str(out),
                           "--split", "train", "--num-samples", "20000", "--no-check", "--quiet",
