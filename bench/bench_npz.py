@@ -92,7 +92,7 @@ def savez_baseline(path: Path, **arrays: np.ndarray) -> None:
 def measure(pairs, writers: dict, folder: Path, repeat: int) -> dict[str, dict[str, float]]:
     """Per writer: bytes per pair and best-of-``repeat`` write / read seconds per file.
 
-    The passes go round the writers in turn (writer 1, 2, ..., then again), so that a change
+    The passes take the writers in turn (writer 1, 2, ..., then again), so that a change
     of the machine's load falls on every row alike.
     """
     files = {}

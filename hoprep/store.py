@@ -46,8 +46,9 @@ _SPEC = {
 FORMAT_VERSION = 1
 #: zlib level of each member of a sample file (:func:`write_sample_file`): the int32 labels
 #: are deflated at level 3 (to about a tenth), the float32 members are stored, since deflate
-#: saves under 10 % of them at 6-12x the write time (bench/bench_npz.py,
-#: docs/benchmarks.md, *Sample file compression*).
+#: saves 7-13 % of them and takes most of its time there; a file is 0.41 of its stored size,
+#: written in 3x ``np.savez``'s time, where deflating every member at level 6 takes 14x for
+#: 0.37 (bench/bench_npz.py, docs/benchmarks.md, *Sample file compression*).
 SAMPLE_LEVELS = {key: (3 if key.startswith("lab_") else 0) for key in SAMPLE_KEYS}
 # What numpy raises for an npz file that does not read back: damaged zip data (a bad CRC,
 # a cut file), a missing member, bytes that are no array.

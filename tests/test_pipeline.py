@@ -120,7 +120,8 @@ def test_default_outputs_and_their_bytes_per_pair(obman_run):
     ids = json.loads(output_paths(out, "train", "obman")["ids"].read_text())
     npz = sum(pairs(out, sid)[m].stat().st_size for sid in ids for m in ("hand", "obj"))
     assert measured["pairs"] == len(ids) and measured["npz"]["bytes"] == npz
-    assert measured["lmdb"]["bytes"] == 0 and measured["hdf5"]["bytes"] == output_paths(out, "train", "obman")["store"].stat().st_size
+    store = output_paths(out, "train", "obman")["store"]
+    assert measured["lmdb"]["bytes"] == 0 and measured["hdf5"]["bytes"] == store.stat().st_size
     assert measured["total"]["bytes"] == sum(measured[p]["bytes"] for p in OUTPUT_PARTS)
     estimate = estimate_bytes(BuildOptions("obman", "", "train", str(out), sampling=SamplingOptions(N)), len(ids))
     assert estimate["lmdb"] == 0 and measured["total"]["bytes"] <= estimate["total"]

@@ -92,7 +92,7 @@ def build_sdf_samples(dataset: str, root: str | Path, split: str, out: str | Pat
         Write the DexYCB crops ``rgb/ID.jpg``.
     lmdb : bool
         Write gSDF's LMDB stores at the end (ObMan: every split; DexYCB: train only), for
-        gSDF's ``use_lmdb: True`` configs; off by default (docs/build-sdf-samples.md#lmdb-stores).
+        gSDF's ``use_lmdb: True`` configs; off by default (docs/build-sdf-samples.md, *LMDB stores*).
     space_check : bool
         Refuse a run whose free space is below 1.1 x the estimated space it needs
         (:func:`estimate_bytes`); False only prints the numbers.
