@@ -260,7 +260,8 @@ def npz_bytes(arrays: Mapping[str, np.ndarray], level: int | Mapping[str, int] =
     (names it leaves out are stored): 0 stores a member (``np.savez``'s file), 1-9 deflates
     it at that level (``np.savez_compressed`` uses 6). ``np.load`` reads any mix. Every member
     has the fixed date :data:`NPZ_DATE_TIME` and mode 0600, so the bytes depend only on the
-    arrays (names, order, dtypes, shapes, values) and the levels.
+    arrays (names, order, dtypes, shapes, values) and the levels (and, for deflated members,
+    on the zlib library: another zlib build may pick other, equally valid, codes).
     """
     levels = {name: int(level.get(name, 0) if isinstance(level, Mapping) else level) for name in arrays}
     bad = {name: lv for name, lv in levels.items() if not 0 <= lv <= 9}
@@ -286,7 +287,8 @@ def write_npz_atomic(path: str | Path, compressed: bool = False,
 
     ``level`` is the zlib level of every member or per array name (0 stores, 1-9 deflates);
     without it, ``compressed`` deflates every member at level 6 (as ``np.savez_compressed``)
-    and stores them otherwise. The same arrays at the same levels give a byte-identical file.
+    and stores them otherwise. The same arrays at the same levels give a byte-identical file
+    (with the same zlib).
     """
     write_bytes_atomic(path, npz_bytes(arrays, (6 if compressed else 0) if level is None else level))
 

@@ -112,7 +112,7 @@ def write_sample_file(path: str | Path, arrays: Mapping[str, np.ndarray]) -> Non
     """Check ``arrays`` against the contract and write them as an npz file, atomically.
 
     The members are zlib-deflated or stored as :data:`SAMPLE_LEVELS` says (plain ``np.load``
-    reads them); the same arrays give a byte-identical file.
+    reads them); the same arrays give a byte-identical file (with the same zlib library).
     """
     check_samples(arrays, path)
     write_npz_atomic(path, level=SAMPLE_LEVELS, **{k: arrays[k] for k in SAMPLE_KEYS})

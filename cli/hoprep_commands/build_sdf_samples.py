@@ -18,8 +18,8 @@ DESCRIPTION = (
     "Read every pair of DATASET at ROOT, check and normalise its meshes, sample points near "
     "both surfaces and in the unit cube, compute exact signed distances (negative inside) and "
     "hand-part labels, and write them into gSDF's own dataset tree under OUT (npz files, "
-    "COCO-style annotations, split file and, with --lmdb, LMDB stores; our HDF5 store, id list and run summary "
-    "under OUT/hoprep/), so that gSDF's datasets/obman or datasets/dexycb can be a link to OUT. "
+    "COCO-style annotations, split file and, with --lmdb, LMDB stores; our HDF5 store, id "
+    "list and run summary under OUT/hoprep/), so that gSDF's datasets/obman or datasets/dexycb can be a link to OUT. "
     "Restarting with the same options skips finished pairs. See docs/build-sdf-samples.md.")
 
 

@@ -207,12 +207,11 @@ def estimate_bytes(opts: BuildOptions, pairs: int, whole: bool = True) -> dict[s
     A formula whose per-point sizes are bounds taken from measurement (the constants above;
     docs/build-sdf-samples.md#disk-space). With ``S = num_samples``: per pair, ``npz`` = 2
     meshes x S x 22 B + 32 KiB (norm file, headers, marker, annotation), plus for DexYCB with
-    images one 256 x 256 x 3 B bound of the crop; ``hdf5`` = (2 x S x 20 B + 16 KiB) per pair
-    + 64 KiB;
-    ``lmdb`` (only for a run of the whole split with ``lmdb=True``) = per pair
+    images one 256 x 256 x 3 B bound of the crop; ``hdf5`` = (2 x S x 20 B + 16 KiB) per
+    pair + 64 KiB; ``lmdb`` (only for a run of the whole split with ``lmdb=True``) = per pair
     2 x (S x 24 B + V) plus (256 x 256 x 3 B + V) per image store (ObMan: rgb and segm;
-    DexYCB: rgb), V = 4 KiB + 128 B, + 16 KiB per store. Returns the three totals and their sum
-    (``total``), in bytes.
+    DexYCB: rgb), V = 4 KiB + 128 B, + 16 KiB per store. Returns the three totals and their
+    sum (``total``), in bytes.
     """
     s = opts.sampling.num_samples
     layout = opts.layout()
