@@ -371,15 +371,9 @@ def _output_bytes(tree: Path, root: Path, mano: Path, out: Path, n: int, extra: 
            "--mano-root", str(mano), "--num-samples", str(n), "--workers", "1", "--no-progress",
            *extra]
     subprocess.run(cmd, env=env, cwd=tree, check=True, capture_output=True, text=True)
-    pairs = len(list(out.glob("data/train/sdf_hand/*.npz")))
-    size = lambda paths: sum(p.stat().st_size for p in paths if p.is_file())  # noqa: E731
-    data = out / "data" / "train"
-    parts = {"npz": size(data.glob("sdf_*/*.npz")) + size(data.glob("norm/*.npz")),
-             "hdf5": size(out.glob("hoprep/*/*.h5")),
-             "lmdb": size(p for d in data.glob("*.lmdb") for p in d.rglob("*")),
-             "annotations": size(out.glob("*.json")) + size(out.glob("splits/*.json"))}
-    parts["total"] = sum(parts.values())
-    return {k: v / max(pairs, 1) for k, v in parts.items()} | {"pairs": pairs}
+    from hoprep.pipeline.build import output_bytes
+
+    return output_bytes(out, "train", "obman")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -467,10 +461,13 @@ def _print(args, models, n_pairs, one, two, compare, brute, sizes) -> None:
           f"float32 step {max(b['beyond_step'], 0):.1e}, sides differing from the exact winding "
           f"number {b['sign_errors']}, object points' hand labels differing from the nearest "
           f"face's under the tie rule {b['label_errors']}")
-    print(f"bytes per pair ({next(iter(sizes.values()))['pairs']} pairs, default outputs):")
+    print(f"bytes per pair ({next(iter(sizes.values()))['pairs']} pairs; size of the files, "
+          "and in [] the disk blocks they take):")
     for name, s in sizes.items():
-        print(f"  {name:>15}: " + ", ".join(f"{k} {v / 1e6:.3f} MB" for k, v in s.items() if k != "pairs")
-              + f"; ObMan train {s['total'] * OBMAN_PAIRS / 1e9:.0f} GB")
+        parts = [k for k in s if k not in ("pairs", "total") and s[k]["bytes"]]
+        print(f"  {name:>15}: " + ", ".join(f"{k} {s[k]['per_pair'] / 1e6:.3f}" for k in parts)
+              + f"; total {s['total']['per_pair'] / 1e6:.3f} MB [{s['total']['disk_per_pair'] / 1e6:.3f}]"
+              f"; ObMan train {s['total']['disk_per_pair'] * OBMAN_PAIRS / 1e9:.0f} GB")
     print(f"load average at the end (1, 5, 15 min): {', '.join(f'{x:.1f}' for x in os.getloadavg())} "
           f"on {os.cpu_count()} cores")
 

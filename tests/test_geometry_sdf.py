@@ -440,7 +440,8 @@ def test_pseudo_normals_equal_the_per_corner_formula_bit_for_bit():
     for k in range(3):
         e1 = tri[:, (k + 1) % 3] - tri[:, k]
         e2 = tri[:, (k + 2) % 3] - tri[:, k]
-        cos = np.einsum("ij,ij->i", e1, e2) / np.maximum(
+        dot = (e1[:, 0] * e2[:, 0] + e1[:, 1] * e2[:, 1]) + e1[:, 2] * e2[:, 2]
+        cos = dot / np.maximum(
             np.linalg.norm(e1, axis=1) * np.linalg.norm(e2, axis=1), 1e-300)
         weighted = np.arccos(np.clip(cos, -1.0, 1.0))[:, None] * unit
         for axis in range(3):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import pymeshlab
 from scipy.sparse import coo_matrix
@@ -131,9 +132,22 @@ def count_components(faces: np.ndarray, n_vert: int) -> int:
 
 
 def signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
-    """Volume enclosed by a closed surface; negative when its faces point inwards."""
-    a, b, c = (vertices[faces[:, k]] for k in range(3))
-    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+    """Volume enclosed by a closed surface; negative when its faces point inwards (the sum
+    of ``a . (b x c) / 6`` over the faces, in face order, in one compiled pass)."""
+    return float(_signed_volume(np.ascontiguousarray(vertices, dtype=np.float64),
+                                np.ascontiguousarray(faces, dtype=np.int64)))
+
+
+@numba.njit(cache=True)
+def _signed_volume(v, f):
+    total = 0.0
+    for i in range(f.shape[0]):
+        a, b, c = f[i, 0], f[i, 1], f[i, 2]
+        cx = v[b, 1] * v[c, 2] - v[b, 2] * v[c, 1]
+        cy = v[b, 2] * v[c, 0] - v[b, 0] * v[c, 2]
+        cz = v[b, 0] * v[c, 1] - v[b, 1] * v[c, 0]
+        total += v[a, 0] * cx + v[a, 1] * cy + v[a, 2] * cz
+    return total / 6.0
 
 
 def pseudo_normals(vertices: np.ndarray, faces: np.ndarray, twins: np.ndarray
@@ -156,25 +170,83 @@ def pseudo_normals(vertices: np.ndarray, faces: np.ndarray, twins: np.ndarray
         ``edge_n[f, k]``: sum of the normals of the two faces sharing edge k of face f.
     vertex_n : (V, 3) float64
         Sum over incident faces of the face normal weighted by the corner angle.
+
+    The corner angle between edge k (to corner k + 1) and edge k + 2 reversed (to corner
+    k + 2) is ``arccos`` (numpy's, clipped to [-1, 1]) of their dot product (x, y, then z
+    terms added in turn) over the product of their lengths; a vertex sums its corners
+    k = 0, 1, 2 in turn, each in face order. The compiled passes give the bits of that
+    formula written with numpy arrays (tested).
     """
-    face_n, _ = face_normals(vertices, faces)
-    tri = vertices[faces]
-    vertex_n = np.zeros_like(vertices)
-    # The edges leaving each corner, each computed once: the corner k of a face is between
-    # edge k (to corner k + 1) and edge k + 2 reversed (to corner k + 2). Negation is exact
-    # in floating point, so the angles are those of subtracting per corner, bit for bit.
-    edges = [tri[:, (k + 1) % 3] - tri[:, k] for k in range(3)]
-    lengths = [np.linalg.norm(e, axis=1) for e in edges]
-    for k in range(3):
-        back = (k + 2) % 3
-        cos = -np.einsum("ij,ij->i", edges[k], edges[back]) / np.maximum(
-            lengths[k] * lengths[back], 1e-300)
-        weighted = np.arccos(np.clip(cos, -1.0, 1.0))[:, None] * face_n
-        for axis in range(3):  # bincount is an order of magnitude faster than add.at
-            vertex_n[:, axis] += np.bincount(faces[:, k], weighted[:, axis], len(vertices))
-    face_of = np.repeat(np.arange(len(faces)), 3)
-    edge_n = (face_n[face_of] + face_n[face_of[twins]]).reshape(len(faces), 3, 3)
+    v = np.ascontiguousarray(vertices, dtype=np.float64)
+    f = np.ascontiguousarray(faces, dtype=np.int64)
+    face_n, _ = face_normals(v, f)
+    angle = np.arccos(np.clip(_corner_cosines(v, f), -1.0, 1.0))
+    vertex_n = _angle_weighted_sums(f, angle, face_n, len(v))
+    face_of = np.repeat(np.arange(len(f)), 3)
+    edge_n = (face_n[face_of] + face_n[face_of[twins]]).reshape(len(f), 3, 3)
     return face_n, edge_n, vertex_n
+
+
+@numba.njit(cache=True)
+def _corner_cosines(v, f):
+    """(F, 3): the cosine of each face's corner angle, ``-(e_k . e_{k+2}) / (|e_k| |e_{k+2}|)``
+    with ``e_k`` the edge from corner k to corner k + 1 (0 for a zero-length edge)."""
+    n = f.shape[0]
+    out = np.empty((n, 3))
+    e = np.empty((3, 3))
+    length = np.empty(3)
+    for i in range(n):
+        for k in range(3):
+            a, b = f[i, k], f[i, (k + 1) % 3]
+            for d in range(3):
+                e[k, d] = v[b, d] - v[a, d]
+            length[k] = np.sqrt(e[k, 0] * e[k, 0] + e[k, 1] * e[k, 1] + e[k, 2] * e[k, 2])
+        for k in range(3):
+            back = (k + 2) % 3
+            dot = e[k, 0] * e[back, 0] + e[k, 1] * e[back, 1] + e[k, 2] * e[back, 2]
+            out[i, k] = -dot / max(length[k] * length[back], 1e-300)
+    return out
+
+
+@numba.njit(cache=True)
+def _angle_weighted_sums(f, angle, face_n, n_vert):
+    """(V, 3): per vertex, corner k = 0, 1, 2 in turn, the sum in face order of the corner's
+    angle times its face's normal (the order of three ``np.bincount`` sums added up)."""
+    out = np.zeros((n_vert, 3))
+    part = np.zeros((n_vert, 3))
+    for k in range(3):
+        part[:] = 0.0
+        for i in range(f.shape[0]):
+            u = f[i, k]
+            for d in range(3):
+                part[u, d] += angle[i, k] * face_n[i, d]
+        for u in range(n_vert):
+            for d in range(3):
+                out[u, d] += part[u, d]
+    return out
+
+
+def feature_normal_table(face_n: np.ndarray, edge_n: np.ndarray, vertex_n: np.ndarray,
+                         faces: np.ndarray, flip: float) -> np.ndarray:
+    """(3, 7F): per face (of ``faces``, the first F rows of ``face_n`` / ``edge_n``) the
+    pseudo-normal of each closest feature, in the order of the region codes of
+    :mod:`hoprep.geometry._triangle` (face 0, vertex 1-3, edge 4-6), times ``flip`` (+-1),
+    so that the sign test is one gather (column ``7 f + region``)."""
+    return _feature_table(face_n, edge_n, vertex_n, np.ascontiguousarray(faces, dtype=np.int64),
+                          float(flip))
+
+
+@numba.njit(cache=True)
+def _feature_table(face_n, edge_n, vertex_n, faces, flip):
+    n = faces.shape[0]
+    out = np.empty((3, 7 * n))
+    for i in range(n):
+        for d in range(3):
+            out[d, 7 * i] = flip * face_n[i, d]
+            for k in range(3):
+                out[d, 7 * i + 1 + k] = flip * vertex_n[faces[i, k], d]
+                out[d, 7 * i + 4 + k] = flip * edge_n[i, k, d]
+    return out
 
 
 def suspect_faces(vertices: np.ndarray, faces: np.ndarray, welded: np.ndarray,

@@ -216,16 +216,9 @@ class MeshDistance:
         # so the normals are turned to point outwards.
         self._flip = -1.0 if volume < 0 else 1.0
         # One column per (face, region code): the pseudo-normal of that feature of that face,
-        # so that the sign test is a single gather. In the order of the region codes of
-        # hoprep.geometry._triangle: FACE 0, VERTEX 1-3, EDGE 4-6; written in place, (3, F, 7).
-        feature_n = np.empty((3, n_faces, 7))
-        feature_n[:, :, 0] = face_n[:n_faces].T
-        for k in range(3):
-            feature_n[:, :, 1 + k] = vertex_n[self._welded[:, k]].T
-            feature_n[:, :, 4 + k] = edge_n[:n_faces, k].T
-        if self._flip < 0:
-            np.negative(feature_n, out=feature_n)
-        self._feature_normals = feature_n.reshape(3, -1)  # (3, 7F)
+        # so that the sign test is a single gather (3, 7F).
+        self._feature_normals = _topology.feature_normal_table(face_n, edge_n, vertex_n,
+                                                               self._welded, self._flip)
         if suspect is None and capped is not None:
             suspect = _topology.suspect_faces(normal_v, normal_f, normal_f, self._flip,
                                               winding=capped_winding)[:n_faces]
