@@ -393,10 +393,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-two-workers", action="store_true", help="skip the 2-worker runs")
     args = parser.parse_args(argv)
 
+    here = Path(__file__).resolve().parents[1]
+    sys.path.insert(0, str(here))   # this tree's hoprep, whatever is installed
     from hoprep.mano.standin import write_standin
     from hoprep.synth.obman import generate
 
-    here = Path(__file__).resolve().parents[1]
     trees = {"baseline": args.baseline.resolve()} if args.baseline else {}
     trees["current"] = here
     min_faces = [int(x) for x in args.min_faces.split(",")]
