@@ -363,6 +363,80 @@ def _brute_force(root: Path, mano: Path, out: Path, ids: list[str], n: int, pair
             "label_errors": label_errors}
 
 
+def _model_figures(root: Path, mano: Path, out: Path, n: int, ids: list[str]) -> dict:
+    """This tree's per-model figures, in this process on ``ids`` (after a pass that builds
+    the models): the largest model's closest-triangle tree (its shape, kept per warm model,
+    and one pair's moved tree on it, MB), the object cache on disk, and how far the
+    model-frame winding-number guess (``object_cache.GUESS_ACCURACY``) and the pair's own
+    hierarchy (libigl's default accuracy) are from the exact winding number on the open
+    models' pairs (exact: libigl's O(N F) sum, on 2,000 points per pair)."""
+    import igl
+
+    from hoprep.geometry import FastWindingNumber, TriangleTree
+    from hoprep.pipeline import stages
+    from hoprep.pipeline import task as task_module
+    from hoprep.pipeline.config import BuildOptions, SamplingOptions
+    from hoprep.pipeline.object_cache import disk_usage
+    from hoprep.seeding import rng_for
+
+    task = task_module.PairTask(BuildOptions("obman", str(root), "train", str(out), mano_root=str(mano),
+                                             sampling=SamplingOptions(num_samples=n)))
+    worst = {"guess_exact": 0.0, "own_exact": 0.0, "guess_own": 0.0}
+    points = near = open_pairs = 0
+    for sid in ids:
+        _, _, pair, obj = task._prepare(sid, {})
+        obj.distance(pair.obj_verts, pair.obj_faces, pair.offset, pair.scale)   # the tree shape
+        if obj.entry is None or obj.entry.closed:
+            continue
+        open_pairs += 1
+        pts = np.concatenate([stages.sample_points(v, f, rng_for(0, f"sdf/obman/{sid}/{m}"), task.opts.sampling)[0]
+                              for m, v, f in (("hand", pair.hand_verts, pair.hand_faces),
+                                              ("obj", pair.obj_verts, pair.obj_faces))])
+        guess = np.abs(obj._winding_guess(pair.offset, pair.scale)(pts))
+        own = np.abs(FastWindingNumber(pair.obj_verts, pair.obj_faces)(pts))
+        pick = np.random.default_rng(0).choice(len(pts), 2000, replace=False)
+        exact = np.abs(igl.winding_number(pair.obj_verts, pair.obj_faces, pts[pick]))
+        worst["guess_exact"] = max(worst["guess_exact"], float(np.abs(guess[pick] - exact).max()))
+        worst["own_exact"] = max(worst["own_exact"], float(np.abs(own[pick] - exact).max()))
+        worst["guess_own"] = max(worst["guess_own"], float(np.abs(guess - own).max()))
+        points += len(pts)
+        near += int((np.abs(guess - 0.5) < 0.25).sum())
+    entries = [e for cache in task_module._OBJECTS.values() for e in cache._memory.values()
+               if e.tree_shape is not None]
+    entry = max(entries, key=lambda e: len(e.faces))
+    shape = entry.tree_shape
+    tree = TriangleTree.on(shape, entry.model[entry.vertex_map], np.eye(3))
+    shape_mb = sum(a.nbytes for a in (shape.left, shape.first, shape.last, shape.order, shape.axes)) / 1e6
+    pair_mb = sum(a.nbytes for a in (tree.shape.axes, tree._triangles, tree._box, tree._slab)) / 1e6
+    return {**worst, "points": points, "near": near, "open_pairs": open_pairs,
+            "faces": len(entry.faces), "shape_mb": shape_mb, "pair_mb": pair_mb,
+            "cache": disk_usage(out)}
+
+
+# Peak resident memory of a worker: a fresh process running pairs of the split.
+_MEMORY_PROBE = r"""
+import json, sys
+from hoprep.pipeline.config import BuildOptions, SamplingOptions
+from hoprep.pipeline.task import PairTask
+root, mano, out, n = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+task = PairTask(BuildOptions("obman", root, "train", out, mano_root=mano,
+                             sampling=SamplingOptions(num_samples=n)))
+for sid in sys.argv[5:]:
+    task(sid)
+# VmHWM (peak resident set of this process image): ru_maxrss would carry the parent's
+# peak across exec.
+hwm = next(l for l in open("/proc/self/status") if l.startswith("VmHWM"))
+print(json.dumps({"peak_rss_mb": int(hwm.split()[1]) / 1024}))
+"""
+
+
+def _peak_memory(tree: Path, root: Path, mano: Path, out: Path, n: int, ids: list[str]) -> float:
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    probe = subprocess.run([sys.executable, "-c", _MEMORY_PROBE, str(root), str(mano), str(out), str(n), *ids],
+                           env=env, cwd=tree, capture_output=True, text=True, check=True)
+    return json.loads(probe.stdout.strip().splitlines()[-1])["peak_rss_mb"]
+
+
 def _output_bytes(tree: Path, root: Path, mano: Path, out: Path, n: int, extra: list[str]) -> dict:
     """Bytes per pair per output of the tree's ``build-sdf-samples`` (default outputs + ``extra``)."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
@@ -425,15 +499,20 @@ def main(argv: list[str] | None = None) -> int:
                              args.exact_pairs, args.exact_points)
         sizes = {name: _output_bytes(tree, tmp / "small", tmp / "mano", tmp / f"bytes-{name}",
                                      args.num_samples, []) for name, tree in trees.items()}
+        # a few pairs of each model (the ids run grouped by model)
+        sample_ids = ids[::max(len(ids) // (3 * len(models)), 1)]
+        figures = _model_figures(tmp / "mix", tmp / "mano", tmp / "figures", args.num_samples, sample_ids)
+        figures["peak_rss_mb"] = _peak_memory(here, tmp / "mix", tmp / "mano", tmp / "probe",
+                                              args.num_samples, sample_ids[:6])
         if args.lmdb_run:
             sizes["current --lmdb"] = _output_bytes(here, tmp / "small", tmp / "mano",
                                                     tmp / "bytes-current-lmdb", args.num_samples, ["--lmdb"])
 
-    _print(args, models, len(ids), one, two, compare, brute, sizes)
+    _print(args, models, len(ids), one, two, compare, brute, sizes, figures)
     return 0
 
 
-def _print(args, models, n_pairs, one, two, compare, brute, sizes) -> None:
+def _print(args, models, n_pairs, one, two, compare, brute, sizes, figures) -> None:
     print(f"build-sdf-samples, ObMan-like mix: {n_pairs} train pairs, {len(models)} models "
           f"(~{n_pairs / len(models):.0f} pairs each), {args.num_samples} points per mesh; models: "
           + ", ".join(f"{m['faces']} faces{' (open)' if m['open'] else ''}" for m in models))
@@ -469,6 +548,18 @@ def _print(args, models, n_pairs, one, two, compare, brute, sizes) -> None:
         print(f"  {name:>15}: " + ", ".join(f"{k} {s[k]['per_pair'] / 1e6:.3f}" for k in parts)
               + f"; total {s['total']['per_pair'] / 1e6:.3f} MB [{s['total']['disk_per_pair'] / 1e6:.3f}]"
               f"; ObMan train {s['total']['disk_per_pair'] * OBMAN_PAIRS / 1e9:.0f} GB")
+    f = figures
+    print(f"current tree, per model: closest-triangle tree of the largest model ({f['faces']} faces) "
+          f"{f['shape_mb']:.1f} MB (its shape, kept per warm model), a pair's moved tree on it "
+          f"{f['pair_mb']:.1f} MB more; object cache on disk {f['cache']['entries']} entries, "
+          f"{f['cache']['bytes'] / 1e6:.2f} MB; peak RSS of a worker process running 6 pairs "
+          f"{f['peak_rss_mb']:.0f} MB")
+    if f["open_pairs"]:
+        print(f"winding numbers of the open models ({f['open_pairs']} pairs, {f['points']} points): "
+              f"max |guess - exact| {f['guess_exact']:.4f} (model frame, the guess's accuracy), "
+              f"max |own - exact| {f['own_exact']:.4f} (pair's hierarchy; exact on 2,000 points "
+              f"per pair), max |guess - own| {f['guess_own']:.4f} (all points); {f['near']} points "
+              "within the 0.25 margin")
     print(f"load average at the end (1, 5, 15 min): {', '.join(f'{x:.1f}' for x in os.getloadavg())} "
           f"on {os.cpu_count()} cores")
 
