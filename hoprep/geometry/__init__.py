@@ -66,7 +66,7 @@ ensure_cache_dir()  # before any kernel is defined (numba refuses a module it ca
 
 if TYPE_CHECKING:  # the public names: read by tools, and by _public_names() at run time
     from hoprep.geometry._arrays import (as_mesh, as_points, bounds, face_normals, in_box,
-                                         morton_order)
+                                         largest_side, morton_order)
     from hoprep.geometry._bvh import TreeShape, TriangleTree
     from hoprep.geometry._triangle import TriangleTable
     from hoprep.geometry.checks import (DoubleSidedReport, MeshReport, check_mesh, clean_mesh,

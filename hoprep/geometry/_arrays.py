@@ -90,6 +90,12 @@ def bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return _bounds(pts)
 
 
+def largest_side(points: np.ndarray) -> float:
+    """The largest side of the bounding box of (N, 3) finite points, N >= 1 (:func:`bounds`)."""
+    lo, hi = bounds(points)
+    return float((hi - lo).max())
+
+
 @numba.njit(cache=True)
 def _bounds(pts):
     lo, hi = pts[0].copy(), pts[0].copy()

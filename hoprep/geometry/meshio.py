@@ -31,7 +31,7 @@ import numba
 import numpy as np
 
 from hoprep.errors import InputError
-from hoprep.geometry._arrays import as_mesh, bounds, face_normals
+from hoprep.geometry._arrays import as_mesh, face_normals, largest_side
 from hoprep.io import require_file, write_bytes_atomic
 
 __all__ = ["check_arrays", "obj_bytes", "read_mesh", "read_obj", "write_obj"]
@@ -126,7 +126,7 @@ def check_arrays(vertices, faces, path: str | Path) -> tuple[np.ndarray, np.ndar
         v, f = as_mesh(vertices, faces, name="mesh")
     except InputError as exc:
         raise InputError(path, exc.problem) from exc
-    if len(f) and not float(face_normals(v, f)[1].sum()) > _MIN_AREA_RATIO * float(np.subtract(*bounds(v)[::-1]).max()) ** 2:
+    if len(f) and not float(face_normals(v, f)[1].sum()) > _MIN_AREA_RATIO * largest_side(v) ** 2:
         raise InputError(path, "mesh has zero surface area (every face is degenerate, up to rounding)")
     return v, f
 

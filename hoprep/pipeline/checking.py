@@ -27,7 +27,7 @@ from hoprep.constants import MAX_DATASET_EXTENT_M
 from hoprep.datasets.files import units_error
 from hoprep.datasets.record import Record
 from hoprep.errors import HoprepError, InputError
-from hoprep.geometry import MeshReport, bounds, check_mesh, clean_mesh, double_sided_test
+from hoprep.geometry import MeshReport, bounds, check_mesh, clean_mesh, double_sided_test, largest_side
 from hoprep.pipeline.config import CheckOptions
 
 
@@ -206,7 +206,7 @@ def _sane(record: Record, mesh: str, verts: np.ndarray, faces: np.ndarray) -> tu
                                "vertices with NaN or infinite coordinates")
     if faces.min() < 0 or faces.max() >= len(verts):
         raise InputError(None, f"{where} has face indices outside [0, {len(verts)})")
-    extent = float(np.subtract(*bounds(verts)[::-1]).max())
+    extent = largest_side(verts)
     if extent > MAX_EXTENT_M:
         raise units_error(record, mesh, extent)
     return verts, faces.astype(np.int64)
