@@ -455,9 +455,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--baseline", type=Path, help="source tree of the code to compare with")
     parser.add_argument("--models", type=int, default=3, help="object models (default 3)")
     parser.add_argument("--pairs-per-model", type=int, default=52, help="train pairs per model (default 52)")
-    parser.add_argument("--min-faces", default="16000,30000,50000",
-                        help="least triangles per model, cycled (default 16000,30000,50000)")
-    parser.add_argument("--open-models", default="2", help="models made open (default 2: the largest)")
+    parser.add_argument("--min-faces", default="16000",
+                        help="least triangles per model, cycled (default 16000: 24k-55k triangles)")
+    parser.add_argument("--open-models", default="1", help="models made open (default 1: the largest)")
     parser.add_argument("--num-samples", type=int, default=20000, help="points per mesh (default 20000)")
     parser.add_argument("--exact-pairs", type=int, default=4, help="pairs checked by brute force")
     parser.add_argument("--exact-points", type=int, default=150, help="points per set checked by brute force")
