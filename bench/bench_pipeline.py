@@ -276,7 +276,8 @@ def _compare(root: Path, mano: Path, out_base: Path, out_cur: Path, ids: list[st
              ) -> dict[str, float]:
     """Current samples against the baseline's (module docstring)."""
     worst = beyond = 0.0
-    over = points = signs = labels = ties = not_ties = 0
+    over = points = signs = labels = ties = 0
+    not_ties = []   # (current label is the nearest face's, baseline's face's excess distance)
     for sid in ids:
         a, b = _sample_files(out_base, sid), _sample_files(out_cur, sid)
         pair = None
@@ -309,7 +310,12 @@ def _compare(root: Path, mano: Path, out_base: Path, out_cur: Path, ids: list[st
                 found = face_labels[near]
                 tie = (found == lab_a[k]).all(axis=1).any() and (found == lab_b[k]).all(axis=1).any()
                 ties += bool(tie)
-                not_ties += not tie
+                if not tie:
+                    # how much farther than the nearest face the baseline's label's nearest
+                    # face is, where the current label is the nearest face's
+                    old = (face_labels == lab_a[k]).all(axis=1)
+                    new_nearest = (found == lab_b[k]).all(axis=1).any()
+                    not_ties.append((bool(new_nearest), float(d[row][old].min() - d[row].min())))
     return {"max_abs_sdf": worst, "beyond_step": beyond, "over": over, "points": points,
             "signs": signs, "labels": labels, "ties": ties, "not_ties": not_ties}
 
@@ -535,7 +541,11 @@ def _print(args, models, n_pairs, one, two, compare, brute, sizes, figures) -> N
         print(f"samples, current vs baseline: points differing {c['points']}, signs {c['signs']}, "
               f"max |sdf diff| {c['max_abs_sdf']:.1e} (beyond the float32 step "
               f"{max(c['beyond_step'], 0):.1e}; over 1e-7 + step: {c['over']}), label rows "
-              f"differing {c['labels']} (at a tie {c['ties']}, not at a tie {c['not_ties']})")
+              f"differing {c['labels']} (at a tie {c['ties']}, not at a tie {len(c['not_ties'])})")
+        for nearest, excess in c["not_ties"]:
+            print(f"  not at a tie: the current label is {'' if nearest else 'NOT '}the nearest "
+                  f"face's; the baseline's label's nearest face is {excess:.1e} farther than the "
+                  "nearest (the baseline's fcpw picked in float32)")
     b = brute
     print(f"samples, current vs brute force ({b['checked']} point-mesh distances): beyond the "
           f"float32 step {max(b['beyond_step'], 0):.1e}, sides differing from the exact winding "

@@ -390,7 +390,7 @@ class TreeShape:
     """What a :class:`TriangleTree` keeps of a mesh's shape: its faces, the hierarchy (which
     triangles each node holds, :func:`build`) and the node axes (:func:`axes`). A moved
     copy of the mesh (same faces) shares it: :meth:`TriangleTree.on`. 3.6 MB at 55k faces
-    without the faces (bench/bench_pipeline.py's tree line)."""
+    without the faces (bench/bench_pipeline.py's per-model line)."""
 
     faces: np.ndarray   # (F, 3) int64
     left: np.ndarray    # (N,) int64

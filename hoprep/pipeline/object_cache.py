@@ -92,7 +92,7 @@ MATCH_TOL = 1e-6
 _SLOTS = 4
 #: Most recently used entries that keep their welding, winding-number hierarchy and
 #: closest-triangle tree shape (~18 MB per 55k-triangle model, 3.6 MB of it the tree shape:
-#: bench/bench_pipeline.py's tree line); older ones in memory drop
+#: bench/bench_pipeline.py's per-model line); older ones in memory drop
 #: them (rebuilt on their next pair).
 WARM_ENTRIES = 8
 #: A process rescans the cache folder (for the disk bound) after this many of its own writes;
@@ -101,9 +101,9 @@ WARM_ENTRIES = 8
 _SCAN_EVERY = 64
 #: ``accuracy`` of the model-frame winding number (:class:`~hoprep.geometry.sdf.FastWindingNumber`)
 #: used as the guess of the pair's sign: 1.5 instead of libigl's 2 about halves its cost and
-#: keeps it within 0.032 of the exact
-#: winding number on the pipeline benchmark's open models (the pair's own, at 2, within
-#: 0.0074; bench/bench_pipeline.py prints both): far inside the 0.25 margin
+#: keeps it within GUESS_EXACT of the exact winding number on the pipeline benchmark's open
+#: model (the pair's own, at 2, within OWN_EXACT; bench/bench_pipeline.py prints both): far
+#: inside the 0.25 margin
 #: (:data:`~hoprep.geometry.sdf.WINDING_MARGIN`) within which the pair's own hierarchy
 #: decides.
 GUESS_ACCURACY = 1.5

@@ -48,11 +48,11 @@ _WARM: set = set()
 class PairTask:
     """Build the SDF samples of one pair; picklable (holds only the options).
 
-    ``per_object=False`` runs the per-pair path, the benchmark's baseline (every pair cleans,
-    tests and indexes its object, and ray-casts its hand at full resolution): the same
-    points, signs, labels and decisions; its object distances are fcpw's float32 pick, the
-    per-object path's the exact float64 minimum, within 1e-7 (bench/bench_pipeline.py
-    compares both).
+    ``per_object=False`` runs the per-pair path, the reference of the per-object one (every
+    pair cleans, tests and indexes its object, and ray-casts its hand at full resolution):
+    the same points, signs, labels and decisions; its object distances are fcpw's float32
+    pick, the per-object path's the exact float64 minimum, within 1e-7
+    (tests/test_pipeline_object_cache.py compares both).
     """
 
     def __init__(self, opts: BuildOptions, per_object: bool = True):
