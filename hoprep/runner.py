@@ -624,9 +624,27 @@ def _run_pool(task: Task, groups: list[list[str]], workers: int, mp_context: str
     """Run ``groups`` of ids in a process pool, each group in one worker; when a worker dies,
     the ids in flight are run again, each once, alone (:func:`_retry_alone`), then a new pool
     goes on."""
-    it = iter(groups)
+    it = _Groups(groups)
     while (lost := _pool_pass(task, it, workers, mp_context, collect)) is not None:
-        _retry_alone(task, lost, mp_context, collect)
+        if lost:
+            _retry_alone(task, lost, mp_context, collect)
+
+
+class _Groups:
+    """The groups of ids still to submit; one taken but refused by a pool that broke meanwhile
+    goes back to the front (:meth:`put_back`) for the next pool."""
+
+    def __init__(self, groups):
+        self._it, self._back = iter(groups), []
+
+    def __iter__(self):
+        return self
+
+    def __next__(self):
+        return self._back.pop() if self._back else next(self._it)
+
+    def put_back(self, group) -> None:
+        self._back.append(group)
 
 
 def _retry_alone(task: Task, ids: list[str], mp_context: str,
@@ -637,7 +655,7 @@ def _retry_alone(task: Task, ids: list[str], mp_context: str,
     the other workers' too), so each gets one more try, alone: an id whose worker dies again
     is the one that kills it and fails; the ids after it go on in a fresh worker.
     """
-    it = iter([[i] for i in ids])
+    it = _Groups([[i] for i in ids])
     while (lost := _pool_pass(task, it, 1, mp_context, collect, window=1)) is not None:
         for i in lost:
             collect(Outcome(i, status="failed",
@@ -798,11 +816,12 @@ class _OutcomePipe:
 _POLL_S = 0.1
 
 
-def _pool_pass(task: Task, it: Iterator[list[str]], workers: int, mp_context: str,
+def _pool_pass(task: Task, it: "_Groups", workers: int, mp_context: str,
                collect: Callable[[Outcome], None], window: int | None = None) -> list[str] | None:
     """Drain ``it`` (groups of ids) through one pool, at most ``window`` groups pending (default
     4 per worker); None when done, or, when the pool broke (a worker died), the ids in flight
-    that reported no outcome (not collected; ids may be left in ``it``).
+    that reported no outcome (not collected; ids may be left in ``it``, and a group the
+    broken pool refused is put back there).
 
     A stop (:class:`Interrupted`, or any error) cancels what has not started, collects what
     finished and ends the workers before it propagates.
@@ -824,17 +843,25 @@ def _pool_pass(task: Task, it: Iterator[list[str]], workers: int, mp_context: st
                 pending[fut].discard(out.id)
                 collect(out)
 
+    refused = False   # the pool refused a group: it broke while groups were submitted
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_install_task,
                                initargs=(_ParentGuard(os.getpid()), task, context.Value("i", 0), workers,
                                          cores, sink))
     try:
         while True:
             while len(pending) < window and (nxt := next(it, None)) is not None:
-                with _sigint_blocked():  # a submit may start a worker
-                    fut = pool.submit(_run_installed, nxt)
+                try:
+                    with _sigint_blocked():  # a submit may start a worker
+                        fut = pool.submit(_run_installed, nxt)
+                except BrokenProcessPool:   # a worker died since the last check
+                    it.put_back(nxt)
+                    refused = True
+                    break
                 pending[fut] = set(nxt)
                 owner.update(dict.fromkeys(nxt, fut))
             if not pending:
+                if refused:   # nothing in flight was lost; a new pool takes the rest
+                    return []
                 break
             take(sink.receive(_POLL_S))
             _check_stop()

@@ -85,9 +85,10 @@ _TETRA_OBJ = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 
 
 def load_kernels() -> None:
     """Run each kernel of the per-pair geometry once on a tetrahedron: the plain-OBJ reader,
-    bounds and face normals, surface sampling and the closest-triangle tree (build, turn, fit,
-    query). Nothing is returned or kept."""
-    from hoprep.geometry import _arrays, meshio, sampling
+    bounds and face normals, surface sampling, the closest-triangle tree (build, turn, fit,
+    query) and the pseudo-normal sign's topology (corner angles, their sums, the feature
+    table, the signed volume). Nothing is returned or kept."""
+    from hoprep.geometry import _arrays, _topology, meshio, sampling
     from hoprep.geometry._bvh import TriangleTree
 
     raw = np.frombuffer(_TETRA_OBJ, dtype=np.uint8)
@@ -97,6 +98,10 @@ def load_kernels() -> None:
     _arrays.bounds(verts)
     sampling.sample_surface(verts, faces, 4, np.random.default_rng(0))
     TriangleTree(verts, faces).moved(verts, np.eye(3)).closest_faces(verts)
+    twins = _topology.edge_twins(faces)
+    normals = _topology.pseudo_normals(verts, faces, twins)
+    _topology.feature_normal_table(*normals, faces, 1.0)
+    _topology.signed_volume(verts, faces)
 
 
 #: What the first run on a new installation costs, said when it starts (measured: the first
