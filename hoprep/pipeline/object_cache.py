@@ -101,8 +101,8 @@ WARM_ENTRIES = 8
 _SCAN_EVERY = 64
 #: ``accuracy`` of the model-frame winding number (:class:`~hoprep.geometry.sdf.FastWindingNumber`)
 #: used as the guess of the pair's sign: 1.5 instead of libigl's 2 about halves its cost and
-#: keeps it within GUESS_EXACT of the exact winding number on the pipeline benchmark's open
-#: model (the pair's own, at 2, within OWN_EXACT; bench/bench_pipeline.py prints both): far
+#: keeps it within 0.026 of the exact winding number on the pipeline benchmark's open
+#: model (the pair's own, at 2, within 0.0050; bench/bench_pipeline.py prints both): far
 #: inside the 0.25 margin
 #: (:data:`~hoprep.geometry.sdf.WINDING_MARGIN`) within which the pair's own hierarchy
 #: decides.
