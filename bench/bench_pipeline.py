@@ -369,6 +369,53 @@ def _brute_force(root: Path, mano: Path, out: Path, ids: list[str], n: int, pair
             "label_errors": label_errors}
 
 
+def _parts(root: Path, mano: Path, out: Path, n: int, ids: list[str], core: int) -> dict[str, float]:
+    """This tree's seconds per pair of the distance stage's parts, in this process on ``core``
+    on ``ids`` after a first pass that builds their models: the closest-triangle queries
+    (both trees, and fcpw where used), the distance structures' builds (``MeshDistance``,
+    the trees' builds and refits), the winding-number hierarchies and queries, and the pair."""
+    from hoprep.geometry import FastWindingNumber, MeshDistance, TriangleTree
+    from hoprep.pipeline import task as task_module
+    from hoprep.pipeline.config import BuildOptions, SamplingOptions
+    from hoprep.runner import confine_worker
+
+    spent = {"queries": 0.0, "builds": 0.0, "winding": 0.0}
+    timed = [(MeshDistance, "_closest_faces", "queries"), (TriangleTree, "closest_faces", "queries"),
+             (MeshDistance, "__init__", "builds"), (TriangleTree, "_fit", "builds"),
+             (FastWindingNumber, "__init__", "winding"), (FastWindingNumber, "__call__", "winding")]
+    originals = [(cls, name, getattr(cls, name)) for cls, name, _ in timed]
+
+    def timer(fn, key):
+        def wrapped(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                spent[key] += time.perf_counter() - t0
+        return wrapped
+
+    allowed = sorted(os.sched_getaffinity(0))
+    confine_worker({core})
+    try:
+        task = task_module.PairTask(BuildOptions("obman", str(root), "train", str(out), mano_root=str(mano),
+                                                 sampling=SamplingOptions(num_samples=n)))
+        task.warm_up()
+        for i in ids:
+            task(i)   # the models built and in memory, as for the pairs after a model's first
+        for cls, name, key in timed:
+            setattr(cls, name, timer(getattr(cls, name), key))
+        t0 = time.perf_counter()
+        for i in ids:
+            task(i)
+        total = time.perf_counter() - t0
+    finally:
+        for cls, name, fn in originals:
+            setattr(cls, name, fn)
+        os.sched_setaffinity(0, allowed)
+    # a MeshDistance build's own winding numbers (the self-intersection probes) count in both
+    return {**{k: v / len(ids) for k, v in spent.items()}, "pair": total / len(ids)}
+
+
 def _model_figures(root: Path, mano: Path, out: Path, n: int, ids: list[str]) -> dict:
     """This tree's per-model figures, in this process on ``ids`` (after a pass that builds
     the models): the largest model's closest-triangle tree (its shape, kept per warm model,
@@ -508,6 +555,8 @@ def main(argv: list[str] | None = None) -> int:
         # a few pairs of each model (the ids run grouped by model)
         sample_ids = ids[::max(len(ids) // (3 * len(models)), 1)]
         figures = _model_figures(tmp / "mix", tmp / "mano", tmp / "figures", args.num_samples, sample_ids)
+        figures["parts"] = _parts(tmp / "mix", tmp / "mano", tmp / "parts", args.num_samples,
+                                  sample_ids, core)
         figures["peak_rss_mb"] = _peak_memory(here, tmp / "mix", tmp / "mano", tmp / "probe",
                                               args.num_samples, sample_ids[:6])
         if args.lmdb_run:
@@ -564,6 +613,12 @@ def _print(args, models, n_pairs, one, two, compare, brute, sizes, figures) -> N
           f"{f['pair_mb']:.1f} MB more; object cache on disk {f['cache']['entries']} entries, "
           f"{f['cache']['bytes'] / 1e6:.2f} MB; peak RSS of a worker process running 6 pairs "
           f"{f['peak_rss_mb']:.0f} MB")
+    p = f["parts"]
+    print(f"current tree, one core, models built, s per pair ({len(models)} models' checked pairs): "
+          f"{p['pair']:.3f} in all, of which closest-triangle queries {p['queries']:.3f}, "
+          f"distance-structure builds {p['builds']:.3f} (MeshDistance, tree builds and refits), "
+          f"winding numbers {p['winding']:.3f} (hierarchies and queries; a build's own "
+          "self-intersection probes also count as the build's)")
     if f["open_pairs"]:
         print(f"winding numbers of the open models ({f['open_pairs']} pairs, {f['points']} points): "
               f"max |guess - exact| {f['guess_exact']:.4f} (model frame, the guess's accuracy), "

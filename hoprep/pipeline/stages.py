@@ -99,7 +99,8 @@ def pair_samples(pair: NormalisedPair, hand_points: np.ndarray, hand_source: np.
         (:class:`~hoprep.geometry.SignedDistance`'s ``face``).
 
     Both meshes' closest triangles are exact in float64 (:class:`~hoprep.geometry.TriangleTree`:
-    the hand's tree is built per pair, ~1 ms on MANO's 1,552 faces; the object's comes with
+    the hand's tree is built per pair, ~1 ms on MANO's 1,552 faces, bench/bench_sdf.py's
+    ``tree build``; the object's comes with
     ``obj_distance``); each point set is sorted along a Morton curve once for its queries.
     """
     hand_labels = np.asarray(hand_labels)
