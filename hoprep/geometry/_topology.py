@@ -59,7 +59,8 @@ def edge_twins(faces: np.ndarray) -> np.ndarray | None:
 MAX_CAP_LOOPS = 64
 
 
-def cap_faces(faces: np.ndarray, n_vert: int) -> tuple[list[np.ndarray], np.ndarray] | None:
+def cap_faces(faces: np.ndarray, n_vert: int
+              ) -> tuple[list[np.ndarray], np.ndarray, np.ndarray] | None:
     """The loops of an open mesh's boundary and the fan faces that close each one.
 
     The mesh (``faces`` welded, ``n_vert`` welded vertices) qualifies when it is
@@ -71,10 +72,11 @@ def cap_faces(faces: np.ndarray, n_vert: int) -> tuple[list[np.ndarray], np.ndar
 
     Returns
     -------
-    (loops, caps) or None
+    (loops, caps, twins) or None
         ``loops``: one (n_i,) int64 array per loop, in the direction the mesh's faces use
-        each boundary edge; ``caps``: (sum n_i, 3) int64 fan faces, oriented as the mesh.
-        None when the mesh does not qualify.
+        each boundary edge; ``caps``: (sum n_i, 3) int64 fan faces, oriented as the mesh;
+        ``twins``: :func:`edge_twins` of the faces followed by the caps. None when the mesh
+        does not qualify.
     """
     if len(faces) == 0 or (faces[:, 0] == faces[:, 1]).any() or (faces[:, 1] == faces[:, 2]).any() \
             or (faces[:, 2] == faces[:, 0]).any():
@@ -112,9 +114,8 @@ def cap_faces(faces: np.ndarray, n_vert: int) -> tuple[list[np.ndarray], np.ndar
     # the mesh uses u -> w on the boundary: the cap uses w -> u, then the centre
     caps = np.concatenate([np.stack([np.roll(loop, -1), loop, np.full(len(loop), n_vert + i)], axis=1)
                            for i, loop in enumerate(loops)])
-    if edge_twins(np.concatenate([faces, caps])) is None:
-        return None
-    return loops, caps
+    twins = edge_twins(np.concatenate([faces, caps]))
+    return None if twins is None else (loops, caps, twins)
 
 
 def cap_centres(vertices: np.ndarray, loops: list[np.ndarray]) -> np.ndarray:

@@ -40,7 +40,7 @@ import numpy as np
 
 from hoprep.errors import InputError
 from hoprep.geometry import _topology
-from hoprep.geometry._arrays import as_mesh, as_points, bounds, morton_order
+from hoprep.geometry._arrays import as_mesh, as_points, bounds, face_normals, morton_order
 from hoprep.geometry._triangle import TriangleTable
 
 __all__ = ["CAPPED", "HYBRID", "PSEUDONORMAL", "WINDING_NUMBER", "FastWindingNumber", "MeshDistance",
@@ -255,8 +255,7 @@ class MeshDistance:
                                     capped=(vertices, faces, capped_winding))
         radii = np.array([np.sqrt(((welded_vertices[loop] - c) ** 2).sum(axis=1)).max()
                           for loop, c in zip(loops, centres)])
-        tri = vertices[caps]
-        area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        area = face_normals(vertices, caps)[1]
         loop_of = np.repeat(np.arange(len(loops)), [len(loop) for loop in loops])
         self._caps = centres, radii, np.bincount(loop_of, area, len(loops))
 
@@ -527,9 +526,7 @@ def _welding(vertices: np.ndarray, faces: np.ndarray, cached: Welding | None) ->
     capped = None if twins is not None else _topology.cap_faces(welded, len(representative))
     if capped is None:
         return Welding(representative, inverse, welded, twins)
-    loops, caps = capped
-    return Welding(representative, inverse, welded, None, loops, caps,
-                   _topology.edge_twins(np.concatenate([welded, caps])))
+    return Welding(representative, inverse, welded, None, *capped)
 
 
 _PRIMITIVE = attrgetter("primitive_index")
