@@ -1415,11 +1415,16 @@ def _workers_started(proc: subprocess.Popen, n: int, loaded: bytes = b"",
 @contextlib.contextmanager
 def _cli_run(args: list[str]):
     """A real `python -m cli.hoprep_main ARGS` in its own session (a process group, as a shell
-    job); on the way out every process left of it is killed, the test's orphans included."""
+    job, with SIGINT at its default as a terminal's job has it: a test run started in the
+    background of a script inherits SIGINT ignored, which the runner keeps); on the way out
+    every process left of it is killed, the test's orphans included."""
+    import signal
+
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
     proc = subprocess.Popen([sys.executable, "-m", "cli.hoprep_main", *args], env=env,
                             start_new_session=True, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     seen: set[int] = set()
     try:
         yield proc, seen

@@ -394,8 +394,11 @@ def test_ctrl_c_stops_the_pool_at_once_and_keeps_the_markers_of_finished_ids(tmp
     script = tmp_path / "run.py"
     script.write_text(_SLOW_RUN.format(tests=str(Path(__file__).parent), out=str(out)))
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    # SIGINT at its default, as a terminal's job has it (a test run started in the background
+    # of a script inherits it ignored, and the runner keeps an ignored SIGINT ignored)
     proc = subprocess.Popen([sys.executable, str(script)], env=env, start_new_session=True,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 60
         while len(list((out / "b").glob("*.npz"))) < 4 and time.monotonic() < deadline:
