@@ -213,6 +213,37 @@ def test_self_intersecting_closed_mesh_is_signed_as_the_union():
     assert hard.sum() > 20
 
 
+@pytest.mark.parametrize("inner", ["crossing", "nested", "nested and crossing"])
+def test_one_probe_per_patch_flags_the_faces_that_probing_every_face_flags(inner):
+    from hoprep.geometry import _topology
+    from hoprep.geometry.sdf import _welding
+
+    outer = trimesh.creation.icosphere(3, radius=1.0)
+    parts = [(outer.vertices, outer.faces)]
+    if "crossing" in inner:
+        b = trimesh.creation.icosphere(3, radius=0.7)
+        parts.append((b.vertices + [0.9, 0, 0], b.faces))
+    if "nested" in inner:
+        c = trimesh.creation.icosphere(2, radius=0.3)
+        parts.append((c.vertices + [-0.3, 0, 0], c.faces))
+    v = np.concatenate([p[0] for p in parts])
+    offsets = np.cumsum([0] + [len(p[0]) for p in parts[:-1]])
+    f = np.concatenate([p[1] + o for p, o in zip(parts, offsets)])
+    welding = _welding(v, f, None)
+    md = MeshDistance(v, f, sign_method=WINDING_NUMBER)
+    probes = []
+
+    def winding(points):
+        probes.append(len(points))
+        return md.winding_number(points)
+    every = _topology.suspect_faces(v, f, welding.faces, 1.0, winding)
+    per_patch = _topology.suspect_faces(v, f, welding.faces, 1.0, winding, twins=welding.twins)
+    assert probes[0] == len(f) and probes[1] < len(f) // 10
+    np.testing.assert_array_equal(per_patch, every)
+    if "nested" in inner:   # the inner shell is buried whole
+        assert per_patch[-len(parts[-1][1]):].all()
+
+
 def test_inverted_and_split_vertex_closed_meshes_keep_inside_negative():
     box = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
     # one vertex copy per face corner, as in many OBJ files: welding restores closedness

@@ -251,16 +251,22 @@ def _feature_table(face_n, edge_n, vertex_n, faces, flip):
 
 
 def suspect_faces(vertices: np.ndarray, faces: np.ndarray, welded: np.ndarray,
-                  flip: float, winding) -> np.ndarray:
+                  flip: float, winding, twins: np.ndarray | None = None) -> np.ndarray:
     """(F,) bool: faces near which the pseudo-normal sign of a closed mesh may be wrong.
 
     The pseudo-normal tells on which side of the *closest sheet* a point lies. That is the
     inside/outside answer only where the sheet is not itself inside another part of the mesh.
     Self-intersecting meshes (posed MANO hands often are) and nested or overlapping shells
     have such buried sheets. Flagged: faces that cross another face (pymeshlab), faces
-    buried whole (non-zero winding number just outside their centroid), and their one-ring.
+    buried whole (non-zero winding number just outside them), and their one-ring.
     ``winding`` evaluates the mesh's winding number at (N, 3) points (the caller's cached
     hierarchy, e.g. :meth:`MeshDistance.winding_number`, which its sign queries reuse).
+
+    A face is buried or exposed with its whole *patch*: the faces connected to it across
+    edges (``twins``, :func:`edge_twins` of ``welded``) without passing a crossing face.
+    No other sheet crosses a patch, so the winding number just outside it is one value
+    along it, and one probe per patch (its largest face's) answers for all of its faces.
+    Without ``twins`` every face is its own patch.
     """
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=vertices, face_matrix=faces))
@@ -272,12 +278,32 @@ def suspect_faces(vertices: np.ndarray, faces: np.ndarray, welded: np.ndarray,
         # other parts it is k. (On the face itself it is ill-defined.) The step is tiny so
         # that it does not cross another sheet; a sheet closer than that to another one can
         # be missed, a limit stated in docs/geometry.md.
-        unit, _ = face_normals(vertices, faces)
+        unit, area = face_normals(vertices, faces)
+        patch, probed = _patches(suspect, twins, area)
         step = 1e-6 * np.linalg.norm(vertices.max(axis=0) - vertices.min(axis=0))
-        probe = vertices[faces].mean(axis=1) + (flip * step) * unit
-        suspect |= np.abs(winding(probe)) >= 0.5
+        probe = vertices[faces[probed]].mean(axis=1) + (flip * step) * unit[probed]
+        buried = np.abs(winding(probe)) >= 0.5
+        suspect |= buried[patch]
     if suspect.any():
         near = np.zeros(n_vert, bool)
         near[welded[suspect].reshape(-1)] = True
         suspect |= near[welded].any(axis=1)
     return suspect
+
+
+def _patches(crossing: np.ndarray, twins: np.ndarray | None, area: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """The patch of each face ((F,) int64, 0..P-1) and the face probed for each patch
+    ((P,) int64, its largest): faces joined across edges (``twins``) where neither face is
+    ``crossing``; a crossing face (flagged anyway) is a patch of its own."""
+    n = len(crossing)
+    if twins is None:
+        return np.arange(n), np.arange(n)
+    face = np.repeat(np.arange(n), 3)
+    other = np.asarray(twins) // 3
+    keep = ~crossing[face] & ~crossing[other]
+    graph = coo_matrix((np.ones(int(keep.sum())), (face[keep], other[keep])), shape=(n, n))
+    n_patches, patch = connected_components(graph, directed=False)
+    by_size = np.lexsort((-area, patch))   # per patch, largest face first
+    starts = np.flatnonzero(np.r_[True, np.diff(patch[by_size]) != 0])
+    return patch.astype(np.int64), by_size[starts]

@@ -221,11 +221,11 @@ class MeshDistance:
                                                                self._welded, self._flip)
         if suspect is None and capped is not None:
             suspect = _topology.suspect_faces(normal_v, normal_f, normal_f, self._flip,
-                                              winding=capped_winding)[:n_faces]
+                                              winding=capped_winding, twins=twins)[:n_faces]
         elif suspect is None:
             # its probes build the mesh's winding-number hierarchy, kept for the sign queries
             suspect = _topology.suspect_faces(self.vertices, self.faces, self._welded, self._flip,
-                                              winding=self.winding_number)
+                                              winding=self.winding_number, twins=twins)
         elif np.shape(suspect) != (len(self.faces),):
             raise InputError(None, f"suspect must be ({len(self.faces)},) bool, got {np.shape(suspect)}")
         suspect = np.asarray(suspect, dtype=bool)
