@@ -126,12 +126,14 @@ def test_every_node_bound_holds_its_triangles():
     v = np.asarray(sphere.vertices) * [1.0, 0.6, 0.3] @ rot.T
     tree = TriangleTree(np.asarray(sphere.vertices), sphere.faces).moved(v, rot)
     shape, tri = tree.shape, tree._triangles
+    box, slab, axes = tree._nodes[:, 0:6], tree._nodes[:, 6:12], tree._nodes[:, 12:21]
+    np.testing.assert_array_equal(axes.reshape(-1, 3, 3), shape.axes)
     big = 0
     for i in range(len(shape.left)):
         corners = tri[shape.first[i]:shape.last[i]].reshape(-1, 3)
-        assert (corners >= tree._box[i, :3]).all() and (corners <= tree._box[i, 3:]).all()
+        assert (corners >= box[i, :3]).all() and (corners <= box[i, 3:]).all()
         along = corners @ shape.axes[i].T
-        assert (along >= tree._slab[i, :3]).all() and (along <= tree._slab[i, 3:]).all(), i
+        assert (along >= slab[i, :3]).all() and (along <= slab[i, 3:]).all(), i
         big += shape.last[i] - shape.first[i] > 256
     assert big > 10
 

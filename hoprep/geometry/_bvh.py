@@ -46,6 +46,9 @@ _SLACK = 1e-12
 #: Nodes of at most this many triangles get their own extents from their triangles'
 #: corners; larger ones from their children's bounds (:func:`fit`).
 _EXACT_FIT = 256
+#: Float64 columns of a node's row in :func:`fit`'s packed array: 0-5 its box, 6-11 its
+#: extents along its axes, 12-20 its axes, then padding to 192 bytes (three cache lines).
+NODE_WIDTH = 24
 # Deepest stack a query can need: the tree's depth is at most ~log2(F / _LEAF) + 1 with
 # median splits; 128 levels is far beyond any mesh that fits in memory.
 _STACK = 128
@@ -195,9 +198,11 @@ def turn(node_axes: np.ndarray, rotation: np.ndarray) -> np.ndarray:
 @numba.njit(cache=True)
 def fit(tri_ordered: np.ndarray, node_axes: np.ndarray, left: np.ndarray, first: np.ndarray,
         last: np.ndarray):
-    """Bounds of every node on these triangles (tree order): ``(box (N, 6), slab (N, 6))``,
-    the axis-aligned box ``lo x, lo y, lo z, hi x, hi y, hi z`` and the extents along the
-    node's axes, in the same layout; both widened by :data:`_SLACK`.
+    """Bounds of every node on these triangles (tree order), packed with the node axes in
+    one row per node for :func:`query` (a node's data in three adjacent cache lines):
+    ``(N, NODE_WIDTH)`` float64, columns 0-5 the axis-aligned box ``lo x, lo y, lo z, hi x,
+    hi y, hi z``, 6-11 the extents along the node's axes in the same layout, both widened
+    by :data:`_SLACK`, and 12-20 the node's axes (row by row).
 
     A node's box is its triangles' (a leaf's from their corners, an inner node's the union of
     its children's). Its extents along its own axes come from its triangles' corners when it
@@ -214,8 +219,10 @@ def fit(tri_ordered: np.ndarray, node_axes: np.ndarray, left: np.ndarray, first:
             for k in range(3):
                 scale = max(scale, abs(tri_ordered[j, c, k]))
     slack = _SLACK * scale
-    box = np.empty((n_nodes, 6))
-    slab = np.empty((n_nodes, 6))
+    nodes = np.zeros((n_nodes, NODE_WIDTH))
+    box = nodes[:, 0:6]
+    slab = nodes[:, 6:12]
+    nodes[:, 12:21] = node_axes.reshape(n_nodes, 9)
     for i in range(n_nodes - 1, -1, -1):   # children come after their parent
         child = left[i]
         r = node_axes[i]
@@ -273,7 +280,7 @@ def fit(tri_ordered: np.ndarray, node_axes: np.ndarray, left: np.ndarray, first:
         for k in range(3):
             box[i, k] -= slack
             box[i, 3 + k] += slack
-    return box, slab
+    return nodes
 
 
 @numba.njit(inline="always")
@@ -315,31 +322,24 @@ def _seg_d2(wx, wy, wz, ex, ey, ez, ee, we):
 
 
 @numba.njit(inline="always")
-def _bound(px, py, pz, box, slab, node_axes, i):
-    """Squared lower bound of the distance from the point to node ``i``'s triangles."""
-    d = 0.0
-    g = max(box[i, 0] - px, px - box[i, 3])
-    if g > 0.0:
-        d += g * g
-    g = max(box[i, 1] - py, py - box[i, 4])
-    if g > 0.0:
-        d += g * g
-    g = max(box[i, 2] - pz, pz - box[i, 5])
-    if g > 0.0:
-        d += g * g
-    e = 0.0
-    for k in range(3):
-        s = node_axes[i, k, 0] * px + node_axes[i, k, 1] * py + node_axes[i, k, 2] * pz
-        g = max(slab[i, k] - s, s - slab[i, 3 + k])
-        if g > 0.0:
-            e += g * g
-    return max(d, e)
+def _bound(px, py, pz, nodes, i):
+    """Squared lower bound of the distance from the point to node ``i``'s triangles: the
+    larger of its box's and its slab's (the box along the node's axes) squared distance."""
+    g0 = max(max(nodes[i, 0] - px, px - nodes[i, 3]), 0.0)
+    g1 = max(max(nodes[i, 1] - py, py - nodes[i, 4]), 0.0)
+    g2 = max(max(nodes[i, 2] - pz, pz - nodes[i, 5]), 0.0)
+    s0 = nodes[i, 12] * px + nodes[i, 13] * py + nodes[i, 14] * pz
+    s1 = nodes[i, 15] * px + nodes[i, 16] * py + nodes[i, 17] * pz
+    s2 = nodes[i, 18] * px + nodes[i, 19] * py + nodes[i, 20] * pz
+    h0 = max(max(nodes[i, 6] - s0, s0 - nodes[i, 9]), 0.0)
+    h1 = max(max(nodes[i, 7] - s1, s1 - nodes[i, 10]), 0.0)
+    h2 = max(max(nodes[i, 8] - s2, s2 - nodes[i, 11]), 0.0)
+    return max(g0 * g0 + g1 * g1 + g2 * g2, h0 * h0 + h1 * h1 + h2 * h2)
 
 
 @numba.njit(cache=True)
 def query(points: np.ndarray, visit: np.ndarray, tri_ordered: np.ndarray, order: np.ndarray,
-          node_axes: np.ndarray, box: np.ndarray, slab: np.ndarray, left: np.ndarray,
-          first: np.ndarray, last: np.ndarray) -> np.ndarray:
+          nodes: np.ndarray, left: np.ndarray, first: np.ndarray, last: np.ndarray) -> np.ndarray:
     """(N,) int64: the face (an index of ``order``'s values) closest to each point.
 
     ``points`` (N, 3) float64, answered in the order ``visit`` (a permutation of N)."""
@@ -369,8 +369,8 @@ def query(points: np.ndarray, visit: np.ndarray, tri_ordered: np.ndarray, order:
                     if d < best or (d == best and order[j] < order[best_j]):
                         best, best_j = d, j
                 continue
-            d_a = _bound(px, py, pz, box, slab, node_axes, child)
-            d_b = _bound(px, py, pz, box, slab, node_axes, child + 1)
+            d_a = _bound(px, py, pz, nodes, child)
+            d_b = _bound(px, py, pz, nodes, child + 1)
             near, far, d_near, d_far = child, child + 1, d_a, d_b
             if d_b < d_a:
                 near, far, d_near, d_far = child + 1, child, d_b, d_a
@@ -478,7 +478,7 @@ class TriangleTree:
         #: The faces, hierarchy and node axes (shared by moved copies).
         self.shape = shape
         self._triangles = np.ascontiguousarray(vertices[shape.faces[shape.order]])
-        self._box, self._slab = fit(self._triangles, shape.axes, shape.left, shape.first, shape.last)
+        self._nodes = fit(self._triangles, shape.axes, shape.left, shape.first, shape.last)
 
     @property
     def n_faces(self) -> int:
@@ -500,5 +500,5 @@ class TriangleTree:
         elif np.shape(visit) != (len(pts),):
             raise ValueError(f"visit must be ({len(pts)},), got {np.shape(visit)}")
         sh = self.shape
-        return query(pts, np.asarray(visit, dtype=np.int64), self._triangles, sh.order, sh.axes,
-                     self._box, self._slab, sh.left, sh.first, sh.last)
+        return query(pts, np.asarray(visit, dtype=np.int64), self._triangles, sh.order, self._nodes,
+                     sh.left, sh.first, sh.last)
