@@ -308,6 +308,32 @@ def test_closest_point_on_random_and_degenerate_triangles():
     assert not (region[:300] == FACE).any()  # no interior to a zero-area triangle
 
 
+def test_compiled_triangle_table_gives_the_array_formulation_bit_for_bit():
+    from hoprep.geometry._triangle import TriangleTable, _closest_rel, _edge_dots
+
+    rng = np.random.default_rng(13)
+    n = 4000
+    a, b, c = (rng.normal(size=(n, 3)) for _ in range(3))
+    b[:100] = a[:100] + 0.5 * (c[:100] - a[:100])
+    b[100:200] = a[100:200]
+    b[200:300] = c[200:300] = a[200:300]
+    pts = rng.normal(scale=2.0, size=(n, 3))
+    pts[300:600] = a[300:600]                            # exactly on a corner
+    pts[600:900] = 0.5 * (a[600:900] + b[600:900])       # on an edge
+    verts = np.stack([a, b, c], axis=1).reshape(-1, 3)
+    faces = np.arange(3 * n).reshape(-1, 3)
+    shuffled = rng.permutation(n)                        # faces looked up out of order
+    closest_t, region, offset = TriangleTable(verts, faces).closest(
+        np.ascontiguousarray(pts[shuffled].T), shuffled)
+    ref_closest, ref_region = closest_point_on_triangles(pts, a, b, c)
+    t = [np.ascontiguousarray(x.T) for x in (b - a, c - a, c - b, pts - a)]
+    rel, _ = _closest_rel(t[3], t[0], t[1], _edge_dots(t[0], t[1], t[2]))
+    np.testing.assert_array_equal(closest_t.T, ref_closest[shuffled])
+    np.testing.assert_array_equal(region, ref_region[shuffled])
+    np.testing.assert_array_equal(offset.T, (t[3] - rel).T[shuffled])
+    assert {FACE, *VERTEX, *EDGE} <= set(region.tolist())
+
+
 def test_cached_winding_number_matches_the_one_shot_call():
     v, f = _blob()
     pts = _points_around(v, 400, np.random.default_rng(12))

@@ -167,14 +167,25 @@ def _frame(nx, ny, nz, out):
 
 
 @numba.njit(cache=True)
+def _ordered_triangles(vertices: np.ndarray, faces: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """(F, 3, 3): the corners of face ``order[j]`` in row ``j`` (``vertices[faces[order]]``)."""
+    tri = np.empty((order.shape[0], 3, 3))
+    for j in range(order.shape[0]):
+        for c in range(3):
+            v = faces[order[j], c]
+            tri[j, c, 0], tri[j, c, 1], tri[j, c, 2] = vertices[v, 0], vertices[v, 1], vertices[v, 2]
+    return tri
+
+
+@numba.njit(cache=True)
 def turn(node_axes: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """The node axes of a copy of the mesh turned by ``rotation`` ((3, 3): new = rotation @
     old), made orthonormal again (Gram-Schmidt in float64: a float32 pose is orthonormal only
     to ~1e-7, and a bound along an axis longer than 1 would overstate the distance)."""
     n_nodes = node_axes.shape[0]
     out = np.empty((n_nodes, 3, 3))
+    r = np.empty((3, 3))
     for i in range(n_nodes):
-        r = np.empty((3, 3))
         for k in range(3):
             for c in range(3):
                 r[k, c] = rotation[c, 0] * node_axes[i, k, 0] + rotation[c, 1] * node_axes[i, k, 1] \
@@ -219,7 +230,8 @@ def fit(tri_ordered: np.ndarray, node_axes: np.ndarray, left: np.ndarray, first:
             for k in range(3):
                 scale = max(scale, abs(tri_ordered[j, c, k]))
     slack = _SLACK * scale
-    nodes = np.zeros((n_nodes, NODE_WIDTH))
+    nodes = np.empty((n_nodes, NODE_WIDTH))
+    nodes[:, 21:] = 0.0
     box = nodes[:, 0:6]
     slab = nodes[:, 6:12]
     nodes[:, 12:21] = node_axes.reshape(n_nodes, 9)
@@ -477,7 +489,7 @@ class TriangleTree:
         vertices, _ = _mesh(vertices, shape.faces)
         #: The faces, hierarchy and node axes (shared by moved copies).
         self.shape = shape
-        self._triangles = np.ascontiguousarray(vertices[shape.faces[shape.order]])
+        self._triangles = _ordered_triangles(vertices, shape.faces, shape.order)
         self._nodes = fit(self._triangles, shape.axes, shape.left, shape.first, shape.last)
 
     @property

@@ -9,12 +9,15 @@ the Voronoi-region classification of C. Ericson, *Real-Time Collision Detection*
 and degenerate zero-area triangles need no special case). The region is returned too: the
 sign test needs the closest *feature*.
 
-Arrays are handled component by component ((3, N) rows): on 40,000 points this is several
-times faster than ``einsum`` over (N, 3) arrays, and the signed-distance budget is tight.
+:func:`closest_point_on_triangles` writes the formulation as array expressions, component
+by component ((3, N) rows); :class:`TriangleTable` runs the same operations in the same
+order in one compiled pass per point (the same bits: tests/test_geometry_sdf.py compares
+both), with no per-face tables to build.
 """
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 # Region codes: the closest feature of triangle (a, b, c) = (v0, v1, v2).
@@ -24,7 +27,7 @@ EDGE = (4, 5, 6)     # edge k (from vertex k to vertex k + 1 mod 3) -> code 4 + 
 
 
 class TriangleTable:
-    """Per-face data for repeated closest-point queries: corner a, edges ab, ac, their dots.
+    """Exact closest points on the faces of one mesh, for points each paired with a face.
 
     Parameters
     ----------
@@ -33,12 +36,8 @@ class TriangleTable:
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
-        tri = vertices[faces]
-        self.a = np.ascontiguousarray(tri[:, 0].T)             # (3, F)
-        self.ab = np.ascontiguousarray((tri[:, 1] - tri[:, 0]).T)
-        self.ac = np.ascontiguousarray((tri[:, 2] - tri[:, 0]).T)
-        self.dots = _edge_dots(self.ab, self.ac, np.ascontiguousarray(
-            (tri[:, 2] - tri[:, 1]).T))                        # (6, F), see _edge_dots
+        self.vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+        self.faces = np.ascontiguousarray(faces, dtype=np.int64)
 
     def closest(self, points_t: np.ndarray, face: np.ndarray) -> tuple[np.ndarray, ...]:
         """Closest point on triangle ``face[i]`` to point ``points_t[:, i]``.
@@ -46,7 +45,7 @@ class TriangleTable:
         Parameters
         ----------
         points_t : (3, N) float64
-            Query points, one row per coordinate (C-contiguous).
+            Query points, one row per coordinate.
         face : (N,) int64
 
         Returns
@@ -57,15 +56,63 @@ class TriangleTable:
         offset : (3, N) float64
             ``points - closest``, one row per coordinate (for the distance and the sign).
         """
-        # np.take on C-ordered (3, F) tables keeps every row contiguous (fast ufuncs)
-        a = np.take(self.a, face, axis=1)
-        ap = points_t - a
-        rel, region = _closest_rel(ap, np.take(self.ab, face, axis=1),
-                                   np.take(self.ac, face, axis=1),
-                                   np.take(self.dots, face, axis=1))
-        a += rel   # a and ap are this call's own arrays: closest point and offset in place
-        ap -= rel
-        return a, region, ap
+        return _closest_on_faces(np.asarray(points_t, dtype=np.float64),
+                                 np.asarray(face, dtype=np.int64), self.vertices, self.faces)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _closest_on_faces(points_t, face, vertices, faces):
+    """:func:`closest_point_on_triangles`'s operations, in its order, point by point."""
+    n = face.shape[0]
+    closest = np.empty((3, n))
+    offset = np.empty((3, n))
+    region = np.zeros(n, np.int8)
+    for i in range(n):
+        f = face[i]
+        ia, ib, ic = faces[f, 0], faces[f, 1], faces[f, 2]
+        a0, a1, a2 = vertices[ia, 0], vertices[ia, 1], vertices[ia, 2]
+        ab0, ab1, ab2 = vertices[ib, 0] - a0, vertices[ib, 1] - a1, vertices[ib, 2] - a2
+        ac0, ac1, ac2 = vertices[ic, 0] - a0, vertices[ic, 1] - a1, vertices[ic, 2] - a2
+        bc0 = vertices[ic, 0] - vertices[ib, 0]
+        bc1 = vertices[ic, 1] - vertices[ib, 1]
+        bc2 = vertices[ic, 2] - vertices[ib, 2]
+        abab = ab0 * ab0 + ab1 * ab1 + ab2 * ab2
+        abac = ab0 * ac0 + ab1 * ac1 + ab2 * ac2
+        acac = ac0 * ac0 + ac1 * ac1 + ac2 * ac2
+        bcbc = bc0 * bc0 + bc1 * bc1 + bc2 * bc2
+        denom = abab * acac - abac * abac
+        inv = 1.0 / denom if denom > 0 else 0.0
+        ap0, ap1, ap2 = points_t[0, i] - a0, points_t[1, i] - a1, points_t[2, i] - a2
+        d1 = ab0 * ap0 + ab1 * ap1 + ab2 * ap2
+        d2 = ac0 * ap0 + ac1 * ap1 + ac2 * ap2
+        wb = acac * d1 - abac * d2
+        wc = abab * d2 - abac * d1
+        if wb + wc < denom and wb > 0 and wc > 0:
+            wb *= inv
+            wc *= inv
+        else:
+            sq = ap0 * ap0 + ap1 * ap1 + ap2 * ap2
+            d_bc = (d2 - abac) - (d1 - abab)
+            t0, t1, t2 = d1 / abab, d_bc / bcbc, d2 / acac
+            t0 = 0.0 if np.isnan(t0) else min(max(t0, 0.0), 1.0)
+            t1 = 0.0 if np.isnan(t1) else min(max(t1, 0.0), 1.0)
+            t2 = 0.0 if np.isnan(t2) else min(max(t2, 0.0), 1.0)
+            q_ab = sq - t0 * (2.0 * d1 - t0 * abab)
+            q_bc = (sq - 2.0 * d1 + abab) - t1 * (2.0 * d_bc - t1 * bcbc)
+            q_ca = sq - t2 * (2.0 * d2 - t2 * acac)
+            on_ca = q_ca < min(q_ab, q_bc)
+            on_bc = q_bc < q_ab and not on_ca
+            if on_ca:
+                t, wb, wc, edge, start, end = t2, 0.0, t2, 6, 1, 3
+            elif on_bc:
+                t, wb, wc, edge, start, end = t1, 1.0 - t1, t1, 5, 2, 3
+            else:
+                t, wb, wc, edge, start, end = t0, t0, 0.0, 4, 1, 2
+            region[i] = start if t == 0.0 else (end if t == 1.0 else edge)
+        r0, r1, r2 = ab0 * wb + ac0 * wc, ab1 * wb + ac1 * wc, ab2 * wb + ac2 * wc
+        closest[0, i], closest[1, i], closest[2, i] = a0 + r0, a1 + r1, a2 + r2
+        offset[0, i], offset[1, i], offset[2, i] = ap0 - r0, ap1 - r1, ap2 - r2
+    return closest, region, offset
 
 
 def closest_point_on_triangles(p, a, b, c) -> tuple[np.ndarray, np.ndarray]:
