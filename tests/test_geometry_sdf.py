@@ -244,6 +244,30 @@ def test_one_probe_per_patch_flags_the_faces_that_probing_every_face_flags(inner
         assert per_patch[-len(parts[-1][1]):].all()
 
 
+def test_only_points_whose_closest_feature_touches_a_flagged_face_take_the_winding_number():
+    import igl
+
+    a = trimesh.creation.icosphere(3, radius=1.0)
+    b = trimesh.creation.icosphere(3, radius=0.7)
+    v = np.concatenate([a.vertices, b.vertices + [0.9, 0, 0]])
+    f = np.concatenate([a.faces, b.faces + len(a.vertices)])
+    md = MeshDistance(v, f)
+    rng = np.random.default_rng(8)
+    pts = _near_surface(v, f, 6000, rng, 0.05)
+    asked = []
+    contains = md.contains
+    md.contains = lambda p: (asked.append(len(p)), contains(p))[1]
+    res = md.signed_distance(pts)
+    exact = np.abs(igl.winding_number(v, f, pts)) >= 0.5
+    away = np.abs(res.distance) > 1e-9
+    np.testing.assert_array_equal(res.distance[away] < 0, exact[away])
+    # the one-ring rule (every face sharing a vertex with a flagged one) sends more points
+    flagged, md._flagged = md._flagged, None
+    assert flagged.sum() < md.suspect.sum()
+    np.testing.assert_array_equal(md.signed_distance(pts).distance, res.distance)
+    assert 0 < asked[0] < asked[1]
+
+
 def test_inverted_and_split_vertex_closed_meshes_keep_inside_negative():
     box = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
     # one vertex copy per face corner, as in many OBJ files: welding restores closedness

@@ -252,13 +252,31 @@ def _feature_table(face_n, edge_n, vertex_n, faces, flip):
 
 def suspect_faces(vertices: np.ndarray, faces: np.ndarray, welded: np.ndarray,
                   flip: float, winding, twins: np.ndarray | None = None) -> np.ndarray:
-    """(F,) bool: faces near which the pseudo-normal sign of a closed mesh may be wrong.
+    """(F,) bool: faces near which the pseudo-normal sign of a closed mesh may be wrong:
+    the :func:`flagged_faces` and their one-ring (faces sharing a welded vertex with one)."""
+    return one_ring(flagged_faces(vertices, faces, welded, flip, winding, twins), welded)
+
+
+def one_ring(flagged: np.ndarray, welded: np.ndarray) -> np.ndarray:
+    """(F,) bool: ``flagged`` faces and every face sharing a (welded) vertex with one."""
+    if not flagged.any():
+        return flagged
+    near = np.zeros(int(welded.max()) + 1, bool)
+    near[welded[flagged].reshape(-1)] = True
+    return flagged | near[welded].any(axis=1)
+
+
+def flagged_faces(vertices: np.ndarray, faces: np.ndarray, welded: np.ndarray,
+                  flip: float, winding, twins: np.ndarray | None = None) -> np.ndarray:
+    """(F,) bool: the faces of a closed mesh that cross another face or are buried inside
+    another part: the pseudo-normal sign of a point is wrong only where its closest
+    feature (face, edge or vertex) touches one of them.
 
     The pseudo-normal tells on which side of the *closest sheet* a point lies. That is the
     inside/outside answer only where the sheet is not itself inside another part of the mesh.
     Self-intersecting meshes (posed MANO hands often are) and nested or overlapping shells
     have such buried sheets. Flagged: faces that cross another face (pymeshlab), faces
-    buried whole (non-zero winding number just outside them), and their one-ring.
+    buried whole (non-zero winding number just outside them).
     ``winding`` evaluates the mesh's winding number at (N, 3) points (the caller's cached
     hierarchy, e.g. :meth:`MeshDistance.winding_number`, which its sign queries reuse).
 
@@ -284,10 +302,6 @@ def suspect_faces(vertices: np.ndarray, faces: np.ndarray, welded: np.ndarray,
         probe = vertices[faces[probed]].mean(axis=1) + (flip * step) * unit[probed]
         buried = np.abs(winding(probe)) >= 0.5
         suspect |= buried[patch]
-    if suspect.any():
-        near = np.zeros(n_vert, bool)
-        near[welded[suspect].reshape(-1)] = True
-        suspect |= near[welded].any(axis=1)
     return suspect
 
 

@@ -107,7 +107,7 @@ class RayScene:
         dirs = as_points(directions, "directions")
         if orig.shape != dirs.shape:
             raise InputError(None, f"origins {orig.shape} and directions {dirs.shape} differ")
-        if len(orig) and (np.abs(dirs).max(axis=1) == 0).any():
+        if ((dirs[:, 0] == 0) & (dirs[:, 1] == 0) & (dirs[:, 2] == 0)).any():   # column-wise: cheap
             raise InputError(None, "directions contain zero vectors")
         if len(orig) == 0:
             empty = np.zeros(0, np.int32)

@@ -155,6 +155,9 @@ class MeshDistance:
             raise InputError(None, f"sign_method must be one of {_SIGN_METHODS}, got {sign_method!r}")
         self.vertices, self.faces = as_mesh(vertices, faces)
         self._suspect = None
+        # the faces that cross another or are buried (a closed mesh's own build), and their
+        # welded vertices: the sign of a point is checked where its closest feature touches one
+        self._flagged = self._flagged_vertex = None
         self._topology = None
         self._winding = None  # built on the first winding-number query
         self._winding_guess = winding_guess
@@ -224,8 +227,13 @@ class MeshDistance:
                                               winding=capped_winding, twins=twins)[:n_faces]
         elif suspect is None:
             # its probes build the mesh's winding-number hierarchy, kept for the sign queries
-            suspect = _topology.suspect_faces(self.vertices, self.faces, self._welded, self._flip,
+            flagged = _topology.flagged_faces(self.vertices, self.faces, self._welded, self._flip,
                                               winding=self.winding_number, twins=twins)
+            suspect = _topology.one_ring(flagged, self._welded)
+            if flagged.any():
+                self._flagged = flagged
+                self._flagged_vertex = np.zeros(int(self._welded.max()) + 1, bool)
+                self._flagged_vertex[self._welded[flagged].reshape(-1)] = True
         elif np.shape(suspect) != (len(self.faces),):
             raise InputError(None, f"suspect must be ({len(self.faces)},) bool, got {np.shape(suspect)}")
         suspect = np.asarray(suspect, dtype=bool)
@@ -284,7 +292,10 @@ class MeshDistance:
 
     @property
     def suspect(self) -> np.ndarray | None:
-        """(F,) bool: faces whose sign the winding number decides; None where none or not closed."""
+        """(F,) bool: the flagged faces (crossing another or buried) and their one-ring;
+        None where none or not closed. A mesh built with it as ``suspect`` gives the points
+        whose closest face is in it the winding number's sign; this build's own points take
+        it only where their closest feature touches a flagged face (the same signs)."""
         return self._suspect
 
     def closest(self, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -302,7 +313,7 @@ class MeshDistance:
         closest_point : (N, 3) float64
         face : (N,) int64
         """
-        distance, closest, face, _ = self._query(as_points(points), signed=False)
+        distance, closest, face = self._query(as_points(points), signed=False)[:3]
         return distance, closest, face
 
     def signed_distance(self, points, visit=None) -> SignedDistance:
@@ -327,11 +338,15 @@ class MeshDistance:
         """
         pts = as_points(points)
         pseudonormal = self.sign_method != WINDING_NUMBER
-        distance, closest, face, outside = self._query(pts, signed=pseudonormal, visit=visit)
+        distance, closest, face, outside, found, region = self._query(pts, signed=pseudonormal,
+                                                                       visit=visit)
         if not pseudonormal:
             outside = ~self.contains(pts)
         else:
-            check = np.zeros(len(pts), bool) if self._suspect is None else self._suspect[face]
+            if self._flagged is not None:
+                check = self._touches_flagged(found, region)
+            else:
+                check = np.zeros(len(pts), bool) if self._suspect is None else self._suspect[face]
             if self._caps is not None:
                 check |= ~self._cap_certain(pts, distance)
             check = np.flatnonzero(check)
@@ -340,12 +355,29 @@ class MeshDistance:
         return SignedDistance(np.where(outside, distance, -distance), closest, face,
                               self.sign_method)
 
+    def _touches_flagged(self, face: np.ndarray, region: np.ndarray) -> np.ndarray:
+        """(N,) bool: whether the closest feature (``region`` of ``face``, as the query found
+        them) touches a flagged face: the face itself, either face of the edge, any face
+        around the vertex. Elsewhere no other sheet comes between a point and its closest
+        feature, whose faces are neither crossed nor buried, so the pseudo-normal's side is
+        the winding number's (docs/geometry.md)."""
+        check = self._flagged[face]
+        at_vertex = np.flatnonzero((region >= 1) & (region <= 3))
+        corner = self._welded[face[at_vertex], region[at_vertex].astype(np.int64) - 1]
+        check[at_vertex] |= self._flagged_vertex[corner]
+        at_edge = np.flatnonzero(region >= 4)
+        twin = self._topology.twins[3 * face[at_edge] + region[at_edge] - 4] // 3
+        check[at_edge] |= self._flagged[twin]
+        return check
+
     def _query(self, pts: np.ndarray, signed: bool, visit=None) -> tuple[np.ndarray, ...]:
         """Distance, closest point, face (the lowest touching one at a vertex or edge of a
-        closed mesh) and (if ``signed``) pseudo-normal side, in order."""
+        closed mesh), (if ``signed``) pseudo-normal side, and the face the query found with
+        the region of its closest point, in order."""
         n = len(pts)
         if n == 0:
-            return np.zeros(0), np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, bool)
+            return (np.zeros(0), np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, bool),
+                    np.zeros(0, np.int64), np.zeros(0, np.int8))
         pts_t = np.ascontiguousarray(pts.T)
         if self._tree is None:
             face = self._closest_faces(pts_t, visit)
@@ -365,9 +397,10 @@ class MeshDistance:
             distance[span] = np.sqrt(offset[0] ** 2 + offset[1] ** 2 + offset[2] ** 2)
             if signed:
                 outside[span] = self._pseudonormal_outside(offset, face[span], region[span])
+        found = face
         if self._topology is not None and self._topology.twins is not None:
             face = self._topology.lowest_touching(face, region)
-        return distance, closest_t.T, face, outside
+        return distance, closest_t.T, face, outside, found, region
 
     def _closest_faces(self, pts_t: np.ndarray, order: np.ndarray | None = None) -> np.ndarray:
         """(N,) int64: the triangle fcpw finds closest (in float32) to each point (3, N).
