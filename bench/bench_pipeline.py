@@ -460,7 +460,7 @@ def _model_figures(root: Path, mano: Path, out: Path, n: int, ids: list[str]) ->
     shape = entry.tree_shape
     tree = TriangleTree.on(shape, entry.model[entry.vertex_map], np.eye(3))
     shape_mb = sum(a.nbytes for a in (shape.left, shape.first, shape.last, shape.order, shape.axes)) / 1e6
-    pair_mb = sum(a.nbytes for a in (tree.shape.axes, tree._triangles, tree._box, tree._slab)) / 1e6
+    pair_mb = sum(a.nbytes for a in (tree.shape.axes, tree._triangles, tree._nodes)) / 1e6
     return {**worst, "points": points, "near": near, "open_pairs": open_pairs,
             "faces": len(entry.faces), "shape_mb": shape_mb, "pair_mb": pair_mb,
             "cache": disk_usage(out)}
