@@ -116,3 +116,19 @@ def test_bad_rays_are_rejected():
         scene.first_hit([[0, 0, 0.0]], [[0, 0, 1.0], [0, 1, 0.0]])
     with pytest.raises(InputError, match="NaN"):
         scene.first_hit([[np.nan, 0, 0.0]], [[0, 0, 1.0]])
+
+
+def test_first_faces_are_first_hit_triangles_and_take_only_float32_rays():
+    s = trimesh.creation.icosphere(3)
+    scene = RayScene([(s.vertices, s.faces)])
+    rng = np.random.default_rng(3)
+    origins = rng.normal(size=(2000, 3)) * 2.0
+    directions = rng.normal(size=(2000, 3))
+    faces = scene.first_faces(origins.astype(np.float32), directions.astype(np.float32))
+    np.testing.assert_array_equal(faces, scene.first_hit(origins, directions, refine=False).tri_id)
+    assert (faces == -1).any() and (faces >= 0).any()
+    with pytest.raises(InputError, match="float32"):
+        scene.first_faces(origins, directions.astype(np.float32))
+    with pytest.raises(InputError, match="one mesh"):
+        RayScene([(s.vertices, s.faces), _box((3, 0, 0))]).first_faces(
+            origins.astype(np.float32), directions.astype(np.float32))

@@ -21,7 +21,7 @@ from scipy.sparse.csgraph import connected_components
 from tqdm import tqdm
 
 from hoprep.errors import InputError
-from hoprep.geometry._arrays import as_mesh
+from hoprep.geometry._arrays import as_mesh, face_normals
 from hoprep.geometry._topology import count_components, directed_edges
 from hoprep.geometry.normalize import apply, normalization
 from hoprep.geometry.raycast import RayScene
@@ -196,7 +196,8 @@ _BATCH_RAYS = 65_536
 
 def _views(n_views: int, resolution: int, radius: float):
     """The rays of every view in batches of whole views (:data:`_BATCH_RAYS`): the same for
-    every mesh, so made once per process when small. Yields ``(origins, directions, views)``."""
+    every mesh, so made once per process when small. Yields ``(origins, directions, float64
+    directions, views)``, the first two as Embree takes them (float32)."""
     if n_views * resolution ** 2 <= _CACHED_RAYS:
         return _cached_views(n_views, resolution, radius)
     return _batches(sphere_views(n_views, radius), resolution)
@@ -206,17 +207,18 @@ def _batches(eyes: np.ndarray, resolution: int):
     per = max(1, _BATCH_RAYS // resolution ** 2)
     for start in range(0, len(eyes), per):
         rays = [_view_rays(eye, resolution) for eye in eyes[start:start + per]]
-        yield (np.concatenate([o for o, _ in rays]), np.concatenate([d for _, d in rays]),
-               len(rays))
+        directions = np.ascontiguousarray(np.concatenate([d for _, d in rays]))
+        yield (np.ascontiguousarray(np.concatenate([o for o, _ in rays]), dtype=np.float32),
+               directions.astype(np.float32), directions, len(rays))
 
 
 @lru_cache(maxsize=4)
 def _cached_views(n_views: int, resolution: int, radius: float
                   ) -> tuple[tuple[np.ndarray, np.ndarray, int], ...]:
     batches = tuple(_batches(sphere_views(n_views, radius), resolution))
-    for origins, directions, _ in batches:
-        origins.setflags(write=False)
-        directions.setflags(write=False)
+    for batch in batches:
+        for rays in batch[:3]:
+            rays.setflags(write=False)
     return batches
 
 
@@ -249,14 +251,18 @@ def view_counts(vertices, faces, n_views: int = 100, resolution: int = 100, radi
     if normalize:
         verts = apply(verts, *normalization(verts, verts))
     scene = RayScene([(verts, tris)])
+    normals = face_normals(verts, tris)[0]
     front = np.zeros(len(tris), np.int64)
     back = np.zeros(len(tris), np.int64)
     with tqdm(total=n_views, desc="double-sided test", disable=not progress, unit="view") as bar:
-        for origins, directions, views in _views(n_views, resolution, float(radius)):
-            hits = scene.first_hit(origins, directions, refine=False)
-            side = scene.facing(hits, directions)
-            front += np.bincount(hits.tri_id[side > 0], minlength=len(tris))
-            back += np.bincount(hits.tri_id[side < 0], minlength=len(tris))
+        for origins32, directions32, directions, views in _views(n_views, resolution, float(radius)):
+            tri = scene.first_faces(origins32, directions32)
+            hit = tri >= 0
+            tri = tri[hit]
+            # the ray meets the front where it runs against the face's normal (RayScene.facing)
+            dot = np.einsum("ij,ij->i", normals[tri], directions[hit])
+            front += np.bincount(tri[dot < 0], minlength=len(tris))
+            back += np.bincount(tri[dot > 0], minlength=len(tris))
             bar.update(views)
     return front, back
 

@@ -124,6 +124,22 @@ class RayScene:
             if refine else t32
         return RayHits(mesh_id, tri_id, t)
 
+    def first_faces(self, origins32: np.ndarray, directions32: np.ndarray) -> np.ndarray:
+        """(N,) int64: the triangle first hit by each ray, -1 on a miss, in a scene of one
+        mesh: :meth:`first_hit`'s ``tri_id`` with ``refine=False``, without its conversions,
+        for callers that cast many rays of their own making (the double-sided test's views).
+
+        ``origins32``, ``directions32``: (N, 3) C-contiguous float32 arrays, the directions
+        non-zero (not checked)."""
+        if len(self._faces) != 1:
+            raise InputError(None, f"first_faces needs a scene of one mesh, this one has {len(self._faces)}")
+        for name, a in (("origins32", origins32), ("directions32", directions32)):
+            if a.dtype != np.float32 or a.ndim != 2 or a.shape[1] != 3 or not a.flags.c_contiguous:
+                raise InputError(None, f"{name} must be a C-contiguous (N, 3) float32 array")
+        if origins32.shape != directions32.shape:
+            raise InputError(None, f"origins {origins32.shape} and directions {directions32.shape} differ")
+        return np.asarray(self._scene.run(origins32, directions32), dtype=np.int64)
+
     def _refine_t(self, orig, dirs, mesh_id, tri_id, t32):
         """Recompute t in float64 against each hit triangle's plane (float32 t as fallback)."""
         flat = self._face_offset[mesh_id] + tri_id
