@@ -83,11 +83,15 @@ def split_samples(points: np.ndarray, sdf_self: np.ndarray, sdf_other: np.ndarra
     if len(sdf_self) != n or len(sdf_other) != n or labels.shape != (n, 4) or labels_other.shape != (n, 4):
         raise ValueError("sdf_self, sdf_other must be (n,) and labels, labels_other (n, 4)")
     out = {}
-    for half, mask in (("pos", sdf_self > 0), ("neg", ~(sdf_self > 0))):
-        out[half] = np.column_stack([points[mask], sdf_self[mask]]).astype(np.float32)
-        out[f"{half}_other"] = sdf_other[mask].reshape(-1, 1).astype(np.float32)
-        out[f"lab_{half}"] = labels[mask].astype(np.int32)
-        out[f"lab_{half}_other"] = labels_other[mask].astype(np.int32)
+    positive = sdf_self > 0
+    for half, rows in (("pos", np.flatnonzero(positive)), ("neg", np.flatnonzero(~positive))):
+        samples = np.empty((len(rows), 4), np.float32)   # filled in place: no float64 copy
+        samples[:, :3] = points[rows]
+        samples[:, 3] = sdf_self[rows]
+        out[half] = samples
+        out[f"{half}_other"] = sdf_other[rows].astype(np.float32).reshape(-1, 1)
+        out[f"lab_{half}"] = labels[rows].astype(np.int32, copy=False)
+        out[f"lab_{half}_other"] = labels_other[rows].astype(np.int32, copy=False)
     return out
 
 

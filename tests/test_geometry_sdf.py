@@ -529,6 +529,8 @@ def test_pseudo_normals_equal_the_per_corner_formula_bit_for_bit():
             ref[:, axis] += np.bincount(faces[:, k], weighted[:, axis], len(verts))
     assert np.array_equal(vertex_n.view(np.uint64), ref.view(np.uint64))
     assert np.array_equal(face_n, unit)
+    face_of = np.repeat(np.arange(len(faces)), 3)
+    assert np.array_equal(edge_n.reshape(-1, 3), unit[face_of] + unit[face_of[twins]])
     # the feature table of MeshDistance: face, the 3 vertices, the 3 edges of each face
     md = MeshDistance(v, f)
     table = md._feature_normals.reshape(3, len(f), 7)

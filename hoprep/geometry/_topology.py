@@ -183,9 +183,19 @@ def pseudo_normals(vertices: np.ndarray, faces: np.ndarray, twins: np.ndarray
     face_n, _ = face_normals(v, f)
     angle = np.arccos(np.clip(_corner_cosines(v, f), -1.0, 1.0))
     vertex_n = _angle_weighted_sums(f, angle, face_n, len(v))
-    face_of = np.repeat(np.arange(len(f)), 3)
-    edge_n = (face_n[face_of] + face_n[face_of[twins]]).reshape(len(f), 3, 3)
-    return face_n, edge_n, vertex_n
+    return face_n, _edge_sums(face_n, np.ascontiguousarray(twins, dtype=np.int64), len(f)), vertex_n
+
+
+@numba.njit(cache=True)
+def _edge_sums(face_n, twins, n_faces):
+    """(F, 3, 3): per edge k of face f, its face's normal plus its twin's face's."""
+    out = np.empty((n_faces, 3, 3))
+    for i in range(n_faces):
+        for k in range(3):
+            g = twins[3 * i + k] // 3
+            for d in range(3):
+                out[i, k, d] = face_n[i, d] + face_n[g, d]
+    return out
 
 
 @numba.njit(cache=True)
