@@ -303,15 +303,19 @@ def test_closest_point_regions():
                                          [0.5, 0, 0], [0.5, 0.5, 0], [0, 0.5, 0]], atol=1e-15)
 
 
-def test_closest_point_on_random_and_degenerate_triangles():
-    rng = np.random.default_rng(11)
-    n = 3000
+def _random_and_degenerate_triangles(rng, n):
+    """Corners a, b, c (n, 3) and points (n, 3); the first 300 triangles are slivers: 100
+    collinear ones, 100 with a repeated corner, 100 points."""
     a, b, c = (rng.normal(size=(n, 3)) for _ in range(3))
-    # slivers: a collinear triangle, a repeated corner, a point triangle
     b[:100] = a[:100] + 0.5 * (c[:100] - a[:100])
     b[100:200] = a[100:200]
     b[200:300] = c[200:300] = a[200:300]
-    pts = rng.normal(scale=2.0, size=(n, 3))
+    return a, b, c, rng.normal(scale=2.0, size=(n, 3))
+
+
+def test_closest_point_on_random_and_degenerate_triangles():
+    n = 3000
+    a, b, c, pts = _random_and_degenerate_triangles(np.random.default_rng(11), n)
     closest, region = closest_point_on_triangles(pts, a, b, c)
     ref = np.array([brute_force_distance(np.stack([a[i], b[i], c[i]]), np.array([[0, 1, 2]]),
                                          pts[i:i + 1])[0] for i in range(n)])
@@ -337,11 +341,7 @@ def test_compiled_triangle_table_gives_the_array_formulation_bit_for_bit():
 
     rng = np.random.default_rng(13)
     n = 4000
-    a, b, c = (rng.normal(size=(n, 3)) for _ in range(3))
-    b[:100] = a[:100] + 0.5 * (c[:100] - a[:100])
-    b[100:200] = a[100:200]
-    b[200:300] = c[200:300] = a[200:300]
-    pts = rng.normal(scale=2.0, size=(n, 3))
+    a, b, c, pts = _random_and_degenerate_triangles(rng, n)
     pts[300:600] = a[300:600]                            # exactly on a corner
     pts[600:900] = 0.5 * (a[600:900] + b[600:900])       # on an edge
     verts = np.stack([a, b, c], axis=1).reshape(-1, 3)
