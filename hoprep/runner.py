@@ -849,7 +849,7 @@ def _pool_pass(task: Task, it: "_Groups", workers: int, mp_context: str,
                                          cores, sink))
     try:
         while True:
-            while len(pending) < window and (nxt := next(it, None)) is not None:
+            while not refused and len(pending) < window and (nxt := next(it, None)) is not None:
                 try:
                     with _sigint_blocked():  # a submit may start a worker
                         fut = pool.submit(_run_installed, nxt)
@@ -873,7 +873,6 @@ def _pool_pass(task: Task, it: "_Groups", workers: int, mp_context: str,
             if broken:  # the pool ends its other workers: what they finished still counts
                 _end_workers(pool)
                 take(sink.receive(0))
-            if broken:
                 lost = sorted(i for fut in pending for i in pending[fut])
                 pending.clear()
                 return lost

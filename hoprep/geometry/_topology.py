@@ -37,21 +37,29 @@ def edge_twins(faces: np.ndarray) -> np.ndarray | None:
     which the angle-weighted pseudo-normal sign test is exact. The result maps row
     ``3 f + k`` of :func:`directed_edges` to the row of the same edge in the other face.
     """
-    if (faces[:, 0] == faces[:, 1]).any() or (faces[:, 1] == faces[:, 2]).any() \
+    reverse = _reverse_edges(faces, int(faces.max()) + 1 if len(faces) else 0)
+    if reverse is None or not reverse[1].all():
+        return None  # an edge without its reverse: a boundary (or a flipped neighbour)
+    return reverse[2]
+
+
+def _reverse_edges(faces: np.ndarray, n_vert: int) -> tuple[np.ndarray, ...] | None:
+    """For each directed edge of :func:`directed_edges` (rows ``3 f + k``): the edges, whether
+    the mesh also uses it reversed, and the row of that reversed edge (meaningful where it
+    does); None when a face repeats a vertex or a directed edge is used twice (non-manifold
+    or inconsistently wound). ``n_vert`` exceeds every index in ``faces``."""
+    if len(faces) == 0 or (faces[:, 0] == faces[:, 1]).any() or (faces[:, 1] == faces[:, 2]).any() \
             or (faces[:, 2] == faces[:, 0]).any():
         return None
     edges = directed_edges(faces)
-    n_vert = int(faces.max()) + 1
     key = edges[:, 0] * n_vert + edges[:, 1]
     order = np.argsort(key)
     key_sorted = key[order]
     if (np.diff(key_sorted) == 0).any():
-        return None  # a directed edge used twice: non-manifold or inconsistent winding
+        return None
     reverse = edges[:, 1] * n_vert + edges[:, 0]
     pos = np.minimum(np.searchsorted(key_sorted, reverse), len(key_sorted) - 1)
-    if not (key_sorted[pos] == reverse).all():
-        return None  # an edge without its reverse: a boundary (or a flipped neighbour)
-    return order[pos]
+    return edges, key_sorted[pos] == reverse, order[pos]
 
 
 #: Most boundary loops an open mesh may have for its caps (:func:`cap_faces`): each loop
@@ -78,17 +86,11 @@ def cap_faces(faces: np.ndarray, n_vert: int
         ``twins``: :func:`edge_twins` of the faces followed by the caps. None when the mesh
         does not qualify.
     """
-    if len(faces) == 0 or (faces[:, 0] == faces[:, 1]).any() or (faces[:, 1] == faces[:, 2]).any() \
-            or (faces[:, 2] == faces[:, 0]).any():
+    reverse = _reverse_edges(faces, n_vert)
+    if reverse is None:
         return None
-    edges = directed_edges(faces)
-    key = edges[:, 0] * n_vert + edges[:, 1]
-    key_sorted = np.sort(key)
-    if (np.diff(key_sorted) == 0).any():
-        return None   # a directed edge used twice: non-manifold or inconsistent winding
-    reverse = edges[:, 1] * n_vert + edges[:, 0]
-    pos = np.minimum(np.searchsorted(key_sorted, reverse), len(key_sorted) - 1)
-    boundary = edges[key_sorted[pos] != reverse]
+    edges, has_twin, _ = reverse
+    boundary = edges[~has_twin]
     if len(boundary) == 0:
         return None   # closed
     succ = np.full(n_vert, -1, np.int64)
@@ -271,9 +273,14 @@ def one_ring(flagged: np.ndarray, welded: np.ndarray) -> np.ndarray:
     """(F,) bool: ``flagged`` faces and every face sharing a (welded) vertex with one."""
     if not flagged.any():
         return flagged
-    near = np.zeros(int(welded.max()) + 1, bool)
-    near[welded[flagged].reshape(-1)] = True
-    return flagged | near[welded].any(axis=1)
+    return flagged | corners_of(flagged, welded)[welded].any(axis=1)
+
+
+def corners_of(flagged: np.ndarray, welded: np.ndarray) -> np.ndarray:
+    """(U,) bool over the welded vertices: those of a ``flagged`` face."""
+    corner = np.zeros(int(welded.max()) + 1, bool)
+    corner[welded[flagged].reshape(-1)] = True
+    return corner
 
 
 def flagged_faces(vertices: np.ndarray, faces: np.ndarray, welded: np.ndarray,

@@ -232,8 +232,7 @@ class MeshDistance:
             suspect = _topology.one_ring(flagged, self._welded)
             if flagged.any():
                 self._flagged = flagged
-                self._flagged_vertex = np.zeros(int(self._welded.max()) + 1, bool)
-                self._flagged_vertex[self._welded[flagged].reshape(-1)] = True
+                self._flagged_vertex = _topology.corners_of(flagged, self._welded)
         elif np.shape(suspect) != (len(self.faces),):
             raise InputError(None, f"suspect must be ({len(self.faces)},) bool, got {np.shape(suspect)}")
         suspect = np.asarray(suspect, dtype=bool)
@@ -362,12 +361,9 @@ class MeshDistance:
         feature, whose faces are neither crossed nor buried, so the pseudo-normal's side is
         the winding number's (docs/geometry.md)."""
         check = self._flagged[face]
-        at_vertex = np.flatnonzero((region >= 1) & (region <= 3))
-        corner = self._welded[face[at_vertex], region[at_vertex].astype(np.int64) - 1]
+        at_vertex, corner, at_edge, across = self._topology.features(face, region)
         check[at_vertex] |= self._flagged_vertex[corner]
-        at_edge = np.flatnonzero(region >= 4)
-        twin = self._topology.twins[3 * face[at_edge] + region[at_edge] - 4] // 3
-        check[at_edge] |= self._flagged[twin]
+        check[at_edge] |= self._flagged[across]
         return check
 
     def _query(self, pts: np.ndarray, signed: bool, visit=None) -> tuple[np.ndarray, ...]:
@@ -528,15 +524,22 @@ class Welding:
         among the faces sharing that vertex or edge (welded).
         """
         out = face.copy()
-        at_vertex = np.flatnonzero((region >= 1) & (region <= 3))
+        at_vertex, corner, at_edge, across = self.features(face, region)
         if len(at_vertex):
-            corner = self.faces[face[at_vertex], region[at_vertex].astype(np.int64) - 1]
             out[at_vertex] = self._vertex_first_face[corner]
-        at_edge = np.flatnonzero(region >= 4)
-        if len(at_edge):
-            f = face[at_edge]
-            out[at_edge] = np.minimum(f, self.twins[3 * f + region[at_edge] - 4] // 3)
+        out[at_edge] = np.minimum(face[at_edge], across)
         return out
+
+    def features(self, face: np.ndarray, region: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The closest features that are vertices or edges (closed meshes; ``face`` and
+        ``region`` as :meth:`lowest_touching` takes them): ``(at_vertex, corner, at_edge,
+        across)``, the points whose feature is a vertex and that welded vertex, the points
+        whose feature is an edge and the face on the edge's other side."""
+        at_vertex = np.flatnonzero((region >= 1) & (region <= 3))
+        corner = self.faces[face[at_vertex], region[at_vertex].astype(np.int64) - 1]
+        at_edge = np.flatnonzero(region >= 4)
+        across = self.twins[3 * face[at_edge] + region[at_edge] - 4] // 3
+        return at_vertex, corner, at_edge, across
 
 
 def _distinct_rows(rows: np.ndarray) -> bool:

@@ -86,8 +86,9 @@ _TETRA_OBJ = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 
 def load_kernels() -> None:
     """Run each kernel of the per-pair geometry once on a tetrahedron: the plain-OBJ reader,
     bounds and face normals, surface sampling, the closest-triangle tree (build, turn, fit,
-    query), the exact closest points on given faces and the pseudo-normal sign's topology (corner angles, their sums, the feature
-    table, the signed volume). Nothing is returned or kept."""
+    query), the exact closest points on given faces and the pseudo-normal sign's topology
+    (corner angles, their sums, the feature table, the signed volume). Nothing is returned
+    or kept."""
     from hoprep.geometry import _arrays, _topology, meshio, sampling
     from hoprep.geometry._bvh import TriangleTree
     from hoprep.geometry._triangle import TriangleTable
