@@ -91,6 +91,39 @@ def test_a_float32_pose_rotation_is_made_orthonormal(blob):
     np.testing.assert_allclose(d2[np.arange(len(pts)), face], d2.min(axis=1), rtol=1e-14, atol=1e-15)
 
 
+def test_a_mapped_copy_answers_exactly_whatever_the_map(blob):
+    """TriangleTree.mapped carries the extents through the map: exact for the copy's own map
+    (a float32 pose and a float32 copy of the original, as an object model's pairs), for a
+    wrong map (the departure widens the bounds) and for a singular one (refit instead)."""
+    v, f, pts = blob
+    shape = TriangleTree(v.astype(np.float32).astype(float), f).shape
+    rot = _rotation(3).astype(np.float32).astype(float)          # orthonormal to ~1e-7 only
+    linear, offset = 0.42 * rot, np.array([0.3, -0.2, 0.1])
+    copy_v, copy_p = v @ linear.T + offset, pts @ linear.T + offset  # from the float64 vertices
+    d2 = _brute_d2(copy_v, f, copy_p)
+    best = d2.min(axis=1)
+    for m, b in ((linear, offset), (np.eye(3), np.zeros(3)), (0.42 * _rotation(8), offset),
+                 (np.zeros((3, 3)), offset)):
+        tree = TriangleTree.mapped(shape, copy_v, m, b)
+        face = tree.closest_faces(copy_p)
+        np.testing.assert_allclose(d2[np.arange(len(pts)), face], best, rtol=1e-14, atol=1e-15)
+    # the copy's map: every node's carried extents hold its triangles along its axes, whose
+    # matrix has norm at most 1 (the squared gaps along them sum to at most the distance)
+    tree = TriangleTree.mapped(shape, copy_v, linear, offset)
+    tri, nodes = tree._triangles, tree._nodes
+    for i in range(len(shape.left)):
+        axes = nodes[i, 12:21].reshape(3, 3)
+        assert np.linalg.norm(axes, 2) <= 1.0
+        along = tri[shape.first[i]:shape.last[i]].reshape(-1, 3) @ axes.T
+        assert (along >= nodes[i, 6:9]).all() and (along <= nodes[i, 9:12]).all(), i
+    # the extents of the nodes fit from their corners (up to 256 triangles) are a refit's,
+    # to the departure (float32 rounding)
+    refit = TriangleTree.on(shape, copy_v, rot)._nodes
+    small = shape.last - shape.first <= 256
+    width = lambda n: n[small, 9:12] - n[small, 6:9]
+    assert np.abs(width(nodes) - width(refit)).max() < 1e-6
+
+
 def test_bad_input_is_refused():
     with pytest.raises(ValueError, match="F >= 1"):
         TriangleTree(np.zeros((3, 3)), np.zeros((0, 3), int))

@@ -146,3 +146,18 @@ def test_double_sided_batches_count_as_one_view_at_a_time(monkeypatch, batch_ray
     assert r.back_pixel_ratio == back.sum() / (front.sum() + back.sum())
     assert r.back_face_ratio == (back[seen] > front[seen]).mean()
     assert 0.2 < r.back_pixel_ratio < 0.5
+
+
+def test_check_mesh_counts_edges_as_the_unique_rows_do():
+    """Boundary and non-manifold edge counts from the one-key edge sort, against the counts
+    of np.unique over the (low, high) rows, on a random triangle soup."""
+    from hoprep.geometry._topology import directed_edges
+
+    rng = np.random.default_rng(3)
+    faces = rng.integers(0, 40, (120, 3))
+    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
+    verts = rng.normal(size=(40, 3))
+    _, count = np.unique(np.sort(directed_edges(faces), axis=1), axis=0, return_counts=True)
+    report = check_mesh(verts, faces)
+    assert report.boundary_edges == int((count == 1).sum())
+    assert report.non_manifold_edges == int((count > 2).sum()) > 0

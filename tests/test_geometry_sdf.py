@@ -531,12 +531,20 @@ def test_pseudo_normals_equal_the_per_corner_formula_bit_for_bit():
     assert np.array_equal(face_n, unit)
     face_of = np.repeat(np.arange(len(faces)), 3)
     assert np.array_equal(edge_n.reshape(-1, 3), unit[face_of] + unit[face_of[twins]])
-    # the feature table of MeshDistance: face, the 3 vertices, the 3 edges of each face
-    md = MeshDistance(v, f)
-    table = md._feature_normals.reshape(3, len(f), 7)
-    assert np.array_equal(table[:, :, 0], face_n.T)
-    assert np.array_equal(table[:, :, 1 + 2], vertex_n[faces[:, 2]].T)
-    assert np.array_equal(table[:, :, 4 + 1], edge_n[:, 1].T)
+    # the sign test's feature normals: face (0), vertex k (1 + k), edge k (4 + k) of a face,
+    # the offsets' dot products summed x, y, then z
+    rng = np.random.default_rng(5)
+    face = rng.integers(0, len(faces), 700)
+    region = rng.integers(0, 7, 700).astype(np.int8)
+    offset = rng.normal(size=(3, 700))
+    normal = np.stack([face_n[face], vertex_n[faces[face, 0]], vertex_n[faces[face, 1]],
+                       vertex_n[faces[face, 2]], edge_n[face, 0], edge_n[face, 1],
+                       edge_n[face, 2]])[region, np.arange(700)]
+    for flip in (1.0, -1.0):
+        ref = (offset[0] * (flip * normal[:, 0]) + offset[1] * (flip * normal[:, 1])) \
+            + offset[2] * (flip * normal[:, 2])
+        side = _topology.feature_side(offset, face, region, face_n, edge_n, vertex_n, faces, flip)
+        assert np.array_equal(side.view(np.uint64), ref.view(np.uint64))
 
 
 def test_large_winding_number_batches_keep_their_values_and_order():
@@ -614,3 +622,19 @@ def test_a_pinched_or_non_manifold_boundary_is_not_capped():
     assert cap_faces(pinched, len(s.vertices)) is None
     assert cap_faces(np.concatenate([f[1:], f[1:2]]), len(s.vertices)) is None   # a face twice
     assert cap_faces(f, len(s.vertices)) is None                                # closed
+
+
+def test_weld_by_position_is_numpy_unique_of_the_rows():
+    """The lexsort weld gives np.unique(axis=0)'s representatives and inverse, with repeated
+    rows, zeros of both signs (equal, as numpy compares them) and one row."""
+    from hoprep.geometry import _topology
+
+    rng = np.random.default_rng(7)
+    for n in (1, 7, 3000):
+        rows = rng.normal(size=(n, 3)).round(1)
+        rows[rng.random((n, 3)) < 0.3] = 0.0
+        rows[(rng.random((n, 3)) < 0.5) & (rows == 0)] = -0.0
+        v = rows[rng.integers(0, n, 2 * n)]
+        _, rep, inv = np.unique(v, axis=0, return_index=True, return_inverse=True)
+        got_rep, got_inv = _topology.weld_by_position(v)
+        assert np.array_equal(got_rep, rep) and np.array_equal(got_inv, inv.reshape(-1))

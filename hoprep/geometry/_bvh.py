@@ -37,7 +37,7 @@ import numpy as np
 
 from hoprep.geometry._arrays import as_mesh, morton_order
 
-__all__ = ["TreeShape", "TriangleTree", "axes", "build", "fit", "query", "turn"]
+__all__ = ["TreeShape", "TriangleTree", "axes", "build", "carry", "fit", "query", "turn"]
 
 #: Triangles per leaf.
 _LEAF = 4
@@ -295,6 +295,78 @@ def fit(tri_ordered: np.ndarray, node_axes: np.ndarray, left: np.ndarray, first:
     return nodes
 
 
+@numba.njit(cache=True)
+def carry(tri_ordered: np.ndarray, node_axes: np.ndarray, extents: np.ndarray, left: np.ndarray,
+          first: np.ndarray, last: np.ndarray, w: np.ndarray, b: np.ndarray, sigma: float,
+          widen: float):
+    """:func:`fit`'s rows for a copy of a mesh under an affine map, its extents carried over.
+
+    ``tri_ordered`` are the copy's triangles (tree order); ``node_axes`` and ``extents``
+    ((N, 6), :func:`fit`'s columns 6-11) the original's. The copy's points are ``M x + b``
+    for the original's ``x``, each within ``widen`` (the largest departure, plus rounding);
+    ``w`` is ``sigma M^-1``, ``sigma`` at most the least singular value of ``M``. A node's
+    axes become the rows of ``A w`` (``A`` its orthonormal axes): their matrix has norm at
+    most 1, so the sum of the squared gaps along them still bounds the squared distance; its
+    extents become ``sigma * extents + (A w) b``, widened by ``widen``. The boxes come from
+    the copy's triangles, as :func:`fit` makes them."""
+    n_nodes = first.shape[0]
+    n_tri = tri_ordered.shape[0]
+    scale = 1.0
+    for j in range(n_tri):
+        for c in range(3):
+            for k in range(3):
+                scale = max(scale, abs(tri_ordered[j, c, k]))
+    slack = _SLACK * scale
+    nodes = np.empty((n_nodes, NODE_WIDTH))
+    nodes[:, 21:] = 0.0
+    for i in range(n_nodes - 1, -1, -1):   # children come after their parent
+        child = left[i]
+        if child < 0:
+            for k in range(3):
+                nodes[i, k], nodes[i, 3 + k] = np.inf, -np.inf
+            for j in range(first[i], last[i]):
+                for c in range(3):
+                    for k in range(3):
+                        x = tri_ordered[j, c, k]
+                        nodes[i, k], nodes[i, 3 + k] = min(nodes[i, k], x), max(nodes[i, 3 + k], x)
+        else:
+            for k in range(3):
+                nodes[i, k] = min(nodes[child, k], nodes[child + 1, k])
+                nodes[i, 3 + k] = max(nodes[child, 3 + k], nodes[child + 1, 3 + k])
+        for k in range(3):
+            g0 = node_axes[i, k, 0] * w[0, 0] + node_axes[i, k, 1] * w[1, 0] + node_axes[i, k, 2] * w[2, 0]
+            g1 = node_axes[i, k, 0] * w[0, 1] + node_axes[i, k, 1] * w[1, 1] + node_axes[i, k, 2] * w[2, 1]
+            g2 = node_axes[i, k, 0] * w[0, 2] + node_axes[i, k, 1] * w[1, 2] + node_axes[i, k, 2] * w[2, 2]
+            nodes[i, 12 + 3 * k], nodes[i, 13 + 3 * k], nodes[i, 14 + 3 * k] = g0, g1, g2
+            shift = g0 * b[0] + g1 * b[1] + g2 * b[2]
+            lo, hi = sigma * extents[i, k], sigma * extents[i, 3 + k]
+            # rounding of these sums, far below the slack of their magnitudes
+            pad = widen + _SLACK * (scale + abs(shift) + max(abs(lo), abs(hi)))
+            nodes[i, 6 + k], nodes[i, 9 + k] = lo + shift - pad, hi + shift + pad
+    for i in range(n_nodes):
+        for k in range(3):
+            nodes[i, k] -= slack
+            nodes[i, 3 + k] += slack
+    return nodes
+
+
+@numba.njit(cache=True)
+def _departure(original: np.ndarray, m: np.ndarray, b: np.ndarray, vertices: np.ndarray) -> float:
+    """The largest distance from a vertex of the copy to its original mapped by ``m @ x + b``."""
+    worst = 0.0
+    for i in range(original.shape[0]):
+        d2 = 0.0
+        for k in range(3):
+            e = m[k, 0] * original[i, 0] + m[k, 1] * original[i, 1] + m[k, 2] * original[i, 2] \
+                + b[k] - vertices[i, k]
+            d2 += e * e
+        if d2 > worst:
+            worst = d2
+        elif not d2 == d2:
+            return np.nan
+    return np.sqrt(worst)
+
+
 @numba.njit(inline="always")
 def _tri_d2(px, py, pz, tri, j):
     """Squared distance from (px, py, pz) to triangle ``tri[j]`` (float64; degenerate
@@ -354,7 +426,13 @@ def query(points: np.ndarray, visit: np.ndarray, tri_ordered: np.ndarray, order:
           nodes: np.ndarray, left: np.ndarray, first: np.ndarray, last: np.ndarray) -> np.ndarray:
     """(N,) int64: the face (an index of ``order``'s values) closest to each point.
 
-    ``points`` (N, 3) float64, answered in the order ``visit`` (a permutation of N)."""
+    ``points`` (N, 3) float64, answered in the order ``visit`` (a permutation of N).
+
+    A walk goes straight down to the nearer child of each inner node while that child's bound
+    is within the best distance so far, leaving the farther child on the stack if it is
+    within it too; at a leaf, or where neither child is, it goes on from the last stacked node
+    still within the best distance. The answer is the least (distance, face) whatever the
+    order of the walk, since a node is left out only when its bound exceeds the best."""
     n = points.shape[0]
     out = np.empty(n, np.int64)
     stack = np.empty(_STACK, np.int64)
@@ -367,31 +445,34 @@ def query(points: np.ndarray, visit: np.ndarray, tri_ordered: np.ndarray, order:
         best = _tri_d2(px, py, pz, tri_ordered, prev)
         if not best < np.inf:   # a triangle with a non-finite corner cannot be the start
             best = np.inf
-        stack[0], stack_d[0] = 0, 0.0
-        sp = 1
-        while sp > 0:
-            sp -= 1
-            if stack_d[sp] > best:
-                continue
-            node = stack[sp]
+        node, sp = 0, 0
+        while True:
             child = left[node]
             if child < 0:
                 for j in range(first[node], last[node]):
                     d = _tri_d2(px, py, pz, tri_ordered, j)
                     if d < best or (d == best and order[j] < order[best_j]):
                         best, best_j = d, j
-                continue
-            d_a = _bound(px, py, pz, nodes, child)
-            d_b = _bound(px, py, pz, nodes, child + 1)
-            near, far, d_near, d_far = child, child + 1, d_a, d_b
-            if d_b < d_a:
-                near, far, d_near, d_far = child + 1, child, d_b, d_a
-            if d_far <= best:   # pushed first: popped after the nearer one
-                stack[sp], stack_d[sp] = far, d_far
-                sp += 1
-            if d_near <= best:
-                stack[sp], stack_d[sp] = near, d_near
-                sp += 1
+            else:
+                d_a = _bound(px, py, pz, nodes, child)
+                d_b = _bound(px, py, pz, nodes, child + 1)
+                near, far, d_near, d_far = child, child + 1, d_a, d_b
+                if d_b < d_a:
+                    near, far, d_near, d_far = child + 1, child, d_b, d_a
+                if d_near <= best:
+                    if d_far <= best:
+                        stack[sp], stack_d[sp] = far, d_far
+                        sp += 1
+                    node = near
+                    continue
+            node = -1
+            while sp > 0:
+                sp -= 1
+                if stack_d[sp] <= best:
+                    node = stack[sp]
+                    break
+            if node < 0:
+                break
         out[i] = order[best_j]
         prev = best_j
     return out
@@ -400,9 +481,11 @@ def query(points: np.ndarray, visit: np.ndarray, tri_ordered: np.ndarray, order:
 @dataclass(frozen=True)
 class TreeShape:
     """What a :class:`TriangleTree` keeps of a mesh's shape: its faces, the hierarchy (which
-    triangles each node holds, :func:`build`) and the node axes (:func:`axes`). A moved
-    copy of the mesh (same faces) shares it: :meth:`TriangleTree.on`. 3.6 MB at 55k faces
-    without the faces (bench/bench_pipeline.py's per-model line)."""
+    triangles each node holds, :func:`build`) and the node axes (:func:`axes`); for a shape
+    made by :meth:`of`, also the vertices it was made on and every node's extents along its
+    axes there. A moved copy of the mesh (same faces) shares it: :meth:`TriangleTree.on`,
+    :meth:`TriangleTree.mapped`. 6.0 MB at 55k faces without the faces
+    (bench/bench_pipeline.py's per-model line)."""
 
     faces: np.ndarray   # (F, 3) int64
     left: np.ndarray    # (N,) int64
@@ -410,6 +493,8 @@ class TreeShape:
     last: np.ndarray    # (N,) int64
     order: np.ndarray   # (F,) int64
     axes: np.ndarray    # (N, 3, 3) float64
+    vertices: np.ndarray | None = None   # (V, 3) float64, those the extents were taken on
+    extents: np.ndarray | None = None    # (N, 6) float64: fit's columns 6-11 on them
 
     @classmethod
     def of(cls, vertices, faces) -> "TreeShape":
@@ -417,15 +502,19 @@ class TreeShape:
         vertices, faces = _mesh(vertices, faces)
         tri = np.ascontiguousarray(vertices[faces])
         left, first, last, order = build(tri)
-        return cls(faces, left, first, last, order, axes(np.ascontiguousarray(tri[order]), first, last))
+        tri_ordered = np.ascontiguousarray(tri[order])
+        node_axes = axes(tri_ordered, first, last)
+        extents = fit(tri_ordered, node_axes, left, first, last)[:, 6:12].copy()
+        return cls(faces, left, first, last, order, node_axes, vertices, extents)
 
     def turned(self, rotation) -> "TreeShape":
         """The shape of a copy turned by ``rotation`` ((3, 3): a direction ``d`` becomes
-        ``rotation @ d``): the node axes turned and made orthonormal (:func:`turn`)."""
+        ``rotation @ d``): the node axes turned and made orthonormal (:func:`turn`), without
+        the original's vertices and extents."""
         rotation = np.asarray(rotation, dtype=np.float64)
         if rotation.shape != (3, 3) or not np.isfinite(rotation).all():
             raise ValueError(f"rotation must be a finite (3, 3) array, got shape {rotation.shape}")
-        return dataclasses.replace(self, axes=turn(self.axes, rotation))
+        return dataclasses.replace(self, axes=turn(self.axes, rotation), vertices=None, extents=None)
 
 
 def _mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
@@ -479,6 +568,49 @@ class TriangleTree:
         """
         tree = cls.__new__(cls)
         tree._fit(shape if rotation is None else shape.turned(rotation), vertices)
+        return tree
+
+    @classmethod
+    def mapped(cls, shape: TreeShape, vertices, linear, offset) -> "TriangleTree":
+        """The tree of ``shape``'s faces on ``vertices``, a copy of its mesh under the affine
+        map ``x -> linear @ x + offset`` of :attr:`TreeShape.vertices`.
+
+        The node boxes come from ``vertices``; each node's extents along its axes are carried
+        over through the map (:func:`carry`) and widened by the largest distance of a vertex
+        from its mapped original, so that the bounds hold the copy's triangles whatever the
+        map: the answers are exact, and as fast as :meth:`on`'s when the map is the copy's
+        (a similarity up to rounding, e.g. a float32 pose), for a fraction of its time.
+        A shape without vertices or extents (:meth:`TreeShape.turned`), or a map that is not
+        finite and invertible, takes :meth:`on` instead.
+
+        Parameters
+        ----------
+        shape : TreeShape
+            Made by :meth:`TreeShape.of`.
+        vertices : (V, 3) float
+            The copy's vertices (same faces, same rows as ``shape.vertices``).
+        linear : (3, 3) float
+        offset : (3,) float
+        """
+        verts, _ = _mesh(vertices, shape.faces)
+        m = np.asarray(linear, dtype=np.float64)
+        b = np.asarray(offset, dtype=np.float64).reshape(-1)
+        if shape.extents is None or shape.vertices is None or m.shape != (3, 3) or b.shape != (3,) \
+                or verts.shape != shape.vertices.shape:
+            return cls.on(shape, verts)
+        least = np.linalg.svd(m, compute_uv=False)[-1] if np.isfinite(m).all() else 0.0
+        if not (np.isfinite(b).all() and least > 1e-12 * max(1.0, float(np.abs(m).max()))):
+            return cls.on(shape, verts)
+        sigma = least * (1.0 - 1e-9)   # below the least singular value, rounding included
+        departure = _departure(shape.vertices, m, b, verts)
+        if not np.isfinite(departure):
+            return cls.on(shape, verts)
+        tree = cls.__new__(cls)
+        tree.shape = shape
+        tree._triangles = _ordered_triangles(verts, shape.faces, shape.order)
+        tree._nodes = carry(tree._triangles, shape.axes, shape.extents, shape.left, shape.first,
+                            shape.last, np.ascontiguousarray(sigma * np.linalg.inv(m)), b, sigma,
+                            departure * (1.0 + 1e-9))
         return tree
 
     def moved(self, vertices, rotation) -> "TriangleTree":

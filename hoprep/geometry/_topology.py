@@ -19,9 +19,19 @@ def weld_by_position(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     are the welded vertices (the first of each group, in :func:`numpy.unique`'s order),
     ``inverse[faces]`` the welded faces (face order kept).
     """
-    _, representative, inverse = np.unique(vertices, axis=0, return_index=True,
-                                           return_inverse=True)
-    return representative, inverse.reshape(-1)
+    v = np.asarray(vertices)
+    if not len(v):
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    # np.unique(axis=0)'s stable sort of the rows (its order and its equal rows, -0.0 equal
+    # to 0.0), as a lexsort of the columns: several times faster than its sort of row records
+    order = np.lexsort(v.T[::-1])
+    rows = v[order]
+    starts = np.empty(len(v), bool)
+    starts[0] = True
+    starts[1:] = (rows[1:] != rows[:-1]).any(axis=1)
+    inverse = np.empty(len(v), np.int64)
+    inverse[order] = np.cumsum(starts) - 1
+    return order[starts], inverse
 
 
 def directed_edges(faces: np.ndarray) -> np.ndarray:
@@ -239,26 +249,38 @@ def _angle_weighted_sums(f, angle, face_n, n_vert):
     return out
 
 
-def feature_normal_table(face_n: np.ndarray, edge_n: np.ndarray, vertex_n: np.ndarray,
-                         faces: np.ndarray, flip: float) -> np.ndarray:
-    """(3, 7F): per face (of ``faces``, the first F rows of ``face_n`` / ``edge_n``) the
-    pseudo-normal of each closest feature, in the order of the region codes of
-    :mod:`hoprep.geometry._triangle` (face 0, vertex 1-3, edge 4-6), times ``flip`` (+-1),
-    so that the sign test is one gather (column ``7 f + region``)."""
-    return _feature_table(face_n, edge_n, vertex_n, np.ascontiguousarray(faces, dtype=np.int64),
-                          float(flip))
+def feature_side(offset: np.ndarray, face: np.ndarray, region: np.ndarray, face_n: np.ndarray,
+                 edge_n: np.ndarray, vertex_n: np.ndarray, faces: np.ndarray, flip: float
+                 ) -> np.ndarray:
+    """(N,) float64: the dot product of each offset with the pseudo-normal of its closest
+    feature, times ``flip`` (+-1): positive where the point leaves the surface.
+
+    ``offset`` (3, N): point minus closest point; ``face`` (N,) int64 and ``region`` (N,)
+    int8: the closest face and which of its features (:mod:`hoprep.geometry._triangle`'s
+    codes: face 0, vertex 1-3, edge 4-6); ``face_n``, ``edge_n``, ``vertex_n`` as
+    :func:`pseudo_normals` returns them for the welded ``faces``. The sum is
+    ``(o_x n_x + o_y n_y) + o_z n_z``, each normal read where the region says, so no
+    per-feature table is made."""
+    return _feature_side(np.ascontiguousarray(offset, dtype=np.float64),
+                         np.ascontiguousarray(face, dtype=np.int64), np.ascontiguousarray(region),
+                         face_n, edge_n, vertex_n, np.ascontiguousarray(faces, dtype=np.int64),
+                         float(flip))
 
 
 @numba.njit(cache=True)
-def _feature_table(face_n, edge_n, vertex_n, faces, flip):
-    n = faces.shape[0]
-    out = np.empty((3, 7 * n))
+def _feature_side(offset, face, region, face_n, edge_n, vertex_n, faces, flip):
+    n = face.shape[0]
+    out = np.empty(n)
     for i in range(n):
-        for d in range(3):
-            out[d, 7 * i] = flip * face_n[i, d]
-            for k in range(3):
-                out[d, 7 * i + 1 + k] = flip * vertex_n[faces[i, k], d]
-                out[d, 7 * i + 4 + k] = flip * edge_n[i, k, d]
+        f, r = face[i], region[i]
+        if r == 0:
+            nx, ny, nz = face_n[f, 0], face_n[f, 1], face_n[f, 2]
+        elif r <= 3:
+            v = faces[f, r - 1]
+            nx, ny, nz = vertex_n[v, 0], vertex_n[v, 1], vertex_n[v, 2]
+        else:
+            nx, ny, nz = edge_n[f, r - 4, 0], edge_n[f, r - 4, 1], edge_n[f, r - 4, 2]
+        out[i] = offset[0, i] * (flip * nx) + offset[1, i] * (flip * ny) + offset[2, i] * (flip * nz)
     return out
 
 

@@ -67,8 +67,11 @@ def check_mesh(vertices, faces) -> MeshReport:
     verts, tris = as_mesh(vertices, faces)
     edges = directed_edges(tris)
     undirected = np.sort(edges, axis=1)
-    uniq, inverse, count = np.unique(undirected, axis=0, return_inverse=True,
-                                     return_counts=True)
+    # one int64 key per edge, ordered as its (low, high) row: the rows' unique in one 1-D sort
+    n_keys = max(len(verts), 1)
+    key, inverse, count = np.unique(undirected[:, 0] * n_keys + undirected[:, 1],
+                                    return_inverse=True, return_counts=True)
+    uniq = np.stack([key // n_keys, key % n_keys], axis=1)
     inverse = inverse.reshape(-1)
     boundary = uniq[count == 1]
     # winding: on an edge with two faces the directed copies must differ

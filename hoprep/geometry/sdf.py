@@ -218,10 +218,8 @@ class MeshDistance:
         # A closed mesh whose faces all point inwards: the enclosed region is still inside,
         # so the normals are turned to point outwards.
         self._flip = -1.0 if volume < 0 else 1.0
-        # One column per (face, region code): the pseudo-normal of that feature of that face,
-        # so that the sign test is a single gather (3, 7F).
-        self._feature_normals = _topology.feature_normal_table(face_n, edge_n, vertex_n,
-                                                               self._welded, self._flip)
+        # the sign test reads the pseudo-normal of each point's closest feature from these
+        self._normals = face_n, edge_n, vertex_n
         if suspect is None and capped is not None:
             suspect = _topology.suspect_faces(normal_v, normal_f, normal_f, self._flip,
                                               winding=capped_winding, twins=twins)[:n_faces]
@@ -454,11 +452,8 @@ class MeshDistance:
 
     def _pseudonormal_outside(self, offset, face, region) -> np.ndarray:
         """True where ``offset`` (point minus closest point, (3, N)) leaves the surface."""
-        normal = np.take(self._feature_normals, face * 7 + region, axis=1)
-        side = offset[0] * normal[0]
-        side += offset[1] * normal[1]
-        side += offset[2] * normal[2]
-        return side > 0
+        return _topology.feature_side(offset, face, region, *self._normals, self._welded,
+                                      self._flip) > 0
 
 
 @dataclass(frozen=True)

@@ -86,9 +86,9 @@ _TETRA_OBJ = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 
 def load_kernels() -> None:
     """Run each kernel of the per-pair geometry once on a tetrahedron: the plain-OBJ reader,
     bounds and face normals, surface sampling, the closest-triangle tree (build, turn, fit,
-    query), the exact closest points on given faces and the pseudo-normal sign's topology
-    (corner angles, their sums, the feature table, the signed volume). Nothing is returned
-    or kept."""
+    carry, query), the exact closest points on given faces and the pseudo-normal sign's topology
+    (corner angles, their sums, the sides of the closest features, the signed volume).
+    Nothing is returned or kept."""
     from hoprep.geometry import _arrays, _topology, meshio, sampling
     from hoprep.geometry._bvh import TriangleTree
     from hoprep.geometry._triangle import TriangleTable
@@ -100,10 +100,12 @@ def load_kernels() -> None:
     _arrays.bounds(verts)
     sampling.sample_surface(verts, faces, 4, np.random.default_rng(0))
     TriangleTree(verts, faces).moved(verts, np.eye(3)).closest_faces(verts)
+    TriangleTree.mapped(TriangleTree(verts, faces).shape, verts, np.eye(3), np.zeros(3))
     TriangleTable(verts, faces).closest(np.ascontiguousarray(verts.T), np.zeros(len(verts), np.int64))
     twins = _topology.edge_twins(faces)
     normals = _topology.pseudo_normals(verts, faces, twins)
-    _topology.feature_normal_table(*normals, faces, 1.0)
+    _topology.feature_side(np.zeros((3, 1)), np.zeros(1, np.int64), np.zeros(1, np.int8), *normals,
+                           faces, 1.0)
     _topology.signed_volume(verts, faces)
 
 

@@ -283,10 +283,14 @@ class ObjectCache:
         if solid is not None:   # the pair's distances come from the proxy
             return _Entry(model_vertices.astype(np.float32), vertex_map, clean_f,
                           dataclasses.asdict(report), ds, None, False, repair=repair, solid=solid)
-        distance = MeshDistance(clean_v, clean_f)
-        return _Entry(model_vertices.astype(np.float32), vertex_map, clean_f,
-                      dataclasses.asdict(report), ds, distance.suspect, bool(distance.closed),
-                      repair=repair, capped=distance.sign_method == CAPPED)
+        # the model's tree (kept for its pairs) stands in for the fcpw hierarchy this build
+        # would make and not query: only its topology and sign faces are kept
+        model = model_vertices.astype(np.float32)
+        shape = TreeShape.of(model[vertex_map], clean_f)
+        distance = MeshDistance(clean_v, clean_f, closest_triangles=TriangleTree.on(shape, clean_v))
+        return _Entry(model, vertex_map, clean_f, dataclasses.asdict(report), ds, distance.suspect,
+                      bool(distance.closed), tree_shape=shape, repair=repair,
+                      capped=distance.sign_method == CAPPED)
 
     def _repair(self, vertices: np.ndarray, faces: np.ndarray, before: dict[str, Any]):
         """``--object-repair`` of a rejected model (model frame): ``(faces, repair info, solid
@@ -441,15 +445,15 @@ class ObjectHandle:
         (``winding_guess`` of :class:`~hoprep.geometry.sdf.MeshDistance`: the pair's
         hierarchy is built only for points near the threshold). The closest triangles come
         from the model's tree moved onto the pair's vertices (``closest_triangles``: exact
-        in float64, where the per-pair path's fcpw picks in float32; docs/geometry.md).
+        in float64, where the per-pair path's fcpw picks in float32; docs/geometry.md), its
+        bounds carried from the model frame (:meth:`_tree`).
         """
         if self.entry is None:
             return MeshDistance(vertices_n, faces)
         if self.entry.solid is not None:
             return self._moved_solid(offset, scale)
         guess = self._winding_guess(offset, scale)
-        # the pose's rotation turns model-frame directions into the pair's (scale > 0)
-        tree = TriangleTree.on(self.entry.triangle_tree_shape(), vertices_n, self.frame[0])
+        tree = self._tree(vertices_n, offset, scale)
         entry = self.entry
         if not entry.closed and not entry.capped:   # what "auto" finds, without the search
             return MeshDistance(vertices_n, faces, sign_method=WINDING_NUMBER, winding_guess=guess,
@@ -463,6 +467,25 @@ class ObjectHandle:
         else:
             entry.topology = distance.topology
         return distance
+
+    def _tree(self, vertices_n: np.ndarray, offset, scale) -> TriangleTree:
+        """The model's closest-triangle tree on the pair's normalised object.
+
+        With the pair's normalisation, the model-frame extents are carried through the map
+        from the model frame to the pair's (``m -> s (R^-T (r m + c) + t + offset)``, the
+        inverse of :func:`~hoprep.geometry.similarity.model_frame_map`'s), widened by the
+        pair's vertices' largest departure from it (:meth:`TriangleTree.mapped`); without
+        it, the bounds are refit along the axes turned by the pose's rotation (which turns
+        model-frame directions into the pair's, scale > 0). Exact either way."""
+        shape = self.entry.triangle_tree_shape()
+        rot, t, center, radius = self.frame
+        if offset is None or scale is None:
+            return TriangleTree.on(shape, vertices_n, rot)
+        offset = np.asarray(offset, np.float64).reshape(3)
+        scale = float(np.asarray(scale, np.float64).reshape(-1)[0])
+        back = np.linalg.inv(rot).T
+        return TriangleTree.mapped(shape, vertices_n, scale * radius * back,
+                                   scale * (back @ center + t + offset))
 
     def _moved_solid(self, offset, scale):
         """The model's solid at the pair's normalised points (``x_n = (x + offset) * scale``)."""
