@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any, Iterable, Mapping
 
 import h5py
+import numba
 import numpy as np
 
 from hoprep.errors import InputError
@@ -82,17 +83,42 @@ def split_samples(points: np.ndarray, sdf_self: np.ndarray, sdf_other: np.ndarra
     labels, labels_other = np.asarray(labels), np.asarray(labels_other)
     if len(sdf_self) != n or len(sdf_other) != n or labels.shape != (n, 4) or labels_other.shape != (n, 4):
         raise ValueError("sdf_self, sdf_other must be (n,) and labels, labels_other (n, 4)")
-    out = {}
-    positive = sdf_self > 0
-    for half, rows in (("pos", np.flatnonzero(positive)), ("neg", np.flatnonzero(~positive))):
-        samples = np.empty((len(rows), 4), np.float32)   # filled in place: no float64 copy
-        samples[:, :3] = points[rows]
-        samples[:, 3] = sdf_self[rows]
-        out[half] = samples
-        out[f"{half}_other"] = sdf_other[rows].astype(np.float32).reshape(-1, 1)
-        out[f"lab_{half}"] = labels[rows].astype(np.int32, copy=False)
-        out[f"lab_{half}_other"] = labels_other[rows].astype(np.int32, copy=False)
-    return out
+    arrays = _split(np.ascontiguousarray(points, dtype=np.float64),
+                    np.ascontiguousarray(sdf_self, dtype=np.float64),
+                    np.ascontiguousarray(sdf_other, dtype=np.float64),
+                    np.ascontiguousarray(labels, dtype=np.int64),
+                    np.ascontiguousarray(labels_other, dtype=np.int64))
+    return dict(zip(("pos", "pos_other", "lab_pos", "lab_pos_other",
+                     "neg", "neg_other", "lab_neg", "lab_neg_other"), arrays))
+
+
+@numba.njit(cache=True)
+def _split(points, sdf_self, sdf_other, labels, labels_other):
+    """The eight arrays of :func:`split_samples` in one pass (float32 and int32 casts as
+    numpy's ``astype``: round to nearest, wrap)."""
+    n = points.shape[0]
+    n_pos = 0
+    for i in range(n):
+        if sdf_self[i] > 0:
+            n_pos += 1
+    out = []
+    for count in (n_pos, n - n_pos):
+        out.append((np.empty((count, 4), np.float32), np.empty((count, 1), np.float32),
+                    np.empty((count, 4), np.int32), np.empty((count, 4), np.int32)))
+    at = np.zeros(2, np.int64)
+    for i in range(n):
+        half = 0 if sdf_self[i] > 0 else 1
+        samples, other, lab, lab_other = out[half]
+        r = at[half]
+        at[half] += 1
+        for k in range(3):
+            samples[r, k] = np.float32(points[i, k])
+        samples[r, 3] = np.float32(sdf_self[i])
+        other[r, 0] = np.float32(sdf_other[i])
+        for k in range(4):
+            lab[r, k] = np.int32(labels[i, k])
+            lab_other[r, k] = np.int32(labels_other[i, k])
+    return out[0][0], out[0][1], out[0][2], out[0][3], out[1][0], out[1][1], out[1][2], out[1][3]
 
 
 def check_samples(arrays: Mapping[str, np.ndarray], path: str | Path | None = None) -> None:

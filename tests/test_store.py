@@ -55,6 +55,26 @@ def test_split_samples_follows_the_contract(tmp_path):
     np.testing.assert_allclose(samples[:, 4], other, atol=1e-5)
 
 
+def test_split_samples_is_numpy_row_selection_and_casts():
+    """Each array is the numpy selection of its rows (sdf_self > 0, then the rest, in input
+    order; a NaN distance goes with the negatives) cast as numpy casts: float32 rounding to
+    nearest and int32, bit for bit."""
+    rng = np.random.default_rng(4)
+    n = 2001
+    p, sdf, other = rng.normal(size=(n, 3)), rng.normal(size=n), 1e-3 * rng.normal(size=n)
+    sdf[::7], sdf[5] = 0.0, np.nan
+    lab, lab_other = rng.integers(-1, 16, (n, 4)), rng.integers(0, 16, (n, 4)).astype(np.int32)
+    arrays = split_samples(p, sdf, other, lab, lab_other)
+    for half, rows in (("pos", sdf > 0), ("neg", ~(sdf > 0))):
+        expected = {half: np.concatenate([p[rows], sdf[rows, None]], axis=1).astype(np.float32),
+                    f"{half}_other": other[rows, None].astype(np.float32),
+                    f"lab_{half}": lab[rows].astype(np.int32),
+                    f"lab_{half}_other": lab_other[rows].astype(np.int32)}
+        for key, ref in expected.items():
+            assert arrays[key].dtype == ref.dtype and arrays[key].shape == ref.shape
+            assert np.array_equal(arrays[key].view(np.uint8), ref.view(np.uint8)), key
+
+
 def _zip_read(path) -> dict[str, np.ndarray]:
     """An npz file's arrays read with ``zipfile`` and the npy format alone (no hoprep, no np.load)."""
     with zipfile.ZipFile(path) as zf:
