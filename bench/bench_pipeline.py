@@ -372,8 +372,9 @@ def _brute_force(root: Path, mano: Path, out: Path, ids: list[str], n: int, pair
 def _parts(root: Path, mano: Path, out: Path, n: int, ids: list[str], core: int) -> dict[str, float]:
     """This tree's seconds per pair of the distance stage's parts, in this process on ``core``
     on ``ids`` after a first pass that builds their models: the closest-triangle queries
-    (both trees, and fcpw where used), the distance structures' builds (``MeshDistance``,
-    the trees' builds and refits), the winding-number hierarchies and queries, and the pair."""
+    (both trees, with the exact float64 step their walks end with, and fcpw where used), the
+    distance structures' builds (``MeshDistance``, the trees' builds, refits and carried
+    copies), the winding-number hierarchies and queries, and the pair."""
     from hoprep.geometry import FastWindingNumber, MeshDistance, TriangleTree
     from hoprep.pipeline import task as task_module
     from hoprep.pipeline.config import BuildOptions, SamplingOptions
@@ -381,9 +382,11 @@ def _parts(root: Path, mano: Path, out: Path, n: int, ids: list[str], core: int)
 
     spent = {"queries": 0.0, "builds": 0.0, "winding": 0.0}
     timed = [(MeshDistance, "_closest_faces", "queries"), (TriangleTree, "closest_faces", "queries"),
+             (TriangleTree, "closest", "queries"),
              (MeshDistance, "__init__", "builds"), (TriangleTree, "_fit", "builds"),
+             (TriangleTree, "mapped", "builds"),
              (FastWindingNumber, "__init__", "winding"), (FastWindingNumber, "__call__", "winding")]
-    originals = [(cls, name, getattr(cls, name)) for cls, name, _ in timed]
+    originals = [(cls, name, cls.__dict__[name]) for cls, name, _ in timed]   # as defined
 
     def timer(fn, key):
         def wrapped(*a, **k):

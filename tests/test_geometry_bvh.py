@@ -124,6 +124,27 @@ def test_a_mapped_copy_answers_exactly_whatever_the_map(blob):
     assert np.abs(width(nodes) - width(refit)).max() < 1e-6
 
 
+def test_the_walks_closest_points_are_the_triangle_tables_bit_for_bit():
+    """TriangleTree.closest: the faces of closest_faces, and the closest points, regions and
+    offsets TriangleTable gives for them, on a soup with a zero-length edge and a sliver."""
+    rng = np.random.default_rng(11)
+    v = rng.uniform(-1, 1, (120, 3))
+    v[10] = v[11]
+    v[20:23] = v[20] + [[0, 0, 0], [1e-3, 0, 0], [2e-3, 0, 0]]
+    f = rng.permutation(120).reshape(40, 3)
+    f[0], f[1] = (10, 11, 12), (20, 21, 22)
+    pts = np.concatenate([rng.uniform(-2, 2, (500, 3)), v[f[:2]].mean(axis=1)])
+    tree = TriangleTree(v, f)
+    face, closest, region, offset = tree.closest(pts)
+    assert np.array_equal(face, tree.closest_faces(pts))
+    ref_closest, ref_region, ref_offset = TriangleTable(v, f).closest(np.ascontiguousarray(pts.T), face)
+    assert np.array_equal(closest.view(np.uint64), ref_closest.view(np.uint64))
+    assert np.array_equal(offset.view(np.uint64), ref_offset.view(np.uint64))
+    assert np.array_equal(region, ref_region) and set(np.unique(region)) > {0}
+    empty = tree.closest(np.zeros((0, 3)))
+    assert empty[0].shape == (0,) and empty[1].shape == (3, 0)
+
+
 def test_bad_input_is_refused():
     with pytest.raises(ValueError, match="F >= 1"):
         TriangleTree(np.zeros((3, 3)), np.zeros((0, 3), int))

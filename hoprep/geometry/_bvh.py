@@ -36,6 +36,7 @@ import numba
 import numpy as np
 
 from hoprep.geometry._arrays import as_mesh, morton_order
+from hoprep.geometry._triangle import closest_on_triangle
 
 __all__ = ["TreeShape", "TriangleTree", "axes", "build", "carry", "fit", "query", "turn"]
 
@@ -421,12 +422,17 @@ def _bound(px, py, pz, nodes, i):
     return max(g0 * g0 + g1 * g1 + g2 * g2, h0 * h0 + h1 * h1 + h2 * h2)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def query(points: np.ndarray, visit: np.ndarray, tri_ordered: np.ndarray, order: np.ndarray,
-          nodes: np.ndarray, left: np.ndarray, first: np.ndarray, last: np.ndarray) -> np.ndarray:
+          nodes: np.ndarray, left: np.ndarray, first: np.ndarray, last: np.ndarray,
+          closest: np.ndarray, offset: np.ndarray, region: np.ndarray) -> np.ndarray:
     """(N,) int64: the face (an index of ``order``'s values) closest to each point.
 
-    ``points`` (N, 3) float64, answered in the order ``visit`` (a permutation of N).
+    ``points`` (N, 3) float64, answered in the order ``visit`` (a permutation of N). Where
+    ``region`` has N entries (zeros), each point's closest point on that face, the point's
+    offset from it (both (3, N)) and its region code are written too, as
+    :class:`~hoprep.geometry._triangle.TriangleTable` computes them (the same operations
+    on the same corners); pass (3, 0), (3, 0) and (0,) arrays for the faces alone.
 
     A walk goes straight down to the nearer child of each inner node while that child's bound
     is within the best distance so far, leaving the farther child on the stack if it is
@@ -434,6 +440,7 @@ def query(points: np.ndarray, visit: np.ndarray, tri_ordered: np.ndarray, order:
     still within the best distance. The answer is the least (distance, face) whatever the
     order of the walk, since a node is left out only when its bound exceeds the best."""
     n = points.shape[0]
+    with_closest = region.shape[0] == n and n > 0
     out = np.empty(n, np.int64)
     stack = np.empty(_STACK, np.int64)
     stack_d = np.empty(_STACK)
@@ -475,6 +482,12 @@ def query(points: np.ndarray, visit: np.ndarray, tri_ordered: np.ndarray, order:
                 break
         out[i] = order[best_j]
         prev = best_j
+        if with_closest:
+            closest_on_triangle(px, py, pz, tri_ordered[best_j, 0, 0], tri_ordered[best_j, 0, 1],
+                                tri_ordered[best_j, 0, 2], tri_ordered[best_j, 1, 0],
+                                tri_ordered[best_j, 1, 1], tri_ordered[best_j, 1, 2],
+                                tri_ordered[best_j, 2, 0], tri_ordered[best_j, 2, 1],
+                                tri_ordered[best_j, 2, 2], closest, offset, region, i)
     return out
 
 
@@ -639,10 +652,28 @@ class TriangleTree:
         pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         if len(pts) == 0:
             return np.zeros(0, np.int64)
+        return self._query(pts, visit, np.empty((3, 0)), np.empty((3, 0)), np.zeros(0, np.int8))
+
+    def closest(self, points, visit=None) -> tuple[np.ndarray, ...]:
+        """The nearest face to each of ``points`` ((N, 3) float) and the closest point on it.
+
+        Returns ``(face (N,) int64, closest (3, N), region (N,) int8, offset (3, N))``: the
+        face as :meth:`closest_faces` finds it, then what
+        :meth:`~hoprep.geometry._triangle.TriangleTable.closest` gives for it (the same
+        operations on the same corners, bit for bit), in the same pass."""
+        pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        n = len(pts)
+        closest, offset, region = np.empty((3, n)), np.empty((3, n)), np.zeros(n, np.int8)
+        if n == 0:
+            return np.zeros(0, np.int64), closest, region, offset
+        face = self._query(pts, visit, closest, offset, region)
+        return face, closest, region, offset
+
+    def _query(self, pts, visit, closest, offset, region) -> np.ndarray:
         if visit is None:
             visit = morton_order(np.ascontiguousarray(pts.T))
         elif np.shape(visit) != (len(pts),):
             raise ValueError(f"visit must be ({len(pts)},), got {np.shape(visit)}")
         sh = self.shape
         return query(pts, np.asarray(visit, dtype=np.int64), self._triangles, sh.order, self._nodes,
-                     sh.left, sh.first, sh.last)
+                     sh.left, sh.first, sh.last, closest, offset, region)

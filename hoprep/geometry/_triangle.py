@@ -70,49 +70,60 @@ def _closest_on_faces(points_t, face, vertices, faces):
     for i in range(n):
         f = face[i]
         ia, ib, ic = faces[f, 0], faces[f, 1], faces[f, 2]
-        a0, a1, a2 = vertices[ia, 0], vertices[ia, 1], vertices[ia, 2]
-        ab0, ab1, ab2 = vertices[ib, 0] - a0, vertices[ib, 1] - a1, vertices[ib, 2] - a2
-        ac0, ac1, ac2 = vertices[ic, 0] - a0, vertices[ic, 1] - a1, vertices[ic, 2] - a2
-        bc0 = vertices[ic, 0] - vertices[ib, 0]
-        bc1 = vertices[ic, 1] - vertices[ib, 1]
-        bc2 = vertices[ic, 2] - vertices[ib, 2]
-        abab = ab0 * ab0 + ab1 * ab1 + ab2 * ab2
-        abac = ab0 * ac0 + ab1 * ac1 + ab2 * ac2
-        acac = ac0 * ac0 + ac1 * ac1 + ac2 * ac2
-        bcbc = bc0 * bc0 + bc1 * bc1 + bc2 * bc2
-        denom = abab * acac - abac * abac
-        inv = 1.0 / denom if denom > 0 else 0.0
-        ap0, ap1, ap2 = points_t[0, i] - a0, points_t[1, i] - a1, points_t[2, i] - a2
-        d1 = ab0 * ap0 + ab1 * ap1 + ab2 * ap2
-        d2 = ac0 * ap0 + ac1 * ap1 + ac2 * ap2
-        wb = acac * d1 - abac * d2
-        wc = abab * d2 - abac * d1
-        if wb + wc < denom and wb > 0 and wc > 0:
-            wb *= inv
-            wc *= inv
-        else:
-            sq = ap0 * ap0 + ap1 * ap1 + ap2 * ap2
-            d_bc = (d2 - abac) - (d1 - abab)
-            t0, t1, t2 = d1 / abab, d_bc / bcbc, d2 / acac
-            t0 = 0.0 if np.isnan(t0) else min(max(t0, 0.0), 1.0)
-            t1 = 0.0 if np.isnan(t1) else min(max(t1, 0.0), 1.0)
-            t2 = 0.0 if np.isnan(t2) else min(max(t2, 0.0), 1.0)
-            q_ab = sq - t0 * (2.0 * d1 - t0 * abab)
-            q_bc = (sq - 2.0 * d1 + abab) - t1 * (2.0 * d_bc - t1 * bcbc)
-            q_ca = sq - t2 * (2.0 * d2 - t2 * acac)
-            on_ca = q_ca < min(q_ab, q_bc)
-            on_bc = q_bc < q_ab and not on_ca
-            if on_ca:
-                t, wb, wc, edge, start, end = t2, 0.0, t2, 6, 1, 3
-            elif on_bc:
-                t, wb, wc, edge, start, end = t1, 1.0 - t1, t1, 5, 2, 3
-            else:
-                t, wb, wc, edge, start, end = t0, t0, 0.0, 4, 1, 2
-            region[i] = start if t == 0.0 else (end if t == 1.0 else edge)
-        r0, r1, r2 = ab0 * wb + ac0 * wc, ab1 * wb + ac1 * wc, ab2 * wb + ac2 * wc
-        closest[0, i], closest[1, i], closest[2, i] = a0 + r0, a1 + r1, a2 + r2
-        offset[0, i], offset[1, i], offset[2, i] = ap0 - r0, ap1 - r1, ap2 - r2
+        closest_on_triangle(points_t[0, i], points_t[1, i], points_t[2, i],
+                            vertices[ia, 0], vertices[ia, 1], vertices[ia, 2],
+                            vertices[ib, 0], vertices[ib, 1], vertices[ib, 2],
+                            vertices[ic, 0], vertices[ic, 1], vertices[ic, 2],
+                            closest, offset, region, i)
     return closest, region, offset
+
+
+@numba.njit(inline="always", error_model="numpy")
+def closest_on_triangle(p0, p1, p2, a0, a1, a2, b0, b1, b2, c0, c1, c2, closest, offset, region, i):
+    """One point's closest point on triangle ``(a, b, c)``, written to column ``i`` of
+    ``closest`` and ``offset`` ((3, N): the point minus it) and to ``region[i]`` (left as it
+    is inside the face: callers start it at 0): :func:`closest_point_on_triangles`'s
+    operations, in its order. Compiled callers need ``error_model="numpy"`` (a degenerate
+    edge divides by zero, and the NaN is then clamped to 0)."""
+    ab0, ab1, ab2 = b0 - a0, b1 - a1, b2 - a2
+    ac0, ac1, ac2 = c0 - a0, c1 - a1, c2 - a2
+    bc0, bc1, bc2 = c0 - b0, c1 - b1, c2 - b2
+    abab = ab0 * ab0 + ab1 * ab1 + ab2 * ab2
+    abac = ab0 * ac0 + ab1 * ac1 + ab2 * ac2
+    acac = ac0 * ac0 + ac1 * ac1 + ac2 * ac2
+    bcbc = bc0 * bc0 + bc1 * bc1 + bc2 * bc2
+    denom = abab * acac - abac * abac
+    inv = 1.0 / denom if denom > 0 else 0.0
+    ap0, ap1, ap2 = p0 - a0, p1 - a1, p2 - a2
+    d1 = ab0 * ap0 + ab1 * ap1 + ab2 * ap2
+    d2 = ac0 * ap0 + ac1 * ap1 + ac2 * ap2
+    wb = acac * d1 - abac * d2
+    wc = abab * d2 - abac * d1
+    if wb + wc < denom and wb > 0 and wc > 0:
+        wb *= inv
+        wc *= inv
+    else:
+        sq = ap0 * ap0 + ap1 * ap1 + ap2 * ap2
+        d_bc = (d2 - abac) - (d1 - abab)
+        t0, t1, t2 = d1 / abab, d_bc / bcbc, d2 / acac
+        t0 = 0.0 if np.isnan(t0) else min(max(t0, 0.0), 1.0)
+        t1 = 0.0 if np.isnan(t1) else min(max(t1, 0.0), 1.0)
+        t2 = 0.0 if np.isnan(t2) else min(max(t2, 0.0), 1.0)
+        q_ab = sq - t0 * (2.0 * d1 - t0 * abab)
+        q_bc = (sq - 2.0 * d1 + abab) - t1 * (2.0 * d_bc - t1 * bcbc)
+        q_ca = sq - t2 * (2.0 * d2 - t2 * acac)
+        on_ca = q_ca < min(q_ab, q_bc)
+        on_bc = q_bc < q_ab and not on_ca
+        if on_ca:
+            t, wb, wc, edge, start, end = t2, 0.0, t2, 6, 1, 3
+        elif on_bc:
+            t, wb, wc, edge, start, end = t1, 1.0 - t1, t1, 5, 2, 3
+        else:
+            t, wb, wc, edge, start, end = t0, t0, 0.0, 4, 1, 2
+        region[i] = start if t == 0.0 else (end if t == 1.0 else edge)
+    r0, r1, r2 = ab0 * wb + ac0 * wc, ab1 * wb + ac1 * wc, ab2 * wb + ac2 * wc
+    closest[0, i], closest[1, i], closest[2, i] = a0 + r0, a1 + r1, a2 + r2
+    offset[0, i], offset[1, i], offset[2, i] = ap0 - r0, ap1 - r1, ap2 - r2
 
 
 def closest_point_on_triangles(p, a, b, c) -> tuple[np.ndarray, np.ndarray]:

@@ -372,25 +372,29 @@ class MeshDistance:
         if n == 0:
             return (np.zeros(0), np.zeros((0, 3)), np.zeros(0, np.int64), np.zeros(0, bool),
                     np.zeros(0, np.int64), np.zeros(0, np.int8))
-        pts_t = np.ascontiguousarray(pts.T)
-        if self._tree is None:
-            face = self._closest_faces(pts_t, visit)
+        if self._tree is not None:
+            # the tree's walk ends with the exact float64 step on the face it found
+            face, closest_t, region, offset = self._tree.closest(pts, visit=visit)
+            distance = np.sqrt(offset[0] ** 2 + offset[1] ** 2 + offset[2] ** 2)
+            outside = self._pseudonormal_outside(offset, face, region) if signed else np.empty(n, bool)
         else:
-            face = self._tree.closest_faces(pts, visit=visit)
-        distance, closest_t, outside = np.empty(n), np.empty((3, n)), np.empty(n, bool)
-        region = np.empty(n, np.int8)
-        # The exact float64 step, in the points' own order (its small per-face tables need
-        # no coherence) and after all fcpw queries (which would evict its arrays from cache).
-        table, local = self._triangles, face
-        if table is None:
-            found, local = np.unique(face, return_inverse=True)
-            table = TriangleTable(self.vertices, self.faces[found])
-        for start in range(0, n, _CHUNK_POINTS):
-            span = slice(start, min(start + _CHUNK_POINTS, n))
-            closest_t[:, span], region[span], offset = table.closest(pts_t[:, span], local[span])
-            distance[span] = np.sqrt(offset[0] ** 2 + offset[1] ** 2 + offset[2] ** 2)
-            if signed:
-                outside[span] = self._pseudonormal_outside(offset, face[span], region[span])
+            pts_t = np.ascontiguousarray(pts.T)
+            face = self._closest_faces(pts_t, visit)
+            distance, closest_t, outside = np.empty(n), np.empty((3, n)), np.empty(n, bool)
+            region = np.empty(n, np.int8)
+            # The exact float64 step, in the points' own order (its small per-face tables
+            # need no coherence) and after all fcpw queries (which would evict its arrays
+            # from cache).
+            table, local = self._triangles, face
+            if table is None:
+                found, local = np.unique(face, return_inverse=True)
+                table = TriangleTable(self.vertices, self.faces[found])
+            for start in range(0, n, _CHUNK_POINTS):
+                span = slice(start, min(start + _CHUNK_POINTS, n))
+                closest_t[:, span], region[span], offset = table.closest(pts_t[:, span], local[span])
+                distance[span] = np.sqrt(offset[0] ** 2 + offset[1] ** 2 + offset[2] ** 2)
+                if signed:
+                    outside[span] = self._pseudonormal_outside(offset, face[span], region[span])
         found = face
         if self._topology is not None and self._topology.twins is not None:
             face = self._topology.lowest_touching(face, region)
