@@ -224,15 +224,7 @@ def fit(tri_ordered: np.ndarray, node_axes: np.ndarray, left: np.ndarray, first:
     node would cost a pass over all triangles per level of the tree, most of the fit, and the
     queries did not measurably gain from the tighter bounds of the large nodes."""
     n_nodes = first.shape[0]
-    n_tri = tri_ordered.shape[0]
-    scale = 1.0
-    for j in range(n_tri):
-        for c in range(3):
-            for k in range(3):
-                scale = max(scale, abs(tri_ordered[j, c, k]))
-    slack = _SLACK * scale
-    nodes = np.empty((n_nodes, NODE_WIDTH))
-    nodes[:, 21:] = 0.0
+    nodes, slack = _boxes(tri_ordered, left, first, last)
     box = nodes[:, 0:6]
     slab = nodes[:, 6:12]
     nodes[:, 12:21] = node_axes.reshape(n_nodes, 9)
@@ -241,14 +233,10 @@ def fit(tri_ordered: np.ndarray, node_axes: np.ndarray, left: np.ndarray, first:
         r = node_axes[i]
         if child < 0:
             for k in range(3):
-                box[i, k], box[i, 3 + k] = np.inf, -np.inf
                 slab[i, k], slab[i, 3 + k] = np.inf, -np.inf
             for j in range(first[i], last[i]):
                 for c in range(3):
                     x, y, z = tri_ordered[j, c, 0], tri_ordered[j, c, 1], tri_ordered[j, c, 2]
-                    box[i, 0], box[i, 3] = min(box[i, 0], x), max(box[i, 3], x)
-                    box[i, 1], box[i, 4] = min(box[i, 1], y), max(box[i, 4], y)
-                    box[i, 2], box[i, 5] = min(box[i, 2], z), max(box[i, 5], z)
                     for k in range(3):
                         s = r[k, 0] * x + r[k, 1] * y + r[k, 2] * z
                         slab[i, k], slab[i, 3 + k] = min(slab[i, k], s), max(slab[i, 3 + k], s)
@@ -256,9 +244,6 @@ def fit(tri_ordered: np.ndarray, node_axes: np.ndarray, left: np.ndarray, first:
                 slab[i, k] -= slack
                 slab[i, 3 + k] += slack
             continue
-        for k in range(3):
-            box[i, k] = min(box[child, k], box[child + 1, k])
-            box[i, 3 + k] = max(box[child, 3 + k], box[child + 1, 3 + k])
         if last[i] - first[i] <= _EXACT_FIT:
             for k in range(3):
                 lo, hi = np.inf, -np.inf
@@ -289,27 +274,16 @@ def fit(tri_ordered: np.ndarray, node_axes: np.ndarray, left: np.ndarray, first:
                 lo = min(lo, max(box_lo, own_lo))
                 hi = max(hi, min(box_hi, own_hi))
             slab[i, k], slab[i, 3 + k] = lo - slack, hi + slack
-    for i in range(n_nodes):
-        for k in range(3):
-            box[i, k] -= slack
-            box[i, 3 + k] += slack
+    _widen_boxes(nodes, slack)
     return nodes
 
 
 @numba.njit(cache=True)
-def carry(tri_ordered: np.ndarray, node_axes: np.ndarray, extents: np.ndarray, left: np.ndarray,
-          first: np.ndarray, last: np.ndarray, w: np.ndarray, b: np.ndarray, sigma: float,
-          widen: float):
-    """:func:`fit`'s rows for a copy of a mesh under an affine map, its extents carried over.
-
-    ``tri_ordered`` are the copy's triangles (tree order); ``node_axes`` and ``extents``
-    ((N, 6), :func:`fit`'s columns 6-11) the original's. The copy's points are ``M x + b``
-    for the original's ``x``, each within ``widen`` (the largest departure, plus rounding);
-    ``w`` is ``sigma M^-1``, ``sigma`` at most the least singular value of ``M``. A node's
-    axes become the rows of ``A w`` (``A`` its orthonormal axes): their matrix has norm at
-    most 1, so the sum of the squared gaps along them still bounds the squared distance; its
-    extents become ``sigma * extents + (A w) b``, widened by ``widen``. The boxes come from
-    the copy's triangles, as :func:`fit` makes them."""
+def _boxes(tri_ordered, left, first, last):
+    """``(nodes, slack)``: :func:`fit`'s rows with the nodes' boxes in columns 0-5 (a leaf's
+    from its corners, an inner node's the union of its children's; not yet widened) and
+    zeros in 21-23, and the slack of the bounds (:data:`_SLACK` of the largest coordinate,
+    at least 1)."""
     n_nodes = first.shape[0]
     n_tri = tri_ordered.shape[0]
     scale = 1.0
@@ -317,7 +291,6 @@ def carry(tri_ordered: np.ndarray, node_axes: np.ndarray, extents: np.ndarray, l
         for c in range(3):
             for k in range(3):
                 scale = max(scale, abs(tri_ordered[j, c, k]))
-    slack = _SLACK * scale
     nodes = np.empty((n_nodes, NODE_WIDTH))
     nodes[:, 21:] = 0.0
     for i in range(n_nodes - 1, -1, -1):   # children come after their parent
@@ -334,6 +307,35 @@ def carry(tri_ordered: np.ndarray, node_axes: np.ndarray, extents: np.ndarray, l
             for k in range(3):
                 nodes[i, k] = min(nodes[child, k], nodes[child + 1, k])
                 nodes[i, 3 + k] = max(nodes[child, 3 + k], nodes[child + 1, 3 + k])
+    return nodes, _SLACK * scale
+
+
+@numba.njit(cache=True)
+def _widen_boxes(nodes, slack):
+    """Widen every box (columns 0-5) by ``slack`` on each side."""
+    for i in range(nodes.shape[0]):
+        for k in range(3):
+            nodes[i, k] -= slack
+            nodes[i, 3 + k] += slack
+
+
+@numba.njit(cache=True)
+def carry(tri_ordered: np.ndarray, node_axes: np.ndarray, extents: np.ndarray, left: np.ndarray,
+          first: np.ndarray, last: np.ndarray, w: np.ndarray, b: np.ndarray, sigma: float,
+          widen: float):
+    """:func:`fit`'s rows for a copy of a mesh under an affine map, its extents carried over.
+
+    ``tri_ordered`` are the copy's triangles (tree order); ``node_axes`` and ``extents``
+    ((N, 6), :func:`fit`'s columns 6-11) the original's. The copy's points are ``M x + b``
+    for the original's ``x``, each within ``widen`` (the largest departure, plus rounding);
+    ``w`` is ``sigma M^-1``, ``sigma`` at most the least singular value of ``M``. A node's
+    axes become the rows of ``A w`` (``A`` its orthonormal axes): their matrix has norm at
+    most 1, so the sum of the squared gaps along them still bounds the squared distance; its
+    extents become ``sigma * extents + (A w) b``, widened by ``widen``. The boxes come from
+    the copy's triangles, as :func:`fit` makes them."""
+    nodes, slack = _boxes(tri_ordered, left, first, last)
+    scale = slack / _SLACK
+    for i in range(first.shape[0]):
         for k in range(3):
             g0 = node_axes[i, k, 0] * w[0, 0] + node_axes[i, k, 1] * w[1, 0] + node_axes[i, k, 2] * w[2, 0]
             g1 = node_axes[i, k, 0] * w[0, 1] + node_axes[i, k, 1] * w[1, 1] + node_axes[i, k, 2] * w[2, 1]
@@ -344,10 +346,7 @@ def carry(tri_ordered: np.ndarray, node_axes: np.ndarray, extents: np.ndarray, l
             # rounding of these sums, far below the slack of their magnitudes
             pad = widen + _SLACK * (scale + abs(shift) + max(abs(lo), abs(hi)))
             nodes[i, 6 + k], nodes[i, 9 + k] = lo + shift - pad, hi + shift + pad
-    for i in range(n_nodes):
-        for k in range(3):
-            nodes[i, k] -= slack
-            nodes[i, 3 + k] += slack
+    _widen_boxes(nodes, slack)
     return nodes
 
 
