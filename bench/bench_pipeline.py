@@ -461,9 +461,12 @@ def _model_figures(root: Path, mano: Path, out: Path, n: int, ids: list[str]) ->
                if e.tree_shape is not None]
     entry = max(entries, key=lambda e: len(e.faces))
     shape = entry.tree_shape
-    tree = TriangleTree.on(shape, entry.model[entry.vertex_map], np.eye(3))
-    shape_mb = sum(a.nbytes for a in (shape.left, shape.first, shape.last, shape.order, shape.axes)) / 1e6
-    pair_mb = sum(a.nbytes for a in (tree.shape.axes, tree._triangles, tree._nodes)) / 1e6
+    # a pair's tree as the pipeline makes it (carried through the pair's map; here the identity)
+    tree = TriangleTree.mapped(shape, entry.model[entry.vertex_map], np.eye(3), np.zeros(3))
+    kept = (shape.left, shape.first, shape.last, shape.order, shape.axes, shape.vertices, shape.extents)
+    shape_mb = sum(a.nbytes for a in kept if a is not None) / 1e6
+    own = (tree._triangles, tree._nodes) + (() if tree.shape is shape else (tree.shape.axes,))
+    pair_mb = sum(a.nbytes for a in own) / 1e6
     return {**worst, "points": points, "near": near, "open_pairs": open_pairs,
             "faces": len(entry.faces), "shape_mb": shape_mb, "pair_mb": pair_mb,
             "cache": disk_usage(out)}
@@ -612,7 +615,7 @@ def _print(args, models, n_pairs, one, two, compare, brute, sizes, figures) -> N
               f"; ObMan train {s['total']['disk_per_pair'] * OBMAN_PAIRS / 1e9:.0f} GB")
     f = figures
     print(f"current tree, per model: closest-triangle tree of the largest model ({f['faces']} faces) "
-          f"{f['shape_mb']:.1f} MB (its shape, kept per warm model), a pair's moved tree on it "
+          f"{f['shape_mb']:.1f} MB (its shape, kept per warm model), a pair's tree on it "
           f"{f['pair_mb']:.1f} MB more; object cache on disk {f['cache']['entries']} entries, "
           f"{f['cache']['bytes'] / 1e6:.2f} MB; peak RSS of a worker process running 6 pairs "
           f"{f['peak_rss_mb']:.0f} MB")

@@ -496,7 +496,7 @@ class TreeShape:
     triangles each node holds, :func:`build`) and the node axes (:func:`axes`); for a shape
     made by :meth:`of`, also the vertices it was made on and every node's extents along its
     axes there. A moved copy of the mesh (same faces) shares it: :meth:`TriangleTree.on`,
-    :meth:`TriangleTree.mapped`. 6.0 MB at 55k faces without the faces
+    :meth:`TriangleTree.mapped`. 5.8 MB at 55k faces without the faces
     (bench/bench_pipeline.py's per-model line)."""
 
     faces: np.ndarray   # (F, 3) int64
