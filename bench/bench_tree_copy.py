@@ -40,7 +40,8 @@ def _pose(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     return rng.uniform(0.3, 0.6) * rot, rng.uniform(-0.3, 0.3, 3)
 
 
-def _best(fn, repeat: int) -> tuple[float, object]:
+def _best(fn, repeat: int = 1) -> tuple[float, object]:
+    """The least wall time of ``repeat`` calls of ``fn`` and its last result."""
     best, out = np.inf, None
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -82,8 +83,8 @@ def main(argv: list[str] | None = None) -> int:
             TriangleTree.mapped(shape, copy, linear, offset)   # compiled code loaded
             t_on = t_mapped = np.inf
             for _ in range(args.repeat):   # interleaved: the machine's speed drifts
-                t_on = min(t_on, _best(lambda: TriangleTree.on(shape, copy, rot), 1)[0])
-                t_mapped = min(t_mapped, _best(lambda: TriangleTree.mapped(shape, copy, linear, offset), 1)[0])
+                t_on = min(t_on, _best(lambda: TriangleTree.on(shape, copy, rot))[0])
+                t_mapped = min(t_mapped, _best(lambda: TriangleTree.mapped(shape, copy, linear, offset))[0])
             on, mapped = TriangleTree.on(shape, copy, rot), TriangleTree.mapped(shape, copy, linear, offset)
             q_on, faces_on = _best(lambda: on.closest_faces(pts, visit=order), 3)
             q_mapped, faces_mapped = _best(lambda: mapped.closest_faces(pts, visit=order), 3)

@@ -224,7 +224,8 @@ def fit(tri_ordered: np.ndarray, node_axes: np.ndarray, left: np.ndarray, first:
     node would cost a pass over all triangles per level of the tree, most of the fit, and the
     queries did not measurably gain from the tighter bounds of the large nodes."""
     n_nodes = first.shape[0]
-    nodes, slack = _boxes(tri_ordered, left, first, last)
+    nodes, scale = _boxes(tri_ordered, left, first, last)
+    slack = _SLACK * scale
     box = nodes[:, 0:6]
     slab = nodes[:, 6:12]
     nodes[:, 12:21] = node_axes.reshape(n_nodes, 9)
@@ -280,10 +281,10 @@ def fit(tri_ordered: np.ndarray, node_axes: np.ndarray, left: np.ndarray, first:
 
 @numba.njit(cache=True)
 def _boxes(tri_ordered, left, first, last):
-    """``(nodes, slack)``: :func:`fit`'s rows with the nodes' boxes in columns 0-5 (a leaf's
+    """``(nodes, scale)``: :func:`fit`'s rows with the nodes' boxes in columns 0-5 (a leaf's
     from its corners, an inner node's the union of its children's; not yet widened) and
-    zeros in 21-23, and the slack of the bounds (:data:`_SLACK` of the largest coordinate,
-    at least 1)."""
+    zeros in 21-23, and the largest coordinate's magnitude, at least 1 (the bounds' slack is
+    :data:`_SLACK` of it)."""
     n_nodes = first.shape[0]
     n_tri = tri_ordered.shape[0]
     scale = 1.0
@@ -307,7 +308,7 @@ def _boxes(tri_ordered, left, first, last):
             for k in range(3):
                 nodes[i, k] = min(nodes[child, k], nodes[child + 1, k])
                 nodes[i, 3 + k] = max(nodes[child, 3 + k], nodes[child + 1, 3 + k])
-    return nodes, _SLACK * scale
+    return nodes, scale
 
 
 @numba.njit(cache=True)
@@ -333,8 +334,8 @@ def carry(tri_ordered: np.ndarray, node_axes: np.ndarray, extents: np.ndarray, l
     most 1, so the sum of the squared gaps along them still bounds the squared distance; its
     extents become ``sigma * extents + (A w) b``, widened by ``widen``. The boxes come from
     the copy's triangles, as :func:`fit` makes them."""
-    nodes, slack = _boxes(tri_ordered, left, first, last)
-    scale = slack / _SLACK
+    nodes, scale = _boxes(tri_ordered, left, first, last)
+    slack = _SLACK * scale
     for i in range(first.shape[0]):
         for k in range(3):
             g0 = node_axes[i, k, 0] * w[0, 0] + node_axes[i, k, 1] * w[1, 0] + node_axes[i, k, 2] * w[2, 0]
@@ -511,13 +512,20 @@ class TreeShape:
     @classmethod
     def of(cls, vertices, faces) -> "TreeShape":
         """The shape of the mesh ``vertices`` ((V, 3) float), ``faces`` ((F, 3) int, F >= 1)."""
+        return cls._made(vertices, faces)[0]
+
+    @classmethod
+    def _made(cls, vertices, faces) -> tuple["TreeShape", np.ndarray, np.ndarray]:
+        """:meth:`of`, with the triangles in tree order and :func:`fit`'s rows on them (a
+        tree of these vertices needs no second fit)."""
         vertices, faces = _mesh(vertices, faces)
         tri = np.ascontiguousarray(vertices[faces])
         left, first, last, order = build(tri)
         tri_ordered = np.ascontiguousarray(tri[order])
         node_axes = axes(tri_ordered, first, last)
-        extents = fit(tri_ordered, node_axes, left, first, last)[:, 6:12].copy()
-        return cls(faces, left, first, last, order, node_axes, vertices, extents)
+        nodes = fit(tri_ordered, node_axes, left, first, last)
+        shape = cls(faces, left, first, last, order, node_axes, vertices, nodes[:, 6:12].copy())
+        return shape, tri_ordered, nodes
 
     def turned(self, rotation) -> "TreeShape":
         """The shape of a copy turned by ``rotation`` ((3, 3): a direction ``d`` becomes
@@ -560,7 +568,8 @@ class TriangleTree:
     """
 
     def __init__(self, vertices, faces):
-        self._fit(TreeShape.of(vertices, faces), vertices)
+        #: The faces, hierarchy and node axes (shared by moved copies).
+        self.shape, self._triangles, self._nodes = TreeShape._made(vertices, faces)
 
     @classmethod
     def on(cls, shape: TreeShape, vertices, rotation=None) -> "TriangleTree":
