@@ -10,8 +10,11 @@ process:
                flagged faces' one-ring (the same signs are checked, and both against igl's
                exact winding number);
 ``views``      the coarse double-sided pass (100 views of 25 x 25 rays): ``view_counts``
-               against ``RayScene.first_hit`` and ``facing`` on the float64 rays (the same
-               counts are checked).
+               against ``RayScene.first_hit`` and ``facing`` on the float64 rays, and
+               against itself casting every ray (``cull=False``; the same counts are
+               checked);
+``embedded``   the hands that bound a solid (``MeshDistance.embedded``), whose double-sided
+               test casts no ray; their coarse pass's back-facing counts are checked to be 0.
 
 The hands come from a synthetic ObMan-layout split (``--pairs`` pairs), each in its pair's
 normalised frame, with the pipeline's 20,000 points around it.
@@ -40,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     from hoprep.datasets import open_dataset
     from hoprep.geometry import MeshDistance, TriangleTree, load_kernels
     from hoprep.geometry import _topology
-    from hoprep.geometry.checks import _view_rays, _views, sphere_views, view_counts
+    from hoprep.geometry.checks import _reachable, _view_rays, _views, sphere_views, view_counts
     from hoprep.geometry.raycast import RayScene
     from hoprep.geometry.sdf import _welding
     from hoprep.mano.standin import write_standin
@@ -64,6 +67,8 @@ def main(argv: list[str] | None = None) -> int:
             pts, _ = stages.sample_points(v, f, np.random.default_rng(0), SamplingOptions())
             rows.append(_one_hand(v, f, pts, igl, MeshDistance, TriangleTree, _topology, _welding,
                                   batches, view_counts, RayScene))
+            rows[-1]["cast"] = sum(int(_reachable(v, frames, 25, 1.1).sum())
+                                   for *_, frames, _ in _views(100, 25, 1.1)) / (100 * 25 ** 2)
     _print(rows)
     return 0
 
@@ -95,6 +100,7 @@ def _one_hand(v, f, pts, igl, MeshDistance, TriangleTree, _topology, _welding, b
     exact = np.abs(igl.winding_number(v, f, pts)) >= 0.5
     away = np.abs(feature) > 1e-9
     counts, t_views = _timed(lambda: view_counts(v, f, 100, 25, normalize=False))
+    every, t_every = _timed(lambda: view_counts(v, f, 100, 25, normalize=False, cull=False))
     (ref_front, ref_back), t_ref = _timed(lambda: _first_hit_counts(v, f, batches, RayScene))
     return {
         "flags": int(per_patch.sum()), "flags_same": bool(np.array_equal(per_face, per_patch)),
@@ -103,7 +109,9 @@ def _one_hand(v, f, pts, igl, MeshDistance, TriangleTree, _topology, _welding, b
         "sign_diff": int((np.sign(feature) != np.sign(one_ring)).sum()),
         "exact_diff": int(((feature[away] < 0) != exact[away]).sum()),
         "views_same": bool(np.array_equal(counts[0], ref_front) and np.array_equal(counts[1], ref_back)),
-        "t_views": t_views, "t_ref": t_ref,
+        "cull_same": bool(np.array_equal(counts[0], every[0]) and np.array_equal(counts[1], every[1])),
+        "t_views": t_views, "t_ref": t_ref, "t_every": t_every,
+        "embedded": int(md.embedded), "embedded_back": int(counts[1].sum()) if md.embedded else 0,
     }
 
 
@@ -112,7 +120,7 @@ def _float64_batches(_views, sphere_views, _view_rays):
     eyes, start, out = sphere_views(100, 1.1), 0, []
     for *_, views in _views(100, 25, 1.1):
         rays = [_view_rays(eye, 25) for eye in eyes[start:start + views]]
-        out.append((np.concatenate([o for o, _ in rays]), np.concatenate([d for _, d in rays])))
+        out.append((np.concatenate([o for o, _, _ in rays]), np.concatenate([d for _, d, _ in rays])))
         start += views
     return out
 
@@ -144,6 +152,13 @@ def _print(rows: list[dict]) -> None:
     print(f"| coarse double-sided pass, ms per hand (first_hit / view_counts) | {1e3 * total['t_ref'] / n:.2f} | "
           f"{1e3 * total['t_views'] / n:.2f} | {total['t_ref'] / total['t_views']:.2f}x | "
           f"{sum(r['views_same'] for r in rows)} of {n} hands |")
+    print(f"| of which: the rays that can meet the hand, ms per hand (every ray / culled) | "
+          f"{1e3 * total['t_every'] / n:.2f} | {1e3 * total['t_views'] / n:.2f} | "
+          f"{total['t_every'] / total['t_views']:.2f}x | {sum(r['cull_same'] for r in rows)} of {n} hands |")
+    print(f"share of the coarse pass's rays cast (over the hand's box in each view): "
+          f"{min(r['cast'] for r in rows):.2f}-{max(r['cast'] for r in rows):.2f}")
+    print(f"hands bounding a solid (MeshDistance.embedded: no rays cast): {total['embedded']} of {n}; "
+          f"back-facing first hits of their coarse pass: {total['embedded_back']}")
 
 
 if __name__ == "__main__":

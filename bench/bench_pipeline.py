@@ -237,7 +237,7 @@ def _pair_meshes(root: Path, mano: Path, sid: str, n: int, scratch: Path):
 
     task = PairTask(BuildOptions("obman", str(root), "train", str(scratch),
                                  mano_root=str(mano), sampling=SamplingOptions(num_samples=n)))
-    _, _, pair, _ = task._prepare(sid, {})
+    _, _, pair, *_ = task._prepare(sid, {})
     o = task.opts
     hand = stages.sample_points(pair.hand_verts, pair.hand_faces,
                                 rng_for(o.seed, f"sdf/obman/{sid}/hand"), o.sampling)[0]
@@ -440,7 +440,7 @@ def _model_figures(root: Path, mano: Path, out: Path, n: int, ids: list[str]) ->
     worst = {"guess_exact": 0.0, "own_exact": 0.0, "guess_own": 0.0}
     points = near = open_pairs = 0
     for sid in ids:
-        _, _, pair, obj = task._prepare(sid, {})
+        _, _, pair, obj, _ = task._prepare(sid, {})
         obj.distance(pair.obj_verts, pair.obj_faces, pair.offset, pair.scale)   # the tree shape
         if obj.entry is None or obj.entry.closed:
             continue

@@ -135,7 +135,7 @@ def test_double_sided_batches_count_as_one_view_at_a_time(monkeypatch, batch_ray
     scene = RayScene([(s.vertices, f)])
     front, back = np.zeros(len(f), int), np.zeros(len(f), int)
     for eye in sphere_views(n_views, 1.1):
-        origins, directions = checks._view_rays(eye, res)
+        origins, directions, _ = checks._view_rays(eye, res)
         hits = scene.first_hit(origins, directions)
         side = scene.facing(hits, directions)
         front += np.bincount(hits.tri_id[side > 0], minlength=len(f))
@@ -161,3 +161,47 @@ def test_check_mesh_counts_edges_as_the_unique_rows_do():
     report = check_mesh(verts, faces)
     assert report.boundary_edges == int((count == 1).sum())
     assert report.non_manifold_edges == int((count > 2).sum()) > 0
+
+
+@pytest.mark.parametrize("shift, size", [((0.1, 0.2, 0.5), 0.3), ((0.0, 0.0, 0.0), 2.5), ((0.9, -0.8, 0.0), 0.3)])
+def test_culled_views_cast_fewer_rays_and_count_the_same(monkeypatch, shift, size):
+    """Only the rays over the mesh's box in each view plane are cast; the counts are those
+    of every ray, for a small mesh off centre, one larger than the views, one at their edge."""
+    from hoprep.geometry import checks
+    from hoprep.geometry.raycast import RayScene
+
+    s = trimesh.creation.icosphere(3)
+    v, f = s.vertices * size + shift, s.faces.copy()
+    f[::5] = f[::5, ::-1]                     # some faces seen from the back
+    cast = []
+    first_faces = RayScene.first_faces
+    monkeypatch.setattr(RayScene, "first_faces",
+                        lambda self, o, d: (cast.append(len(o)), first_faces(self, o, d))[1])
+    every = checks.view_counts(v, f, 30, 24, normalize=False, cull=False)
+    culled = checks.view_counts(v, f, 30, 24, normalize=False)
+    assert np.array_equal(every[0], culled[0]) and np.array_equal(every[1], culled[1])
+    assert every[1].sum() > 0
+    n_all, n_culled = sum(cast[:len(cast) // 2]), sum(cast[len(cast) // 2:])
+    assert n_all == 30 * 24 ** 2
+    assert n_culled < n_all if size < 1 else n_culled == n_all
+
+
+def test_count_components_is_the_connected_components_of_the_referenced_vertices():
+    """The union-find count equals scipy's connected components over the face graph, with
+    unreferenced vertices, repeated faces and degenerate ones."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from hoprep.geometry._topology import count_components
+
+    rng = np.random.default_rng(3)
+    for trial in range(40):
+        n_vert = int(rng.integers(3, 200))
+        faces = rng.integers(0, n_vert, (int(rng.integers(1, 120)), 3))
+        rows, cols = np.repeat(faces[:, 0], 2), faces[:, 1:].reshape(-1)
+        graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_vert, n_vert))
+        labels = connected_components(graph, directed=False)[1]
+        assert count_components(faces, n_vert) == len(np.unique(labels[faces.reshape(-1)]))
+    two = trimesh.creation.icosphere(1)
+    faces = np.concatenate([two.faces, two.faces + len(two.vertices)])
+    assert count_components(faces, 2 * len(two.vertices) + 5) == 2

@@ -244,6 +244,36 @@ def test_one_probe_per_patch_flags_the_faces_that_probing_every_face_flags(inner
         assert per_patch[-len(parts[-1][1]):].all()
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_patches_are_the_components_between_crossing_faces_probed_at_their_largest(seed):
+    """The union-find patches equal scipy's connected components of the faces joined across
+    edges where neither face crosses (numbered alike), each probed at its largest face, the
+    lowest-numbered of equal ones."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from hoprep.geometry import _topology
+    from hoprep.geometry.sdf import _welding
+
+    rng = np.random.default_rng(seed)
+    parts = [trimesh.creation.icosphere(2, radius=r) for r in (1.0, 0.6, 0.3)]
+    v = np.concatenate([p.vertices + rng.normal(0, 0.3, 3) for p in parts])
+    offsets = np.cumsum([0] + [len(p.vertices) for p in parts[:-1]])
+    f = np.concatenate([p.faces + o for p, o in zip(parts, offsets)])
+    twins = _welding(v, f, None).twins
+    crossing = rng.random(len(f)) < 0.1
+    area = np.round(rng.random(len(f)), 1)   # ties among equal areas
+    patch, probed = _topology._patches(crossing, twins, area)
+    face, other = np.repeat(np.arange(len(f)), 3), twins // 3
+    keep = ~crossing[face] & ~crossing[other]
+    graph = coo_matrix((np.ones(int(keep.sum())), (face[keep], other[keep])), shape=(len(f),) * 2)
+    n, labels = connected_components(graph, directed=False)
+    np.testing.assert_array_equal(patch, labels)
+    by_size = np.lexsort((-area, labels))
+    np.testing.assert_array_equal(probed, by_size[np.flatnonzero(np.r_[True, np.diff(labels[by_size]) != 0])])
+    assert len(probed) == n > crossing.sum()
+
+
 def test_only_points_whose_closest_feature_touches_a_flagged_face_take_the_winding_number():
     import igl
 

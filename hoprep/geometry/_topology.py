@@ -5,8 +5,6 @@ from __future__ import annotations
 import numba
 import numpy as np
 import pymeshlab
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from hoprep.geometry._arrays import face_normals
 
@@ -137,11 +135,40 @@ def cap_centres(vertices: np.ndarray, loops: list[np.ndarray]) -> np.ndarray:
 
 def count_components(faces: np.ndarray, n_vert: int) -> int:
     """Number of connected components of faces sharing vertices (unreferenced ones ignored)."""
-    rows = np.repeat(faces[:, 0], 2)
-    cols = faces[:, 1:].reshape(-1)
-    graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n_vert, n_vert))
-    labels = connected_components(graph, directed=False)[1]
-    return len(np.unique(labels[faces.reshape(-1)]))
+    faces = np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3)
+    return int(_count_components(faces, int(n_vert))) if len(faces) else 0
+
+
+@numba.njit(inline="always")
+def _join(parent, a, b):
+    """Union-find: join the sets of ``a`` and ``b``, the lower root becoming the root (every
+    element's parent is at most itself: a set's root is its lowest element)."""
+    while parent[a] != a:   # path halving
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    while parent[b] != b:
+        parent[b] = parent[parent[b]]
+        b = parent[b]
+    if a != b:
+        parent[max(a, b)] = min(a, b)
+
+
+@numba.njit(cache=True)
+def _count_components(faces, n_vert):
+    """Union-find over the vertices joined by each face; the roots among referenced ones."""
+    parent = np.arange(n_vert)
+    for i in range(faces.shape[0]):
+        _join(parent, faces[i, 0], faces[i, 1])
+        _join(parent, faces[i, 0], faces[i, 2])
+    used = np.zeros(n_vert, np.bool_)
+    for i in range(faces.shape[0]):
+        for k in range(3):
+            used[faces[i, k]] = True
+    count = 0
+    for v in range(n_vert):
+        if used[v] and parent[v] == v:
+            count += 1
+    return count
 
 
 def signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
@@ -352,11 +379,37 @@ def _patches(crossing: np.ndarray, twins: np.ndarray | None, area: np.ndarray
     n = len(crossing)
     if twins is None:
         return np.arange(n), np.arange(n)
-    face = np.repeat(np.arange(n), 3)
-    other = np.asarray(twins) // 3
-    keep = ~crossing[face] & ~crossing[other]
-    graph = coo_matrix((np.ones(int(keep.sum())), (face[keep], other[keep])), shape=(n, n))
-    n_patches, patch = connected_components(graph, directed=False)
-    by_size = np.lexsort((-area, patch))   # per patch, largest face first
-    starts = np.flatnonzero(np.r_[True, np.diff(patch[by_size]) != 0])
-    return patch.astype(np.int64), by_size[starts]
+    return _patch_labels(np.ascontiguousarray(crossing, dtype=np.bool_),
+                         np.ascontiguousarray(twins, dtype=np.int64),
+                         np.ascontiguousarray(area, dtype=np.float64))
+
+
+@numba.njit(cache=True)
+def _patch_labels(crossing, twins, area):
+    """:func:`_patches` by union-find: patches numbered in the order of their lowest face,
+    each probed at its largest face (the lowest-numbered of equal ones)."""
+    n = crossing.shape[0]
+    parent = np.arange(n)
+    for f in range(n):
+        if crossing[f]:
+            continue
+        for k in range(3):
+            g = twins[3 * f + k] // 3
+            if not crossing[g]:
+                _join(parent, f, g)
+    patch = np.empty(n, np.int64)
+    probed = np.empty(n, np.int64)
+    n_patches = 0
+    for f in range(n):   # a root is the lowest face of its patch: it comes first
+        r = f
+        while parent[r] != r:
+            r = parent[r]
+        if r == f:
+            patch[f] = n_patches
+            probed[n_patches] = f
+            n_patches += 1
+        else:
+            patch[f] = patch[r]
+            if area[f] > area[probed[patch[f]]]:
+                probed[patch[f]] = f
+    return patch, probed[:n_patches].copy()

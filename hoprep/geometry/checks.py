@@ -171,7 +171,8 @@ class DoubleSidedReport:
     passed : bool
         ``back_pixel_ratio <= max_back_pixel_ratio and back_face_ratio <= max_back_face_ratio``.
     n_views, resolution : int
-        The views and the pixels per side of each view that were cast.
+        The views and the pixels per side of each view that were cast (``resolution`` 0:
+        none were, the mesh being known to bound a solid, :mod:`hoprep.geometry.double_sided`).
     """
 
     back_pixel_ratio: float
@@ -200,7 +201,8 @@ _BATCH_RAYS = 65_536
 def _views(n_views: int, resolution: int, radius: float):
     """The rays of every view in batches of whole views (:data:`_BATCH_RAYS`): the same for
     every mesh, so made once per process when small. Yields ``(origins, directions, float64
-    directions, views)``, the first two as Embree takes them (float32)."""
+    directions, frames, views)``, the first two as Embree takes them (float32); ``frames``
+    (views, 2, 3) holds each view's right and up axes (:func:`_view_rays`)."""
     if n_views * resolution ** 2 <= _CACHED_RAYS:
         return _cached_views(n_views, resolution, radius)
     return _batches(sphere_views(n_views, radius), resolution)
@@ -210,38 +212,73 @@ def _batches(eyes: np.ndarray, resolution: int):
     per = max(1, _BATCH_RAYS // resolution ** 2)
     for start in range(0, len(eyes), per):
         rays = [_view_rays(eye, resolution) for eye in eyes[start:start + per]]
-        directions = np.ascontiguousarray(np.concatenate([d for _, d in rays]))
-        yield (np.ascontiguousarray(np.concatenate([o for o, _ in rays]), dtype=np.float32),
-               directions.astype(np.float32), directions, len(rays))
+        directions = np.ascontiguousarray(np.concatenate([d for _, d, _ in rays]))
+        yield (np.ascontiguousarray(np.concatenate([o for o, _, _ in rays]), dtype=np.float32),
+               directions.astype(np.float32), directions, np.stack([f for _, _, f in rays]),
+               len(rays))
 
 
 @lru_cache(maxsize=4)
 def _cached_views(n_views: int, resolution: int, radius: float
-                  ) -> tuple[tuple[np.ndarray, np.ndarray, int], ...]:
+                  ) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int], ...]:
     batches = tuple(_batches(sphere_views(n_views, radius), resolution))
     for batch in batches:
-        for rays in batch[:3]:
+        for rays in batch[:4]:
             rays.setflags(write=False)
     return batches
 
 
-def _view_rays(eye: np.ndarray, resolution: int) -> tuple[np.ndarray, np.ndarray]:
-    """Orthographic rays of one view covering [-1, 1]^2, looking from ``eye`` at the origin."""
+def _view_grid(resolution: int) -> np.ndarray:
+    """(resolution,) the pixel centres of a view along its right and up axes, in [-1, 1]."""
+    return (np.arange(resolution) + 0.5) / resolution * 2.0 - 1.0
+
+
+def _view_rays(eye: np.ndarray, resolution: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Orthographic rays of one view covering [-1, 1]^2, looking from ``eye`` at the origin:
+    ``(origins, directions, frame)``, ray ``row * resolution + col`` at ``grid[col]`` along
+    the view's right axis and ``grid[row]`` along its up axis (:func:`_view_grid`; ``frame``
+    (2, 3) holds the two axes, both orthogonal to ``eye``)."""
     forward = -eye / np.linalg.norm(eye)
     up = np.array([0.0, 0.0, 1.0]) if abs(forward[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
     right = np.cross(forward, up)
     right /= np.linalg.norm(right)
     up = np.cross(right, forward)
-    grid = (np.arange(resolution) + 0.5) / resolution * 2.0 - 1.0
+    grid = _view_grid(resolution)
     x, y = np.meshgrid(grid, grid)
     origins = eye + x.reshape(-1, 1) * right + y.reshape(-1, 1) * up
-    return origins, np.broadcast_to(forward, origins.shape)
+    return origins, np.broadcast_to(forward, origins.shape), np.stack([right, up])
+
+
+#: A ray is cast only where it passes within this distance (relative to the scene's size, at
+#: least 1) of the mesh's box in its view plane (:func:`_reachable`); float32 rounding of the
+#: rays and vertices moves a ray by ~1e-7 of it.
+_REACH = 1e-5
+
+
+def _reachable(verts: np.ndarray, frames: np.ndarray, resolution: int, radius: float) -> np.ndarray:
+    """(views * resolution^2,) bool: the rays of a batch that can meet the mesh.
+
+    A ray of a view runs along the view's direction at fixed coordinates ``(x, y)`` along its
+    right and up axes; it can meet the mesh only where those are within the range of the
+    vertices' coordinates along the same axes (widened by :data:`_REACH`). The others miss,
+    so leaving them out changes no count."""
+    grid = _view_grid(resolution)
+    reach = _REACH * max(1.0, float(radius), float(np.abs(verts).max()))
+    along = (frames.reshape(-1, 3) @ verts.T).reshape(len(frames), 2, -1)   # (views, 2, V)
+    lo, hi = along.min(axis=2) - reach, along.max(axis=2) + reach
+    inside_x = (grid[None, :] >= lo[:, 0, None]) & (grid[None, :] <= hi[:, 0, None])
+    inside_y = (grid[None, :] >= lo[:, 1, None]) & (grid[None, :] <= hi[:, 1, None])
+    return (inside_y[:, :, None] & inside_x[:, None, :]).reshape(-1)
 
 
 def view_counts(vertices, faces, n_views: int = 100, resolution: int = 100, radius: float = 1.1,
-                normalize: bool = True, progress: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                normalize: bool = True, progress: bool = False, cull: bool = True
+                ) -> tuple[np.ndarray, np.ndarray]:
     """How often each face is seen from its front and from its back in the views of
     :func:`double_sided_test` (same parameters).
+
+    With ``cull`` (default), each view casts only the rays that pass over the mesh's box
+    along the view's axes (:func:`_reachable`): the others miss, so the counts are the same.
 
     Returns
     -------
@@ -258,7 +295,12 @@ def view_counts(vertices, faces, n_views: int = 100, resolution: int = 100, radi
     front = np.zeros(len(tris), np.int64)
     back = np.zeros(len(tris), np.int64)
     with tqdm(total=n_views, desc="double-sided test", disable=not progress, unit="view") as bar:
-        for origins32, directions32, directions, views in _views(n_views, resolution, float(radius)):
+        for origins32, directions32, directions, frames, views in _views(n_views, resolution,
+                                                                         float(radius)):
+            if cull:
+                cast = np.flatnonzero(_reachable(verts, frames, resolution, radius))
+                origins32, directions32 = origins32.take(cast, axis=0), directions32.take(cast, axis=0)
+                directions = directions.take(cast, axis=0)
             tri = scene.first_faces(origins32, directions32)
             hit = tri >= 0
             tri = tri[hit]

@@ -10,6 +10,11 @@ views of 25 x 25 rays, 1/16 of the default's rays) and accepts the mesh when bot
 ratios are below ``margin`` times their thresholds; otherwise it runs the full test, whose
 result is returned. Its decision is the full test's wherever the coarse ratios are within
 ``(1 - margin)`` times the thresholds of the full ones (docs/geometry.md has the agreement).
+
+A mesh known to be *embedded* (closed, outward, no face crossing another or buried inside
+another part: :attr:`hoprep.geometry.MeshDistance.embedded`, which the pipeline has for the
+hand) casts no ray at all: every ray from outside meets it first from a face's front, so both
+ratios are 0. The report then has ``resolution == 0``.
 """
 
 from __future__ import annotations
@@ -25,7 +30,8 @@ __all__ = ["COARSE_RESOLUTION", "staged_double_sided_test"]
 COARSE_RESOLUTION = 25
 
 
-def staged_double_sided_test(vertices, faces, *, closed: bool, n_views: int = 100,
+def staged_double_sided_test(vertices, faces, *, closed: bool, embedded: bool = False,
+                             n_views: int = 100,
                              resolution: int = 100, max_back_pixel_ratio: float = 0.02,
                              max_back_face_ratio: float = 0.05, normalize: bool = True,
                              coarse_resolution: int = COARSE_RESOLUTION, margin: float = 0.5
@@ -39,6 +45,10 @@ def staged_double_sided_test(vertices, faces, *, closed: bool, n_views: int = 10
     closed : bool
         The mesh is closed and consistently oriented (``MeshReport.watertight and
         winding_consistent``). Other meshes get the full test directly.
+    embedded : bool
+        The mesh bounds a solid: closed, outward, and no face crosses another or lies
+        buried inside another part (:attr:`hoprep.geometry.MeshDistance.embedded`). Its
+        report is answered without rays: ratios 0, passed, ``resolution`` 0 (default False).
     n_views, resolution, max_back_pixel_ratio, max_back_face_ratio, normalize :
         As :func:`hoprep.geometry.checks.double_sided_test` (the full test).
     coarse_resolution : int
@@ -50,11 +60,13 @@ def staged_double_sided_test(vertices, faces, *, closed: bool, n_views: int = 10
     Returns
     -------
     DoubleSidedReport
-        The coarse pass's report (``resolution == coarse_resolution``) when it accepted,
-        else the full test's.
+        For an embedded mesh the topology's (``resolution == 0``); else the coarse pass's
+        report (``resolution == coarse_resolution``) when it accepted, else the full test's.
     """
     if not 0 < margin <= 1:
         raise InputError(None, f"margin must be in (0, 1], got {margin!r}")
+    if embedded:
+        return DoubleSidedReport(0.0, 0.0, True, n_views, 0)
     full = dict(n_views=n_views, max_back_pixel_ratio=max_back_pixel_ratio,
                 max_back_face_ratio=max_back_face_ratio, normalize=normalize)
     if closed and coarse_resolution < resolution:

@@ -166,6 +166,7 @@ class MeshDistance:
         self.closed = None
         self.sign_method = WINDING_NUMBER
         self._caps = None   # (centres (L, 3), radii (L,), areas (L,)) of a capped open mesh
+        self._outward = False   # a closed mesh of positive volume
         if sign_method != WINDING_NUMBER:
             self._topology = _welding(self.vertices, self.faces, topology)
             welded_vertices = self.vertices[self._topology.representative]
@@ -218,6 +219,7 @@ class MeshDistance:
         # A closed mesh whose faces all point inwards: the enclosed region is still inside,
         # so the normals are turned to point outwards.
         self._flip = -1.0 if volume < 0 else 1.0
+        self._outward = volume > 0
         # the sign test reads the pseudo-normal of each point's closest feature from these
         self._normals = face_n, edge_n, vertex_n
         if suspect is None and capped is not None:
@@ -286,6 +288,15 @@ class MeshDistance:
     def topology(self) -> Welding | None:
         """The mesh's :class:`Welding` (None with a forced winding-number sign)."""
         return self._topology
+
+    @property
+    def embedded(self) -> bool:
+        """True when the welded mesh is closed, consistently oriented with its normals
+        outwards (positive volume), and no face crosses another or lies buried inside
+        another part (``sign_method == "pseudonormal"``: none flagged by this build, or
+        none in a given ``suspect``): the boundary of a solid, which a ray from outside
+        always meets first from a face's front."""
+        return bool(self.closed) and self.sign_method == PSEUDONORMAL and self._outward
 
     @property
     def suspect(self) -> np.ndarray | None:

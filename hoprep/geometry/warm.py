@@ -87,8 +87,9 @@ def load_kernels() -> None:
     """Run each kernel of the per-pair geometry once on a tetrahedron: the plain-OBJ reader,
     bounds and face normals, surface sampling, the closest-triangle tree (build, turn, fit,
     carry, query), the exact closest points on given faces and the pseudo-normal sign's topology
-    (corner angles, their sums, the sides of the closest features, the signed volume), and
-    the samples' split into the npz arrays. Nothing is returned or kept."""
+    (corner angles, their sums, the sides of the closest features, the signed volume, the
+    count of components, the patches between crossing faces), and the samples' split into
+    the npz arrays. Nothing is returned or kept."""
     from hoprep.geometry import _arrays, _topology, meshio, sampling
     from hoprep.geometry._bvh import TriangleTree
     from hoprep.geometry._triangle import TriangleTable
@@ -107,6 +108,8 @@ def load_kernels() -> None:
     _topology.feature_side(np.zeros((3, 1)), np.zeros(1, np.int64), np.zeros(1, np.int8), *normals,
                            faces, 1.0)
     _topology.signed_volume(verts, faces)
+    _topology.count_components(faces, len(verts))
+    _topology._patches(np.zeros(len(faces), bool), twins, np.ones(len(faces)))
     from hoprep.store import split_samples   # the samples' split into the npz arrays
     split_samples(verts, np.ones(len(verts)), np.ones(len(verts)), np.zeros((len(verts), 4), np.int64),
                   np.zeros((len(verts), 4), np.int32))

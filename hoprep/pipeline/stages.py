@@ -72,7 +72,8 @@ class PairSamples:
 
 
 def pair_samples(pair: NormalisedPair, hand_points: np.ndarray, hand_source: np.ndarray,
-                 obj_points: np.ndarray, hand_labels: np.ndarray, obj_distance=None) -> PairSamples:
+                 obj_points: np.ndarray, hand_labels: np.ndarray, obj_distance=None,
+                 hand_md: MeshDistance | None = None) -> PairSamples:
     """Exact signed distances of both point sets to both meshes, and the hand-part labels.
 
     Parameters
@@ -107,7 +108,8 @@ def pair_samples(pair: NormalisedPair, hand_points: np.ndarray, hand_source: np.
     if len(hand_labels) != len(pair.hand_faces):
         raise InputError(None, f"{len(hand_labels)} hand-part label rows for "
                                f"{len(pair.hand_faces)} hand faces")
-    hand_md = hand_distance(pair.hand_verts, pair.hand_faces)
+    if hand_md is None:
+        hand_md = hand_distance(pair.hand_verts, pair.hand_faces)
     obj_md = obj_distance or MeshDistance(pair.obj_verts, pair.obj_faces)
     hand_order = morton_order(np.ascontiguousarray(hand_points.T))
     obj_order = morton_order(np.ascontiguousarray(obj_points.T))

@@ -138,7 +138,7 @@ class PairTask:
     def __call__(self, id: str) -> Outcome:
         opts, timings = self.opts, {}
         try:
-            record, checked, pair, obj = self._prepare(id, timings)
+            record, checked, pair, obj, hand_md = self._prepare(id, timings)
         except (SampleSkipped, checking.PairRejected) as exc:
             report = getattr(exc, "report", {})
             return Outcome(id, status="rejected", reason=exc.reason, timings=timings,
@@ -154,7 +154,8 @@ class PairTask:
             labels = stages.hand_part_labels(opts.mano_root, record.hand_side)
             obj_distance = None if obj is None else obj.distance(
                 pair.obj_verts, pair.obj_faces, pair.offset, pair.scale)
-            samples = stages.pair_samples(pair, hand_pts, hand_src, obj_pts, labels, obj_distance)
+            samples = stages.pair_samples(pair, hand_pts, hand_src, obj_pts, labels, obj_distance,
+                                          hand_md)
         repaired = None if obj is None else obj.repair_record()
         with stage(timings, "write"):
             self._write_pair(id, samples, pair)
@@ -192,7 +193,12 @@ class PairTask:
                 write()
 
     def _prepare(self, id: str, timings: dict[str, float]):
-        """Read, check, normalise and run the double-sided test (which may reject the pair)."""
+        """Read, check, normalise and run the double-sided test (which may reject the pair).
+
+        Returns ``(record, CheckedPair, NormalisedPair, ObjectHandle or None, hand
+        MeshDistance or None)``; on the per-object path the hand's distance structure is
+        built before its double-sided test, which an embedded hand answers from it
+        (:attr:`~hoprep.geometry.MeshDistance.embedded`: no rays)."""
         opts = self.opts
         with stage(timings, "read"):
             record = self.dataset().read(id)
@@ -204,6 +210,10 @@ class PairTask:
             pair = stages.normalise_pair(checked.hand_verts, checked.hand_faces, checked.obj_verts,
                                          checked.obj_faces, opts.sampling.radius_buffer)
         with stage(timings, "double_sided"):
+            hand_md = None
+            if tests is not None:
+                hand_md = stages.hand_distance(pair.hand_verts, pair.hand_faces)
+                tests = {**tests, "hand": partial(tests["hand"], embedded=hand_md.embedded)}
             checking.double_sided(pair.hand_verts, pair.hand_faces, pair.obj_verts, pair.obj_faces,
                                   opts.checks, checked.report, tests,
                                   repair=None if obj is None else obj.repair)
@@ -213,7 +223,7 @@ class PairTask:
                 f"object mesh repaired (--object-repair {r['method']}): the double-sided test "
                 f"rejected the model; {r['flipped_faces']} faces flipped, proxy within "
                 f"{r['hausdorff_m']:.3g} m of the original, eps {r['epsilon_m']:.3g} m")
-        return record, checked, pair, obj
+        return record, checked, pair, obj, hand_md
 
     def _check(self, record: Record, timings: dict[str, float]):
         """``check_pair``; on the per-object path with the object's cleaning and double-sided
