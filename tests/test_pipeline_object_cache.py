@@ -312,3 +312,34 @@ def test_warm_up_loads_a_worker_once_and_changes_no_file(reused, mano_root, tmp_
             za = np.load(pair_paths(_sdf_root(tmp_path / "False"), a.id)[mesh])
             zb = np.load(pair_paths(_sdf_root(tmp_path / "True"), a.id)[mesh])
             assert all(np.array_equal(za[k], zb[k]) for k in za.files)
+
+
+def test_the_hand_test_casts_no_ray_exactly_where_the_hand_bounds_a_solid(reused, mano_root, tmp_path):
+    """On the per-object path the hand's double-sided report says ``resolution`` 0 (no ray)
+    exactly for the hands that bound a solid, as a fresh MeshDistance of the pair's normalised
+    hand tells; the full test sees none of their faces from the back, and the other hands
+    keep the staged test (here the full one: these checks' resolution is below the coarse
+    pass's)."""
+    from hoprep.geometry import MeshDistance
+    from hoprep.pipeline import checking, stages
+
+    ds = open_dataset("obman", reused, "train", mano_root=mano_root)
+    opts = BuildOptions("obman", str(reused), "train", str(tmp_path), mano_root=str(mano_root),
+                        sampling=SamplingOptions(num_samples=500), checks=CHECKS)
+    task, kinds = PairTask(opts), []
+    for sid in ds.ids():
+        outcome = task(sid)
+        if outcome.status != "ok":
+            continue
+        checked = checking.check_pair(ds.read(sid))
+        pair = stages.normalise_pair(checked.hand_verts, checked.hand_faces, checked.obj_verts,
+                                     checked.obj_faces, opts.sampling.radius_buffer)
+        embedded = MeshDistance(pair.hand_verts, pair.hand_faces).embedded
+        report = outcome.info["checks"]["double_sided_hand"]
+        assert report["passed"] and report["resolution"] == (0 if embedded else CHECKS.resolution), sid
+        if embedded:
+            full = checks.double_sided_test(pair.hand_verts, pair.hand_faces, n_views=CHECKS.num_views,
+                                            resolution=CHECKS.resolution, normalize=False)
+            assert full.back_pixel_ratio == full.back_face_ratio == 0 == report["back_pixel_ratio"]
+        kinds.append(embedded)
+    assert len(kinds) >= 5 and 0 < sum(kinds) < len(kinds)   # both kinds (2 of 7 here)
