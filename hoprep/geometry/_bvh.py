@@ -232,20 +232,7 @@ def fit(tri_ordered: np.ndarray, node_axes: np.ndarray, left: np.ndarray, first:
     for i in range(n_nodes - 1, -1, -1):   # children come after their parent
         child = left[i]
         r = node_axes[i]
-        if child < 0:
-            for k in range(3):
-                slab[i, k], slab[i, 3 + k] = np.inf, -np.inf
-            for j in range(first[i], last[i]):
-                for c in range(3):
-                    x, y, z = tri_ordered[j, c, 0], tri_ordered[j, c, 1], tri_ordered[j, c, 2]
-                    for k in range(3):
-                        s = r[k, 0] * x + r[k, 1] * y + r[k, 2] * z
-                        slab[i, k], slab[i, 3 + k] = min(slab[i, k], s), max(slab[i, 3 + k], s)
-            for k in range(3):
-                slab[i, k] -= slack
-                slab[i, 3 + k] += slack
-            continue
-        if last[i] - first[i] <= _EXACT_FIT:
+        if last[i] - first[i] <= _EXACT_FIT:   # every leaf too (at most _LEAF triangles)
             for k in range(3):
                 lo, hi = np.inf, -np.inf
                 for j in range(first[i], last[i]):

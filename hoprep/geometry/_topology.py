@@ -157,13 +157,11 @@ def _join(parent, a, b):
 def _count_components(faces, n_vert):
     """Union-find over the vertices joined by each face; the roots among referenced ones."""
     parent = np.arange(n_vert)
+    used = np.zeros(n_vert, np.bool_)
     for i in range(faces.shape[0]):
         _join(parent, faces[i, 0], faces[i, 1])
         _join(parent, faces[i, 0], faces[i, 2])
-    used = np.zeros(n_vert, np.bool_)
-    for i in range(faces.shape[0]):
-        for k in range(3):
-            used[faces[i, k]] = True
+        used[faces[i, 0]] = used[faces[i, 1]] = used[faces[i, 2]] = True
     count = 0
     for v in range(n_vert):
         if used[v] and parent[v] == v:

@@ -211,9 +211,11 @@ class PairTask:
                                          checked.obj_faces, opts.sampling.radius_buffer)
         with stage(timings, "double_sided"):
             hand_md = None
-            if tests is not None:
+            if tests is not None:   # the staged test for a closed hand, none for an embedded one
                 hand_md = stages.hand_distance(pair.hand_verts, pair.hand_faces)
-                tests = {**tests, "hand": partial(tests["hand"], embedded=hand_md.embedded)}
+                hand = checked.report["hand"]
+                tests["hand"] = partial(staged_double_sided_test, embedded=hand_md.embedded,
+                                        closed=hand["watertight"] and hand["winding_consistent"])
             checking.double_sided(pair.hand_verts, pair.hand_faces, pair.obj_verts, pair.obj_faces,
                                   opts.checks, checked.report, tests,
                                   repair=None if obj is None else obj.repair)
@@ -227,7 +229,7 @@ class PairTask:
 
     def _check(self, record: Record, timings: dict[str, float]):
         """``check_pair``; on the per-object path with the object's cleaning and double-sided
-        result from the cache and the staged test for a closed hand.
+        result from the cache (the hand's test is set once the pair is normalised).
 
         Returns ``(CheckedPair, ObjectHandle or None, double-sided tests or None)``.
         """
@@ -235,10 +237,7 @@ class PairTask:
             return checking.check_pair(record), None, None
         obj = self.objects().handle(record, timings)
         checked = checking.check_pair(record, clean=obj.clean)
-        hand = checked.report["hand"]
-        hand_test = partial(staged_double_sided_test,
-                            closed=hand["watertight"] and hand["winding_consistent"])
-        return checked, obj, {"obj": obj.double_sided, "hand": hand_test}
+        return checked, obj, {"obj": obj.double_sided}
 
     def _annotation(self, record: Record, pair: stages.NormalisedPair) -> dict[str, Any]:
         """The readers' annotation plus the SDF normalisation and, for DexYCB, the crop cameras."""
